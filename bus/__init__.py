@@ -1,0 +1,1 @@
+"""CAN bus between plant and controller (DBC contract, transports, capture)."""

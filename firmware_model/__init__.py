@@ -1,0 +1,1 @@
+"""Firmware emulation: the controller as the STM32 would run it."""

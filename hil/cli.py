@@ -1,0 +1,58 @@
+"""``hil``: the flexarm-hil command line.
+
+Exit codes: 0 success (or PASS), 1 failure (or FAIL), 2 bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from hil import __version__
+from hil.commands import discover
+
+
+class InputError(Exception):
+    """Bad input from the user: a file, field or value; exit code 2."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="hil",
+        description="Hardware-in-the-loop emulation for the firmware of a 2-DOF flexible-joint arm.",
+        epilog="Run 'hil COMMAND --help' for the options of a command. Exit codes: 0 ok, 1 failed, 2 bad input.",
+    )
+    ap.add_argument("--version", action="version", version=f"flexarm-hil {__version__}")
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND")
+    for name, mod in discover():
+        p = sub.add_parser(name, help=mod.HELP, description=mod.__doc__,
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
+        mod.add_arguments(p)
+        p.set_defaults(_run=mod.run)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    if not getattr(args, "_run", None):
+        ap.print_help()
+        return 2
+    from hil.scenario import ScenarioError
+    from plant_fmu.fmu import PlantError
+
+    try:
+        return int(args._run(args) or 0)
+    except (InputError, ScenarioError, ValueError) as e:
+        print(f"hil {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except PlantError as e:
+        print(f"hil {args.command}: plant error: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"hil {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,144 @@
+#include "rodas4.h"
+
+#include <math.h>
+#include <string.h>
+
+/* Coefficients of RODAS4 in the "K-form" of Hairer & Wanner:
+ *   (I/(h*gamma) - J) K_i = f(x + sum_j a_ij K_j) + sum_j (c_ij / h) K_j
+ *   x_new = x + sum_j m_j K_j,  error estimate = K_6.
+ * Lower-triangular entries row by row: a[0] = a_21, a[1..2] = a_31, a_32, ... */
+#define GAMMA 0.25
+static const double A[15] = {
+    1.544000000000000,
+    0.9466785280815826, 0.2557011698983284,
+    3.314825187068521, 2.896124015972201, 0.9986419139977817,
+    1.221224509226641, 6.019134481288629, 12.53708332932087, -0.6878860361058950,
+    1.221224509226641, 6.019134481288629, 12.53708332932087, -0.6878860361058950, 1.0,
+};
+static const double C[15] = {
+    -5.668800000000000,
+    -2.430093356833875, -0.2063599157091915,
+    -0.1073529058151375, -9.594562251023355, -20.47028614809616,
+    7.496443313967647, -10.24680431464352, -33.99990352819905, 11.70890893206160,
+    8.083246795921522, -7.981132988064893, -31.52159432874371, 16.31930543123136, -6.058818238834054,
+};
+static const double M[6] = {
+    1.221224509226641, 6.019134481288629, 12.53708332932087, -0.6878860361058950, 1.0, 1.0,
+};
+
+/* In-place LU with partial pivoting of the n x n row-major matrix a. */
+static int lu_decompose(int n, double *a, int *piv) {
+    for (int k = 0; k < n; k++) {
+        int p = k;
+        double best = fabs(a[k * n + k]);
+        for (int i = k + 1; i < n; i++) {
+            double v = fabs(a[i * n + k]);
+            if (v > best) { best = v; p = i; }
+        }
+        if (best == 0.0) return -1;
+        piv[k] = p;
+        if (p != k) {
+            for (int j = 0; j < n; j++) {
+                double t = a[k * n + j]; a[k * n + j] = a[p * n + j]; a[p * n + j] = t;
+            }
+        }
+        double inv = 1.0 / a[k * n + k];
+        for (int i = k + 1; i < n; i++) {
+            double l = a[i * n + k] * inv;
+            a[i * n + k] = l;
+            if (l != 0.0)
+                for (int j = k + 1; j < n; j++) a[i * n + j] -= l * a[k * n + j];
+        }
+    }
+    return 0;
+}
+
+/* lu holds P A = L U with whole rows swapped (LAPACK convention): apply all
+ * the interchanges to b first, then the two triangular solves. */
+static void lu_solve(int n, const double *lu, const int *piv, double *b) {
+    for (int k = 0; k < n; k++)
+        if (piv[k] != k) { double t = b[k]; b[k] = b[piv[k]]; b[piv[k]] = t; }
+    for (int k = 0; k < n; k++)
+        for (int i = k + 1; i < n; i++) b[i] -= lu[i * n + k] * b[k];
+    for (int i = n - 1; i >= 0; i--) {
+        double s = b[i];
+        for (int j = i + 1; j < n; j++) s -= lu[i * n + j] * b[j];
+        b[i] = s / lu[i * n + i];
+    }
+}
+
+int rodas4_integrate(Rodas4 *s, rodas4_rhs f, rodas4_jac jac, rodas4_accept on_accept,
+                     void *ctx, double *x, double span_s) {
+    const int n = s->n;
+    double jm[RODAS4_MAX_N * RODAS4_MAX_N], g[RODAS4_MAX_N * RODAS4_MAX_N];
+    double k[6][RODAS4_MAX_N], y[RODAS4_MAX_N], fy[RODAS4_MAX_N], xn[RODAS4_MAX_N];
+    int piv[RODAS4_MAX_N];
+    double t = 0.0;
+    int rejected_last = 0;
+
+    if (!(s->h_s > 0.0)) s->h_s = span_s;
+    while (t < span_s) {
+        const double h_natural = s->h_s;
+        double h = h_natural;
+        double left = span_s - t;
+        /* take the remainder in one go when it is near the step size */
+        if (h >= left * (1.0 - 1e-12) || left - h < 1e-3 * h) h = left;
+        if (h < s->h_min_s && h < left) return -1;
+
+        jac(ctx, x, jm);
+        for (int i = 0; i < n * n; i++) g[i] = -jm[i];
+        for (int i = 0; i < n; i++) g[i * n + i] += 1.0 / (h * GAMMA);
+        if (lu_decompose(n, g, piv) != 0) return -2;
+
+        int idx = 0;
+        for (int st = 0; st < 6; st++) {
+            memcpy(y, x, sizeof(double) * n);
+            for (int j = 0; j < st; j++)
+                for (int i = 0; i < n; i++) y[i] += A[idx + j] * k[j][i];
+            f(ctx, y, fy);
+            for (int i = 0; i < n; i++) {
+                double acc = fy[i];
+                for (int j = 0; j < st; j++) acc += (C[idx + j] / h) * k[j][i];
+                k[st][i] = acc;
+            }
+            lu_solve(n, g, piv, k[st]);
+            idx += st;
+        }
+
+        double err = 0.0;
+        int finite = 1;
+        for (int i = 0; i < n; i++) {
+            double v = x[i];
+            for (int j = 0; j < 6; j++) v += M[j] * k[j][i];
+            xn[i] = v;
+            if (!isfinite(v)) finite = 0;
+            double sc = s->atol + s->rtol * fmax(fabs(x[i]), fabs(v));
+            double e = k[5][i] / sc;
+            err += e * e;
+        }
+        err = sqrt(err / n);
+        if (!finite || !isfinite(err)) {
+            s->n_rejected++;
+            s->h_s = 0.2 * h;
+            if (s->h_s < s->h_min_s) return -3;
+            rejected_last = 1;
+            continue;
+        }
+        double fac = 0.9 * pow(fmax(err, 1e-10), -0.25);
+        if (err <= 1.0) {
+            if (on_accept) on_accept(ctx, x, xn, h);
+            memcpy(x, xn, sizeof(double) * n);
+            t = (h == left) ? span_s : t + h;
+            s->n_accepted++;
+            fac = fmin(fac, rejected_last ? 1.0 : 6.0);
+            rejected_last = 0;
+        } else {
+            s->n_rejected++;
+            rejected_last = 1;
+        }
+        s->h_s = h * fmax(0.2, fac);
+        /* a step cut short to land on span_s says nothing against the longer one */
+        if (!rejected_last && h < h_natural) s->h_s = fmax(s->h_s, h_natural);
+    }
+    return 0;
+}

@@ -1,0 +1,199 @@
+"""Run the plant FMU from Python.
+
+:class:`PlantFMU` owns one FMU instance (FMI 2.0 or 3.0, through fmpy) for
+its whole life: sweeps call :meth:`reset` or restore a saved state instead of
+re-instantiating. The hot path (set inputs, step, read outputs) calls the FMI
+functions with ctypes buffers allocated once.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import pathlib
+import shutil
+import tempfile
+from typing import Iterable, Mapping, Sequence
+
+import numpy as np
+
+from plant_fmu import variables as V
+from plant_fmu.reference import Params
+
+REPO_ROOT = pathlib.Path(__file__).resolve().parent.parent
+DEFAULT_BUILD_DIR = REPO_ROOT / "build"
+
+
+class PlantError(RuntimeError):
+    """The FMU refused a call or could not be loaded."""
+
+
+def fmu_path(fmi_version: int = 3, build_dir: pathlib.Path | None = None) -> pathlib.Path:
+    """Path of the built FMU; raises :class:`PlantError` naming ``make fmu`` if missing."""
+    if fmi_version not in (2, 3):
+        raise PlantError(f"fmi_version must be 2 or 3, not {fmi_version!r}")
+    path = (build_dir or DEFAULT_BUILD_DIR) / f"{V.MODEL_IDENTIFIER}_fmi{fmi_version}.fmu"
+    if not path.exists():
+        raise PlantError(f"{path} does not exist: run `make fmu` first")
+    return path
+
+
+class PlantFMU:
+    """One instance of the flexible-joint arm FMU.
+
+    ``step(i1_a, i2_a, d_theta1_rad, d_omega1_rad_s)`` advances by ``step_s``
+    with the inputs held and returns the 8 states. Time is
+    ``start + n_steps * step_s``, never a running sum.
+    """
+
+    #: outputs read after every step, in this order
+    STEP_OUTPUTS: tuple[str, ...] = V.STATE_NAMES
+
+    def __init__(self, path: pathlib.Path | str | None = None, fmi_version: int = 3,
+                 step_s: float = 0.001, params: Params | Mapping[str, float] | None = None,
+                 x0: Sequence[float] | None = None, gravity_on: bool = True,
+                 outputs: Iterable[str] | None = None):
+        from fmpy import extract, read_model_description
+        from fmpy.fmi2 import FMU2Slave
+        from fmpy.fmi3 import FMU3Slave
+
+        path = pathlib.Path(path) if path else fmu_path(fmi_version)
+        try:
+            self.model_description = read_model_description(str(path))
+        except Exception as e:  # fmpy raises bare Exceptions for broken files
+            raise PlantError(f"{path}: not a readable FMU ({e})") from e
+        self.fmi_version = int(self.model_description.fmiVersion[0])
+        self._unzip_dir = tempfile.mkdtemp(prefix="flexarm-fmu-")
+        extract(str(path), self._unzip_dir)
+        cls = FMU2Slave if self.fmi_version == 2 else FMU3Slave
+        token = self.model_description.guid  # fmpy keeps the FMI 3 instantiationToken here too
+        self._fmu = cls(unzipDirectory=self._unzip_dir, modelIdentifier=V.MODEL_IDENTIFIER,
+                        instanceName="plant", guid=token)
+        self._fmu.instantiate()
+        self._vr = {v.name: v.valueReference for v in self.model_description.modelVariables}
+        self.step_s = float(step_s)
+        self.output_names = tuple(outputs) if outputs else self.STEP_OUTPUTS
+        n_in, n_out = len(V.INPUT_NAMES), len(self.output_names)
+        self._in_vr = (ctypes.c_uint32 * n_in)(*[self._vr[n] for n in V.INPUT_NAMES])
+        self._in_val = (ctypes.c_double * n_in)()
+        self._out_vr = (ctypes.c_uint32 * n_out)(*[self._vr[n] for n in self.output_names])
+        self._out_val = (ctypes.c_double * n_out)()
+        self._out_np = np.frombuffer(self._out_val, dtype=np.float64)
+        f = self._fmu._functions
+        p = "fmi2" if self.fmi_version == 2 else "fmi3"
+        self._c_set = f[f"{p}SetReal" if self.fmi_version == 2 else "fmi3SetFloat64"]
+        self._c_get = f[f"{p}GetReal" if self.fmi_version == 2 else "fmi3GetFloat64"]
+        self._c_step = f[f"{p}DoStep"]
+        self._handle = self._fmu.component
+        self._b = ctypes.c_bool()
+        self._t = ctypes.c_double()
+        self._b_ref, self._t_ref = ctypes.byref(self._b), ctypes.byref(self._t)
+        self.reset(params=params, x0=x0, gravity_on=gravity_on)
+
+    # -- lifecycle -----------------------------------------------------------------
+    def reset(self, params: Params | Mapping[str, float] | None = None, x0: Sequence[float] | None = None,
+              gravity_on: bool = True, start_time_s: float = 0.0) -> np.ndarray:
+        """Back to initialisation with new parameters and initial state; returns x0."""
+        if getattr(self, "_initialized", False):
+            self._fmu.reset()
+        if isinstance(params, Params):
+            values = params.as_dict()
+        else:
+            values = dict(Params().as_dict(), **(params or {}))
+        gravity_on = bool(values.pop("gravity_on", 1.0)) and gravity_on
+        unknown = sorted(set(values) - set(self._vr))
+        if unknown:
+            raise PlantError(f"unknown plant parameter(s): {', '.join(unknown)}")
+        x0 = np.zeros(8) if x0 is None else np.asarray(x0, dtype=float)
+        if x0.shape != (8,):
+            raise PlantError(f"x0 must have 8 elements, got shape {x0.shape}")
+        for k, v in zip(V.STATE_NAMES, x0):
+            values[f"{k}_start"] = float(v)
+        if self.fmi_version == 2:
+            self._fmu.setupExperiment(startTime=start_time_s)
+        names = list(values)
+        self._fmu.setReal([self._vr[n] for n in names], [float(values[n]) for n in names]) \
+            if self.fmi_version == 2 else \
+            self._fmu.setFloat64([self._vr[n] for n in names], [float(values[n]) for n in names])
+        if self.fmi_version == 2:
+            self._fmu.setBoolean([self._vr["gravity_on"]], [gravity_on])
+            self._fmu.enterInitializationMode()
+        else:
+            self._fmu.setBoolean([self._vr["gravity_on"]], [gravity_on])
+            self._fmu.enterInitializationMode(startTime=start_time_s)
+        self._fmu.exitInitializationMode()
+        self._initialized = True
+        self.start_time_s = start_time_s
+        self.n_steps = 0
+        self.params = values
+        return x0.copy()
+
+    def close(self) -> None:
+        if getattr(self, "_fmu", None) is not None:
+            try:
+                self._fmu.terminate()
+            except Exception:
+                pass
+            self._fmu.freeInstance()
+            self._fmu = None
+        if getattr(self, "_unzip_dir", None):
+            shutil.rmtree(self._unzip_dir, ignore_errors=True)
+            self._unzip_dir = None
+
+    def __enter__(self) -> "PlantFMU":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- stepping ------------------------------------------------------------------
+    @property
+    def time_s(self) -> float:
+        return self.start_time_s + self.n_steps * self.step_s
+
+    def step(self, i1_a: float, i2_a: float, d_theta1_rad: float = 0.0, d_omega1_rad_s: float = 0.0) -> np.ndarray:
+        """One communication step with the inputs held; returns a view of the outputs."""
+        v = self._in_val
+        v[0], v[1], v[2], v[3] = i1_a, i2_a, d_theta1_rad, d_omega1_rad_s
+        h = self._handle
+        if self._c_set(h, self._in_vr, 4, v) if self.fmi_version == 2 else self._c_set(h, self._in_vr, 4, v, 4):
+            raise PlantError(f"SetReal failed at t = {self.time_s:.6f} s")
+        t = self.time_s
+        if self.fmi_version == 2:
+            status = self._c_step(h, t, self.step_s, 1)
+        else:
+            b = self._b_ref
+            status = self._c_step(h, t, self.step_s, True, b, b, b, self._t_ref)
+        if status > 1:
+            raise PlantError(f"DoStep failed at t = {t:.6f} s (status {status}); see the FMU log")
+        self.n_steps += 1
+        n = len(self._out_val)
+        if self._c_get(h, self._out_vr, n, self._out_val) if self.fmi_version == 2 else \
+                self._c_get(h, self._out_vr, n, self._out_val, n):
+            raise PlantError(f"GetReal failed at t = {self.time_s:.6f} s")
+        return self._out_np
+
+    def get(self, names: Sequence[str]) -> dict[str, float]:
+        """Read any Real/Integer outputs by name."""
+        real = [n for n in names if V.BY_NAME[n].kind == "Real"]
+        out: dict[str, float] = {}
+        if real:
+            get = self._fmu.getReal if self.fmi_version == 2 else self._fmu.getFloat64
+            out.update(zip(real, get([self._vr[n] for n in real])))
+        ints = [n for n in names if V.BY_NAME[n].kind == "Integer"]
+        if ints:
+            get = self._fmu.getInteger if self.fmi_version == 2 else self._fmu.getInt32
+            out.update(zip(ints, get([self._vr[n] for n in ints])))
+        return out
+
+    # -- FMU state -----------------------------------------------------------------
+    def save_state(self):
+        """An opaque FMU state; pass it to :meth:`restore_state`."""
+        s = self._fmu.getFMUState() if self.fmi_version == 2 else self._fmu.getFMUState()
+        return (s, self.n_steps, self.start_time_s)
+
+    def restore_state(self, saved) -> None:
+        s, self.n_steps, self.start_time_s = saved
+        self._fmu.setFMUState(s)
+
+    def free_state(self, saved) -> None:
+        self._fmu.freeFMUState(saved[0])
