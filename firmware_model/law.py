@@ -39,8 +39,14 @@ class LqrKiLaw:
         self.z[:] = 0.0
 
     def tick(self, x: np.ndarray) -> np.ndarray:
-        u = -self.k_lqr @ (x - self.x_d)
+        """One sample: currents [i1, i2] in A from the measured state x (8,)."""
+        e = x - self.x_d
+        u = self.k_lqr @ e
         if self.k_i is not None:
-            u -= self.k_i @ self.z
-            self.z += self.period_s * (x[[0, 2]] - self.r)
-        return np.clip(u, -self.i_max_a, self.i_max_a)
+            u += self.k_i @ self.z
+            self.z[0] += self.period_s * e[0]  # x_d[0] = r[0], x_d[2] = r[1]
+            self.z[1] += self.period_s * e[2]
+        u = -u
+        if self.i_max_a != np.inf:
+            np.clip(u, -self.i_max_a, self.i_max_a, out=u)
+        return u

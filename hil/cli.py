@@ -10,10 +10,7 @@ import sys
 
 from hil import __version__
 from hil.commands import discover
-
-
-class InputError(Exception):
-    """Bad input from the user: a file, field or value; exit code 2."""
+from hil.errors import InputError
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -242,28 +242,29 @@ def run_closed_loop(plant, scenario: Scenario, controller: str, params: Params, 
     us = np.empty((n, 2))
     xs[0] = x
     dist = scenario.disturbance
+    t = np.arange(n) * h
+    if dist.mode == "none":
+        dz = np.zeros((n, 2))
+    else:
+        dz = np.column_stack([dist.theta1_amplitude_rad * np.sin(dist.theta1_frequency_rad_s * t),
+                              dist.omega1_amplitude_rad_s * np.cos(dist.omega1_frequency_rad_s * t)])
     measured = dist.mode == "measurement"
-    base = dist.mode == "base"
-    y = np.empty(8)
+    base = dz if dist.mode == "base" else np.zeros((n, 2))
+    y_offset = np.zeros((n, 8))
+    if measured:
+        y_offset[:, :2] = dz
+    tick, step = law.tick, plant.step
     report_every = max(1, n // 50)
     for k in range(n):
-        t = k * h
-        z_ang, z_vel = dist.at(t) if dist.mode != "none" else (0.0, 0.0)
-        if measured:
-            y[:] = x
-            y[0] += z_ang
-            y[1] += z_vel
-            u = law.tick(y)
-        else:
-            u = law.tick(x)
+        u = tick(x + y_offset[k]) if measured else tick(x)
         us[k] = u
-        x = plant.step(u[0], u[1], z_ang if base else 0.0, z_vel if base else 0.0)
+        x = step(u[0], u[1], base[k, 0], base[k, 1])
         xs[k + 1] = x
         if progress and k % report_every == 0:
             progress(k / n)
     energy = plant.get(ENERGY_OUTPUTS)
     return Run(f"{controller}" if variant == "flexible" else f"{controller}_{variant}", controller, variant,
-               np.arange(n + 1) * h, xs, us, x_d, energy, params.kt)
+               np.arange(n + 1) * h, xs, us, x_d, energy, plant.params["kt"])
 
 
 @dataclasses.dataclass

@@ -53,12 +53,13 @@ class Params:
 PAPER_G_MPS2 = 9.8  # the value under which the paper's Table 2 comes out
 
 
-def mass_matrix(p: Params, th2: float) -> np.ndarray:
+def mass_matrix(p: Params, th2: float) -> tuple[tuple[float, float], tuple[float, float]]:
+    """M(th2) as nested tuples ((m11, m12), (m21, m22)) in kg m^2."""
     c2 = math.cos(th2)
     m22 = p.m2 * p.lc2**2
     m12 = m22 + p.m2 * p.l1 * p.lc2 * c2
     m11 = p.m1 * p.lc1**2 + p.m2 * p.l1**2 + m22 + 2.0 * p.m2 * p.l1 * p.lc2 * c2
-    return np.array([[m11, m12], [m12, m22]])
+    return ((m11, m12), (m12, m22))
 
 
 def derivatives(p: Params, x: np.ndarray, u: np.ndarray, d: np.ndarray | None = None) -> np.ndarray:
@@ -76,11 +77,15 @@ def derivatives(p: Params, x: np.ndarray, u: np.ndarray, d: np.ndarray | None = 
     s12 = math.sin(th1e + th2)
     g1 = (p.m1 * p.lc1 + p.m2 * p.l1) * gg * math.sin(th1e) + p.m2 * p.lc2 * gg * s12
     g2 = p.m2 * p.lc2 * gg * s12
-    rhs = np.array([tj1 - p.ka * w1e - v1 - g1, tj2 - p.ka * w2 - v2 - g2])
-    acc = np.linalg.solve(mass_matrix(p, th2), rhs)
+    r1 = tj1 - p.ka * w1e - v1 - g1
+    r2 = tj2 - p.ka * w2 - v2 - g2
+    (m11, m12), (_, m22) = mass_matrix(p, th2)
+    det = m11 * m22 - m12 * m12
+    a1 = (m22 * r1 - m12 * r2) / det
+    a2 = (m11 * r2 - m12 * r1) / det
     am1 = (p.kt * u[0] - p.bv * w3 - tj1) / p.J
     am2 = (p.kt * u[1] - p.bv * w4 - tj2) / p.J
-    return np.array([w1, acc[0], w2, acc[1], w3, am1, w4, am2])
+    return np.array([w1, a1, w2, a2, w3, am1, w4, am2])
 
 
 def tip_position(p: Params, x: np.ndarray) -> tuple[float, float]:

@@ -69,8 +69,8 @@ REAL_VARIABLES: tuple[Variable, ...] = (
     _param("J", "kg.m2", "rotor inertia"),
     _param("kt", "N.m/A", "motor torque constant"),
     _param("Ra", "Ohm", "winding resistance (electrical power only; the paper gives none)"),
-    Variable("rtol", "Real", "parameter", "fixed", "1", 1e-10, "internal solver relative tolerance"),
-    Variable("atol", "Real", "parameter", "fixed", "1", 1e-12, "internal solver absolute tolerance"),
+    Variable("rtol", "Real", "parameter", "fixed", "1", 1e-7, "internal solver relative tolerance"),
+    Variable("atol", "Real", "parameter", "fixed", "1", 1e-9, "internal solver absolute tolerance"),
     *(
         Variable(f"{n}_start", "Real", "parameter", "fixed", u, 0.0, f"initial value of {n}")
         for n, (u, _) in _STATE_DOC.items()

@@ -43,7 +43,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def read_weight(text: str, key: str, n: int) -> np.ndarray:
     """A weighting matrix from a file or a comma-separated diagonal."""
-    from hil.cli import InputError
+    from hil.errors import InputError
 
     path = pathlib.Path(text)
     if path.suffix in (".json", ".toml") or path.exists():

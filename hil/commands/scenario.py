@@ -43,7 +43,7 @@ def run(args) -> int:
 
     from hil import report
     from hil import scenario as S
-    from hil.cli import InputError
+    from hil.errors import InputError
     from plant_fmu.fmu import PlantFMU
 
     if args.list:

@@ -1,0 +1,24 @@
+import pathlib
+
+import pytest
+
+from plant_fmu import fmu as fmu_mod
+
+BUILD = pathlib.Path(__file__).resolve().parent.parent / "build"
+
+
+def pytest_configure(config):
+    missing = [v for v in (2, 3) if not (BUILD / f"flexarm_fmi{v}.fmu").exists()]
+    if missing:
+        raise pytest.UsageError(f"FMUs missing in {BUILD} (FMI {missing}): run `make fmu` (make test does)")
+
+
+@pytest.fixture(scope="session", params=[2, 3], ids=["fmi2", "fmi3"])
+def fmi_version(request):
+    return request.param
+
+
+@pytest.fixture
+def plant(fmi_version):
+    with fmu_mod.PlantFMU(fmi_version=fmi_version) as p:
+        yield p

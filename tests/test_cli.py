@@ -1,0 +1,60 @@
+"""The hil command line: JSON shapes, files, exit codes."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from hil import paper
+from hil.cli import main
+
+
+def hil(*args):
+    return subprocess.run([sys.executable, "-m", "hil.cli", *args], capture_output=True, text=True)
+
+
+def test_design_json_shape():
+    r = hil("design", "--paper-gains", "--json")
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout)
+    assert len(d["K_lqr"]) == 2 and len(d["K_lqr"][0]) == 8
+    assert len(d["K_i"]) == 2 and len(d["K_i"][0]) == 2
+    assert len(d["poles"]) == 10 and all(len(p) == 2 for p in d["poles"])
+    assert d["K_lqr"][0][0] == pytest.approx(paper.K_LQR[0, 0])
+
+
+def test_design_out_file_and_custom_r(tmp_path, capsys):
+    out = tmp_path / "g.json"
+    assert main(["design", "--r", "0.01,0.05", "--out", str(out)]) == 0
+    g = json.loads(out.read_text())
+    assert g["K_i"][0][0] == pytest.approx(974.53, rel=1e-3)
+    assert "Table 5" in capsys.readouterr().out
+
+
+def test_design_margins_text():
+    r = hil("design", "--margins")
+    assert r.returncode == 0 and "Table 1" in r.stdout and "-17.48" in r.stdout
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["design", "--q", "1,2,3"], "--q: expected 10 diagonal values"),
+    (["design", "--r", "/nonexistent/r.json"], "/nonexistent/r.json"),
+    (["scenario", "nosuch"], "no scenario 'nosuch'"),
+    (["scenario"], "give a scenario NAME"),
+])
+def test_bad_input_exits_2_with_a_clear_message(args, needle):
+    r = hil(*args)
+    assert r.returncode == 2
+    assert needle in r.stderr
+
+
+def test_scenario_json(tmp_path):
+    r = hil("scenario", "fixed-point", "--json", "--no-plots", "--out", str(tmp_path), "--quiet")
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout)
+    assert set(d["rmse"]) == {"lqr", "lqr_ki"}
+    assert set(d["rmse"]["lqr"]) == {"link1", "link2", "motor1", "motor2"}
+    assert d["rmse"]["lqr"]["link1"] == pytest.approx(0.299984, abs=1.5e-6)
+    saved = json.loads((tmp_path / "fixed-point" / "results.json").read_text())
+    assert saved["rmse"] == d["rmse"]

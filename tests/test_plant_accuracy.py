@@ -1,0 +1,97 @@
+"""The FMU against an independent solution: scipy Radau (rtol 1e-9,
+atol 1e-12) on the numpy equations of plant_fmu/reference.py, both in closed
+loop with the same 1 kHz zero-order-hold LQR-KI controller, each from its own
+state (an open-loop replay of recorded currents would diverge around the
+unstable operating point whatever the solver)."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from firmware_model.law import LqrKiLaw
+from hil import scenario as S
+from plant_fmu.fmu import PlantFMU
+from plant_fmu.reference import Params, derivatives
+
+ANGLES = [0, 2, 4, 6]
+
+
+def radau_closed_loop(params, scenario, gains):
+    law = LqrKiLaw(gains.k_lqr, gains.k_i, S.desired_state(scenario.theta1_rad, scenario.theta2_rad),
+                   scenario.period_s)
+    x = np.asarray(scenario.x0, dtype=float)
+    xs = [x]
+    for _ in range(scenario.n_steps):
+        u = law.tick(x)
+        sol = solve_ivp(lambda t, y: derivatives(params, y, u), (0.0, scenario.period_s), x, method="Radau",
+                        rtol=1e-9, atol=1e-12)
+        assert sol.success, sol.message
+        x = sol.y[:, -1]
+        xs.append(x)
+    return np.array(xs)
+
+
+def test_fmu_matches_radau_over_10s_of_scenario_4_1():
+    sc = dataclasses.replace(S.load("fixed-point"), horizon_s=10.0)
+    params = Params(g=sc.g_mps2)
+    gains = S.gains_for(sc, "lqr_ki", params)
+    with PlantFMU(fmi_version=3) as plant:
+        run = S.run_closed_loop(plant, sc, "lqr_ki", params, gains=gains)
+    ref = radau_closed_loop(params, sc, gains)
+    err = np.abs(run.x[:, ANGLES] - ref[:, ANGLES]).max()
+    assert err <= 1e-6, f"max angle error {err:.3g} rad"
+    # and the run did go somewhere: the links reached their set points
+    assert abs(run.x[-1, 0] - np.pi / 2) < 1e-3
+
+
+def test_fmi2_and_fmi3_binaries_agree_bit_for_bit():
+    sc = dataclasses.replace(S.load("vibration"), horizon_s=1.0)
+    params = Params(g=sc.g_mps2)
+    runs = []
+    for v in (2, 3):
+        with PlantFMU(fmi_version=v) as plant:
+            runs.append(S.run_closed_loop(plant, sc, "lqr_ki", params))
+    assert np.array_equal(runs[0].x, runs[1].x)
+
+
+def test_stiff_rigid_variant_is_stable_at_1ms():
+    """kb, bs x 1000 puts eigenvalues near -5e8 1/s; an explicit scheme would blow up."""
+    sc = dataclasses.replace(S.load("fixed-point"), horizon_s=2.0)
+    params = Params(g=sc.g_mps2, kb=4e5, bs=5.2e5)
+    gains = S.gains_for(sc, "lqr_ki", Params(g=sc.g_mps2))
+    with PlantFMU(fmi_version=3) as plant:
+        run = S.run_closed_loop(plant, sc, "lqr_ki", params, gains=gains)
+    short = dataclasses.replace(sc, horizon_s=0.2)
+    ref = radau_closed_loop(params, short, gains)
+    assert np.all(np.isfinite(run.x))
+    assert np.abs(run.x[: len(ref), ANGLES] - ref[:, ANGLES]).max() <= 1e-6
+
+
+@pytest.mark.parametrize("current_a", [0.0, 50.0])
+def test_energy_outputs_follow_their_definitions(current_a):
+    """torque_integral = sum |kt i| h exactly (ZOH); work = int tau omega dt
+    from an independent Radau quadrature."""
+    p = Params(g=9.8)
+    h = 1e-3
+    n = 300
+    with PlantFMU(fmi_version=3, step_s=h) as plant:
+        plant.reset(params=p)
+        for k in range(n):
+            plant.step(current_a * np.sin(10 * k * h), 0.5 * current_a)
+        e = plant.get(["torque_integral1", "torque_integral2", "work1", "work2", "abs_work1"])
+    us = [(current_a * np.sin(10 * k * h), 0.5 * current_a) for k in range(n)]
+    assert e["torque_integral1"] == pytest.approx(sum(abs(p.kt * u[0]) * h for u in us), rel=1e-12, abs=1e-12)
+    assert e["torque_integral2"] == pytest.approx(n * h * abs(p.kt * 0.5 * current_a), rel=1e-12, abs=1e-12)
+
+    def rhs(t, y, u):
+        dx = derivatives(p, y[:8], u)
+        return np.concatenate([dx, [p.kt * u[0] * y[5], p.kt * u[1] * y[7], abs(p.kt * u[0] * y[5])]])
+
+    y = np.zeros(11)
+    for u in us:
+        y = solve_ivp(rhs, (0, h), y, args=(u,), method="Radau", rtol=1e-10, atol=1e-13).y[:, -1]
+    assert e["work1"] == pytest.approx(y[8], rel=1e-6, abs=1e-9)
+    assert e["work2"] == pytest.approx(y[9], rel=1e-6, abs=1e-9)
+    assert e["abs_work1"] == pytest.approx(y[10], rel=1e-3, abs=1e-9)
