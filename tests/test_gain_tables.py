@@ -1,0 +1,93 @@
+"""Gain tables: three encodings that round-trip, read back by independent
+readers (gcc compiling the header, the json module), and damage detected."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from firmware_model import gains as G
+from hil import paper
+
+K = np.hstack([paper.K_LQR, paper.K_I])
+
+
+@pytest.mark.parametrize("fmt", ["q31", "q15", "float32"])
+@pytest.mark.parametrize("suffix", [".h", ".json", ".bin"])
+def test_round_trip(tmp_path, fmt, suffix):
+    t = G.quantize(K, fmt)
+    path = tmp_path / f"g{suffix}"
+    G.write(t, path)
+    back = G.read(path)
+    assert back.fmt == fmt and back.shift == t.shift and back.period_us == 1000
+    assert np.array_equal(back.raw, t.raw) and back.crc32 == t.crc32
+
+
+@pytest.mark.parametrize("fmt,bound", [("q31", 2.0**-21), ("q15", 2.0**-5), ("float32", 6e-5)])
+def test_quantisation_error_is_half_an_lsb(fmt, bound):
+    t = G.quantize(K, fmt)
+    assert np.abs(t.gains - K).max() <= bound  # max |K| = 974.53 < 2^10: LSB 2^(10-F)
+    assert t.shift == (10 if fmt != "float32" else 0)
+
+
+@pytest.mark.parametrize("fmt", ["q31", "q15", "float32"])
+def test_c_header_compiles_and_holds_the_values(tmp_path, fmt):
+    t = G.quantize(K, fmt)
+    G.write(t, tmp_path / "gains.h")
+    conv = "%.9g" if fmt == "float32" else "%ld"
+    cast = "(double)" if fmt == "float32" else "(long)"
+    (tmp_path / "main.c").write_text(f"""#include <stdio.h>
+#include "gains.h"
+int main(void) {{
+    for (int i = 0; i < FLEXARM_K_ROWS; i++) for (int j = 0; j < FLEXARM_K_COLS; j++)
+        printf("{conv}\\n", {cast} FLEXARM_K[i][j]);
+    printf("%d %u %d\\n", FLEXARM_K_SHIFT, FLEXARM_PERIOD_US, FLEXARM_FORMAT);
+    return 0;
+}}
+""")
+    exe = tmp_path / "main"
+    subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-o", str(exe), str(tmp_path / "main.c")],
+                   check=True, cwd=tmp_path)
+    lines = subprocess.run([str(exe)], capture_output=True, text=True, check=True).stdout.split()
+    vals = np.array([float(v) for v in lines[:20]]).reshape(2, 10)
+    if fmt == "float32":  # 9 significant digits round-trip a float32 exactly
+        assert np.array_equal(vals.astype(np.float32), t.raw)
+    else:
+        assert np.array_equal(vals, t.raw.astype(np.float64))
+    assert lines[20:] == [str(t.shift), "1000", str(G.FORMATS[fmt])]
+
+
+def test_damaged_binary_names_the_field(tmp_path):
+    p = tmp_path / "g.bin"
+    G.write(G.quantize(K, "q31"), p)
+    data = bytearray(p.read_bytes())
+    data[30] ^= 0x01
+    p.write_bytes(bytes(data))
+    with pytest.raises(G.GainTableError, match="'crc32'"):
+        G.read(p)
+    p.write_bytes(b"XXXX" + bytes(data[4:]))
+    with pytest.raises(G.GainTableError, match="'magic'"):
+        G.read(p)
+    p.write_bytes(bytes(data[:10]))
+    with pytest.raises(G.GainTableError, match="too short"):
+        G.read(p)
+
+
+def test_cli_export_show_and_bad_input(tmp_path):
+    design = tmp_path / "design.json"
+    r = subprocess.run([sys.executable, "-m", "hil.cli", "design", "--out", str(design)], capture_output=True)
+    assert r.returncode == 0
+    out = tmp_path / "g.bin"
+    r = subprocess.run([sys.executable, "-m", "hil.cli", "gains", "export", "--format", "q15", "--from",
+                        str(design), "--out", str(out)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    r = subprocess.run([sys.executable, "-m", "hil.cli", "gains", "show", str(out), "--json"],
+                       capture_output=True, text=True)
+    d = json.loads(r.stdout)
+    assert d["numeric_format"] == "q15" and d["gains"][0][9] == pytest.approx(-224.28, abs=0.02)
+    (tmp_path / "bad.json").write_text("{")
+    r = subprocess.run([sys.executable, "-m", "hil.cli", "gains", "show", str(tmp_path / "bad.json")],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "bad.json" in r.stderr
