@@ -52,7 +52,6 @@ def bench_step(version: int, n: int) -> dict:
         state["t"] = 0.0
         base = time_per_call(high_level, n)
         p.reset()
-        p._c_step  # the raw doStep alone, for the share of the model itself
         h = p._handle
         t = [0.0]
 

@@ -117,8 +117,7 @@ def to_c_header(t: GainTable) -> str:
     rows = []
     for r in t.raw:
         if t.fmt == "float32":
-            cells = [f"{float(v)!r}f" if "e" in repr(float(v)) or "." in repr(float(v)) else f"{float(v)!r}.0f"
-                     for v in r]
+            cells = [f"{float(v)!r}f" for v in r]  # a finite float repr has a dot or an exponent
         else:
             cells = [str(int(v)) for v in r]
         rows.append("    {" + ", ".join(cells) + "}")

@@ -30,7 +30,6 @@ class LqrKiLaw:
         if self.k_i is not None and self.k_i.shape != (2, 2):
             raise ValueError(f"K_I must be 2x2, got {self.k_i.shape}")
         self.x_d = np.asarray(x_d, dtype=float)
-        self.r = self.x_d[[0, 2]]
         self.period_s = float(period_s)
         self.i_max_a = float(i_max_a)
         self.z = np.zeros(2)
@@ -44,7 +43,7 @@ class LqrKiLaw:
         u = self.k_lqr @ e
         if self.k_i is not None:
             u += self.k_i @ self.z
-            self.z[0] += self.period_s * e[0]  # x_d[0] = r[0], x_d[2] = r[1]
+            self.z[0] += self.period_s * e[0]  # link errors: x_d[0], x_d[2] are the set points
             self.z[1] += self.period_s * e[2]
         u = -u
         if self.i_max_a != np.inf:

@@ -166,7 +166,7 @@ def write_plots(result: ScenarioResult, folder: pathlib.Path) -> list[pathlib.Pa
         paths.append(_save(fig, folder / f"error_{label}.png"))
     if s.disturbance.mode != "none":
         t = np.arange(0, min(s.horizon_s, 2 * math.pi), s.period_s)
-        z = np.array([s.disturbance.at(ti) for ti in t])
+        z = s.disturbance.at(t)
         fig, axes = plt.subplots(2, 1, figsize=(8, 4.5), sharex=True)
         axes[0].plot(t, z[:, 0], lw=0.6)
         axes[0].set_ylabel("Z [rad]")

@@ -49,12 +49,14 @@ class Disturbance:
     omega1_amplitude_rad_s: float = 0.0
     omega1_frequency_rad_s: float = 0.0
 
-    def at(self, t_s: float) -> tuple[float, float]:
-        """(Z, z) at t: the angle and velocity disturbances of section 4.2."""
+    def at(self, t_s: np.ndarray) -> np.ndarray:
+        """(Z, z) at the times t_s, shape (len(t_s), 2): the angle and velocity
+        disturbances of section 4.2 (zero for mode "none")."""
+        t_s = np.asarray(t_s, dtype=float)
         if self.mode == "none":
-            return 0.0, 0.0
-        return (self.theta1_amplitude_rad * math.sin(self.theta1_frequency_rad_s * t_s),
-                self.omega1_amplitude_rad_s * math.cos(self.omega1_frequency_rad_s * t_s))
+            return np.zeros((t_s.size, 2))
+        return np.column_stack([self.theta1_amplitude_rad * np.sin(self.theta1_frequency_rad_s * t_s),
+                                self.omega1_amplitude_rad_s * np.cos(self.omega1_frequency_rad_s * t_s)])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -242,12 +244,7 @@ def run_closed_loop(plant, scenario: Scenario, controller: str, params: Params, 
     us = np.empty((n, 2))
     xs[0] = x
     dist = scenario.disturbance
-    t = np.arange(n) * h
-    if dist.mode == "none":
-        dz = np.zeros((n, 2))
-    else:
-        dz = np.column_stack([dist.theta1_amplitude_rad * np.sin(dist.theta1_frequency_rad_s * t),
-                              dist.omega1_amplitude_rad_s * np.cos(dist.omega1_frequency_rad_s * t)])
+    dz = dist.at(np.arange(n) * h)
     measured = dist.mode == "measurement"
     base = dz if dist.mode == "base" else np.zeros((n, 2))
     y_offset = np.zeros((n, 8))
