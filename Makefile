@@ -6,8 +6,15 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 FMU_SRC := $(wildcard plant_fmu/c/*.c plant_fmu/c/*.h) plant_fmu/variables.py plant_fmu/build.py plant_fmu/reference.py
 FMUS := build/flexarm_fmi2.fmu build/flexarm_fmi3.fmu
+FW_SRC := $(wildcard firmware_model/c/*.c firmware_model/c/*.h)
+FW_LIB := build/libflexarm_fw.so
+# -ffp-contract=off: no fused multiply-add, so float32 rounds as the emulator does
+FW_CFLAGS := -std=c99 -O2 -ffp-contract=off -Wall -Wextra -Werror -Wconversion
+ARM_CC ?= arm-none-eabi-gcc
+ARM_CFLAGS := -std=c99 -mcpu=cortex-m4 -mthumb -mfloat-abi=hard -mfpu=fpv4-sp-d16 -O2 -ffreestanding \
+	-ffp-contract=off -Wall -Wextra -Werror
 
-.PHONY: setup fmu run test bench validate clean
+.PHONY: setup fmu firmware firmware-arm arm-toolchain run test bench validate clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -22,6 +29,26 @@ $(FMUS) &: $(FMU_SRC) $(STAMP)
 
 fmu: $(FMUS)
 
+# the C reference of the controller tick, for the host (called through ctypes)
+$(FW_LIB): $(FW_SRC)
+	mkdir -p build
+	gcc $(FW_CFLAGS) -fPIC -shared -o $@ firmware_model/c/flexarm_fw.c
+
+firmware: $(FW_LIB)
+
+# the same source for a Cortex-M4F, as the MCU would get it; prints code and data size
+firmware-arm:
+	@command -v $(ARM_CC) >/dev/null || $(MAKE) --no-print-directory arm-toolchain
+	mkdir -p build/arm
+	$(ARM_CC) $(ARM_CFLAGS) -c -o build/arm/flexarm_fw.o firmware_model/c/flexarm_fw.c
+	$(ARM_CC:gcc=size) build/arm/flexarm_fw.o
+
+arm-toolchain:
+	@if [ "$$(id -u)" != 0 ]; then \
+	  echo "make: $(ARM_CC) not found; install it (Debian/Ubuntu: sudo apt-get install gcc-arm-none-eabi)" >&2; exit 1; fi
+	apt-get update -qq
+	DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends gcc-arm-none-eabi binutils-arm-none-eabi
+
 validate: fmu
 	$(BIN)/python -m fmpy validate build/flexarm_fmi2.fmu
 	$(BIN)/python -m fmpy validate build/flexarm_fmi3.fmu
@@ -30,10 +57,10 @@ run: fmu
 	$(BIN)/hil design --margins
 	$(BIN)/hil scenario all --out runs
 
-test: fmu
+test: fmu firmware firmware-arm
 	$(BIN)/python -m pytest -q -ra
 
-bench: fmu
+bench: fmu firmware
 	$(BIN)/python bench/bench_plant.py
 
 clean:

@@ -20,6 +20,38 @@ CQ = np.zeros((2, 8))
 CQ[0, 0] = CQ[1, 2] = 1.0
 
 
+def load_gains(path) -> np.ndarray:
+    """K = [K_LQR | K_I] (2 x 10) from a design JSON written by ``hil design --out``."""
+    import json
+    import pathlib
+
+    from hil.errors import InputError
+
+    p = pathlib.Path(path)
+    try:
+        d = json.loads(p.read_text())
+    except OSError as e:
+        raise InputError(f"{p}: cannot read ({e.strerror})") from None
+    except json.JSONDecodeError as e:
+        raise InputError(f"{p}: not valid JSON ({e})") from None
+    if not isinstance(d, dict):
+        raise InputError(f"{p}: expected a JSON object with K_lqr and K_i")
+    out = []
+    for key, shape in (("K_lqr", (2, 8)), ("K_i", (2, 2))):
+        if key not in d or d[key] is None:
+            raise InputError(f"{p}: field '{key}' missing (an LQR-KI design is needed)")
+        try:
+            v = np.asarray(d[key], dtype=float)
+        except (TypeError, ValueError):
+            raise InputError(f"{p}: field '{key}': not a matrix of numbers") from None
+        if v.shape != shape:
+            raise InputError(f"{p}: field '{key}': expected {shape[0]}x{shape[1]}, got {v.shape}")
+        if not np.all(np.isfinite(v)):
+            raise InputError(f"{p}: field '{key}': values must be finite")
+        out.append(v)
+    return np.hstack(out)
+
+
 def operating_point(theta1_rad: float, theta2_rad: float) -> np.ndarray:
     """x0 with links and motors at the same angles, at rest."""
     return np.array([theta1_rad, 0, theta2_rad, 0, theta1_rad, 0, theta2_rad, 0], dtype=float)

@@ -80,6 +80,16 @@ class Scenario:
     def n_steps(self) -> int:
         return int(round(self.horizon_s / self.period_s))
 
+    def disturbance_signals(self, n: int) -> tuple[np.ndarray | None, np.ndarray]:
+        """At t_k = k period_s, k < n: (the offset (n, 8) the controller's
+        measurement sees, or None; the FMU's base-excitation inputs (n, 2))."""
+        dz = self.disturbance.at(np.arange(n) * self.period_s)
+        if self.disturbance.mode == "measurement":
+            offset = np.zeros((n, 8))
+            offset[:, :2] = dz
+            return offset, np.zeros((n, 2))
+        return None, dz if self.disturbance.mode == "base" else np.zeros((n, 2))
+
     def with_disturbance_mode(self, mode: str) -> "Scenario":
         if mode not in DISTURBANCE_MODES:
             raise ScenarioError(f"disturbance mode must be one of {DISTURBANCE_MODES}, not {mode!r}")
@@ -243,13 +253,8 @@ def run_closed_loop(plant, scenario: Scenario, controller: str, params: Params, 
     xs = np.empty((n + 1, 8))
     us = np.empty((n, 2))
     xs[0] = x
-    dist = scenario.disturbance
-    dz = dist.at(np.arange(n) * h)
-    measured = dist.mode == "measurement"
-    base = dz if dist.mode == "base" else np.zeros((n, 2))
-    y_offset = np.zeros((n, 8))
-    if measured:
-        y_offset[:, :2] = dz
+    y_offset, base = scenario.disturbance_signals(n)
+    measured = y_offset is not None
     tick, step = law.tick, plant.step
     report_every = max(1, n // 50)
     for k in range(n):

@@ -152,23 +152,49 @@ class PlantFMU:
 
     def step(self, i1_a: float, i2_a: float, d_theta1_rad: float = 0.0, d_omega1_rad_s: float = 0.0) -> np.ndarray:
         """One communication step with the inputs held; returns a view of the outputs."""
+        t = self.time_s
+        self._set_inputs(i1_a, i2_a, d_theta1_rad, d_omega1_rad_s, t)
+        self._do_step(t, self.step_s)
+        self.n_steps += 1
+        return self._read_outputs()
+
+    def step_split(self, before_a: tuple[float, float], after_a: tuple[float, float], switch_fraction: float,
+                   d_theta1_rad: float = 0.0, d_omega1_rad_s: float = 0.0) -> np.ndarray:
+        """One communication step in which the currents change from ``before_a``
+        to ``after_a`` at ``switch_fraction`` (in (0, 1)) of the step: a
+        command that arrives between two samples (fractional latency)."""
+        if not 0.0 < switch_fraction < 1.0:
+            raise PlantError(f"switch_fraction must be in (0, 1), got {switch_fraction}")
+        t = self.time_s
+        t_switch = t + switch_fraction * self.step_s
+        t_next = self.start_time_s + (self.n_steps + 1) * self.step_s
+        self._set_inputs(before_a[0], before_a[1], d_theta1_rad, d_omega1_rad_s, t)
+        self._do_step(t, t_switch - t)
+        self._set_inputs(after_a[0], after_a[1], d_theta1_rad, d_omega1_rad_s, t_switch)
+        self._do_step(t_switch, t_next - t_switch)
+        self.n_steps += 1
+        return self._read_outputs()
+
+    def _set_inputs(self, i1_a, i2_a, d_theta1_rad, d_omega1_rad_s, t) -> None:
         v = self._in_val
         v[0], v[1], v[2], v[3] = i1_a, i2_a, d_theta1_rad, d_omega1_rad_s
         h = self._handle
         if self._c_set(h, self._in_vr, 4, v) if self.fmi_version == 2 else self._c_set(h, self._in_vr, 4, v, 4):
-            raise PlantError(f"SetReal failed at t = {self.time_s:.6f} s")
-        t = self.time_s
+            raise PlantError(f"SetReal failed at t = {t:.6f} s")
+
+    def _do_step(self, t: float, h: float) -> None:
         if self.fmi_version == 2:
-            status = self._c_step(h, t, self.step_s, 1)
+            status = self._c_step(self._handle, t, h, 1)
         else:
             b = self._b_ref
-            status = self._c_step(h, t, self.step_s, True, b, b, b, self._t_ref)
+            status = self._c_step(self._handle, t, h, True, b, b, b, self._t_ref)
         if status > 1:
             raise PlantError(f"DoStep failed at t = {t:.6f} s (status {status}); see the FMU log")
-        self.n_steps += 1
+
+    def _read_outputs(self) -> np.ndarray:
         n = len(self._out_val)
-        if self._c_get(h, self._out_vr, n, self._out_val) if self.fmi_version == 2 else \
-                self._c_get(h, self._out_vr, n, self._out_val, n):
+        if self._c_get(self._handle, self._out_vr, n, self._out_val) if self.fmi_version == 2 else \
+                self._c_get(self._handle, self._out_vr, n, self._out_val, n):
             raise PlantError(f"GetReal failed at t = {self.time_s:.6f} s")
         return self._out_np
 

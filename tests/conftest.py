@@ -11,6 +11,8 @@ def pytest_configure(config):
     missing = [v for v in (2, 3) if not (BUILD / f"flexarm_fmi{v}.fmu").exists()]
     if missing:
         raise pytest.UsageError(f"FMUs missing in {BUILD} (FMI {missing}): run `make fmu` (make test does)")
+    if not (BUILD / "libflexarm_fw.so").exists():
+        raise pytest.UsageError(f"{BUILD}/libflexarm_fw.so missing: run `make firmware` (make test does)")
 
 
 @pytest.fixture(scope="session", params=[2, 3], ids=["fmi2", "fmi3"])

@@ -32,32 +32,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     s.add_argument("--json", action="store_true", help="print JSON")
 
 
-def _design_gains(path: str) -> np.ndarray:
-    from hil.errors import InputError
-
-    p = pathlib.Path(path)
-    try:
-        d = json.loads(p.read_text())
-    except OSError as e:
-        raise InputError(f"{p}: cannot read ({e.strerror})") from None
-    except json.JSONDecodeError as e:
-        raise InputError(f"{p}: not valid JSON ({e})") from None
-    for key, shape in (("K_lqr", (2, 8)), ("K_i", (2, 2))):
-        if key not in d or d[key] is None:
-            raise InputError(f"{p}: field '{key}' missing (an LQR-KI design is needed)")
-        if np.asarray(d[key]).shape != shape:
-            raise InputError(f"{p}: field '{key}': expected {shape[0]}x{shape[1]}")
-    return np.hstack([np.asarray(d["K_lqr"], float), np.asarray(d["K_i"], float)])
-
-
 def run(args) -> int:
     from firmware_model import gains as G
+    from hil import design as design_mod
     from hil import paper
     from hil.errors import InputError
 
     try:
         if args.action == "export":
-            k = _design_gains(args.source) if args.source else np.hstack([paper.K_LQR, paper.K_I])
+            k = design_mod.load_gains(args.source) if args.source else np.hstack([paper.K_LQR, paper.K_I])
             t = G.quantize(k, args.format, args.period)
             G.write(t, pathlib.Path(args.out))
             err = np.abs(t.gains - k).max()

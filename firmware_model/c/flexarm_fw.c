@@ -1,0 +1,200 @@
+/* flexarm_fw.c: the controller tick (see flexarm_fw.h and docs/FIRMWARE.md).
+ * Build with -ffp-contract=off: the float paths must round every operation
+ * (no fused multiply-add), as the emulator does. */
+#include "flexarm_fw.h"
+
+static const int LINK_STATE[2] = {0, 2}; /* integrated errors: theta1, theta2 */
+
+uint32_t fa_fw_config_size(void) { return (uint32_t)sizeof(fa_fw_config_t); }
+uint32_t fa_fw_state_size(void) { return (uint32_t)sizeof(fa_fw_t); }
+
+int fa_fw_init(fa_fw_t *fw, const fa_fw_config_t *cfg) {
+    if (cfg->format < FA_FORMAT_FLOAT64 || cfg->format > FA_FORMAT_Q15) return -1;
+    fw->cfg = *cfg;
+    for (int i = 0; i < FA_N_OUT; i++)
+        for (int j = 0; j < FA_N_STATE; j++) fw->k_f32[i][j] = (float)cfg->k_float[i][j];
+    for (int j = 0; j < FA_N_ENC; j++) {
+        fw->angle_lsb_f32[j] = (float)cfg->angle_lsb_rad[j];
+        fw->diff_lsb_f32[j] = (float)cfg->diff_lsb_rad_s[j];
+        fw->ref_f32[j] = (float)cfg->ref_rad[j];
+    }
+    fw->rate_lsb_f32 = (float)cfg->rate_lsb_rad_s;
+    fw->alpha_f32 = (float)cfg->alpha;
+    fw->period_f32 = (float)cfg->period_s;
+    fw->z_limit_f32 = (float)cfg->z_limit_rad_s;
+    fw->i_max_f32 = (float)cfg->i_max_a;
+    fw->dac_per_a_f32 = (float)cfg->dac_codes_per_a;
+    fa_fw_reset(fw);
+    return 0;
+}
+
+void fa_fw_reset(fa_fw_t *fw) {
+    for (int i = 0; i < 2; i++) {
+        fw->z_q31[i] = 0;
+        fw->z_f32[i] = 0.0f;
+        fw->z_f64[i] = 0.0;
+    }
+    for (int j = 0; j < FA_N_ENC; j++) {
+        fw->vf_q31[j] = 0;
+        fw->vf_f32[j] = 0.0f;
+        fw->vf_f64[j] = 0.0;
+        fw->prev_counts[j] = 0;
+    }
+    fw->primed = 0;
+}
+
+/* the count difference of one tick, clamped to 32 bits */
+static int32_t count_step(int32_t now, int32_t prev) {
+    int64_t d = (int64_t)now - prev;
+    return d > INT32_MAX ? INT32_MAX : d < INT32_MIN ? INT32_MIN : (int32_t)d;
+}
+
+static void prime(fa_fw_t *fw, const int32_t counts[FA_N_ENC]) {
+    if (!fw->primed) {
+        for (int j = 0; j < FA_N_ENC; j++) fw->prev_counts[j] = counts[j];
+        fw->primed = 1;
+    }
+}
+
+/* ------------------------------------------------------------------------------------------------- */
+static void tick_fixed(fa_fw_t *fw, const int32_t counts[FA_N_ENC], const int32_t rates[FA_N_ENC],
+                       int32_t codes[FA_N_OUT]) {
+    const fa_fw_config_t *c = &fw->cfg;
+    q31_t s[FA_N_STATE];
+    for (int j = 0; j < FA_N_ENC; j++) {
+        /* angle error, a fraction of the full scale */
+        int64_t e = (((int64_t)counts[j] * c->angle_mul[j]) >> c->angle_shift[j]) - c->ref_q31[j];
+        s[2 * j] = fa_sat_q31(e);
+    }
+    if (c->velocity_from_counts) {
+        prime(fw, counts);
+        for (int j = 0; j < FA_N_ENC; j++) {
+            q31_t raw = fa_mul_shift_sat_q31(count_step(counts[j], fw->prev_counts[j]), c->diff_mul[j],
+                                             c->diff_shift[j]);
+            fw->vf_q31[j] = fa_add_q31(fw->vf_q31[j], fa_mult_q31(c->alpha_q31, fa_sub_q31(raw, fw->vf_q31[j])));
+            s[2 * j + 1] = fw->vf_q31[j];
+            fw->prev_counts[j] = counts[j];
+        }
+    } else {
+        for (int j = 0; j < FA_N_ENC; j++)
+            s[2 * j + 1] = fa_sat_q31(((int64_t)rates[j] * c->rate_mul) >> c->rate_shift);
+    }
+    s[8] = fw->z_q31[0];
+    s[9] = fw->z_q31[1];
+
+    const int dac_shift = (c->format == FA_FORMAT_Q31 ? 32 : 16) - c->dac_bits;
+    for (int i = 0; i < FA_N_OUT; i++) {
+        if (c->format == FA_FORMAT_Q31) {
+            q31_t v = fa_dot_q31(c->k_fixed[i], s, FA_N_STATE);
+            q31_t f = fa_scale_q31(fa_negate_q31(v), c->out_scale, (int8_t)c->out_shift);
+            codes[i] = f >> dac_shift;
+        } else {
+            q15_t k15[FA_N_STATE], s15[FA_N_STATE];
+            for (int j = 0; j < FA_N_STATE; j++) {
+                k15[j] = (q15_t)c->k_fixed[i][j];
+                s15[j] = fa_q31_to_q15(s[j]);
+            }
+            q15_t v = fa_dot_q15(k15, s15, FA_N_STATE);
+            q15_t f = fa_scale_q15(fa_negate_q15(v), (q15_t)c->out_scale, (int8_t)c->out_shift);
+            codes[i] = (int32_t)f >> dac_shift;
+        }
+    }
+    /* the integrator after the product: this tick's command used this tick's z */
+    for (int i = 0; i < 2; i++) {
+        q31_t z = fa_add_q31(fw->z_q31[i], fa_mult_q31(s[LINK_STATE[i]], c->period_q31));
+        fw->z_q31[i] = fa_clip_q31(z, -c->z_limit_q31, c->z_limit_q31);
+    }
+}
+
+/* ------------------------------------------------------------------------------------------------- */
+static int32_t floor_to_i32_f32(float x) {
+    int32_t i = (int32_t)x;
+    return ((float)i > x) ? i - 1 : i;
+}
+
+static int32_t floor_to_i32_f64(double x) {
+    int32_t i = (int32_t)x;
+    return ((double)i > x) ? i - 1 : i;
+}
+
+static int32_t clamp_code(int32_t code, int dac_bits) {
+    const int32_t hi = (1 << (dac_bits - 1)) - 1, lo = -(1 << (dac_bits - 1));
+    return code > hi ? hi : code < lo ? lo : code;
+}
+
+static void tick_f32(fa_fw_t *fw, const int32_t counts[FA_N_ENC], const int32_t rates[FA_N_ENC],
+                     int32_t codes[FA_N_OUT]) {
+    float s[FA_N_STATE];
+    for (int j = 0; j < FA_N_ENC; j++) s[2 * j] = (float)counts[j] * fw->angle_lsb_f32[j] - fw->ref_f32[j];
+    if (fw->cfg.velocity_from_counts) {
+        prime(fw, counts);
+        for (int j = 0; j < FA_N_ENC; j++) {
+            float raw = (float)((int64_t)counts[j] - fw->prev_counts[j]) * fw->diff_lsb_f32[j];
+            fw->vf_f32[j] = fw->vf_f32[j] + fw->alpha_f32 * (raw - fw->vf_f32[j]);
+            s[2 * j + 1] = fw->vf_f32[j];
+            fw->prev_counts[j] = counts[j];
+        }
+    } else {
+        for (int j = 0; j < FA_N_ENC; j++) s[2 * j + 1] = (float)rates[j] * fw->rate_lsb_f32;
+    }
+    s[8] = fw->z_f32[0];
+    s[9] = fw->z_f32[1];
+    for (int i = 0; i < FA_N_OUT; i++) {
+        float acc = 0.0f;
+        for (int j = 0; j < FA_N_STATE; j++) acc = acc + fw->k_f32[i][j] * s[j];
+        float u = -acc;
+        if (u > fw->i_max_f32) u = fw->i_max_f32;
+        else if (u < -fw->i_max_f32) u = -fw->i_max_f32;
+        codes[i] = clamp_code(floor_to_i32_f32(u * fw->dac_per_a_f32), fw->cfg.dac_bits);
+    }
+    for (int i = 0; i < 2; i++) {
+        float z = fw->z_f32[i] + fw->period_f32 * s[LINK_STATE[i]];
+        if (z > fw->z_limit_f32) z = fw->z_limit_f32;
+        else if (z < -fw->z_limit_f32) z = -fw->z_limit_f32;
+        fw->z_f32[i] = z;
+    }
+}
+
+static void tick_f64(fa_fw_t *fw, const int32_t counts[FA_N_ENC], const int32_t rates[FA_N_ENC],
+                     int32_t codes[FA_N_OUT]) {
+    const fa_fw_config_t *c = &fw->cfg;
+    double s[FA_N_STATE];
+    for (int j = 0; j < FA_N_ENC; j++) s[2 * j] = (double)counts[j] * c->angle_lsb_rad[j] - c->ref_rad[j];
+    if (c->velocity_from_counts) {
+        prime(fw, counts);
+        for (int j = 0; j < FA_N_ENC; j++) {
+            double raw = (double)((int64_t)counts[j] - fw->prev_counts[j]) * c->diff_lsb_rad_s[j];
+            fw->vf_f64[j] = fw->vf_f64[j] + c->alpha * (raw - fw->vf_f64[j]);
+            s[2 * j + 1] = fw->vf_f64[j];
+            fw->prev_counts[j] = counts[j];
+        }
+    } else {
+        for (int j = 0; j < FA_N_ENC; j++) s[2 * j + 1] = (double)rates[j] * c->rate_lsb_rad_s;
+    }
+    s[8] = fw->z_f64[0];
+    s[9] = fw->z_f64[1];
+    for (int i = 0; i < FA_N_OUT; i++) {
+        double acc = 0.0;
+        for (int j = 0; j < FA_N_STATE; j++) acc = acc + c->k_float[i][j] * s[j];
+        double u = -acc;
+        if (u > c->i_max_a) u = c->i_max_a;
+        else if (u < -c->i_max_a) u = -c->i_max_a;
+        codes[i] = clamp_code(floor_to_i32_f64(u * c->dac_codes_per_a), c->dac_bits);
+    }
+    for (int i = 0; i < 2; i++) {
+        double z = fw->z_f64[i] + c->period_s * s[LINK_STATE[i]];
+        if (z > c->z_limit_rad_s) z = c->z_limit_rad_s;
+        else if (z < -c->z_limit_rad_s) z = -c->z_limit_rad_s;
+        fw->z_f64[i] = z;
+    }
+}
+
+void fa_fw_tick(fa_fw_t *fw, const int32_t counts[FA_N_ENC], const int32_t rates[FA_N_ENC],
+                int32_t codes[FA_N_OUT]) {
+    switch (fw->cfg.format) {
+    case FA_FORMAT_Q31:
+    case FA_FORMAT_Q15: tick_fixed(fw, counts, rates, codes); break;
+    case FA_FORMAT_FLOAT32: tick_f32(fw, counts, rates, codes); break;
+    default: tick_f64(fw, counts, rates, codes); break;
+    }
+}

@@ -1,0 +1,90 @@
+/* flexarm_fw.h: the LQR-KI controller tick of the flexarm firmware, in
+ * portable C99: the code a real MCU runs, and, built for the host, the
+ * reference the Python emulator (firmware_model/firmware.py) must equal.
+ *
+ * One tick: four encoder counts (and four rate words, if the board has rate
+ * sensors) in, two DAC codes out. Formats: FA_FORMAT_Q31 and FA_FORMAT_Q15
+ * use integers only; FA_FORMAT_FLOAT32 uses single precision (Cortex-M4F FPU)
+ * and FA_FORMAT_FLOAT64 double (the reference). docs/FIRMWARE.md describes
+ * every step with its scaling.
+ *
+ * The configuration holds the constants a build tool derives from the gain
+ * table and the board's data sheet (firmware_model/cref.py fills it on the
+ * host); fa_fw_init copies it, so it may live in flash.
+ */
+#ifndef FLEXARM_FW_H
+#define FLEXARM_FW_H
+
+#include <stdint.h>
+
+#include "fa_dsp.h"
+
+#define FA_N_STATE 10 /* 8 plant states + 2 integrators */
+#define FA_N_ENC 4
+#define FA_N_OUT 2
+
+typedef enum {
+    FA_FORMAT_FLOAT64 = 0,
+    FA_FORMAT_FLOAT32 = 1,
+    FA_FORMAT_Q31 = 2,
+    FA_FORMAT_Q15 = 3
+} fa_format_t;
+
+typedef struct {
+    int32_t format;               /* fa_format_t */
+    int32_t velocity_from_counts; /* 1: backward difference + low-pass; 0: the rate words */
+    int32_t dac_bits;             /* DAC width; codes in [-2^(dac_bits-1), 2^(dac_bits-1) - 1] */
+    /* q31 and q15: every state element is a fraction of one full scale */
+    q31_t k_fixed[FA_N_OUT][FA_N_STATE]; /* the gain table's integers (q15 values in q15 builds) */
+    int32_t angle_mul[FA_N_ENC];         /* counts -> q31: (n * mul) >> shift */
+    int32_t angle_shift[FA_N_ENC];
+    int32_t diff_mul[FA_N_ENC];          /* count difference per tick -> q31 velocity */
+    int32_t diff_shift[FA_N_ENC];
+    int32_t rate_mul;                    /* rate word -> q31 velocity */
+    int32_t rate_shift;
+    q31_t ref_q31[FA_N_ENC];             /* set points: link 1, link 2, motor 1, motor 2 */
+    q31_t alpha_q31;                     /* velocity filter gain per tick */
+    q31_t period_q31;                    /* period_s / 1 */
+    q31_t z_limit_q31;                   /* integrator clamp */
+    q31_t out_scale;                     /* product -> fraction of I_max: arm_scale_q31 / _q15 */
+    int32_t out_shift;
+    /* float32 (rounded once in fa_fw_init) and float64 */
+    double k_float[FA_N_OUT][FA_N_STATE];
+    double angle_lsb_rad[FA_N_ENC];
+    double diff_lsb_rad_s[FA_N_ENC];
+    double rate_lsb_rad_s;
+    double ref_rad[FA_N_ENC];
+    double alpha;
+    double period_s;
+    double z_limit_rad_s;
+    double i_max_a;
+    double dac_codes_per_a;
+} fa_fw_config_t;
+
+typedef struct {
+    fa_fw_config_t cfg;
+    float k_f32[FA_N_OUT][FA_N_STATE];
+    float angle_lsb_f32[FA_N_ENC], diff_lsb_f32[FA_N_ENC], ref_f32[FA_N_ENC];
+    float rate_lsb_f32, alpha_f32, period_f32, z_limit_f32, i_max_f32, dac_per_a_f32;
+    q31_t z_q31[2], vf_q31[FA_N_ENC];
+    float z_f32[2], vf_f32[FA_N_ENC];
+    double z_f64[2], vf_f64[FA_N_ENC];
+    int32_t prev_counts[FA_N_ENC];
+    int32_t primed;
+} fa_fw_t;
+
+/* Copy the configuration and reset. Returns 0, or -1 for an unknown format. */
+int fa_fw_init(fa_fw_t *fw, const fa_fw_config_t *cfg);
+
+/* Power-on state: integrators and velocity filters at zero, estimator unprimed. */
+void fa_fw_reset(fa_fw_t *fw);
+
+/* One control tick. rates may be NULL when velocity_from_counts is 1. */
+void fa_fw_tick(fa_fw_t *fw, const int32_t counts[FA_N_ENC], const int32_t rates[FA_N_ENC],
+                int32_t codes[FA_N_OUT]);
+
+/* sizeof(fa_fw_config_t) and sizeof(fa_fw_t), for bindings to check their layout */
+uint32_t fa_fw_config_size(void);
+uint32_t fa_fw_state_size(void);
+
+#endif

@@ -1,0 +1,145 @@
+"""The C reference (``firmware_model/c/flexarm_fw.c``) through ctypes.
+
+``CFirmware`` has the interface of :class:`firmware_model.firmware.Firmware`
+(``set_reference``, ``reset``, ``tick``); its constants are computed by the
+same Python code, so the two back-ends run the same numbers and must give the
+same codes (``tests/test_firmware_c.py``). The shared library is
+``build/libflexarm_fw.so`` (``make firmware``).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import pathlib
+
+from firmware_model.firmware import Firmware, FirmwareConfig
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+LIBRARY = ROOT / "build" / "libflexarm_fw.so"
+SOURCES = sorted((pathlib.Path(__file__).resolve().parent / "c").glob("*.[ch]"))
+FORMAT_CODE = {"float64": 0, "float32": 1, "q31": 2, "q15": 3}
+
+_I32_4 = ctypes.c_int32 * 4
+_D4 = ctypes.c_double * 4
+
+
+class CReferenceError(RuntimeError):
+    """The shared library is missing, stale or does not match this binding."""
+
+
+class FwConfig(ctypes.Structure):
+    _fields_ = [
+        ("format", ctypes.c_int32),
+        ("velocity_from_counts", ctypes.c_int32),
+        ("dac_bits", ctypes.c_int32),
+        ("k_fixed", (ctypes.c_int32 * 10) * 2),
+        ("angle_mul", _I32_4), ("angle_shift", _I32_4),
+        ("diff_mul", _I32_4), ("diff_shift", _I32_4),
+        ("rate_mul", ctypes.c_int32), ("rate_shift", ctypes.c_int32),
+        ("ref_q31", _I32_4),
+        ("alpha_q31", ctypes.c_int32), ("period_q31", ctypes.c_int32), ("z_limit_q31", ctypes.c_int32),
+        ("out_scale", ctypes.c_int32), ("out_shift", ctypes.c_int32),
+        ("k_float", (ctypes.c_double * 10) * 2),
+        ("angle_lsb_rad", _D4), ("diff_lsb_rad_s", _D4), ("rate_lsb_rad_s", ctypes.c_double),
+        ("ref_rad", _D4),
+        ("alpha", ctypes.c_double), ("period_s", ctypes.c_double), ("z_limit_rad_s", ctypes.c_double),
+        ("i_max_a", ctypes.c_double), ("dac_codes_per_a", ctypes.c_double),
+    ]
+
+
+_lib = None
+
+
+def load_library(path: pathlib.Path = LIBRARY):
+    global _lib
+    if _lib is not None:
+        return _lib
+    if not path.exists():
+        raise CReferenceError(f"{path} does not exist: run `make firmware` first")
+    newest = max(p.stat().st_mtime for p in SOURCES)
+    if path.stat().st_mtime < newest:
+        raise CReferenceError(f"{path} is older than firmware_model/c: run `make firmware`")
+    lib = ctypes.CDLL(str(path))
+    lib.fa_fw_config_size.restype = ctypes.c_uint32
+    lib.fa_fw_state_size.restype = ctypes.c_uint32
+    if lib.fa_fw_config_size() != ctypes.sizeof(FwConfig):
+        raise CReferenceError(f"{path}: fa_fw_config_t is {lib.fa_fw_config_size()} bytes, the binding "
+                              f"{ctypes.sizeof(FwConfig)}: rebuild with `make firmware`")
+    lib.fa_fw_init.argtypes = [ctypes.c_void_p, ctypes.POINTER(FwConfig)]
+    lib.fa_fw_init.restype = ctypes.c_int
+    lib.fa_fw_reset.argtypes = [ctypes.c_void_p]
+    lib.fa_fw_reset.restype = None
+    lib.fa_fw_tick.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
+    lib.fa_fw_tick.restype = None
+    _lib = lib
+    return lib
+
+
+class CFirmware:
+    """The C reference tick, same interface as the emulator."""
+
+    backend = "c"
+
+    def __init__(self, config: FirmwareConfig, gains, theta1_rad: float = 0.0, theta2_rad: float = 0.0):
+        self._lib = load_library()
+        self._py = Firmware(config, gains, theta1_rad, theta2_rad)  # the constants, computed once, shared
+        self.config = config
+        self.table = self._py.table
+        self.k = self._py.k
+        self._state = ctypes.create_string_buffer(self._lib.fa_fw_state_size())
+        self._cfg = FwConfig()
+        self._counts, self._rates, self._codes = _I32_4(), _I32_4(), (ctypes.c_int32 * 2)()
+        self._tick_c = self._lib.fa_fw_tick
+        self._args = (self._state, self._counts, self._rates, self._codes)
+        self.set_reference(theta1_rad, theta2_rad)
+
+    def _fill(self) -> None:
+        py, c, cfg = self._py, self.config, self._cfg
+        cfg.format = FORMAT_CODE[c.fmt]
+        cfg.velocity_from_counts = 1 if c.velocity_source == "estimate" else 0
+        cfg.dac_bits = c.io.dac_bits
+        if c.fmt in ("q31", "q15"):
+            for i in range(2):
+                for j in range(10):
+                    cfg.k_fixed[i][j] = py._k_rows[i][j]
+            for j in range(4):
+                cfg.angle_mul[j], cfg.angle_shift[j] = py._angle_mul[j]
+                cfg.diff_mul[j], cfg.diff_shift[j] = py._diff_mul[j]
+                cfg.ref_q31[j] = py._ref[j]
+            cfg.rate_mul, cfg.rate_shift = py._rate_mul
+            cfg.alpha_q31, cfg.period_q31, cfg.z_limit_q31 = py._alpha, py._period, py._z_limit
+            cfg.out_scale, cfg.out_shift = py._out_scale
+        else:
+            for i in range(2):
+                for j in range(10):
+                    cfg.k_float[i][j] = float(py._k_rows[i][j])
+            lsb = c.io.angle_lsb_rad
+            for j in range(4):
+                # the doubles the emulator rounded; the C side rounds them the same way
+                cfg.angle_lsb_rad[j] = lsb[j]
+                cfg.diff_lsb_rad_s[j] = lsb[j] / c.period_s
+                cfg.ref_rad[j] = py._ref_rad[j]
+            cfg.rate_lsb_rad_s = c.io.rate_lsb_rad_s
+            cfg.alpha, cfg.period_s = c.filter_alpha, c.period_s
+            cfg.z_limit_rad_s, cfg.i_max_a = c.integrator_limit_rad_s, c.io.i_max_a
+            cfg.dac_codes_per_a = 2.0 ** (c.io.dac_bits - 1) / c.io.i_max_a
+        if self._lib.fa_fw_init(self._state, ctypes.byref(cfg)) != 0:
+            raise CReferenceError(f"fa_fw_init rejected format {c.fmt}")
+
+    def set_reference(self, theta1_rad: float, theta2_rad: float) -> None:
+        """New set points (also resets the tick's state, as fa_fw_init does)."""
+        self._py.set_reference(theta1_rad, theta2_rad)
+        self.theta_d_rad = self._py.theta_d_rad
+        self._fill()
+
+    def reset(self) -> None:
+        self._lib.fa_fw_reset(self._state)
+
+    def tick(self, counts, rates=None) -> tuple[int, int]:
+        c = self._counts
+        c[0], c[1], c[2], c[3] = counts
+        if rates is not None:
+            r = self._rates
+            r[0], r[1], r[2], r[3] = rates
+        self._tick_c(*self._args)
+        return self._codes[0], self._codes[1]

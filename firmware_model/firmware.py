@@ -1,0 +1,312 @@
+"""The firmware's controller tick, emulated: raw sensor words in, raw DAC
+codes out, in the numeric format the MCU uses (``docs/FIRMWARE.md``).
+
+``Firmware(config, gains).tick(counts, rates) -> (code1, code2)`` is one
+sample of the STM32 control loop:
+
+1. angle errors from the four encoder counts against the set point;
+2. velocities from the rate words (``velocity_source = "sensor"``), or
+   estimated from the counts (``"estimate"``: backward difference, then a
+   first-order low-pass with cut-off ``velocity_cutoff_hz``);
+3. u = -K_LQR (x - x_d) - K_I z with the integrator state z of *this* tick,
+   then z += period_s * (theta1 - theta1d, theta2 - theta2d), clamped to
+   +/- ``integrator_limit_rad_s`` (anti-windup);
+4. u saturated to +/- i_max_a and written as DAC codes (floor).
+
+Formats: ``float64`` (the reference), ``float32`` (Cortex-M4F FPU: every
+operation rounds to single), ``q31`` and ``q15`` (integer only, CMSIS-DSP
+conventions through :mod:`firmware_model.fixedpoint`). In q31/q15 every state
+element is a fraction of one full scale ``2^state_full_scale_log2`` (in rad,
+rad/s and rad s alike, default 8), the gains are the gain table's integers
+(K = raw 2^(shift - F)), the product is ``arm_mat_vec_mult_q31`` (or _q15) and
+``arm_negate`` then ``arm_scale`` turn it into a fraction of I_max, whose
+saturation is the current limit. Sensor conversions, the velocity filter and
+the integrator run in 32 bits in both fixed-point formats (a q15 integrator
+of period_s * e would lose every error below 2^-15 / period_s full scales);
+the q15 build truncates them to q15 (``arm_q31_to_q15``) for the product.
+
+The latency from sample to actuation is not the tick's business: the loop
+that calls it (``hil.lockstep``) holds the codes for ``latency_ticks``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Sequence
+
+import numpy as np
+
+from firmware_model import fixedpoint as fx
+from firmware_model.gains import GainTable
+from plant_fmu.sensors import IoSpec
+
+FORMATS = ("float64", "float32", "q31", "q15")
+VELOCITY_SOURCES = ("sensor", "estimate")
+LINK_STATE = (0, 2)  # the integrated errors: theta1, theta2
+
+
+def split_latency(latency_ticks: float) -> tuple[int, float]:
+    """(m, f) with latency = m + f ticks, f in [0, 1) (f below 1e-9 counts as 0)."""
+    m = int(math.floor(latency_ticks + 1e-12))
+    f = latency_ticks - m
+    return m, (0.0 if f < 1e-9 else f)
+
+
+class FirmwareConfigError(ValueError):
+    """An impossible firmware setting (names the field)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class FirmwareConfig:
+    fmt: str = "q31"
+    period_s: float = 0.001
+    latency_ticks: float = 1.0
+    velocity_source: str = "estimate"
+    velocity_cutoff_hz: float = 200.0
+    integrator_limit_rad_s: float = 1.5
+    state_full_scale_log2: int = 3
+    io: IoSpec = dataclasses.field(default_factory=IoSpec)
+
+    def __post_init__(self):
+        def bad(field, msg):
+            raise FirmwareConfigError(f"{field}: {msg}")
+
+        if self.fmt not in FORMATS:
+            bad("format", f"expected one of {FORMATS}, got {self.fmt!r}")
+        if not (self.period_s > 0 and math.isfinite(self.period_s)) or self.period_s >= 1.0:
+            bad("period_s", f"must be in (0, 1) s, got {self.period_s!r}")
+        if not (0.0 <= self.latency_ticks <= 100.0):
+            bad("latency_ticks", f"must be in [0, 100], got {self.latency_ticks!r}")
+        if self.velocity_source not in VELOCITY_SOURCES:
+            bad("velocity_source", f"expected one of {VELOCITY_SOURCES}, got {self.velocity_source!r}")
+        if not (0.0 < self.velocity_cutoff_hz < 0.5 / self.period_s):
+            bad("velocity_cutoff_hz", f"must be in (0, Nyquist = {0.5 / self.period_s:g} Hz), "
+                                      f"got {self.velocity_cutoff_hz!r}")
+        if not (self.integrator_limit_rad_s > 0 and math.isfinite(self.integrator_limit_rad_s)):
+            bad("integrator_limit_rad_s", f"must be > 0, got {self.integrator_limit_rad_s!r}")
+        if not (0 <= self.state_full_scale_log2 <= 12):
+            bad("state_full_scale_log2", f"must be in [0, 12], got {self.state_full_scale_log2!r}")
+        if self.fmt in ("q31", "q15") and self.integrator_limit_rad_s >= self.state_full_scale:
+            bad("integrator_limit_rad_s", f"{self.integrator_limit_rad_s} must be below the state full scale "
+                                          f"{self.state_full_scale} in {self.fmt}")
+
+    @property
+    def state_full_scale(self) -> float:
+        return float(2 ** self.state_full_scale_log2)
+
+    @property
+    def filter_alpha(self) -> float:
+        """The first-order filter's gain per tick: 1 - exp(-2 pi f_c T)."""
+        return 1.0 - math.exp(-2.0 * math.pi * self.velocity_cutoff_hz * self.period_s)
+
+    def replace(self, **kw) -> "FirmwareConfig":
+        return dataclasses.replace(self, **kw)
+
+    def to_json(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["format"] = d.pop("fmt")
+        return d
+
+
+@dataclasses.dataclass
+class TickStats:
+    """What the emulator sees and the MCU would not tell: peaks and saturations."""
+
+    ticks: int = 0
+    peak_acc_frac: float = 0.0  # max |accumulator| / (the value at which the product's output overflows)
+    peak_state_frac: float = 0.0  # max |state element| / full scale
+    product_overflows: int = 0  # products that wrapped (q31: silent) or saturated (q15) at full scale
+    state_saturations: int = 0  # sensor conversions clipped to the full scale
+    integrator_clamps: int = 0
+    output_saturations: int = 0  # commands clipped at +/- I_max
+
+    def to_json(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+class Firmware:
+    """The emulated controller. ``gains``: a :class:`GainTable` (its format must
+    be the config's) or, for float64, a 2 x 10 float array K = [K_LQR | K_I]."""
+
+    backend = "python"
+
+    def __init__(self, config: FirmwareConfig, gains: GainTable | np.ndarray, theta1_rad: float = 0.0,
+                 theta2_rad: float = 0.0):
+        self.config = config
+        if isinstance(gains, GainTable):
+            if config.fmt != gains.fmt and not (config.fmt == "float64"):
+                raise FirmwareConfigError(f"format: the firmware is {config.fmt} but the gain table is {gains.fmt}")
+            self.table = gains
+            k = gains.gains
+        else:
+            if config.fmt != "float64":
+                raise FirmwareConfigError(f"format: a {config.fmt} firmware needs a gain table, not a float array")
+            self.table = None
+            k = np.asarray(gains, dtype=float)
+            if k.shape != (2, 10) or not np.all(np.isfinite(k)):
+                raise FirmwareConfigError(f"gains: expected a finite 2 x 10 array, got shape {k.shape}")
+        self.k = k
+        self.stats = TickStats()
+        self._build_constants()
+        self.set_reference(theta1_rad, theta2_rad)
+        self.reset()
+
+    # -- set-up ---------------------------------------------------------------------------------------------
+    def _build_constants(self) -> None:
+        c, io = self.config, self.config.io
+        fs = c.state_full_scale
+        lsb = io.angle_lsb_rad
+        if c.fmt in ("q31", "q15"):
+            self._angle_mul = [fx.multiplier(l / fs * 2.0 ** 31) for l in lsb]
+            self._rate_mul = fx.multiplier(io.rate_lsb_rad_s / fs * 2.0 ** 31)
+            self._diff_mul = [fx.multiplier(l / c.period_s / fs * 2.0 ** 31) for l in lsb]
+            self._alpha = fx.to_q31(c.filter_alpha)
+            self._period = fx.to_q31(c.period_s)
+            self._z_limit = fx.to_q31(c.integrator_limit_rad_s / fs)
+            shift = self.table.shift
+            factor = 2.0 ** (shift + c.state_full_scale_log2) / io.i_max_a
+            self._k_rows = [[int(v) for v in row] for row in self.table.raw]
+            self._out_scale = (fx.scale_constant_q31 if c.fmt == "q31" else fx.scale_constant_q15)(factor)
+            self._dac_shift = (32 if c.fmt == "q31" else 16) - io.dac_bits
+        else:
+            f = np.float32 if c.fmt == "float32" else float
+            self._f = f
+            self._k_rows = [[f(v) for v in row] for row in (self.table.raw if c.fmt == "float32" else self.k)]
+            self._angle_lsb = [f(l) for l in lsb]
+            self._rate_lsb = f(io.rate_lsb_rad_s)
+            self._diff_lsb = [f(l / c.period_s) for l in lsb]
+            self._alpha = f(c.filter_alpha)
+            self._period = f(c.period_s)
+            self._z_limit = f(c.integrator_limit_rad_s)
+            self._i_max = f(io.i_max_a)
+            self._dac_per_a = f(2.0 ** (io.dac_bits - 1) / io.i_max_a)
+            self._dac_lo, self._dac_hi = -(1 << (io.dac_bits - 1)), (1 << (io.dac_bits - 1)) - 1
+            self._zero = f(0.0)
+
+    def set_reference(self, theta1_rad: float, theta2_rad: float) -> None:
+        """The link set points (the motors' are the same angles)."""
+        self.theta_d_rad = (float(theta1_rad), float(theta2_rad))
+        ref = (theta1_rad, theta2_rad, theta1_rad, theta2_rad)
+        self._ref_rad = [float(r) for r in ref]
+        if self.config.fmt in ("q31", "q15"):
+            fs = self.config.state_full_scale
+            self._ref = [round(r / fs * 2.0 ** 31) for r in ref]
+        else:
+            self._ref = [self._f(r) for r in ref]
+
+    def reset(self) -> None:
+        """Power-on state: integrator and velocity filter at zero, estimator unprimed."""
+        zero = 0 if self.config.fmt in ("q31", "q15") else self._zero
+        self.z = [zero, zero]
+        self.v_filt = [zero] * 4
+        self.prev_counts: list[int] | None = None
+        self.stats = TickStats()
+
+    # -- the tick -------------------------------------------------------------------------------------------
+    def tick(self, counts: Sequence[int], rates: Sequence[int] | None = None) -> tuple[int, int]:
+        if self.config.velocity_source == "sensor" and rates is None:
+            raise FirmwareConfigError("velocity_source: 'sensor' needs the rate words")
+        if self.config.fmt in ("q31", "q15"):
+            return self._tick_fixed(counts, rates)
+        return self._tick_float(counts, rates)
+
+    def _tick_fixed(self, counts, rates) -> tuple[int, int]:
+        st = self.stats
+        st.ticks += 1
+        s = [0] * 10
+        sat = 0
+        for j in range(4):
+            cm, cs = self._angle_mul[j]
+            e = ((counts[j] * cm) >> cs) - self._ref[j]
+            if e > fx.Q31_MAX or e < fx.Q31_MIN:
+                sat += 1
+            s[2 * j] = fx.sat_q31(e)
+        if self.config.velocity_source == "sensor":
+            cm, cs = self._rate_mul
+            for j in range(4):
+                v = (rates[j] * cm) >> cs
+                if v > fx.Q31_MAX or v < fx.Q31_MIN:
+                    sat += 1
+                s[2 * j + 1] = fx.sat_q31(v)
+        else:
+            prev = self.prev_counts if self.prev_counts is not None else counts
+            vf = self.v_filt
+            for j in range(4):
+                cm, cs = self._diff_mul[j]
+                raw = fx.mul_shift_sat_q31(fx.sat_q31(counts[j] - prev[j]), cm, cs)
+                vf[j] = fx.add_q31(vf[j], fx.mult_q31(self._alpha, fx.sub_q31(raw, vf[j])))
+                s[2 * j + 1] = vf[j]
+            self.prev_counts = list(counts)
+        s[8], s[9] = self.z
+        st.state_saturations += sat
+        st.peak_state_frac = max(st.peak_state_frac, max(abs(v) for v in s) / 2.0 ** 31)
+
+        if self.config.fmt == "q31":
+            v, exact = fx.mat_vec_q31_exact(self._k_rows, s)
+            st.product_overflows += sum(1 for a, b in zip(v, exact) if (b >> 31) != a)
+            st.peak_acc_frac = max(st.peak_acc_frac, max(abs(b) for b in exact) / 2.0 ** 62)
+            negate, scale, top = fx.negate_q31, fx.scale_q31, fx.Q31_MAX
+        else:
+            s15 = [fx.q31_to_q15(x) for x in s]
+            v, exact = fx.mat_vec_q15_exact(self._k_rows, s15)
+            st.product_overflows += sum(1 for a, b in zip(v, exact) if (b >> 15) != a)
+            st.peak_acc_frac = max(st.peak_acc_frac, max(abs(b) for b in exact) / 2.0 ** 30)
+            negate, scale, top = fx.negate_q15, fx.scale_q15, fx.Q15_MAX
+        sf, sh = self._out_scale
+        out = []
+        for vi in v:
+            f = scale(negate(vi), sf, sh)
+            if f >= top or f < -top:
+                st.output_saturations += 1
+            out.append(f >> self._dac_shift)
+
+        # integrator after the product: z of this tick drove this tick's command
+        lim = self._z_limit
+        for i, j in enumerate(LINK_STATE):
+            z = fx.add_q31(self.z[i], fx.mult_q31(s[j], self._period))
+            zc = fx.clip_q31(z, -lim, lim)
+            if zc != z:
+                st.integrator_clamps += 1
+            self.z[i] = zc
+        return out[0], out[1]
+
+    def _tick_float(self, counts, rates) -> tuple[int, int]:
+        f = self._f
+        st = self.stats
+        st.ticks += 1
+        s = [self._zero] * 10
+        for j in range(4):
+            s[2 * j] = f(counts[j]) * self._angle_lsb[j] - self._ref[j]
+        if self.config.velocity_source == "sensor":
+            for j in range(4):
+                s[2 * j + 1] = f(rates[j]) * self._rate_lsb
+        else:
+            prev = self.prev_counts if self.prev_counts is not None else counts
+            vf = self.v_filt
+            for j in range(4):
+                raw = f(counts[j] - prev[j]) * self._diff_lsb[j]
+                vf[j] = vf[j] + self._alpha * (raw - vf[j])
+                s[2 * j + 1] = vf[j]
+            self.prev_counts = list(counts)
+        s[8], s[9] = self.z
+        out = []
+        i_max = self._i_max
+        for row in self._k_rows:
+            acc = self._zero
+            for a, b in zip(row, s):
+                acc = acc + a * b
+            u = -acc
+            if u > i_max or u < -i_max:
+                st.output_saturations += 1
+                u = i_max if u > i_max else -i_max
+            code = math.floor(u * self._dac_per_a)
+            out.append(self._dac_hi if code > self._dac_hi else self._dac_lo if code < self._dac_lo else code)
+        lim = self._z_limit
+        for i, j in enumerate(LINK_STATE):
+            z = self.z[i] + self._period * s[j]
+            if z > lim or z < -lim:
+                st.integrator_clamps += 1
+                z = lim if z > lim else -lim
+            self.z[i] = z
+        return out[0], out[1]

@@ -1,0 +1,134 @@
+"""Validate a firmware gain table before flashing it.
+
+FILE is a gain table in any of its three encodings (.h, .json, .bin; see
+`hil gains`). The table runs in the firmware emulator exactly as the MCU
+would run it, and five checks report PASS or FAIL with the reason:
+
+  1 table         parses; dimensions, CRC-32, finite values, period
+  2 quantization  each gain within one LSB of the float design
+  3 headroom      fixed-point accumulator and states over the operating
+                  envelope and in the runs of check 5: no silent overflow
+  4 stability     spectral radius of the sampled loop (ZOH at the period,
+                  latency as delay states, integrator, velocity estimator),
+                  and the latency at which it would go unstable
+  5 scenarios     fixed-point and vibration scenarios in lock-step against
+                  the float design: RMSE of the difference <= --rmse-tol of
+                  the reference's own tracking RMSE
+
+The float design is the paper's appendix K_LQR, K_I unless --design names a
+design file (`hil design --out`). Defaults: the table's format and period
+(1 ms as exported), 1 tick of latency, 14-bit encoders, velocities estimated
+from the encoders (200 Hz low-pass), 12-bit DAC over +/-1500 A (the paper's
+runs are unsaturated there; MODEL.md).
+
+exit status: 0 PASS, 1 FAIL, 2 unreadable table or bad option
+
+examples:
+  hil gains export --format q15 --out gains.bin
+  hil validate-gains gains.bin
+  hil validate-gains gains.bin --latency 2.5 --dac-bits 16 --i-max 400
+  hil validate-gains gains.h --format q15 --json > report.json
+  hil validate-gains gains.bin --out report.json --plot report.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+
+HELP = "check a gain table before flashing: CRC, quantization, headroom, stability, scenarios"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("file", help="gain table: .h, .json or .bin")
+    f = p.add_argument_group("firmware (defaults: the table's format and period)")
+    f.add_argument("--format", choices=("q31", "q15", "float32", "float64"),
+                   help="firmware number format; a table in another format is converted first")
+    f.add_argument("--period", type=float, metavar="S", help="sample period in s (default: the table's)")
+    f.add_argument("--latency", type=float, default=1.0, metavar="TICKS",
+                   help="sample-to-actuation latency in ticks, fractions allowed (default 1)")
+    f.add_argument("--velocity", choices=("estimate", "sensor"), default="estimate",
+                   help="velocities estimated from the encoders or read from rate sensors (default estimate)")
+    f.add_argument("--cutoff", type=float, default=200.0, metavar="HZ",
+                   help="velocity estimator low-pass cut-off (default 200 Hz)")
+    f.add_argument("--integrator-limit", type=float, default=1.5, metavar="RAD_S",
+                   help="anti-windup clamp of each integrator state (default 1.5 rad s)")
+    f.add_argument("--full-scale-log2", type=int, default=3, metavar="N",
+                   help="q31/q15 state full scale 2^N rad, rad/s, rad s (default 3: 8)")
+    h = p.add_argument_group("board")
+    h.add_argument("--encoder-bits", type=int, default=14, metavar="N", help="encoder resolution (default 14)")
+    h.add_argument("--dac-bits", type=int, default=12, metavar="N", help="DAC resolution (default 12)")
+    h.add_argument("--i-max", type=float, default=1500.0, metavar="A", help="current limit = DAC full scale")
+    h.add_argument("--rate-lsb", type=float, default=0.001, metavar="RAD_S",
+                   help="rate sensor LSB (with --velocity sensor; default 0.001)")
+    v = p.add_argument_group("validation")
+    v.add_argument("--design", metavar="FILE", help="float design JSON (default: the paper's appendix gains)")
+    v.add_argument("--scenarios", default="fixed-point,vibration", metavar="LIST",
+                   help="scenarios for check 5, comma-separated (default fixed-point,vibration)")
+    v.add_argument("--rmse-tol", type=float, default=0.05, metavar="FRAC",
+                   help="check 5 limit as a fraction of the reference's tracking RMSE (default 0.05)")
+    v.add_argument("--envelope-angle", type=float, default=1.5707963267948966, metavar="RAD",
+                   help="check 3: largest angle error (default pi/2)")
+    v.add_argument("--envelope-velocity", type=float, default=6.0, metavar="RAD_S",
+                   help="check 3: largest velocity (default 6)")
+    v.add_argument("--fmi", type=int, choices=(2, 3), default=3, help="plant FMU version (default 3)")
+    o = p.add_argument_group("output")
+    o.add_argument("--json", action="store_true", help="print the full report as JSON on stdout")
+    o.add_argument("--out", metavar="FILE", help="also write the JSON report to FILE")
+    o.add_argument("--plot", metavar="PNG", help="write eigenvalues, latency margin and trajectories to PNG")
+    o.add_argument("--quiet", action="store_true", help="no progress on stderr")
+
+
+def run(args) -> int:
+    from firmware_model.firmware import FirmwareConfig, FirmwareConfigError
+    from hil import design as design_mod
+    from hil import report
+    from hil import scenario as S
+    from hil import validate as V
+    from hil.errors import InputError
+    from plant_fmu.sensors import IoSpec, IoSpecError
+
+    try:
+        io = IoSpec.with_encoder_bits(args.encoder_bits, dac_bits=args.dac_bits, i_max_a=args.i_max,
+                                      rate_lsb_rad_s=args.rate_lsb)
+        config = FirmwareConfig(fmt=args.format or "q31", period_s=args.period or 0.001,
+                                latency_ticks=args.latency, velocity_source=args.velocity,
+                                velocity_cutoff_hz=args.cutoff, integrator_limit_rad_s=args.integrator_limit,
+                                state_full_scale_log2=args.full_scale_log2, io=io)
+    except (FirmwareConfigError, IoSpecError) as e:
+        raise InputError(f"option {e}") from None
+    if not 0 < args.rmse_tol < 10:
+        raise InputError(f"--rmse-tol must be in (0, 10), got {args.rmse_tol}")
+    scenarios = [s for s in args.scenarios.split(",") if s]
+    for s in scenarios:
+        S.load(s)  # names the scenario if it does not exist
+    design_k, source = None, None
+    if args.design:
+        design_k, source = design_mod.load_gains(args.design), f"{args.design}"
+    show = not args.quiet and sys.stderr.isatty()
+
+    def progress(what, frac):
+        if show:
+            print(f"\r[validate] {what:<30} {frac * 100:5.1f} %", end="", file=sys.stderr, flush=True)
+
+    rep, runs = V.validate(args.file, config, period_s=args.period, fmt=args.format, design_k=design_k,
+                           design_source=source, scenarios=scenarios, rmse_tolerance=args.rmse_tol,
+                           envelope={"angle_error_rad": args.envelope_angle,
+                                     "velocity_rad_s": args.envelope_velocity},
+                           fmi_version=args.fmi, progress=progress, keep_runs=True)
+    if show:
+        print("\r" + " " * 60 + "\r", end="", file=sys.stderr)
+    data = report.json_safe(rep.to_json())
+    if args.out:
+        report.write_json(pathlib.Path(args.out), data)
+    if args.plot and not rep.unreadable:
+        V.write_plot(rep, runs, config, pathlib.Path(args.plot))
+    if args.json:
+        print(json.dumps(data, indent=2))
+    else:
+        print(rep.text())
+    if rep.unreadable:
+        return 2
+    return 0 if rep.passed else 1

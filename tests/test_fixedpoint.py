@@ -1,0 +1,148 @@
+"""The fixed-point primitives against the CMSIS-DSP library itself (the
+``cmsisdsp`` package), bit for bit, on random and saturating inputs."""
+
+from fractions import Fraction
+import math
+
+import numpy as np
+import pytest
+
+from firmware_model import fixedpoint as fx
+
+dsp = pytest.importorskip("cmsisdsp", reason="the cmsisdsp package is the oracle (pip install cmsisdsp)")
+
+RNG = np.random.default_rng(20261214)
+EDGE31 = [fx.Q31_MIN, fx.Q31_MIN + 1, -(1 << 30), -1, 0, 1, 1 << 30, fx.Q31_MAX - 1, fx.Q31_MAX]
+EDGE15 = [fx.Q15_MIN, fx.Q15_MIN + 1, -(1 << 14), -1, 0, 1, 1 << 14, fx.Q15_MAX - 1, fx.Q15_MAX]
+
+
+def samples31(n=2000):
+    """Random q31 values over the whole range, small values, and the edges, paired every way."""
+    edge = np.array(EDGE31, dtype=np.int64)
+    a = np.concatenate([RNG.integers(fx.Q31_MIN, fx.Q31_MAX, n, endpoint=True),
+                        RNG.integers(-5000, 5000, n // 4), np.repeat(edge, edge.size)])
+    b = np.concatenate([RNG.integers(fx.Q31_MIN, fx.Q31_MAX, n, endpoint=True),
+                        RNG.integers(-5000, 5000, n // 4), np.tile(edge, edge.size)])
+    return a.astype(np.int32), b.astype(np.int32)
+
+
+def samples15(n=2000):
+    edge = np.array(EDGE15, dtype=np.int64)
+    a = np.concatenate([RNG.integers(fx.Q15_MIN, fx.Q15_MAX, n, endpoint=True), np.repeat(edge, edge.size)])
+    b = np.concatenate([RNG.integers(fx.Q15_MIN, fx.Q15_MAX, n, endpoint=True), np.tile(edge, edge.size)])
+    return a.astype(np.int16), b.astype(np.int16)
+
+
+def ours(fn, *arrays):
+    return np.array([fn(*(int(v) for v in vals)) for vals in zip(*arrays)], dtype=np.int64)
+
+
+@pytest.mark.parametrize("name", ["add", "sub", "mult"])
+def test_binary_q31(name):
+    a, b = samples31()
+    expected = getattr(dsp, f"arm_{name}_q31")(a, b).astype(np.int64)
+    np.testing.assert_array_equal(ours(getattr(fx, f"{name}_q31"), a, b), expected)
+
+
+@pytest.mark.parametrize("name", ["add", "sub", "mult"])
+def test_binary_q15(name):
+    a, b = samples15()
+    expected = getattr(dsp, f"arm_{name}_q15")(a, b).astype(np.int64)
+    np.testing.assert_array_equal(ours(getattr(fx, f"{name}_q15"), a, b), expected)
+
+
+def test_unary():
+    a, _ = samples31()
+    np.testing.assert_array_equal(ours(fx.negate_q31, a), dsp.arm_negate_q31(a))
+    np.testing.assert_array_equal(ours(fx.q31_to_q15, a), dsp.arm_q31_to_q15(a))
+    a15, _ = samples15()
+    np.testing.assert_array_equal(ours(fx.negate_q15, a15), dsp.arm_negate_q15(a15))
+    np.testing.assert_array_equal(ours(fx.q15_to_q31, a15), dsp.arm_q15_to_q31(a15))
+
+
+@pytest.mark.parametrize("shift", [-3, -1, 0, 1, 3, 8])
+def test_scale(shift):
+    a, _ = samples31(500)
+    for fract in (fx.Q31_MAX, 1 << 30, 1466015503, 12345, fx.Q31_MIN):
+        expected = dsp.arm_scale_q31(a, fract, shift)
+        np.testing.assert_array_equal(ours(lambda v: fx.scale_q31(v, fract, shift), a), expected,
+                                      err_msg=f"scale_q31 fract={fract} shift={shift}")
+    a15, _ = samples15(500)
+    for fract in (fx.Q15_MAX, 1 << 14, 22370, 7, fx.Q15_MIN):
+        expected = dsp.arm_scale_q15(a15, fract, shift)
+        np.testing.assert_array_equal(ours(lambda v: fx.scale_q15(v, fract, shift), a15), expected,
+                                      err_msg=f"scale_q15 fract={fract} shift={shift}")
+
+
+def test_clip():
+    a, _ = samples31()
+    np.testing.assert_array_equal(ours(lambda v: fx.clip_q31(v, -(1 << 29), 1 << 28), a),
+                                  dsp.arm_clip_q31(a, -(1 << 29), 1 << 28))
+    a15, _ = samples15()
+    np.testing.assert_array_equal(ours(lambda v: fx.clip_q15(v, -1000, 20000), a15),
+                                  dsp.arm_clip_q15(a15, -1000, 20000))
+
+
+@pytest.mark.parametrize("cols", [3, 10, 11])
+def test_mat_vec_q31(cols):
+    """Random matrices, and full-scale ones whose accumulator wraps (silent overflow)."""
+    for trial in range(60):
+        if trial % 3 == 0:
+            m = RNG.choice([fx.Q31_MIN, fx.Q31_MAX], size=(2, cols))
+            x = RNG.choice([fx.Q31_MIN, fx.Q31_MAX], size=cols)
+        else:
+            m = RNG.integers(fx.Q31_MIN, fx.Q31_MAX, (2, cols), endpoint=True)
+            x = RNG.integers(fx.Q31_MIN, fx.Q31_MAX, cols, endpoint=True)
+        m, x = m.astype(np.int32), x.astype(np.int32)
+        expected = dsp.arm_mat_vec_mult_q31(m, x)
+        got = fx.mat_vec_mult_q31(m.tolist(), x.tolist())
+        np.testing.assert_array_equal(got, expected, err_msg=f"trial {trial}")
+
+
+@pytest.mark.parametrize("cols", [3, 10, 11])
+def test_mat_vec_q15(cols):
+    for trial in range(60):
+        if trial % 3 == 0:
+            m = RNG.choice([fx.Q15_MIN, fx.Q15_MAX], size=(2, cols))
+            x = RNG.choice([fx.Q15_MIN, fx.Q15_MAX], size=cols)
+        else:
+            m = RNG.integers(fx.Q15_MIN, fx.Q15_MAX, (2, cols), endpoint=True)
+            x = RNG.integers(fx.Q15_MIN, fx.Q15_MAX, cols, endpoint=True)
+        m, x = m.astype(np.int16), x.astype(np.int16)
+        for row in m:  # see test_mat_vec_q15_host_pair_wrap
+            for j in range(0, cols - 1, 2):
+                if row[j] == x[j] == row[j + 1] == x[j + 1] == fx.Q15_MIN:
+                    row[j + 1] = fx.Q15_MAX
+        expected = dsp.arm_mat_vec_mult_q15(m, x)
+        got = fx.mat_vec_mult_q15(m.tolist(), x.tolist())
+        np.testing.assert_array_equal(got, expected, err_msg=f"trial {trial}")
+
+
+def test_mat_vec_q15_host_pair_wrap():
+    """The one documented difference. CMSIS-DSP sums q15 products in pairs
+    (``__SMLALD``). On a Cortex-M4 that instruction accumulates exactly in 64
+    bits; the portable C version in CMSIS (used by the host build of the
+    ``cmsisdsp`` package) adds the two products in 32 bits first, which wraps
+    only when both are (-1) * (-1) = 2^30. We follow the MCU."""
+    m = np.array([[fx.Q15_MIN, fx.Q15_MIN, 0, 0]], dtype=np.int16)
+    x = np.array([fx.Q15_MIN, fx.Q15_MIN, 0, 0], dtype=np.int16)
+    assert dsp.arm_mat_vec_mult_q15(m, x)[0] == fx.Q15_MIN  # 2^31 wrapped to -2^31
+    assert fx.mat_vec_mult_q15(m.tolist(), x.tolist()) == [fx.Q15_MAX]  # 2^31 >> 15 saturated
+
+
+def test_mul_shift_sat_against_exact_fractions():
+    """Not a CMSIS function: checked against exact rational arithmetic."""
+    for _ in range(3000):
+        n = int(RNG.integers(-(1 << 33), 1 << 33))
+        c = int(RNG.integers(1, 1 << 31))
+        s = int(RNG.integers(0, 40))
+        exact = math.floor(Fraction(n * c, 1 << s))
+        assert fx.mul_shift_sat_q31(n, c, s) == max(fx.Q31_MIN, min(fx.Q31_MAX, exact))
+
+
+@pytest.mark.parametrize("factor", [1e-4, 0.3835, 1.0, 5.4613, 12867.96, 1.03e8])
+def test_constants(factor):
+    c, s = fx.multiplier(factor)
+    assert abs(c / 2.0 ** s - factor) <= factor * 2.0 ** -29
+    f, sh = fx.scale_constant_q31(factor)
+    assert abs(f * 2.0 ** (sh - 31) - factor) <= factor * 2.0 ** -30
