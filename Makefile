@@ -53,15 +53,18 @@ validate: fmu
 	$(BIN)/python -m fmpy validate build/flexarm_fmi2.fmu
 	$(BIN)/python -m fmpy validate build/flexarm_fmi3.fmu
 
-run: fmu
+run: fmu firmware
 	$(BIN)/hil design --margins
 	$(BIN)/hil scenario all --out runs
+	$(BIN)/hil gains export --format q15 --out runs/gains_q15.bin
+	$(BIN)/hil validate-gains runs/gains_q15.bin --out runs/validate_q15.json --plot runs/validate_q15.png
 
 test: fmu firmware firmware-arm
 	$(BIN)/python -m pytest -q -ra
 
 bench: fmu firmware
 	$(BIN)/python bench/bench_plant.py
+	$(BIN)/python bench/bench_firmware.py
 
 clean:
 	rm -rf build runs .pytest_cache

@@ -70,13 +70,14 @@ def run_firmware_loop(plant, scenario: Scenario, firmware, config: FirmwareConfi
     measured = offset is not None
     history: list[tuple[float, float]] = []
     zero = (0.0, 0.0)
-    read, tick = sensors.read, firmware.tick
+    read_counts, read_rates, tick = sensors.counts, sensors.rates, firmware.tick
+    with_rates = config.velocity_source == "sensor"
     report_every = max(1, n // 50)
     diverged = None
     k_end = n
     for k in range(n):
-        counts, rates = read(x + offset[k] if measured else x)
-        c = tick(counts, rates)
+        y = x + offset[k] if measured else x
+        c = tick(read_counts(y), read_rates(y) if with_rates else None)
         codes[k] = c
         i_now = driver.currents(c)
         currents[k] = i_now
@@ -92,9 +93,13 @@ def run_firmware_loop(plant, scenario: Scenario, firmware, config: FirmwareConfi
             diverged, k_end = k * h, k
             break
         xs[k + 1] = x
-        if not np.all(np.isfinite(x)) or np.max(np.abs(x - x_d)) > DIVERGED_RAD:
-            diverged, k_end = (k + 1) * h, k + 1
-            break
+        if k % 10 == 9 or k == n - 1:  # every 10 ticks is soon enough, and cheaper
+            lo = max(0, k - 9)
+            ok = np.all(np.abs(xs[lo:k + 2] - x_d) <= DIVERGED_RAD, axis=1)  # False for NaN too
+            if not ok.all():
+                bad = lo + int(np.argmin(ok))
+                diverged, k_end = bad * h, bad
+                break
         if progress and k % report_every == 0:
             progress(k / n)
     energy = plant.get(ENERGY_OUTPUTS) if diverged is None else {k: math.nan for k in ENERGY_OUTPUTS}

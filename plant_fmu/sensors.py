@@ -81,14 +81,20 @@ class Sensors:
         self._rate_min = -(1 << (spec.rate_bits - 1))
 
     def read(self, x) -> tuple[list[int], list[int]]:
+        return self.counts(x), self.rates(x)
+
+    def counts(self, x) -> list[int]:
+        """The four encoder counts (a board without rate sensors reads only these)."""
         floor, k = math.floor, self._counts_per_rad
-        counts = [floor(x[0] * k[0]), floor(x[2] * k[1]), floor(x[4] * k[2]), floor(x[6] * k[3])]
+        return [floor(x[0] * k[0]), floor(x[2] * k[1]), floor(x[4] * k[2]), floor(x[6] * k[3])]
+
+    def rates(self, x) -> list[int]:
         lo, hi, s = self._rate_min, self._rate_max, self._per_lsb
         rates = []
         for i in VELOCITY_INDEX:
             r = round(x[i] * s)
             rates.append(hi if r > hi else lo if r < lo else r)
-        return counts, rates
+        return rates
 
 
 class CurrentDriver:
