@@ -237,6 +237,8 @@ class Firmware:
                 raw = fx.mul_shift_sat_q31(fx.sat_q31(counts[j] - prev[j]), cm, cs)
                 vf[j] = fx.add_q31(vf[j], fx.mult_q31(self._alpha, fx.sub_q31(raw, vf[j])))
                 s[2 * j + 1] = vf[j]
+                if raw == fx.Q31_MAX or raw == fx.Q31_MIN or vf[j] == fx.Q31_MAX or vf[j] == fx.Q31_MIN:
+                    sat += 1
             self.prev_counts = list(counts)
         s[8], s[9] = self.z
         st.state_saturations += sat

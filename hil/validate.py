@@ -197,7 +197,7 @@ def check_headroom(applied: G.GainTable, config: FirmwareConfig, stats: list, ma
     frac_bits = G.FRACTION_BITS[fmt]
     kq = np.abs(applied.raw.astype(float)) / 2.0 ** frac_bits
     bound = kq @ np.minimum(s_max, 1.0)
-    details.update({"state_full_scale": fs, "accumulator_bound": bound.tolist(),
+    details.update({"observed_runs": len(stats), "state_full_scale": fs, "accumulator_bound": bound.tolist(),
                     "spare_bits": [float(-math.log2(b)) if b > 0 else math.inf for b in bound],
                     "product_range_a": 2.0 ** (applied.shift + config.state_full_scale_log2),
                     "observed_peak_accumulator": max((s.peak_acc_frac for s in stats), default=0.0),
@@ -219,7 +219,8 @@ def check_headroom(applied: G.GainTable, config: FirmwareConfig, stats: list, ma
     if details["observed_product_overflows"]:
         problems.append(f"the runs saw {details['observed_product_overflows']} product overflow(s)")
     if details["observed_state_saturations"]:
-        problems.append(f"the runs saw {details['observed_state_saturations']} saturated state conversion(s)")
+        problems.append(f"the runs saw {details['observed_state_saturations']} saturated state conversion(s): a "
+                        f"measured or estimated state passed the full scale {fs:g} (raise --full-scale-log2)")
     if problems:
         return Check(3, "headroom", False, "; ".join(problems), details)
     note = " (q15 saturates, never wraps)" if fmt == "q15" else ""
@@ -283,7 +284,8 @@ def run_scenarios(applied: G.GainTable, design_k: np.ndarray, config: FirmwareCo
             cb = (lambda f, n=name: progress(f"{n} firmware {config.fmt}", f)) if progress else None
             plant.step_s = config.period_s
             lr = run_firmware_loop(plant, fw_sc, fw, config, params, progress=cb)
-            stats.append(fw.stats)
+            if lr.completed:  # a diverging run saturates everything: that is check 5's finding, not check 3's
+                stats.append(fw.stats)
             runs[name] = (ref, lr)
             largest = max(largest, float(np.max(np.abs(lr.run.u_a), initial=0.0)))
             ref_rmse = ref.metrics()["rmse"]

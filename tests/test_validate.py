@@ -157,3 +157,18 @@ def test_closed_loop_matrix_against_a_simulation(latency, estimate):
             x = sol.y[:, -1]
         xi = cl @ xi
         np.testing.assert_allclose(xi[:8], x, rtol=1e-6, atol=1e-9, err_msg=f"tick {k}")
+
+
+def test_a_table_from_a_design_file_is_checked_against_that_design(capsys, tmp_path):
+    """The designed gains differ from the printed ones; in q15 only K_I(1,2)
+    (-224.28 designed, -225.28 printed) is more than one LSB off."""
+    assert main(["design", "--out", str(tmp_path / "d.json")]) == 0
+    assert main(["gains", "export", "--from", str(tmp_path / "d.json"), "--format", "q15",
+                 "--out", str(tmp_path / "g.h")]) == 0
+    capsys.readouterr()
+    code, rep = run_cli(capsys, tmp_path / "g.h", "--scenarios", "fixed-point")
+    assert code == 1 and rep["failed_checks"] == ["quantization"]
+    q = next(c for c in rep["checks"] if c["name"] == "quantization")
+    assert q["details"]["worst_gain"] == "K_I(1,2)"
+    code, rep = run_cli(capsys, tmp_path / "g.h", "--scenarios", "fixed-point", "--design", tmp_path / "d.json")
+    assert code == 0, rep["failed_checks"]
