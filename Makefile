@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 FMU_SRC := $(wildcard plant_fmu/c/*.c plant_fmu/c/*.h) plant_fmu/variables.py plant_fmu/build.py plant_fmu/reference.py
 FMUS := build/flexarm_fmi2.fmu build/flexarm_fmi3.fmu
-FW_SRC := $(wildcard firmware_model/c/*.c firmware_model/c/*.h)
+FW_SRC := firmware_model/c/flexarm_fw.c firmware_model/c/flexarm_fw.h firmware_model/c/fa_dsp.h
 FW_LIB := build/libflexarm_fw.so
 # -ffp-contract=off: no fused multiply-add, so float32 rounds as the emulator does
 FW_CFLAGS := -std=c99 -O2 -ffp-contract=off -Wall -Wextra -Werror -Wconversion

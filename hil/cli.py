@@ -35,6 +35,7 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "_run", None):
         ap.print_help()
         return 2
+    from firmware_model.cref import CReferenceError
     from hil.scenario import ScenarioError
     from plant_fmu.fmu import PlantError
 
@@ -45,6 +46,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except PlantError as e:
         print(f"hil {args.command}: plant error: {e}", file=sys.stderr)
+        return 1
+    except CReferenceError as e:
+        print(f"hil {args.command}: C reference: {e}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print(f"hil {args.command}: interrupted", file=sys.stderr)

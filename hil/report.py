@@ -29,6 +29,9 @@ def atomic_write(path: pathlib.Path, mode: str = "w"):
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it 0600; a result file is read by others too
     try:
         with os.fdopen(fd, mode) as f:
             yield f

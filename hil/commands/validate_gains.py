@@ -38,31 +38,14 @@ import json
 import pathlib
 import sys
 
+from hil.commands import _firmware_options
+
 HELP = "check a gain table before flashing: CRC, quantization, headroom, stability, scenarios"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("file", help="gain table: .h, .json or .bin")
-    f = p.add_argument_group("firmware (defaults: the table's format and period)")
-    f.add_argument("--format", choices=("q31", "q15", "float32", "float64"),
-                   help="firmware number format; a table in another format is converted first")
-    f.add_argument("--period", type=float, metavar="S", help="sample period in s (default: the table's)")
-    f.add_argument("--latency", type=float, default=1.0, metavar="TICKS",
-                   help="sample-to-actuation latency in ticks, fractions allowed (default 1)")
-    f.add_argument("--velocity", choices=("estimate", "sensor"), default="estimate",
-                   help="velocities estimated from the encoders or read from rate sensors (default estimate)")
-    f.add_argument("--cutoff", type=float, default=200.0, metavar="HZ",
-                   help="velocity estimator low-pass cut-off (default 200 Hz)")
-    f.add_argument("--integrator-limit", type=float, default=1.5, metavar="RAD_S",
-                   help="anti-windup clamp of each integrator state (default 1.5 rad s)")
-    f.add_argument("--full-scale-log2", type=int, default=3, metavar="N",
-                   help="q31/q15 state full scale 2^N rad, rad/s, rad s (default 3: 8)")
-    h = p.add_argument_group("board")
-    h.add_argument("--encoder-bits", type=int, default=14, metavar="N", help="encoder resolution (default 14)")
-    h.add_argument("--dac-bits", type=int, default=12, metavar="N", help="DAC resolution (default 12)")
-    h.add_argument("--i-max", type=float, default=1500.0, metavar="A", help="current limit = DAC full scale")
-    h.add_argument("--rate-lsb", type=float, default=0.001, metavar="RAD_S",
-                   help="rate sensor LSB (with --velocity sensor; default 0.001)")
+    _firmware_options.add(p)
     v = p.add_argument_group("validation")
     v.add_argument("--design", metavar="FILE", help="float design JSON (default: the paper's appendix gains)")
     v.add_argument("--scenarios", default="fixed-point,vibration", metavar="LIST",
@@ -82,23 +65,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    from firmware_model.firmware import FirmwareConfig, FirmwareConfigError
     from hil import design as design_mod
     from hil import report
     from hil import scenario as S
     from hil import validate as V
     from hil.errors import InputError
-    from plant_fmu.sensors import IoSpec, IoSpecError
 
-    try:
-        io = IoSpec.with_encoder_bits(args.encoder_bits, dac_bits=args.dac_bits, i_max_a=args.i_max,
-                                      rate_lsb_rad_s=args.rate_lsb)
-        config = FirmwareConfig(fmt=args.format or "q31", period_s=args.period or 0.001,
-                                latency_ticks=args.latency, velocity_source=args.velocity,
-                                velocity_cutoff_hz=args.cutoff, integrator_limit_rad_s=args.integrator_limit,
-                                state_full_scale_log2=args.full_scale_log2, io=io)
-    except (FirmwareConfigError, IoSpecError) as e:
-        raise InputError(f"option {e}") from None
+    config = _firmware_options.config(args)
     if not 0 < args.rmse_tol < 10:
         raise InputError(f"--rmse-tol must be in (0, 10), got {args.rmse_tol}")
     scenarios = [s for s in args.scenarios.split(",") if s]

@@ -1,0 +1,148 @@
+"""Run the emulated firmware in the loop, or export what a target needs.
+
+  hil firmware run TABLE [--scenario fixed-point] [--backend python|c]
+      runs a scenario in lock-step with the firmware (the table's format,
+      latency, sensors and DAC as set by the options) and prints the errors
+      beside the float design's, the firmware's statistics and the speed.
+
+  hil firmware export TABLE --out-dir DIR [--ticks 1000] [--scenario vibration]
+      writes DIR/fa_fw_config.h (the constants of fa_fw_config_t for this
+      table and board) and DIR/fa_vectors.h (sensor words of a closed-loop run
+      and the emulator's DAC codes). firmware_model/c/fa_selftest.c replays
+      them through fa_fw_tick on the host or on the MCU:
+
+        gcc -std=c99 -O2 -ffp-contract=off -DFA_SELFTEST_MAIN -I firmware_model/c -I DIR \\
+            firmware_model/c/fa_selftest.c firmware_model/c/flexarm_fw.c -o selftest && ./selftest
+
+TABLE is a gain table (.h, .json, .bin; `hil gains export`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import pathlib
+import sys
+import time
+
+from hil.commands import _firmware_options
+from hil.validate import ticks
+
+HELP = "run the emulated firmware in a scenario, or export its config and test vectors for a target"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    sub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
+    r = sub.add_parser("run", help="a scenario with the firmware in the loop")
+    r.add_argument("table", help="gain table: .h, .json or .bin")
+    r.add_argument("--scenario", default="fixed-point", help="scenario name or TOML path (default fixed-point)")
+    r.add_argument("--backend", choices=("python", "c"), default="python",
+                   help="the emulator (with statistics) or the C reference (faster)")
+    r.add_argument("--fmi", type=int, choices=(2, 3), default=3, help="plant FMU version (default 3)")
+    r.add_argument("--json", action="store_true", help="print the result as JSON")
+    r.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    _firmware_options.add(r)
+    e = sub.add_parser("export", help="fa_fw_config.h and fa_vectors.h for fa_selftest.c")
+    e.add_argument("table", help="gain table: .h, .json or .bin")
+    e.add_argument("--out-dir", required=True, metavar="DIR", help="where to write the two headers")
+    e.add_argument("--scenario", default="vibration", help="scenario the words come from (default vibration)")
+    e.add_argument("--ticks", type=int, default=1000, metavar="N", help="ticks to record (default 1000)")
+    _firmware_options.add(e)
+
+
+def _table(path: str):
+    from firmware_model import gains as G
+    from hil.errors import InputError
+
+    try:
+        return G.read(pathlib.Path(path))
+    except G.GainTableError as e:
+        raise InputError(str(e)) from None
+
+
+def _applied(table, fmt: str):
+    from firmware_model import gains as G
+
+    if fmt in (table.fmt, "float64"):
+        return table
+    return G.quantize(table.gains, fmt, table.period_s)
+
+
+def run(args) -> int:
+    from hil.errors import InputError
+
+    table = _table(args.table)
+    config = _firmware_options.config(args, table)
+    table = _applied(table, config.fmt)
+    if args.action == "export":
+        from hil import target
+
+        if not 1 <= args.ticks <= 100_000:
+            raise InputError(f"--ticks must be in [1, 100000], got {args.ticks}")
+        paths = target.export(table, config, pathlib.Path(args.out_dir), args.scenario, args.ticks)
+        for p in paths:
+            print(f"wrote {p}")
+        return 0
+    return _run_scenario(args, table, config)
+
+
+def _run_scenario(args, table, config) -> int:
+    import numpy as np
+
+    from firmware_model.backends import create
+    from hil import design as design_mod
+    from hil import report
+    from hil import scenario as S
+    from hil.lockstep import run_firmware_loop
+    from plant_fmu.fmu import PlantFMU
+    from plant_fmu.reference import Params
+
+    sc = S.load(args.scenario)
+    n = int(sc.horizon_s / config.period_s + 1e-9)
+    fw_sc = dataclasses.replace(sc, period_s=config.period_s, horizon_s=n * config.period_s)
+    params = Params(g=sc.g_mps2)
+    show = not args.quiet and sys.stderr.isatty()
+
+    def progress(frac):
+        if show:
+            print(f"\r[{sc.name}] firmware {config.fmt} {frac * 100:5.1f} %", end="", file=sys.stderr, flush=True)
+
+    gains = table if config.fmt != "float64" else table.gains
+    fw = create(args.backend, config, gains, sc.theta1_rad, sc.theta2_rad)
+    with PlantFMU(fmi_version=args.fmi, step_s=sc.period_s) as plant:
+        ref = S.run_closed_loop(plant, sc, "lqr_ki", params, gains=design_mod.paper_design(params))
+        plant.step_s = config.period_s
+        t0 = time.perf_counter()
+        lr = run_firmware_loop(plant, fw_sc, fw, config, params, progress=progress)
+        wall_s = time.perf_counter() - t0
+    if show:
+        print("\r" + " " * 50 + "\r", end="", file=sys.stderr)
+    m, mref = lr.run.metrics(), ref.metrics()
+    out = {"scenario": sc.name, "table": str(args.table), "backend": args.backend, "firmware": config.to_json(),
+           "completed": lr.completed, "diverged_at_s": lr.diverged_at_s,
+           "final_abs_error": m["final_abs_error"], "rmse": m["rmse"],
+           "reference_final_abs_error": mref["final_abs_error"], "reference_rmse": mref["rmse"],
+           "peak_current_a": [float(v) for v in np.max(np.abs(lr.run.u_a), axis=0)] if len(lr.run.u_a) else [],
+           "wall_time_s": wall_s, "real_time_factor": len(lr.codes) * config.period_s / wall_s}
+    if hasattr(fw, "stats"):
+        out["firmware_stats"] = fw.stats.to_json()
+    if args.json:
+        print(json.dumps(report.json_safe(out), indent=2))
+        return 0 if lr.completed else 1
+    print(f"{sc.title}: firmware {config.fmt} ({args.backend}), latency {ticks(config.latency_ticks)}, "
+          f"{config.io.dac_bits}-bit DAC over +/-{config.io.i_max_a:g} A")
+    if not lr.completed:
+        print(f"DIVERGED at t = {lr.diverged_at_s:.3f} s")
+    print("float: the paper's appendix design at the scenario's period, no latency, no quantization")
+    print(f"{'element':<8} | {'final |e| float':>15} {'firmware':>12} | {'RMSE float':>11} {'firmware':>11}")
+    for el in S.ELEMENT_INDEX:
+        print(f"{el:<8} | {mref['final_abs_error'][el]:>15.6f} {m['final_abs_error'][el]:>12.6f} | "
+              f"{mref['rmse'][el]:>11.6f} {m['rmse'][el]:>11.6f}")
+    if "firmware_stats" in out:
+        st = out["firmware_stats"]
+        print(f"peak accumulator {st['peak_acc_frac']:.3f} of range, peak state {st['peak_state_frac']:.3f} of full "
+              f"scale; {st['product_overflows']} overflows, {st['state_saturations']} state saturations, "
+              f"{st['integrator_clamps']} integrator clamps, {st['output_saturations']} current saturations")
+    print(f"{wall_s:.2f} s wall, {out['real_time_factor']:.0f}x real time")
+    return 0 if lr.completed else 1
