@@ -336,7 +336,7 @@ def validate(path: str | pathlib.Path, config: FirmwareConfig | None = None, per
         rep = Report(str(path), [c1], None, None, design_source or "", unreadable=True)
         return (rep, {}) if keep_runs else rep
     base = config or FirmwareConfig()
-    config = base.replace(fmt=fmt or table.fmt, period_s=period_s or table.period_s)
+    config = base.replace(fmt=fmt or table.fmt, period_s=table.period_s if period_s is None else period_s)
     checks = [c1, check_quantization(applied, design_k)]
     c5, stats, largest, runs = run_scenarios(applied, design_k, config, scenarios, rmse_tolerance, fmi_version,
                                              progress)

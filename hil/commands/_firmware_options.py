@@ -36,7 +36,7 @@ def config(args, table=None):
     from plant_fmu.sensors import IoSpec, IoSpecError
 
     fmt = args.format or (table.fmt if table is not None else "q31")
-    period = args.period or (table.period_s if table is not None else 0.001)
+    period = args.period if args.period is not None else table.period_s if table is not None else 0.001
     try:
         io = IoSpec.with_encoder_bits(args.encoder_bits, dac_bits=args.dac_bits, i_max_a=args.i_max,
                                       rate_lsb_rad_s=args.rate_lsb)
