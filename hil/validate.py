@@ -102,10 +102,12 @@ class Report:
         if self.firmware:
             f = self.firmware
             io = f["io"]
+            cpr = list(io["counts_per_rev"])
+            enc = str(cpr[0]) if len(set(cpr)) == 1 else "/".join(str(c) for c in cpr)
             vel = f"estimated ({f['velocity_cutoff_hz']:g} Hz)" if f["velocity_source"] == "estimate" \
                 else "from the rate sensors"
             lines.append(f"  firmware: {f['format']} at {f['period_s'] * 1e3:g} ms, latency {ticks(f['latency_ticks'])}, "
-                         f"encoders {'/'.join(str(c) for c in sorted(set(io['counts_per_rev'])))} counts/rev, "
+                         f"encoders {enc} counts/rev, "
                          f"{io['dac_bits']}-bit DAC over +/-{io['i_max_a']:g} A, velocity {vel}")
         if self.table:
             lines.append(f"  design:   {self.design_source}")

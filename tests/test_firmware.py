@@ -195,3 +195,19 @@ def test_fractional_latency_against_radau(latency):
     assert err < 1e-8, f"max angle difference {err:.3g} rad"
     # and the latency is really there: the first command arrives after m (+f) ticks
     assert np.all(lr.run.x[: m + 1, 4] == 0.0)
+
+
+@pytest.mark.parametrize("fmt", ["q31", "q15", "float32"])
+def test_c_reference_equals_emulator_with_mixed_encoders(fmt):
+    """Encoders of different resolutions, not powers of two, and a 16-bit DAC."""
+    io = IoSpec(counts_per_rev=(16384, 10000, 4096, 2000), dac_bits=16, i_max_a=800.0)
+    cfg = FirmwareConfig(fmt=fmt, latency_ticks=1.5, io=io)
+    sc = S.load("fixed-point")
+    codes = {}
+    with PlantFMU(fmi_version=3) as plant:
+        for backend in ("python", "c"):
+            lr = run_firmware_loop(plant, sc, create(backend, cfg, table_for(fmt)), cfg, n_steps=3000)
+            assert lr.completed
+            codes[backend] = lr.codes
+    assert np.array_equal(codes["python"], codes["c"])
+    assert codes["c"][:, 0].max() == 2 ** 15 - 1  # the first commands (about 970 A) saturate at 800 A

@@ -23,6 +23,9 @@ def add(p: argparse.ArgumentParser) -> None:
                    help="q31/q15 state full scale 2^N rad, rad/s, rad s (default 3: 8)")
     h = p.add_argument_group("board")
     h.add_argument("--encoder-bits", type=int, default=14, metavar="N", help="encoder resolution (default 14)")
+    h.add_argument("--counts-per-rev", metavar="C1,C2,C3,C4",
+                   help="counts per revolution of each encoder (link 1, link 2, motor 1, motor 2); "
+                        "overrides --encoder-bits")
     h.add_argument("--dac-bits", type=int, default=12, metavar="N", help="DAC resolution (default 12)")
     h.add_argument("--i-max", type=float, default=1500.0, metavar="A", help="current limit = DAC full scale")
     h.add_argument("--rate-lsb", type=float, default=0.001, metavar="RAD_S",
@@ -38,8 +41,16 @@ def config(args, table=None):
     fmt = args.format or (table.fmt if table is not None else "q31")
     period = args.period if args.period is not None else table.period_s if table is not None else 0.001
     try:
-        io = IoSpec.with_encoder_bits(args.encoder_bits, dac_bits=args.dac_bits, i_max_a=args.i_max,
-                                      rate_lsb_rad_s=args.rate_lsb)
+        board = dict(dac_bits=args.dac_bits, i_max_a=args.i_max, rate_lsb_rad_s=args.rate_lsb)
+        if args.counts_per_rev:
+            try:
+                cpr = tuple(int(v) for v in args.counts_per_rev.split(","))
+            except ValueError:
+                raise InputError(f"--counts-per-rev: expected 4 integers like 16384,16384,4096,4096, "
+                                 f"got {args.counts_per_rev!r}") from None
+            io = IoSpec(counts_per_rev=cpr, **board)
+        else:
+            io = IoSpec.with_encoder_bits(args.encoder_bits, **board)
         return FirmwareConfig(fmt=fmt, period_s=period, latency_ticks=args.latency, velocity_source=args.velocity,
                               velocity_cutoff_hz=args.cutoff, integrator_limit_rad_s=args.integrator_limit,
                               state_full_scale_log2=args.full_scale_log2, io=io)
