@@ -16,8 +16,6 @@ import json
 import platform
 import time
 
-import numpy as np
-
 
 def time_per_call(fn, n: int, repeat: int = 5) -> float:
     best = float("inf")

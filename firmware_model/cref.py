@@ -112,7 +112,9 @@ def config_struct(py: Firmware) -> FwConfig:
 
 def _c_value(v) -> str:
     if isinstance(v, float):
-        return repr(v) if v == v and abs(v) != float("inf") else "0.0"
+        if v != v or abs(v) == float("inf"):
+            raise ValueError(f"a firmware constant is not finite ({v}): nothing to write in C")
+        return repr(v)
     if isinstance(v, int):
         return str(v) if v != -(1 << 31) else "(-2147483647 - 1)"
     return "{" + ", ".join(_c_value(x) for x in v) + "}"
