@@ -101,6 +101,15 @@ def quantize(k_aug: np.ndarray, fmt: str, period_s: float = 0.001) -> GainTable:
     return GainTable(fmt, shift, period_us, q)
 
 
+def convert(t: GainTable, fmt: str) -> GainTable:
+    """The table as a firmware of format ``fmt`` stores it: the same table if
+    the format is its own (or float64, which applies the decoded gains),
+    else its applied gains quantized again."""
+    if fmt in (t.fmt, "float64"):
+        return t
+    return quantize(t.gains, fmt, t.period_s)
+
+
 # -- encodings --------------------------------------------------------------------------------------------
 def to_json(t: GainTable) -> dict:
     return {"format": "flexarm-gain-table", "layout_version": LAYOUT_VERSION, "numeric_format": t.fmt,

@@ -38,6 +38,8 @@ DIVERGED_RAD = 20.0
 class LoopRun:
     run: Run
     codes: np.ndarray  # (N, 2) DAC codes written at t_k
+    counts: np.ndarray  # (N, 4) encoder counts read at t_k
+    rates: np.ndarray | None  # (N, 4) rate words, None when the firmware estimates velocities
     diverged_at_s: float | None
     backend: str
 
@@ -75,9 +77,12 @@ def run_firmware_loop(plant, scenario: Scenario, firmware, config: FirmwareConfi
     report_every = max(1, n // 50)
     diverged = None
     k_end = n
+    words = []
     for k in range(n):
         y = x + offset[k] if measured else x
-        c = tick(read_counts(y), read_rates(y) if with_rates else None)
+        w = (read_counts(y), read_rates(y) if with_rates else None)
+        words.append(w)
+        c = tick(*w)
         codes[k] = c
         i_now = driver.currents(c)
         currents[k] = i_now
@@ -105,4 +110,7 @@ def run_firmware_loop(plant, scenario: Scenario, firmware, config: FirmwareConfi
     energy = plant.get(ENERGY_OUTPUTS) if diverged is None else {k: math.nan for k in ENERGY_OUTPUTS}
     run = Run(label or f"firmware_{config.fmt}", "lqr_ki", "flexible", np.arange(k_end + 1) * h,
               xs[:k_end + 1], currents[:k_end], x_d, energy, plant.params["kt"])
-    return LoopRun(run, codes[:k_end], diverged, getattr(firmware, "backend", "python"))
+    words = words[:k_end]
+    counts = np.array([w[0] for w in words], dtype=np.int64).reshape(-1, 4)
+    rates = np.array([w[1] for w in words], dtype=np.int64).reshape(-1, 4) if with_rates else None
+    return LoopRun(run, codes[:k_end], counts, rates, diverged, getattr(firmware, "backend", "python"))

@@ -18,29 +18,17 @@ from hil.report import atomic_write
 
 
 def record(table, config: FirmwareConfig, scenario: str = "vibration", ticks: int = 1000, fmi_version: int = 3):
-    """Run ``scenario`` for ``ticks`` with the emulator; returns (firmware, counts, rates, codes)."""
+    """Run ``scenario`` for ``ticks`` with the emulator; returns (firmware, counts, rates, codes):
+    the words it read, zeros for the rates of a board without rate sensors."""
     from plant_fmu.fmu import PlantFMU
-    from plant_fmu.sensors import Sensors
 
     sc = S.load(scenario)
     sc = dataclasses.replace(sc, period_s=config.period_s, horizon_s=ticks * config.period_s)
-    gains = table if config.fmt != "float64" else table.gains
-    fw = Firmware(config, gains, sc.theta1_rad, sc.theta2_rad)
+    fw = Firmware(config, table if config.fmt != "float64" else table.gains, sc.theta1_rad, sc.theta2_rad)
     with PlantFMU(fmi_version=fmi_version, step_s=config.period_s) as plant:
         lr = run_firmware_loop(plant, sc, fw, config)
-    sensors = Sensors(config.io)
-    offset, _ = sc.disturbance_signals(len(lr.codes))
-    xs = lr.run.x[:-1] + (offset if offset is not None else 0.0)
-    counts = np.array([sensors.counts(x) for x in xs], dtype=np.int64)
-    rates = np.array([sensors.rates(x) for x in xs], dtype=np.int64)
-    if config.velocity_source == "estimate":
-        rates[:] = 0
-    # the emulator, fresh, on exactly these words: the codes the target must give
-    check = Firmware(config, gains, sc.theta1_rad, sc.theta2_rad)
-    codes = np.array([check.tick(c.tolist(), r.tolist()) for c, r in zip(counts, rates)], dtype=np.int64)
-    if not np.array_equal(codes, lr.codes):
-        raise RuntimeError("the replayed words do not give the loop's codes: the sensor model and the loop disagree")
-    return check, counts, rates, codes
+    rates = lr.rates if lr.rates is not None else np.zeros_like(lr.counts)
+    return fw, lr.counts, rates, lr.codes
 
 
 def _rows(a: np.ndarray) -> str:

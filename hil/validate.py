@@ -133,13 +133,9 @@ def check_table(path: pathlib.Path, period_s: float | None, fmt: str | None):
     if period_s is not None and abs(period_s - table.period_s) > 1e-9:
         problems.append(f"the table is for a period of {table.period_us} us, the firmware runs at "
                         f"{period_s * 1e6:g} us")
-    applied = table
-    if fmt and fmt != table.fmt:
-        if fmt == "float64":
-            applied = table
-        else:
-            applied = G.quantize(table.gains, fmt, table.period_s)
-            details["converted_to"] = fmt
+    applied = G.convert(table, fmt or table.fmt)
+    if applied is not table:
+        details["converted_to"] = fmt
     if problems:
         return Check(1, "table", False, "; ".join(problems), details), applied, table
     summary = f"parses; {G.ROWS} x {G.COLS}, CRC-32 {details['crc32']} right, values finite"

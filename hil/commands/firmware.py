@@ -61,20 +61,13 @@ def _table(path: str):
         raise InputError(str(e)) from None
 
 
-def _applied(table, fmt: str):
-    from firmware_model import gains as G
-
-    if fmt in (table.fmt, "float64"):
-        return table
-    return G.quantize(table.gains, fmt, table.period_s)
-
-
 def run(args) -> int:
+    from firmware_model import gains as G
     from hil.errors import InputError
 
     table = _table(args.table)
     config = _firmware_options.config(args, table)
-    table = _applied(table, config.fmt)
+    table = G.convert(table, config.fmt)
     if args.action == "export":
         from hil import target
 
