@@ -7,7 +7,7 @@ Baseline, measured in the same run: the float64 law of the scenarios
 (``LqrKiLaw.tick`` on the true state, no sensors), the controller the
 lock-step loop ran before the firmware existed. Words are recorded from a
 closed-loop run of scenario 4.2 and replayed, so every back-end computes the
-same realistic ticks.
+same realistic ticks. Whole lock-step runs are timed best of 3.
 """
 
 from __future__ import annotations
@@ -75,19 +75,23 @@ def main() -> None:
     fp = dataclasses.replace(S.load("fixed-point"), horizon_s=args.ticks * sc.period_s)
     loop = {}
     with PlantFMU(fmi_version=3) as plant:
-        t = time.perf_counter()
-        S.run_closed_loop(plant, fp, "lqr_ki", S.Params(g=fp.g_mps2))
-        loop["float_law"] = (time.perf_counter() - t) / args.ticks * 1e6
+        def best_of_3(fn):
+            best = float("inf")
+            for _ in range(3):
+                t = time.perf_counter()
+                fn()
+                best = min(best, time.perf_counter() - t)
+            return best / args.ticks * 1e6
+
+        loop["float_law"] = best_of_3(lambda: S.run_closed_loop(plant, fp, "lqr_ki", S.Params(g=fp.g_mps2)))
         loop["float_law_solver_steps_per_tick"] = plant.get(["solver_steps"])["solver_steps"] / args.ticks
         from plant_fmu.sensors import IoSpec
 
         for backend, dac_bits in (("python", 12), ("c", 12), ("c", 16)):
             cfg = FirmwareConfig(fmt="q31", io=IoSpec(dac_bits=dac_bits))
             fw = create(backend, cfg, G.quantize(k_aug, "q31"))
-            t = time.perf_counter()
-            run_firmware_loop(plant, fp, fw, cfg)
             key = f"q31_{backend}_dac{dac_bits}"
-            loop[key] = (time.perf_counter() - t) / args.ticks * 1e6
+            loop[key] = best_of_3(lambda: run_firmware_loop(plant, fp, fw, cfg))
             loop[f"{key}_solver_steps_per_tick"] = plant.get(["solver_steps"])["solver_steps"] / args.ticks
 
     out = {"machine": platform.machine(), "python": platform.python_version(), "ticks": args.ticks,
