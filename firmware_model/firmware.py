@@ -126,8 +126,9 @@ class TickStats:
 
 
 class Firmware:
-    """The emulated controller. ``gains``: a :class:`GainTable` (its format must
-    be the config's) or, for float64, a 2 x 10 float array K = [K_LQR | K_I]."""
+    """The emulated controller. ``gains``: a :class:`GainTable` in the config's
+    format (a float64 firmware takes any table and applies its decoded gains),
+    or, for float64, a 2 x 10 float array K = [K_LQR | K_I]."""
 
     backend = "python"
 
@@ -135,7 +136,7 @@ class Firmware:
                  theta2_rad: float = 0.0):
         self.config = config
         if isinstance(gains, GainTable):
-            if config.fmt != gains.fmt and not (config.fmt == "float64"):
+            if config.fmt not in (gains.fmt, "float64"):
                 raise FirmwareConfigError(f"format: the firmware is {config.fmt} but the gain table is {gains.fmt}")
             self.table = gains
             k = gains.gains

@@ -24,7 +24,7 @@ def record(table, config: FirmwareConfig, scenario: str = "vibration", ticks: in
 
     sc = S.load(scenario)
     sc = dataclasses.replace(sc, period_s=config.period_s, horizon_s=ticks * config.period_s)
-    fw = Firmware(config, table if config.fmt != "float64" else table.gains, sc.theta1_rad, sc.theta2_rad)
+    fw = Firmware(config, table, sc.theta1_rad, sc.theta2_rad)
     with PlantFMU(fmi_version=fmi_version, step_s=config.period_s) as plant:
         lr = run_firmware_loop(plant, sc, fw, config)
     rates = lr.rates if lr.rates is not None else np.zeros_like(lr.counts)

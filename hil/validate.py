@@ -278,7 +278,7 @@ def run_scenarios(applied: G.GainTable, design_k: np.ndarray, config: FirmwareCo
             if abs(fw_sc.horizon_s / config.period_s - round(fw_sc.horizon_s / config.period_s)) > 1e-9:
                 fw_sc = dataclasses.replace(fw_sc, horizon_s=math.floor(sc.horizon_s / config.period_s)
                                             * config.period_s)
-            fw = Firmware(config, applied if config.fmt != "float64" else applied.gains)
+            fw = Firmware(config, applied)
             cb = (lambda f, n=name: progress(f"{n} firmware {config.fmt}", f)) if progress else None
             plant.step_s = config.period_s
             lr = run_firmware_loop(plant, fw_sc, fw, config, params, progress=cb)

@@ -101,8 +101,7 @@ def _run_scenario(args, table, config) -> int:
         if show:
             print(f"\r[{sc.name}] firmware {config.fmt} {frac * 100:5.1f} %", end="", file=sys.stderr, flush=True)
 
-    gains = table if config.fmt != "float64" else table.gains
-    fw = create(args.backend, config, gains, sc.theta1_rad, sc.theta2_rad)
+    fw = create(args.backend, config, table, sc.theta1_rad, sc.theta2_rad)
     with PlantFMU(fmi_version=args.fmi, step_s=sc.period_s) as plant:
         ref = S.run_closed_loop(plant, sc, "lqr_ki", params, gains=design_mod.paper_design(params))
         plant.step_s = config.period_s
@@ -134,8 +133,9 @@ def _run_scenario(args, table, config) -> int:
               f"{mref['rmse'][el]:>11.6f} {m['rmse'][el]:>11.6f}")
     if "firmware_stats" in out:
         st = out["firmware_stats"]
-        print(f"peak accumulator {st['peak_acc_frac']:.3f} of range, peak state {st['peak_state_frac']:.3f} of full "
-              f"scale; {st['product_overflows']} overflows, {st['state_saturations']} state saturations, "
-              f"{st['integrator_clamps']} integrator clamps, {st['output_saturations']} current saturations")
+        fixed = (f"peak accumulator {st['peak_acc_frac']:.3f} of range, peak state {st['peak_state_frac']:.3f} of "
+                 f"full scale; {st['product_overflows']} overflows, {st['state_saturations']} state saturations, "
+                 if config.fmt in ("q31", "q15") else "")
+        print(f"{fixed}{st['integrator_clamps']} integrator clamps, {st['output_saturations']} current saturations")
     print(f"{wall_s:.2f} s wall, {out['real_time_factor']:.0f}x real time")
     return 0 if lr.completed else 1
