@@ -151,8 +151,6 @@ class CFirmware:
         self._lib = load_library()
         self._py = Firmware(config, gains, theta1_rad, theta2_rad)  # the constants, computed once, shared
         self.config = config
-        self.table = self._py.table
-        self.k = self._py.k
         self._state = ctypes.create_string_buffer(self._lib.fa_fw_state_size())
         self._counts, self._rates, self._codes = _I32_4(), _I32_4(), (ctypes.c_int32 * 2)()
         self._tick_c = self._lib.fa_fw_tick

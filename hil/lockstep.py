@@ -52,16 +52,19 @@ def run_firmware_loop(plant, scenario: Scenario, firmware, config: FirmwareConfi
                       label: str | None = None, progress: Callable[[float], None] | None = None,
                       n_steps: int | None = None) -> LoopRun:
     """Run ``scenario`` with ``firmware`` (anything with ``reset``, ``set_reference``
-    and ``tick(counts, rates) -> codes``) on an open PlantFMU, reset here."""
+    and ``tick(counts, rates) -> codes``) on an open PlantFMU, reset here. The
+    loop ticks at the firmware's period (the plant steps at it too) for
+    ``n_steps`` ticks, or as many whole ticks as fit in the scenario's horizon."""
     params = params or Params(g=scenario.g_mps2)
-    if abs(config.period_s - scenario.period_s) > 1e-12:
-        raise ValueError(f"firmware period {config.period_s} s differs from the scenario's {scenario.period_s} s")
+    if scenario.period_s != config.period_s:
+        scenario = dataclasses.replace(scenario, period_s=config.period_s)
     x_d = desired_state(scenario.theta1_rad, scenario.theta2_rad)
     firmware.set_reference(scenario.theta1_rad, scenario.theta2_rad)
     firmware.reset()
     sensors, driver = Sensors(config.io), CurrentDriver(config.io)
+    plant.step_s = config.period_s
     x = plant.reset(params=params, x0=np.asarray(scenario.x0))
-    n = n_steps or scenario.n_steps
+    n = n_steps or int(scenario.horizon_s / config.period_s + 1e-9)
     h = scenario.period_s
     m, frac = split_latency(config.latency_ticks)
     xs = np.empty((n + 1, 8))

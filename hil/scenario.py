@@ -244,10 +244,12 @@ ENERGY_OUTPUTS = ("torque_integral1", "torque_integral2", "work1", "work2", "abs
 
 def run_closed_loop(plant, scenario: Scenario, controller: str, params: Params, variant: str = "flexible",
                     gains: design_mod.Design | None = None, progress: Callable[[float], None] | None = None) -> Run:
-    """One lock-step run on an open :class:`plant_fmu.fmu.PlantFMU` (reset here)."""
+    """One lock-step run on an open :class:`plant_fmu.fmu.PlantFMU` (reset here,
+    its step set to the scenario's period)."""
     gains = gains or gains_for(scenario, controller, Params(g=scenario.g_mps2))
     x_d = desired_state(scenario.theta1_rad, scenario.theta2_rad)
     law = LqrKiLaw(gains.k_lqr, gains.k_i, x_d, scenario.period_s)
+    plant.step_s = scenario.period_s
     x = plant.reset(params=params, x0=np.asarray(scenario.x0))
     n, h = scenario.n_steps, scenario.period_s
     xs = np.empty((n + 1, 8))

@@ -5,7 +5,6 @@ header (``fa_fw_config.h``) and test vectors (``fa_vectors.h``) for
 
 from __future__ import annotations
 
-import dataclasses
 import pathlib
 
 import numpy as np
@@ -23,10 +22,9 @@ def record(table, config: FirmwareConfig, scenario: str = "vibration", ticks: in
     from plant_fmu.fmu import PlantFMU
 
     sc = S.load(scenario)
-    sc = dataclasses.replace(sc, period_s=config.period_s, horizon_s=ticks * config.period_s)
     fw = Firmware(config, table, sc.theta1_rad, sc.theta2_rad)
-    with PlantFMU(fmi_version=fmi_version, step_s=config.period_s) as plant:
-        lr = run_firmware_loop(plant, sc, fw, config)
+    with PlantFMU(fmi_version=fmi_version) as plant:
+        lr = run_firmware_loop(plant, sc, fw, config, n_steps=ticks)
     rates = lr.rates if lr.rates is not None else np.zeros_like(lr.counts)
     return fw, lr.counts, rates, lr.codes
 

@@ -267,21 +267,15 @@ def run_scenarios(applied: G.GainTable, design_k: np.ndarray, config: FirmwareCo
     stats, runs, largest = [], {}, 0.0
     details: dict = {"tolerance": tolerance, "scenarios": {}}
     problems, worst_text = [], []
-    with PlantFMU(fmi_version=fmi_version, step_s=config.period_s) as plant:
+    with PlantFMU(fmi_version=fmi_version) as plant:
         for name in scenarios:
             sc = S.load(name)
             params = Params(g=sc.g_mps2)
             cb = (lambda f, n=name: progress(f"{n} float reference", f)) if progress else None
-            plant.step_s = sc.period_s
             ref = S.run_closed_loop(plant, sc, "lqr_ki", params, gains=design, progress=cb)
-            fw_sc = dataclasses.replace(sc, period_s=config.period_s)
-            if abs(fw_sc.horizon_s / config.period_s - round(fw_sc.horizon_s / config.period_s)) > 1e-9:
-                fw_sc = dataclasses.replace(fw_sc, horizon_s=math.floor(sc.horizon_s / config.period_s)
-                                            * config.period_s)
             fw = Firmware(config, applied)
             cb = (lambda f, n=name: progress(f"{n} firmware {config.fmt}", f)) if progress else None
-            plant.step_s = config.period_s
-            lr = run_firmware_loop(plant, fw_sc, fw, config, params, progress=cb)
+            lr = run_firmware_loop(plant, sc, fw, config, params, progress=cb)
             if lr.completed:  # a diverging run saturates everything: that is check 5's finding, not check 3's
                 stats.append(fw.stats)
             runs[name] = (ref, lr)

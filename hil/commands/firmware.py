@@ -20,7 +20,6 @@ TABLE is a gain table (.h, .json, .bin; `hil gains export`).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import pathlib
 import sys
@@ -92,8 +91,6 @@ def _run_scenario(args, table, config) -> int:
     from plant_fmu.reference import Params
 
     sc = S.load(args.scenario)
-    n = int(sc.horizon_s / config.period_s + 1e-9)
-    fw_sc = dataclasses.replace(sc, period_s=config.period_s, horizon_s=n * config.period_s)
     params = Params(g=sc.g_mps2)
     show = not args.quiet and sys.stderr.isatty()
 
@@ -102,11 +99,10 @@ def _run_scenario(args, table, config) -> int:
             print(f"\r[{sc.name}] firmware {config.fmt} {frac * 100:5.1f} %", end="", file=sys.stderr, flush=True)
 
     fw = create(args.backend, config, table, sc.theta1_rad, sc.theta2_rad)
-    with PlantFMU(fmi_version=args.fmi, step_s=sc.period_s) as plant:
+    with PlantFMU(fmi_version=args.fmi) as plant:
         ref = S.run_closed_loop(plant, sc, "lqr_ki", params, gains=design_mod.paper_design(params))
-        plant.step_s = config.period_s
         t0 = time.perf_counter()
-        lr = run_firmware_loop(plant, fw_sc, fw, config, params, progress=progress)
+        lr = run_firmware_loop(plant, sc, fw, config, params, progress=progress)
         wall_s = time.perf_counter() - t0
     if show:
         print("\r" + " " * 50 + "\r", end="", file=sys.stderr)

@@ -63,8 +63,6 @@ def run(args) -> int:
     show = not args.quiet and sys.stderr.isatty()
     with PlantFMU(fmi_version=args.fmi) as plant:
         for sc in scenarios:
-            if plant.step_s != sc.period_s:
-                plant.step_s = sc.period_s
             t0 = time.perf_counter()
 
             def progress(what, frac, name=sc.name):
