@@ -85,7 +85,7 @@ def main() -> None:
 
         loop["float_law"] = best_of_3(lambda: S.run_closed_loop(plant, fp, "lqr_ki", S.Params(g=fp.g_mps2)))
         loop["float_law_solver_steps_per_tick"] = plant.get(["solver_steps"])["solver_steps"] / args.ticks
-        from plant_fmu.sensors import IoSpec
+        from bus.board import IoSpec
 
         for backend, dac_bits in (("python", 12), ("c", 12), ("c", 16)):
             cfg = FirmwareConfig(fmt="q31", io=IoSpec(dac_bits=dac_bits))

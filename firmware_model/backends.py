@@ -1,23 +1,54 @@
-"""Controller back-ends, chosen by name: the same interface (``set_reference``,
-``reset``, ``tick(counts, rates) -> codes``) whatever computes the codes.
+"""Controller back-ends: whatever computes the DAC codes fits one slot, as a
+python-can transport fits ``BusABC``.
 
-* ``python``: the emulator (:mod:`firmware_model.firmware`), with statistics
-  (peaks, saturations) the validation reads;
+A back-end implements :class:`Backend`: ``set_reference``, ``reset`` and
+``tick(counts, rates) -> (code1, code2)``, and declares what it can do in
+class attributes instead of being probed:
+
+* ``name``: how it is chosen (``create(name, ...)``, ``--backend NAME``);
+* ``has_stats``: it keeps :class:`firmware_model.firmware.TickStats`
+  (peaks, saturations) in ``.stats``, which the validation reads;
+* ``in_process``: it runs in this process (an MCU on a real bus does not: the
+  rig's plant node talks to it through frames only).
+
+Registered back-ends:
+
+* ``python``: the emulator (:mod:`firmware_model.firmware`), with statistics;
 * ``c``: the C reference through ctypes (:mod:`firmware_model.cref`), what the
   MCU runs, about ten times faster.
-
-An MCU on a real bus is a third kind of back-end (``bus/``).
 """
 
 from __future__ import annotations
 
+import abc
 import importlib
+from typing import Sequence
 
 BACKENDS = {"python": ("firmware_model.firmware", "Firmware"), "c": ("firmware_model.cref", "CFirmware")}
 
 
-def create(name: str, config, gains, theta1_rad: float = 0.0, theta2_rad: float = 0.0):
-    """A controller back-end by name (``python`` or ``c``)."""
+class Backend(abc.ABC):
+    """One controller: raw sensor words in, raw DAC codes out."""
+
+    name: str = "?"
+    has_stats: bool = False
+    in_process: bool = True
+
+    @abc.abstractmethod
+    def set_reference(self, theta1_rad: float, theta2_rad: float) -> None:
+        """The link set points (the motors' are the same angles)."""
+
+    @abc.abstractmethod
+    def reset(self) -> None:
+        """Power-on state: integrators and velocity filters at zero."""
+
+    @abc.abstractmethod
+    def tick(self, counts: Sequence[int], rates: Sequence[int] | None = None) -> tuple[int, int]:
+        """One sample: four encoder counts (and four rate words) to two DAC codes."""
+
+
+def create(name: str, config, gains, theta1_rad: float = 0.0, theta2_rad: float = 0.0) -> Backend:
+    """A controller back-end by name (see ``BACKENDS``)."""
     try:
         module, cls = BACKENDS[name]
     except KeyError:

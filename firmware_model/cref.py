@@ -12,13 +12,15 @@ from __future__ import annotations
 import ctypes
 import pathlib
 
+from bus import formats as number_formats
+from firmware_model.backends import Backend
 from firmware_model.firmware import Firmware, FirmwareConfig
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 LIBRARY = ROOT / "build" / "libflexarm_fw.so"
 C_DIR = pathlib.Path(__file__).resolve().parent / "c"
 SOURCES = [C_DIR / "flexarm_fw.c", C_DIR / "flexarm_fw.h", C_DIR / "fa_dsp.h"]  # what the library is built from
-FORMAT_CODE = {"float64": 0, "float32": 1, "q31": 2, "q15": 3}
+FORMAT_CODE = {name: f.c_code for name, f in number_formats.REGISTRY.items()}  # fa_format_t
 
 _I32_4 = ctypes.c_int32 * 4
 _D4 = ctypes.c_double * 4
@@ -142,10 +144,10 @@ def config_header(py: Firmware, name: str = "FA_FW_CONFIG", note: str = "") -> s
         f"static const fa_fw_config_t {name} = {{", *lines, "};", "", f"#endif /* {guard} */", ""])
 
 
-class CFirmware:
+class CFirmware(Backend):
     """The C reference tick, same interface as the emulator."""
 
-    backend = "c"
+    name = "c"
 
     def __init__(self, config: FirmwareConfig, gains, theta1_rad: float = 0.0, theta2_rad: float = 0.0):
         self._lib = load_library()

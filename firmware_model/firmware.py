@@ -37,11 +37,13 @@ from typing import Sequence
 
 import numpy as np
 
+from bus import formats as number_formats
+from bus.board import IoSpec
 from firmware_model import fixedpoint as fx
+from firmware_model.backends import Backend
 from firmware_model.gains import GainTable
-from plant_fmu.sensors import IoSpec
 
-FORMATS = ("float64", "float32", "q31", "q15")
+FORMATS = number_formats.NAMES
 VELOCITY_SOURCES = ("sensor", "estimate")
 LINK_STATE = (0, 2)  # the integrated errors: theta1, theta2
 
@@ -125,12 +127,13 @@ class TickStats:
         return dataclasses.asdict(self)
 
 
-class Firmware:
+class Firmware(Backend):
     """The emulated controller. ``gains``: a :class:`GainTable` in the config's
     format (a float64 firmware takes any table and applies its decoded gains),
     or, for float64, a 2 x 10 float array K = [K_LQR | K_I]."""
 
-    backend = "python"
+    name = "python"
+    has_stats = True
 
     def __init__(self, config: FirmwareConfig, gains: GainTable | np.ndarray, theta1_rad: float = 0.0,
                  theta2_rad: float = 0.0):

@@ -25,11 +25,14 @@ import zlib
 
 import numpy as np
 
+from bus import formats as number_formats
+from bus.files import atomic_write
+
 MAGIC = b"FXGT"
 LAYOUT_VERSION = 1
-FORMATS = {"float32": 0, "q31": 1, "q15": 2}
+FORMATS = {name: number_formats.REGISTRY[name].table_code for name in number_formats.TABLE_NAMES}
 FORMAT_NAMES = {v: k for k, v in FORMATS.items()}
-FRACTION_BITS = {"q31": 31, "q15": 15}
+FRACTION_BITS = {n: f.fraction_bits for n, f in number_formats.REGISTRY.items() if f.fixed_point}
 ROWS, COLS = 2, 10
 HEADER = struct.Struct("<4sHBBHHhHI")  # magic, version, format, reserved, rows, cols, shift, reserved, period_us
 C_TYPE = {"float32": "float32_t", "q31": "q31_t", "q15": "q15_t"}
@@ -165,8 +168,6 @@ static const {C_TYPE[t.fmt]} FLEXARM_K[{ROWS}][{COLS}] = {{
 
 def write(t: GainTable, path: pathlib.Path) -> None:
     """Write in the encoding the suffix names (.h, .json, .bin), atomically."""
-    from hil.report import atomic_write
-
     path = pathlib.Path(path)
     suffix = path.suffix.lower()
     if suffix == ".bin":

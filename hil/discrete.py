@@ -22,7 +22,7 @@ import numpy as np
 import scipy.linalg
 
 from firmware_model.firmware import split_latency
-from plant_fmu.sensors import ANGLE_INDEX, VELOCITY_INDEX
+from bus.board import ANGLE_INDEX, VELOCITY_INDEX
 
 
 def zoh_pieces(a: np.ndarray, b: np.ndarray, period_s: float, fraction: float):

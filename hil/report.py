@@ -1,47 +1,24 @@
 """Tables in the paper's layout, CSV time series and PNG plots of a scenario.
 
-Every file is written atomically (a temporary file renamed into place), so
-an interrupted run never leaves a half-written result.
+Every file is written atomically (:func:`bus.files.atomic_write`), so an
+interrupted run never leaves a half-written result.
 """
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import io
 import json
 import math
-import os
 import pathlib
-import tempfile
 
 import numpy as np
 
+from bus.files import atomic_write
 from hil import paper
 from hil.scenario import ELEMENT_INDEX, ScenarioResult
 
 LABELS = {"lqr": "K_LQR", "lqr_ki": "K_LQR+KI"}
-
-
-@contextlib.contextmanager
-def atomic_write(path: pathlib.Path, mode: str = "w"):
-    """Write to a temporary file beside ``path``, then rename it into place."""
-    path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it 0600; a result file is read by others too
-    try:
-        with os.fdopen(fd, mode) as f:
-            yield f
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
 
 
 def write_json(path: pathlib.Path, data) -> None:

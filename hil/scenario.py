@@ -27,7 +27,7 @@ import numpy as np
 
 from firmware_model.law import LqrKiLaw, desired_state
 from hil import design as design_mod
-from hil import paper
+from hil import loop, paper
 from plant_fmu.reference import Params
 
 SCENARIO_DIR = pathlib.Path(__file__).resolve().parent / "scenarios"
@@ -78,12 +78,18 @@ class Scenario:
 
     @property
     def n_steps(self) -> int:
-        return int(round(self.horizon_s / self.period_s))
+        """Whole periods in the horizon."""
+        return int(self.horizon_s / self.period_s + 1e-9)
 
-    def disturbance_signals(self, n: int) -> tuple[np.ndarray | None, np.ndarray]:
-        """At t_k = k period_s, k < n: (the offset (n, 8) the controller's
-        measurement sees, or None; the FMU's base-excitation inputs (n, 2))."""
-        dz = self.disturbance.at(np.arange(n) * self.period_s)
+    @property
+    def desired_state(self) -> np.ndarray:
+        return desired_state(self.theta1_rad, self.theta2_rad)
+
+    def disturbance_signals(self, n: int, period_s: float | None = None) -> tuple[np.ndarray | None, np.ndarray]:
+        """At t_k = k period_s (default the scenario's), k < n: (the offset (n, 8)
+        the controller's measurement sees, or None; the FMU's base-excitation
+        inputs (n, 2))."""
+        dz = self.disturbance.at(np.arange(n) * (period_s or self.period_s))
         if self.disturbance.mode == "measurement":
             offset = np.zeros((n, 8))
             offset[:, :2] = dz
@@ -238,37 +244,18 @@ def gains_for(scenario: Scenario, controller: str, params: Params) -> design_mod
     return d if integral else design_mod.Design(d.k_lqr, None, d.a, d.b, "lqr_ki design, K_I dropped")
 
 
-ENERGY_OUTPUTS = ("torque_integral1", "torque_integral2", "work1", "work2", "abs_work1", "abs_work2",
-                  "elec_energy1", "elec_energy2")
-
-
 def run_closed_loop(plant, scenario: Scenario, controller: str, params: Params, variant: str = "flexible",
                     gains: design_mod.Design | None = None, progress: Callable[[float], None] | None = None) -> Run:
-    """One lock-step run on an open :class:`plant_fmu.fmu.PlantFMU` (reset here,
-    its step set to the scenario's period)."""
+    """The float law on the true state, in lock-step on an open
+    :class:`plant_fmu.fmu.PlantFMU` (reset here, its step set to the
+    scenario's period): the loop of :mod:`hil.loop` with no sensors, no
+    latency and currents commanded directly."""
     gains = gains or gains_for(scenario, controller, Params(g=scenario.g_mps2))
-    x_d = desired_state(scenario.theta1_rad, scenario.theta2_rad)
-    law = LqrKiLaw(gains.k_lqr, gains.k_i, x_d, scenario.period_s)
-    plant.step_s = scenario.period_s
-    x = plant.reset(params=params, x0=np.asarray(scenario.x0))
-    n, h = scenario.n_steps, scenario.period_s
-    xs = np.empty((n + 1, 8))
-    us = np.empty((n, 2))
-    xs[0] = x
-    y_offset, base = scenario.disturbance_signals(n)
-    measured = y_offset is not None
-    tick, step = law.tick, plant.step
-    report_every = max(1, n // 50)
-    for k in range(n):
-        u = tick(x + y_offset[k]) if measured else tick(x)
-        us[k] = u
-        x = step(u[0], u[1], base[k, 0], base[k, 1])
-        xs[k + 1] = x
-        if progress and k % report_every == 0:
-            progress(k / n)
-    energy = plant.get(ENERGY_OUTPUTS)
-    return Run(f"{controller}" if variant == "flexible" else f"{controller}_{variant}", controller, variant,
-               np.arange(n + 1) * h, xs, us, x_d, energy, plant.params["kt"])
+    law = LqrKiLaw(gains.k_lqr, gains.k_i, scenario.desired_state, scenario.period_s)
+    link = loop.LockstepLink(law, 0.0, tuple)
+    r = loop.run(plant, scenario, lambda y: (y,), link, params, progress=progress)
+    label = controller if variant == "flexible" else f"{controller}_{variant}"
+    return Run(label, controller, variant, r.t_s, r.x, r.u_a, scenario.desired_state, r.energy, plant.params["kt"])
 
 
 @dataclasses.dataclass

@@ -13,7 +13,7 @@ from firmware_model.cref import config_header
 from firmware_model.firmware import Firmware, FirmwareConfig
 from hil import scenario as S
 from hil.lockstep import run_firmware_loop
-from hil.report import atomic_write
+from bus.files import atomic_write
 
 
 def record(table, config: FirmwareConfig, scenario: str = "vibration", ticks: int = 1000, fmi_version: int = 3):

@@ -31,7 +31,8 @@ from firmware_model.firmware import Firmware, FirmwareConfig
 from hil import design as design_mod
 from hil import discrete
 from hil import scenario as S
-from hil.lockstep import DIVERGED_RAD, run_firmware_loop
+from hil.lockstep import run_firmware_loop
+from hil.loop import DIVERGED_RAD
 from plant_fmu.reference import Params
 
 DEFAULT_SCENARIOS = ("fixed-point", "vibration")

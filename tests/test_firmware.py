@@ -17,7 +17,8 @@ from hil import scenario as S
 from hil.lockstep import run_firmware_loop
 from plant_fmu.fmu import PlantFMU
 from plant_fmu.reference import Params, derivatives
-from plant_fmu.sensors import CurrentDriver, IoSpec, IoSpecError, Sensors
+from bus.board import IoSpec, IoSpecError
+from plant_fmu.sensors import CurrentDriver, Sensors
 
 K_AUG = np.hstack([paper.K_LQR, paper.K_I])
 FORMATS = ["q31", "q15", "float32", "float64"]

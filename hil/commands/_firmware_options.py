@@ -36,7 +36,7 @@ def config(args, table=None):
     """A FirmwareConfig from the options; format and period default to the table's."""
     from firmware_model.firmware import FirmwareConfig, FirmwareConfigError
     from hil.errors import InputError
-    from plant_fmu.sensors import IoSpec, IoSpecError
+    from bus.board import IoSpec, IoSpecError
 
     fmt = args.format or (table.fmt if table is not None else "q31")
     period = args.period if args.period is not None else table.period_s if table is not None else 0.001

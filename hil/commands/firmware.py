@@ -113,7 +113,7 @@ def _run_scenario(args, table, config) -> int:
            "reference_final_abs_error": mref["final_abs_error"], "reference_rmse": mref["rmse"],
            "peak_current_a": [float(v) for v in np.max(np.abs(lr.run.u_a), axis=0)] if len(lr.run.u_a) else [],
            "wall_time_s": wall_s, "real_time_factor": len(lr.codes) * config.period_s / wall_s}
-    if hasattr(fw, "stats"):
+    if fw.has_stats:
         out["firmware_stats"] = fw.stats.to_json()
     if args.json:
         print(json.dumps(report.json_safe(out), indent=2))
