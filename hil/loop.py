@@ -46,6 +46,11 @@ ENERGY_OUTPUTS = ("torque_integral1", "torque_integral2", "work1", "work2", "abs
 ZERO_A = (0.0, 0.0)
 
 
+class StopRun(Exception):
+    """Raised by a stage to end the run early (SIGTERM, a dead peer); the
+    ticks so far are kept and the result says why it stopped."""
+
+
 class Link(abc.ABC):
     """The transport stage, controller included: words of tick k in, the
     currents the plant applies over [t_k, t_k+1) out."""
@@ -100,11 +105,12 @@ class LoopResult:
     u_a: np.ndarray  # (N, 2) the currents commanded at t_k (applied ones where the command is remote)
     words: list  # what the controller read each tick (empty unless recorded)
     diverged_at_s: float | None
-    energy: dict[str, float]  # FMU energy outputs at the end (nan if diverged)
+    energy: dict[str, float]  # FMU energy outputs at the end (nan if diverged or stopped)
+    stopped: str | None = None  # why a stage ended the run early
 
     @property
     def completed(self) -> bool:
-        return self.diverged_at_s is None
+        return self.diverged_at_s is None and self.stopped is None
 
     @property
     def n_ticks(self) -> int:
@@ -132,12 +138,16 @@ def run(plant, scenario, sense: Callable, link: Link, params, *, period_s: float
     keep = words_log.append if record_words else None
     exchange, step, step_split = link.exchange, plant.step, plant.step_split
     report_every = max(1, n // 50)
-    diverged, k_end = None, n
+    diverged, k_end, stopped = None, n, None
     link.start()
     try:
         for k in range(n):
             if pace is not None:
-                pace(k)
+                try:
+                    pace(k)
+                except StopRun as e:
+                    stopped, k_end = str(e) or "stopped", k
+                    break
             words = sense(x + offset[k] if measured else x)
             if keep:
                 keep(words)
@@ -163,5 +173,7 @@ def run(plant, scenario, sense: Callable, link: Link, params, *, period_s: float
                 progress(k / n)
     finally:
         link.finish()
-    energy = plant.get(ENERGY_OUTPUTS) if diverged is None else {e: math.nan for e in ENERGY_OUTPUTS}
-    return LoopResult(np.arange(k_end + 1) * h, xs[:k_end + 1], us[:k_end], words_log[:k_end], diverged, energy)
+    done = diverged is None and stopped is None
+    energy = plant.get(ENERGY_OUTPUTS) if done else {e: math.nan for e in ENERGY_OUTPUTS}
+    return LoopResult(np.arange(k_end + 1) * h, xs[:k_end + 1], us[:k_end], words_log[:k_end], diverged, energy,
+                      stopped)

@@ -4,6 +4,7 @@ emulator (``validate-gains``, ``firmware``), and the config they build."""
 from __future__ import annotations
 
 import argparse
+import pathlib
 
 
 def add(p: argparse.ArgumentParser) -> None:
@@ -58,3 +59,34 @@ def config(args, table=None):
         raise InputError(f"option {e}") from None
 
 
+
+
+def to_args(args) -> list[str]:
+    """The options above as a command line, for a child process."""
+    out = []
+    for opt, value in (("--format", args.format), ("--period", args.period), ("--latency", args.latency),
+                       ("--velocity", args.velocity), ("--cutoff", args.cutoff),
+                       ("--integrator-limit", args.integrator_limit), ("--full-scale-log2", args.full_scale_log2),
+                       ("--encoder-bits", args.encoder_bits), ("--counts-per-rev", args.counts_per_rev),
+                       ("--dac-bits", args.dac_bits), ("--i-max", args.i_max), ("--rate-lsb", args.rate_lsb)):
+        if value is not None:
+            out += [opt, repr(value) if isinstance(value, float) else str(value)]
+    return out
+
+
+def gain_table(path: str | None, fmt: str, period_s: float):
+    """The table in ``path`` (.h, .json, .bin), or the paper's appendix gains
+    quantized to ``fmt`` at ``period_s``; converted to the firmware's format."""
+    import numpy as np
+
+    from firmware_model import gains as G
+    from hil import paper
+    from hil.errors import InputError
+
+    if path is None:
+        k = np.hstack([paper.K_LQR, paper.K_I])
+        return k if fmt == "float64" else G.quantize(k, fmt, period_s)
+    try:
+        return G.convert(G.read(pathlib.Path(path)), fmt)
+    except G.GainTableError as e:
+        raise InputError(str(e)) from None

@@ -1,0 +1,142 @@
+"""Capturing the bus: python-can's own writers (the file suffix picks the
+writer: ``.log`` candump format, ``.asc``, ``.blf``) and a CSV decoded
+through the DBC, all fed from one receive loop; and reading a capture back
+to measure what happened on the bus (frames per ID, lost and rejected frames,
+sensor-to-command latency, bus load from each frame's exact bit length).
+"""
+
+from __future__ import annotations
+
+import csv
+import pathlib
+
+import numpy as np
+
+from bus import frames as F
+
+FORMATS = ("log", "asc", "blf", "csv")
+
+
+class DecodedCsvWriter:
+    """A python-can listener that writes one row per frame: time, ID, name,
+    DLC, data, whether its CRC holds, and every signal of the DBC as a column
+    ``FRAME.signal`` (empty where the row is another frame)."""
+
+    def __init__(self, path: pathlib.Path, contract: F.Contract):
+        self.contract = contract
+        self.columns = [f"{s.name}.{sig}" for s in contract.specs.values() for sig in ("alive", *s.signals)]
+        self._index = {c: i for i, c in enumerate(self.columns)}
+        self.file = open(path, "w", newline="")
+        self._w = csv.writer(self.file)
+        self._w.writerow(["timestamp_s", "frame_id", "frame", "dlc", "data", "crc_ok", *self.columns])
+
+    def on_message_received(self, msg) -> None:
+        data = bytes(msg.data)
+        row = [""] * len(self.columns)
+        name, ok = self.contract.name_of(msg.arbitration_id) or "", ""
+        if name:
+            try:
+                _, values = self.contract.decode(msg.arbitration_id, data)
+                ok = 1
+            except F.FrameError:
+                ok, values = 0, {}
+            for sig, v in values.items():
+                i = self._index.get(f"{name}.{sig}")
+                if i is not None:
+                    row[i] = v
+        self._w.writerow([f"{msg.timestamp:.6f}", f"0x{msg.arbitration_id:03X}", name, len(data), data.hex(), ok,
+                          *row])
+
+    def flush(self) -> None:
+        self.file.flush()
+
+    def stop(self) -> None:
+        self.file.close()
+
+
+class Capture:
+    """Every frame into ``folder/capture.{log,asc,blf,csv}``."""
+
+    def __init__(self, folder: pathlib.Path, contract: F.Contract, formats=FORMATS, stem: str = "capture"):
+        import can
+
+        folder = pathlib.Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        self.paths = {fmt: folder / f"{stem}.{fmt}" for fmt in formats}
+        self.writers = []
+        for fmt, path in self.paths.items():
+            self.writers.append(DecodedCsvWriter(path, contract) if fmt == "csv" else can.Logger(str(path)))
+        self.frames = 0
+
+    def on_message(self, msg) -> None:
+        self.frames += 1
+        for w in self.writers:
+            w.on_message_received(msg)
+
+    def flush(self) -> None:
+        for w in self.writers:
+            f = getattr(w, "file", None)
+            if f is not None and not f.closed and hasattr(w, "flush"):
+                w.flush()
+
+    def close(self) -> None:
+        for w in self.writers:
+            w.stop()
+
+
+def read(path: pathlib.Path):
+    """The frames of a capture file (any suffix python-can reads), in order."""
+    import can
+
+    return list(can.LogReader(str(path)))
+
+
+def analyse(messages, contract: F.Contract, bitrate: int, duration_s: float | None = None) -> dict:
+    """What the bus carried: frames per ID, alive-counter gaps (lost) and CRC
+    failures (rejected), the latency from each FA_SYNC to the FA_CMD that
+    echoes its tick, and the bus load from the frames' exact bit lengths."""
+    per = {}
+    alive = {}
+    sync_s = {}
+    latency = []
+    bits = 0
+    t0 = t1 = None
+    for msg in messages:
+        if msg.is_error_frame or msg.is_remote_frame:
+            continue
+        data = bytes(msg.data)
+        t0 = msg.timestamp if t0 is None else t0
+        t1 = msg.timestamp
+        bits += F.frame_bits(msg.arbitration_id, data)
+        name = contract.name_of(msg.arbitration_id) or f"0x{msg.arbitration_id:03X}"
+        e = per.setdefault(name, {"frames": 0, "bad_crc": 0, "lost": 0})
+        e["frames"] += 1
+        try:
+            _, v = contract.decode(msg.arbitration_id, data)
+        except F.FrameError:
+            e["bad_crc"] += 1
+            continue
+        last = alive.get(name)
+        if last is not None:
+            e["lost"] += (v["alive"] - last - 1) & 0xF
+        alive[name] = v["alive"]
+        if name == F.SYNC:
+            sync_s[v["tick"]] = msg.timestamp
+        elif name == F.CMD and v["tick"] in sync_s:
+            latency.append(msg.timestamp - sync_s.pop(v["tick"]))
+            if len(sync_s) > 1024:
+                sync_s.clear()
+    span = duration_s or ((t1 - t0) if t0 is not None and t1 != t0 else None)
+    lat = np.array(latency) * 1e6
+    out = {"frames": per, "frames_total": sum(e["frames"] for e in per.values()), "bits": bits,
+           "span_s": span, "bus_load_percent": (100.0 * bits / span / bitrate) if span else None,
+           "latency_us": percentiles(lat), "commands_matched": int(lat.size)}
+    return out
+
+
+def percentiles(values_us: np.ndarray) -> dict:
+    if values_us.size == 0:
+        return {"p50": None, "p99": None, "p99.9": None, "max": None, "n": 0}
+    p = np.percentile(values_us, [50, 99, 99.9])
+    return {"p50": float(p[0]), "p99": float(p[1]), "p99.9": float(p[2]), "max": float(values_us.max()),
+            "n": int(values_us.size)}

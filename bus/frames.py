@@ -1,0 +1,278 @@
+"""The frames of ``flexarm.dbc``: encode and decode through cantools (each
+message's codec built once), with the end-to-end protection every frame
+carries, and the frames' exact length on the wire.
+
+End-to-end protection (docs/BUS.md):
+
+* byte 0: CRC-8/SAE-J1850 (polynomial 0x1D, initial value 0xFF, final XOR
+  0xFF, not reflected; check value 0x4B for "123456789") over the 11-bit
+  frame ID as two bytes, low byte first, then data bytes 1 .. DLC-1. The ID
+  is covered, so a frame whose ID was corrupted into another valid ID fails;
+* low nibble of byte 1: an alive counter, stepping by one (mod 16) each time
+  the sender sends that frame. The plant's tick frames all carry
+  ``tick mod 16``, which is how the controller matches the words of one tick.
+
+Encoder counts travel as the low 24 bits of the multi-turn count
+(:func:`wrap_count`); the receiver extends them to 32 bits against its last
+count (:func:`extend_count`), exact while a count moves less than 2^23 per
+tick and starts within +/- 2^23.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+
+DBC_PATH = pathlib.Path(__file__).resolve().parent / "flexarm.dbc"
+
+CMD, ENC_LINK, ENC_MOTOR, RATE_LINK, RATE_MOTOR, SYNC, STATUS, HB_PLANT, HB_CTRL = (
+    "FA_CMD", "FA_ENC_LINK", "FA_ENC_MOTOR", "FA_RATE_LINK", "FA_RATE_MOTOR", "FA_SYNC", "FA_STATUS",
+    "FA_HB_PLANT", "FA_HB_CTRL")
+#: the plant's frames of one tick, in the order sent (FA_SYNC last: "the words are complete")
+TICK_FRAMES = (ENC_LINK, ENC_MOTOR, SYNC)
+TICK_FRAMES_WITH_RATES = (ENC_LINK, ENC_MOTOR, RATE_LINK, RATE_MOTOR, SYNC)
+COUNT_BITS = 24
+RATE_BITS = 16  # the widest rate word the frames carry
+#: the controller's status goes out every this many ticks; heartbeats at a fixed period
+STATUS_EVERY_TICKS = 10
+HEARTBEAT_PERIOD_S = 0.1
+MODES = {"init": 0, "run": 1, "safe": 2, "fault": 3}
+HEARTBEAT_STATES = {"boot": 0, "waiting": 1, "ready": 1, "running": 2, "stopping": 3}
+
+
+class FrameError(ValueError):
+    """A frame that cannot be taken: unknown ID, wrong length, bad CRC (names the frame)."""
+
+
+# -- CRC-8/SAE-J1850 --------------------------------------------------------------------------------------
+def _crc8_table(poly: int = 0x1D) -> bytes:
+    table = bytearray(256)
+    for i in range(256):
+        c = i
+        for _ in range(8):
+            c = ((c << 1) ^ poly) & 0xFF if c & 0x80 else (c << 1) & 0xFF
+        table[i] = c
+    return bytes(table)
+
+
+CRC8_TABLE = _crc8_table()
+
+
+def crc8(data: bytes, crc: int = 0xFF) -> int:
+    """CRC-8/SAE-J1850 of ``data`` (continue from ``crc`` before the final XOR)."""
+    t = CRC8_TABLE
+    for b in data:
+        crc = t[crc ^ b]
+    return crc ^ 0xFF
+
+
+def frame_crc(frame_id: int, data) -> int:
+    """The CRC byte of a frame: over the ID (two bytes, low first) and data[1:]."""
+    return crc8(bytes((frame_id & 0xFF, frame_id >> 8)) + bytes(data[1:]))
+
+
+# -- 24-bit encoder counts --------------------------------------------------------------------------------
+_HALF = 1 << (COUNT_BITS - 1)
+_MASK = (1 << COUNT_BITS) - 1
+
+
+def wrap_count(count: int) -> int:
+    """The low 24 bits of a count, as the signed value the frame carries."""
+    return ((count + _HALF) & _MASK) - _HALF
+
+
+def extend_count(wrapped: int, previous: int | None) -> int:
+    """The 32-bit count from a frame's 24 bits: the previous count plus the
+    24-bit difference (sign-extended); the first count is taken as it is."""
+    if previous is None:
+        return wrapped
+    return previous + wrap_count(wrapped - previous)
+
+
+# -- the codec --------------------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class FrameSpec:
+    name: str
+    frame_id: int
+    dlc: int
+    cycle_ms: int
+    sender: str
+    signals: tuple[str, ...]  # payload signals (crc and alive excluded)
+
+
+class Contract:
+    """The DBC, loaded once: ``encode(name, values, alive) -> (id, bytes)`` and
+    ``decode(id, data) -> (name, values)``, both with the CRC."""
+
+    def __init__(self, path: pathlib.Path | str = DBC_PATH):
+        import cantools
+
+        self.path = pathlib.Path(path)
+        try:
+            self.db = cantools.database.load_file(str(self.path))
+        except (OSError, cantools.database.UnsupportedDatabaseFormatError) as e:
+            raise FrameError(f"{self.path}: not a readable DBC file ({e})") from None
+        self.specs: dict[str, FrameSpec] = {}
+        self._by_id: dict[int, tuple] = {}
+        self._encoders: dict[str, tuple] = {}
+        for m in self.db.messages:
+            names = [s.name for s in m.signals]
+            if names[:2] != ["crc", "alive"] or m.signals[0].start != 0 or m.signals[1].start != 8:
+                raise FrameError(f"{self.path}: frame {m.name}: byte 0 must be 'crc' and bits 8..11 'alive'")
+            spec = FrameSpec(m.name, m.frame_id, m.length, int(m.cycle_time or 0),
+                             m.senders[0] if m.senders else "", tuple(names[2:]))
+            self.specs[m.name] = spec
+            self._by_id[m.frame_id] = (spec, m.decode)
+            self._encoders[m.name] = (m.frame_id, m.encode)
+
+    def spec(self, name: str) -> FrameSpec:
+        return self.specs[name]
+
+    def frame_id(self, name: str) -> int:
+        return self.specs[name].frame_id
+
+    def name_of(self, frame_id: int) -> str | None:
+        hit = self._by_id.get(frame_id)
+        return hit[0].name if hit else None
+
+    def encode(self, name: str, values: dict, alive: int) -> tuple[int, bytes]:
+        """The frame's ID and bytes, its alive counter and CRC filled in."""
+        frame_id, encode = self._encoders[name]
+        values = dict(values, crc=0, alive=alive & 0xF)
+        data = bytearray(encode(values, scaling=False, strict=False))
+        data[0] = frame_crc(frame_id, data)
+        return frame_id, bytes(data)
+
+    def decode(self, frame_id: int, data: bytes, check_crc: bool = True) -> tuple[str, dict]:
+        """(name, signal values, alive and crc included); :class:`FrameError`
+        names the frame for an unknown ID, a wrong length or a CRC mismatch."""
+        hit = self._by_id.get(frame_id)
+        if hit is None:
+            raise FrameError(f"frame 0x{frame_id:03X}: not in {self.path.name}")
+        spec, decode = hit
+        if len(data) != spec.dlc:
+            raise FrameError(f"frame {spec.name} (0x{frame_id:03X}): {len(data)} data bytes, expected {spec.dlc}")
+        if check_crc:
+            want = frame_crc(frame_id, data)
+            if data[0] != want:
+                raise FrameError(f"frame {spec.name} (0x{frame_id:03X}): CRC 0x{data[0]:02X}, computed 0x{want:02X}")
+        return spec.name, decode(data, scaling=False, decode_choices=False)
+
+
+class AliveCheck:
+    """The receiver's side of one sender's alive counter: ``accept(alive)`` is
+    False for a counter that did not step by one (a repeat or a gap)."""
+
+    def __init__(self):
+        self.last: int | None = None
+        self.errors = 0
+
+    def accept(self, alive: int) -> bool:
+        ok = self.last is None or alive == (self.last + 1) & 0xF
+        if not ok:
+            self.errors += 1
+        self.last = alive
+        return ok
+
+
+# -- frames on the wire -----------------------------------------------------------------------------------
+INTERFRAME_BITS = 3
+_CAN_CRC15_POLY = 0x4599
+
+
+def _can_crc15(bits: list[int]) -> int:
+    crc = 0
+    for b in bits:
+        nxt = b ^ ((crc >> 14) & 1)
+        crc = (crc << 1) & 0x7FFF
+        if nxt:
+            crc ^= _CAN_CRC15_POLY
+    return crc
+
+
+def frame_bits(frame_id: int, data: bytes, with_interframe: bool = True) -> int:
+    """Exact bit length of a classic base-format (11-bit ID) data frame on the
+    wire: SOF, ID, RTR, IDE, r0, DLC, data and CRC-15 with their stuff bits
+    (one after every run of five equal bits, counting stuff bits), then the
+    unstuffed CRC delimiter, ACK slot and delimiter and 7-bit EOF, plus the
+    3-bit interframe space."""
+    n = len(data)
+    if not 0 <= n <= 8 or not 0 <= frame_id < 2048:
+        raise FrameError(f"frame 0x{frame_id:X}: not a classic base frame ({n} bytes)")
+    bits = [0]
+    bits += [(frame_id >> (10 - i)) & 1 for i in range(11)]
+    bits += [0, 0, 0]  # RTR (data frame), IDE (base format), r0
+    bits += [(n >> (3 - i)) & 1 for i in range(4)]
+    for byte in data:
+        bits += [(byte >> (7 - i)) & 1 for i in range(8)]
+    crc = _can_crc15(bits)
+    bits += [(crc >> (14 - i)) & 1 for i in range(15)]
+    stuffed, run, last = 0, 0, None
+    for b in bits:
+        if b == last:
+            run += 1
+        else:
+            run, last = 1, b
+        if run == 5:
+            stuffed += 1
+            run, last = 1, 1 - b  # the stuff bit starts the next run
+    return len(bits) + stuffed + 1 + 2 + 7 + (INTERFRAME_BITS if with_interframe else 0)
+
+
+def worst_case_bits(dlc: int, with_interframe: bool = True) -> int:
+    """The standard worst-case length of a base frame with ``dlc`` bytes:
+    8n + 44 + floor((34 + 8n - 1) / 4), plus the interframe space."""
+    return 8 * dlc + 44 + (34 + 8 * dlc - 1) // 4 + (INTERFRAME_BITS if with_interframe else 0)
+
+
+def unstuffed_bits(dlc: int, with_interframe: bool = True) -> int:
+    """The shortest a base frame with ``dlc`` bytes can be: 8n + 44 (no stuff bits)."""
+    return 8 * dlc + 44 + (INTERFRAME_BITS if with_interframe else 0)
+
+
+def frame_set(contract: Contract, with_rates: bool) -> list[FrameSpec]:
+    """The frames the rig sends (heartbeats included)."""
+    rates = {RATE_LINK, RATE_MOTOR}
+    return [s for s in contract.specs.values() if with_rates or s.name not in rates]
+
+
+def frames_per_second(name: str, tick_hz: float) -> float:
+    """How often the rig sends a frame at a tick rate: the tick frames and the
+    command once a tick, the status every STATUS_EVERY_TICKS ticks, the
+    heartbeats every HEARTBEAT_PERIOD_S."""
+    if name in (HB_PLANT, HB_CTRL):
+        return 1.0 / HEARTBEAT_PERIOD_S
+    if name == STATUS:
+        return tick_hz / STATUS_EVERY_TICKS
+    return tick_hz
+
+
+def worst_case_load(contract: Contract, tick_hz: float, bitrate: int, with_rates: bool) -> dict:
+    """Bus load of the rig's frame set at a tick rate, every frame at its
+    worst-case length (stuff bits included)."""
+    per_s = {s.name: frames_per_second(s.name, tick_hz) for s in frame_set(contract, with_rates)}
+    bits_per_s = sum(rate * worst_case_bits(contract.spec(n).dlc) for n, rate in per_s.items())
+    per_tick = [n for n in per_s if n not in (STATUS, HB_PLANT, HB_CTRL)]
+    return {"tick_hz": tick_hz, "bitrate": bitrate, "with_rates": with_rates, "frames_per_s": per_s,
+            "bits_per_s": bits_per_s, "load_percent": 100.0 * bits_per_s / bitrate,
+            "tick_frames_us": 1e6 * sum(worst_case_bits(contract.spec(n).dlc) for n in per_tick) / bitrate,
+            "fits": bits_per_s < bitrate}
+
+
+def tick_frames(contract: Contract, tick: int, counts, rates=None) -> list[tuple[int, bytes]]:
+    """The plant's frames of one tick, in the order sent: encoders, rate words
+    (if any), FA_SYNC last. Every frame's alive counter is ``tick mod 16``."""
+    a = tick & 0xF
+    w = [wrap_count(c) for c in counts]
+    out = [contract.encode(ENC_LINK, {"count1": w[0], "count2": w[1]}, a),
+           contract.encode(ENC_MOTOR, {"count3": w[2], "count4": w[3]}, a)]
+    if rates is not None:
+        out.append(contract.encode(RATE_LINK, {"rate1": rates[0], "rate2": rates[1]}, a))
+        out.append(contract.encode(RATE_MOTOR, {"rate3": rates[2], "rate4": rates[3]}, a))
+    out.append(contract.encode(SYNC, {"rates": int(rates is not None), "tick": tick & 0xFFFF}, a))
+    return out
+
+
+def echo_tick(tick_now: int, echo16: int) -> int:
+    """The full tick number of a 16-bit echo, taken as the latest at or before ``tick_now``."""
+    return tick_now - ((tick_now - echo16) & 0xFFFF)

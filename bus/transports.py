@@ -1,0 +1,211 @@
+"""Opening the rig's bus: any python-can interface, chosen as python-can
+chooses it (``interface``, ``channel``, ``bitrate``), with the rig's safe
+defaults (docs/BUS.md):
+
+* ``socketcan``: a real Linux host, on ``vcan0`` (``ip link add dev vcan0 type
+  vcan && ip link set up vcan0``, or ``hil vcan up``) or a real adapter's
+  ``can0``. Needs the kernel's CAN support (AF_CAN).
+* ``udp_multicast`` (the default where AF_CAN is missing): python-can's
+  multi-process bus over UDP multicast, no broker. With ``hop_limit=0`` (the
+  default here) the rig keeps it on this host: the socket joins the group on
+  the loopback interface and sends there with a TTL of 0, so neither a frame
+  nor a group-membership report reaches a network interface. python-can's own
+  set-up joins on every interface (its default hop limit of 1 puts every
+  frame on the LAN); the rig uses it only when asked for a hop limit > 0.
+* ``remote``: python-can-remote's client (``channel="ws://127.0.0.1:54701/"``);
+  its server is started bound to 127.0.0.1 unless another address is named.
+* ``slcan``: a USB-CAN adapter of the CANable class on a serial port (pyserial).
+* ``virtual``: python-can's in-process bus (one process only; tests).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import errno
+import shutil
+import socket
+import subprocess
+
+DEFAULT_GROUP = "239.74.163.2"  # python-can's IPv4 default group (administratively scoped)
+DEFAULT_PORT = 43113
+DEFAULT_BITRATE = 1_000_000
+INTERFACES = ("socketcan", "udp_multicast", "remote", "slcan", "virtual")
+
+
+class TransportError(RuntimeError):
+    """The bus cannot be opened here (says why, and what else to use)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class BusSpec:
+    """Which bus the nodes meet on: what ``--interface``, ``--channel``,
+    ``--bitrate`` and ``--hop-limit`` say."""
+
+    interface: str = "udp_multicast"
+    channel: str | None = None
+    bitrate: int = DEFAULT_BITRATE
+    hop_limit: int = 0
+    port: int = DEFAULT_PORT
+
+    def __post_init__(self):
+        if self.interface not in INTERFACES:
+            raise TransportError(f"--interface: expected one of {', '.join(INTERFACES)}, got {self.interface!r}")
+        if not 10_000 <= self.bitrate <= 1_000_000:
+            raise TransportError(f"--bitrate: classic CAN runs 10 kbit/s to 1 Mbit/s, got {self.bitrate}")
+        if not 0 <= self.hop_limit <= 255:
+            raise TransportError(f"--hop-limit: expected 0..255, got {self.hop_limit}")
+        if not 1 <= self.port <= 65535:
+            raise TransportError(f"--port: expected 1..65535, got {self.port}")
+
+    @property
+    def resolved_channel(self) -> str:
+        if self.channel:
+            return self.channel
+        return {"socketcan": "vcan0", "udp_multicast": DEFAULT_GROUP, "remote": "ws://127.0.0.1:54701/",
+                "virtual": "flexarm"}.get(self.interface, "")
+
+    def to_args(self) -> list[str]:
+        """The command-line options that name this bus (for child processes)."""
+        args = ["--interface", self.interface, "--bitrate", str(self.bitrate), "--hop-limit", str(self.hop_limit),
+                "--port", str(self.port)]
+        if self.channel:
+            args += ["--channel", self.channel]
+        return args
+
+    def to_json(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["channel"] = self.resolved_channel
+        return d
+
+
+def default_interface() -> str:
+    """socketcan where the kernel has CAN and vcan0 exists, else udp_multicast."""
+    ok, _ = socketcan_available()
+    if ok:
+        try:
+            socket.if_nametoindex("vcan0")
+            return "socketcan"
+        except OSError:
+            pass
+    return "udp_multicast"
+
+
+def socketcan_available() -> tuple[bool, str]:
+    """(True, "") where AF_CAN sockets open, else (False, the reason)."""
+    family = getattr(socket, "AF_CAN", None)
+    if family is None:
+        return False, "this Python has no socket.AF_CAN"
+    try:
+        s = socket.socket(family, socket.SOCK_RAW, socket.CAN_RAW)
+    except OSError as e:
+        why = "the kernel has no CAN support (CONFIG_CAN is off)" if e.errno in (
+            errno.EAFNOSUPPORT, errno.EPROTONOSUPPORT) else e.strerror
+        return False, f"AF_CAN sockets fail here: {why}"
+    s.close()
+    return True, ""
+
+
+def vcan_up(name: str = "vcan0") -> str:
+    """Create and raise a virtual CAN interface (root, a kernel with vcan).
+    Returns what was done; raises TransportError with the reason."""
+    ok, why = socketcan_available()
+    if not ok:
+        raise TransportError(f"cannot create {name}: {why}. Use --interface udp_multicast instead.")
+    ip = shutil.which("ip")
+    if ip is None:
+        raise TransportError("the 'ip' command (iproute2) is missing")
+    try:
+        socket.if_nametoindex(name)
+        return f"{name} exists"
+    except OSError:
+        pass
+    for cmd in ([ip, "link", "add", "dev", name, "type", "vcan"], [ip, "link", "set", "up", name]):
+        r = subprocess.run(cmd, capture_output=True, text=True)
+        if r.returncode:
+            raise TransportError(f"{' '.join(cmd)}: {r.stderr.strip() or 'failed'} (needs root and the vcan module)")
+    return f"created {name} and set it up"
+
+
+def open_bus(spec: BusSpec, **kwargs):
+    """A python-can bus for ``spec``; :class:`TransportError` says why not."""
+    import can
+
+    channel = spec.resolved_channel
+    try:
+        if spec.interface == "udp_multicast":
+            if spec.hop_limit == 0:
+                return LoopbackMulticastBus(channel, port=spec.port, **kwargs)
+            return can.Bus(interface="udp_multicast", channel=channel, port=spec.port, hop_limit=spec.hop_limit,
+                           **kwargs)
+        if spec.interface == "socketcan":
+            ok, why = socketcan_available()
+            if not ok:
+                raise TransportError(f"socketcan: {why}; use --interface udp_multicast (multi-process, this host "
+                                     f"only) or slcan (a USB adapter)")
+            return can.Bus(interface="socketcan", channel=channel, **kwargs)
+        if spec.interface == "slcan":
+            if not channel:
+                raise TransportError("slcan: --channel names the serial port (for example /dev/ttyACM0)")
+            return can.Bus(interface="slcan", channel=channel, bitrate=spec.bitrate, **kwargs)
+        if spec.interface == "remote":
+            return can.Bus(interface="remote", channel=channel, bitrate=spec.bitrate, **kwargs)
+        return can.Bus(interface="virtual", channel=channel, **kwargs)
+    except TransportError:
+        raise
+    except (can.CanError, OSError, ImportError, ValueError) as e:
+        hint = ""
+        if spec.interface == "udp_multicast":
+            hint = ("; this host has no multicast route on the loopback interface? Other transports: "
+                    "socketcan (Linux with CAN), remote (python-can-remote), slcan (a USB adapter)")
+        raise TransportError(f"{spec.interface} on {channel!r}: {e}{hint}") from e
+
+
+def _loopback_classes():
+    """python-can's UDP multicast bus with its socket bound to the loopback
+    interface (created lazily: python-can is imported only when a bus opens)."""
+    import struct
+
+    from can import BusABC, CanProtocol
+    from can.interfaces.udp_multicast import bus as udp
+
+    class LoopbackGroup(udp.GeneralPurposeUdpMulticastBus):
+        def _create_socket(self, address_family):
+            if address_family != socket.AF_INET:
+                raise OSError(errno.EAFNOSUPPORT, "the loopback multicast bus is IPv4 only")
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            try:
+                lo = socket.inet_aton("127.0.0.1")
+                sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, struct.pack("@I", 0))
+                sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, lo)
+                sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+                sock.setsockopt(socket.SOL_SOCKET, udp.SO_TIMESTAMPNS, 1)
+                self.timestamp_nanosecond = True
+                sock.bind((self.group, self.port))  # the group's datagrams only, not the port on every address
+                sock.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, socket.inet_aton(self.group) + lo)
+                return sock
+            except OSError:
+                sock.close()
+                raise
+
+    class Bus(udp.UdpMulticastBus):
+        def __init__(self, channel: str = DEFAULT_GROUP, port: int = DEFAULT_PORT, fd: bool = False, **kwargs):
+            udp.is_msgpack_installed()
+            BusABC.__init__(self, channel, **kwargs)
+            self._multicast = LoopbackGroup(channel, port, 0)
+            self._can_protocol = CanProtocol.CAN_FD if fd else CanProtocol.CAN_20
+            self.channel_info = f"udp_multicast {channel}:{port} on 127.0.0.1, TTL 0"
+
+    return Bus
+
+
+_LOOPBACK = None
+
+
+def LoopbackMulticastBus(channel: str = DEFAULT_GROUP, port: int = DEFAULT_PORT, **kwargs):
+    """python-can's ``udp_multicast`` bus, kept on this host (see the module doc)."""
+    global _LOOPBACK
+    if _LOOPBACK is None:
+        _LOOPBACK = _loopback_classes()
+    return _LOOPBACK(channel, port=port, **kwargs)

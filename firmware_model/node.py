@@ -1,0 +1,127 @@
+"""The controller node: the firmware's side of the bus, as an MCU runs it in
+its CAN receive handler (``firmware_model/c/fa_node.c`` is the same in C).
+
+``ControllerNode.on_frame(frame_id, data)`` takes one received frame and
+returns the frames to send in answer (a command, and every
+:data:`bus.frames.STATUS_EVERY_TICKS` ticks a status):
+
+1. a frame with an unknown ID, a wrong length or a bad CRC is rejected and
+   counted (``rx_errors``; the status frame's ``rx_error`` flag);
+2. a sensor frame whose alive counter repeats the last one it had (a stale or
+   replayed frame) is rejected too; gaps (lost frames) are counted;
+3. the sensor frames are kept by alive counter; ``FA_SYNC`` with alive a
+   completes tick a: with the link and motor encoders of a (and the rate
+   frames, if the SYNC says so) the counts are extended to 32 bits
+   (:func:`bus.frames.extend_count`), the back-end ticks, and the command
+   goes out with the SYNC's tick number echoed. A SYNC without its words is
+   a missed tick (``missed_ticks``): no command.
+
+The node knows no clock: the process around it (``hil controller``) adds
+the modelled latency and sends the heartbeat.
+"""
+
+from __future__ import annotations
+
+from bus import frames as F
+
+
+class ControllerNode:
+    def __init__(self, contract: F.Contract, backend):
+        self.contract = contract
+        self.backend = backend
+        self.reset()
+
+    def reset(self) -> None:
+        self.words: dict[str, tuple[int, dict]] = {}  # frame name -> (alive, values)
+        self.alive = {n: F.AliveCheck() for n in (*F.TICK_FRAMES_WITH_RATES,)}
+        self.counts: list[int | None] = [None] * 4
+        self.cmd_alive = 0
+        self.status_alive = 0
+        self.fw_tick = 0
+        self.rx_errors = 0
+        self.lost_frames = 0
+        self.missed_ticks = 0
+        self.overruns = 0
+        self.mode = F.MODES["init"]
+        self._flags = dict(sat_output=0, clamp_integrator=0, sat_state=0, overflow=0, rx_error=0)
+        self._stats_seen = None
+
+    # -- frames in -------------------------------------------------------------------------------------
+    def on_frame(self, frame_id: int, data: bytes) -> list[tuple[int, bytes]]:
+        name = self.contract.name_of(frame_id)
+        if name is None or self.contract.spec(name).sender != "PLANT":
+            return []  # not ours to act on (our own frames, the other node's heartbeat is watched elsewhere)
+        try:
+            name, values = self.contract.decode(frame_id, data)
+        except F.FrameError:
+            self._reject()
+            return []
+        if name == F.HB_PLANT:
+            return []
+        check = self.alive[name]
+        last = check.last
+        if last is not None and values["alive"] == last:  # a repeat: stale or replayed
+            check.errors += 1
+            self._reject()
+            return []
+        if last is not None and values["alive"] != (last + 1) & 0xF:
+            self.lost_frames += (values["alive"] - last - 1) & 0xF
+        check.last = values["alive"]
+        if name != F.SYNC:
+            self.words[name] = (values["alive"], values)
+            return []
+        return self._tick(values)
+
+    def _reject(self) -> None:
+        self.rx_errors += 1
+        self._flags["rx_error"] = 1
+
+    def _tick(self, sync: dict) -> list[tuple[int, bytes]]:
+        a = sync["alive"]
+        need = (F.ENC_LINK, F.ENC_MOTOR, F.RATE_LINK, F.RATE_MOTOR) if sync["rates"] else (F.ENC_LINK, F.ENC_MOTOR)
+        got = [self.words.get(n) for n in need]
+        if any(w is None or w[0] != a for w in got):
+            self.missed_ticks += 1
+            return []
+        link, motor = got[0][1], got[1][1]
+        wrapped = (link["count1"], link["count2"], motor["count3"], motor["count4"])
+        counts = [F.extend_count(w, p) for w, p in zip(wrapped, self.counts)]
+        self.counts = counts
+        rates = None
+        if sync["rates"]:
+            rl, rm = got[2][1], got[3][1]
+            rates = [rl["rate1"], rl["rate2"], rm["rate3"], rm["rate4"]]
+        code1, code2 = self.backend.tick(counts, rates)
+        self.mode = F.MODES["run"]
+        self.fw_tick += 1
+        out = [self.contract.encode(F.CMD, dict(code1=code1, code2=code2, tick=sync["tick"]), self.cmd_alive)]
+        self.cmd_alive = (self.cmd_alive + 1) & 0xF
+        self._note_stats()
+        if self.fw_tick % F.STATUS_EVERY_TICKS == 0:
+            out.append(self.status_frame())
+        return out
+
+    def _note_stats(self) -> None:
+        """Sticky flags from the back-end's statistics, where it keeps them."""
+        if not self.backend.has_stats:
+            return
+        st = self.backend.stats
+        now = (st.output_saturations, st.integrator_clamps, st.state_saturations, st.product_overflows)
+        if self._stats_seen is not None:
+            for key, a, b in zip(("sat_output", "clamp_integrator", "sat_state", "overflow"), now, self._stats_seen):
+                if a != b:
+                    self._flags[key] = 1
+        self._stats_seen = now
+
+    # -- frames out ------------------------------------------------------------------------------------
+    def status_frame(self) -> tuple[int, bytes]:
+        values = dict(mode=self.mode, overruns=self.overruns & 0xFF, fw_tick=self.fw_tick & 0xFFFF,
+                      rx_errors=self.rx_errors & 0xFF, **self._flags)
+        frame = self.contract.encode(F.STATUS, values, self.status_alive)
+        self.status_alive = (self.status_alive + 1) & 0xF
+        self._flags = dict.fromkeys(self._flags, 0)
+        return frame
+
+    def to_json(self) -> dict:
+        return {"ticks": self.fw_tick, "rx_errors": self.rx_errors, "lost_frames": self.lost_frames,
+                "missed_ticks": self.missed_ticks, "overruns": self.overruns}

@@ -1,0 +1,34 @@
+"""The bus options shared by the rig's commands (``plant``, ``controller``,
+``capture``, ``run``), named as python-can names them."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add(p: argparse.ArgumentParser) -> None:
+    from bus.transports import DEFAULT_BITRATE, DEFAULT_PORT, INTERFACES
+
+    b = p.add_argument_group("bus (python-can)")
+    b.add_argument("--interface", choices=INTERFACES, default=None,
+                   help="python-can interface (default: socketcan where vcan0 exists, else udp_multicast on "
+                        "this host)")
+    b.add_argument("--channel", help="vcan0 / can0 (socketcan), a multicast group (udp_multicast, default "
+                                     "239.74.163.2), a serial port (slcan), ws://127.0.0.1:54701/ (remote)")
+    b.add_argument("--bitrate", type=int, default=DEFAULT_BITRATE, metavar="BIT_S",
+                   help="bus bitrate for adapters and the load figures (default 1000000)")
+    b.add_argument("--hop-limit", type=int, default=0, metavar="N",
+                   help="udp_multicast only: 0 (default) keeps every frame on this host; N > 0 lets frames "
+                        "onto the network, N hops far")
+    b.add_argument("--port", type=int, default=DEFAULT_PORT, help="udp_multicast UDP port (default 43113)")
+
+
+def spec(args):
+    from bus.transports import BusSpec, TransportError, default_interface
+    from hil.errors import InputError
+
+    try:
+        return BusSpec(interface=args.interface or default_interface(), channel=args.channel, bitrate=args.bitrate,
+                       hop_limit=args.hop_limit, port=args.port)
+    except TransportError as e:
+        raise InputError(str(e)) from None

@@ -1,0 +1,79 @@
+"""Capture every frame on the rig's bus: capture.log (candump format),
+capture.asc, capture.blf (python-can's writers; readable by can.LogReader,
+can-utils and other offline CAN tools) and capture.csv (decoded through
+bus/flexarm.dbc, one column per signal).
+
+  hil capture --out runs/cap                 # until Ctrl-C or SIGTERM
+  hil capture --decode --duration 2          # print decoded frames live
+
+It joins a bus it did not start: run it beside a real plant and board.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from hil.commands import _bus_options
+
+HELP = "capture the bus to .log/.asc/.blf/.csv, or print decoded frames live"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", metavar="DIR", help="folder for the capture files (default: none, with --decode)")
+    p.add_argument("--formats", default="log,asc,blf,csv", help="which files (default log,asc,blf,csv)")
+    p.add_argument("--decode", action="store_true", help="print each frame decoded through the DBC")
+    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: at SIGTERM)")
+    p.add_argument("--ready", action="store_true", help="print READY on stdout once on the bus")
+    _bus_options.add(p)
+
+
+def run(args) -> int:
+    from bus import capture as C
+    from bus import frames as F
+    from bus.transports import open_bus
+    from hil.errors import InputError
+    from hil.rig.controller import Stop
+
+    formats = [f for f in args.formats.split(",") if f]
+    bad = [f for f in formats if f not in C.FORMATS]
+    if bad:
+        raise InputError(f"--formats: unknown {bad[0]!r}; choose from {', '.join(C.FORMATS)}")
+    if not args.out and not args.decode:
+        raise InputError("nothing to do: give --out DIR, --decode, or both")
+    contract = F.Contract()
+    stop = Stop().install()
+    bus = open_bus(_bus_options.spec(args))
+    cap = C.Capture(args.out, contract, formats) if args.out else None
+    try:
+        if args.ready:
+            print("READY", flush=True)
+        end = time.time() + args.duration if args.duration else None
+        next_flush = time.time() + 0.1
+        while not stop.requested and (end is None or time.time() < end):
+            msg = bus.recv(0.05)
+            if msg is not None:
+                if cap:
+                    cap.on_message(msg)
+                if args.decode:
+                    print(describe(contract, msg), flush=True)
+            if cap and time.time() >= next_flush:
+                cap.flush()
+                next_flush = time.time() + 0.1
+    finally:
+        if cap:
+            cap.close()
+        bus.shutdown()
+    return 0
+
+
+def describe(contract, msg) -> str:
+    from bus import frames as F
+
+    head = f"{msg.timestamp:.6f} {msg.arbitration_id:03X} [{msg.dlc}] {bytes(msg.data).hex(' ')}"
+    try:
+        name, values = contract.decode(msg.arbitration_id, bytes(msg.data))
+    except F.FrameError as e:
+        return f"{head}  ! {e}"
+    sig = " ".join(f"{k}={v}" for k, v in values.items() if k != "crc")
+    return f"{head}  {name} {sig}"

@@ -1,0 +1,72 @@
+"""The controller node of the CAN rig: a firmware back-end on the bus, where
+a real MCU would sit.
+
+It takes the plant's tick frames, checks each frame's CRC and alive counter,
+ticks the back-end when a tick's words are complete (on FA_SYNC, or on its
+own timer with --trigger timer), and answers with FA_CMD (the two DAC codes)
+and every 10 ticks FA_STATUS; every 100 ms its heartbeat. The modelled
+latency (--latency, in ticks; default 0 here) adds to the bus's own.
+
+  hil controller --gains gains.bin --backend c --format q31
+
+Without --gains it runs the paper's appendix gains in the firmware's format.
+On SIGTERM or Ctrl-C it stops and writes its statistics (--out FILE).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from hil.commands import _bus_options, _firmware_options
+
+HELP = "the rig's controller node: a firmware back-end on the bus"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--gains", metavar="FILE", help="gain table (.h, .json, .bin); default the paper's gains")
+    p.add_argument("--backend", choices=("python", "c"), default="c",
+                   help="the emulator or the C reference (default c)")
+    p.add_argument("--scenario", default="vibration", help="scenario whose set points it holds (default vibration)")
+    p.add_argument("--trigger", choices=("sync", "timer"), default="sync",
+                   help="tick on FA_SYNC (default) or on its own timer at the period")
+    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: at SIGTERM)")
+    p.add_argument("--out", metavar="FILE", help="write the node's statistics as JSON")
+    p.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                   help="run under SCHED_FIFO at priority N (1..99) where permitted (default 0: normal)")
+    p.add_argument("--ready", action="store_true", help="print READY on stdout once on the bus")
+    _bus_options.add(p)
+    _firmware_options.add(p)
+    p.set_defaults(latency=0.0, format="q31")
+
+
+def run(args) -> int:
+    from bus import frames as F
+    from bus.files import atomic_write
+    from bus.transports import open_bus
+    from firmware_model.backends import create
+    from firmware_model.node import ControllerNode
+    from hil import scenario as S
+    from hil.rig.controller import Stop, serve, set_realtime
+
+    config = _firmware_options.config(args)
+    sc = S.load(args.scenario)
+    table = _firmware_options.gain_table(args.gains, config.fmt, config.period_s)
+    backend = create(args.backend, config, table, sc.theta1_rad, sc.theta2_rad)
+    node = ControllerNode(F.Contract(), backend)
+    sched = set_realtime(args.rt_priority)
+    stop = Stop().install()
+    bus = open_bus(_bus_options.spec(args))
+    try:
+        stats = serve(bus, node, config.period_s, config.latency_ticks, stop, args.trigger, args.duration,
+                      on_ready=(lambda: print("READY", flush=True)) if args.ready else None)
+    finally:
+        bus.shutdown()
+    stats.update(backend=args.backend, format=config.fmt, trigger=args.trigger, latency_ticks=config.latency_ticks,
+                 scheduling=sched)
+    if args.out:
+        with atomic_write(args.out) as f:
+            json.dump(stats, f, indent=2)
+    elif not args.ready:
+        print(json.dumps(stats, indent=2))
+    return 0

@@ -1,0 +1,71 @@
+"""The plant node of the CAN rig: the arm's FMU at real-time pace, the
+bus's master.
+
+Each tick (default 1 kHz: sleep, then spin to the deadline) it applies the
+newest valid FA_CMD that arrived before the tick, steps the FMU, and sends
+the tick's encoder (and rate) frames and FA_SYNC; every 100 ms its heartbeat.
+It waits for the controller's heartbeat before the first tick. It runs the
+scenario's disturbance. Into --out it writes plant.json (errors, tick
+lateness, overruns, command age) and ticks.csv (one row per tick).
+
+Run alone, it is the plant for a real board on the bus:
+
+  hil plant --interface socketcan --channel can0 --duration 10 --out runs/board
+
+The board options (--encoder-bits, --velocity, --dac-bits, --i-max, ...) must
+match the controller's; --period is the tick period.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from hil.commands import _bus_options, _firmware_options
+
+HELP = "the rig's plant node: the FMU at real-time pace on the bus"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", default="vibration", help="scenario name or TOML path (default vibration)")
+    p.add_argument("--duration", type=float, default=10.0, metavar="S", help="seconds to run (default 10)")
+    p.add_argument("--out", default="runs/plant", metavar="DIR", help="where plant.json and ticks.csv go")
+    p.add_argument("--fmi", type=int, choices=(2, 3), default=3, help="plant FMU version (default 3)")
+    p.add_argument("--wait", type=float, default=10.0, metavar="S",
+                   help="how long to wait for the controller's heartbeat (default 10)")
+    p.add_argument("--command-timeout", type=int, default=20, metavar="TICKS",
+                   help="ticks without a valid command before the currents go to zero (default 20)")
+    p.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                   help="run under SCHED_FIFO at priority N (1..99) where permitted (default 0: normal)")
+    p.add_argument("--ready", action="store_true", help="print READY on stdout once the bus is open")
+    _bus_options.add(p)
+    _firmware_options.add(p)
+
+
+def run(args) -> int:
+    from hil import scenario as S
+    from hil.errors import InputError
+    from hil.rig import plant
+    from hil.rig.controller import Stop
+
+    config = _firmware_options.config(args)
+    sc = S.load(args.scenario)
+    if not 0 < args.duration <= 3600:
+        raise InputError(f"--duration must be in (0, 3600] s, got {args.duration}")
+    n = int(args.duration / config.period_s + 1e-9)
+    from hil.rig.controller import set_realtime
+
+    sched = set_realtime(args.rt_priority)
+    stop = Stop().install()
+    ready = (lambda: print("READY", flush=True)) if args.ready else None
+    try:
+        rep = plant.run_node(sc, config, _bus_options.spec(args), n, args.out, args.fmi, args.wait,
+                             args.command_timeout, stop=stop, on_ready=ready, scheduling=sched)
+    except plant.RigError as e:
+        print(f"hil plant: {e}", file=sys.stderr)
+        return 1
+    if not args.ready:
+        print(json.dumps({k: rep[k] for k in ("ticks", "completed", "rmse", "tick_lateness_us", "overruns")},
+                         indent=2))
+    return 0 if rep["completed"] else 1

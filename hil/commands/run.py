@@ -1,0 +1,105 @@
+"""Run the CAN rig: plant, controller and capture as separate OS processes
+on one bus, supervised; stop them cleanly at the end, on Ctrl-C or SIGTERM.
+
+Default: the vibration scenario (4.2) for 10 s at 1 kHz, the paper's gains
+in q31 on the C reference, over udp_multicast kept on this host (socketcan
+where vcan0 exists). The modelled latency (--latency, ticks) adds to the
+bus's own; the plant applies the newest command that arrived before each
+tick, so even --latency 0 gives one tick from sample to actuation.
+
+The run folder (--out) gets:
+  summary.json   rmse, tick_lateness_us, latency_us (p50/p99/p99.9/max),
+                 overruns, frames per ID, bus_load_percent, the lock-step
+                 agreement, and more (docs/BUS.md)
+  summary.txt    the same as a table (also printed)
+  capture.log    candump format    capture.asc  Vector ASCII
+  capture.blf    Vector binary     capture.csv  decoded through the DBC
+  ticks.csv      the plant's per-tick log     plant.json, controller.json
+  rig.png        link errors, tick lateness and command age against time
+
+examples:
+  hil run
+  hil run --duration 60 --backend python --format q15 --out runs/q15
+  hil run --gains gains.bin --latency 0.5 --velocity sensor
+  hil run --interface socketcan --channel vcan0
+
+exit status: 0 completed, 1 a node failed or the run was stopped, 2 bad input
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+
+from hil.commands import _bus_options, _firmware_options
+
+HELP = "run the CAN rig: plant, controller and capture as separate processes (the main job)"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", default="vibration", help="scenario name or TOML path (default vibration)")
+    p.add_argument("--duration", type=float, default=10.0, metavar="S", help="seconds to run (default 10)")
+    p.add_argument("--out", default="runs/rig", metavar="DIR", help="run folder (default runs/rig)")
+    p.add_argument("--gains", metavar="FILE", help="gain table (.h, .json, .bin); default the paper's gains")
+    p.add_argument("--backend", choices=("python", "c"), default="c", help="controller back-end (default c)")
+    p.add_argument("--trigger", choices=("sync", "timer"), default="sync", help="controller trigger (default sync)")
+    p.add_argument("--fmi", type=int, choices=(2, 3), default=3, help="plant FMU version (default 3)")
+    p.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                   help="plant and controller under SCHED_FIFO at N (1..99) where permitted (default 0: "
+                        "normal scheduling); the capture stays at normal priority")
+    p.add_argument("--no-lockstep", action="store_true", help="skip the lock-step comparison in the summary")
+    p.add_argument("--json", action="store_true", help="print summary.json instead of the table")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    _bus_options.add(p)
+    _firmware_options.add(p)
+    p.set_defaults(latency=0.0, format="q31")
+
+
+def run(args) -> int:
+    from hil import scenario as S
+    from hil.errors import InputError
+    from hil.rig import summary as R
+    from hil.rig.supervisor import run_rig, write_json
+
+    config = _firmware_options.config(args)
+    sc = S.load(args.scenario)
+    bus = _bus_options.spec(args)
+    table = _firmware_options.gain_table(args.gains, config.fmt, config.period_s)
+    if not 0 < args.duration <= 3600:
+        raise InputError(f"--duration must be in (0, 3600] s, got {args.duration}")
+    out = pathlib.Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out}: exists and is not a folder")
+    fw = _firmware_options.to_args(args)
+    bus_args = bus.to_args()
+    common = ["--scenario", args.scenario, *bus_args]
+    rt = ["--rt-priority", str(args.rt_priority)]
+    plant_args = [*common, "--fmi", str(args.fmi), *rt, *fw]
+    ctrl_args = [*common, "--backend", args.backend, "--trigger", args.trigger, *rt, *fw]
+    if args.gains:
+        ctrl_args += ["--gains", str(pathlib.Path(args.gains).resolve())]
+    show = not args.quiet and sys.stderr.isatty()
+
+    def progress(frac):
+        if show:
+            print(f"\r[rig] {frac * 100:5.1f} % of {args.duration:g} s", end="", file=sys.stderr, flush=True)
+
+    outcome = run_rig(out, plant_args, ctrl_args, bus_args, args.duration, progress)
+    if show:
+        print("\r" + " " * 40 + "\r", end="", file=sys.stderr)
+    plant = R._load(out / "plant.json") or {}
+    lockstep = None
+    if not args.no_lockstep and plant.get("ticks"):
+        lockstep = R.lockstep_agreement(sc, config, table, args.backend,
+                                        (plant.get("command_age_ticks") or {}).get("median"), plant["ticks"],
+                                        plant.get("rmse"), args.fmi)
+    s = R.build(out, outcome, bus.to_json(), config, sc, lockstep)
+    s["files"] = sorted(set(s["files"]) | {"summary.json", "summary.txt", "rig.png"})
+    R.plot(out, s)
+    write_json(out / "summary.json", s)
+    txt = R.text(s)
+    (out / "summary.txt").write_text(txt + "\n")
+    print(json.dumps(s, indent=2, default=float) if args.json else txt)
+    return 0 if s["completed"] else 1

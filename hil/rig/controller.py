@@ -1,0 +1,114 @@
+"""The controller node's process (``hil controller``): a back-end of
+:mod:`firmware_model.backends` behind :class:`firmware_model.node.ControllerNode`
+on the bus, as an MCU would sit there.
+
+* triggered by FA_SYNC (default): the node ticks when a tick's words are
+  complete; or by its own timer (``trigger="timer"``): every period it
+  answers the newest complete tick it has not answered yet;
+* the modelled latency (``--latency`` ticks) adds to the real one: a command
+  goes out ``latency * period`` after the FA_SYNC it answers was received;
+* a heartbeat every 100 ms; on SIGTERM or SIGINT it sends 'stopping', writes
+  its statistics and closes the bus.
+"""
+
+from __future__ import annotations
+
+import heapq
+import signal
+import time
+
+from bus import frames as F
+
+
+class Stop:
+    """Set by SIGTERM / SIGINT: the loops end at their next turn."""
+
+    def __init__(self):
+        self.requested = False
+        self.signal = None
+
+    def install(self) -> "Stop":
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, self._set)
+        return self
+
+    def _set(self, signum, frame):
+        self.requested = True
+        self.signal = signum
+
+
+def serve(bus, node, period_s: float, latency_ticks: float, stop: Stop, trigger: str = "sync",
+          duration_s: float | None = None, on_ready=None) -> dict:
+    """Run the node on ``bus`` until ``stop`` (or ``duration_s``); returns its statistics."""
+    import can
+
+    contract = node.contract
+    delay_s = latency_ticks * period_s
+    hb_alive, next_hb = 0, 0.0
+    queue: list = []  # (due_s, seq, frame_id, data)
+    seq = 0
+    held: list = []  # timer trigger: the newest complete tick's answer, waiting for the timer
+    next_timer = time.time() + period_s
+    end = time.time() + duration_s if duration_s else None
+
+    def send(fid, data):
+        bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+
+    def heartbeat(state):
+        nonlocal hb_alive, next_hb
+        send(*contract.encode(F.HB_CTRL, {"state": F.HEARTBEAT_STATES[state]}, hb_alive))
+        hb_alive = (hb_alive + 1) & 0xF
+        next_hb = time.time() + F.HEARTBEAT_PERIOD_S
+
+    heartbeat("ready")
+    if on_ready:
+        on_ready()
+    while not stop.requested and (end is None or time.time() < end):
+        now = time.time()
+        while queue and queue[0][0] <= now:
+            _, _, fid, data = heapq.heappop(queue)
+            send(fid, data)
+        if trigger == "timer" and now >= next_timer:
+            for fid, data in held:
+                send(fid, data)
+            held = []
+            next_timer += period_s
+            if next_timer < now:  # we fell behind: skip to the next period
+                node.overruns += 1
+                next_timer = now + period_s
+        if now >= next_hb:
+            heartbeat("running" if node.fw_tick else "ready")
+        wake = min([next_hb] + ([queue[0][0]] if queue else []) + ([next_timer] if trigger == "timer" else []))
+        msg = bus.recv(max(0.0, min(wake - time.time(), 0.05)))
+        if msg is None:
+            continue
+        out = node.on_frame(msg.arbitration_id, bytes(msg.data))
+        if not out:
+            continue
+        if time.time() - msg.timestamp > period_s:
+            node.overruns += 1  # answered more than a period after the tick frame arrived
+        if trigger == "timer":
+            held = out
+        elif delay_s > 0:
+            for fid, data in out:
+                heapq.heappush(queue, (msg.timestamp + delay_s, seq, fid, data))
+                seq += 1
+        else:
+            for fid, data in out:
+                send(fid, data)
+    heartbeat("stopping")
+    return node.to_json()
+
+
+def set_realtime(priority: int) -> str:
+    """SCHED_FIFO at ``priority`` (1..99) for this process where permitted;
+    returns what was done (the run folder records it)."""
+    import os
+
+    if priority <= 0:
+        return "normal scheduling"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (PermissionError, OSError, AttributeError) as e:
+        return f"normal scheduling (SCHED_FIFO {priority} refused: {e})"
+    return f"SCHED_FIFO {priority}"

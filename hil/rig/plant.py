@@ -1,0 +1,265 @@
+"""The plant node: the FMU as the rig's real-time master (``hil plant``).
+
+It runs the loop of :mod:`hil.loop` with two stages swapped in:
+
+* :class:`RealTimeClock` as the pace stage: tick k starts at
+  ``start + k period`` (sleep, then spin to the deadline), and records how
+  late it started and whether the previous tick overran into it;
+* :class:`BusLink` as the link stage: at tick k it applies the newest valid
+  command that arrived before the tick's deadline (CRC, alive counter and the
+  DAC's range checked; the command's age in ticks recorded), holds the last
+  one when none came, and after ``command_timeout_ticks`` ticks without one
+  sets the currents to zero; then it sends the tick's sensor frames, FA_SYNC
+  last, and the heartbeat every 100 ms.
+
+Times are the host's clock (``time.time()``), the same clock as the bus's
+receive timestamps, so the capture can measure latencies across processes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+
+from bus import frames as F
+from bus.board import IoSpecError
+from hil.loop import ZERO_A, Link, StopRun
+
+SPIN_S = 0.00015  # sleep until this long before a deadline, then spin
+
+
+class RealTimeClock:
+    """The pace stage: ``clock(k)`` returns at tick k's deadline."""
+
+    def __init__(self, period_s: float, n_ticks: int, start_s: float | None = None, stop=None):
+        self.stop = stop
+        self.period_s = period_s
+        self.start_s = start_s if start_s is not None else time.time() + 0.05
+        self.lateness_s = np.zeros(n_ticks)
+        self.overrun = np.zeros(n_ticks, dtype=bool)
+
+    def deadline(self, k: int) -> float:
+        return self.start_s + k * self.period_s
+
+    def __call__(self, k: int) -> None:
+        if self.stop is not None and self.stop.requested:
+            raise StopRun(f"signal {self.stop.signal}")
+        deadline = self.start_s + k * self.period_s
+        now = time.time()
+        if now > deadline:
+            self.overrun[k] = k > 0  # the previous tick's work ran past this deadline
+        elif deadline - now > SPIN_S:
+            time.sleep(deadline - now - SPIN_S)
+        while (now := time.time()) < deadline:
+            pass
+        self.lateness_s[k] = now - deadline
+
+
+@dataclasses.dataclass
+class Received:
+    timestamp_s: float
+    codes: tuple[int, int]
+    echo16: int
+
+
+class BusLink(Link):
+    """The link stage over a python-can bus (see the module doc)."""
+
+    def __init__(self, bus, contract: F.Contract, driver, clock: RealTimeClock, with_rates: bool, n_ticks: int,
+                 command_timeout_ticks: int = 20):
+        import can
+
+        self._message = can.Message
+        self.bus, self.contract, self.driver, self.clock = bus, contract, driver, clock
+        self.with_rates = with_rates
+        self.timeout_ticks = command_timeout_ticks
+        self.cmd_id = contract.frame_id(F.CMD)
+        self.hb_ctrl_id = contract.frame_id(F.HB_CTRL)
+        self.status_id = contract.frame_id(F.STATUS)
+        self.command_age = np.full(n_ticks, -1, dtype=np.int64)  # -1: no new command at this tick
+        self.sent_s = np.zeros(n_ticks)
+        self.pending: list[Received] = []
+        self.rejected = 0
+        self.zeroed_ticks = 0
+        self.last_status: dict | None = None
+        self.last_ctrl_heartbeat_s: float | None = None
+        self._current = ZERO_A
+        self._since_command = 0
+        self._cmd_alive = F.AliveCheck()
+        self._hb_alive = 0
+        self._next_hb_s = 0.0
+
+    # -- frames in -------------------------------------------------------------------------------------
+    def drain(self) -> None:
+        recv = self.bus.recv
+        while (msg := recv(0.0)) is not None:
+            self._take(msg)
+
+    def _take(self, msg) -> None:
+        fid = msg.arbitration_id
+        if fid == self.cmd_id:
+            try:
+                _, v = self.contract.decode(fid, bytes(msg.data))
+                if self._cmd_alive.last is not None and v["alive"] == self._cmd_alive.last:
+                    raise F.FrameError("FA_CMD: alive counter repeated")
+                codes = (v["code1"], v["code2"])
+                self.driver.currents(codes)  # the DAC's range
+            except (F.FrameError, IoSpecError):
+                self.rejected += 1
+                return
+            self._cmd_alive.last = v["alive"]
+            self.pending.append(Received(msg.timestamp, codes, v["tick"]))
+        elif fid == self.hb_ctrl_id:
+            self.last_ctrl_heartbeat_s = msg.timestamp
+        elif fid == self.status_id:
+            try:
+                self.last_status = self.contract.decode(fid, bytes(msg.data))[1]
+            except F.FrameError:
+                self.rejected += 1
+
+    # -- the stage -------------------------------------------------------------------------------------
+    def exchange(self, k, words):
+        self.drain()
+        deadline = self.clock.deadline(k)
+        take = [r for r in self.pending if r.timestamp_s <= deadline]
+        if take:
+            newest = take[-1]
+            self.pending = [r for r in self.pending if r.timestamp_s > deadline]
+            self._current = self.driver.currents(newest.codes)
+            self.command_age[k] = k - F.echo_tick(k, newest.echo16)
+            self._since_command = 0
+        else:
+            self._since_command += 1
+            if self._since_command > self.timeout_ticks and self._current != ZERO_A:
+                self._current = ZERO_A
+            if self._since_command > self.timeout_ticks:
+                self.zeroed_ticks += 1
+        counts, rates = words
+        send, msg = self.bus.send, self._message
+        for fid, data in F.tick_frames(self.contract, k, counts, rates if self.with_rates else None):
+            send(msg(arbitration_id=fid, data=data, is_extended_id=False))
+        now = time.time()
+        self.sent_s[k] = now
+        if now >= self._next_hb_s:
+            self.heartbeat("running")
+        return None, self._current, self._current, 0.0
+
+    def heartbeat(self, state: str) -> None:
+        fid, data = self.contract.encode(F.HB_PLANT, {"state": F.HEARTBEAT_STATES[state]}, self._hb_alive)
+        self._hb_alive = (self._hb_alive + 1) & 0xF
+        self.bus.send(self._message(arbitration_id=fid, data=data, is_extended_id=False))
+        self._next_hb_s = time.time() + F.HEARTBEAT_PERIOD_S
+
+    def wait_for_controller(self, timeout_s: float) -> bool:
+        """Heartbeats ('waiting') until the controller's first heartbeat, or the timeout."""
+        end = time.time() + timeout_s
+        while time.time() < end:
+            if time.time() >= self._next_hb_s:
+                self.heartbeat("waiting")
+            msg = self.bus.recv(0.02)
+            if msg is not None:
+                self._take(msg)
+                if self.last_ctrl_heartbeat_s is not None:
+                    self.pending.clear()
+                    return True
+        return False
+
+
+# -- the node's run ---------------------------------------------------------------------------------------
+def run_node(scenario, config, bus_spec, n_ticks: int, out_dir, fmi_version: int = 3, wait_s: float = 10.0,
+             command_timeout_ticks: int = 20, stop=None, on_ready=None, scheduling: str = "") -> dict:
+    """Open the bus and the FMU, wait for the controller's heartbeat, run
+    ``n_ticks`` real-time ticks; write ``plant.json`` and ``ticks.csv`` into
+    ``out_dir`` (also when stopped early) and return the plant's report."""
+    import gc
+    import pathlib
+
+    from bus.transports import open_bus
+    from hil import loop
+    from hil.lockstep import sense_stage
+    from hil.scenario import Run
+    from plant_fmu.fmu import PlantFMU
+    from plant_fmu.reference import Params
+    from plant_fmu.sensors import CurrentDriver
+
+    out_dir = pathlib.Path(out_dir)
+    contract = F.Contract()
+    params = Params(g=scenario.g_mps2)
+    with_rates = config.velocity_source == "sensor"
+    bus = open_bus(bus_spec)
+    try:
+        with PlantFMU(fmi_version=fmi_version) as plant:
+            clock = RealTimeClock(config.period_s, n_ticks, stop=stop)
+            link = BusLink(bus, contract, CurrentDriver(config.io), clock, with_rates, n_ticks, command_timeout_ticks)
+            if on_ready:
+                on_ready()
+            if not link.wait_for_controller(wait_s):
+                raise RigError(f"no controller heartbeat (FA_HB_CTRL) on {bus_spec.interface} "
+                               f"{bus_spec.resolved_channel} within {wait_s:g} s")
+            clock.start_s = time.time() + 0.02
+            gc.disable()  # no collector pauses inside the real-time loop
+            try:
+                r = loop.run(plant, scenario, sense_stage(config), link, params, period_s=config.period_s,
+                             n_steps=n_ticks, pace=clock)
+            finally:
+                gc.enable()
+            link.heartbeat("stopping")
+            run = Run("rig", "lqr_ki", "flexible", r.t_s, r.x, r.u_a, scenario.desired_state, r.energy,
+                      plant.params["kt"])
+    finally:
+        bus.shutdown()
+    n = r.n_ticks
+    report = plant_report(scenario, config, bus_spec, run, r, clock, link, n)
+    report["scheduling"] = scheduling
+    write_ticks_csv(out_dir / "ticks.csv", run, clock, link, n)
+    from bus.files import atomic_write
+    import json
+
+    with atomic_write(out_dir / "plant.json") as f:
+        json.dump(report, f, indent=2)
+    return report
+
+
+class RigError(RuntimeError):
+    """The rig could not run (a missing peer, a bus that does not open)."""
+
+
+def plant_report(scenario, config, bus_spec, run, r, clock, link, n: int) -> dict:
+    from bus.capture import percentiles
+
+    late_us = clock.lateness_s[:n] * 1e6
+    age = link.command_age[:n]
+    fresh = age >= 0
+    on_time = (late_us <= 200.0) & np.concatenate([fresh[1:], [True]])  # its command arrived before the next tick
+    m = run.metrics() if n else {"rmse": {}, "final_abs_error": {}}
+    return {
+        "scenario": scenario.name, "ticks": n, "period_s": config.period_s, "completed": r.completed,
+        "stopped": r.stopped, "diverged_at_s": r.diverged_at_s, "bus": bus_spec.to_json(),
+        "rmse": m["rmse"], "final_abs_error": m["final_abs_error"],
+        "tick_lateness_us": percentiles(late_us), "overruns": int(clock.overrun[:n].sum()),
+        "on_time_percent": float(100.0 * on_time.mean()) if n else None,
+        "command_age_ticks": {"median": float(np.median(age[fresh])) if fresh.any() else None,
+                              "max": int(age[fresh].max()) if fresh.any() else None,
+                              "histogram": {int(a): int(c) for a, c in zip(*np.unique(age[fresh], return_counts=True))}},
+        "ticks_without_new_command": int((~fresh).sum()), "ticks_at_zero_current": link.zeroed_ticks,
+        "commands_rejected": link.rejected, "commands_late": len(link.pending),
+        "last_controller_status": link.last_status, "energy": r.energy,
+    }
+
+
+def write_ticks_csv(path, run, clock, link, n: int) -> None:
+    import csv
+
+    from bus.files import atomic_write
+
+    with atomic_write(path) as f:
+        w = csv.writer(f)
+        w.writerow(["tick", "t_s", "lateness_us", "overrun", "command_age_ticks", "i1_a", "i2_a",
+                    "theta1_rad", "theta2_rad", "theta3_rad", "theta4_rad"])
+        for k in range(n):
+            x = run.x[k]
+            w.writerow([k, f"{run.t_s[k]:.6f}", f"{clock.lateness_s[k] * 1e6:.1f}", int(clock.overrun[k]),
+                        int(link.command_age[k]), f"{run.u_a[k, 0]:.6g}", f"{run.u_a[k, 1]:.6g}",
+                        *(f"{x[i]:.9g}" for i in (0, 2, 4, 6))])

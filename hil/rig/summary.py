@@ -1,0 +1,175 @@
+"""The run folder's summary (``summary.json``, ``summary.txt``, plots): the
+plant's errors and timing, the controller's counters, what the capture saw on
+the bus, and the same scenario in lock-step at the rig's measured latency.
+
+``summary.json`` keys: ``completed``, ``reason``, ``rmse`` (per link and
+motor), ``tick_lateness_us`` and ``latency_us`` (each ``p50``, ``p99``,
+``p99.9``, ``max``), ``overruns``, ``on_time_percent``, ``command_age_ticks``,
+``frames`` (per frame: sent, received by the capture, lost, bad CRC),
+``bus_load_percent`` (measured, from each frame's exact bit length) and
+``bus_load_worst_case_percent``, ``lockstep`` (the agreement), ``files``.
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+
+import numpy as np
+
+from bus import capture as C
+from bus import frames as F
+
+ELEMENTS = ("link1", "link2", "motor1", "motor2")
+
+
+def _load(path: pathlib.Path):
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def build(out: pathlib.Path, outcome: dict, bus_json: dict, config, scenario, lockstep=None) -> dict:
+    contract = F.Contract()
+    plant = _load(out / "plant.json") or {}
+    ctrl = _load(out / "controller.json") or {}
+    log = out / "capture.log"
+    cap = C.analyse(C.read(log), contract, bus_json["bitrate"]) if log.exists() else None
+    with_rates = config.velocity_source == "sensor"
+    worst = F.worst_case_load(contract, 1.0 / config.period_s, bus_json["bitrate"], with_rates)
+    frames = {}
+    if cap:
+        ticks = plant.get("ticks", 0)
+        for name, e in cap["frames"].items():
+            frames[name] = {"captured": e["frames"], "lost": e["lost"], "bad_crc": e["bad_crc"]}
+            if name in F.TICK_FRAMES_WITH_RATES and (with_rates or name not in (F.RATE_LINK, F.RATE_MOTOR)):
+                frames[name]["sent"] = ticks
+    summary = {
+        "completed": bool(outcome["completed"] and plant.get("completed")),
+        "reason": outcome.get("reason") or plant.get("stopped"),
+        "exit_codes": outcome.get("exit_codes"),
+        "scenario": scenario.name, "desired_rad": [scenario.theta1_rad, scenario.theta2_rad], "ticks": plant.get("ticks"), "period_s": config.period_s,
+        "firmware": config.to_json(), "bus": bus_json,
+        "rmse": plant.get("rmse"), "final_abs_error": plant.get("final_abs_error"),
+        "tick_lateness_us": plant.get("tick_lateness_us"), "overruns": plant.get("overruns"),
+        "on_time_percent": plant.get("on_time_percent"), "command_age_ticks": plant.get("command_age_ticks"),
+        "ticks_without_new_command": plant.get("ticks_without_new_command"),
+        "commands_rejected": plant.get("commands_rejected"),
+        "latency_us": cap["latency_us"] if cap else None,
+        "frames": frames, "frames_total": cap["frames_total"] if cap else 0,
+        "bus_load_percent": cap["bus_load_percent"] if cap else None,
+        "bus_load_worst_case_percent": worst["load_percent"], "bus_fits": worst["fits"],
+        "controller": ctrl, "lockstep": lockstep,
+        "files": sorted(p.name for p in out.iterdir() if p.is_file() and not p.name.startswith(".")),
+    }
+    return summary
+
+
+def lockstep_agreement(scenario, config, table, backend_name: str, median_age: float | None, n_ticks: int,
+                       rig_rmse: dict, fmi_version: int = 3) -> dict | None:
+    """The same scenario, firmware and ticks in lock-step, with the latency the
+    rig's plant measured (the median command age): the link RMSE of both."""
+    if median_age is None or not rig_rmse:
+        return None
+    from firmware_model.backends import create
+    from hil.lockstep import run_firmware_loop
+    from plant_fmu.fmu import PlantFMU
+
+    cfg = config.replace(latency_ticks=float(median_age))
+    fw = create(backend_name, cfg, table, scenario.theta1_rad, scenario.theta2_rad)
+    with PlantFMU(fmi_version=fmi_version) as plant:
+        lr = run_firmware_loop(plant, scenario, fw, cfg, n_steps=n_ticks)
+    m = lr.run.metrics()["rmse"]
+    diff = {el: abs(rig_rmse[el] - m[el]) / m[el] * 100.0 for el in ELEMENTS if m[el] > 0}
+    return {"latency_ticks": float(median_age), "rmse": m, "rig_rmse": rig_rmse, "difference_percent": diff,
+            "link_within_10_percent": all(diff.get(el, 0.0) <= 10.0 for el in ("link1", "link2"))}
+
+
+def text(s: dict) -> str:
+    def pct(d, unit="us"):
+        if not d or d.get("p50") is None:
+            return "-"
+        return f"p50 {d['p50']:.0f} {unit}, p99 {d['p99']:.0f} {unit}, p99.9 {d['p99.9']:.0f} {unit}, " \
+               f"max {d['max']:.0f} {unit}"
+
+    b = s["bus"]
+    lines = [f"hil run: {s['scenario']}, {s['ticks']} ticks at {s['period_s'] * 1e3:g} ms, firmware "
+             f"{s['firmware']['format']}, bus {b['interface']} {b['channel']} ({b['bitrate'] / 1e6:g} Mbit/s)"]
+    lines.append("completed" if s["completed"] else f"NOT COMPLETED: {s['reason']}")
+    if s.get("rmse"):
+        ls = s.get("lockstep") or {}
+        lines.append(f"{'element':<8} {'RMSE rig':>12} {'lock-step':>12} {'diff %':>8}")
+        for el in ELEMENTS:
+            ref = ls.get("rmse", {}).get(el)
+            d = ls.get("difference_percent", {}).get(el)
+            ref_text = "-" if ref is None else f"{ref:.6f}"
+            d_text = "" if d is None else f"{d:.2f}"
+            lines.append(f"{el:<8} {s['rmse'][el]:>12.6f} {ref_text:>12} {d_text:>8}")
+        if ls:
+            lines.append(f"lock-step at the rig's median command age of {ls['latency_ticks']:g} tick(s): link RMSE "
+                         f"{'within' if ls['link_within_10_percent'] else 'NOT within'} 10 %")
+    lines.append(f"tick lateness:   {pct(s['tick_lateness_us'])}; overruns {s['overruns']}; "
+                 f"on time {s['on_time_percent']:.2f} %" if s.get("on_time_percent") is not None else
+                 "tick lateness:   -")
+    lines.append(f"sensor-to-command on the bus: {pct(s['latency_us'])}")
+    age = s.get("command_age_ticks") or {}
+    lines.append(f"command age: median {age.get('median')} ticks, max {age.get('max')}; "
+                 f"{s.get('ticks_without_new_command')} ticks without a new command, "
+                 f"{s.get('commands_rejected')} rejected")
+    load = s.get("bus_load_percent")
+    lines.append(f"bus load: {'-' if load is None else f'{load:.1f} %'} measured, "
+                 f"{s['bus_load_worst_case_percent']:.1f} % worst case at {b['bitrate'] / 1e6:g} Mbit/s"
+                 + ("" if s["bus_fits"] else " (DOES NOT FIT)"))
+    lines.append(f"{'frame':<14} {'sent':>7} {'captured':>9} {'lost':>5} {'bad CRC':>8}")
+    for name, e in sorted(s["frames"].items()):
+        lines.append(f"{name:<14} {e.get('sent', ''):>7} {e['captured']:>9} {e['lost']:>5} {e['bad_crc']:>8}")
+    return "\n".join(lines)
+
+
+def plot(out: pathlib.Path, s: dict) -> pathlib.Path | None:
+    """rig.png: link errors against time, tick lateness and command age."""
+    import csv
+
+    path = out / "ticks.csv"
+    if not path.exists():
+        return None
+    with open(path) as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from hil.report import _save
+
+    t = np.array([float(r["t_s"]) for r in rows])
+    late = np.array([float(r["lateness_us"]) for r in rows])
+    age = np.array([int(r["command_age_ticks"]) for r in rows])
+    th = np.array([[float(r[f"theta{i}_rad"]) for i in (1, 2)] for r in rows])
+    fw = s["firmware"]
+    x_d = np.array([s["desired_rad"]])
+    fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
+    ax = axes[0]
+    th = th - x_d
+    ax.plot(t, th[:, 0], lw=0.8, label="link 1")
+    ax.plot(t, th[:, 1], lw=0.8, label="link 2")
+    ax.set_ylabel("error [rad]")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    ax = axes[1]
+    ax.plot(t, late, lw=0.5)
+    ax.axhline(200, color="C3", lw=0.8, ls="--", label="200 us")
+    ax.set_yscale("symlog", linthresh=10)
+    ax.set_ylabel("tick lateness [us]")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    ax = axes[2]
+    ax.plot(t, age, ".", ms=1)
+    ax.set_ylabel("command age [ticks]")
+    ax.set_xlabel("t [s]")
+    ax.grid(alpha=0.3)
+    fig.suptitle(f"rig: {s['scenario']}, {fw['format']}, {s['bus']['interface']}")
+    return _save(fig, out / "rig.png")

@@ -1,0 +1,157 @@
+"""``hil run``: the rig's three nodes as separate OS processes, supervised.
+
+Start order: the capture (so that it sees every frame), the controller, the
+plant (which waits for the controller's heartbeat before its first tick).
+Each child prints READY once it is on the bus. The run ends when the plant
+has run its duration; then the controller and the capture get SIGTERM, stop
+cleanly (the capture flushes and closes its files) and the supervisor writes
+the run folder's summary. Ctrl-C or SIGTERM to the supervisor stops all three
+the same way; a child that does not stop within 5 s is killed. No child
+outlives the supervisor.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import pathlib
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+from bus.files import atomic_write
+
+STOP_GRACE_S = 5.0
+
+
+class RigFailed(RuntimeError):
+    """A node failed: names it, and what it said."""
+
+
+@dataclasses.dataclass
+class Child:
+    name: str
+    argv: list[str]
+    proc: subprocess.Popen | None = None
+    ready: threading.Event = dataclasses.field(default_factory=threading.Event)
+    stderr: list[str] = dataclasses.field(default_factory=list)
+
+    def start(self, log_dir: pathlib.Path) -> None:
+        self.proc = subprocess.Popen(self.argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE, text=True, bufsize=1)
+        threading.Thread(target=self._read_stdout, daemon=True).start()
+        threading.Thread(target=self._read_stderr, args=(log_dir / f"{self.name}.stderr",), daemon=True).start()
+
+    def _read_stdout(self) -> None:
+        for line in self.proc.stdout:
+            if line.strip() == "READY":
+                self.ready.set()
+
+    def _read_stderr(self, path: pathlib.Path) -> None:
+        with open(path, "w") as f:
+            for line in self.proc.stderr:
+                self.stderr.append(line.rstrip())
+                f.write(line)
+                f.flush()
+
+    @property
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    def wait_ready(self, timeout_s: float) -> None:
+        end = time.time() + timeout_s
+        while time.time() < end:
+            if self.ready.wait(0.05):
+                return
+            if not self.alive:
+                raise RigFailed(f"{self.name} exited with status {self.proc.returncode} before it was ready"
+                                + self.said())
+        raise RigFailed(f"{self.name} was not ready within {timeout_s:g} s" + self.said())
+
+    def said(self) -> str:
+        return (": " + " | ".join(self.stderr[-3:])) if self.stderr else ""
+
+    def stop(self) -> int | None:
+        if self.proc is None:
+            return None
+        if self.alive:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(STOP_GRACE_S)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        return self.proc.returncode
+
+
+def child_argv(command: str, *args: str) -> list[str]:
+    return [sys.executable, "-m", "hil", command, *args]
+
+
+def run_rig(out: pathlib.Path, plant_args: list[str], controller_args: list[str], capture_args: list[str],
+            duration_s: float, progress=None) -> dict:
+    """Run the three nodes; returns {"completed", "reason", "exit_codes"} and
+    leaves each node's files in ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    children = [
+        Child("capture", child_argv("capture", "--out", str(out), "--ready", *capture_args)),
+        Child("controller", child_argv("controller", "--ready", "--out", str(out / "controller.json"),
+                                       *controller_args)),
+        Child("plant", child_argv("plant", "--ready", "--out", str(out), "--duration", repr(duration_s),
+                                  *plant_args)),
+    ]
+    by = {c.name: c for c in children}
+    interrupted = []
+
+    def on_signal(signum, frame):
+        interrupted.append(signum)
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    reason, completed = None, False
+    try:
+        for c in children:
+            c.start(out)
+            c.wait_ready(30.0)
+        plant = by["plant"]
+        t0, end = time.time(), time.time() + duration_s + 30.0
+        while plant.alive and time.time() < end:
+            if interrupted:
+                reason = f"interrupted (signal {interrupted[0]})"
+                plant.stop()
+                break
+            for c in children:
+                if c is not plant and not c.alive:
+                    reason = f"{c.name} died (status {c.proc.returncode}) {time.time() - t0:.2f} s into the run" \
+                             + c.said()
+                    break
+            if reason:
+                plant.stop()
+                break
+            if progress:
+                progress(min(1.0, (time.time() - t0) / max(duration_s, 1e-9)))
+            time.sleep(0.05)
+        if plant.alive:
+            reason = reason or "the plant did not finish in time"
+            plant.stop()
+        if reason is None:
+            code = plant.proc.returncode
+            completed = code == 0
+            reason = None if completed else f"plant exited with status {code}" + plant.said()
+    except RigFailed as e:
+        reason = str(e)
+    finally:
+        codes = {}
+        for c in reversed(children):
+            codes[c.name] = c.stop()
+        for s, h in old.items():
+            signal.signal(s, h)
+    return {"completed": completed, "reason": reason, "exit_codes": codes, "interrupted": bool(interrupted)}
+
+
+def write_json(path: pathlib.Path, data) -> None:
+    with atomic_write(path) as f:
+        json.dump(data, f, indent=2, default=float)
+        f.write("\n")
+
