@@ -6,15 +6,20 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 FMU_SRC := $(wildcard plant_fmu/c/*.c plant_fmu/c/*.h) plant_fmu/variables.py plant_fmu/build.py plant_fmu/reference.py
 FMUS := build/flexarm_fmi2.fmu build/flexarm_fmi3.fmu
-FW_SRC := firmware_model/c/flexarm_fw.c firmware_model/c/flexarm_fw.h firmware_model/c/fa_dsp.h
+FW_SRC := firmware_model/c/flexarm_fw.c firmware_model/c/flexarm_fw.h firmware_model/c/fa_dsp.h \
+	firmware_model/c/fa_node.c firmware_model/c/fa_node.h
 FW_LIB := build/libflexarm_fw.so
+# the frames' C pack/unpack code, generated from the DBC (the contract) by cantools
+DBC := bus/flexarm.dbc
+BUS_C := build/bus_c/flexarm.c build/bus_c/flexarm.h build/bus_c/fa_frames.c
+FW_C := firmware_model/c/flexarm_fw.c firmware_model/c/fa_node.c build/bus_c/flexarm.c build/bus_c/fa_frames.c
 # -ffp-contract=off: no fused multiply-add, so float32 rounds as the emulator does
 FW_CFLAGS := -std=c99 -O2 -ffp-contract=off -Wall -Wextra -Werror -Wconversion
 ARM_CC ?= arm-none-eabi-gcc
 ARM_CFLAGS := -std=c99 -mcpu=cortex-m4 -mthumb -mfloat-abi=hard -mfpu=fpv4-sp-d16 -O2 -ffreestanding \
 	-ffp-contract=off -Wall -Wextra -Werror
 
-.PHONY: setup fmu firmware firmware-arm arm-toolchain run test bench validate clean
+.PHONY: setup fmu bus-c firmware firmware-arm arm-toolchain run test bench validate clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -29,25 +34,35 @@ $(FMUS) &: $(FMU_SRC) $(STAMP)
 
 fmu: $(FMUS)
 
-# the C reference of the controller tick, for the host (called through ctypes)
-$(FW_LIB): $(FW_SRC)
+$(BUS_C) &: $(DBC) bus/c_glue.py $(STAMP)
+	mkdir -p build/bus_c
+	$(BIN)/cantools generate_c_source --no-floating-point-numbers $(DBC) -o build/bus_c
+	$(BIN)/python -m bus.c_glue $(DBC) build/bus_c/fa_frames.c
+
+bus-c: $(BUS_C)
+
+# the C reference of the controller tick and node, for the host (called through ctypes)
+$(FW_LIB): $(FW_SRC) $(BUS_C)
 	mkdir -p build
-	gcc $(FW_CFLAGS) -fPIC -shared -o $@ firmware_model/c/flexarm_fw.c
+	gcc $(FW_CFLAGS) -fPIC -shared -I build/bus_c -I firmware_model/c -o $@ $(FW_C)
 
 firmware: $(FW_LIB)
 
 # the same source for a Cortex-M4F, as the MCU would get it; prints code and data size
-firmware-arm:
-	@command -v $(ARM_CC) >/dev/null || $(MAKE) --no-print-directory arm-toolchain
+firmware-arm: $(BUS_C)
+	@echo '#include <string.h>' | $(ARM_CC) -E -x c - >/dev/null 2>&1 || $(MAKE) --no-print-directory arm-toolchain
 	mkdir -p build/arm
 	$(ARM_CC) $(ARM_CFLAGS) -c -o build/arm/flexarm_fw.o firmware_model/c/flexarm_fw.c
-	$(ARM_CC:gcc=size) build/arm/flexarm_fw.o
+	$(ARM_CC) $(ARM_CFLAGS) -I build/bus_c -c -o build/arm/fa_node.o firmware_model/c/fa_node.c
+	$(ARM_CC) $(ARM_CFLAGS) -c -o build/arm/flexarm_frames.o build/bus_c/flexarm.c
+	$(ARM_CC:gcc=size) build/arm/flexarm_fw.o build/arm/fa_node.o build/arm/flexarm_frames.o
 
 arm-toolchain:
 	@if [ "$$(id -u)" != 0 ]; then \
-	  echo "make: $(ARM_CC) not found; install it (Debian/Ubuntu: sudo apt-get install gcc-arm-none-eabi)" >&2; exit 1; fi
+	  echo "make: $(ARM_CC) with newlib not found; install it (Debian/Ubuntu: sudo apt-get install gcc-arm-none-eabi libnewlib-arm-none-eabi)" >&2; exit 1; fi
 	apt-get update -qq
-	DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends gcc-arm-none-eabi binutils-arm-none-eabi
+	DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends gcc-arm-none-eabi binutils-arm-none-eabi \
+	  libnewlib-arm-none-eabi
 
 validate: fmu
 	$(BIN)/python -m fmpy validate build/flexarm_fmi2.fmu

@@ -46,6 +46,12 @@ class Backend(abc.ABC):
     def tick(self, counts: Sequence[int], rates: Sequence[int] | None = None) -> tuple[int, int]:
         """One sample: four encoder counts (and four rate words) to two DAC codes."""
 
+    def events(self) -> tuple[int, int, int, int] | None:
+        """Counts since reset of (commands clipped at I_max, integrator clamps,
+        saturated state conversions, overflowed products), what the status
+        frame's flags report; None where the back-end keeps none."""
+        return None
+
 
 def create(name: str, config, gains, theta1_rad: float = 0.0, theta2_rad: float = 0.0) -> Backend:
     """A controller back-end by name (see ``BACKENDS``)."""

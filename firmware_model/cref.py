@@ -19,7 +19,9 @@ from firmware_model.firmware import Firmware, FirmwareConfig
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 LIBRARY = ROOT / "build" / "libflexarm_fw.so"
 C_DIR = pathlib.Path(__file__).resolve().parent / "c"
-SOURCES = [C_DIR / "flexarm_fw.c", C_DIR / "flexarm_fw.h", C_DIR / "fa_dsp.h"]  # what the library is built from
+# what the library is built from (the frame codecs are generated from the DBC)
+SOURCES = [C_DIR / "flexarm_fw.c", C_DIR / "flexarm_fw.h", C_DIR / "fa_dsp.h", C_DIR / "fa_node.c", C_DIR / "fa_node.h",
+           ROOT / "bus" / "flexarm.dbc", ROOT / "bus" / "c_glue.py"]
 FORMAT_CODE = {name: f.c_code for name, f in number_formats.REGISTRY.items()}  # fa_format_t
 
 _I32_4 = ctypes.c_int32 * 4
@@ -74,6 +76,21 @@ def load_library(path: pathlib.Path = LIBRARY):
     lib.fa_fw_reset.restype = None
     lib.fa_fw_tick.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
     lib.fa_fw_tick.restype = None
+    lib.fa_fw_events.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
+    lib.fa_fw_events.restype = None
+    lib.fa_node_size.restype = ctypes.c_uint32
+    lib.fa_node_init.argtypes = [ctypes.c_void_p, ctypes.POINTER(FwConfig)]
+    lib.fa_node_init.restype = ctypes.c_int
+    lib.fa_node_rx.argtypes = [ctypes.c_void_p, ctypes.c_uint32, ctypes.c_char_p, ctypes.c_uint8, ctypes.c_void_p]
+    lib.fa_node_rx.restype = ctypes.c_int
+    lib.fa_node_reset.argtypes = [ctypes.c_void_p]
+    lib.fa_node_reset.restype = None
+    lib.fa_node_status.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
+    lib.fa_node_heartbeat.argtypes = [ctypes.c_void_p, ctypes.c_uint8, ctypes.c_void_p]
+    lib.fa_frame_crc.argtypes = [ctypes.c_uint32, ctypes.c_char_p, ctypes.c_uint8]
+    lib.fa_frame_crc.restype = ctypes.c_uint8
+    lib.fa_frame_unpack_values.argtypes = [ctypes.c_uint32, ctypes.c_char_p, ctypes.c_uint8, ctypes.c_void_p]
+    lib.fa_frame_pack_values.argtypes = [ctypes.c_uint32, ctypes.c_void_p, ctypes.c_void_p]
     _lib = lib
     return lib
 
@@ -181,3 +198,69 @@ class CFirmware(Backend):
             r[0], r[1], r[2], r[3] = rates
         self._tick_c(*self._args)
         return self._codes[0], self._codes[1]
+
+    def events(self) -> tuple[int, int, int, int]:
+        """The C tick counts clipped commands and integrator clamps; the state
+        saturations and overflows are the emulator's statistics only (0 here)."""
+        ev = (ctypes.c_uint32 * 2)()
+        self._lib.fa_fw_events(self._state, ev)
+        return ev[0], ev[1], 0, 0
+
+
+class Frame(ctypes.Structure):
+    _fields_ = [("id", ctypes.c_uint32), ("len", ctypes.c_uint8), ("data", ctypes.c_uint8 * 8)]
+
+
+class CNode:
+    """The C controller node (``fa_node.c``): ``on_frame(id, data)`` returns the
+    frames to send, as :class:`firmware_model.node.ControllerNode` does."""
+
+    def __init__(self, config: FirmwareConfig, gains, theta1_rad: float = 0.0, theta2_rad: float = 0.0):
+        self._lib = load_library()
+        self._py = Firmware(config, gains, theta1_rad, theta2_rad)
+        self.config = config
+        self._node = ctypes.create_string_buffer(self._lib.fa_node_size())
+        self._out = (Frame * 2)()
+        self._rx = self._lib.fa_node_rx
+        self.set_reference(theta1_rad, theta2_rad)
+
+    def set_reference(self, theta1_rad: float, theta2_rad: float) -> None:
+        """New set points (also resets the node, as fa_node_init does)."""
+        self._py.set_reference(theta1_rad, theta2_rad)
+        self._cfg = config_struct(self._py)
+        if self._lib.fa_node_init(self._node, ctypes.byref(self._cfg)) != 0:
+            raise CReferenceError(f"fa_node_init rejected format {self.config.fmt}")
+
+    def reset(self) -> None:
+        self._lib.fa_node_reset(self._node)
+
+    def on_frame(self, frame_id: int, data: bytes) -> list[tuple[int, bytes]]:
+        n = self._rx(self._node, frame_id, bytes(data), len(data), self._out)
+        return [(f.id, bytes(f.data[:f.len])) for f in self._out[:n]]
+
+    def status_frame(self) -> tuple[int, bytes]:
+        f = Frame()
+        self._lib.fa_node_status(self._node, ctypes.byref(f))
+        return f.id, bytes(f.data[:f.len])
+
+    def heartbeat_frame(self, state: int) -> tuple[int, bytes]:
+        f = Frame()
+        self._lib.fa_node_heartbeat(self._node, state, ctypes.byref(f))
+        return f.id, bytes(f.data[:f.len])
+
+
+def c_unpack(frame_id: int, data: bytes) -> list[int] | None:
+    """The generated C codec's signal values of a frame (DBC order), or None."""
+    lib = load_library()
+    values = (ctypes.c_int64 * 16)()
+    n = lib.fa_frame_unpack_values(frame_id, bytes(data), len(data), values)
+    return None if n < 0 else list(values[:n])
+
+
+def c_pack(frame_id: int, values) -> bytes | None:
+    """The generated C codec's bytes for signal values (DBC order), or None."""
+    lib = load_library()
+    v = (ctypes.c_int64 * 16)(*values)
+    out = (ctypes.c_uint8 * 8)()
+    n = lib.fa_frame_pack_values(frame_id, v, out)
+    return None if n < 0 else bytes(out[:n])

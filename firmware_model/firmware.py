@@ -207,6 +207,10 @@ class Firmware(Backend):
         self.prev_counts: list[int] | None = None
         self.stats = TickStats()
 
+    def events(self) -> tuple[int, int, int, int]:
+        st = self.stats
+        return st.output_saturations, st.integrator_clamps, st.state_saturations, st.product_overflows
+
     # -- the tick -------------------------------------------------------------------------------------------
     def tick(self, counts: Sequence[int], rates: Sequence[int] | None = None) -> tuple[int, int]:
         if self.config.velocity_source == "sensor" and rates is None:

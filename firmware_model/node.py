@@ -31,7 +31,12 @@ class ControllerNode:
         self.backend = backend
         self.reset()
 
+    def set_reference(self, theta1_rad: float, theta2_rad: float) -> None:
+        self.backend.set_reference(theta1_rad, theta2_rad)
+
     def reset(self) -> None:
+        """Power-on state of the node and its back-end."""
+        self.backend.reset()
         self.words: dict[str, tuple[int, dict]] = {}  # frame name -> (alive, values)
         self.alive = {n: F.AliveCheck() for n in (*F.TICK_FRAMES_WITH_RATES,)}
         self.counts: list[int | None] = [None] * 4
@@ -44,7 +49,7 @@ class ControllerNode:
         self.overruns = 0
         self.mode = F.MODES["init"]
         self._flags = dict(sat_output=0, clamp_integrator=0, sat_state=0, overflow=0, rx_error=0)
-        self._stats_seen = None
+        self._events_seen = (0, 0, 0, 0)
 
     # -- frames in -------------------------------------------------------------------------------------
     def on_frame(self, frame_id: int, data: bytes) -> list[tuple[int, bytes]]:
@@ -102,16 +107,14 @@ class ControllerNode:
         return out
 
     def _note_stats(self) -> None:
-        """Sticky flags from the back-end's statistics, where it keeps them."""
-        if not self.backend.has_stats:
+        """Sticky flags from the back-end's event counts, where it keeps them."""
+        now = self.backend.events()
+        if now is None:
             return
-        st = self.backend.stats
-        now = (st.output_saturations, st.integrator_clamps, st.state_saturations, st.product_overflows)
-        if self._stats_seen is not None:
-            for key, a, b in zip(("sat_output", "clamp_integrator", "sat_state", "overflow"), now, self._stats_seen):
-                if a != b:
-                    self._flags[key] = 1
-        self._stats_seen = now
+        for key, a, b in zip(("sat_output", "clamp_integrator", "sat_state", "overflow"), now, self._events_seen):
+            if a != b:
+                self._flags[key] = 1
+        self._events_seen = now
 
     # -- frames out ------------------------------------------------------------------------------------
     def status_frame(self) -> tuple[int, bytes]:

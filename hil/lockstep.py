@@ -13,6 +13,7 @@ from typing import Callable
 
 import numpy as np
 
+from firmware_model.backends import Backend
 from firmware_model.firmware import FirmwareConfig
 from hil import loop
 from hil.scenario import Run, Scenario
@@ -32,6 +33,43 @@ class LoopRun:
     @property
     def completed(self) -> bool:
         return self.diverged_at_s is None
+
+
+class FramedController(Backend):
+    """A controller node behind the rig's frames, in lock-step: each tick's
+    words become the plant's tick frames (:func:`bus.frames.tick_frames`),
+    the node (:class:`firmware_model.node.ControllerNode`, or the C node)
+    answers with FA_CMD, and its codes are decoded as the plant node decodes
+    them. What the rig's bus carries, without a clock."""
+
+    def __init__(self, node, contract):
+        from bus import frames as F
+
+        self.node, self.contract = node, contract
+        self.name = f"{getattr(getattr(node, 'backend', None), 'name', 'c')} via frames"
+        self._tick_frames, self._cmd_id = F.tick_frames, contract.frame_id(F.CMD)
+        self.k = 0
+        self.frames: list[tuple[int, bytes]] = []  # everything the node sent
+
+    def set_reference(self, theta1_rad: float, theta2_rad: float) -> None:
+        self.node.set_reference(theta1_rad, theta2_rad)
+
+    def reset(self) -> None:
+        self.node.reset()
+        self.k = 0
+        self.frames.clear()
+
+    def tick(self, counts, rates=None) -> tuple[int, int]:
+        out = []
+        for fid, data in self._tick_frames(self.contract, self.k, counts, rates):
+            out += self.node.on_frame(fid, data)
+        self.k += 1
+        self.frames += out
+        for fid, data in out:
+            if fid == self._cmd_id:
+                v = self.contract.decode(fid, data)[1]
+                return v["code1"], v["code2"]
+        raise RuntimeError(f"tick {self.k - 1}: the node sent no FA_CMD")
 
 
 def sense_stage(config: FirmwareConfig) -> Callable:

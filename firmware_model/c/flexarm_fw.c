@@ -8,6 +8,11 @@ static const int LINK_STATE[2] = {0, 2}; /* integrated errors: theta1, theta2 */
 uint32_t fa_fw_config_size(void) { return (uint32_t)sizeof(fa_fw_config_t); }
 uint32_t fa_fw_state_size(void) { return (uint32_t)sizeof(fa_fw_t); }
 
+void fa_fw_events(const fa_fw_t *fw, uint32_t events[2]) {
+    events[0] = fw->n_output_sat;
+    events[1] = fw->n_integrator_clamp;
+}
+
 int fa_fw_init(fa_fw_t *fw, const fa_fw_config_t *cfg) {
     if (cfg->format < FA_FORMAT_FLOAT64 || cfg->format > FA_FORMAT_Q15) return -1;
     fw->cfg = *cfg;
@@ -41,6 +46,8 @@ void fa_fw_reset(fa_fw_t *fw) {
         fw->prev_counts[j] = 0;
     }
     fw->primed = 0;
+    fw->n_output_sat = 0;
+    fw->n_integrator_clamp = 0;
 }
 
 /* the count difference of one tick, clamped to 32 bits */
@@ -87,6 +94,7 @@ static void tick_fixed(fa_fw_t *fw, const int32_t counts[FA_N_ENC], const int32_
         if (c->format == FA_FORMAT_Q31) {
             q31_t v = fa_dot_q31(c->k_fixed[i], s, FA_N_STATE);
             q31_t f = fa_scale_q31(fa_negate_q31(v), c->out_scale, (int8_t)c->out_shift);
+            if (f == INT32_MAX || f == INT32_MIN) fw->n_output_sat++;
             codes[i] = f >> dac_shift;
         } else {
             q15_t k15[FA_N_STATE], s15[FA_N_STATE];
@@ -96,13 +104,16 @@ static void tick_fixed(fa_fw_t *fw, const int32_t counts[FA_N_ENC], const int32_
             }
             q15_t v = fa_dot_q15(k15, s15, FA_N_STATE);
             q15_t f = fa_scale_q15(fa_negate_q15(v), (q15_t)c->out_scale, (int8_t)c->out_shift);
+            if (f == INT16_MAX || f == INT16_MIN) fw->n_output_sat++;
             codes[i] = (int32_t)f >> dac_shift;
         }
     }
     /* the integrator after the product: this tick's command used this tick's z */
     for (int i = 0; i < 2; i++) {
         q31_t z = fa_add_q31(fw->z_q31[i], fa_mult_q31(s[LINK_STATE[i]], c->period_q31));
-        fw->z_q31[i] = fa_clip_q31(z, -c->z_limit_q31, c->z_limit_q31);
+        q31_t zc = fa_clip_q31(z, -c->z_limit_q31, c->z_limit_q31);
+        if (zc != z) fw->n_integrator_clamp++;
+        fw->z_q31[i] = zc;
     }
 }
 
@@ -143,12 +154,14 @@ static void tick_f32(fa_fw_t *fw, const int32_t counts[FA_N_ENC], const int32_t 
         float acc = 0.0f;
         for (int j = 0; j < FA_N_STATE; j++) acc = acc + fw->k_f32[i][j] * s[j];
         float u = -acc;
+        if (u > fw->i_max_f32 || u < -fw->i_max_f32) fw->n_output_sat++;
         if (u > fw->i_max_f32) u = fw->i_max_f32;
         else if (u < -fw->i_max_f32) u = -fw->i_max_f32;
         codes[i] = clamp_code(floor_to_i32_f32(u * fw->dac_per_a_f32), fw->cfg.dac_bits);
     }
     for (int i = 0; i < 2; i++) {
         float z = fw->z_f32[i] + fw->period_f32 * s[LINK_STATE[i]];
+        if (z > fw->z_limit_f32 || z < -fw->z_limit_f32) fw->n_integrator_clamp++;
         if (z > fw->z_limit_f32) z = fw->z_limit_f32;
         else if (z < -fw->z_limit_f32) z = -fw->z_limit_f32;
         fw->z_f32[i] = z;
@@ -177,12 +190,14 @@ static void tick_f64(fa_fw_t *fw, const int32_t counts[FA_N_ENC], const int32_t 
         double acc = 0.0;
         for (int j = 0; j < FA_N_STATE; j++) acc = acc + c->k_float[i][j] * s[j];
         double u = -acc;
+        if (u > c->i_max_a || u < -c->i_max_a) fw->n_output_sat++;
         if (u > c->i_max_a) u = c->i_max_a;
         else if (u < -c->i_max_a) u = -c->i_max_a;
         codes[i] = clamp_code(floor_to_i32_f64(u * c->dac_codes_per_a), c->dac_bits);
     }
     for (int i = 0; i < 2; i++) {
         double z = fw->z_f64[i] + c->period_s * s[LINK_STATE[i]];
+        if (z > c->z_limit_rad_s || z < -c->z_limit_rad_s) fw->n_integrator_clamp++;
         if (z > c->z_limit_rad_s) z = c->z_limit_rad_s;
         else if (z < -c->z_limit_rad_s) z = -c->z_limit_rad_s;
         fw->z_f64[i] = z;

@@ -71,6 +71,8 @@ typedef struct {
     double z_f64[2], vf_f64[FA_N_ENC];
     int32_t prev_counts[FA_N_ENC];
     int32_t primed;
+    uint32_t n_output_sat;       /* commands clipped at +/- I_max, since reset */
+    uint32_t n_integrator_clamp; /* integrator states held by the anti-windup clamp, since reset */
 } fa_fw_t;
 
 /* Copy the configuration and reset. Returns 0, or -1 for an unknown format. */
@@ -82,6 +84,9 @@ void fa_fw_reset(fa_fw_t *fw);
 /* One control tick. rates may be NULL when velocity_from_counts is 1. */
 void fa_fw_tick(fa_fw_t *fw, const int32_t counts[FA_N_ENC], const int32_t rates[FA_N_ENC],
                 int32_t codes[FA_N_OUT]);
+
+/* events[0]: commands clipped at +/- I_max, events[1]: integrator clamps, since reset */
+void fa_fw_events(const fa_fw_t *fw, uint32_t events[2]);
 
 /* sizeof(fa_fw_config_t) and sizeof(fa_fw_t), for bindings to check their layout */
 uint32_t fa_fw_config_size(void);

@@ -1,0 +1,199 @@
+/* fa_node.c: the controller node's bus side (see fa_node.h and firmware_model/node.py). */
+#include "fa_node.h"
+
+#include <stddef.h>
+
+#include "flexarm.h"
+
+#define RX_ENC_LINK 0
+#define RX_ENC_MOTOR 1
+#define RX_RATE_LINK 2
+#define RX_RATE_MOTOR 3
+#define RX_SYNC 4
+
+#define FLAG_SAT_OUTPUT 0x01u
+#define FLAG_CLAMP_INTEGRATOR 0x02u
+#define FLAG_RX_ERROR 0x10u
+
+uint32_t fa_node_size(void) { return (uint32_t)sizeof(fa_node_t); }
+
+uint8_t fa_frame_crc(uint32_t id, const uint8_t *data, uint8_t len) {
+    uint8_t crc = 0xFF;
+    uint8_t head[2];
+    head[0] = (uint8_t)(id & 0xFFu);
+    head[1] = (uint8_t)((id >> 8) & 0xFFu);
+    for (int i = 0; i < 2 + (int)len - 1; i++) {
+        crc ^= i < 2 ? head[i] : data[i - 1];
+        for (int b = 0; b < 8; b++) crc = (uint8_t)((crc & 0x80u) ? (uint8_t)(crc << 1) ^ 0x1Du : (uint8_t)(crc << 1));
+    }
+    return (uint8_t)(crc ^ 0xFFu);
+}
+
+static void seal(fa_frame_t *f, uint32_t id, uint8_t len) {
+    f->id = id;
+    f->len = len;
+    f->data[0] = fa_frame_crc(id, f->data, len);
+}
+
+void fa_node_reset(fa_node_t *n) {
+    fa_fw_reset(&n->fw);
+    for (int i = 0; i < FA_NODE_N_RX; i++) n->last_alive[i] = -1;
+    for (int i = 0; i < 4; i++) {
+        n->word_alive[i] = -1;
+        n->wrapped[i] = n->rates[i] = n->counts[i] = 0;
+    }
+    n->counts_valid = 0;
+    n->cmd_alive = n->status_alive = n->hb_alive = 0;
+    n->mode = FA_MODE_INIT;
+    n->flags = 0;
+    n->fw_tick = n->rx_errors = n->lost_frames = n->missed_ticks = n->overruns = 0;
+    n->seen_output_sat = n->seen_integrator_clamp = 0;
+}
+
+int fa_node_init(fa_node_t *n, const fa_fw_config_t *cfg) {
+    if (fa_fw_init(&n->fw, cfg) != 0) return -1;
+    fa_node_reset(n);
+    return 0;
+}
+
+/* the 32-bit count from a frame's 24 bits, against the previous count */
+static int32_t extend(int32_t wrapped, int32_t prev, int valid) {
+    if (!valid) return wrapped;
+    uint32_t d = ((uint32_t)wrapped - (uint32_t)prev) & 0xFFFFFFu;
+    int32_t sd = (d & 0x800000u) ? (int32_t)d - 0x1000000 : (int32_t)d;
+    return (int32_t)((uint32_t)prev + (uint32_t)sd);
+}
+
+static void reject(fa_node_t *n) {
+    n->rx_errors++;
+    n->flags |= FLAG_RX_ERROR;
+}
+
+void fa_node_status(fa_node_t *n, fa_frame_t *out) {
+    struct flexarm_fa_status_t s;
+    flexarm_fa_status_init(&s);
+    s.alive = n->status_alive;
+    s.mode = n->mode;
+    s.sat_output = (n->flags & FLAG_SAT_OUTPUT) ? 1u : 0u;
+    s.clamp_integrator = (n->flags & FLAG_CLAMP_INTEGRATOR) ? 1u : 0u;
+    s.sat_state = 0u; /* the emulator's statistics only: an MCU does not count them */
+    s.overflow = 0u;
+    s.rx_error = (n->flags & FLAG_RX_ERROR) ? 1u : 0u;
+    s.overruns = (uint8_t)(n->overruns & 0xFFu);
+    s.fw_tick = (uint16_t)(n->fw_tick & 0xFFFFu);
+    s.rx_errors = (uint8_t)(n->rx_errors & 0xFFu);
+    flexarm_fa_status_pack(out->data, &s, sizeof out->data);
+    seal(out, FLEXARM_FA_STATUS_FRAME_ID, FLEXARM_FA_STATUS_LENGTH);
+    n->status_alive = (uint8_t)((n->status_alive + 1u) & 0xFu);
+    n->flags = 0;
+}
+
+void fa_node_heartbeat(fa_node_t *n, uint8_t state, fa_frame_t *out) {
+    struct flexarm_fa_hb_ctrl_t h;
+    flexarm_fa_hb_ctrl_init(&h);
+    h.alive = n->hb_alive;
+    h.state = state;
+    flexarm_fa_hb_ctrl_pack(out->data, &h, sizeof out->data);
+    seal(out, FLEXARM_FA_HB_CTRL_FRAME_ID, FLEXARM_FA_HB_CTRL_LENGTH);
+    n->hb_alive = (uint8_t)((n->hb_alive + 1u) & 0xFu);
+}
+
+static int tick(fa_node_t *n, const struct flexarm_fa_sync_t *sync, fa_frame_t out[FA_NODE_MAX_OUT]) {
+    const int32_t a = sync->alive;
+    const int need = sync->rates ? 4 : 2;
+    for (int i = 0; i < need; i++) {
+        if (n->word_alive[i] != a) {
+            n->missed_ticks++;
+            return 0;
+        }
+    }
+    for (int j = 0; j < 4; j++) n->counts[j] = extend(n->wrapped[j], n->counts[j], n->counts_valid);
+    n->counts_valid = 1;
+    int32_t codes[FA_N_OUT];
+    fa_fw_tick(&n->fw, n->counts, sync->rates ? n->rates : NULL, codes);
+    n->mode = FA_MODE_RUN;
+    n->fw_tick++;
+    struct flexarm_fa_cmd_t c;
+    flexarm_fa_cmd_init(&c);
+    c.alive = n->cmd_alive;
+    c.code1 = (int16_t)codes[0];
+    c.code2 = (int16_t)codes[1];
+    c.tick = sync->tick;
+    flexarm_fa_cmd_pack(out[0].data, &c, sizeof out[0].data);
+    seal(&out[0], FLEXARM_FA_CMD_FRAME_ID, FLEXARM_FA_CMD_LENGTH);
+    n->cmd_alive = (uint8_t)((n->cmd_alive + 1u) & 0xFu);
+    if (n->fw.n_output_sat != n->seen_output_sat) n->flags |= FLAG_SAT_OUTPUT;
+    if (n->fw.n_integrator_clamp != n->seen_integrator_clamp) n->flags |= FLAG_CLAMP_INTEGRATOR;
+    n->seen_output_sat = n->fw.n_output_sat;
+    n->seen_integrator_clamp = n->fw.n_integrator_clamp;
+    if (n->fw_tick % FA_NODE_STATUS_EVERY == 0u) {
+        fa_node_status(n, &out[1]);
+        return 2;
+    }
+    return 1;
+}
+
+int fa_node_rx(fa_node_t *n, uint32_t id, const uint8_t *data, uint8_t len, fa_frame_t out[FA_NODE_MAX_OUT]) {
+    int rx;
+    uint8_t dlc;
+    switch (id) {
+    case FLEXARM_FA_ENC_LINK_FRAME_ID: rx = RX_ENC_LINK; dlc = FLEXARM_FA_ENC_LINK_LENGTH; break;
+    case FLEXARM_FA_ENC_MOTOR_FRAME_ID: rx = RX_ENC_MOTOR; dlc = FLEXARM_FA_ENC_MOTOR_LENGTH; break;
+    case FLEXARM_FA_RATE_LINK_FRAME_ID: rx = RX_RATE_LINK; dlc = FLEXARM_FA_RATE_LINK_LENGTH; break;
+    case FLEXARM_FA_RATE_MOTOR_FRAME_ID: rx = RX_RATE_MOTOR; dlc = FLEXARM_FA_RATE_MOTOR_LENGTH; break;
+    case FLEXARM_FA_SYNC_FRAME_ID: rx = RX_SYNC; dlc = FLEXARM_FA_SYNC_LENGTH; break;
+    case FLEXARM_FA_HB_PLANT_FRAME_ID:
+        if (len != FLEXARM_FA_HB_PLANT_LENGTH || data[0] != fa_frame_crc(id, data, len)) reject(n);
+        return 0;
+    default: return 0; /* not the plant's: not ours to act on */
+    }
+    if (len != dlc || data[0] != fa_frame_crc(id, data, len)) {
+        reject(n);
+        return 0;
+    }
+    const int32_t alive = data[1] & 0x0F;
+    const int32_t last = n->last_alive[rx];
+    if (last >= 0 && alive == last) { /* a repeat: stale or replayed */
+        reject(n);
+        return 0;
+    }
+    if (last >= 0 && alive != ((last + 1) & 0xF)) n->lost_frames += (uint32_t)((alive - last - 1) & 0xF);
+    n->last_alive[rx] = alive;
+    switch (rx) {
+    case RX_ENC_LINK: {
+        struct flexarm_fa_enc_link_t m;
+        flexarm_fa_enc_link_unpack(&m, data, len);
+        n->wrapped[0] = m.count1;
+        n->wrapped[1] = m.count2;
+        break;
+    }
+    case RX_ENC_MOTOR: {
+        struct flexarm_fa_enc_motor_t m;
+        flexarm_fa_enc_motor_unpack(&m, data, len);
+        n->wrapped[2] = m.count3;
+        n->wrapped[3] = m.count4;
+        break;
+    }
+    case RX_RATE_LINK: {
+        struct flexarm_fa_rate_link_t m;
+        flexarm_fa_rate_link_unpack(&m, data, len);
+        n->rates[0] = m.rate1;
+        n->rates[1] = m.rate2;
+        break;
+    }
+    case RX_RATE_MOTOR: {
+        struct flexarm_fa_rate_motor_t m;
+        flexarm_fa_rate_motor_unpack(&m, data, len);
+        n->rates[2] = m.rate3;
+        n->rates[3] = m.rate4;
+        break;
+    }
+    default: {
+        struct flexarm_fa_sync_t m;
+        flexarm_fa_sync_unpack(&m, data, len);
+        return tick(n, &m, out);
+    }
+    }
+    n->word_alive[rx] = alive;
+    return 0;
+}

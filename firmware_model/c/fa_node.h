@@ -1,0 +1,63 @@
+/* fa_node.h: the controller node's bus side, in C99 (the twin of
+ * firmware_model/node.py): take the plant's frames of bus/flexarm.dbc, check
+ * each frame's CRC-8 and alive counter, tick fa_fw_tick when a tick's words
+ * are complete (on FA_SYNC), and answer with FA_CMD and, every
+ * FA_NODE_STATUS_EVERY ticks, FA_STATUS.
+ *
+ * The frames are packed and unpacked by flexarm.c/flexarm.h, generated from
+ * the DBC by `cantools generate_c_source --no-floating-point-numbers`
+ * (`make firmware` does it). The node knows no clock: the board's main loop
+ * adds its latency and sends FA_HB_CTRL every 100 ms (fa_node_heartbeat).
+ *
+ * CRC: CRC-8/SAE-J1850 (poly 0x1D, init 0xFF, final XOR 0xFF) over the 11-bit
+ * ID as two bytes (low first) and data bytes 1..len-1; stored in byte 0.
+ */
+#ifndef FA_NODE_H
+#define FA_NODE_H
+
+#include <stdint.h>
+
+#include "flexarm_fw.h"
+
+#define FA_NODE_MAX_OUT 2
+#define FA_NODE_STATUS_EVERY 10
+
+typedef struct {
+    uint32_t id;
+    uint8_t len;
+    uint8_t data[8];
+} fa_frame_t;
+
+enum { FA_MODE_INIT = 0, FA_MODE_RUN = 1, FA_MODE_SAFE = 2, FA_MODE_FAULT = 3 };
+
+/* the plant's tick frames, in this order: ENC_LINK, ENC_MOTOR, RATE_LINK, RATE_MOTOR, SYNC */
+#define FA_NODE_N_RX 5
+
+typedef struct {
+    fa_fw_t fw;
+    int32_t last_alive[FA_NODE_N_RX]; /* -1: none yet */
+    int32_t word_alive[4];            /* alive counter of the stored words of each sensor frame, -1: none */
+    int32_t wrapped[4];               /* the frames' 24-bit counts */
+    int32_t rates[4];
+    int32_t counts[4];                /* extended to 32 bits */
+    int32_t counts_valid;
+    uint8_t cmd_alive, status_alive, hb_alive, mode, flags;
+    uint32_t fw_tick, rx_errors, lost_frames, missed_ticks, overruns;
+    uint32_t seen_output_sat, seen_integrator_clamp;
+} fa_node_t;
+
+/* fa_fw_init with cfg, then the node's power-on state. Returns 0 or -1. */
+int fa_node_init(fa_node_t *node, const fa_fw_config_t *cfg);
+void fa_node_reset(fa_node_t *node);
+
+/* One received frame. Returns how many frames it wrote to out (0..FA_NODE_MAX_OUT). */
+int fa_node_rx(fa_node_t *node, uint32_t id, const uint8_t *data, uint8_t len, fa_frame_t out[FA_NODE_MAX_OUT]);
+
+/* FA_STATUS now (clears the sticky flags), and FA_HB_CTRL with a state (0 boot, 1 ready, 2 running, 3 stopping). */
+void fa_node_status(fa_node_t *node, fa_frame_t *out);
+void fa_node_heartbeat(fa_node_t *node, uint8_t state, fa_frame_t *out);
+
+uint8_t fa_frame_crc(uint32_t id, const uint8_t *data, uint8_t len);
+uint32_t fa_node_size(void);
+
+#endif

@@ -1,0 +1,234 @@
+"""The contract: the DBC's frames through the Python codecs, cantools' own
+decoder and the C code cantools generates; the CRC-8 against its catalogue
+check value; the 24-bit counts; exact frame lengths against the standard
+bounds; the bus load of the frame set; the loopback transport."""
+
+import random
+import socket
+
+import can
+import cantools
+import numpy as np
+import pytest
+
+from bus import frames as F
+from bus import transports as T
+from firmware_model import cref
+
+CONTRACT = F.Contract()
+
+
+def random_values(spec: F.FrameSpec, rng: random.Random) -> dict:
+    msg = CONTRACT.db.get_message_by_name(spec.name)
+    out = {}
+    for s in msg.signals[2:]:
+        lo, hi = (-(1 << (s.length - 1)), (1 << (s.length - 1)) - 1) if s.is_signed else (0, (1 << s.length) - 1)
+        out[s.name] = rng.choice([lo, hi, 0, rng.randint(lo, hi), rng.randint(lo, hi)])
+    return out
+
+
+def test_crc8_is_sae_j1850():
+    """The catalogue check value of CRC-8/SAE-J1850 is 0x4B for "123456789"."""
+    assert F.crc8(b"123456789") == 0x4B
+    assert F.crc8(b"") == 0x00  # init 0xFF, final XOR 0xFF
+
+
+@pytest.mark.parametrize("name", list(CONTRACT.specs))
+def test_every_frame_round_trips_python_cantools_and_generated_c(name):
+    """Python encode -> cantools decode_message and C unpack give the values;
+    the values -> C pack gives the Python bytes, bit for bit; the C CRC is the
+    Python CRC."""
+    spec = CONTRACT.spec(name)
+    msg = CONTRACT.db.get_message_by_name(name)
+    order = [s.name for s in msg.signals]
+    rng = random.Random(name)
+    for _ in range(200):
+        values = random_values(spec, rng)
+        alive = rng.randrange(16)
+        fid, data = CONTRACT.encode(name, values, alive)
+        assert fid == spec.frame_id and len(data) == spec.dlc
+        want = dict(values, alive=alive, crc=data[0])
+        assert CONTRACT.decode(fid, data)[1] == want
+        assert CONTRACT.db.decode_message(fid, data, decode_choices=False) == want
+        assert cref.c_unpack(fid, data) == [want[s] for s in order]
+        assert cref.c_pack(fid, [want[s] for s in order]) == data
+        assert cref.load_library().fa_frame_crc(fid, data, len(data)) == data[0] == F.frame_crc(fid, data)
+
+
+def test_decode_refuses_bad_frames_by_name():
+    fid, data = CONTRACT.encode(F.CMD, dict(code1=1, code2=2, tick=3), 0)
+    with pytest.raises(F.FrameError, match=r"FA_CMD \(0x010\): CRC"):
+        CONTRACT.decode(fid, bytes([data[0] ^ 1]) + data[1:])
+    for bit in range(8, 64):  # every single-bit error in the covered bytes is caught
+        bad = bytearray(data)
+        bad[bit // 8] ^= 1 << (bit % 8)
+        with pytest.raises(F.FrameError, match="CRC"):
+            CONTRACT.decode(fid, bytes(bad))
+    with pytest.raises(F.FrameError, match="7 data bytes, expected 8"):
+        CONTRACT.decode(fid, data[:7])
+    with pytest.raises(F.FrameError, match="0x123: not in flexarm.dbc"):
+        CONTRACT.decode(0x123, data)
+    # the ID is covered: the same bytes under another frame's ID fail
+    _, enc = CONTRACT.encode(F.ENC_LINK, dict(count1=5, count2=6), 1)
+    with pytest.raises(F.FrameError, match="CRC"):
+        CONTRACT.decode(CONTRACT.frame_id(F.ENC_MOTOR), enc)
+
+
+def test_24_bit_counts_extend_back_to_the_count():
+    rng = np.random.default_rng(1)
+    for step_max in (10, 1 << 20, (1 << 23) - 1):
+        c = int(rng.integers(-(1 << 23), 1 << 23))
+        prev = F.extend_count(F.wrap_count(c), None)
+        assert prev == c
+        for _ in range(2000):
+            c += int(rng.integers(-step_max, step_max + 1))
+            w = F.wrap_count(c)
+            assert -(1 << 23) <= w < (1 << 23)
+            prev = F.extend_count(w, prev)
+            assert prev == c
+
+
+def _destuffed_length(frame_id, data):
+    """An independent count: build the stuffed stream bit by bit, then check
+    that removing the stuff bits gives the raw stream back."""
+    raw = [0] + [(frame_id >> (10 - i)) & 1 for i in range(11)] + [0, 0, 0] + \
+          [(len(data) >> (3 - i)) & 1 for i in range(4)] + [(b >> (7 - i)) & 1 for b in data for i in range(8)]
+    crc = 0
+    for b in raw:
+        fb = b ^ (crc >> 14)
+        crc = (crc << 1) & 0x7FFF
+        if fb:
+            crc ^= 0x4599
+    raw += [(crc >> (14 - i)) & 1 for i in range(15)]
+    out, run = [], []
+    for b in raw:
+        out.append(b)
+        run = run + [b] if run and run[-1] == b else [b]
+        if len(run) == 5:
+            out.append(1 - b)
+            run = [1 - b]
+    back, i, run = [], 0, []
+    while i < len(out):
+        b = out[i]
+        back.append(b)
+        run = run + [b] if run and run[-1] == b else [b]
+        if len(run) == 5:
+            i += 1
+            run = [out[i]]
+        i += 1
+    assert back == raw
+    return len(out) + 10 + 3
+
+
+def test_frame_bits_between_the_standard_bounds():
+    """Exact length of random frames: never above the worst case 8n + 44 +
+    floor((34 + 8n - 1) / 4), never below 8n + 44, and equal to an
+    independently built stuffed stream; the 8-byte worst case is 135 bits with
+    the interframe space (7,407 frames/s at 1 Mbit/s)."""
+    assert F.worst_case_bits(8) == 135 and F.unstuffed_bits(8) == 111
+    assert 1_000_000 // F.worst_case_bits(8) == 7407
+    rng = random.Random(5)
+    for _ in range(3000):
+        n = rng.randint(0, 8)
+        fid = rng.randrange(2048)
+        data = bytes(rng.choice([0, 0xFF, rng.randrange(256)]) for _ in range(n))
+        bits = F.frame_bits(fid, data)
+        assert F.unstuffed_bits(n) <= bits <= F.worst_case_bits(n)
+        assert bits == _destuffed_length(fid, data)
+
+
+def test_bus_load_of_the_frame_set():
+    """At 1 kHz: 2 encoder frames (8 B), FA_SYNC (4 B), FA_CMD (8 B) a tick;
+    FA_STATUS (8 B) every 10 ticks; two 2-byte heartbeats at 10 Hz."""
+    per_tick = 2 * 135 + (32 + 44 + (34 + 32 - 1) // 4 + 3) + 135
+    bits_s = 1000 * per_tick + 100 * 135 + 2 * 10 * (16 + 44 + (34 + 16 - 1) // 4 + 3)
+    load = F.worst_case_load(CONTRACT, 1000.0, 1_000_000, with_rates=False)
+    assert load["bits_per_s"] == bits_s and load["fits"]
+    assert load["load_percent"] == pytest.approx(51.5, abs=0.05)
+    with_rates = F.worst_case_load(CONTRACT, 1000.0, 1_000_000, with_rates=True)
+    assert with_rates["fits"] and with_rates["load_percent"] == pytest.approx(74.5, abs=0.05)
+    assert not F.worst_case_load(CONTRACT, 1000.0, 500_000, with_rates=False)["fits"]
+    assert not F.worst_case_load(CONTRACT, 2000.0, 1_000_000, with_rates=False)["fits"]
+
+
+def test_tick_frames_carry_the_words():
+    counts, rates = [5_000_000, -3, 2 ** 30 + 7, -(2 ** 25)], [32767, -32768, 0, 12]
+    frames = F.tick_frames(CONTRACT, 0x12345, counts, rates)
+    names = [CONTRACT.name_of(fid) for fid, _ in frames]
+    assert names == list(F.TICK_FRAMES_WITH_RATES)
+    got = {n: CONTRACT.decode(fid, d)[1] for n, (fid, d) in zip(names, frames)}
+    assert {v["alive"] for v in got.values()} == {0x5}
+    assert got[F.SYNC]["tick"] == 0x2345 and got[F.SYNC]["rates"] == 1
+    assert [got[F.ENC_LINK]["count1"], got[F.ENC_LINK]["count2"], got[F.ENC_MOTOR]["count3"],
+            got[F.ENC_MOTOR]["count4"]] == [F.wrap_count(c) for c in counts]
+    assert F.echo_tick(0x12345 + 3, 0x2345) == 0x12345
+
+
+# -- transports -------------------------------------------------------------------------------------------
+def _tx_packets():
+    out = {}
+    with open("/proc/net/dev") as f:
+        for line in f.readlines()[2:]:
+            name, rest = line.split(":", 1)
+            out[name.strip()] = int(rest.split()[9])
+    return out
+
+
+def test_udp_multicast_stays_on_this_host():
+    """Two buses on the default transport exchange 500 frames; no packet leaves
+    on any interface but lo (the join's membership reports included)."""
+    for attempt in range(2):  # a packet of the host's own on eth0 can fall in the window once
+        before = _tx_packets()
+        a, b = T.open_bus(T.BusSpec(port=43190)), T.open_bus(T.BusSpec(port=43190))
+        try:
+            for i in range(500):
+                a.send(can.Message(arbitration_id=0x10, data=bytes([i & 0xFF] * 8), is_extended_id=False))
+                m = b.recv(1.0)
+                assert m is not None and m.arbitration_id == 0x10 and m.data[0] == i & 0xFF
+        finally:
+            a.shutdown()
+            b.shutdown()
+        after = _tx_packets()
+        off_host = {k: after[k] - before.get(k, 0) for k in after if k != "lo" and after[k] != before.get(k, 0)}
+        if not off_host:
+            break
+    assert not off_host, f"packets left the host: {off_host}"
+    assert after["lo"] - before["lo"] >= 500
+
+
+def test_bus_spec_refuses_bad_options():
+    with pytest.raises(T.TransportError, match="--bitrate"):
+        T.BusSpec(bitrate=2_000_000)
+    with pytest.raises(T.TransportError, match="--interface"):
+        T.BusSpec(interface="carrier-pigeon")
+    with pytest.raises(T.TransportError, match="--hop-limit"):
+        T.BusSpec(hop_limit=-1)
+
+
+SOCKETCAN, WHY = T.socketcan_available()
+
+
+@pytest.mark.skipif(not SOCKETCAN, reason=f"SocketCAN: {WHY}")
+def test_socketcan_vcan_round_trip():
+    T.vcan_up("vcan0")
+    a = T.open_bus(T.BusSpec(interface="socketcan", channel="vcan0"))
+    b = T.open_bus(T.BusSpec(interface="socketcan", channel="vcan0"))
+    try:
+        fid, data = CONTRACT.encode(F.CMD, dict(code1=-7, code2=9, tick=1), 3)
+        a.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+        m = b.recv(1.0)
+        assert CONTRACT.decode(m.arbitration_id, bytes(m.data))[1]["code1"] == -7
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
+def test_socketcan_refusal_names_the_alternatives():
+    if SOCKETCAN:
+        pytest.skip("SocketCAN works here")
+    with pytest.raises(T.TransportError, match="udp_multicast"):
+        T.open_bus(T.BusSpec(interface="socketcan"))
+    with pytest.raises(T.TransportError, match="CAN"):
+        T.vcan_up()
+    assert T.default_interface() == "udp_multicast"
+    assert not hasattr(socket, "AF_CAN") or "AF_CAN" in WHY or "CAN" in WHY

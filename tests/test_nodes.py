@@ -1,0 +1,142 @@
+"""The controller node, Python (firmware_model/node.py) and C (fa_node.c),
+through the rig's frames in lock-step: the same codes as the firmware without
+frames, the same frames as each other bit for bit, and the same refusals."""
+
+import random
+
+import numpy as np
+import pytest
+
+from bus import frames as F
+from firmware_model import gains as G
+from firmware_model.backends import create
+from firmware_model.cref import CNode
+from firmware_model.firmware import FirmwareConfig
+from firmware_model.node import ControllerNode
+from hil import paper
+from hil import scenario as S
+from hil.lockstep import FramedController, run_firmware_loop
+from plant_fmu.fmu import PlantFMU
+
+CONTRACT = F.Contract()
+K_AUG = np.hstack([paper.K_LQR, paper.K_I])
+
+
+def table(fmt):
+    return K_AUG if fmt == "float64" else G.quantize(K_AUG, fmt)
+
+
+@pytest.mark.parametrize("fmt,velocity,latency", [("q31", "estimate", 1.0), ("q15", "sensor", 0.35),
+                                                  ("float32", "estimate", 2.0)])
+def test_framed_loop_gives_the_codes_of_the_direct_loop(fmt, velocity, latency):
+    """Scenario 4.2, 4000 ticks: the words through FA_ENC_* / FA_RATE_* /
+    FA_SYNC (24-bit counts extended again), the codes back through FA_CMD:
+    every code and every plant state equal to the loop without frames."""
+    sc = S.load("vibration")
+    cfg = FirmwareConfig(fmt=fmt, latency_ticks=latency, velocity_source=velocity)
+    with PlantFMU(fmi_version=3) as plant:
+        direct = run_firmware_loop(plant, sc, create("c", cfg, table(fmt)), cfg, n_steps=4000)
+        node = ControllerNode(CONTRACT, create("python", cfg, table(fmt), sc.theta1_rad, sc.theta2_rad))
+        framed = run_firmware_loop(plant, sc, FramedController(node, CONTRACT), cfg, n_steps=4000)
+    assert direct.completed and framed.completed
+    assert np.array_equal(direct.codes, framed.codes)
+    assert np.array_equal(direct.run.x, framed.run.x)
+    assert node.rx_errors == node.missed_ticks == node.lost_frames == 0
+
+
+def _hostile(frames, rng):
+    """The plant's frames with faults mixed in: flipped bits, repeats, short
+    frames, unknown IDs, dropped encoder frames, the controller's own frames."""
+    out = []
+    for fid, data in frames:
+        r = rng.random()
+        if r < 0.03:
+            bad = bytearray(data)
+            bad[rng.randrange(len(bad))] ^= 1 << rng.randrange(8)
+            out.append((fid, bytes(bad)))
+        elif r < 0.05:
+            out += [(fid, data), (fid, data)]  # a repeat: the second is stale
+        elif r < 0.06:
+            out.append((fid, data[:-1]))
+        elif r < 0.07 and fid != CONTRACT.frame_id(F.SYNC):
+            continue  # lost
+        elif r < 0.08:
+            out += [(0x555, data), CONTRACT.encode(F.CMD, dict(code1=1, code2=2, tick=3), 0), (fid, data)]
+        else:
+            out.append((fid, data))
+    return out
+
+
+@pytest.mark.parametrize("fmt,velocity", [("q31", "estimate"), ("q15", "sensor"), ("float32", "sensor"),
+                                          ("float64", "estimate")])
+def test_c_node_sends_the_python_nodes_frames_bit_for_bit(fmt, velocity):
+    """A recorded closed loop's plant frames, faults mixed in, into both
+    nodes (the Python node on the C tick, so that both report the same
+    events): every FA_CMD and FA_STATUS byte equal, the counters equal."""
+    sc = S.load("vibration")
+    cfg = FirmwareConfig(fmt=fmt, velocity_source=velocity, io=FirmwareConfig().io)
+    rec = ControllerNode(CONTRACT, create("c", cfg, table(fmt), sc.theta1_rad, sc.theta2_rad))
+    framed = FramedController(rec, CONTRACT)
+    with PlantFMU(fmi_version=3) as plant:
+        lr = run_firmware_loop(plant, sc, framed, cfg, n_steps=3000)
+    assert lr.completed
+    sent = []
+    for k, (counts, rates) in enumerate(zip(lr.counts, lr.rates if lr.rates is not None else [None] * len(lr.counts))):
+        sent += F.tick_frames(CONTRACT, k, [int(c) for c in counts], None if rates is None else [int(r) for r in rates])
+    stream = _hostile(sent, random.Random(fmt))
+    py = ControllerNode(CONTRACT, create("c", cfg, table(fmt), sc.theta1_rad, sc.theta2_rad))
+    c = CNode(cfg, table(fmt), sc.theta1_rad, sc.theta2_rad)
+    n_cmd = 0
+    for i, (fid, data) in enumerate(stream):
+        a, b = py.on_frame(fid, data), c.on_frame(fid, data)
+        assert a == b, f"frame {i} (0x{fid:03X} {data.hex()}): Python {a}, C {b}"
+        n_cmd += sum(1 for f, _ in a if f == CONTRACT.frame_id(F.CMD))
+    assert py.rx_errors > 50 and py.missed_ticks > 50 and py.lost_frames > 20
+    assert 2000 < n_cmd < 3000
+    assert py.status_frame() == c.status_frame()
+
+
+def test_node_refusals():
+    cfg = FirmwareConfig(fmt="q31")
+    node = ControllerNode(CONTRACT, create("python", cfg, table("q31"), 1.0, 0.5))
+    frames = F.tick_frames(CONTRACT, 0, [100, 200, 300, 400])
+    for fid, data in frames[:-1]:
+        assert node.on_frame(fid, data) == []
+    bad_sync = bytes([frames[-1][1][0] ^ 0xFF]) + frames[-1][1][1:]
+    assert node.on_frame(frames[-1][0], bad_sync) == [] and node.rx_errors == 1
+    out = node.on_frame(*frames[-1])
+    assert [CONTRACT.name_of(f) for f, _ in out] == [F.CMD]
+    cmd = CONTRACT.decode(*out[0])[1]
+    assert cmd["tick"] == 0 and cmd["alive"] == 0
+    # the same tick again: every frame repeats its alive counter and is refused
+    for fid, data in frames:
+        assert node.on_frame(fid, data) == []
+    assert node.rx_errors == 1 + len(frames)
+    # tick 1 without its motor encoders: a missed tick, no command
+    f1 = F.tick_frames(CONTRACT, 1, [100, 200, 300, 400])
+    node.on_frame(*f1[0])
+    assert node.on_frame(*f1[-1]) == [] and node.missed_ticks == 1
+    # tick 2 complete: a command, and the node counts the motor frame it lost
+    for fid, data in F.tick_frames(CONTRACT, 2, [100, 200, 300, 400])[:-1]:
+        node.on_frame(fid, data)
+    out = node.on_frame(*F.tick_frames(CONTRACT, 2, [100, 200, 300, 400])[-1])
+    assert CONTRACT.decode(*out[0])[1]["tick"] == 2 and node.lost_frames == 1
+    st = CONTRACT.decode(*node.status_frame())[1]
+    assert st["rx_error"] == 1 and st["rx_errors"] == node.rx_errors and st["fw_tick"] == 2
+    assert st["mode"] == F.MODES["run"]
+    assert CONTRACT.decode(*node.status_frame())[1]["rx_error"] == 0  # the flags are sticky for one status only
+
+
+def test_status_flags_report_saturation():
+    """A tiny I_max: every command clips; the status frame says so."""
+    from bus.board import IoSpec
+
+    cfg = FirmwareConfig(fmt="q31", io=IoSpec(i_max_a=50.0))
+    for backend in ("python", "c"):
+        node = ControllerNode(CONTRACT, create(backend, cfg, G.quantize(K_AUG, "q31"), 1.0, 0.5))
+        frames = []
+        for k in range(F.STATUS_EVERY_TICKS):
+            for fid, data in F.tick_frames(CONTRACT, k, [0, 0, 0, 0]):
+                frames += node.on_frame(fid, data)
+        status = [CONTRACT.decode(f, d)[1] for f, d in frames if f == CONTRACT.frame_id(F.STATUS)]
+        assert len(status) == 1 and status[0]["sat_output"] == 1, backend

@@ -1,0 +1,136 @@
+"""The rig: captures that other readers read (python-can's LogReader,
+can-utils' log2asc and asc2log), and a short real-time run of the three
+processes over the default transport, checked against the same scenario in
+lock-step. Wall-clock runs are few and short; their timing is reported, not
+asserted (docs/PERFORMANCE.md has the figures)."""
+
+import csv
+import json
+import os
+import pathlib
+import shutil
+import subprocess
+import sys
+
+import can
+import pytest
+
+from bus import capture as C
+from bus import frames as F
+
+CONTRACT = F.Contract()
+
+
+def _frames(n_ticks=50):
+    msgs, t = [], 1_700_000_000.0
+    for k in range(n_ticks):
+        for fid, data in F.tick_frames(CONTRACT, k, [k, -k, 3 * k, 40000 + k], [k, 0, -k, 7]):
+            msgs.append(can.Message(timestamp=t, arbitration_id=fid, data=data, is_extended_id=False))
+            t += 0.000137
+        fid, data = CONTRACT.encode(F.CMD, dict(code1=-k, code2=k, tick=k), k)
+        msgs.append(can.Message(timestamp=t + 0.0002, arbitration_id=fid, data=data, is_extended_id=False))
+        t += 0.001
+    return msgs
+
+
+def test_capture_files_are_read_back_by_python_can(tmp_path):
+    msgs = _frames()
+    cap = C.Capture(tmp_path, CONTRACT)
+    for m in msgs:
+        cap.on_message(m)
+    cap.close()
+    for fmt in ("log", "asc", "blf"):
+        back = C.read(tmp_path / f"capture.{fmt}")
+        assert [(m.arbitration_id, bytes(m.data)) for m in back] == \
+               [(m.arbitration_id, bytes(m.data)) for m in msgs], fmt
+        gaps = [b.timestamp - a.timestamp for a, b in zip(back, back[1:])]
+        want = [b.timestamp - a.timestamp for a, b in zip(msgs, msgs[1:])]
+        assert max(abs(g - w) for g, w in zip(gaps, want)) < 2e-6, fmt
+    with open(tmp_path / "capture.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == len(msgs) and all(r["crc_ok"] == "1" for r in rows)
+    cmd = [r for r in rows if r["frame"] == F.CMD]
+    assert [int(r["FA_CMD.code1"]) for r in cmd] == [-k for k in range(50)]
+    enc = [r for r in rows if r["frame"] == F.ENC_MOTOR]
+    assert [int(r["FA_ENC_MOTOR.count4"]) for r in enc] == [40000 + k for k in range(50)]
+    a = C.analyse(C.read(tmp_path / "capture.log"), CONTRACT, 1_000_000)
+    assert a["frames"][F.SYNC] == {"frames": 50, "bad_crc": 0, "lost": 0}
+    assert a["commands_matched"] == 50
+    assert a["latency_us"]["p50"] == pytest.approx(137.0 + 200.0, abs=1.0)  # one frame gap, then 200 us
+    assert a["bits"] == sum(F.frame_bits(m.arbitration_id, bytes(m.data)) for m in msgs)
+
+
+@pytest.mark.skipif(shutil.which("log2asc") is None, reason="can-utils is not installed (apt-get install can-utils)")
+def test_capture_files_are_read_by_can_utils(tmp_path):
+    msgs = _frames()
+    cap = C.Capture(tmp_path, CONTRACT, formats=("log", "asc"))
+    for m in msgs:
+        cap.on_message(m)
+    cap.close()
+    out = tmp_path / "from_log.asc"
+    subprocess.run(["log2asc", "-I", str(tmp_path / "capture.log"), "-O", str(out), "vcan0"], check=True)
+    lines = [ln.split() for ln in out.read_text().splitlines() if " Rx " in ln]
+    assert len(lines) == len(msgs)
+    assert [(int(ln[2], 16), bytes(int(b, 16) for b in ln[6:])) for ln in lines] == \
+           [(m.arbitration_id, bytes(m.data)) for m in msgs]
+    r = subprocess.run(["asc2log", "-I", str(tmp_path / "capture.asc")], capture_output=True, text=True, check=True)
+    frames = [ln.split()[2] for ln in r.stdout.splitlines() if "#" in ln]
+    assert [(int(f.split("#")[0], 16), bytes.fromhex(f.split("#")[1])) for f in frames] == \
+           [(m.arbitration_id, bytes(m.data)) for m in msgs]
+
+
+def _tx_off_host():
+    with open("/proc/net/dev") as f:
+        return sum(int(ln.split(":", 1)[1].split()[9]) for ln in f.readlines()[2:] if ln.split(":")[0].strip() != "lo")
+
+
+def _children_with(marker: str) -> list[int]:
+    pids = []
+    for d in pathlib.Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                if marker in (d / "cmdline").read_bytes().decode(errors="replace"):
+                    pids.append(int(d.name))
+            except OSError:
+                pass
+    return pids
+
+
+def test_hil_run_three_processes_agree_with_lockstep(tmp_path):
+    """3 s of scenario 4.2 on the rig (plant, controller, capture as separate
+    processes over udp_multicast on this host): it completes, its summary has
+    the keys scripts rely on, the capture saw every tick, the link RMSE is
+    within 10 % of the lock-step run at the rig's median latency, no frame
+    left the host and no process outlived the run."""
+    out = tmp_path / "rig"
+    before = _tx_off_host()
+    r = subprocess.run([sys.executable, "-m", "hil", "run", "--duration", "3", "--out", str(out), "--json"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert s == json.loads(r.stdout)
+    assert s["completed"] and s["ticks"] == 3000
+    for key in ("tick_lateness_us", "latency_us"):
+        assert {"p50", "p99", "max"} <= set(s[key]) and s[key]["p50"] is not None
+    assert isinstance(s["overruns"], int) and 0 < s["bus_load_percent"] < s["bus_load_worst_case_percent"]
+    assert s["frames"][F.SYNC]["captured"] == 3000 and s["frames"][F.SYNC]["lost"] == 0
+    assert s["frames"][F.CMD]["captured"] >= 2900 and s["frames"][F.CMD]["bad_crc"] == 0
+    ls = s["lockstep"]
+    assert ls["link_within_10_percent"], ls
+    for el in ("link1", "link2"):
+        assert abs(s["rmse"][el] - ls["rmse"][el]) <= 0.10 * ls["rmse"][el]
+    for name in ("capture.log", "capture.asc", "capture.blf", "capture.csv", "ticks.csv", "rig.png", "summary.txt"):
+        assert (out / name).stat().st_size > 0, name
+    assert len(C.read(out / "capture.blf")) == s["frames_total"]
+    assert _children_with(str(out)) == []
+    assert _tx_off_host() - before == 0
+    assert not any(p.name.startswith(".") for p in out.iterdir())  # no temporary files left
+
+
+def test_hil_run_refuses_bad_options(tmp_path):
+    for args, what in ((["--duration", "0"], "--duration"), (["--bitrate", "5"], "--bitrate"),
+                       (["--gains", str(tmp_path / "none.bin")], "none.bin"),
+                       (["--out", __file__], "not a folder")):
+        r = subprocess.run([sys.executable, "-m", "hil", "run", *args], capture_output=True, text=True, timeout=60,
+                           env=dict(os.environ))
+        assert r.returncode == 2 and what in r.stderr, (args, r.stderr)
