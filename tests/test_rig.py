@@ -134,3 +134,61 @@ def test_hil_run_refuses_bad_options(tmp_path):
         r = subprocess.run([sys.executable, "-m", "hil", "run", *args], capture_output=True, text=True, timeout=60,
                            env=dict(os.environ))
         assert r.returncode == 2 and what in r.stderr, (args, r.stderr)
+
+
+def _tcp_listeners(port: int) -> list[str]:
+    """Local addresses listening on ``port`` (IPv4 and IPv6), from /proc/net/tcp*."""
+    out = []
+    for name in ("/proc/net/tcp", "/proc/net/tcp6"):
+        try:
+            lines = open(name).read().splitlines()[1:]
+        except OSError:
+            continue
+        for ln in lines:
+            local, state = ln.split()[1], ln.split()[3]
+            addr, p = local.split(":")
+            if state == "0A" and int(p, 16) == port:  # LISTEN
+                out.append(addr)
+    return out
+
+
+def test_remote_server_listens_on_loopback_only():
+    import threading
+
+    from bus import remote
+
+    stop, ready = threading.Event(), threading.Event()
+    t = threading.Thread(target=remote.serve, args=("127.0.0.1", 54791, ready.set, stop), daemon=True)
+    t.start()
+    try:
+        assert ready.wait(5)
+        assert _tcp_listeners(54791) == ["0100007F"]  # 127.0.0.1, nothing on 0.0.0.0
+        bus_a = can.Bus(interface="remote", channel="ws://127.0.0.1:54791/")
+        bus_b = can.Bus(interface="remote", channel="ws://127.0.0.1:54791/")
+        fid, data = CONTRACT.encode(F.SYNC, {"rates": 0, "tick": 9}, 9)
+        bus_a.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+        m = bus_b.recv(2.0)
+        assert m is not None and CONTRACT.decode(m.arbitration_id, bytes(m.data))[1]["tick"] == 9
+        bus_a.shutdown()
+        bus_b.shutdown()
+    finally:
+        stop.set()
+        t.join(5)
+    assert remote.address(None) == ("127.0.0.1", 54701)
+    with pytest.raises(ValueError, match="ws://"):
+        remote.address("tcp://x")
+
+
+def test_hil_run_over_python_can_remote(tmp_path):
+    """hil run starts the python-can-remote server, the nodes meet there, and
+    it is stopped with them. Timing over websockets is looser; the run
+    completes and the capture sees the ticks."""
+    out = tmp_path / "remote"
+    r = subprocess.run([sys.executable, "-m", "hil", "run", "--interface", "remote", "--channel",
+                        "ws://127.0.0.1:54793/", "--duration", "2", "--out", str(out), "--no-lockstep"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["completed"] and s["bus"]["interface"] == "remote"
+    assert s["frames"][F.SYNC]["captured"] == 2000 and s["frames"][F.CMD]["captured"] > 1000
+    assert _children_with(str(out)) == [] and _tcp_listeners(54793) == []

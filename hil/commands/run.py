@@ -22,6 +22,8 @@ examples:
   hil run --duration 60 --backend python --format q15 --out runs/q15
   hil run --gains gains.bin --latency 0.5 --velocity sensor
   hil run --interface socketcan --channel vcan0
+  hil run --interface remote      # a python-can-remote server on 127.0.0.1:54701, started and stopped here
+  hil run --backend external --interface socketcan --channel can0   # a real board is the controller
 
 exit status: 0 completed, 1 a node failed or the run was stopped, 2 bad input
 """
@@ -43,7 +45,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=10.0, metavar="S", help="seconds to run (default 10)")
     p.add_argument("--out", default="runs/rig", metavar="DIR", help="run folder (default runs/rig)")
     p.add_argument("--gains", metavar="FILE", help="gain table (.h, .json, .bin); default the paper's gains")
-    p.add_argument("--backend", choices=("python", "c"), default="c", help="controller back-end (default c)")
+    p.add_argument("--backend", choices=("python", "c", "external"), default="c",
+                   help="controller back-end (default c); external: start no controller, a board on the bus is "
+                        "the controller (docs/REAL_MCU.md)")
     p.add_argument("--trigger", choices=("sync", "timer"), default="sync", help="controller trigger (default sync)")
     p.add_argument("--fmi", type=int, choices=(2, 3), default=3, help="plant FMU version (default 3)")
     p.add_argument("--rt-priority", type=int, default=0, metavar="N",
@@ -86,12 +90,21 @@ def run(args) -> int:
         if show:
             print(f"\r[rig] {frac * 100:5.1f} % of {args.duration:g} s", end="", file=sys.stderr, flush=True)
 
-    outcome = run_rig(out, plant_args, ctrl_args, bus_args, args.duration, progress)
+    server = None
+    if bus.interface == "remote":
+        from bus.remote import address
+
+        try:
+            server = address(bus.channel)
+        except ValueError as e:
+            raise InputError(f"--channel: {e}") from None
+    outcome = run_rig(out, plant_args, None if args.backend == "external" else ctrl_args, bus_args, args.duration,
+                      progress, server)
     if show:
         print("\r" + " " * 40 + "\r", end="", file=sys.stderr)
     plant = R._load(out / "plant.json") or {}
     lockstep = None
-    if not args.no_lockstep and plant.get("ticks"):
+    if not args.no_lockstep and plant.get("ticks") and args.backend != "external":
         lockstep = R.lockstep_agreement(sc, config, table, args.backend,
                                         (plant.get("command_age_ticks") or {}).get("median"), plant["ticks"],
                                         plant.get("rmse"), args.fmi)

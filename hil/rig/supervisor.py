@@ -90,18 +90,23 @@ def child_argv(command: str, *args: str) -> list[str]:
     return [sys.executable, "-m", "hil", command, *args]
 
 
-def run_rig(out: pathlib.Path, plant_args: list[str], controller_args: list[str], capture_args: list[str],
-            duration_s: float, progress=None) -> dict:
-    """Run the three nodes; returns {"completed", "reason", "exit_codes"} and
-    leaves each node's files in ``out``."""
+def run_rig(out: pathlib.Path, plant_args: list[str], controller_args: list[str] | None, capture_args: list[str],
+            duration_s: float, progress=None, remote_server: tuple[str, int] | None = None) -> dict:
+    """Run the three nodes (and, for the ``remote`` interface, the
+    python-can-remote server they meet at, first; no controller where
+    ``controller_args`` is None: a board on the bus is the controller);
+    returns {"completed", "reason", "exit_codes"} and leaves each node's files
+    in ``out``."""
     out.mkdir(parents=True, exist_ok=True)
-    children = [
-        Child("capture", child_argv("capture", "--out", str(out), "--ready", *capture_args)),
-        Child("controller", child_argv("controller", "--ready", "--out", str(out / "controller.json"),
-                                       *controller_args)),
-        Child("plant", child_argv("plant", "--ready", "--out", str(out), "--duration", repr(duration_s),
-                                  *plant_args)),
-    ]
+    children = [] if remote_server is None else [
+        Child("remote", [sys.executable, "-m", "bus.remote", "--host", remote_server[0], "--port",
+                         str(remote_server[1]), "--ready"])]
+    children.append(Child("capture", child_argv("capture", "--out", str(out), "--ready", *capture_args)))
+    if controller_args is not None:
+        children.append(Child("controller", child_argv("controller", "--ready", "--out", str(out / "controller.json"),
+                                                       *controller_args)))
+    children.append(Child("plant", child_argv("plant", "--ready", "--out", str(out), "--duration", repr(duration_s),
+                                              *plant_args)))
     by = {c.name: c for c in children}
     interrupted = []
 

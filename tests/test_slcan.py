@@ -1,0 +1,89 @@
+"""The serial path of a CANable-class USB adapter, without hardware: `hil
+controller --interface slcan` on the pty of an emulated slcan adapter that
+bridges to the rig's bus (udp_multicast on this host). The test plays the
+plant: it sends recorded tick frames on the rig's bus and checks every
+command that comes back through the adapter against the C reference."""
+
+import json
+import subprocess
+import sys
+import time
+
+import can
+import numpy as np
+
+from bus import frames as F
+from bus.slcan_adapter import SlcanAdapter
+from bus.transports import BusSpec, open_bus
+from firmware_model import gains as G
+from firmware_model.backends import create
+from firmware_model.firmware import FirmwareConfig
+from hil import paper
+from hil import scenario as S
+from hil.lockstep import run_firmware_loop
+from plant_fmu.fmu import PlantFMU
+
+CONTRACT = F.Contract()
+PORT = 43192
+
+
+def test_adapter_answers_the_slcan_commands():
+    bus = open_bus(BusSpec(interface="virtual", channel="slcan-unit"))
+    a = SlcanAdapter(bus)
+    assert a.command("S8") == b"\r" and a.bitrate == 1_000_000
+    assert a.command("t0102AABB") == b"\a"  # not open yet
+    assert a.command("O") == b"\r"
+    assert a.command("t0102AABB") == b"\r" and a.to_bus == 1
+    assert a.command("t01029") == b"\a" and a.command("X") == b"\a"
+    assert a.command("V").startswith(b"V") and a.command("C") == b"\r"
+    a.close()
+    bus.shutdown()
+
+
+def test_controller_over_slcan_through_an_emulated_adapter(tmp_path):
+    sc = S.load("vibration")
+    cfg = FirmwareConfig(fmt="q31")
+    table = G.quantize(np.hstack([paper.K_LQR, paper.K_I]), "q31", cfg.period_s)
+    with PlantFMU(fmi_version=3) as plant:
+        lr = run_firmware_loop(plant, sc, create("c", cfg, table), cfg, n_steps=300)
+    expect = create("c", cfg, table, sc.theta1_rad, sc.theta2_rad)
+    want = [expect.tick([int(c) for c in counts]) for counts in lr.counts]
+
+    adapter_bus = open_bus(BusSpec(port=PORT))
+    plant_bus = open_bus(BusSpec(port=PORT))
+    adapter = SlcanAdapter(adapter_bus).start()
+    proc = subprocess.Popen([sys.executable, "-m", "hil", "controller", "--interface", "slcan", "--channel",
+                             adapter.port, "--bitrate", "1000000", "--ready", "--out", str(tmp_path / "ctrl.json")],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "READY", proc.stderr.read()
+        deadline = time.time() + 10
+        while time.time() < deadline:  # the controller's heartbeat comes through the adapter
+            m = plant_bus.recv(0.2)
+            if m is not None and m.arbitration_id == CONTRACT.frame_id(F.HB_CTRL):
+                break
+        else:
+            raise AssertionError("no FA_HB_CTRL through the adapter")
+        got = []
+        for k, counts in enumerate(lr.counts):
+            for fid, data in F.tick_frames(CONTRACT, k, [int(c) for c in counts]):
+                plant_bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+            end = time.time() + 2.0
+            while time.time() < end:
+                m = plant_bus.recv(0.5)
+                if m is not None and m.arbitration_id == CONTRACT.frame_id(F.CMD):
+                    v = CONTRACT.decode(m.arbitration_id, bytes(m.data))[1]
+                    assert v["tick"] == k
+                    got.append((v["code1"], v["code2"]))
+                    break
+            else:
+                raise AssertionError(f"no FA_CMD for tick {k}")
+        assert got == want
+    finally:
+        proc.terminate()
+        proc.wait(10)
+        adapter.close()
+        adapter_bus.shutdown()
+        plant_bus.shutdown()
+    stats = json.loads((tmp_path / "ctrl.json").read_text())
+    assert stats["ticks"] == 300 and stats["rx_errors"] == 0 and adapter.errors == 0
