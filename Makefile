@@ -19,7 +19,7 @@ ARM_CC ?= arm-none-eabi-gcc
 ARM_CFLAGS := -std=c99 -mcpu=cortex-m4 -mthumb -mfloat-abi=hard -mfpu=fpv4-sp-d16 -O2 -ffreestanding \
 	-ffp-contract=off -Wall -Wextra -Werror
 
-.PHONY: setup fmu bus-c firmware firmware-arm arm-toolchain run test bench validate clean
+.PHONY: setup fmu bus-c firmware firmware-arm arm-toolchain can-utils run test bench validate clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -68,18 +68,27 @@ validate: fmu
 	$(BIN)/python -m fmpy validate build/flexarm_fmi2.fmu
 	$(BIN)/python -m fmpy validate build/flexarm_fmi3.fmu
 
+# the main job: the CAN rig (plant, controller, capture as separate processes), then the paper's
+# scenarios and a gain table checked before flashing
 run: fmu firmware
+	$(BIN)/hil run --out runs/rig
 	$(BIN)/hil design --margins
 	$(BIN)/hil scenario all --out runs
 	$(BIN)/hil gains export --format q15 --out runs/gains_q15.bin
 	$(BIN)/hil validate-gains runs/gains_q15.bin --out runs/validate_q15.json --plot runs/validate_q15.png
 
-test: fmu firmware firmware-arm
+# can-utils: an independent reader of the captures (tests/test_rig.py); installed as root, else skipped
+can-utils:
+	@command -v log2asc >/dev/null || [ "$$(id -u)" != 0 ] || { apt-get update -qq && \
+	  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends can-utils >/dev/null; }
+
+test: fmu firmware firmware-arm can-utils
 	$(BIN)/python -m pytest -q -ra
 
 bench: fmu firmware
 	$(BIN)/python bench/bench_plant.py
 	$(BIN)/python bench/bench_firmware.py
+	$(BIN)/python bench/bench_rig.py
 
 clean:
 	rm -rf build runs .pytest_cache

@@ -91,23 +91,23 @@ def read(path: pathlib.Path):
     return list(can.LogReader(str(path)))
 
 
-def analyse(messages, contract: F.Contract, bitrate: int, duration_s: float | None = None) -> dict:
+def analyse(messages, contract: F.Contract, bitrate: int) -> dict:
     """What the bus carried: frames per ID, alive-counter gaps (lost) and CRC
     failures (rejected), the latency from each FA_SYNC to the FA_CMD that
-    echoes its tick, and the bus load from the frames' exact bit lengths."""
+    echoes its tick, and the bus load from the frames' exact bit lengths over
+    the ticking span (first to last FA_SYNC, plus one mean tick), or over the
+    whole capture where it has no FA_SYNC."""
     per = {}
     alive = {}
     sync_s = {}
     latency = []
-    bits = 0
-    t0 = t1 = None
+    stamped = []  # (timestamp, bits)
+    sync_t = []
     for msg in messages:
         if msg.is_error_frame or msg.is_remote_frame:
             continue
         data = bytes(msg.data)
-        t0 = msg.timestamp if t0 is None else t0
-        t1 = msg.timestamp
-        bits += F.frame_bits(msg.arbitration_id, data)
+        stamped.append((msg.timestamp, F.frame_bits(msg.arbitration_id, data)))
         name = contract.name_of(msg.arbitration_id) or f"0x{msg.arbitration_id:03X}"
         e = per.setdefault(name, {"frames": 0, "bad_crc": 0, "lost": 0})
         e["frames"] += 1
@@ -122,16 +122,25 @@ def analyse(messages, contract: F.Contract, bitrate: int, duration_s: float | No
         alive[name] = v["alive"]
         if name == F.SYNC:
             sync_s[v["tick"]] = msg.timestamp
+            sync_t.append(msg.timestamp)
         elif name == F.CMD and v["tick"] in sync_s:
             latency.append(msg.timestamp - sync_s.pop(v["tick"]))
             if len(sync_s) > 1024:
                 sync_s.clear()
-    span = duration_s or ((t1 - t0) if t0 is not None and t1 != t0 else None)
+    if len(sync_t) >= 2:
+        tick_s = (sync_t[-1] - sync_t[0]) / (len(sync_t) - 1)
+        lo, hi = sync_t[0] - tick_s / 2, sync_t[-1] + tick_s / 2
+    elif len(stamped) >= 2:
+        lo, hi = stamped[0][0], stamped[-1][0]
+    else:
+        lo = hi = 0.0
+    span = hi - lo
+    bits = sum(b for t, b in stamped if lo <= t <= hi)
     lat = np.array(latency) * 1e6
-    out = {"frames": per, "frames_total": sum(e["frames"] for e in per.values()), "bits": bits,
-           "span_s": span, "bus_load_percent": (100.0 * bits / span / bitrate) if span else None,
-           "latency_us": percentiles(lat), "commands_matched": int(lat.size)}
-    return out
+    return {"frames": per, "frames_total": sum(e["frames"] for e in per.values()),
+            "bits": sum(b for _, b in stamped), "span_s": span if span > 0 else None,
+            "bus_load_percent": (100.0 * bits / span / bitrate) if span > 0 else None,
+            "latency_us": percentiles(lat), "commands_matched": int(lat.size)}
 
 
 def percentiles(values_us: np.ndarray) -> dict:

@@ -83,6 +83,10 @@ def load_library(path: pathlib.Path = LIBRARY):
     lib.fa_node_init.restype = ctypes.c_int
     lib.fa_node_rx.argtypes = [ctypes.c_void_p, ctypes.c_uint32, ctypes.c_char_p, ctypes.c_uint8, ctypes.c_void_p]
     lib.fa_node_rx.restype = ctypes.c_int
+    lib.fa_node_counters.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
+    lib.fa_node_counters.restype = None
+    lib.fa_node_overrun.argtypes = [ctypes.c_void_p]
+    lib.fa_node_overrun.restype = None
     lib.fa_node_reset.argtypes = [ctypes.c_void_p]
     lib.fa_node_reset.restype = None
     lib.fa_node_status.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
@@ -213,7 +217,10 @@ class Frame(ctypes.Structure):
 
 class CNode:
     """The C controller node (``fa_node.c``): ``on_frame(id, data)`` returns the
-    frames to send, as :class:`firmware_model.node.ControllerNode` does."""
+    frames to send, as :class:`firmware_model.node.ControllerNode` does, with
+    the same counters (``fw_tick``, ``rx_errors``, ...) and ``to_json``."""
+
+    name = "c"
 
     def __init__(self, config: FirmwareConfig, gains, theta1_rad: float = 0.0, theta2_rad: float = 0.0):
         self._lib = load_library()
@@ -237,6 +244,23 @@ class CNode:
     def on_frame(self, frame_id: int, data: bytes) -> list[tuple[int, bytes]]:
         n = self._rx(self._node, frame_id, bytes(data), len(data), self._out)
         return [(f.id, bytes(f.data[:f.len])) for f in self._out[:n]]
+
+    def _counters(self) -> list[int]:
+        c = (ctypes.c_uint32 * 5)()
+        self._lib.fa_node_counters(self._node, c)
+        return list(c)
+
+    @property
+    def fw_tick(self) -> int:
+        return self._counters()[0]
+
+    def note_overrun(self) -> None:
+        self._lib.fa_node_overrun(self._node)
+
+    def to_json(self) -> dict:
+        ticks, rx_errors, lost, missed, overruns = self._counters()
+        return {"ticks": ticks, "rx_errors": rx_errors, "lost_frames": lost, "missed_ticks": missed,
+                "overruns": overruns, "node": "c"}
 
     def status_frame(self) -> tuple[int, bytes]:
         f = Frame()

@@ -125,6 +125,10 @@ class ControllerNode:
         self._flags = dict.fromkeys(self._flags, 0)
         return frame
 
+    def note_overrun(self) -> None:
+        """The process around the node answered a tick late."""
+        self.overruns += 1
+
     def to_json(self) -> dict:
         return {"ticks": self.fw_tick, "rx_errors": self.rx_errors, "lost_frames": self.lost_frames,
-                "missed_ticks": self.missed_ticks, "overruns": self.overruns}
+                "missed_ticks": self.missed_ticks, "overruns": self.overruns, "node": "python"}

@@ -36,6 +36,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from firmware_model.firmware import split_latency
 from plant_fmu.fmu import PlantError
 
 #: a run stops as diverged when an angle error passes this
@@ -74,8 +75,6 @@ class LockstepLink(Link):
     amperes; identity for a controller that commands amperes)."""
 
     def __init__(self, controller, latency_ticks: float, actuate: Callable[[Sequence], tuple]):
-        from firmware_model.firmware import split_latency
-
         self.tick = controller.tick
         self.actuate = actuate
         self.m, self.frac = split_latency(latency_ticks)

@@ -17,6 +17,16 @@
 
 uint32_t fa_node_size(void) { return (uint32_t)sizeof(fa_node_t); }
 
+void fa_node_counters(const fa_node_t *n, uint32_t counters[5]) {
+    counters[0] = n->fw_tick;
+    counters[1] = n->rx_errors;
+    counters[2] = n->lost_frames;
+    counters[3] = n->missed_ticks;
+    counters[4] = n->overruns;
+}
+
+void fa_node_overrun(fa_node_t *n) { n->overruns++; }
+
 uint8_t fa_frame_crc(uint32_t id, const uint8_t *data, uint8_t len) {
     uint8_t crc = 0xFF;
     uint8_t head[2];

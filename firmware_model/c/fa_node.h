@@ -57,6 +57,11 @@ int fa_node_rx(fa_node_t *node, uint32_t id, const uint8_t *data, uint8_t len, f
 void fa_node_status(fa_node_t *node, fa_frame_t *out);
 void fa_node_heartbeat(fa_node_t *node, uint8_t state, fa_frame_t *out);
 
+/* counters[0..4]: fw_tick, rx_errors, lost_frames, missed_ticks, overruns */
+void fa_node_counters(const fa_node_t *node, uint32_t counters[5]);
+/* the board's main loop counts an overrun (a command sent after the next tick frame arrived) */
+void fa_node_overrun(fa_node_t *node);
+
 uint8_t fa_frame_crc(uint32_t id, const uint8_t *data, uint8_t len);
 uint32_t fa_node_size(void);
 

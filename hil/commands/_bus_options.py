@@ -23,6 +23,16 @@ def add(p: argparse.ArgumentParser) -> None:
     b.add_argument("--port", type=int, default=DEFAULT_PORT, help="udp_multicast UDP port (default 43113)")
 
 
+def add_scheduling(p: argparse.ArgumentParser, cpu: bool = True) -> None:
+    """--rt-priority (and --cpu): how a rig process asks the OS for time."""
+    g = p.add_argument_group("scheduling")
+    g.add_argument("--rt-priority", type=int, default=20, metavar="N",
+                   help="SCHED_FIFO priority (1..99) where the OS permits it, normal scheduling where not or "
+                        "with 0 (default 20); the run folder says which it got")
+    if cpu:
+        g.add_argument("--cpu", type=int, metavar="N", help="pin the process to CPU N")
+
+
 def spec(args):
     from bus.transports import BusSpec, TransportError, default_interface
     from hil.errors import InputError

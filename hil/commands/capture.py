@@ -24,6 +24,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--formats", default="log,asc,blf,csv", help="which files (default log,asc,blf,csv)")
     p.add_argument("--decode", action="store_true", help="print each frame decoded through the DBC")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: at SIGTERM)")
+    p.add_argument("--cpu", type=int, metavar="N", help="pin the process to CPU N")
+    p.add_argument("--nice", type=int, default=0, metavar="N", help="lower the process's priority by N")
     p.add_argument("--ready", action="store_true", help="print READY on stdout once on the bus")
     _bus_options.add(p)
 
@@ -33,7 +35,7 @@ def run(args) -> int:
     from bus import frames as F
     from bus.transports import open_bus
     from hil.errors import InputError
-    from hil.rig.controller import Stop
+    from hil.rig.controller import Stop, set_realtime
 
     formats = [f for f in args.formats.split(",") if f]
     bad = [f for f in formats if f not in C.FORMATS]
@@ -42,6 +44,7 @@ def run(args) -> int:
     if not args.out and not args.decode:
         raise InputError("nothing to do: give --out DIR, --decode, or both")
     contract = F.Contract()
+    set_realtime(0, args.cpu, args.nice)
     stop = Stop().install()
     bus = open_bus(_bus_options.spec(args))
     cap = C.Capture(args.out, contract, formats) if args.out else None

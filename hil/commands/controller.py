@@ -26,16 +26,16 @@ HELP = "the rig's controller node: a firmware back-end on the bus"
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gains", metavar="FILE", help="gain table (.h, .json, .bin); default the paper's gains")
     p.add_argument("--backend", choices=("python", "c"), default="c",
-                   help="the emulator or the C reference (default c)")
+                   help="python: the emulator behind the Python node; c (default): the C node and tick "
+                        "(fa_node.c, flexarm_fw.c), what the MCU runs")
     p.add_argument("--scenario", default="vibration", help="scenario whose set points it holds (default vibration)")
     p.add_argument("--trigger", choices=("sync", "timer"), default="sync",
                    help="tick on FA_SYNC (default) or on its own timer at the period")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: at SIGTERM)")
     p.add_argument("--out", metavar="FILE", help="write the node's statistics as JSON")
-    p.add_argument("--rt-priority", type=int, default=0, metavar="N",
-                   help="run under SCHED_FIFO at priority N (1..99) where permitted (default 0: normal)")
     p.add_argument("--ready", action="store_true", help="print READY on stdout once on the bus")
     _bus_options.add(p)
+    _bus_options.add_scheduling(p)
     _firmware_options.add(p)
     p.set_defaults(latency=0.0, format="q31")
 
@@ -52,9 +52,13 @@ def run(args) -> int:
     config = _firmware_options.config(args)
     sc = S.load(args.scenario)
     table = _firmware_options.gain_table(args.gains, config.fmt, config.period_s)
-    backend = create(args.backend, config, table, sc.theta1_rad, sc.theta2_rad)
-    node = ControllerNode(F.Contract(), backend)
-    sched = set_realtime(args.rt_priority)
+    if args.backend == "c":  # the C node on the C tick: fa_node.c, what the MCU runs
+        from firmware_model.cref import CNode
+
+        node = CNode(config, table, sc.theta1_rad, sc.theta2_rad)
+    else:
+        node = ControllerNode(F.Contract(), create(args.backend, config, table, sc.theta1_rad, sc.theta2_rad))
+    sched = set_realtime(args.rt_priority, args.cpu)
     stop = Stop().install()
     bus = open_bus(_bus_options.spec(args))
     try:

@@ -36,10 +36,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="how long to wait for the controller's heartbeat (default 10)")
     p.add_argument("--command-timeout", type=int, default=20, metavar="TICKS",
                    help="ticks without a valid command before the currents go to zero (default 20)")
-    p.add_argument("--rt-priority", type=int, default=0, metavar="N",
-                   help="run under SCHED_FIFO at priority N (1..99) where permitted (default 0: normal)")
     p.add_argument("--ready", action="store_true", help="print READY on stdout once the bus is open")
     _bus_options.add(p)
+    _bus_options.add_scheduling(p)
     _firmware_options.add(p)
 
 
@@ -56,7 +55,7 @@ def run(args) -> int:
     n = int(args.duration / config.period_s + 1e-9)
     from hil.rig.controller import set_realtime
 
-    sched = set_realtime(args.rt_priority)
+    sched = set_realtime(args.rt_priority, args.cpu)
     stop = Stop().install()
     ready = (lambda: print("READY", flush=True)) if args.ready else None
     try:

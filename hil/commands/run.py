@@ -50,13 +50,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "the controller (docs/REAL_MCU.md)")
     p.add_argument("--trigger", choices=("sync", "timer"), default="sync", help="controller trigger (default sync)")
     p.add_argument("--fmi", type=int, choices=(2, 3), default=3, help="plant FMU version (default 3)")
-    p.add_argument("--rt-priority", type=int, default=0, metavar="N",
-                   help="plant and controller under SCHED_FIFO at N (1..99) where permitted (default 0: "
-                        "normal scheduling); the capture stays at normal priority")
+    p.add_argument("--cpu-layout", choices=("none", "pinned"), default="none",
+                   help="none (default): the OS places the processes; pinned (2 CPUs or more): the plant alone on "
+                        "the last CPU, the controller and the capture (niced) on the one before. On a dedicated "
+                        "host pinning helps; on a VM it can hurt (a pinned process cannot leave a stolen vCPU)")
     p.add_argument("--no-lockstep", action="store_true", help="skip the lock-step comparison in the summary")
     p.add_argument("--json", action="store_true", help="print summary.json instead of the table")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     _bus_options.add(p)
+    _bus_options.add_scheduling(p, cpu=False)
     _firmware_options.add(p)
     p.set_defaults(latency=0.0, format="q31")
 
@@ -80,8 +82,9 @@ def run(args) -> int:
     bus_args = bus.to_args()
     common = ["--scenario", args.scenario, *bus_args]
     rt = ["--rt-priority", str(args.rt_priority)]
-    plant_args = [*common, "--fmi", str(args.fmi), *rt, *fw]
-    ctrl_args = [*common, "--backend", args.backend, "--trigger", args.trigger, *rt, *fw]
+    plant_cpu, ctrl_cpu, cap_cpu = cpu_layout(args.cpu_layout)
+    plant_args = [*common, "--fmi", str(args.fmi), *rt, *plant_cpu, *fw]
+    ctrl_args = [*common, "--backend", args.backend, "--trigger", args.trigger, *rt, *ctrl_cpu, *fw]
     if args.gains:
         ctrl_args += ["--gains", str(pathlib.Path(args.gains).resolve())]
     show = not args.quiet and sys.stderr.isatty()
@@ -98,11 +101,13 @@ def run(args) -> int:
             server = address(bus.channel)
         except ValueError as e:
             raise InputError(f"--channel: {e}") from None
-    outcome = run_rig(out, plant_args, None if args.backend == "external" else ctrl_args, bus_args, args.duration,
+    outcome = run_rig(out, plant_args, None if args.backend == "external" else ctrl_args, [*bus_args, *cap_cpu],
+                      args.duration,
                       progress, server)
+    outcome["cpu_layout"] = {"plant": plant_cpu, "controller": ctrl_cpu, "capture": cap_cpu}
     if show:
         print("\r" + " " * 40 + "\r", end="", file=sys.stderr)
-    plant = R._load(out / "plant.json") or {}
+    plant = R.load_json(out / "plant.json") or {}
     lockstep = None
     if not args.no_lockstep and plant.get("ticks") and args.backend != "external":
         lockstep = R.lockstep_agreement(sc, config, table, args.backend,
@@ -116,3 +121,15 @@ def run(args) -> int:
     (out / "summary.txt").write_text(txt + "\n")
     print(json.dumps(s, indent=2, default=float) if args.json else txt)
     return 0 if s["completed"] else 1
+
+
+def cpu_layout(mode: str) -> tuple[list[str], list[str], list[str]]:
+    """Options that pin the plant, the controller and the capture: the plant
+    (the real-time master, which spins before each deadline) gets a CPU of its
+    own; the controller shares the other with the capture, which is niced."""
+    import os
+
+    cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    if mode != "pinned" or len(cpus) < 2:
+        return [], [], []
+    return ["--cpu", str(cpus[-1])], ["--cpu", str(cpus[-2])], ["--cpu", str(cpus[-2]), "--nice", "10"]

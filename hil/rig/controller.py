@@ -42,7 +42,9 @@ def serve(bus, node, period_s: float, latency_ticks: float, stop: Stop, trigger:
     """Run the node on ``bus`` until ``stop`` (or ``duration_s``); returns its statistics."""
     import can
 
-    contract = node.contract
+    from bus.frames import Contract
+
+    contract = getattr(node, "contract", None) or Contract()
     delay_s = latency_ticks * period_s
     hb_alive, next_hb = 0, 0.0
     queue: list = []  # (due_s, seq, frame_id, data)
@@ -74,7 +76,7 @@ def serve(bus, node, period_s: float, latency_ticks: float, stop: Stop, trigger:
             held = []
             next_timer += period_s
             if next_timer < now:  # we fell behind: skip to the next period
-                node.overruns += 1
+                node.note_overrun()
                 next_timer = now + period_s
         if now >= next_hb:
             heartbeat("running" if node.fw_tick else "ready")
@@ -86,7 +88,7 @@ def serve(bus, node, period_s: float, latency_ticks: float, stop: Stop, trigger:
         if not out:
             continue
         if time.time() - msg.timestamp > period_s:
-            node.overruns += 1  # answered more than a period after the tick frame arrived
+            node.note_overrun()  # answered more than a period after the tick frame arrived
         if trigger == "timer":
             held = out
         elif delay_s > 0:
@@ -100,15 +102,26 @@ def serve(bus, node, period_s: float, latency_ticks: float, stop: Stop, trigger:
     return node.to_json()
 
 
-def set_realtime(priority: int) -> str:
-    """SCHED_FIFO at ``priority`` (1..99) for this process where permitted;
-    returns what was done (the run folder records it)."""
+def set_realtime(priority: int, cpu: int | None = None, nice: int = 0) -> str:
+    """Scheduling for a rig process: pinned to ``cpu`` (if given), SCHED_FIFO at
+    ``priority`` (1..99) where permitted, else ``nice``; returns what was done
+    (the run folder records it)."""
     import os
 
-    if priority <= 0:
-        return "normal scheduling"
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except (PermissionError, OSError, AttributeError) as e:
-        return f"normal scheduling (SCHED_FIFO {priority} refused: {e})"
-    return f"SCHED_FIFO {priority}"
+    done = []
+    if cpu is not None:
+        try:
+            os.sched_setaffinity(0, {cpu})
+            done.append(f"CPU {cpu}")
+        except (OSError, ValueError) as e:
+            done.append(f"not pinned to CPU {cpu} ({e})")
+    if priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            done.append(f"SCHED_FIFO {priority}")
+        except (PermissionError, OSError, AttributeError) as e:
+            done.append(f"normal scheduling (SCHED_FIFO {priority} refused: {e})")
+    elif nice:
+        os.nice(nice)
+        done.append(f"nice {nice}")
+    return ", ".join(done) or "normal scheduling"

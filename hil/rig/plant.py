@@ -27,7 +27,7 @@ from bus import frames as F
 from bus.board import IoSpecError
 from hil.loop import ZERO_A, Link, StopRun
 
-SPIN_S = 0.00015  # sleep until this long before a deadline, then spin
+SPIN_S = 0.0003  # sleep until this long before a deadline, then spin
 
 
 class RealTimeClock:
@@ -132,9 +132,8 @@ class BusLink(Link):
             self._since_command = 0
         else:
             self._since_command += 1
-            if self._since_command > self.timeout_ticks and self._current != ZERO_A:
+            if self._since_command > self.timeout_ticks:  # no valid command for too long: currents to zero
                 self._current = ZERO_A
-            if self._since_command > self.timeout_ticks:
                 self.zeroed_ticks += 1
         counts, rates = words
         send, msg = self.bus.send, self._message

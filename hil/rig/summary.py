@@ -23,7 +23,8 @@ from bus import frames as F
 ELEMENTS = ("link1", "link2", "motor1", "motor2")
 
 
-def _load(path: pathlib.Path):
+def load_json(path: pathlib.Path):
+    """A node's JSON file, or None where it is missing or unreadable (a node that died)."""
     try:
         return json.loads(path.read_text())
     except (OSError, ValueError):
@@ -32,8 +33,8 @@ def _load(path: pathlib.Path):
 
 def build(out: pathlib.Path, outcome: dict, bus_json: dict, config, scenario, lockstep=None) -> dict:
     contract = F.Contract()
-    plant = _load(out / "plant.json") or {}
-    ctrl = _load(out / "controller.json") or {}
+    plant = load_json(out / "plant.json") or {}
+    ctrl = load_json(out / "controller.json") or {}
     log = out / "capture.log"
     cap = C.analyse(C.read(log), contract, bus_json["bitrate"]) if log.exists() else None
     with_rates = config.velocity_source == "sensor"
@@ -61,6 +62,7 @@ def build(out: pathlib.Path, outcome: dict, bus_json: dict, config, scenario, lo
         "bus_load_percent": cap["bus_load_percent"] if cap else None,
         "bus_load_worst_case_percent": worst["load_percent"], "bus_fits": worst["fits"],
         "controller": ctrl, "lockstep": lockstep,
+        "scheduling": {"plant": plant.get("scheduling"), "controller": ctrl.get("scheduling")},
         "files": sorted(p.name for p in out.iterdir() if p.is_file() and not p.name.startswith(".")),
     }
     return summary
@@ -113,6 +115,8 @@ def text(s: dict) -> str:
                  f"on time {s['on_time_percent']:.2f} %" if s.get("on_time_percent") is not None else
                  "tick lateness:   -")
     lines.append(f"sensor-to-command on the bus: {pct(s['latency_us'])}")
+    sched = s.get("scheduling") or {}
+    lines.append(f"scheduling: plant {sched.get('plant')}; controller {sched.get('controller')}")
     age = s.get("command_age_ticks") or {}
     lines.append(f"command age: median {age.get('median')} ticks, max {age.get('max')}; "
                  f"{s.get('ticks_without_new_command')} ticks without a new command, "
