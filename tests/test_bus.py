@@ -196,6 +196,11 @@ def test_udp_multicast_stays_on_this_host():
     assert after["lo"] - before["lo"] >= 500
 
 
+def test_a_host_without_the_multicast_group_is_told_the_other_transports():
+    with pytest.raises(T.TransportError, match="socketcan .*remote .*slcan"):
+        T.open_bus(T.BusSpec(channel="127.0.0.1"))  # not a multicast group: the join fails
+
+
 def test_bus_spec_refuses_bad_options():
     with pytest.raises(T.TransportError, match="--bitrate"):
         T.BusSpec(bitrate=2_000_000)

@@ -192,3 +192,55 @@ def test_hil_run_over_python_can_remote(tmp_path):
     assert s["completed"] and s["bus"]["interface"] == "remote"
     assert s["frames"][F.SYNC]["captured"] == 2000 and s["frames"][F.CMD]["captured"] > 1000
     assert _children_with(str(out)) == [] and _tcp_listeners(54793) == []
+
+
+def _wait_for(path: pathlib.Path, timeout_s: float = 30.0) -> None:
+    import time
+
+    end = time.time() + timeout_s
+    while time.time() < end and not path.exists():
+        time.sleep(0.05)
+    assert path.exists(), f"{path} did not appear"
+
+
+def test_sigterm_stops_the_rig_cleanly(tmp_path):
+    """SIGTERM 2 s into a 30 s run: every node stops, the capture is complete
+    and readable, the summary says the run did not complete and why, exit 1."""
+    import signal
+    import time
+
+    out = tmp_path / "stopped"
+    p = subprocess.Popen([sys.executable, "-m", "hil", "run", "--duration", "30", "--out", str(out), "--json"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _wait_for(out / "plant.stderr")
+    time.sleep(3.0)
+    p.send_signal(signal.SIGTERM)
+    stdout, stderr = p.communicate(timeout=60)
+    assert p.returncode == 1, stderr[-2000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert not s["completed"] and "interrupted" in s["reason"]
+    assert 500 < s["ticks"] < 30000
+    assert len(C.read(out / "capture.blf")) == s["frames_total"] > 0  # the BLF writer was closed properly
+    assert _children_with(str(out)) == []
+
+
+def test_a_dead_controller_is_named(tmp_path):
+    """The controller killed 2 s into a run: the supervisor says so, stops the
+    plant, keeps what was captured, exit 1."""
+    import signal
+    import time
+
+    out = tmp_path / "dead"
+    p = subprocess.Popen([sys.executable, "-m", "hil", "run", "--duration", "30", "--out", str(out)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _wait_for(out / "plant.stderr")
+    time.sleep(2.0)
+    ctrl = [pid for pid in _children_with(str(out / "controller.json"))]
+    assert len(ctrl) == 1
+    os.kill(ctrl[0], signal.SIGKILL)
+    p.communicate(timeout=60)
+    assert p.returncode == 1
+    s = json.loads((out / "summary.json").read_text())
+    assert not s["completed"] and "controller died" in s["reason"]
+    assert s["ticks"] > 500 and s["frames"][F.SYNC]["captured"] > 500
+    assert _children_with(str(out)) == []

@@ -1,8 +1,9 @@
 """The serial path of a CANable-class USB adapter, without hardware: `hil
 controller --interface slcan` on the pty of an emulated slcan adapter that
-bridges to the rig's bus (udp_multicast on this host). The test plays the
-plant: it sends recorded tick frames on the rig's bus and checks every
-command that comes back through the adapter against the C reference."""
+bridges to the rig's bus (udp_multicast on this host). The test runs the
+lock-step loop with a BusBackend on the rig's bus: every tick's frames go
+through the adapter to the controller process and its command comes back;
+every code and the plant's whole run equal the C reference's."""
 
 import json
 import subprocess
@@ -21,6 +22,7 @@ from firmware_model.firmware import FirmwareConfig
 from hil import paper
 from hil import scenario as S
 from hil.lockstep import run_firmware_loop
+from hil.rig.external import BusBackend
 from plant_fmu.fmu import PlantFMU
 
 CONTRACT = F.Contract()
@@ -64,21 +66,12 @@ def test_controller_over_slcan_through_an_emulated_adapter(tmp_path):
                 break
         else:
             raise AssertionError("no FA_HB_CTRL through the adapter")
-        got = []
-        for k, counts in enumerate(lr.counts):
-            for fid, data in F.tick_frames(CONTRACT, k, [int(c) for c in counts]):
-                plant_bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
-            end = time.time() + 2.0
-            while time.time() < end:
-                m = plant_bus.recv(0.5)
-                if m is not None and m.arbitration_id == CONTRACT.frame_id(F.CMD):
-                    v = CONTRACT.decode(m.arbitration_id, bytes(m.data))[1]
-                    assert v["tick"] == k
-                    got.append((v["code1"], v["code2"]))
-                    break
-            else:
-                raise AssertionError(f"no FA_CMD for tick {k}")
+        backend = BusBackend(plant_bus, CONTRACT, timeout_s=2.0)
+        with PlantFMU(fmi_version=3) as plant:  # lock-step, the controller process behind the adapter
+            framed = run_firmware_loop(plant, sc, backend, cfg, n_steps=300)
+        got = [tuple(int(c) for c in codes) for codes in framed.codes]
         assert got == want
+        assert np.array_equal(framed.run.x, lr.run.x)  # the same plant run, through the adapter
     finally:
         proc.terminate()
         proc.wait(10)

@@ -93,6 +93,13 @@ def run(args) -> int:
         if show:
             print(f"\r[rig] {frac * 100:5.1f} % of {args.duration:g} s", end="", file=sys.stderr, flush=True)
 
+    if bus.interface == "socketcan" and bus.resolved_channel.startswith("vcan"):
+        from bus.transports import TransportError, vcan_up
+
+        try:  # start the bus if it is a virtual one and missing (root, a kernel with vcan)
+            vcan_up(bus.resolved_channel)
+        except TransportError as e:
+            raise InputError(str(e)) from None
     server = None
     if bus.interface == "remote":
         from bus.remote import address

@@ -81,6 +81,7 @@ class BusLink(Link):
         self.command_age = np.full(n_ticks, -1, dtype=np.int64)  # -1: no new command at this tick
         self.sent_s = np.zeros(n_ticks)
         self.pending: list[Received] = []
+        self.accepted = 0
         self.rejected = 0
         self.zeroed_ticks = 0
         self.last_status: dict | None = None
@@ -110,6 +111,7 @@ class BusLink(Link):
                 self.rejected += 1
                 return
             self._cmd_alive.last = v["alive"]
+            self.accepted += 1
             self.pending.append(Received(msg.timestamp, codes, v["tick"]))
         elif fid == self.hb_ctrl_id:
             self.last_ctrl_heartbeat_s = msg.timestamp
@@ -231,6 +233,7 @@ def plant_report(scenario, config, bus_spec, run, r, clock, link, n: int) -> dic
     late_us = clock.lateness_s[:n] * 1e6
     age = link.command_age[:n]
     fresh = age >= 0
+    best_age = int(age[fresh].min()) if fresh.any() else None
     on_time = (late_us <= 200.0) & np.concatenate([fresh[1:], [True]])  # its command arrived before the next tick
     m = run.metrics() if n else {"rmse": {}, "final_abs_error": {}}
     return {
@@ -243,7 +246,10 @@ def plant_report(scenario, config, bus_spec, run, r, clock, link, n: int) -> dic
                               "max": int(age[fresh].max()) if fresh.any() else None,
                               "histogram": {int(a): int(c) for a, c in zip(*np.unique(age[fresh], return_counts=True))}},
         "ticks_without_new_command": int((~fresh).sum()), "ticks_at_zero_current": link.zeroed_ticks,
-        "commands_rejected": link.rejected, "commands_late": len(link.pending),
+        "commands_received": link.accepted, "commands_rejected": link.rejected,
+        # applied a tick or more after the run's best case: it missed the tick it was meant for
+        "commands_late": int((age[fresh] > best_age).sum()) if fresh.any() else 0,
+        "commands_superseded": link.accepted - int(fresh.sum()) - len(link.pending),
         "last_controller_status": link.last_status, "energy": r.energy,
     }
 

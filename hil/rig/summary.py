@@ -46,6 +46,9 @@ def build(out: pathlib.Path, outcome: dict, bus_json: dict, config, scenario, lo
             frames[name] = {"captured": e["frames"], "lost": e["lost"], "bad_crc": e["bad_crc"]}
             if name in F.TICK_FRAMES_WITH_RATES and (with_rates or name not in (F.RATE_LINK, F.RATE_MOTOR)):
                 frames[name]["sent"] = ticks
+        if F.CMD in frames:
+            frames[F.CMD].update(sent=ctrl.get("ticks"), received=plant.get("commands_received"),
+                                 late=plant.get("commands_late"), rejected=plant.get("commands_rejected"))
     summary = {
         "completed": bool(outcome["completed"] and plant.get("completed")),
         "reason": outcome.get("reason") or plant.get("stopped"),
@@ -56,7 +59,7 @@ def build(out: pathlib.Path, outcome: dict, bus_json: dict, config, scenario, lo
         "tick_lateness_us": plant.get("tick_lateness_us"), "overruns": plant.get("overruns"),
         "on_time_percent": plant.get("on_time_percent"), "command_age_ticks": plant.get("command_age_ticks"),
         "ticks_without_new_command": plant.get("ticks_without_new_command"),
-        "commands_rejected": plant.get("commands_rejected"),
+        "commands_rejected": plant.get("commands_rejected"), "commands_late": plant.get("commands_late"),
         "latency_us": cap["latency_us"] if cap else None,
         "frames": frames, "frames_total": cap["frames_total"] if cap else 0,
         "bus_load_percent": cap["bus_load_percent"] if cap else None,
@@ -120,14 +123,18 @@ def text(s: dict) -> str:
     age = s.get("command_age_ticks") or {}
     lines.append(f"command age: median {age.get('median')} ticks, max {age.get('max')}; "
                  f"{s.get('ticks_without_new_command')} ticks without a new command, "
-                 f"{s.get('commands_rejected')} rejected")
+                 f"{s.get('commands_late')} late, {s.get('commands_rejected')} rejected")
     load = s.get("bus_load_percent")
     lines.append(f"bus load: {'-' if load is None else f'{load:.1f} %'} measured, "
                  f"{s['bus_load_worst_case_percent']:.1f} % worst case at {b['bitrate'] / 1e6:g} Mbit/s"
                  + ("" if s["bus_fits"] else " (DOES NOT FIT)"))
-    lines.append(f"{'frame':<14} {'sent':>7} {'captured':>9} {'lost':>5} {'bad CRC':>8}")
+    lines.append(f"{'frame':<14} {'sent':>7} {'captured':>9} {'lost':>5} {'bad CRC':>8} {'received':>9} "
+                 f"{'late':>5}")
     for name, e in sorted(s["frames"].items()):
-        lines.append(f"{name:<14} {e.get('sent', ''):>7} {e['captured']:>9} {e['lost']:>5} {e['bad_crc']:>8}")
+        sent = "" if e.get("sent") is None else e["sent"]
+        got = "" if e.get("received") is None else e["received"]
+        late = "" if e.get("late") is None else e["late"]
+        lines.append(f"{name:<14} {sent:>7} {e['captured']:>9} {e['lost']:>5} {e['bad_crc']:>8} {got:>9} {late:>5}")
     return "\n".join(lines)
 
 
