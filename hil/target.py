@@ -9,11 +9,11 @@ import pathlib
 
 import numpy as np
 
+from bus.files import atomic_write
 from firmware_model.cref import config_header
 from firmware_model.firmware import Firmware, FirmwareConfig
 from hil import scenario as S
 from hil.lockstep import run_firmware_loop
-from bus.files import atomic_write
 
 
 def record(table, config: FirmwareConfig, scenario: str = "vibration", ticks: int = 1000, fmi_version: int = 3):

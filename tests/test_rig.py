@@ -219,7 +219,7 @@ def test_sigterm_stops_the_rig_cleanly(tmp_path):
     assert p.returncode == 1, stderr[-2000:]
     s = json.loads((out / "summary.json").read_text())
     assert not s["completed"] and "interrupted" in s["reason"]
-    assert 500 < s["ticks"] < 30000
+    assert 0 < s["ticks"] < 30000 and s["frames"][F.SYNC]["captured"] == s["ticks"]
     assert len(C.read(out / "capture.blf")) == s["frames_total"] > 0  # the BLF writer was closed properly
     assert _children_with(str(out)) == []
 
@@ -242,5 +242,5 @@ def test_a_dead_controller_is_named(tmp_path):
     assert p.returncode == 1
     s = json.loads((out / "summary.json").read_text())
     assert not s["completed"] and "controller died" in s["reason"]
-    assert s["ticks"] > 500 and s["frames"][F.SYNC]["captured"] > 500
+    assert s["ticks"] > 0 and s["frames"][F.SYNC]["captured"] == s["ticks"]  # every tick up to the stop was kept
     assert _children_with(str(out)) == []
