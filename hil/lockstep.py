@@ -83,15 +83,30 @@ def sense_stage(config: FirmwareConfig) -> Callable:
 
 def run_firmware_loop(plant, scenario: Scenario, firmware, config: FirmwareConfig, params: Params | None = None,
                       label: str | None = None, progress: Callable[[float], None] | None = None,
-                      n_steps: int | None = None) -> LoopRun:
-    """Run ``scenario`` with ``firmware`` (a :class:`firmware_model.backends.Backend`)
-    on an open PlantFMU, reset here. The loop ticks at the firmware's period
-    (the plant steps at it too) for ``n_steps`` ticks, or as many whole ticks
-    as fit in the scenario's horizon."""
+                      n_steps: int | None = None, bitrate: int | None = None) -> LoopRun:
+    """Run ``scenario`` with ``firmware`` (a :class:`firmware_model.backends.Backend`,
+    or with ``bitrate`` also a controller node) on an open PlantFMU, reset
+    here. The loop ticks at the firmware's period (the plant steps at it too)
+    for ``n_steps`` ticks, or as many whole ticks as fit in the scenario's
+    horizon. Without ``bitrate`` the latency is ``config.latency_ticks``;
+    with it, the words and the command cross a CAN bus at that bitrate in
+    virtual time (:mod:`hil.bustime`) and the latency is the bus's plus the
+    modelled one."""
     params = params or Params(g=scenario.g_mps2)
     firmware.set_reference(scenario.theta1_rad, scenario.theta2_rad)
     firmware.reset()
-    link = loop.LockstepLink(firmware, config.latency_ticks, CurrentDriver(config.io).currents)
+    driver = CurrentDriver(config.io)
+    if bitrate:
+        from bus import frames as F
+        from firmware_model.node import ControllerNode
+        from hil.bustime import BusTimedLink
+
+        contract = F.Contract()
+        node = firmware if hasattr(firmware, "on_frame") else ControllerNode(contract, firmware)
+        link = BusTimedLink(node, contract, driver.currents, config.period_s, bitrate, config.latency_ticks,
+                            config.velocity_source == "sensor")
+    else:
+        link = loop.LockstepLink(firmware, config.latency_ticks, driver.currents)
     r = loop.run(plant, scenario, sense_stage(config), link, params, period_s=config.period_s, n_steps=n_steps,
                  progress=progress, record_words=True)
     run = Run(label or f"firmware_{config.fmt}", "lqr_ki", "flexible", r.t_s, r.x, r.u_a,
@@ -101,4 +116,6 @@ def run_firmware_loop(plant, scenario: Scenario, firmware, config: FirmwareConfi
     rates = np.array([w[1] for w in r.words], dtype=np.int64).reshape(-1, 4) \
         if config.velocity_source == "sensor" else None
     codes = np.array(link.commands[:n], dtype=np.int64).reshape(-1, 2)
-    return LoopRun(run, codes, counts, rates, r.diverged_at_s, firmware.name)
+    lr = LoopRun(run, codes, counts, rates, r.diverged_at_s, getattr(firmware, "name", "?"))
+    lr.link = link
+    return lr

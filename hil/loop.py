@@ -60,10 +60,15 @@ class Link(abc.ABC):
         """Before tick 0 (the controller is reset by whoever owns it)."""
 
     @abc.abstractmethod
-    def exchange(self, k: int, words) -> tuple[tuple | None, tuple, tuple, float]:
+    def exchange(self, k: int, words) -> tuple[tuple | None, tuple, tuple, float | tuple]:
         """(the command computed from these words, in A, or None where it is not
         known yet; currents for the first ``fraction`` of the period; currents
-        for the rest; fraction in [0, 1), 0: the second pair throughout)."""
+        for the rest; fraction in [0, 1), 0: the second pair throughout).
+
+        A link whose commands can switch more than once in a period returns a
+        schedule as the fraction: ``((f0, currents0), (f1, currents1), ...)``
+        with f0 = 0 < f1 < ... < 1, each pair held from its fraction on (the
+        two middle items are then ignored)."""
 
     def finish(self) -> None:
         """After the last tick, or when the run stops early."""
@@ -153,7 +158,9 @@ def run(plant, scenario, sense: Callable, link: Link, params, *, period_s: float
             command, before, after, frac = exchange(k, words)
             us[k] = command if command is not None else after
             try:
-                if frac:
+                if frac.__class__ is tuple:
+                    x = plant.step_segments(frac, base[k, 0], base[k, 1])
+                elif frac:
                     x = step_split(before, after, frac, base[k, 0], base[k, 1])
                 else:
                     x = step(after[0], after[1], base[k, 0], base[k, 1])

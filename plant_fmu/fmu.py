@@ -175,6 +175,28 @@ class PlantFMU:
         self.n_steps += 1
         return self._read_outputs()
 
+    def step_segments(self, schedule, d_theta1_rad: float = 0.0, d_omega1_rad_s: float = 0.0) -> np.ndarray:
+        """One communication step with the currents switching several times:
+        ``schedule`` is ((0.0, (i1, i2)), (f1, (i1, i2)), ...), fractions of
+        the step, increasing, each pair held from its fraction on. One pair is
+        :meth:`step`, two are :meth:`step_split` (the same FMU calls)."""
+        if len(schedule) == 1:
+            return self.step(*schedule[0][1], d_theta1_rad, d_omega1_rad_s)
+        if len(schedule) == 2:
+            return self.step_split(schedule[0][1], schedule[1][1], schedule[1][0], d_theta1_rad, d_omega1_rad_s)
+        fracs = [f for f, _ in schedule]
+        if fracs[0] != 0.0 or any(not a < b for a, b in zip(fracs, fracs[1:])) or fracs[-1] >= 1.0:
+            raise PlantError(f"schedule fractions must start at 0 and increase below 1, got {fracs}")
+        t0 = self.time_s
+        ends = [t0 + f * self.step_s for f in fracs[1:]] + [self.start_time_s + (self.n_steps + 1) * self.step_s]
+        t = t0
+        for (_, (i1, i2)), t_end in zip(schedule, ends):
+            self._set_inputs(i1, i2, d_theta1_rad, d_omega1_rad_s, t)
+            self._do_step(t, t_end - t)
+            t = t_end
+        self.n_steps += 1
+        return self._read_outputs()
+
     def _set_inputs(self, i1_a, i2_a, d_theta1_rad, d_omega1_rad_s, t) -> None:
         v = self._in_val
         v[0], v[1], v[2], v[3] = i1_a, i2_a, d_theta1_rad, d_omega1_rad_s

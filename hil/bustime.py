@@ -1,0 +1,143 @@
+"""The CAN bus in lock-step virtual time: the link stage of a sweep point.
+
+Each frame of ``bus/flexarm.dbc`` occupies the bus for its exact bit length
+at the bitrate (:func:`bus.frames.frame_bits`: the stuff bits of its own
+bits, the interframe space included). Frames wait in a queue; when the bus
+falls idle the waiting frame with the lowest ID goes (arbitration), and no
+frame is interrupted once it has started. So at tick k:
+
+1. the plant queues its tick frames at t_k (FA_ENC_LINK 0x020, FA_ENC_MOTOR
+   0x021, the rate frames, FA_SYNC 0x028) and, every 100 ms, its heartbeat;
+2. the controller node (the Python or C node, through the real frames) has
+   the words when FA_SYNC has been received; its FA_CMD (0x010, and
+   FA_STATUS 0x030 every 10 ticks) is queued ``latency_ticks * period``
+   after that (the modelled latency of the firmware);
+3. the command drives the motors from the instant its last bit is on the
+   bus: the plant's period is split there (any number of times), as a
+   physical arm would see it.
+
+The sensor-to-actuation latency of a point therefore includes the bus: at
+1 Mbit/s about 0.42 ms for the default frame set, a little less than the
+worst case 0.5 ms because real frames carry fewer stuff bits.
+"""
+
+from __future__ import annotations
+
+import heapq
+
+from bus import frames as F
+from hil.loop import ZERO_A, Link
+
+
+class BusTimeline:
+    """Non-preemptive, ID-prioritised transmission of queued frames."""
+
+    def __init__(self, bitrate: int):
+        self.bit_s = 1.0 / bitrate
+        self.free_at_s = 0.0
+        self._waiting: list = []  # heap of (frame_id, ready_s, seq, bits, tag)
+        self._seq = 0
+        self.busy_s = 0.0
+        self.frames = 0
+
+    def queue(self, ready_s: float, frame_id: int, data: bytes, tag=None) -> None:
+        heapq.heappush(self._waiting, (frame_id, ready_s, self._seq, F.frame_bits(frame_id, data), tag))
+        self._seq += 1
+
+    def next_start_s(self) -> float | None:
+        """When the next transmission would start, or None with nothing queued."""
+        if not self._waiting:
+            return None
+        return max(self.free_at_s, min(w[1] for w in self._waiting))
+
+    def transmit_next(self):
+        """Send the frame that wins arbitration when the bus is next idle:
+        among the frames ready by then, the lowest ID. Returns (tag, start_s, end_s)."""
+        start = self.next_start_s()
+        ready = [w for w in self._waiting if w[1] <= start]
+        win = min(ready)
+        self._waiting.remove(win)
+        heapq.heapify(self._waiting)
+        end = start + win[3] * self.bit_s
+        self.free_at_s = end
+        self.busy_s += end - start
+        self.frames += 1
+        return win[4], start, end
+
+
+class BusTimedLink(Link):
+    """The controller node behind a bus with timing. ``node`` is a
+    :class:`firmware_model.node.ControllerNode` or the C node; ``actuate``
+    turns DAC codes into currents."""
+
+    def __init__(self, node, contract: F.Contract, actuate, period_s: float, bitrate: int, latency_ticks: float = 0.0,
+                 with_rates: bool = False):
+        self.node, self.contract, self.actuate = node, contract, actuate
+        self.period_s, self.bitrate, self.delay_s = period_s, bitrate, latency_ticks * period_s
+        self.with_rates = with_rates
+        self._cmd_id, self._sync_id = contract.frame_id(F.CMD), contract.frame_id(F.SYNC)
+        self.commands: list = []
+        self.latency_s: list[float] = []  # tick start to the end of its command, per command
+        self.arrivals: list[tuple[float, tuple]] = []  # (end of each FA_CMD in s, its currents), all of them
+
+    def start(self) -> None:
+        self.bus = BusTimeline(self.bitrate)
+        self.commands.clear()
+        self.latency_s.clear()
+        self.arrivals.clear()
+        self._arrivals: list = []  # (end_s, currents), in order
+        self._current = ZERO_A
+        self._answers: dict[int, list] = {}  # plant tick -> the node's frames
+        self._next_hb_s = 0.0
+
+    def exchange(self, k, words):
+        t_k = k * self.period_s
+        t_next = t_k + self.period_s
+        counts, rates = words
+        out = []
+        for fid, data in F.tick_frames(self.contract, k, counts, rates if self.with_rates else None):
+            self.bus.queue(t_k, fid, data, ("plant", k, fid))
+            out += self.node.on_frame(fid, data)
+        self._answers[k] = out
+        cmd = None
+        for fid, data in out:
+            if fid == self._cmd_id:
+                v = self.contract.decode(fid, data)[1]
+                cmd = (v["code1"], v["code2"])
+        self.commands.append(cmd)
+        if t_k >= self._next_hb_s:
+            for name in (F.HB_PLANT, F.HB_CTRL):
+                fid, data = self.contract.encode(name, {"state": 2}, 0)
+                self.bus.queue(t_k, fid, data, ("heartbeat", k, fid))
+            self._next_hb_s = t_k + F.HEARTBEAT_PERIOD_S
+        # everything that goes on the bus before the next tick
+        while (start := self.bus.next_start_s()) is not None and start < t_next:
+            tag, _, end = self.bus.transmit_next()
+            kind, j, fid = tag
+            if kind == "plant" and fid == self._sync_id:
+                for afid, adata in self._answers.pop(j, []):
+                    self.bus.queue(end + self.delay_s, afid, adata, ("controller", j, afid))
+            elif kind == "controller" and fid == self._cmd_id:
+                codes = self.commands[j]
+                self._arrivals.append((end, self.actuate(codes)))
+                self.arrivals.append(self._arrivals[-1])
+                self.latency_s.append(end - j * self.period_s)
+        schedule = [(0.0, self._current)]
+        while self._arrivals and self._arrivals[0][0] < t_next:
+            end, cur = self._arrivals.pop(0)
+            f = (end - t_k) / self.period_s
+            if f <= 1e-12:
+                schedule[0] = (0.0, cur)
+            elif f > schedule[-1][0] + 1e-12:
+                schedule.append((f, cur))
+            else:
+                schedule[-1] = (schedule[-1][0], cur)
+            self._current = cur
+        now = self.actuate(cmd) if cmd is not None else None
+        if len(schedule) == 1:
+            return now, schedule[0][1], schedule[0][1], 0.0
+        return now, schedule[0][1], schedule[-1][1], tuple(schedule)
+
+    @property
+    def load_percent(self) -> float:
+        return 100.0 * self.bus.busy_s / max(self.bus.free_at_s, 1e-12)
