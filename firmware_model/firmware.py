@@ -45,6 +45,7 @@ from firmware_model.gains import GainTable
 
 FORMATS = number_formats.NAMES
 VELOCITY_SOURCES = ("sensor", "estimate")
+MAX_LATENCY_S = 1.0  # a cap in time, not in ticks: 50 ms must be reachable at any period
 LINK_STATE = (0, 2)  # the integrated errors: theta1, theta2
 
 
@@ -78,8 +79,9 @@ class FirmwareConfig:
             bad("format", f"expected one of {FORMATS}, got {self.fmt!r}")
         if not (self.period_s > 0 and math.isfinite(self.period_s)) or self.period_s >= 1.0:
             bad("period_s", f"must be in (0, 1) s, got {self.period_s!r}")
-        if not (0.0 <= self.latency_ticks <= 100.0):
-            bad("latency_ticks", f"must be in [0, 100], got {self.latency_ticks!r}")
+        if not (0.0 <= self.latency_ticks and self.latency_ticks * self.period_s <= MAX_LATENCY_S):
+            bad("latency_ticks", f"must be >= 0 and at most {MAX_LATENCY_S:g} s ({MAX_LATENCY_S / self.period_s:g} "
+                                 f"ticks at {self.period_s:g} s), got {self.latency_ticks!r}")
         if self.velocity_source not in VELOCITY_SOURCES:
             bad("velocity_source", f"expected one of {VELOCITY_SOURCES}, got {self.velocity_source!r}")
         if not (0.0 < self.velocity_cutoff_hz < 0.5 / self.period_s):

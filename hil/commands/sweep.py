@@ -1,0 +1,124 @@
+"""Sweep a gain table over latency, sample period, sensor and actuator
+resolution, word length, velocity estimator, current limit, bus bitrate,
+disturbance or the tables themselves, and map where it stays stable.
+
+  hil sweep sweeps/latency_period.toml                   # all cores, into runs/sweep-NAME/
+  hil sweep sweeps/quantization.toml --workers 2 --out runs/q
+  hil sweep --resume runs/q                              # only the points results.csv lacks
+  hil sweep --plot runs/q --x dac_bits --y encoder_bits --metric rmse_link1
+  hil sweep sweeps/bus.toml --dask tcp://127.0.0.1:8786  # the points on a Dask cluster
+
+The sweep file (docs/SWEEPS.md) names a base scenario, a gain table and the
+axes, each a list or a range {start, stop, step}: latency_ticks or
+latency_ms, period_ms, encoder_bits or counts_per_rev, rate_lsb_rad_s,
+dac_bits, format, velocity_source, velocity_cutoff_hz, i_max_a, bitrate (a
+timed CAN bus; 0 for none), disturbance_amplitude_rad,
+disturbance_frequency_rad_s, gains. Every point runs in lock-step through the
+FMU, the firmware back-end and the rig's frames.
+
+The folder gets results.csv (one row per point: every setting and metric),
+a heatmap PNG for the first two axes (and any --plot), SUMMARY.md (the
+stability boundary in words, the best and worst points) and sweep.toml (the
+file it ran). Ctrl-C keeps the finished points and their summary, exit 130.
+
+exit status: 0 done, 1 failed, 2 bad input, 130 interrupted
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import pathlib
+import shutil
+import sys
+
+HELP = "map a gain table over latency, period, quantization, word length, bus: in parallel or on Dask"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("file", nargs="?", help="sweep file (TOML)")
+    p.add_argument("--out", metavar="DIR", help="output folder (default runs/sweep-NAME)")
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1, metavar="N",
+                   help=f"worker processes (default: all cores, {os.cpu_count()})")
+    p.add_argument("--dask", metavar="ADDRESS", help="run the points on a dask.distributed scheduler, "
+                                                     "e.g. tcp://127.0.0.1:8786")
+    p.add_argument("--resume", metavar="DIR", help="run only the points missing from DIR/results.csv")
+    p.add_argument("--plot", metavar="DIR", help="redraw a map from DIR/results.csv without running")
+    p.add_argument("--x", help="--plot: the axis across")
+    p.add_argument("--y", help="--plot: the axis up")
+    p.add_argument("--metric", default="rmse_link1", help="--plot: the metric (default rmse_link1)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run(args) -> int:
+    from hil import sweep as W
+    from hil import sweep_report as R
+    from hil.errors import InputError
+
+    if args.plot:
+        folder = pathlib.Path(args.plot)
+        sweep = W.load(folder / "sweep.toml")
+        rows = W.read_results(folder / "results.csv")
+        if not rows:
+            raise InputError(f"{folder}/results.csv: no points to plot")
+        x, y = args.x or sweep.axis_names[0], args.y or (sweep.axis_names[1] if len(sweep.axis_names) > 1 else None)
+        for a in (x, y):
+            if a is not None and a not in sweep.axis_names:
+                raise InputError(f"--x/--y: {a!r} is not an axis of this sweep ({', '.join(sweep.axis_names)})")
+        if args.metric not in rows[0]:
+            raise InputError(f"--metric: {args.metric!r} is not a column of results.csv")
+        print(f"wrote {R.heatmap(folder, sweep, rows, x, y, args.metric)}")
+        return 0
+    if args.resume:
+        folder = pathlib.Path(args.resume)
+        source = folder / "sweep.toml"
+        if not source.exists():
+            raise InputError(f"--resume {folder}: no sweep.toml there (not a sweep folder)")
+        sweep = W.load(source)
+    else:
+        if not args.file:
+            raise InputError("give a sweep file, --resume DIR or --plot DIR")
+        sweep = W.load(args.file)
+        folder = pathlib.Path(args.out or f"runs/sweep-{sweep.name}")
+        if folder.exists() and not folder.is_dir():
+            raise InputError(f"--out {folder}: exists and is not a folder")
+        if (folder / "results.csv").exists():
+            raise InputError(f"--out {folder}: has results.csv already; use --resume {folder} or another --out")
+        folder.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(sweep.path, folder / "sweep.toml")
+        sweep = W.load(folder / "sweep.toml")  # gain-table paths relative to the copy
+    if args.workers < 1:
+        raise InputError(f"--workers must be >= 1, got {args.workers}")
+    total = len(sweep.points())
+    bar = None
+    if not args.quiet and sys.stderr.isatty():
+        from tqdm import tqdm
+
+        bar = tqdm(total=total, unit="point", desc=sweep.name, file=sys.stderr)
+
+    def progress(done, n):
+        if bar is not None:
+            bar.n = done
+            bar.refresh()
+
+    interrupted = False
+    try:
+        res = W.execute(sweep, folder, workers=args.workers, dask_address=args.dask, progress=progress)
+    except KeyboardInterrupt:
+        interrupted = True
+        res = None
+    finally:
+        if bar is not None:
+            bar.close()
+    rows = W.read_results(folder / "results.csv")
+    paths = R.write_all(folder, sweep, rows, complete=not interrupted)
+    done = len(rows)
+    print(f"{sweep.name}: {done} of {total} points in {folder}"
+          + (" (interrupted: the finished points and their summary are kept; --resume to go on)"
+             if interrupted else ""))
+    for p in paths:
+        print(f"  {p}")
+    print(R.summary_lines(sweep, rows)[0] if rows else "")
+    if interrupted:
+        return 130
+    return 0 if res and res["done"] == total else 1

@@ -1,0 +1,119 @@
+"""A run is data: :class:`RunSpec` says everything one firmware-in-the-loop
+point needs (scenario, gain table, firmware and board, back-end, bus), is
+validated when it is built and pickles, so a sweep can send specs to
+workers on this machine or a Dask cluster. :func:`run_point` runs one on an
+open plant and returns its metrics; a worker keeps one FMU for all its points.
+
+Metrics of a point (``METRICS``): RMSE and final absolute error per link and
+motor, the largest link error, each link's 2 % settling time, the energy per
+motor (integral of |kt i| dt), the saturation and overflow counts the
+back-end keeps, whether and when it diverged, and the spectral radius of the
+linearised sampled loop (:mod:`hil.discrete`) at the point's latency (for a
+bus point: the modelled latency plus the bus's mean).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from firmware_model import gains as G
+from firmware_model.firmware import FirmwareConfig
+from hil.scenario import ELEMENT_INDEX, Scenario
+
+LINKS = ("link1", "link2")
+METRICS = (
+    *(f"rmse_{e}" for e in ELEMENT_INDEX), *(f"final_abs_error_{e}" for e in ELEMENT_INDEX),
+    "max_abs_error_link_rad", "settling_time_link1_s", "settling_time_link2_s", "energy_motor1_nms",
+    "energy_motor2_nms", "output_saturations", "integrator_clamps", "state_saturations", "product_overflows",
+    "diverged", "diverged_at_s", "spectral_radius", "latency_ticks_effective", "bus_load_percent")
+SETTLING_BAND = 0.02  # of the set point
+MAX_RADIUS_TICKS = 400  # the spectral radius is computed up to this latency (the matrix grows 2 states a tick)
+
+
+@dataclasses.dataclass(frozen=True)
+class RunSpec:
+    scenario: Scenario
+    table: G.GainTable | None  # None: the float64 firmware on the paper's gains
+    config: FirmwareConfig
+    backend: str = "c"
+    bitrate: int | None = None  # None: no bus, the latency is config.latency_ticks
+    fmi_version: int = 3
+
+    def __post_init__(self):
+        if self.backend not in ("python", "c"):
+            raise ValueError(f"backend: expected python or c, got {self.backend!r}")
+        if self.bitrate is not None and not 10_000 <= self.bitrate <= 1_000_000:
+            raise ValueError(f"bitrate: classic CAN runs 10 kbit/s to 1 Mbit/s, got {self.bitrate}")
+        if self.table is None and self.config.fmt != "float64":
+            raise ValueError(f"format {self.config.fmt} needs a gain table")
+
+    @property
+    def gains(self) -> np.ndarray:
+        from hil import paper
+
+        return self.table.gains if self.table is not None else np.hstack([paper.K_LQR, paper.K_I])
+
+
+def run_point(spec: RunSpec, plant) -> dict:
+    """Run one point on an open PlantFMU; returns its metrics (see ``METRICS``)."""
+    from firmware_model.backends import create
+    from hil.lockstep import run_firmware_loop
+
+    sc, cfg = spec.scenario, spec.config
+    table = spec.table if spec.table is not None else spec.gains
+    fw = create(spec.backend, cfg, G.convert(table, cfg.fmt) if spec.table is not None else table,
+                sc.theta1_rad, sc.theta2_rad)
+    lr = run_firmware_loop(plant, sc, fw, cfg, bitrate=spec.bitrate)
+    run = lr.run
+    out: dict = {}
+    if len(run.t_s) > 1 and lr.completed:
+        m = run.metrics()
+        for e in ELEMENT_INDEX:
+            out[f"rmse_{e}"] = m["rmse"][e]
+            out[f"final_abs_error_{e}"] = m["final_abs_error"][e]
+    else:
+        for e in ELEMENT_INDEX:
+            out[f"rmse_{e}"] = out[f"final_abs_error_{e}"] = math.inf
+    err = run.errors()
+    out["max_abs_error_link_rad"] = float(np.max(np.abs(err[:, [0, 2]]))) if lr.completed else math.inf
+    for name, i, ref in (("link1", 0, sc.theta1_rad), ("link2", 2, sc.theta2_rad)):
+        band = SETTLING_BAND * max(abs(ref), 1e-9)
+        outside = np.flatnonzero(np.abs(err[:, i]) > band)
+        if not lr.completed or (outside.size and outside[-1] == len(err) - 1):
+            out[f"settling_time_{name}_s"] = math.inf
+        else:
+            out[f"settling_time_{name}_s"] = float(run.t_s[outside[-1] + 1]) if outside.size else 0.0
+    out["energy_motor1_nms"] = run.energy.get("torque_integral1", math.nan)
+    out["energy_motor2_nms"] = run.energy.get("torque_integral2", math.nan)
+    events = fw.events() or (0, 0, 0, 0)
+    for key, v in zip(("output_saturations", "integrator_clamps", "state_saturations", "product_overflows"), events):
+        out[key] = int(v)
+    out["diverged"] = not lr.completed
+    out["diverged_at_s"] = lr.diverged_at_s if lr.diverged_at_s is not None else ""
+    latency = cfg.latency_ticks
+    out["bus_load_percent"] = ""
+    if spec.bitrate:
+        link = lr.link
+        if link.latency_s:
+            latency = float(np.mean(link.latency_s)) / cfg.period_s  # already includes the modelled latency
+        out["bus_load_percent"] = link.load_percent
+    out["latency_ticks_effective"] = latency
+    applied = spec.gains if spec.table is None else G.convert(spec.table, cfg.fmt).gains
+    out["spectral_radius"] = spectral_radius(applied, cfg, latency)
+    return out
+
+
+def spectral_radius(k_aug: np.ndarray, cfg: FirmwareConfig, latency_ticks: float) -> float:
+    from hil import design as design_mod
+    from hil import discrete
+    from plant_fmu.reference import Params
+
+    a, b = design_mod.linear_model(Params(g=9.8))
+    if latency_ticks > MAX_RADIUS_TICKS:
+        return math.nan  # the delay states make the matrix too large to be worth it; the run itself still says
+    rho, _ = discrete.spectral_radius(a, b, k_aug, cfg.period_s, latency_ticks, cfg.velocity_source == "estimate",
+                                      cfg.filter_alpha)
+    return float(rho)
