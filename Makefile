@@ -89,6 +89,7 @@ bench: fmu firmware
 	$(BIN)/python bench/bench_plant.py
 	$(BIN)/python bench/bench_firmware.py
 	$(BIN)/python bench/bench_rig.py
+	$(BIN)/python bench/bench_sweep.py --points 16
 
 clean:
 	rm -rf build runs .pytest_cache

@@ -284,6 +284,13 @@ def _worker_plant(fmi_version: int = 3):
     return _PLANT
 
 
+def _ignore_sigint() -> None:
+    """Workers leave Ctrl-C to the parent, which keeps the finished points."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def run_indexed(item: tuple[int, RunSpec]) -> tuple[int, dict]:
     """(index, spec) -> (index, metrics); what a worker runs."""
     from hil.spec import run_point
@@ -386,7 +393,9 @@ def execute(sweep: Sweep, out: pathlib.Path, workers: int = 1, dask_address: str
             import concurrent.futures as cf
             import multiprocessing as mp
 
-            with cf.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+            # fork: the workers inherit the imports (spawn re-imports numpy, scipy, fmpy: seconds per worker)
+            with cf.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("fork"),
+                                        initializer=_ignore_sigint) as pool:
                 futures = [pool.submit(run_indexed, item) for item in todo]
                 try:
                     for fut in cf.as_completed(futures):

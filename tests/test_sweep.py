@@ -113,3 +113,29 @@ def test_dask_local_cluster_gives_the_local_results(tmp_path):
         r = _run([str(path), "--out", str(remote), "--dask", cluster.scheduler_address])
     assert r.returncode == 0, r.stderr
     assert (local / "results.csv").read_text() == (remote / "results.csv").read_text()
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_ctrl_c_keeps_the_finished_points(tmp_path, workers):
+    """SIGINT while a sweep runs: the finished points stay in results.csv,
+    SUMMARY.md says the sweep was interrupted, exit 130; --resume finishes it."""
+    import signal
+    import time
+
+    path = write(tmp_path, TINY.replace("horizon_s = 0.5", "horizon_s = 8").replace("[0, 1.5, 60]",
+                 "[0, 0.5, 1, 1.5, 2, 2.5]").replace("dac_bits = [10, 12]", "dac_bits = [10, 12, 14, 16]"))
+    out = tmp_path / "int"
+    p = subprocess.Popen([sys.executable, "-m", "hil", "sweep", str(path), "--out", str(out), "--workers",
+                          str(workers), "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    end = time.time() + 60
+    while time.time() < end and len(W.read_results(out / "results.csv")) < 2:
+        time.sleep(0.1)
+    p.send_signal(signal.SIGINT)
+    stdout, stderr = p.communicate(timeout=60)
+    assert p.returncode == 130, stderr[-1500:]
+    done = W.read_results(out / "results.csv")
+    assert 2 <= len(done) < 24
+    assert "Interrupted" in (out / "SUMMARY.md").read_text() and "Traceback" not in stderr
+    r = _run(["--resume", str(out)])
+    assert r.returncode == 0 and len(W.read_results(out / "results.csv")) == 24
+    assert "Interrupted" not in (out / "SUMMARY.md").read_text()
