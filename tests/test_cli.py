@@ -58,3 +58,14 @@ def test_scenario_json(tmp_path):
     assert d["rmse"]["lqr"]["link1"] == pytest.approx(0.299984, abs=1.5e-6)
     saved = json.loads((tmp_path / "fixed-point" / "results.json").read_text())
     assert saved["rmse"] == d["rmse"]
+
+
+def test_an_impossible_option_at_the_tables_period_names_the_option(tmp_path):
+    """A 10 ms table with the default 200 Hz velocity filter (above the 50 Hz
+    Nyquist limit): refused at once, exit 2, naming --cutoff and the file."""
+    table = tmp_path / "g10.bin"
+    assert main(["gains", "export", "--format", "q31", "--period", "0.01", "--out", str(table)]) == 0
+    for cmd in (["validate-gains", str(table), "--quiet"], ["firmware", "run", str(table), "--quiet"]):
+        r = subprocess.run([sys.executable, "-m", "hil", *cmd], capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2 and "--cutoff" in r.stderr and "50 Hz" in r.stderr, r.stderr
+        assert "Traceback" not in r.stderr

@@ -33,6 +33,23 @@ def add(p: argparse.ArgumentParser) -> None:
                    help="rate sensor LSB (with --velocity sensor; default 0.001)")
 
 
+#: the firmware setting behind each option, for messages that name the option
+OPTION_OF = {"format": "--format", "period_s": "--period", "latency_ticks": "--latency",
+             "velocity_source": "--velocity", "velocity_cutoff_hz": "--cutoff",
+             "integrator_limit_rad_s": "--integrator-limit", "state_full_scale_log2": "--full-scale-log2",
+             "counts_per_rev": "--counts-per-rev", "encoder bits": "--encoder-bits", "dac_bits": "--dac-bits",
+             "i_max_a": "--i-max", "rate_lsb_rad_s": "--rate-lsb"}
+
+
+def explain(error: Exception, context: str = "") -> str:
+    """A firmware or board error as the option that sets the field."""
+    text = str(error)
+    field = text.split(":", 1)[0]
+    opt = OPTION_OF.get(field)
+    head = f"option {opt} ({field})" if opt else "option " + field
+    return head + (f" {context}" if context else "") + text[len(field):]
+
+
 def config(args, table=None):
     """A FirmwareConfig from the options; format and period default to the table's."""
     from firmware_model.firmware import FirmwareConfig, FirmwareConfigError
@@ -56,7 +73,7 @@ def config(args, table=None):
                               velocity_cutoff_hz=args.cutoff, integrator_limit_rad_s=args.integrator_limit,
                               state_full_scale_log2=args.full_scale_log2, io=io)
     except (FirmwareConfigError, IoSpecError) as e:
-        raise InputError(f"option {e}") from None
+        raise InputError(explain(e)) from None
 
 
 

@@ -86,11 +86,16 @@ def run(args) -> int:
         if show:
             print(f"\r[validate] {what:<30} {frac * 100:5.1f} %", end="", file=sys.stderr, flush=True)
 
-    rep, runs = V.validate(args.file, config, period_s=args.period, fmt=args.format, design_k=design_k,
-                           design_source=source, scenarios=scenarios, rmse_tolerance=args.rmse_tol,
-                           envelope={"angle_error_rad": args.envelope_angle,
-                                     "velocity_rad_s": args.envelope_velocity},
-                           fmi_version=args.fmi, progress=progress, keep_runs=True)
+    from firmware_model.firmware import FirmwareConfigError
+
+    try:
+        rep, runs = V.validate(args.file, config, period_s=args.period, fmt=args.format, design_k=design_k,
+                               design_source=source, scenarios=scenarios, rmse_tolerance=args.rmse_tol,
+                               envelope={"angle_error_rad": args.envelope_angle,
+                                         "velocity_rad_s": args.envelope_velocity},
+                               fmi_version=args.fmi, progress=progress, keep_runs=True)
+    except FirmwareConfigError as e:  # the table's period made the options impossible
+        raise InputError(f"{args.file}: {_firmware_options.explain(e, 'at the period of this table')}") from None
     if show:
         print("\r" + " " * 60 + "\r", end="", file=sys.stderr)
     data = report.json_safe(rep.to_json())
