@@ -203,6 +203,21 @@ def _wait_for(path: pathlib.Path, timeout_s: float = 30.0) -> None:
     assert path.exists(), f"{path} did not appear"
 
 
+def _wait_for_ticks(out: pathlib.Path, n: int = 500, timeout_s: float = 60.0) -> None:
+    """Until the capture (flushed every 100 ms) holds n plant ticks: the rig is running."""
+    import time
+
+    end = time.time() + timeout_s
+    while time.time() < end:
+        try:
+            if (out / "capture.csv").read_text().count(",FA_SYNC,") >= n:
+                return
+        except OSError:
+            pass
+        time.sleep(0.1)
+    raise AssertionError(f"the rig in {out} did not tick {n} times within {timeout_s:g} s")
+
+
 def test_sigterm_stops_the_rig_cleanly(tmp_path):
     """SIGTERM 2 s into a 30 s run: every node stops, the capture is complete
     and readable, the summary says the run did not complete and why, exit 1."""
@@ -213,7 +228,7 @@ def test_sigterm_stops_the_rig_cleanly(tmp_path):
     p = subprocess.Popen([sys.executable, "-m", "hil", "run", "--duration", "30", "--out", str(out), "--json"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     _wait_for(out / "plant.stderr")
-    time.sleep(3.0)
+    _wait_for_ticks(out)
     p.send_signal(signal.SIGTERM)
     stdout, stderr = p.communicate(timeout=60)
     assert p.returncode == 1, stderr[-2000:]
@@ -234,7 +249,7 @@ def test_a_dead_controller_is_named(tmp_path):
     p = subprocess.Popen([sys.executable, "-m", "hil", "run", "--duration", "30", "--out", str(out)],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     _wait_for(out / "plant.stderr")
-    time.sleep(2.0)
+    _wait_for_ticks(out)
     ctrl = [pid for pid in _children_with(str(out / "controller.json"))]
     assert len(ctrl) == 1
     os.kill(ctrl[0], signal.SIGKILL)

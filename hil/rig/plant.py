@@ -153,10 +153,11 @@ class BusLink(Link):
         self.bus.send(self._message(arbitration_id=fid, data=data, is_extended_id=False))
         self._next_hb_s = time.time() + F.HEARTBEAT_PERIOD_S
 
-    def wait_for_controller(self, timeout_s: float) -> bool:
-        """Heartbeats ('waiting') until the controller's first heartbeat, or the timeout."""
+    def wait_for_controller(self, timeout_s: float, stop=None) -> bool:
+        """Heartbeats ('waiting') until the controller's first heartbeat, the
+        timeout, or ``stop``."""
         end = time.time() + timeout_s
-        while time.time() < end:
+        while time.time() < end and not (stop is not None and stop.requested):
             if time.time() >= self._next_hb_s:
                 self.heartbeat("waiting")
             msg = self.bus.recv(0.02)
@@ -196,9 +197,13 @@ def run_node(scenario, config, bus_spec, n_ticks: int, out_dir, fmi_version: int
             link = BusLink(bus, contract, CurrentDriver(config.io), clock, with_rates, n_ticks, command_timeout_ticks)
             if on_ready:
                 on_ready()
-            if not link.wait_for_controller(wait_s):
-                raise RigError(f"no controller heartbeat (FA_HB_CTRL) on {bus_spec.interface} "
-                               f"{bus_spec.resolved_channel} within {wait_s:g} s")
+            if not link.wait_for_controller(wait_s, stop):
+                why = f"signal {stop.signal} before the first tick" if stop is not None and stop.requested else \
+                    (f"no controller heartbeat (FA_HB_CTRL) on {bus_spec.interface} {bus_spec.resolved_channel} "
+                     f"within {wait_s:g} s")
+                _write_json(out_dir / "plant.json", {"scenario": scenario.name, "ticks": 0, "completed": False,
+                                                     "stopped": why, "bus": bus_spec.to_json()})
+                raise RigError(why)
             clock.start_s = time.time() + 0.02
             gc.disable()  # no collector pauses inside the real-time loop
             try:
@@ -215,12 +220,17 @@ def run_node(scenario, config, bus_spec, n_ticks: int, out_dir, fmi_version: int
     report = plant_report(scenario, config, bus_spec, run, r, clock, link, n)
     report["scheduling"] = scheduling
     write_ticks_csv(out_dir / "ticks.csv", run, clock, link, n)
-    from bus.files import atomic_write
+    _write_json(out_dir / "plant.json", report)
+    return report
+
+
+def _write_json(path, data) -> None:
     import json
 
-    with atomic_write(out_dir / "plant.json") as f:
-        json.dump(report, f, indent=2)
-    return report
+    from bus.files import atomic_write
+
+    with atomic_write(path) as f:
+        json.dump(data, f, indent=2)
 
 
 class RigError(RuntimeError):
