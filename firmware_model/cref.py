@@ -245,6 +245,12 @@ class CNode:
         n = self._rx(self._node, frame_id, bytes(data), len(data), self._out)
         return [(f.id, bytes(f.data[:f.len])) for f in self._out[:n]]
 
+    def events(self) -> tuple[int, int, int, int]:
+        """As CFirmware.events (the node's fa_fw_t is its first member)."""
+        ev = (ctypes.c_uint32 * 2)()
+        self._lib.fa_fw_events(self._node, ev)
+        return ev[0], ev[1], 0, 0
+
     def _counters(self) -> list[int]:
         c = (ctypes.c_uint32 * 5)()
         self._lib.fa_node_counters(self._node, c)

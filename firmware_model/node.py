@@ -31,6 +31,13 @@ class ControllerNode:
         self.backend = backend
         self.reset()
 
+    @property
+    def name(self) -> str:
+        return self.backend.name
+
+    def events(self):
+        return self.backend.events()
+
     def set_reference(self, theta1_rad: float, theta2_rad: float) -> None:
         self.backend.set_reference(theta1_rad, theta2_rad)
 

@@ -46,7 +46,7 @@ class FramedController(Backend):
         from bus import frames as F
 
         self.node, self.contract = node, contract
-        self.name = f"{getattr(getattr(node, 'backend', None), 'name', 'c')} via frames"
+        self.name = f"{node.name} node"
         self._tick_frames, self._cmd_id = F.tick_frames, contract.frame_id(F.CMD)
         self.k = 0
         self.frames: list[tuple[int, bytes]] = []  # everything the node sent
@@ -58,6 +58,9 @@ class FramedController(Backend):
         self.node.reset()
         self.k = 0
         self.frames.clear()
+
+    def events(self):
+        return self.node.events()
 
     def tick(self, counts, rates=None) -> tuple[int, int]:
         out = []

@@ -41,6 +41,7 @@ class RunSpec:
     backend: str = "c"
     bitrate: int | None = None  # None: no bus, the latency is config.latency_ticks
     fmi_version: int = 3
+    framed: bool = False  # through the rig's frames and the controller node (C node for "c"), as on the bus
 
     def __post_init__(self):
         if self.backend not in ("python", "c"):
@@ -57,16 +58,48 @@ class RunSpec:
         return self.table.gains if self.table is not None else np.hstack([paper.K_LQR, paper.K_I])
 
 
-def run_point(spec: RunSpec, plant) -> dict:
-    """Run one point on an open PlantFMU; returns its metrics (see ``METRICS``)."""
+DEFAULT_FORMAT = "q31"
+DEFAULT_PERIOD_S = 0.001
+
+
+def settle(table: G.GainTable | None, fmt: str | None = None, period_s: float | None = None) -> tuple[str, float]:
+    """The firmware's number format and sample period, by one rule for every
+    command: what the user gave, else the gain table's, else q31 at 1 ms."""
+    fmt = fmt or (table.fmt if table is not None else DEFAULT_FORMAT)
+    period_s = period_s if period_s is not None else (table.period_s if table is not None else DEFAULT_PERIOD_S)
+    return fmt, period_s
+
+
+def run_spec(spec: RunSpec, plant, params=None, progress=None, label: str | None = None):
+    """The spec through the one loop on an open PlantFMU: (LoopRun, the
+    back-end, for its statistics)."""
     from firmware_model.backends import create
     from hil.lockstep import run_firmware_loop
 
     sc, cfg = spec.scenario, spec.config
-    table = spec.table if spec.table is not None else spec.gains
-    fw = create(spec.backend, cfg, G.convert(table, cfg.fmt) if spec.table is not None else table,
-                sc.theta1_rad, sc.theta2_rad)
-    lr = run_firmware_loop(plant, sc, fw, cfg, bitrate=spec.bitrate)
+    gains = G.convert(spec.table, cfg.fmt) if spec.table is not None else spec.gains
+    if spec.framed or spec.bitrate:
+        from bus.frames import Contract
+        from firmware_model.node import ControllerNode
+        from hil.lockstep import FramedController
+
+        if spec.backend == "c":
+            from firmware_model.cref import CNode
+
+            node = CNode(cfg, gains, sc.theta1_rad, sc.theta2_rad)
+        else:
+            node = ControllerNode(Contract(), create(spec.backend, cfg, gains, sc.theta1_rad, sc.theta2_rad))
+        fw = node if spec.bitrate else FramedController(node, Contract())
+    else:
+        fw = create(spec.backend, cfg, gains, sc.theta1_rad, sc.theta2_rad)
+    lr = run_firmware_loop(plant, sc, fw, cfg, params, label=label, progress=progress, bitrate=spec.bitrate)
+    return lr, fw
+
+
+def run_point(spec: RunSpec, plant) -> dict:
+    """Run one point on an open PlantFMU; returns its metrics (see ``METRICS``)."""
+    lr, fw = run_spec(spec, plant)
+    sc, cfg = spec.scenario, spec.config
     run = lr.run
     out: dict = {}
     if len(run.t_s) > 1 and lr.completed:

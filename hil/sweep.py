@@ -41,7 +41,7 @@ from bus.board import IoSpec, IoSpecError
 from firmware_model import gains as G
 from firmware_model.firmware import FirmwareConfig, FirmwareConfigError
 from hil import scenario as S
-from hil.spec import METRICS, RunSpec
+from hil.spec import METRICS, RunSpec, settle
 
 #: axis or fixed setting -> (type, unit note)
 SETTINGS = {
@@ -237,7 +237,8 @@ def build_spec(sweep: Sweep, point: dict) -> RunSpec:
     """The run of one point: [fixed], then the point's axis values."""
     s = {**sweep.fixed, **point}
     sc = sweep.scenario
-    period_s = s["period_ms"] * 1e-3 if "period_ms" in s else sc.period_s  # whole ticks in the horizon are run
+    given = sweep.tables.get(s.get("gains", "paper"))
+    fmt, period_s = settle(given, s.get("format"), s["period_ms"] * 1e-3 if "period_ms" in s else None)
     if "latency_ms" in s:
         latency = s["latency_ms"] * 1e-3 / period_s
     else:
@@ -247,7 +248,7 @@ def build_spec(sweep: Sweep, point: dict) -> RunSpec:
         io = IoSpec.with_encoder_bits(s["encoder_bits"], **board)
     else:
         io = IoSpec(counts_per_rev=(s.get("counts_per_rev", 16384),) * 4, **board)
-    cfg = FirmwareConfig(fmt=s.get("format", "q31"), period_s=period_s, latency_ticks=latency,
+    cfg = FirmwareConfig(fmt=fmt, period_s=period_s, latency_ticks=latency,
                          velocity_source=s.get("velocity_source", "estimate"),
                          velocity_cutoff_hz=s.get("velocity_cutoff_hz", 200.0), io=io)
     if "disturbance_amplitude_rad" in s or "disturbance_frequency_rad_s" in s:
@@ -258,7 +259,7 @@ def build_spec(sweep: Sweep, point: dict) -> RunSpec:
                                 theta1_frequency_rad_s=s.get("disturbance_frequency_rad_s",
                                                              d.theta1_frequency_rad_s))
         sc = dataclasses.replace(sc, disturbance=d)
-    table = sweep.tables.get(s.get("gains", "paper"))
+    table = given
     if table is None and cfg.fmt != "float64":
         from hil import paper
 
@@ -267,7 +268,7 @@ def build_spec(sweep: Sweep, point: dict) -> RunSpec:
         table = dataclasses.replace(table, period_us=int(round(period_s * 1e6))) if table.period_s != period_s \
             else table
     bitrate = s.get("bitrate") or None
-    return RunSpec(sc, table, cfg, sweep.backend, bitrate)
+    return RunSpec(sc, table, cfg, sweep.backend, bitrate, framed=True)
 
 
 # -- running ----------------------------------------------------------------------------------------------

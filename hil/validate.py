@@ -27,12 +27,12 @@ from typing import Callable
 import numpy as np
 
 from firmware_model import gains as G
-from firmware_model.firmware import Firmware, FirmwareConfig
+from firmware_model.firmware import FirmwareConfig
 from hil import design as design_mod
 from hil import discrete
 from hil import scenario as S
-from hil.lockstep import run_firmware_loop
 from hil.loop import DIVERGED_RAD
+from hil.spec import RunSpec, run_spec, settle
 from plant_fmu.reference import Params
 
 DEFAULT_SCENARIOS = ("fixed-point", "vibration")
@@ -274,9 +274,8 @@ def run_scenarios(applied: G.GainTable, design_k: np.ndarray, config: FirmwareCo
             params = Params(g=sc.g_mps2)
             cb = (lambda f, n=name: progress(f"{n} float reference", f)) if progress else None
             ref = S.run_closed_loop(plant, sc, "lqr_ki", params, gains=design, progress=cb)
-            fw = Firmware(config, applied)
             cb = (lambda f, n=name: progress(f"{n} firmware {config.fmt}", f)) if progress else None
-            lr = run_firmware_loop(plant, sc, fw, config, params, progress=cb)
+            lr, fw = run_spec(RunSpec(sc, applied, config, backend="python"), plant, params, progress=cb)
             if lr.completed:  # a diverging run saturates everything: that is check 5's finding, not check 3's
                 stats.append(fw.stats)
             runs[name] = (ref, lr)
@@ -328,8 +327,8 @@ def validate(path: str | pathlib.Path, config: FirmwareConfig | None = None, per
     if applied is None:
         rep = Report(str(path), [c1], None, None, design_source or "", unreadable=True)
         return (rep, {}) if keep_runs else rep
-    base = config or FirmwareConfig()
-    config = base.replace(fmt=fmt or table.fmt, period_s=table.period_s if period_s is None else period_s)
+    fmt, period_s = settle(table, fmt, period_s)
+    config = (config or FirmwareConfig()).replace(fmt=fmt, period_s=period_s)
     checks = [c1, check_quantization(applied, design_k)]
     c5, stats, largest, runs = run_scenarios(applied, design_k, config, scenarios, rmse_tolerance, fmi_version,
                                              progress)

@@ -56,8 +56,9 @@ def config(args, table=None):
     from hil.errors import InputError
     from bus.board import IoSpec, IoSpecError
 
-    fmt = args.format or (table.fmt if table is not None else "q31")
-    period = args.period if args.period is not None else table.period_s if table is not None else 0.001
+    from hil.spec import settle
+
+    fmt, period = settle(table, args.format, args.period)
     try:
         board = dict(dac_bits=args.dac_bits, i_max_a=args.i_max, rate_lsb_rad_s=args.rate_lsb)
         if args.counts_per_rev:

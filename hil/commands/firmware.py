@@ -82,11 +82,10 @@ def run(args) -> int:
 def _run_scenario(args, table, config) -> int:
     import numpy as np
 
-    from firmware_model.backends import create
     from hil import design as design_mod
     from hil import report
     from hil import scenario as S
-    from hil.lockstep import run_firmware_loop
+    from hil.spec import RunSpec, run_spec
     from plant_fmu.fmu import PlantFMU
     from plant_fmu.reference import Params
 
@@ -98,11 +97,11 @@ def _run_scenario(args, table, config) -> int:
         if show:
             print(f"\r[{sc.name}] firmware {config.fmt} {frac * 100:5.1f} %", end="", file=sys.stderr, flush=True)
 
-    fw = create(args.backend, config, table, sc.theta1_rad, sc.theta2_rad)
+    spec = RunSpec(sc, table, config, args.backend, fmi_version=args.fmi)
     with PlantFMU(fmi_version=args.fmi) as plant:
         ref = S.run_closed_loop(plant, sc, "lqr_ki", params, gains=design_mod.paper_design(params))
         t0 = time.perf_counter()
-        lr = run_firmware_loop(plant, sc, fw, config, params, progress=progress)
+        lr, fw = run_spec(spec, plant, params, progress=progress)
         wall_s = time.perf_counter() - t0
     if show:
         print("\r" + " " * 50 + "\r", end="", file=sys.stderr)
