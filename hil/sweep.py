@@ -61,6 +61,8 @@ SETTINGS = {
     "disturbance_frequency_rad_s": (float, "rad/s"),
     "gains": (str, "'paper' or a gain-table file"),
 }
+#: the axes a float reference is run for
+QUANTIZATION_AXES = ("encoder_bits", "counts_per_rev", "rate_lsb_rad_s", "dac_bits", "format")
 TOP = {"name", "title", "scenario", "gains", "horizon_s", "backend", "fixed", "axes"}
 MAX_POINTS = 100_000
 
@@ -83,10 +85,30 @@ class Sweep:
     def axis_names(self) -> list[str]:
         return list(self.axes)
 
-    def points(self) -> list[dict]:
+    def grid(self) -> list[dict]:
         """Every combination of the axes, in a fixed order (the last axis fastest)."""
         names = self.axis_names
         return [dict(zip(names, combo)) for combo in itertools.product(*(self.axes[n] for n in names))]
+
+    def references(self) -> list[dict]:
+        """Where the sweep varies quantization: for each combination of the
+        other axes, the float reference: float64 on an ideal board (24-bit
+        encoders, 16-bit DAC), everything else as the point's."""
+        q = [a for a in self.axis_names if a in QUANTIZATION_AXES]
+        if not q:
+            return []
+        others = [a for a in self.axis_names if a not in QUANTIZATION_AXES]
+        refs = []
+        for combo in itertools.product(*(self.axes[n] for n in others)):
+            ref = dict(zip(others, combo))
+            ref.update(format="float64", dac_bits=16, **({"counts_per_rev": 1 << 24} if "counts_per_rev" in
+                                                           {**self.axes, **self.fixed} else {"encoder_bits": 24}))
+            refs.append(ref)
+        return refs
+
+    def points(self) -> list[dict]:
+        """The grid, then the float references (marked ``reference``)."""
+        return self.grid() + [dict(r, reference=True) for r in self.references()]
 
     def spec(self, point: dict) -> RunSpec:
         return build_spec(self, point)
@@ -235,7 +257,9 @@ def _blame(message: str, point: dict) -> str:
 
 def build_spec(sweep: Sweep, point: dict) -> RunSpec:
     """The run of one point: [fixed], then the point's axis values."""
-    s = {**sweep.fixed, **point}
+    s = {**sweep.fixed, **{k: v for k, v in point.items() if k != "reference"}}
+    if point.get("reference"):
+        s.pop("encoder_bits" if "counts_per_rev" in point else "counts_per_rev", None)
     sc = sweep.scenario
     given = sweep.tables.get(s.get("gains", "paper"))
     fmt, period_s = settle(given, s.get("format"), s["period_ms"] * 1e-3 if "period_ms" in s else None)
@@ -301,14 +325,14 @@ def run_indexed(item: tuple[int, RunSpec]) -> tuple[int, dict]:
 
 
 def columns(sweep: Sweep) -> list[str]:
-    return ["point", *sweep.axis_names, "period_s", "latency_ticks", "format", "velocity_source", "dac_bits",
+    return ["point", "reference", *sweep.axis_names, "period_s", "latency_ticks", "format", "velocity_source", "dac_bits",
             "counts_per_rev", "i_max_a", "bitrate", *METRICS]
 
 
 def row(sweep: Sweep, index: int, point: dict, metrics: dict) -> dict:
     spec = sweep.spec(point)
     c = spec.config
-    r = {"point": index, **point, "period_s": c.period_s, "latency_ticks": c.latency_ticks, "format": c.fmt,
+    r = {"point": index, **point, "reference": int(bool(point.get("reference"))), "period_s": c.period_s, "latency_ticks": c.latency_ticks, "format": c.fmt,
          "velocity_source": c.velocity_source, "dac_bits": c.io.dac_bits, "counts_per_rev": c.io.counts_per_rev[0],
          "i_max_a": c.io.i_max_a, "bitrate": spec.bitrate or 0}
     r.update(metrics)

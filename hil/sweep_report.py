@@ -6,9 +6,9 @@
   stop holding (unstable: diverged or a spectral radius >= 1, crossed; or
   stable but not settled within 2 %, circled);
 * ``SUMMARY.md``: the boundary in words (the largest latency that stays
-  stable at each value of the other axes; the coarsest quantization that
-  keeps the link RMSE within 5 % of the finest in the sweep), and the best
-  and worst points.
+  stable at each value of the other axes; the coarsest quantization, and the
+  formats, that keep the link RMSE within 5 % of float: the sweep's float
+  reference points, float64 on an ideal board), and the best and worst points.
 """
 
 from __future__ import annotations
@@ -58,6 +58,7 @@ def _key(v):
 
 
 def heatmap(folder: pathlib.Path, sweep: Sweep, rows: list[dict], x: str, y: str | None, metric: str) -> pathlib.Path:
+    rows = [r for r in rows if not is_reference(r)]
     import matplotlib
 
     matplotlib.use("Agg")
@@ -117,7 +118,13 @@ def _short(v: str) -> str:
         return v
 
 
+def is_reference(r: dict) -> bool:
+    return str(r.get("reference")) == "1"
+
+
 def summary_lines(sweep: Sweep, rows: list[dict]) -> list[str]:
+    refs = [r for r in rows if is_reference(r)]
+    rows = [r for r in rows if not is_reference(r)]
     n_stable, n_held = sum(stable(r) for r in rows), sum(holds(r) for r in rows)
     lines = [f"{len(rows)} points: {n_held} stable and settled, {n_stable - n_held} stable but not settled, "
              f"{len(rows) - n_stable} unstable"]
@@ -161,27 +168,34 @@ def summary_lines(sweep: Sweep, rows: list[dict]) -> list[str]:
                 below = [v for v in good if v < first_bad]
                 lines.append(f"- {where}: stable up to {max(below) if below else good[0]:g}, unstable from "
                              f"{first_bad:g}")
-    for q, direction in QUANTIZATION.items():
-        if q not in axes:
-            continue
-        others = [a for a in axes if a != q]
+    q_axes = [q for q in (*QUANTIZATION, "format") if q in axes]
+    for q in q_axes:
+        others = [a for a in axes if a not in QUANTIZATION and a != "format"]
+        fixed_q = [a for a in q_axes if a != q]
         lines.append("")
-        lines.append(f"Coarsest {q} with the link RMSE within {RMSE_TOLERANCE:.0%} of the finest {q} in the sweep"
-                     + (f", by {', '.join(others)}:" if others else ":"))
+        what = "Formats" if q == "format" else f"Coarsest {q}"
+        lines.append(f"{what} with the link RMSE within {RMSE_TOLERANCE:.0%} of float (float64 firmware, 24-bit "
+                     f"encoders, 16-bit DAC, same latency and period)"
+                     + (f", by {', '.join(others + fixed_q)}:" if others or fixed_q else ":"))
+        ref_of = {tuple(r[a] for a in others): link_rmse(r) for r in refs}
         groups = {}
         for r in rows:
-            groups.setdefault(tuple(r[a] for a in others), []).append(r)
+            groups.setdefault(tuple(r[a] for a in others + fixed_q), []).append(r)
         for key in sorted(groups, key=lambda k: tuple(_key(v) for v in k)):
-            g = sorted(groups[key], key=lambda r: direction * float(r[q]))  # finest first
-            ref = link_rmse(g[0])
-            where = ", ".join(f"{a} = {_short(v)}" for a, v in zip(others, key)) or "all points"
-            ok = [r for r in g if stable(r) and math.isfinite(link_rmse(r)) and link_rmse(r) <= ref * (1 + RMSE_TOLERANCE)]
-            if not math.isfinite(ref) or not ok:
-                lines.append(f"- {where}: none (the finest, {_short(g[0][q])}, is unstable)")
-                continue
-            coarsest = ok[-1]
-            lines.append(f"- {where}: {_short(coarsest[q])} (link RMSE {link_rmse(coarsest):.4g} rad against "
-                         f"{ref:.4g} at {_short(g[0][q])})")
+            ref = ref_of.get(key[:len(others)], math.nan)
+            where = ", ".join(f"{a} = {_short(v)}" for a, v in zip(others + fixed_q, key)) or "all points"
+            ok = [r for r in groups[key] if stable(r) and link_rmse(r) <= ref * (1 + RMSE_TOLERANCE)]
+            if not math.isfinite(ref):
+                lines.append(f"- {where}: no float reference")
+            elif q == "format":
+                names = [r["format"] for r in sorted(ok, key=lambda r: _key(r["format"]))]
+                lines.append(f"- {where}: {', '.join(names) or 'none'} (float: link RMSE {ref:.4g} rad)")
+            elif not ok:
+                lines.append(f"- {where}: none of those tried (float: link RMSE {ref:.4g} rad)")
+            else:
+                coarsest = max(ok, key=lambda r: QUANTIZATION[q] * float(r[q]))  # fewest bits, largest LSB
+                lines.append(f"- {where}: {_short(coarsest[q])} (link RMSE {link_rmse(coarsest):.4g} rad, float "
+                             f"{ref:.4g})")
     ranked = sorted((r for r in rows if math.isfinite(link_rmse(r))), key=link_rmse)
     if ranked:
         def describe(r):
@@ -196,6 +210,7 @@ def summary_lines(sweep: Sweep, rows: list[dict]) -> list[str]:
 
 def write_all(folder: pathlib.Path, sweep: Sweep, rows: list[dict], complete: bool = True) -> list[pathlib.Path]:
     paths = [folder / "results.csv"]
+    all_rows, rows = rows, [r for r in rows if not is_reference(r)]
     axes = sweep.axis_names
     if rows:
         if len(axes) >= 2:
@@ -211,7 +226,7 @@ def write_all(folder: pathlib.Path, sweep: Sweep, rows: list[dict], complete: bo
     if not complete:
         text += [f"**Interrupted: {len(rows)} of {len(sweep.points())} points. `hil sweep --resume {folder}` runs "
                  f"the rest.**", ""]
-    text += summary_lines(sweep, rows) if rows else ["No points finished."]
+    text += summary_lines(sweep, all_rows) if rows else ["No points finished."]
     text += ["", "Unstable: the point diverged (an error passed 20 rad or the plant failed), or the linearised "
              "sampled loop's spectral radius is >= 1. Not settled: a link was outside 2 % of its set point at the "
              "end. Each map cell is the worst value over the other axes.", ""]

@@ -76,7 +76,10 @@ def test_one_and_two_workers_and_resume_give_the_same_results(tmp_path):
     assert r.returncode == 0, r.stderr
     assert (a / "results.csv").read_text() == (b / "results.csv").read_text()
     rows = W.read_results(a / "results.csv")
-    assert [int(r["point"]) for r in rows] == list(range(6))
+    assert [int(r["point"]) for r in rows] == list(range(9))  # 6 points, then a float reference per latency
+    refs = [r for r in rows if r["reference"] == "1"]
+    assert [(r["latency_ticks"], r["format"], r["dac_bits"], r["counts_per_rev"]) for r in refs] == \
+        [(lat, "float64", "16", str(1 << 24)) for lat in ("0.0", "1.5", "60.0")]
     # 60 ticks of latency is past the paper's gains' margin (unstable from 47): check 4's verdict
     by_lat = {(float(r["latency_ticks"]), r["dac_bits"]): r for r in rows}
     assert float(by_lat[(60.0, "12")]["spectral_radius"]) > 1.0
@@ -92,6 +95,14 @@ def test_one_and_two_workers_and_resume_give_the_same_results(tmp_path):
         assert (a / name).stat().st_size > 0
     summary = (a / "SUMMARY.md").read_text()
     assert "stable up to 1.5, unstable from 60" in summary
+    assert "Coarsest dac_bits with the link RMSE within 5% of float" in summary
+    # recomputed from the rows: the fewest DAC bits at latency 0 within 5 % of its float reference
+    def link(r):
+        return max(float(r["rmse_link1"]), float(r["rmse_link2"]))
+    ref0 = link(next(r for r in refs if r["latency_ticks"] == "0.0"))
+    ok0 = [int(r["dac_bits"]) for r in rows if r["reference"] == "0" and r["latency_ticks"] == "0.0"
+           and r["diverged"] == "0" and float(r["spectral_radius"]) < 1 and link(r) <= 1.05 * ref0]
+    assert ok0 and f"- latency_ticks = 0: {min(ok0)} (link RMSE" in summary
     # a map redrawn without running
     r = _run(["--plot", str(a), "--x", "dac_bits", "--y", "latency_ticks", "--metric", "rmse_link2"])
     assert r.returncode == 0 and (a / "map_dac_bits_latency_ticks_rmse_link2.png").exists()
@@ -134,8 +145,8 @@ def test_ctrl_c_keeps_the_finished_points(tmp_path, workers):
     stdout, stderr = p.communicate(timeout=60)
     assert p.returncode == 130, stderr[-1500:]
     done = W.read_results(out / "results.csv")
-    assert 2 <= len(done) < 24
+    assert 2 <= len(done) < 30  # 24 points and 6 float references
     assert "Interrupted" in (out / "SUMMARY.md").read_text() and "Traceback" not in stderr
     r = _run(["--resume", str(out)])
-    assert r.returncode == 0 and len(W.read_results(out / "results.csv")) == 24
+    assert r.returncode == 0 and len(W.read_results(out / "results.csv")) == 30
     assert "Interrupted" not in (out / "SUMMARY.md").read_text()
