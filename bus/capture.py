@@ -47,9 +47,6 @@ class DecodedCsvWriter:
         self._w.writerow([f"{msg.timestamp:.6f}", f"0x{msg.arbitration_id:03X}", name, len(data), data.hex(), ok,
                           *row])
 
-    def flush(self) -> None:
-        self.file.flush()
-
     def stop(self) -> None:
         self.file.close()
 
@@ -74,10 +71,12 @@ class Capture:
             w.on_message_received(msg)
 
     def flush(self) -> None:
+        """Flush every writer's file (python-can's writers have no flush of their
+        own; the BLF writer's open container is written when it fills or at close)."""
         for w in self.writers:
             f = getattr(w, "file", None)
-            if f is not None and not f.closed and hasattr(w, "flush"):
-                w.flush()
+            if f is not None and not f.closed:
+                f.flush()
 
     def close(self) -> None:
         for w in self.writers:
