@@ -160,19 +160,22 @@ class Contract:
 
 
 class AliveCheck:
-    """The receiver's side of one sender's alive counter: ``accept(alive)`` is
-    False for a counter that did not step by one (a repeat or a gap)."""
+    """The receiver's side of one sender's alive counter. ``step(alive)``:
+    None for a counter equal to the last one (a stale or replayed frame, to be
+    rejected: ``errors`` counts them), else how many frames the gap since the
+    last one lost (0 when it stepped by one)."""
 
     def __init__(self):
         self.last: int | None = None
         self.errors = 0
 
-    def accept(self, alive: int) -> bool:
-        ok = self.last is None or alive == (self.last + 1) & 0xF
-        if not ok:
+    def step(self, alive: int) -> int | None:
+        last = self.last
+        if last is not None and alive == last:
             self.errors += 1
+            return None
         self.last = alive
-        return ok
+        return 0 if last is None else (alive - last - 1) & 0xF
 
 
 # -- frames on the wire -----------------------------------------------------------------------------------

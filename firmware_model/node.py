@@ -70,15 +70,11 @@ class ControllerNode:
             return []
         if name == F.HB_PLANT:
             return []
-        check = self.alive[name]
-        last = check.last
-        if last is not None and values["alive"] == last:  # a repeat: stale or replayed
-            check.errors += 1
+        lost = self.alive[name].step(values["alive"])
+        if lost is None:  # a repeat: stale or replayed
             self._reject()
             return []
-        if last is not None and values["alive"] != (last + 1) & 0xF:
-            self.lost_frames += (values["alive"] - last - 1) & 0xF
-        check.last = values["alive"]
+        self.lost_frames += lost
         if name != F.SYNC:
             self.words[name] = (values["alive"], values)
             return []

@@ -79,7 +79,6 @@ class BusLink(Link):
         self.hb_ctrl_id = contract.frame_id(F.HB_CTRL)
         self.status_id = contract.frame_id(F.STATUS)
         self.command_age = np.full(n_ticks, -1, dtype=np.int64)  # -1: no new command at this tick
-        self.sent_s = np.zeros(n_ticks)
         self.pending: list[Received] = []
         self.accepted = 0
         self.rejected = 0
@@ -103,14 +102,14 @@ class BusLink(Link):
         if fid == self.cmd_id:
             try:
                 _, v = self.contract.decode(fid, bytes(msg.data))
-                if self._cmd_alive.last is not None and v["alive"] == self._cmd_alive.last:
-                    raise F.FrameError("FA_CMD: alive counter repeated")
                 codes = (v["code1"], v["code2"])
                 self.driver.currents(codes)  # the DAC's range
             except (F.FrameError, IoSpecError):
                 self.rejected += 1
                 return
-            self._cmd_alive.last = v["alive"]
+            if self._cmd_alive.step(v["alive"]) is None:  # a repeat: stale or replayed
+                self.rejected += 1
+                return
             self.accepted += 1
             self.pending.append(Received(msg.timestamp, codes, v["tick"]))
         elif fid == self.hb_ctrl_id:
@@ -141,9 +140,7 @@ class BusLink(Link):
         send, msg = self.bus.send, self._message
         for fid, data in F.tick_frames(self.contract, k, counts, rates if self.with_rates else None):
             send(msg(arbitration_id=fid, data=data, is_extended_id=False))
-        now = time.time()
-        self.sent_s[k] = now
-        if now >= self._next_hb_s:
+        if time.time() >= self._next_hb_s:
             self.heartbeat("running")
         return None, self._current, self._current, 0.0
 
