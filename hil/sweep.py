@@ -329,8 +329,8 @@ def columns(sweep: Sweep) -> list[str]:
             "counts_per_rev", "i_max_a", "bitrate", *METRICS]
 
 
-def row(sweep: Sweep, index: int, point: dict, metrics: dict) -> dict:
-    spec = sweep.spec(point)
+def row(spec: RunSpec, index: int, point: dict, metrics: dict) -> dict:
+    """One line of results.csv: the point, the settings its spec settled, its metrics."""
     c = spec.config
     r = {"point": index, **point, "reference": int(bool(point.get("reference"))), "period_s": c.period_s, "latency_ticks": c.latency_ticks, "format": c.fmt,
          "velocity_source": c.velocity_source, "dac_bits": c.io.dac_bits, "counts_per_rev": c.io.counts_per_rev[0],
@@ -386,7 +386,8 @@ def execute(sweep: Sweep, out: pathlib.Path, workers: int = 1, dask_address: str
     points = sweep.points()
     have = {int(r["point"]): r for r in read_results(path) if r.get("point", "").isdigit()}
     have = {i: r for i, r in have.items() if i < len(points)}
-    todo = [(i, sweep.spec(p)) for i, p in enumerate(points) if i not in have]
+    specs = {i: sweep.spec(p) for i, p in enumerate(points) if i not in have}
+    todo = list(specs.items())
     rows = dict(have)
     if progress:
         progress(len(rows), len(points))
@@ -394,7 +395,7 @@ def execute(sweep: Sweep, out: pathlib.Path, workers: int = 1, dask_address: str
 
     def take(index, metrics):
         nonlocal last_save
-        rows[index] = row(sweep, index, points[index], metrics)
+        rows[index] = row(specs[index], index, points[index], metrics)
         if progress:
             progress(len(rows), len(points))
         if time.time() - last_save > save_every_s:
