@@ -37,6 +37,7 @@ RATE_BITS = 16  # the widest rate word the frames carry
 STATUS_EVERY_TICKS = 10
 HEARTBEAT_PERIOD_S = 0.1
 MODES = {"init": 0, "run": 1, "safe": 2, "fault": 3}
+MODE_NAMES = {v: k for k, v in MODES.items()}
 HEARTBEAT_STATES = {"boot": 0, "waiting": 1, "ready": 1, "running": 2, "stopping": 3}
 
 

@@ -46,6 +46,12 @@ class Backend(abc.ABC):
     def tick(self, counts: Sequence[int], rates: Sequence[int] | None = None) -> tuple[int, int]:
         """One sample: four encoder counts (and four rate words) to two DAC codes."""
 
+    def rearm(self) -> None:
+        """Leaving the node's safe state (the tick did not run while the counts
+        moved): the velocity estimator primed again and its filters cleared,
+        the integrators kept. A controller that owns its own node (a board on
+        the bus) re-arms itself: nothing to do here."""
+
     def events(self) -> tuple[int, int, int, int] | None:
         """Counts since reset of (commands clipped at I_max, integrator clamps,
         saturated state conversions, overflowed products), what the status

@@ -13,6 +13,7 @@ import ctypes
 import pathlib
 
 from bus import formats as number_formats
+from bus.frames import MODE_NAMES
 from firmware_model.backends import Backend
 from firmware_model.firmware import Firmware, FirmwareConfig
 
@@ -37,6 +38,7 @@ class FwConfig(ctypes.Structure):
         ("format", ctypes.c_int32),
         ("velocity_from_counts", ctypes.c_int32),
         ("dac_bits", ctypes.c_int32),
+        ("hold_ticks", ctypes.c_int32), ("rearm_ticks", ctypes.c_int32),
         ("k_fixed", (ctypes.c_int32 * 10) * 2),
         ("angle_mul", _I32_4), ("angle_shift", _I32_4),
         ("diff_mul", _I32_4), ("diff_shift", _I32_4),
@@ -74,11 +76,15 @@ def load_library(path: pathlib.Path = LIBRARY):
     lib.fa_fw_init.restype = ctypes.c_int
     lib.fa_fw_reset.argtypes = [ctypes.c_void_p]
     lib.fa_fw_reset.restype = None
+    lib.fa_fw_rearm.argtypes = [ctypes.c_void_p]
+    lib.fa_fw_rearm.restype = None
     lib.fa_fw_tick.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
     lib.fa_fw_tick.restype = None
     lib.fa_fw_events.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
     lib.fa_fw_events.restype = None
     lib.fa_node_size.restype = ctypes.c_uint32
+    lib.fa_node_mode.argtypes = [ctypes.c_void_p]
+    lib.fa_node_mode.restype = ctypes.c_uint8
     lib.fa_node_init.argtypes = [ctypes.c_void_p, ctypes.POINTER(FwConfig)]
     lib.fa_node_init.restype = ctypes.c_int
     lib.fa_node_rx.argtypes = [ctypes.c_void_p, ctypes.c_uint32, ctypes.c_char_p, ctypes.c_uint8, ctypes.c_void_p]
@@ -105,6 +111,7 @@ def config_struct(py: Firmware) -> FwConfig:
     cfg.format = FORMAT_CODE[c.fmt]
     cfg.velocity_from_counts = 1 if c.velocity_source == "estimate" else 0
     cfg.dac_bits = c.io.dac_bits
+    cfg.hold_ticks, cfg.rearm_ticks = c.hold_ticks, c.rearm_ticks
     if c.fmt in ("q31", "q15"):
         for i in range(2):
             for j in range(10):
@@ -194,6 +201,9 @@ class CFirmware(Backend):
     def reset(self) -> None:
         self._lib.fa_fw_reset(self._state)
 
+    def rearm(self) -> None:
+        self._lib.fa_fw_rearm(self._state)
+
     def tick(self, counts, rates=None) -> tuple[int, int]:
         c = self._counts
         c[0], c[1], c[2], c[3] = counts
@@ -252,7 +262,7 @@ class CNode:
         return ev[0], ev[1], 0, 0
 
     def _counters(self) -> list[int]:
-        c = (ctypes.c_uint32 * 5)()
+        c = (ctypes.c_uint32 * 8)()
         self._lib.fa_node_counters(self._node, c)
         return list(c)
 
@@ -264,9 +274,11 @@ class CNode:
         self._lib.fa_node_overrun(self._node)
 
     def to_json(self) -> dict:
-        ticks, rx_errors, lost, missed, overruns = self._counters()
+        ticks, rx_errors, lost, missed, overruns, held, safe, entries = self._counters()
+        mode = self._lib.fa_node_mode(self._node)
         return {"ticks": ticks, "rx_errors": rx_errors, "lost_frames": lost, "missed_ticks": missed,
-                "overruns": overruns, "node": "c"}
+                "overruns": overruns, "held_ticks": held, "safe_ticks": safe, "safe_entries": entries,
+                "mode": MODE_NAMES.get(mode, str(mode)), "node": "c"}
 
     def status_frame(self) -> tuple[int, bytes]:
         f = Frame()

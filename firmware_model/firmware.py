@@ -69,6 +69,10 @@ class FirmwareConfig:
     velocity_cutoff_hz: float = 200.0
     integrator_limit_rad_s: float = 1.5
     state_full_scale_log2: int = 3
+    # fault rules of the controller node and the plant's drivers (docs/REAL_MCU.md)
+    hold_ticks: int = 5  # a missing sensor frame's last good words are used for at most this many ticks
+    rearm_ticks: int = 10  # the safe state ends after this many consecutive ticks of fresh words
+    command_timeout_ticks: int = 20  # the plant sets the currents to zero after this many ticks without a command
     io: IoSpec = dataclasses.field(default_factory=IoSpec)
 
     def __post_init__(self):
@@ -91,6 +95,12 @@ class FirmwareConfig:
             bad("integrator_limit_rad_s", f"must be > 0, got {self.integrator_limit_rad_s!r}")
         if not (0 <= self.state_full_scale_log2 <= 12):
             bad("state_full_scale_log2", f"must be in [0, 12], got {self.state_full_scale_log2!r}")
+        for field in ("hold_ticks", "rearm_ticks", "command_timeout_ticks"):
+            v = getattr(self, field)
+            if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= 10_000:
+                bad(field, f"must be an integer number of ticks in [0, 10000], got {v!r}")
+        if self.rearm_ticks < 1:
+            bad("rearm_ticks", f"must be at least 1, got {self.rearm_ticks!r}")
         if self.fmt in ("q31", "q15") and self.integrator_limit_rad_s >= self.state_full_scale:
             bad("integrator_limit_rad_s", f"{self.integrator_limit_rad_s} must be below the state full scale "
                                           f"{self.state_full_scale} in {self.fmt}")
@@ -208,6 +218,13 @@ class Firmware(Backend):
         self.v_filt = [zero] * 4
         self.prev_counts: list[int] | None = None
         self.stats = TickStats()
+
+    def rearm(self) -> None:
+        """Leaving a safe state: estimator unprimed, velocity filters at zero,
+        integrators kept (``fa_fw_rearm``)."""
+        zero = 0 if self.config.fmt in ("q31", "q15") else self._zero
+        self.v_filt = [zero] * 4
+        self.prev_counts = None
 
     def events(self) -> tuple[int, int, int, int]:
         st = self.stats

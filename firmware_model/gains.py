@@ -89,9 +89,9 @@ def quantize(k_aug: np.ndarray, fmt: str, period_s: float = 0.001) -> GainTable:
         raise GainTableError("gains must be finite")
     if fmt not in FORMATS:
         raise GainTableError(f"format must be one of {', '.join(FORMATS)}, not {fmt!r}")
+    if not (isinstance(period_s, (int, float)) and math.isfinite(period_s) and 1e-6 <= period_s < 1.0):
+        raise GainTableError(f"period: must be in [1e-6, 1) s, got {period_s!r}")
     period_us = int(round(period_s * 1e6))
-    if not 0 < period_us < 2**32:
-        raise GainTableError(f"period {period_s} s does not fit in microseconds as uint32")
     if fmt == "float32":
         return GainTable(fmt, 0, period_us, k.astype(np.float32))
     f = FRACTION_BITS[fmt]
@@ -99,6 +99,9 @@ def quantize(k_aug: np.ndarray, fmt: str, period_s: float = 0.001) -> GainTable:
     shift = 0 if peak == 0 else max(0, math.ceil(math.log2(peak)))
     if peak >= 2.0**shift:
         shift += 1
+    if shift > SHIFT_RANGE[fmt][1]:
+        raise GainTableError(f"gains: the largest, {peak:g}, needs a shift of {shift}; {fmt} tables allow at most "
+                             f"{SHIFT_RANGE[fmt][1]}")
     lo, hi = -(2 ** f), 2 ** f - 1
     q = np.clip(np.round(k * 2.0 ** (f - shift)), lo, hi).astype(np.int64)
     return GainTable(fmt, shift, period_us, q)
@@ -185,26 +188,68 @@ def write(t: GainTable, path: pathlib.Path) -> None:
 
 
 # -- decoding ---------------------------------------------------------------------------------------------
+MAX_FILE_BYTES = 1 << 20  # a table is a few hundred bytes; anything this big is not one
+SHIFT_RANGE = {"q31": (0, 31), "q15": (0, 15), "float32": (0, 0)}
+VALUE_RANGE = {"q31": (-(2 ** 31), 2 ** 31 - 1), "q15": (-(2 ** 15), 2 ** 15 - 1)}
+PERIOD_US_RANGE = (1, 999_999)  # the firmware's period is in (0, 1) s
+
+
 def read(path: pathlib.Path) -> GainTable:
-    """Decode any of the three encodings, checking dimensions, CRC and finiteness."""
+    """Decode any of the three encodings, checking dimensions, ranges, CRC and
+    finiteness. Only a regular file of at most 1 MiB is read (a FIFO, a
+    device or a directory is refused before it is opened)."""
+    import os
+    import stat
+
     path = pathlib.Path(path)
     try:
-        data = path.read_bytes()
+        st = os.stat(path)
     except OSError as e:
         raise GainTableError(f"{path}: cannot read ({e.strerror})") from None
+    if not stat.S_ISREG(st.st_mode):
+        kind = "a directory" if stat.S_ISDIR(st.st_mode) else "not a regular file (a FIFO, socket or device)"
+        raise GainTableError(f"{path}: {kind}; a gain table is a .h, .json or .bin file")
+    if st.st_size > MAX_FILE_BYTES:
+        raise GainTableError(f"{path}: {st.st_size} bytes; a gain table is at most {MAX_FILE_BYTES} bytes")
+    if st.st_size == 0:
+        raise GainTableError(f"{path}: empty file")
     suffix = path.suffix.lower()
+    if suffix not in (".bin", ".json", ".h"):
+        raise GainTableError(f"{path}: unknown suffix {suffix!r}; use .h, .json or .bin")
+    try:
+        with open(path, "rb") as f:
+            data = f.read(MAX_FILE_BYTES + 1)
+    except OSError as e:
+        raise GainTableError(f"{path}: cannot read ({e.strerror})") from None
     if suffix == ".bin":
         return _from_binary(data, path)
     if suffix == ".json":
         return _from_json(data, path)
-    if suffix == ".h":
-        return _from_header(data.decode("utf-8", "replace"), path)
-    raise GainTableError(f"{path}: unknown suffix {suffix!r}; use .h, .json or .bin")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise GainTableError(f"{path}: not UTF-8 text ({e.reason} at byte {e.start})") from None
+    return _from_header(text, path)
 
 
 def _check(t: GainTable, path, crc: int | None) -> GainTable:
-    if not np.all(np.isfinite(t.gains)):
-        raise GainTableError(f"{path}: field 'values': not all finite")
+    """Every field in its range (each error names it), then the CRC."""
+    lo, hi = SHIFT_RANGE[t.fmt]
+    if not lo <= t.shift <= hi:
+        raise GainTableError(f"{path}: field 'shift': {t.shift} is outside [{lo}, {hi}] for {t.fmt}")
+    a, b = PERIOD_US_RANGE
+    if not a <= t.period_us <= b:
+        raise GainTableError(f"{path}: field 'period_us': {t.period_us} is outside [{a}, {b}] us")
+    if t.fmt in VALUE_RANGE:
+        vlo, vhi = VALUE_RANGE[t.fmt]
+        bad = [(i, j) for i in range(ROWS) for j in range(COLS) if not vlo <= int(t.raw[i, j]) <= vhi]
+        if bad:
+            i, j = bad[0]
+            raise GainTableError(f"{path}: field 'values[{i}][{j}]': {int(t.raw[i, j])} is outside the {t.fmt} "
+                                 f"range [{vlo}, {vhi}]")
+    elif not np.all(np.isfinite(t.raw)):
+        i, j = (int(v) for v in np.argwhere(~np.isfinite(t.raw))[0])
+        raise GainTableError(f"{path}: field 'values[{i}][{j}]': {t.raw[i, j]} is not finite")
     if crc is not None and crc != t.crc32:
         raise GainTableError(f"{path}: field 'crc32': stored 0x{crc:08X}, computed 0x{t.crc32:08X}")
     return t
@@ -233,45 +278,198 @@ def _from_binary(data: bytes, path) -> GainTable:
     return _check(GainTable(fmt, shift, period_us, np.array(vals, dtype=dtype).reshape(ROWS, COLS)), path, crc)
 
 
+def _json_int(d: dict, key: str, path) -> int:
+    v = d[key]
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise GainTableError(f"{path}: field '{key}': expected a whole number, got {v!r}")
+    return v
+
+
 def _from_json(data: bytes, path) -> GainTable:
     try:
         d = json.loads(data)
-    except json.JSONDecodeError as e:
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise GainTableError(f"{path}: not valid JSON ({e})") from None
+    except RecursionError:
+        raise GainTableError(f"{path}: not valid JSON (nested too deeply)") from None
+    if not isinstance(d, dict):
+        raise GainTableError(f"{path}: the top level must be an object, got {type(d).__name__}")
     for key in ("numeric_format", "shift", "period_us", "values", "crc32"):
         if key not in d:
             raise GainTableError(f"{path}: field '{key}' missing")
     fmt = d["numeric_format"]
-    if fmt not in FORMATS:
-        raise GainTableError(f"{path}: field 'numeric_format': {fmt!r}")
-    vals = np.asarray(d["values"], dtype=np.float32 if fmt == "float32" else np.int64)
-    if vals.shape != (ROWS, COLS):
-        raise GainTableError(f"{path}: field 'values': shape {vals.shape}, expected {ROWS}x{COLS}")
-    crc = int(str(d["crc32"]), 16)
-    return _check(GainTable(fmt, int(d["shift"]), int(d["period_us"]), vals), path, crc)
+    if not isinstance(fmt, str) or fmt not in FORMATS:
+        raise GainTableError(f"{path}: field 'numeric_format': expected one of {', '.join(FORMATS)}, got {fmt!r}")
+    shift, period_us = _json_int(d, "shift", path), _json_int(d, "period_us", path)
+    rows = d["values"]
+    if not isinstance(rows, list) or len(rows) != ROWS or any(not isinstance(r, list) or len(r) != COLS
+                                                               for r in rows):
+        raise GainTableError(f"{path}: field 'values': expected {ROWS} lists of {COLS} numbers")
+    for i, r in enumerate(rows):
+        for j, v in enumerate(r):
+            ok = (isinstance(v, (int, float)) and not isinstance(v, bool)) if fmt == "float32" else \
+                (isinstance(v, int) and not isinstance(v, bool))
+            if not ok:
+                raise GainTableError(f"{path}: field 'values[{i}][{j}]': expected "
+                                     f"{'a number' if fmt == 'float32' else 'a whole number'} for {fmt}, got {v!r}")
+            if fmt == "float32" and not (math.isfinite(v) and abs(v) <= 3.4e38):
+                raise GainTableError(f"{path}: field 'values[{i}][{j}]': {v!r} is not a finite float32")
+            if fmt in VALUE_RANGE and not VALUE_RANGE[fmt][0] <= v <= VALUE_RANGE[fmt][1]:
+                raise GainTableError(f"{path}: field 'values[{i}][{j}]': {v} is outside the {fmt} range "
+                                     f"[{VALUE_RANGE[fmt][0]}, {VALUE_RANGE[fmt][1]}]")
+    vals = np.asarray(rows, dtype=np.float32 if fmt == "float32" else np.int64)
+    c = d["crc32"]
+    try:
+        crc = int(str(c), 16) if isinstance(c, str) else None
+    except ValueError:
+        crc = None
+    if crc is None or not 0 <= crc < 2 ** 32:
+        raise GainTableError(f"{path}: field 'crc32': expected a hex string like \"0x1A2B3C4D\", got {c!r}")
+    return _check(GainTable(fmt, shift, period_us, vals), path, crc)
 
 
-def _define(text: str, name: str, path) -> str:
-    m = re.search(rf"#define\s+{name}\s+(\S+)", text)
-    if not m:
-        raise GainTableError(f"{path}: field '{name}' missing")
-    return m.group(1).rstrip("u")
+# -- the C header: a C-aware reader of the subset `hil gains export` writes -------------------------------
+_COMMENT = re.compile(r"/\*.*?\*/|//[^\n]*", re.S)
+_TOKEN = re.compile(r"\s*(?:(?P<num>(?:0[xX][0-9a-fA-F]+|(?:\d+\.?\d*(?:[eE][-+]?\d+)?|\.\d+(?:[eE][-+]?\d+)?))"
+                    r"[uUlLfF]*)|(?P<op>[-+()]))")
 
 
-def _from_header(text: str, path) -> GainTable:
-    fmt = FORMAT_NAMES.get(int(_define(text, "FLEXARM_FORMAT", path)))
+def _blank_comments(text: str) -> str:
+    """Comments replaced by spaces (newlines kept), so positions and lines stay."""
+    return _COMMENT.sub(lambda m: re.sub(r"[^\n]", " ", m.group(0)), text)
+
+
+def _line(text: str, pos: int) -> int:
+    return text.count("\n", 0, pos) + 1
+
+
+def _c_value(expr: str, text: str, pos: int, path, field: str, integer: bool):
+    """A C constant: literals with U/L/F suffixes, unary and binary + and -,
+    parentheses (e.g. ``(-2147483647 - 1)``, ``64u``, ``0x1A2Bu``, ``-0.5f``)."""
+    tokens, i = [], 0
+    while i < len(expr):
+        if expr[i:].strip() == "":
+            break
+        m = _TOKEN.match(expr, i)
+        if not m:
+            raise GainTableError(f"{path}:{_line(text, pos + i)}: field '{field}': cannot read {expr.strip()!r} as "
+                                 f"a C constant")
+        tokens.append(m.group("num") or m.group("op"))
+        i = m.end()
+
+    def literal(tok: str):
+        body = tok.rstrip("uUlLfF") if not tok.lower().startswith("0x") else tok.rstrip("uUlL")
+        if body.lower().startswith("0x"):
+            return int(body, 16)
+        if integer:
+            if re.fullmatch(r"\d+", body) and not tok.lower().endswith("f"):
+                return int(body)
+            raise ValueError(tok)
+        return float(body)
+
+    def parse(k):  # expr := unary (('+'|'-') unary)*
+        v, k = unary(k)
+        while k < len(tokens) and tokens[k] in "+-":
+            op = tokens[k]
+            w, k = unary(k + 1)
+            v = v + w if op == "+" else v - w
+        return v, k
+
+    def unary(k):
+        if k >= len(tokens):
+            raise ValueError("end")
+        t = tokens[k]
+        if t in "+-":
+            v, k = unary(k + 1)
+            return (-v if t == "-" else v), k
+        if t == "(":
+            v, k = parse(k + 1)
+            if k >= len(tokens) or tokens[k] != ")":
+                raise ValueError("(")
+            return v, k + 1
+        if t == ")":
+            raise ValueError(")")
+        return literal(t), k + 1
+
+    try:
+        v, k = parse(0)
+        if k != len(tokens):
+            raise ValueError("trailing")
+    except (ValueError, IndexError):
+        raise GainTableError(f"{path}:{_line(text, pos)}: field '{field}': cannot read {expr.strip()!r} as "
+                             f"{'an integer' if integer else 'a number'}") from None
+    return v
+
+
+def _define(text: str, name: str, path, integer: bool = True):
+    hits = list(re.finditer(rf"^[ \t]*#[ \t]*define[ \t]+{name}[ \t]+([^\n]*)$", text, re.M))
+    if not hits:
+        raise GainTableError(f"{path}: field '{name}' missing (no #define {name} outside comments)")
+    if len(hits) > 1:
+        raise GainTableError(f"{path}:{_line(text, hits[1].start())}: field '{name}': defined twice")
+    m = hits[0]
+    return _c_value(m.group(1), text, m.start(1), path, name, integer)
+
+
+def _from_header(original: str, path) -> GainTable:
+    """The header as C: comments ignored, U/UL/F suffixes and parentheses
+    accepted; what it cannot read it names with its line."""
+    text = _blank_comments(original)
+    fmt = FORMAT_NAMES.get(_define(text, "FLEXARM_FORMAT", path))
     if fmt is None:
-        raise GainTableError(f"{path}: field 'FLEXARM_FORMAT': unknown code")
-    m = re.search(r"FLEXARM_K\[(\d+)\]\[(\d+)\]\s*=\s*\{(.*?)\};", text, re.S)
+        raise GainTableError(f"{path}: field 'FLEXARM_FORMAT': unknown code (0 float32, 1 q31, 2 q15)")
+    m = re.search(r"FLEXARM_K\s*\[\s*(\d+)\s*\]\s*\[\s*(\d+)\s*\]\s*=\s*\{", text)
     if not m:
-        raise GainTableError(f"{path}: field 'FLEXARM_K' missing")
+        raise GainTableError(f"{path}: field 'FLEXARM_K' missing (no FLEXARM_K[2][10] = {{...}} outside comments)")
     if (int(m.group(1)), int(m.group(2))) != (ROWS, COLS):
-        raise GainTableError(f"{path}: field 'FLEXARM_K': {m.group(1)}x{m.group(2)}, expected {ROWS}x{COLS}")
-    cells = re.findall(r"[-+0-9.eE]+(?=f?\s*[,}])", m.group(3))
-    if len(cells) != ROWS * COLS:
-        raise GainTableError(f"{path}: field 'FLEXARM_K': {len(cells)} values, expected {ROWS * COLS}")
-    vals = np.array([float(c) for c in cells], dtype=np.float32) if fmt == "float32" else \
-        np.array([int(c) for c in cells], dtype=np.int64)
-    crc = int(_define(text, "FLEXARM_K_CRC32", path), 16)
-    return _check(GainTable(fmt, int(_define(text, "FLEXARM_K_SHIFT", path)),
-                            int(_define(text, "FLEXARM_PERIOD_US", path)), vals.reshape(ROWS, COLS)), path, crc)
+        raise GainTableError(f"{path}:{_line(text, m.start())}: field 'FLEXARM_K': {m.group(1)}x{m.group(2)}, "
+                             f"expected {ROWS}x{COLS}")
+    # the initialiser: {{a, b, ...}, {...}} up to its matching brace
+    depth, i, rows, row, cell_start = 1, m.end(), [], None, None
+    while i < len(text) and depth:
+        ch = text[i]
+        if ch == "{":
+            depth += 1
+            if depth == 2:
+                row, cell_start = [], i + 1
+            elif depth > 2:
+                raise GainTableError(f"{path}:{_line(text, i)}: field 'FLEXARM_K': nested too deeply")
+        elif ch in ",}" and depth == 2:
+            cell = text[cell_start:i]
+            if cell.strip():
+                row.append((cell, cell_start))
+            elif ch == ",":
+                raise GainTableError(f"{path}:{_line(text, i)}: field 'FLEXARM_K': an empty value")
+            cell_start = i + 1
+            if ch == "}":
+                depth -= 1
+                rows.append(row)
+        elif ch == "}":
+            depth -= 1
+        elif depth == 1 and not ch.isspace() and ch != ",":
+            raise GainTableError(f"{path}:{_line(text, i)}: field 'FLEXARM_K': expected {{ for a row, got {ch!r}")
+        i += 1
+    if depth:
+        raise GainTableError(f"{path}: field 'FLEXARM_K': the initialiser is not closed")
+    if len(rows) != ROWS or any(len(r) != COLS for r in rows):
+        raise GainTableError(f"{path}:{_line(text, m.start())}: field 'FLEXARM_K': "
+                             f"{[len(r) for r in rows]} values per row, expected {ROWS} rows of {COLS}")
+    integer = fmt != "float32"
+    vals = [[_c_value(c, text, p, path, f"FLEXARM_K[{a}][{b}]", integer) for b, (c, p) in enumerate(r)]
+            for a, r in enumerate(rows)]
+    if integer:
+        lo, hi = VALUE_RANGE[fmt]
+        for a, r in enumerate(vals):
+            for b, v in enumerate(r):
+                if not lo <= v <= hi:
+                    raise GainTableError(f"{path}:{_line(text, rows[a][b][1])}: field 'FLEXARM_K[{a}][{b}]': {v} is "
+                                         f"outside the {fmt} range [{lo}, {hi}]")
+        arr = np.array(vals, dtype=np.int64)
+    else:
+        if not all(math.isfinite(v) and abs(v) <= 3.4e38 for r in vals for v in r):
+            raise GainTableError(f"{path}: field 'FLEXARM_K': a value is not a finite float32")
+        arr = np.array(vals, dtype=np.float32)
+    shift, period_us, crc = (_define(text, n, path) for n in ("FLEXARM_K_SHIFT", "FLEXARM_PERIOD_US", "FLEXARM_K_CRC32"))
+    if not 0 <= crc < 2 ** 32:
+        raise GainTableError(f"{path}: field 'FLEXARM_K_CRC32': {crc} does not fit 32 bits")
+    return _check(GainTable(fmt, shift, period_us, arr), path, crc)

@@ -10,11 +10,20 @@ returns the frames to send in answer (a command, and every
 2. a sensor frame whose alive counter repeats the last one it had (a stale or
    replayed frame) is rejected too; gaps (lost frames) are counted;
 3. the sensor frames are kept by alive counter; ``FA_SYNC`` with alive a
-   completes tick a: with the link and motor encoders of a (and the rate
-   frames, if the SYNC says so) the counts are extended to 32 bits
+   completes tick a: each frame the tick needs (the link and motor
+   encoders, and the rate frames if the SYNC says so) is fresh (received
+   since the last SYNC, with alive a) or held (its last good words used
+   again, ``held_ticks``) for at most ``config.hold_ticks`` ticks, lost
+   SYNCs counting as ticks. The counts are extended to 32 bits
    (:func:`bus.frames.extend_count`), the back-end ticks, and the command
-   goes out with the SYNC's tick number echoed. A SYNC without its words is
-   a missed tick (``missed_ticks``): no command.
+   goes out with the SYNC's tick number echoed. Before the first words of
+   every needed frame a SYNC is a missed tick (``missed_ticks``): no command;
+4. a frame held for longer puts the node in the safe state: every SYNC
+   is answered with zero codes, the back-end does not tick (its integrators
+   stay frozen), FA_STATUS says mode ``safe`` (``safe_entries``,
+   ``safe_ticks``). After ``config.rearm_ticks`` consecutive ticks with all
+   words fresh it re-arms (:meth:`Backend.rearm`: velocity estimator
+   primed again, integrators kept) and ticks from that tick on.
 
 The node knows no clock: the process around it (``hil controller``) adds
 the modelled latency and sends the heartbeat.
@@ -29,11 +38,17 @@ class ControllerNode:
     def __init__(self, contract: F.Contract, backend):
         self.contract = contract
         self.backend = backend
+        config = backend.config
+        self.hold_ticks, self.rearm_ticks = config.hold_ticks, config.rearm_ticks
         self.reset()
 
     @property
     def name(self) -> str:
         return self.backend.name
+
+    @property
+    def config(self):
+        return self.backend.config
 
     def events(self):
         return self.backend.events()
@@ -45,6 +60,9 @@ class ControllerNode:
         """Power-on state of the node and its back-end."""
         self.backend.reset()
         self.words: dict[str, tuple[int, dict]] = {}  # frame name -> (alive, values)
+        self.fresh: set[str] = set()  # sensor frames received since the last SYNC
+        self.age = dict.fromkeys(F.TICK_FRAMES_WITH_RATES, 0)  # ticks since each frame's words were fresh
+        self.good_run = 0
         self.alive = {n: F.AliveCheck() for n in (*F.TICK_FRAMES_WITH_RATES,)}
         self.counts: list[int | None] = [None] * 4
         self.cmd_alive = 0
@@ -54,8 +72,9 @@ class ControllerNode:
         self.lost_frames = 0
         self.missed_ticks = 0
         self.overruns = 0
+        self.held_ticks = self.safe_ticks = self.safe_entries = 0
         self.mode = F.MODES["init"]
-        self._flags = dict(sat_output=0, clamp_integrator=0, sat_state=0, overflow=0, rx_error=0)
+        self._flags = dict(sat_output=0, clamp_integrator=0, sat_state=0, overflow=0, rx_error=0, held=0)
         self._events_seen = (0, 0, 0, 0)
 
     # -- frames in -------------------------------------------------------------------------------------
@@ -77,30 +96,62 @@ class ControllerNode:
         self.lost_frames += lost
         if name != F.SYNC:
             self.words[name] = (values["alive"], values)
+            self.fresh.add(name)
             return []
-        return self._tick(values)
+        return self._tick(values, lost)
 
     def _reject(self) -> None:
         self.rx_errors += 1
         self._flags["rx_error"] = 1
 
-    def _tick(self, sync: dict) -> list[tuple[int, bytes]]:
+    def _tick(self, sync: dict, lost_syncs: int) -> list[tuple[int, bytes]]:
         a = sync["alive"]
         need = (F.ENC_LINK, F.ENC_MOTOR, F.RATE_LINK, F.RATE_MOTOR) if sync["rates"] else (F.ENC_LINK, F.ENC_MOTOR)
-        got = [self.words.get(n) for n in need]
-        if any(w is None or w[0] != a for w in got):
+        words, age, fresh = self.words, self.age, self.fresh
+        never, worst = False, 0
+        for n in need:
+            w = words.get(n)
+            if w is None:
+                never = True
+            elif n in fresh and w[0] == a:
+                age[n] = 0
+            else:
+                age[n] += 1 + lost_syncs
+            worst = max(worst, age[n])
+        fresh.clear()
+        if never:
             self.missed_ticks += 1
             return []
-        link, motor = got[0][1], got[1][1]
+        link, motor = words[F.ENC_LINK][1], words[F.ENC_MOTOR][1]
         wrapped = (link["count1"], link["count2"], motor["count3"], motor["count4"])
         counts = [F.extend_count(w, p) for w, p in zip(wrapped, self.counts)]
         self.counts = counts
-        rates = None
-        if sync["rates"]:
-            rl, rm = got[2][1], got[3][1]
-            rates = [rl["rate1"], rl["rate2"], rm["rate3"], rm["rate4"]]
-        code1, code2 = self.backend.tick(counts, rates)
-        self.mode = F.MODES["run"]
+        run = False
+        if self.mode != F.MODES["safe"]:
+            if worst <= self.hold_ticks:
+                run = True
+            else:
+                self.mode = F.MODES["safe"]
+                self.safe_entries += 1
+                self.good_run = 0
+        else:
+            self.good_run = self.good_run + 1 if worst == 0 else 0
+            if self.good_run >= self.rearm_ticks:
+                self.backend.rearm()
+                run = True
+        if run:
+            rates = None
+            if sync["rates"]:
+                rl, rm = words[F.RATE_LINK][1], words[F.RATE_MOTOR][1]
+                rates = [rl["rate1"], rl["rate2"], rm["rate3"], rm["rate4"]]
+            code1, code2 = self.backend.tick(counts, rates)
+            self.mode = F.MODES["run"]
+            if worst:
+                self.held_ticks += 1
+                self._flags["held"] = 1
+        else:
+            code1 = code2 = 0
+            self.safe_ticks += 1
         self.fw_tick += 1
         out = [self.contract.encode(F.CMD, dict(code1=code1, code2=code2, tick=sync["tick"]), self.cmd_alive)]
         self.cmd_alive = (self.cmd_alive + 1) & 0xF
@@ -122,7 +173,7 @@ class ControllerNode:
     # -- frames out ------------------------------------------------------------------------------------
     def status_frame(self) -> tuple[int, bytes]:
         values = dict(mode=self.mode, overruns=self.overruns & 0xFF, fw_tick=self.fw_tick & 0xFFFF,
-                      rx_errors=self.rx_errors & 0xFF, **self._flags)
+                      rx_errors=self.rx_errors & 0xFF, safe_entries=self.safe_entries & 0xFF, **self._flags)
         frame = self.contract.encode(F.STATUS, values, self.status_alive)
         self.status_alive = (self.status_alive + 1) & 0xF
         self._flags = dict.fromkeys(self._flags, 0)
@@ -134,4 +185,6 @@ class ControllerNode:
 
     def to_json(self) -> dict:
         return {"ticks": self.fw_tick, "rx_errors": self.rx_errors, "lost_frames": self.lost_frames,
-                "missed_ticks": self.missed_ticks, "overruns": self.overruns, "node": "python"}
+                "missed_ticks": self.missed_ticks, "overruns": self.overruns, "held_ticks": self.held_ticks,
+                "safe_ticks": self.safe_ticks, "safe_entries": self.safe_entries,
+                "mode": F.MODE_NAMES[self.mode], "node": "python"}

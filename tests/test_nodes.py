@@ -46,9 +46,17 @@ def test_framed_loop_gives_the_codes_of_the_direct_loop(fmt, velocity, latency):
 
 def _hostile(frames, rng):
     """The plant's frames with faults mixed in: flipped bits, repeats, short
-    frames, unknown IDs, dropped encoder frames, the controller's own frames."""
+    frames, unknown IDs, dropped encoder frames, the controller's own frames,
+    and bursts of 8 to 40 lost link-encoder frames (safe state and re-arm)."""
     out = []
+    burst = 0
     for fid, data in frames:
+        if fid == CONTRACT.frame_id(F.ENC_LINK):
+            if burst == 0 and rng.random() < 0.004:
+                burst = rng.randrange(8, 40)
+            if burst:
+                burst -= 1
+                continue
         r = rng.random()
         if r < 0.03:
             bad = bytearray(data)
@@ -91,8 +99,10 @@ def test_c_node_sends_the_python_nodes_frames_bit_for_bit(fmt, velocity):
         a, b = py.on_frame(fid, data), c.on_frame(fid, data)
         assert a == b, f"frame {i} (0x{fid:03X} {data.hex()}): Python {a}, C {b}"
         n_cmd += sum(1 for f, _ in a if f == CONTRACT.frame_id(F.CMD))
-    assert py.rx_errors > 50 and py.missed_ticks > 50 and py.lost_frames > 20
-    assert 2000 < n_cmd < 3000
+    assert py.rx_errors > 50 and py.held_ticks > 50 and py.lost_frames > 20
+    assert py.safe_entries >= 3 and py.safe_ticks > 30
+    assert 2500 < n_cmd < 3000
+    assert py.to_json() | {"node": "c"} == c.to_json()
     assert py.status_frame() == c.status_frame()
 
 
@@ -112,19 +122,70 @@ def test_node_refusals():
     for fid, data in frames:
         assert node.on_frame(fid, data) == []
     assert node.rx_errors == 1 + len(frames)
-    # tick 1 without its motor encoders: a missed tick, no command
+    # tick 1 without its motor encoders: their words of tick 0 are held
     f1 = F.tick_frames(CONTRACT, 1, [100, 200, 300, 400])
     node.on_frame(*f1[0])
-    assert node.on_frame(*f1[-1]) == [] and node.missed_ticks == 1
+    out = node.on_frame(*f1[-1])
+    assert CONTRACT.decode(*out[0])[1]["tick"] == 1 and node.held_ticks == 1 and node.missed_ticks == 0
     # tick 2 complete: a command, and the node counts the motor frame it lost
     for fid, data in F.tick_frames(CONTRACT, 2, [100, 200, 300, 400])[:-1]:
         node.on_frame(fid, data)
     out = node.on_frame(*F.tick_frames(CONTRACT, 2, [100, 200, 300, 400])[-1])
     assert CONTRACT.decode(*out[0])[1]["tick"] == 2 and node.lost_frames == 1
     st = CONTRACT.decode(*node.status_frame())[1]
-    assert st["rx_error"] == 1 and st["rx_errors"] == node.rx_errors and st["fw_tick"] == 2
+    assert st["rx_error"] == 1 and st["rx_errors"] == node.rx_errors and st["fw_tick"] == 3 and st["held"] == 1
     assert st["mode"] == F.MODES["run"]
     assert CONTRACT.decode(*node.status_frame())[1]["rx_error"] == 0  # the flags are sticky for one status only
+    # a SYNC before any words: a missed tick, no command
+    fresh = ControllerNode(CONTRACT, create("python", cfg, table("q31"), 1.0, 0.5))
+    assert fresh.on_frame(*frames[-1]) == [] and fresh.missed_ticks == 1
+
+
+@pytest.mark.parametrize("backend", ["python", "c"])
+def test_safe_state_and_rearm(backend):
+    """hold_ticks 3, rearm_ticks 4. Ticks 0-9 normal; the link encoders lost
+    from tick 10 to 19 (and the SYNC of tick 15: a lost SYNC counts as a
+    tick); fresh again from tick 20. Held for ticks 10-12 (ages 1-3), safe
+    from tick 13 (age 4): zero codes, integrators frozen; re-armed at the
+    4th consecutive fresh tick, 23, where the tick runs again with the
+    integrator it was frozen at."""
+    cfg = FirmwareConfig(fmt="q31", hold_ticks=3, rearm_ticks=4)
+    k = table("q31")
+    if backend == "c":
+        node = CNode(cfg, k, 1.0, 0.5)
+    else:
+        node = ControllerNode(CONTRACT, create("python", cfg, k, 1.0, 0.5))
+    twin = create("python", cfg, k, 1.0, 0.5)  # the firmware alone, on the words the node should use
+    counts = lambda t: [1000 + 3 * t, 2000 - 2 * t, 1010 + 3 * t, 1990 - 2 * t]
+    codes, modes = {}, {}
+    for t in range(30):
+        for fid, data in F.tick_frames(CONTRACT, t, counts(t)):
+            if fid == CONTRACT.frame_id(F.ENC_LINK) and 10 <= t < 20:
+                continue
+            if fid == CONTRACT.frame_id(F.SYNC) and t == 15:
+                continue
+            for ofid, odata in node.on_frame(fid, data):
+                name, v = CONTRACT.decode(ofid, odata)
+                if name == F.CMD:
+                    codes[v["tick"]] = (v["code1"], v["code2"])
+                else:
+                    modes[t] = F.MODE_NAMES[v["mode"]]
+    assert sorted(codes) == [t for t in range(30) if t != 15]
+    for t in range(10):
+        assert codes[t] == twin.tick(counts(t)), t
+    for t in (10, 11, 12):  # the link counts of tick 9, the motor counts of now
+        c = counts(t)
+        assert codes[t] == twin.tick(counts(9)[:2] + c[2:]), t
+    z_frozen = list(twin.z)
+    for t in (13, 14, 16, 17, 18, 19, 20, 21, 22):
+        assert codes[t] == (0, 0), t
+    twin.rearm()
+    assert twin.z == z_frozen
+    for t in range(23, 30):
+        assert codes[t] == twin.tick(counts(t)), t
+    assert modes == {9: "run", 20: "safe"}  # the status frames with the 10th and the 20th command
+    j = node.to_json()
+    assert (j["held_ticks"], j["safe_ticks"], j["safe_entries"], j["mode"]) == (3, 9, 1, "run")
 
 
 def test_status_flags_report_saturation():

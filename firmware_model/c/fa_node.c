@@ -14,15 +14,20 @@
 #define FLAG_SAT_OUTPUT 0x01u
 #define FLAG_CLAMP_INTEGRATOR 0x02u
 #define FLAG_RX_ERROR 0x10u
+#define FLAG_HELD 0x20u
 
 uint32_t fa_node_size(void) { return (uint32_t)sizeof(fa_node_t); }
+uint8_t fa_node_mode(const fa_node_t *n) { return n->mode; }
 
-void fa_node_counters(const fa_node_t *n, uint32_t counters[5]) {
+void fa_node_counters(const fa_node_t *n, uint32_t counters[FA_NODE_N_COUNTERS]) {
     counters[0] = n->fw_tick;
     counters[1] = n->rx_errors;
     counters[2] = n->lost_frames;
     counters[3] = n->missed_ticks;
     counters[4] = n->overruns;
+    counters[5] = n->held_ticks;
+    counters[6] = n->safe_ticks;
+    counters[7] = n->safe_entries;
 }
 
 void fa_node_overrun(fa_node_t *n) { n->overruns++; }
@@ -50,13 +55,17 @@ void fa_node_reset(fa_node_t *n) {
     for (int i = 0; i < FA_NODE_N_RX; i++) n->last_alive[i] = -1;
     for (int i = 0; i < 4; i++) {
         n->word_alive[i] = -1;
+        n->fresh[i] = 0;
+        n->age[i] = 0;
         n->wrapped[i] = n->rates[i] = n->counts[i] = 0;
     }
     n->counts_valid = 0;
     n->cmd_alive = n->status_alive = n->hb_alive = 0;
     n->mode = FA_MODE_INIT;
     n->flags = 0;
+    n->good_run = 0;
     n->fw_tick = n->rx_errors = n->lost_frames = n->missed_ticks = n->overruns = 0;
+    n->held_ticks = n->safe_ticks = n->safe_entries = 0;
     n->seen_output_sat = n->seen_integrator_clamp = 0;
 }
 
@@ -89,6 +98,8 @@ void fa_node_status(fa_node_t *n, fa_frame_t *out) {
     s.sat_state = 0u; /* the emulator's statistics only: an MCU does not count them */
     s.overflow = 0u;
     s.rx_error = (n->flags & FLAG_RX_ERROR) ? 1u : 0u;
+    s.held = (n->flags & FLAG_HELD) ? 1u : 0u;
+    s.safe_entries = (uint8_t)(n->safe_entries & 0xFFu);
     s.overruns = (uint8_t)(n->overruns & 0xFFu);
     s.fw_tick = (uint16_t)(n->fw_tick & 0xFFFFu);
     s.rx_errors = (uint8_t)(n->rx_errors & 0xFFu);
@@ -108,20 +119,54 @@ void fa_node_heartbeat(fa_node_t *n, uint8_t state, fa_frame_t *out) {
     n->hb_alive = (uint8_t)((n->hb_alive + 1u) & 0xFu);
 }
 
-static int tick(fa_node_t *n, const struct flexarm_fa_sync_t *sync, fa_frame_t out[FA_NODE_MAX_OUT]) {
+static uint32_t grow(uint32_t age, uint32_t by) { return age > UINT32_MAX - by ? UINT32_MAX : age + by; }
+
+/* FA_SYNC with alive a: the tick's words fresh or held, then the tick, the safe state or nothing */
+static int tick(fa_node_t *n, const struct flexarm_fa_sync_t *sync, uint32_t lost_syncs, fa_frame_t out[FA_NODE_MAX_OUT]) {
     const int32_t a = sync->alive;
     const int need = sync->rates ? 4 : 2;
+    int never = 0;
+    uint32_t worst = 0;
     for (int i = 0; i < need; i++) {
-        if (n->word_alive[i] != a) {
-            n->missed_ticks++;
-            return 0;
-        }
+        if (n->word_alive[i] < 0) never = 1;
+        else if (n->fresh[i] && n->word_alive[i] == a) n->age[i] = 0;
+        else n->age[i] = grow(n->age[i], 1u + lost_syncs);
+        if (n->age[i] > worst) worst = n->age[i];
+    }
+    for (int i = 0; i < 4; i++) n->fresh[i] = 0;
+    if (never) { /* no words yet for this tick's frames: nothing to answer */
+        n->missed_ticks++;
+        return 0;
     }
     for (int j = 0; j < 4; j++) n->counts[j] = extend(n->wrapped[j], n->counts[j], n->counts_valid);
     n->counts_valid = 1;
-    int32_t codes[FA_N_OUT];
-    fa_fw_tick(&n->fw, n->counts, sync->rates ? n->rates : NULL, codes);
-    n->mode = FA_MODE_RUN;
+    const uint32_t hold = (uint32_t)n->fw.cfg.hold_ticks;
+    int run = 0;
+    if (n->mode != FA_MODE_SAFE) {
+        if (worst <= hold) run = 1;
+        else {
+            n->mode = FA_MODE_SAFE;
+            n->safe_entries++;
+            n->good_run = 0;
+        }
+    } else {
+        n->good_run = worst == 0 ? n->good_run + 1u : 0u;
+        if (n->good_run >= (uint32_t)n->fw.cfg.rearm_ticks) {
+            fa_fw_rearm(&n->fw);
+            run = 1;
+        }
+    }
+    int32_t codes[FA_N_OUT] = {0, 0};
+    if (run) {
+        fa_fw_tick(&n->fw, n->counts, sync->rates ? n->rates : NULL, codes);
+        n->mode = FA_MODE_RUN;
+        if (worst > 0) {
+            n->held_ticks++;
+            n->flags |= FLAG_HELD;
+        }
+    } else {
+        n->safe_ticks++;
+    }
     n->fw_tick++;
     struct flexarm_fa_cmd_t c;
     flexarm_fa_cmd_init(&c);
@@ -167,7 +212,8 @@ int fa_node_rx(fa_node_t *n, uint32_t id, const uint8_t *data, uint8_t len, fa_f
         reject(n);
         return 0;
     }
-    if (last >= 0 && alive != ((last + 1) & 0xF)) n->lost_frames += (uint32_t)((alive - last - 1) & 0xF);
+    const uint32_t lost = last >= 0 ? (uint32_t)((alive - last - 1) & 0xF) : 0u;
+    n->lost_frames += lost;
     n->last_alive[rx] = alive;
     switch (rx) {
     case RX_ENC_LINK: {
@@ -201,9 +247,10 @@ int fa_node_rx(fa_node_t *n, uint32_t id, const uint8_t *data, uint8_t len, fa_f
     default: {
         struct flexarm_fa_sync_t m;
         flexarm_fa_sync_unpack(&m, data, len);
-        return tick(n, &m, out);
+        return tick(n, &m, lost, out);
     }
     }
     n->word_alive[rx] = alive;
+    n->fresh[rx] = 1;
     return 0;
 }

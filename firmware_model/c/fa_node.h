@@ -9,6 +9,17 @@
  * (`make firmware` does it). The node knows no clock: the board's main loop
  * adds its latency and sends FA_HB_CTRL every 100 ms (fa_node_heartbeat).
  *
+ * Faults (docs/REAL_MCU.md): a frame with a bad CRC, length or a repeated
+ * alive counter is rejected. At each FA_SYNC every sensor frame the tick
+ * needs is either fresh (received since the last FA_SYNC, with the SYNC's
+ * alive counter) or held: its last good words are used again, for at most
+ * cfg->hold_ticks ticks (lost FA_SYNCs count as ticks too). Past that the
+ * node enters the safe state: it sends FA_CMD with zero codes every tick, its
+ * tick does not run (the integrators stay frozen) and FA_STATUS says
+ * mode SAFE. It re-arms after cfg->rearm_ticks consecutive ticks whose words
+ * were all fresh: fa_fw_rearm (velocity estimator primed again, integrators
+ * kept) and the tick runs again from that tick on.
+ *
  * CRC: CRC-8/SAE-J1850 (poly 0x1D, init 0xFF, final XOR 0xFF) over the 11-bit
  * ID as two bytes (low first) and data bytes 1..len-1; stored in byte 0.
  */
@@ -37,12 +48,16 @@ typedef struct {
     fa_fw_t fw;
     int32_t last_alive[FA_NODE_N_RX]; /* -1: none yet */
     int32_t word_alive[4];            /* alive counter of the stored words of each sensor frame, -1: none */
+    uint8_t fresh[4];                 /* received since the last FA_SYNC */
+    uint32_t age[4];                  /* ticks since the stored words were fresh */
+    uint32_t good_run;                /* consecutive ticks with all words fresh, in the safe state */
     int32_t wrapped[4];               /* the frames' 24-bit counts */
     int32_t rates[4];
     int32_t counts[4];                /* extended to 32 bits */
     int32_t counts_valid;
     uint8_t cmd_alive, status_alive, hb_alive, mode, flags;
     uint32_t fw_tick, rx_errors, lost_frames, missed_ticks, overruns;
+    uint32_t held_ticks, safe_ticks, safe_entries;
     uint32_t seen_output_sat, seen_integrator_clamp;
 } fa_node_t;
 
@@ -57,12 +72,15 @@ int fa_node_rx(fa_node_t *node, uint32_t id, const uint8_t *data, uint8_t len, f
 void fa_node_status(fa_node_t *node, fa_frame_t *out);
 void fa_node_heartbeat(fa_node_t *node, uint8_t state, fa_frame_t *out);
 
-/* counters[0..4]: fw_tick, rx_errors, lost_frames, missed_ticks, overruns */
-void fa_node_counters(const fa_node_t *node, uint32_t counters[5]);
+/* counters[0..7]: fw_tick, rx_errors, lost_frames, missed_ticks, overruns, held_ticks, safe_ticks, safe_entries */
+#define FA_NODE_N_COUNTERS 8
+void fa_node_counters(const fa_node_t *node, uint32_t counters[FA_NODE_N_COUNTERS]);
 /* the board's main loop counts an overrun (a command sent after the next tick frame arrived) */
 void fa_node_overrun(fa_node_t *node);
 
 uint8_t fa_frame_crc(uint32_t id, const uint8_t *data, uint8_t len);
 uint32_t fa_node_size(void);
+/* FA_MODE_INIT, _RUN, _SAFE or _FAULT */
+uint8_t fa_node_mode(const fa_node_t *node);
 
 #endif

@@ -50,6 +50,15 @@ void fa_fw_reset(fa_fw_t *fw) {
     fw->n_integrator_clamp = 0;
 }
 
+void fa_fw_rearm(fa_fw_t *fw) {
+    for (int j = 0; j < FA_N_ENC; j++) {
+        fw->vf_q31[j] = 0;
+        fw->vf_f32[j] = 0.0f;
+        fw->vf_f64[j] = 0.0;
+    }
+    fw->primed = 0;
+}
+
 /* the count difference of one tick, clamped to 32 bits */
 static int32_t count_step(int32_t now, int32_t prev) {
     int64_t d = (int64_t)now - prev;

@@ -34,6 +34,9 @@ typedef struct {
     int32_t format;               /* fa_format_t */
     int32_t velocity_from_counts; /* 1: backward difference + low-pass; 0: the rate words */
     int32_t dac_bits;             /* DAC width; codes in [-2^(dac_bits-1), 2^(dac_bits-1) - 1] */
+    /* the node's fault rules (fa_node.c, docs/REAL_MCU.md) */
+    int32_t hold_ticks;           /* a sensor frame's last good words are used for at most this many ticks */
+    int32_t rearm_ticks;          /* the safe state ends after this many ticks of complete, fresh words */
     /* q31 and q15: every state element is a fraction of one full scale */
     q31_t k_fixed[FA_N_OUT][FA_N_STATE]; /* the gain table's integers (q15 values in q15 builds) */
     int32_t angle_mul[FA_N_ENC];         /* counts -> q31: (n * mul) >> shift */
@@ -80,6 +83,11 @@ int fa_fw_init(fa_fw_t *fw, const fa_fw_config_t *cfg);
 
 /* Power-on state: integrators and velocity filters at zero, estimator unprimed. */
 void fa_fw_reset(fa_fw_t *fw);
+
+/* Leaving a safe state: the velocity estimator is primed again and its
+ * filters cleared (the counts jumped while the tick did not run); the
+ * integrators keep the values they were frozen at. */
+void fa_fw_rearm(fa_fw_t *fw);
 
 /* One control tick. rates may be NULL when velocity_from_counts is 1. */
 void fa_fw_tick(fa_fw_t *fw, const int32_t counts[FA_N_ENC], const int32_t rates[FA_N_ENC],
