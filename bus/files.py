@@ -29,3 +29,85 @@ def atomic_write(path: pathlib.Path, mode: str = "w"):
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+
+
+class FolderBusy(ValueError):
+    """Another run is writing the folder (names it and the process)."""
+
+
+class RunState:
+    """What a run says about itself in its folder's ``manifest.json``."""
+
+    def __init__(self, path: pathlib.Path, command: str, settings: dict | None):
+        import time
+
+        self.path, self.command, self.settings = path, command, settings or {}
+        self.started = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+        self.completed: bool | None = None  # None: decided by how the block ends
+        self.reason: str | None = None
+
+    def write(self, completed: bool, reason: str | None, finished: bool) -> None:
+        import json
+        import time
+
+        files = sorted(p for p in self.path.iterdir() if p.is_file() and not p.name.startswith(".")
+                       and p.name != MANIFEST)
+        data = {"command": self.command, "completed": completed, "reason": reason, "started": self.started,
+                "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z") if finished else None, "pid": os.getpid(),
+                "settings": self.settings,
+                "files": {p.name: p.stat().st_size for p in files}}
+        with atomic_write(self.path / MANIFEST) as f:
+            json.dump(data, f, indent=2, default=str)
+            f.write("\n")
+
+
+MANIFEST = "manifest.json"
+
+
+@contextlib.contextmanager
+def run_folder(path, command: str, settings: dict | None = None):
+    """Own the folder ``path`` for one run.
+
+    * An exclusive lock (``.lock``, ``flock``): a second run into the same
+      folder is refused with :class:`FolderBusy`, naming the first one's pid.
+    * ``manifest.json`` says ``"completed": false, "reason": "running"`` from
+      the start, so a folder of a run that crashed or was killed is never
+      taken for a complete one; at the end it lists the files and says
+      whether the run completed and, if not, why (the body may set
+      ``state.completed`` and ``state.reason``; an exception or an interrupt
+      sets them)."""
+    import fcntl
+
+    path = pathlib.Path(path)
+    path.mkdir(parents=True, exist_ok=True)
+    lock_path = path / ".lock"
+    lock = open(lock_path, "a+")
+    try:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        lock.seek(0)
+        holder = lock.read().strip() or "?"
+        lock.close()
+        raise FolderBusy(f"{path}: another run (pid {holder}) is writing this folder; wait for it or choose "
+                         f"another --out") from None
+    lock.seek(0)
+    lock.truncate()
+    lock.write(str(os.getpid()))
+    lock.flush()
+    state = RunState(path, command, settings)
+    try:
+        state.write(False, "running", finished=False)
+        try:
+            yield state
+        except KeyboardInterrupt as e:
+            state.write(False, f"interrupted ({e or 'SIGINT'})", finished=True)
+            raise
+        except BaseException as e:
+            state.write(False, f"failed: {type(e).__name__}: {e}", finished=True)
+            raise
+        completed = True if state.completed is None else state.completed
+        state.write(completed, None if completed else (state.reason or "not completed"), finished=True)
+    finally:
+        with contextlib.suppress(OSError):
+            os.unlink(lock_path)
+        lock.close()

@@ -29,6 +29,7 @@ import subprocess
 DEFAULT_GROUP = "239.74.163.2"  # python-can's IPv4 default group (administratively scoped)
 DEFAULT_PORT = 43113
 DEFAULT_BITRATE = 1_000_000
+RECEIVE_BUFFER_BYTES = 8 << 20  # the kernel doubles it and caps it at rmem_max unless the process may force it
 INTERFACES = ("socketcan", "udp_multicast", "remote", "slcan", "virtual")
 
 
@@ -181,6 +182,12 @@ def _loopback_classes():
                 sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
                 sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
                 sock.setsockopt(socket.SOL_SOCKET, udp.SO_TIMESTAMPNS, 1)
+                # room for about a second of the rig's frames, so that a node the scheduler
+                # keeps waiting (the capture, on a busy host) loses none
+                try:
+                    sock.setsockopt(socket.SOL_SOCKET, getattr(socket, "SO_RCVBUFFORCE", 33), RECEIVE_BUFFER_BYTES)
+                except OSError:
+                    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
                 self.timestamp_nanosecond = True
                 sock.bind((self.group, self.port))  # the group's datagrams only, not the port on every address
                 sock.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, socket.inet_aton(self.group) + lo)

@@ -1,5 +1,8 @@
 import sys
 
-from hil.cli import main
+try:
+    from hil.cli import main
+except KeyboardInterrupt:  # Ctrl-C while the command line is still loading
+    sys.exit(130)
 
 sys.exit(main())

@@ -26,7 +26,7 @@ from __future__ import annotations
 import heapq
 
 from bus import frames as F
-from hil.loop import ZERO_A, Link
+from hil.loop import Link
 
 
 class BusTimeline:
@@ -68,63 +68,80 @@ class BusTimeline:
 class BusTimedLink(Link):
     """The controller node behind a bus with timing. ``node`` is a
     :class:`firmware_model.node.ControllerNode` or the C node; ``actuate``
-    turns DAC codes into currents."""
+    turns DAC codes into currents; the plant's end takes the commands as on
+    the rig (:class:`hil.receiver.CommandReceiver`). With an ``injector``
+    (:class:`hil.faults.Injector`) every frame passes its frame faults when
+    it is queued: a dropped frame never takes the bus, a delayed one is
+    queued later, a duplicate takes it twice."""
 
-    def __init__(self, node, contract: F.Contract, actuate, period_s: float, bitrate: int, latency_ticks: float = 0.0,
-                 with_rates: bool = False):
+    def __init__(self, node, contract: F.Contract, actuate, config, bitrate: int, injector=None):
+        from hil.receiver import CommandReceiver
+        from plant_fmu.sensors import CurrentDriver
+
         self.node, self.contract, self.actuate = node, contract, actuate
-        self.period_s, self.bitrate, self.delay_s = period_s, bitrate, latency_ticks * period_s
-        self.with_rates = with_rates
-        self._cmd_id, self._sync_id = contract.frame_id(F.CMD), contract.frame_id(F.SYNC)
+        self.period_s, self.bitrate, self.delay_s = config.period_s, bitrate, config.latency_ticks * config.period_s
+        self.with_rates = config.velocity_source == "sensor"
+        self.injector = injector
+        self._receiver_args = (contract, CurrentDriver(config.io), config.command_timeout_ticks)
+        self._cmd_id = contract.frame_id(F.CMD)
         self.commands: list = []
         self.latency_s: list[float] = []  # tick start to the end of its command, per command
-        self.arrivals: list[tuple[float, tuple]] = []  # (end of each FA_CMD in s, its currents), all of them
+        self.arrivals: list[tuple[float, tuple]] = []  # (end of each valid FA_CMD in s, its currents), all of them
 
     def start(self) -> None:
+        from hil.receiver import CommandReceiver
+
         self.bus = BusTimeline(self.bitrate)
+        self.receiver = CommandReceiver(*self._receiver_args)
         self.commands.clear()
         self.latency_s.clear()
         self.arrivals.clear()
-        self._arrivals: list = []  # (end_s, currents), in order
-        self._current = ZERO_A
-        self._answers: dict[int, list] = {}  # plant tick -> the node's frames
+        self._arrivals: list = []  # (end_s, codes), in order
+        self._codes = (0, 0)
         self._next_hb_s = 0.0
+
+    def _queue(self, t_s: float, frames, kind: str, k: int) -> None:
+        sent = self.injector.transmit(t_s, frames) if self.injector is not None else [(t_s, f, d) for f, d in frames]
+        for ready, fid, data in sent:
+            self.bus.queue(ready, fid, data, (kind, k, fid, data))
 
     def exchange(self, k, words):
         t_k = k * self.period_s
         t_next = t_k + self.period_s
         counts, rates = words
-        out = []
-        for fid, data in F.tick_frames(self.contract, k, counts, rates if self.with_rates else None):
-            self.bus.queue(t_k, fid, data, ("plant", k, fid))
-            out += self.node.on_frame(fid, data)
-        self._answers[k] = out
-        cmd = None
-        for fid, data in out:
-            if fid == self._cmd_id:
-                v = self.contract.decode(fid, data)[1]
-                cmd = (v["code1"], v["code2"])
-        self.commands.append(cmd)
+        self.commands.append(None)
+        self._queue(t_k, F.tick_frames(self.contract, k, counts, rates if self.with_rates else None), "plant", k)
         if t_k >= self._next_hb_s:
             for name in (F.HB_PLANT, F.HB_CTRL):
                 fid, data = self.contract.encode(name, {"state": 2}, 0)
-                self.bus.queue(t_k, fid, data, ("heartbeat", k, fid))
+                self.bus.queue(t_k, fid, data, ("heartbeat", k, fid, data))
             self._next_hb_s = t_k + F.HEARTBEAT_PERIOD_S
-        # everything that goes on the bus before the next tick
+        # everything that goes on the bus before the next tick; the node acts on each frame as it ends
         while (start := self.bus.next_start_s()) is not None and start < t_next:
             tag, _, end = self.bus.transmit_next()
-            kind, j, fid = tag
-            if kind == "plant" and fid == self._sync_id:
-                for afid, adata in self._answers.pop(j, []):
-                    self.bus.queue(end + self.delay_s, afid, adata, ("controller", j, afid))
+            kind, j, fid, data = tag
+            if kind == "plant":
+                answers = self.node.on_frame(fid, data)
+                for afid, adata in answers:
+                    if afid == self._cmd_id:
+                        v = self.contract.decode(afid, adata)[1]
+                        tick = F.echo_tick(len(self.commands) - 1, v["tick"])
+                        self.commands[tick] = (v["code1"], v["code2"])
+                if answers:
+                    self._queue(end + self.delay_s, answers, "controller", j)
             elif kind == "controller" and fid == self._cmd_id:
-                codes = self.commands[j]
-                self._arrivals.append((end, self.actuate(codes)))
-                self.arrivals.append(self._arrivals[-1])
-                self.latency_s.append(end - j * self.period_s)
-        schedule = [(0.0, self._current)]
+                got = self.receiver.take(data)
+                if got is not None:
+                    codes, echo = got
+                    self._arrivals.append((end, codes))
+                    self.arrivals.append((end, self.actuate(codes)))
+                    self.latency_s.append(end - F.echo_tick(k, echo) * self.period_s)
+        schedule = [(0.0, self.actuate(self._codes))]
+        fresh = False
         while self._arrivals and self._arrivals[0][0] < t_next:
-            end, cur = self._arrivals.pop(0)
+            end, codes = self._arrivals.pop(0)
+            cur = self.actuate(self.receiver.fresh(codes))
+            fresh = True
             f = (end - t_k) / self.period_s
             if f <= 1e-12:
                 schedule[0] = (0.0, cur)
@@ -132,7 +149,11 @@ class BusTimedLink(Link):
                 schedule.append((f, cur))
             else:
                 schedule[-1] = (schedule[-1][0], cur)
-            self._current = cur
+            self._codes = codes
+        if not fresh:
+            self._codes = self.receiver.idle()
+            schedule = [(0.0, self.actuate(self._codes))]
+        cmd = self.commands[k]
         now = self.actuate(cmd) if cmd is not None else None
         if len(schedule) == 1:
             return now, schedule[0][1], schedule[0][1], 0.0

@@ -29,7 +29,25 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _terminate(signum, frame):
+    raise KeyboardInterrupt("SIGTERM")
+
+
 def main(argv: list[str] | None = None) -> int:
+    import signal
+
+    # SIGTERM stops a command the way Ctrl-C does: files closed, temporary files removed, the run
+    # folder's manifest saying so (the rig's processes put handlers of their own in its place)
+    if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
+        signal.signal(signal.SIGTERM, _terminate)
+    try:
+        return _main(argv)
+    except KeyboardInterrupt as e:  # before a command started (while importing, say)
+        print(f"hil: interrupted ({e or 'SIGINT'})", file=sys.stderr)
+        return 143 if str(e) == "SIGTERM" else 130
+
+
+def _main(argv: list[str] | None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
     if not getattr(args, "_run", None):
@@ -41,7 +59,10 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         return int(args._run(args) or 0)
-    except (InputError, ScenarioError, ValueError) as e:
+    except BrokenPipeError:  # the reader went away (`hil ... --json | head`): end quietly, as Unix tools do
+        _quiet_stdout()
+        return 0
+    except (InputError, ScenarioError, ValueError, OSError) as e:
         print(f"hil {args.command}: error: {e}", file=sys.stderr)
         return 2
     except PlantError as e:
@@ -50,9 +71,21 @@ def main(argv: list[str] | None = None) -> int:
     except CReferenceError as e:
         print(f"hil {args.command}: C reference: {e}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        print(f"hil {args.command}: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as e:
+        print(f"hil {args.command}: interrupted ({e or 'SIGINT'})", file=sys.stderr)
+        return 143 if str(e) == "SIGTERM" else 130
+
+
+def _quiet_stdout() -> None:
+    """Point stdout at /dev/null, so that the interpreter's last flush does not
+    raise again on the closed pipe."""
+    import os
+
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
 
 
 if __name__ == "__main__":

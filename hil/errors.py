@@ -4,3 +4,34 @@
 
 class InputError(ValueError):
     """Bad input from the user: names the file, field or value."""
+
+
+def check_output_file(path, option: str) -> None:
+    """Refuse, before any work, an output file that cannot be written: a
+    folder, a path under a file, a missing or read-only folder."""
+    import os
+    import pathlib
+
+    path = pathlib.Path(path)
+    if path.is_dir():
+        raise InputError(f"{option} {path}: is a folder, not a file")
+    parent = path.parent
+    for up in (parent, *parent.parents):
+        if up.exists():
+            if not up.is_dir():
+                raise InputError(f"{option} {path}: {up} is a file, not a folder")
+            break
+    if parent.exists() and not os.access(parent, os.W_OK):
+        raise InputError(f"{option} {path}: the folder {parent} is not writable")
+
+
+def check_output_folder(path, option: str = "--out") -> None:
+    """Refuse, before any work, an output folder that is a file or lies under one."""
+    import pathlib
+
+    path = pathlib.Path(path)
+    for up in (path, *path.parents):
+        if up.exists():
+            if not up.is_dir():
+                raise InputError(f"{option} {path}: {up} is a file, not a folder")
+            break

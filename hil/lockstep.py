@@ -9,6 +9,7 @@ No wall clock is involved: the result is the same on any machine.
 from __future__ import annotations
 
 import dataclasses
+import heapq
 from typing import Callable
 
 import numpy as np
@@ -24,7 +25,7 @@ from plant_fmu.sensors import CurrentDriver, Sensors
 @dataclasses.dataclass
 class LoopRun:
     run: Run
-    codes: np.ndarray  # (N, 2) DAC codes written at t_k
+    codes: np.ndarray  # (N, 2) DAC codes computed from the words of t_k (the last ones where none was)
     counts: np.ndarray  # (N, 4) encoder counts read at t_k
     rates: np.ndarray | None  # (N, 4) rate words, None when the firmware estimates velocities
     diverged_at_s: float | None
@@ -39,40 +40,96 @@ class FramedController(Backend):
     """A controller node behind the rig's frames, in lock-step: each tick's
     words become the plant's tick frames (:func:`bus.frames.tick_frames`),
     the node (:class:`firmware_model.node.ControllerNode`, or the C node)
-    answers with FA_CMD, and its codes are decoded as the plant node decodes
-    them. What the rig's bus carries, without a clock."""
+    answers with FA_CMD, and the plant's end takes it as on the rig
+    (:class:`hil.receiver.CommandReceiver`: CRC, alive counter, DAC range,
+    hold, and zero current after ``config.command_timeout_ticks`` ticks
+    without one). ``tick`` returns the codes the drivers output. What the
+    rig's bus carries, without a clock.
 
-    def __init__(self, node, contract):
+    With an ``injector`` (:class:`hil.faults.Injector`) both directions pass
+    through its frame faults at t = k period; a delayed frame is delivered at
+    the first tick at or after its time, before that tick's own frames."""
+
+    def __init__(self, node, contract, config: FirmwareConfig | None = None, injector=None):
         from bus import frames as F
+        from hil.receiver import CommandReceiver
+        from plant_fmu.sensors import CurrentDriver
 
-        self.node, self.contract = node, contract
+        config = config or node.config
+        self.node, self.contract, self.injector = node, contract, injector
+        self.period_s = config.period_s
         self.name = f"{node.name} node"
         self._tick_frames, self._cmd_id = F.tick_frames, contract.frame_id(F.CMD)
+        self.receiver = CommandReceiver(contract, CurrentDriver(config.io), config.command_timeout_ticks)
         self.k = 0
         self.frames: list[tuple[int, bytes]] = []  # everything the node sent
+        self._to_node: list = []  # (due_s, seq, id, data) delayed by a fault
+        self._to_plant: list = []
+        self._seq = 0
 
     def set_reference(self, theta1_rad: float, theta2_rad: float) -> None:
         self.node.set_reference(theta1_rad, theta2_rad)
 
     def reset(self) -> None:
+        from hil.receiver import CommandReceiver
+
         self.node.reset()
+        r = self.receiver
+        self.receiver = CommandReceiver(r.contract, r.driver, r.timeout_ticks)
         self.k = 0
         self.frames.clear()
+        self._to_node.clear()
+        self._to_plant.clear()
 
     def events(self):
         return self.node.events()
 
+    def _through(self, t_s: float, frames, queue: list) -> list[tuple[int, bytes]]:
+        """The frames sent at t_s, after the faults: those due now (the
+        delayed ones of earlier ticks first); the rest wait in ``queue``."""
+        if self.injector is None and not queue:
+            return list(frames)
+        sent = self.injector.transmit(t_s, frames) if self.injector is not None else [(t_s, f, d) for f, d in frames]
+        for due, fid, data in sent:
+            heapq.heappush(queue, (due, self._seq, fid, data))
+            self._seq += 1
+        now = []
+        while queue and queue[0][0] <= t_s + 1e-12:
+            _, _, fid, data = heapq.heappop(queue)
+            now.append((fid, data))
+        return now
+
     def tick(self, counts, rates=None) -> tuple[int, int]:
+        t_s = self.k * self.period_s
         out = []
-        for fid, data in self._tick_frames(self.contract, self.k, counts, rates):
+        for fid, data in self._through(t_s, self._tick_frames(self.contract, self.k, counts, rates), self._to_node):
             out += self.node.on_frame(fid, data)
         self.k += 1
         self.frames += out
-        for fid, data in out:
-            if fid == self._cmd_id:
-                v = self.contract.decode(fid, data)[1]
-                return v["code1"], v["code2"]
-        raise RuntimeError(f"tick {self.k - 1}: the node sent no FA_CMD")
+        newest = None
+        for fid, data in self._through(t_s, out, self._to_plant):
+            if fid == self._cmd_id and (got := self.receiver.take(data)) is not None:
+                newest = got[0]
+        return self.receiver.fresh(newest) if newest is not None else self.receiver.idle()
+
+
+class FaultStage:
+    """A plan's sensor and actuator faults around the loop's sense stage and
+    the drivers (tick k at t = k period: sense is called once a tick, first)."""
+
+    def __init__(self, injector, period_s: float):
+        self.injector, self.period_s = injector, period_s
+        self.k = -1
+
+    def sense(self, stage: Callable) -> Callable:
+        def faulty(y):
+            self.k += 1
+            counts, rates = stage(y)
+            return self.injector.sense(self.k * self.period_s, counts, rates)
+        return faulty
+
+    def actuate(self, currents: Callable) -> Callable:
+        return lambda codes: currents(self.injector.actuate(self.k * self.period_s, codes))
 
 
 def sense_stage(config: FirmwareConfig) -> Callable:
@@ -86,7 +143,7 @@ def sense_stage(config: FirmwareConfig) -> Callable:
 
 def run_firmware_loop(plant, scenario: Scenario, firmware, config: FirmwareConfig, params: Params | None = None,
                       label: str | None = None, progress: Callable[[float], None] | None = None,
-                      n_steps: int | None = None, bitrate: int | None = None) -> LoopRun:
+                      n_steps: int | None = None, bitrate: int | None = None, faults=None) -> LoopRun:
     """Run ``scenario`` with ``firmware`` (a :class:`firmware_model.backends.Backend`,
     or with ``bitrate`` also a controller node) on an open PlantFMU, reset
     here. The loop ticks at the firmware's period (the plant steps at it too)
@@ -94,11 +151,29 @@ def run_firmware_loop(plant, scenario: Scenario, firmware, config: FirmwareConfi
     horizon. Without ``bitrate`` the latency is ``config.latency_ticks``;
     with it, the words and the command cross a CAN bus at that bitrate in
     virtual time (:mod:`hil.bustime`) and the latency is the bus's plus the
-    modelled one."""
+    modelled one.
+
+    ``faults`` (a :class:`hil.faults.FaultPlan`, default the scenario's):
+    its frame faults act on the frames (``firmware`` must then be framed: a
+    :class:`FramedController` built with the plan's injector, or a node
+    with ``bitrate``), its sensor and actuator faults on the sense stage and
+    the drivers. The injector's counts are in ``LoopRun.injector``."""
     params = params or Params(g=scenario.g_mps2)
     firmware.set_reference(scenario.theta1_rad, scenario.theta2_rad)
     firmware.reset()
     driver = CurrentDriver(config.io)
+    plan = faults if faults is not None else scenario.faults
+    injector = getattr(firmware, "injector", None) if isinstance(firmware, FramedController) else None
+    if plan and injector is None:
+        if plan.has_frame_faults and not bitrate:
+            raise ValueError("frame faults need the frames: run through a FramedController built with the "
+                             "plan's injector, or with a bitrate")
+        injector = plan.injector()
+    sense = sense_stage(config)
+    actuate = driver.currents
+    if injector is not None:
+        stage = FaultStage(injector, config.period_s)
+        sense, actuate = stage.sense(sense), stage.actuate(actuate)
     if bitrate:
         from bus import frames as F
         from firmware_model.node import ControllerNode
@@ -106,11 +181,10 @@ def run_firmware_loop(plant, scenario: Scenario, firmware, config: FirmwareConfi
 
         contract = F.Contract()
         node = firmware if hasattr(firmware, "on_frame") else ControllerNode(contract, firmware)
-        link = BusTimedLink(node, contract, driver.currents, config.period_s, bitrate, config.latency_ticks,
-                            config.velocity_source == "sensor")
+        link = BusTimedLink(node, contract, actuate, config, bitrate, injector)
     else:
-        link = loop.LockstepLink(firmware, config.latency_ticks, driver.currents)
-    r = loop.run(plant, scenario, sense_stage(config), link, params, period_s=config.period_s, n_steps=n_steps,
+        link = loop.LockstepLink(firmware, config.latency_ticks, actuate)
+    r = loop.run(plant, scenario, sense, link, params, period_s=config.period_s, n_steps=n_steps,
                  progress=progress, record_words=True)
     run = Run(label or f"firmware_{config.fmt}", "lqr_ki", "flexible", r.t_s, r.x, r.u_a,
               scenario.desired_state, r.energy, plant.params["kt"])
@@ -118,7 +192,12 @@ def run_firmware_loop(plant, scenario: Scenario, firmware, config: FirmwareConfi
     counts = np.array([w[0] for w in r.words], dtype=np.int64).reshape(-1, 4)
     rates = np.array([w[1] for w in r.words], dtype=np.int64).reshape(-1, 4) \
         if config.velocity_source == "sensor" else None
-    codes = np.array(link.commands[:n], dtype=np.int64).reshape(-1, 2)
+    held, filled = (0, 0), []
+    for c in link.commands[:n]:  # a tick the node did not answer (or not before the run ended) holds the last codes
+        held = c if c is not None else held
+        filled.append(held)
+    codes = np.array(filled, dtype=np.int64).reshape(-1, 2)
     lr = LoopRun(run, codes, counts, rates, r.diverged_at_s, getattr(firmware, "name", "?"))
     lr.link = link
+    lr.injector = injector
     return lr

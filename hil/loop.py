@@ -155,7 +155,11 @@ def run(plant, scenario, sense: Callable, link: Link, params, *, period_s: float
             words = sense(x + offset[k] if measured else x)
             if keep:
                 keep(words)
-            command, before, after, frac = exchange(k, words)
+            try:
+                command, before, after, frac = exchange(k, words)
+            except StopRun as e:  # a dead peer, seen by the link
+                stopped, k_end = str(e) or "stopped", k
+                break
             us[k] = command if command is not None else after
             try:
                 if frac.__class__ is tuple:

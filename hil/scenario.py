@@ -28,6 +28,7 @@ import numpy as np
 from firmware_model.law import LqrKiLaw, desired_state
 from hil import design as design_mod
 from hil import loop, paper
+from hil.faults import FaultError, FaultPlan, from_table
 from plant_fmu.reference import Params
 
 SCENARIO_DIR = pathlib.Path(__file__).resolve().parent / "scenarios"
@@ -75,6 +76,7 @@ class Scenario:
     disturbance: Disturbance
     rigid_stiffness_factor: float | None
     source: pathlib.Path
+    faults: FaultPlan = FaultPlan()  # [faults]: injected in firmware runs (hil/faults.py)
 
     @property
     def n_steps(self) -> int:
@@ -110,9 +112,13 @@ def parse_angle(value, where: str) -> float:
     if isinstance(value, bool):
         raise ScenarioError(f"{where}: expected an angle in rad, got {value!r}")
     if isinstance(value, (int, float)):
+        if not math.isfinite(value):
+            raise ScenarioError(f"{where}: expected a finite angle in rad, got {value!r}")
         return float(value)
     if isinstance(value, str):
         m = _PI_EXPR.match(value)
+        if m and m.group("den") is not None and float(m.group("den")) == 0.0:
+            raise ScenarioError(f"{where}: {value!r} divides by zero")
         if m:
             v = math.pi * float(m.group("num") or 1.0) / float(m.group("den") or 1.0)
             return -v if m.group("sign") else v
@@ -131,16 +137,27 @@ def load(name_or_path: str | pathlib.Path) -> Scenario:
         if not path.exists():
             raise ScenarioError(f"no scenario {str(name_or_path)!r}; available: {', '.join(available())}")
     try:
+        if not path.is_file():  # a directory, a FIFO or a device is not a scenario (and a FIFO would hang)
+            raise ScenarioError(f"{path}: no such file" if not path.exists() else f"{path}: not a regular file")
+        if path.stat().st_size > 1 << 20:
+            raise ScenarioError(f"{path}: {path.stat().st_size} bytes; a scenario file is at most 1 MiB")
         data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ScenarioError(f"{path}: no such file") from None
+    except (FileNotFoundError, RuntimeError, OSError, UnicodeDecodeError) as e:
+        raise ScenarioError(f"{path}: cannot read ({e})") from None
     except tomllib.TOMLDecodeError as e:
         raise ScenarioError(f"{path}: not valid TOML ({e})") from None
     return _from_dict(data, path)
 
 
 _TOP = {"name", "title", "paper_table", "horizon_s", "period_s", "g_mps2", "gains", "controllers", "desired",
-        "initial", "disturbance", "rigid"}
+        "initial", "disturbance", "rigid", "faults"}
+#: bounds that keep a run finite and the FMU's solver in its range (beyond them it spins for minutes)
+MAX_HORIZON_S = 3600.0
+MAX_TICKS = 2_000_000
+PERIOD_RANGE_S = (1e-5, 0.1)
+MAX_STATE = 100.0  # |initial state| and |set point|, rad or rad/s
+MAX_DISTURBANCE = 10.0  # rad or rad/s
+MAX_FREQUENCY_RAD_S = 1e4
 
 
 def _from_dict(d: dict, path: pathlib.Path) -> Scenario:
@@ -166,8 +183,17 @@ def _from_dict(d: dict, path: pathlib.Path) -> Scenario:
     for key in ("name", "title"):
         if not isinstance(d.get(key), str) or not d[key]:
             raise err(key, "expected a non-empty string")
+    if not re.fullmatch(r"[A-Za-z0-9_][A-Za-z0-9_.-]*", d["name"]) or ".." in d["name"]:
+        raise err("name", f"expected a plain name (letters, digits, _ . -; it names the run folder), got {d['name']!r}")
     horizon_s = number(d, "horizon_s", "horizon_s", positive=True)
     period_s = number(d, "period_s", "period_s", 0.001, positive=True)
+    if horizon_s > MAX_HORIZON_S:
+        raise err("horizon_s", f"{horizon_s:g} s is longer than the {MAX_HORIZON_S:g} s a run may take")
+    if not PERIOD_RANGE_S[0] <= period_s <= PERIOD_RANGE_S[1]:
+        raise err("period_s", f"must be in [{PERIOD_RANGE_S[0]:g}, {PERIOD_RANGE_S[1]:g}] s, got {period_s:g}")
+    if horizon_s / period_s > MAX_TICKS:
+        raise err("horizon_s", f"{horizon_s:g} s at {period_s:g} s is {horizon_s / period_s:.3g} ticks; "
+                               f"at most {MAX_TICKS}")
     if abs(horizon_s / period_s - round(horizon_s / period_s)) > 1e-9:
         raise err("horizon_s", f"{horizon_s} s is not a whole number of periods of {period_s} s")
     gains = d.get("gains", "paper")
@@ -179,12 +205,26 @@ def _from_dict(d: dict, path: pathlib.Path) -> Scenario:
     desired = d.get("desired")
     if not isinstance(desired, dict):
         raise err("desired", "missing table [desired] with theta1_rad and theta2_rad")
-    th1 = parse_angle(desired.get("theta1_rad"), f"{path}: field 'desired.theta1_rad'")
-    th2 = parse_angle(desired.get("theta2_rad"), f"{path}: field 'desired.theta2_rad'")
-    x0 = d.get("initial", {}).get("state", [0.0] * 8)
+    initial = d.get("initial", {})
+    if not isinstance(initial, dict):
+        raise err("initial", f"expected a table [initial] with state = [8 values], got {initial!r}")
+    for table, name, keys in ((desired, "desired", ("theta1_rad", "theta2_rad")), (initial, "initial", ("state",))):
+        extra = sorted(set(table) - set(keys))
+        if extra:
+            raise err(f"{name}.{extra[0]}", f"unknown field (allowed: {', '.join(keys)})")
+
+    def bounded_angle(v, field):
+        a = parse_angle(v, f"{path}: field '{field}'")
+        if not abs(a) <= MAX_STATE:
+            raise err(field, f"must be finite and within +/-{MAX_STATE:g}, got {a!r}")
+        return a
+
+    th1 = bounded_angle(desired.get("theta1_rad"), "desired.theta1_rad")
+    th2 = bounded_angle(desired.get("theta2_rad"), "desired.theta2_rad")
+    x0 = initial.get("state", [0.0] * 8)
     if not isinstance(x0, list) or len(x0) != 8:
         raise err("initial.state", f"expected 8 values, got {x0!r}")
-    x0 = tuple(parse_angle(v, f"{path}: field 'initial.state[{i}]'") for i, v in enumerate(x0))
+    x0 = tuple(bounded_angle(v, f"initial.state[{i}]") for i, v in enumerate(x0))
     dist = d.get("disturbance", {"mode": "none"})
     if not isinstance(dist, dict):
         raise err("disturbance", "expected a table")
@@ -196,6 +236,16 @@ def _from_dict(d: dict, path: pathlib.Path) -> Scenario:
         raise err(f"disturbance.{extra[0]}", "unknown field")
     disturbance = Disturbance(mode, *(number(dist, f, f"disturbance.{f}", 0.0) for f in (
         "theta1_amplitude_rad", "theta1_frequency_rad_s", "omega1_amplitude_rad_s", "omega1_frequency_rad_s")))
+    for f in dataclasses.fields(Disturbance)[1:]:
+        v, top = getattr(disturbance, f.name), MAX_FREQUENCY_RAD_S if "frequency" in f.name else MAX_DISTURBANCE
+        if abs(v) > top:
+            raise err(f"disturbance.{f.name}", f"must be within +/-{top:g}, got {v:g}")
+    faults = FaultPlan()
+    if "faults" in d:
+        try:
+            faults = from_table(d["faults"], str(path))
+        except FaultError as e:
+            raise ScenarioError(str(e)) from None
     rigid = d.get("rigid")
     factor = None
     if rigid is not None:
@@ -207,7 +257,7 @@ def _from_dict(d: dict, path: pathlib.Path) -> Scenario:
         raise err("paper_table", f"expected an integer, got {table!r}")
     return Scenario(d["name"], d["title"], table, horizon_s, period_s,
                     number(d, "g_mps2", "g_mps2", 9.81, positive=True), gains, tuple(controllers), th1, th2, x0,
-                    disturbance, factor, path)
+                    disturbance, factor, path, faults)
 
 
 # ---------------------------------------------------------------------------------------------------------

@@ -7,9 +7,12 @@ open plant and returns its metrics; a worker keeps one FMU for all its points.
 Metrics of a point (``METRICS``): RMSE and final absolute error per link and
 motor, the largest link error, each link's 2 % settling time, the energy per
 motor (integral of |kt i| dt), the saturation and overflow counts the
-back-end keeps, whether and when it diverged, and the spectral radius of the
+back-end keeps, whether and when it diverged, the spectral radius of the
 linearised sampled loop (:mod:`hil.discrete`) at the point's latency (for a
-bus point: the modelled latency plus the bus's mean).
+bus point: the modelled latency plus the bus's mean), and under faults
+(:mod:`hil.faults`) how often they acted and what the watchdogs did: frames
+the controller refused, ticks it ran on held words, its safe-state entries
+and ticks, commands the plant refused, ticks at zero current.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ import numpy as np
 
 from firmware_model import gains as G
 from firmware_model.firmware import FirmwareConfig
+from hil.faults import FaultPlan
 from hil.scenario import ELEMENT_INDEX, Scenario
 
 LINKS = ("link1", "link2")
@@ -28,7 +32,9 @@ METRICS = (
     *(f"rmse_{e}" for e in ELEMENT_INDEX), *(f"final_abs_error_{e}" for e in ELEMENT_INDEX),
     "max_abs_error_link_rad", "settling_time_link1_s", "settling_time_link2_s", "energy_motor1_nms",
     "energy_motor2_nms", "output_saturations", "integrator_clamps", "state_saturations", "product_overflows",
-    "diverged", "diverged_at_s", "spectral_radius", "latency_ticks_effective", "bus_load_percent")
+    "diverged", "diverged_at_s", "spectral_radius", "latency_ticks_effective", "bus_load_percent",
+    "faults_injected", "controller_rx_errors", "controller_held_ticks", "controller_safe_entries",
+    "controller_safe_ticks", "plant_commands_rejected", "plant_ticks_at_zero_current")
 SETTLING_BAND = 0.02  # of the set point
 MAX_RADIUS_TICKS = 400  # the spectral radius is computed up to this latency (the matrix grows 2 states a tick)
 
@@ -42,6 +48,7 @@ class RunSpec:
     bitrate: int | None = None  # None: no bus, the latency is config.latency_ticks
     fmi_version: int = 3
     framed: bool = False  # through the rig's frames and the controller node (C node for "c"), as on the bus
+    faults: FaultPlan | None = None  # None: the scenario's [faults]; frame faults run the point framed
 
     def __post_init__(self):
         if self.backend not in ("python", "c"):
@@ -50,6 +57,11 @@ class RunSpec:
             raise ValueError(f"bitrate: classic CAN runs 10 kbit/s to 1 Mbit/s, got {self.bitrate}")
         if self.table is None and self.config.fmt != "float64":
             raise ValueError(f"format {self.config.fmt} needs a gain table")
+
+    @property
+    def plan(self) -> FaultPlan:
+        """The faults of the point: its own, else its scenario's."""
+        return self.faults if self.faults is not None else self.scenario.faults
 
     @property
     def gains(self) -> np.ndarray:
@@ -78,7 +90,8 @@ def run_spec(spec: RunSpec, plant, params=None, progress=None, label: str | None
 
     sc, cfg = spec.scenario, spec.config
     gains = G.convert(spec.table, cfg.fmt) if spec.table is not None else spec.gains
-    if spec.framed or spec.bitrate:
+    plan = spec.plan
+    if spec.framed or spec.bitrate or plan.has_frame_faults:
         from bus.frames import Contract
         from firmware_model.node import ControllerNode
         from hil.lockstep import FramedController
@@ -89,10 +102,11 @@ def run_spec(spec: RunSpec, plant, params=None, progress=None, label: str | None
             node = CNode(cfg, gains, sc.theta1_rad, sc.theta2_rad)
         else:
             node = ControllerNode(Contract(), create(spec.backend, cfg, gains, sc.theta1_rad, sc.theta2_rad))
-        fw = node if spec.bitrate else FramedController(node, Contract())
+        fw = node if spec.bitrate else FramedController(node, Contract(), cfg, plan.injector() if plan else None)
     else:
         fw = create(spec.backend, cfg, gains, sc.theta1_rad, sc.theta2_rad)
-    lr = run_firmware_loop(plant, sc, fw, cfg, params, label=label, progress=progress, bitrate=spec.bitrate)
+    lr = run_firmware_loop(plant, sc, fw, cfg, params, label=label, progress=progress, bitrate=spec.bitrate,
+                           faults=plan)
     return lr, fw
 
 
@@ -134,6 +148,16 @@ def run_point(spec: RunSpec, plant) -> dict:
             latency = float(np.mean(link.latency_s)) / cfg.period_s  # already includes the modelled latency
         out["bus_load_percent"] = link.load_percent
     out["latency_ticks_effective"] = latency
+    injector = getattr(lr, "injector", None)
+    out["faults_injected"] = sum(injector.counts.values()) if injector is not None else 0
+    node = getattr(fw, "node", fw)  # a FramedController's node, or the node behind a timed bus
+    stats = node.to_json() if hasattr(node, "to_json") else {}
+    receiver = getattr(fw, "receiver", None) or getattr(lr.link, "receiver", None)
+    for key, name in (("controller_rx_errors", "rx_errors"), ("controller_held_ticks", "held_ticks"),
+                      ("controller_safe_entries", "safe_entries"), ("controller_safe_ticks", "safe_ticks")):
+        out[key] = stats.get(name, "")
+    out["plant_commands_rejected"] = receiver.rejected if receiver is not None else ""
+    out["plant_ticks_at_zero_current"] = receiver.zeroed_ticks if receiver is not None else ""
     applied = spec.gains if spec.table is None else G.convert(spec.table, cfg.fmt).gains
     out["spectral_radius"] = spectral_radius(applied, cfg, latency)
     return out

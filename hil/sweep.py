@@ -41,6 +41,8 @@ from bus.board import IoSpec, IoSpecError
 from firmware_model import gains as G
 from firmware_model.firmware import FirmwareConfig, FirmwareConfigError
 from hil import scenario as S
+from hil import faults as X
+from hil.faults import FaultPlan
 from hil.spec import METRICS, RunSpec, settle
 
 #: axis or fixed setting -> (type, unit note)
@@ -60,10 +62,12 @@ SETTINGS = {
     "disturbance_amplitude_rad": (float, "rad, the theta1 displacement of 4.2"),
     "disturbance_frequency_rad_s": (float, "rad/s"),
     "gains": (str, "'paper' or a gain-table file"),
+    "drop_probability": (float, "probability that each tick frame and command is lost (0..1)"),
+    "fault": (str, "a fault, KIND:key=value,... (docs/RELIABILITY.md); 'none' for none"),
 }
 #: the axes a float reference is run for
 QUANTIZATION_AXES = ("encoder_bits", "counts_per_rev", "rate_lsb_rad_s", "dac_bits", "format")
-TOP = {"name", "title", "scenario", "gains", "horizon_s", "backend", "fixed", "axes"}
+TOP = {"name", "title", "scenario", "gains", "horizon_s", "backend", "fixed", "axes", "faults"}
 MAX_POINTS = 100_000
 
 
@@ -80,6 +84,7 @@ class Sweep:
     fixed: dict
     axes: dict[str, list]
     tables: dict[str, G.GainTable | None]  # gains value -> table (None: the paper's)
+    faults: FaultPlan = FaultPlan()  # the file's [faults], in every point
 
     @property
     def axis_names(self) -> list[str]:
@@ -201,7 +206,25 @@ def load(path: str | pathlib.Path) -> Sweep:
             tables[g] = G.read(gp)
         except G.GainTableError as e:
             raise err("gains", str(e), "axes" if "gains" in axes else None) from None
-    sweep = Sweep(name, path, sc, backend, fixed, axes, tables)
+    plan = sc.faults
+    if "faults" in data:
+        try:
+            plan = plan.plus(*X.from_table(data["faults"], f"{path}:{_line_of(text, 'seed', 'faults') or ''}").faults)
+            plan = X.FaultPlan(plan.faults, data["faults"].get("seed", sc.faults.seed))
+        except X.FaultError as e:
+            raise SweepError(str(e).replace(f"{path}:: ", f"{path}: ")) from None
+    for key in ("fault",):
+        for v in axes.get(key, []) + ([fixed[key]] if key in fixed else []):
+            if v != "none":
+                try:
+                    X.parse(v)
+                except X.FaultError as e:
+                    raise err(key, str(e), "axes" if key in axes else "fixed") from None
+    for v in axes.get("drop_probability", []) + ([fixed["drop_probability"]] if "drop_probability" in fixed else []):
+        if not 0.0 <= v <= 1.0:
+            raise err("drop_probability", f"must be in [0, 1], got {v!r}", "axes" if "drop_probability" in axes
+                      else "fixed")
+    sweep = Sweep(name, path, sc, backend, fixed, axes, tables, plan)
     for point in sweep.points():  # every point must be a valid run, before any work starts
         try:
             build_spec(sweep, point)
@@ -292,7 +315,12 @@ def build_spec(sweep: Sweep, point: dict) -> RunSpec:
         table = dataclasses.replace(table, period_us=int(round(period_s * 1e6))) if table.period_s != period_s \
             else table
     bitrate = s.get("bitrate") or None
-    return RunSpec(sc, table, cfg, sweep.backend, bitrate, framed=True)
+    plan = sweep.faults
+    if s.get("drop_probability"):
+        plan = plan.plus(X.make("drop", {"p": s["drop_probability"]}))
+    if s.get("fault", "none") != "none":
+        plan = plan.plus(X.parse(s["fault"]))
+    return RunSpec(sc, table, cfg, sweep.backend, bitrate, framed=True, faults=plan)
 
 
 # -- running ----------------------------------------------------------------------------------------------
@@ -310,10 +338,12 @@ def _worker_plant(fmi_version: int = 3):
 
 
 def _ignore_sigint() -> None:
-    """Workers leave Ctrl-C to the parent, which keeps the finished points."""
+    """Workers leave Ctrl-C to the parent, which keeps the finished points,
+    and die at once on the parent's SIGTERM (not through its handler)."""
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def run_indexed(item: tuple[int, RunSpec]) -> tuple[int, dict]:

@@ -69,14 +69,15 @@ def _radau(params, x, segments):
 
 
 def test_closed_loop_through_the_timed_bus_against_radau():
-    """Modelled latency 0.7 ticks plus the bus at 125 kbit/s: commands land
-    anywhere in a period, some periods see two switches. Replayed with Radau
-    switching exactly at the recorded arrival instants, the states match."""
+    """Modelled latency 0.7 ticks plus the bus at 500 kbit/s (the node acts on
+    each frame when its last bit is on the bus): commands land inside the
+    periods, not on the ticks. Replayed with Radau switching exactly at the
+    recorded arrival instants, the states match."""
     sc = dataclasses.replace(S.load("fixed-point"), horizon_s=0.04)
     cfg = FirmwareConfig(latency_ticks=0.7)
     params = Params(g=sc.g_mps2)
     with PlantFMU(fmi_version=3) as plant:
-        lr = run_firmware_loop(plant, sc, create("c", cfg, TABLE), cfg, bitrate=125_000)
+        lr = run_firmware_loop(plant, sc, create("c", cfg, TABLE), cfg, bitrate=500_000)
     arrivals = lr.link.arrivals
     T = sc.period_s
     per_period = np.bincount([int(end / T) for end, _ in arrivals if end < sc.horizon_s], minlength=40)

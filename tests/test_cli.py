@@ -69,3 +69,25 @@ def test_an_impossible_option_at_the_tables_period_names_the_option(tmp_path):
         r = subprocess.run([sys.executable, "-m", "hil", *cmd], capture_output=True, text=True, timeout=60)
         assert r.returncode == 2 and "--cutoff" in r.stderr and "50 Hz" in r.stderr, r.stderr
         assert "Traceback" not in r.stderr
+
+
+def test_help_loads_no_numerical_stack():
+    """`hil --help` and argument errors answer at once: building the parser
+    imports none of scipy, control, matplotlib, cantools or the validation."""
+    r = subprocess.run([sys.executable, "-c", "import sys; from hil.cli import build_parser; build_parser(); "
+                        "print([m for m in ('scipy', 'control', 'matplotlib', 'cantools', 'hil.validate') "
+                        "if m in sys.modules])"], capture_output=True, text=True, check=True)
+    assert r.stdout.strip() == "[]"
+
+
+def test_a_closed_pipe_ends_quietly(monkeypatch):
+    """`hil design --json | head -c 10`: the reader is gone when the JSON is
+    written; the command ends quietly with 0 instead of a BrokenPipeError."""
+    import io
+
+    class ClosedPipe(io.StringIO):
+        def write(self, text):
+            raise BrokenPipeError(32, "Broken pipe")
+
+    monkeypatch.setattr(sys, "stdout", ClosedPipe())
+    assert main(["design", "--paper-gains", "--json"]) == 0

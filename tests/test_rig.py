@@ -259,3 +259,47 @@ def test_a_dead_controller_is_named(tmp_path):
     assert not s["completed"] and "controller died" in s["reason"]
     assert s["ticks"] > 0 and s["frames"][F.SYNC]["captured"] == s["ticks"]  # every tick up to the stop was kept
     assert _children_with(str(out)) == []
+
+
+def test_faults_on_the_rig_are_survived_and_reported(tmp_path):
+    """3 s on the rig with the controller process paused (SIGSTOP) for
+    150 ms at 1 s and 2 % of the link-encoder frames dropped: the plant
+    drives zero current once 20 ticks pass without a command, the
+    controller runs lost ticks on held words, both recover and the run
+    completes; the summary lists what was injected and what each watchdog did."""
+    out = tmp_path / "rig"
+    r = subprocess.run([sys.executable, "-m", "hil", "run", "--duration", "3", "--out", str(out), "--json",
+                        "--no-lockstep", "--fault", "pause:node=controller,at_s=1,for_ms=150",
+                        "--fault", "drop:id=FA_ENC_LINK,p=0.02"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["completed"]
+    assert s["faults"]["nodes"][0]["result"].startswith("SIGSTOP to controller")
+    dropped = {f["fault"]: f["injected"] for f in s["faults"]["plant"]}["drop:id=FA_ENC_LINK,p=0.02"]
+    assert 20 < dropped < 110
+    w = s["watchdogs"]
+    assert w["command_timeouts"] >= 1 and 60 <= w["ticks_at_zero_current"] <= 400  # 150 ms less 20 ticks, wall clock
+    assert w["controller_held_ticks"] >= dropped * 0.8 and w["controller_safe_entries"] == 0
+    assert s["frames"]["FA_ENC_LINK"]["captured"] == s["ticks"] - dropped  # the capture sees the bus as it was
+    assert s["final_abs_error"]["link1"] < 0.05
+
+
+def test_controller_heartbeat_loss_stops_the_rig(tmp_path):
+    """The controller stops its heartbeat at 1 s but keeps commanding: the
+    plant notices within 350 ms (plus a heartbeat period), stops, and `hil
+    run` exits 1 naming it; the run folder keeps the capture and the
+    per-tick log up to that point."""
+    out = tmp_path / "rig"
+    r = subprocess.run([sys.executable, "-m", "hil", "run", "--duration", "3", "--out", str(out), "--json",
+                        "--no-lockstep", "--fault", "heartbeat-stop:at_s=1"], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 1, r.stderr[-2000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert not s["completed"] and "controller heartbeat lost" in s["reason"]
+    lost = s["watchdogs"]["controller_heartbeat_lost"]
+    assert 0.9 <= lost["last_heartbeat_s"] <= 1.01 and lost["detected_s"] - lost["last_heartbeat_s"] <= 0.36
+    n = s["ticks"]
+    assert 1250 <= n <= 1500
+    rows = (out / "ticks.csv").read_text().splitlines()
+    assert len(rows) == n + 1
+    assert s["frames"]["FA_SYNC"]["captured"] >= n - 1

@@ -22,6 +22,20 @@ def add(p: argparse.ArgumentParser) -> None:
                    help="anti-windup clamp of each integrator state (default 1.5 rad s)")
     f.add_argument("--full-scale-log2", type=int, default=3, metavar="N",
                    help="q31/q15 state full scale 2^N rad, rad/s, rad s (default 3: 8)")
+    r = p.add_argument_group("fault rules (docs/REAL_MCU.md) and injected faults (docs/RELIABILITY.md)")
+    r.add_argument("--hold-ticks", type=int, default=5, metavar="M",
+                   help="controller: a missing sensor frame's last words are used for at most M ticks, then the "
+                        "safe state (default 5)")
+    r.add_argument("--rearm-ticks", type=int, default=10, metavar="R",
+                   help="controller: the safe state ends after R consecutive ticks of fresh words (default 10)")
+    r.add_argument("--command-timeout", type=int, default=20, metavar="N",
+                   help="plant: ticks without a valid command before the currents go to zero (default 20)")
+    r.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                   help="inject a fault, KIND:key=value,... (repeatable), e.g. drop:id=FA_ENC_LINK,p=0.05, "
+                        "busoff:at_s=1,for_ms=50, encoder-stuck:channel=1,at_s=2; kinds and keys in "
+                        "docs/RELIABILITY.md")
+    r.add_argument("--fault-seed", type=int, metavar="N", help="seed of the faults' random stream "
+                                                                "(default: the scenario's [faults] seed, else 0)")
     h = p.add_argument_group("board")
     h.add_argument("--encoder-bits", type=int, default=14, metavar="N", help="encoder resolution (default 14)")
     h.add_argument("--counts-per-rev", metavar="C1,C2,C3,C4",
@@ -38,7 +52,8 @@ OPTION_OF = {"format": "--format", "period_s": "--period", "latency_ticks": "--l
              "velocity_source": "--velocity", "velocity_cutoff_hz": "--cutoff",
              "integrator_limit_rad_s": "--integrator-limit", "state_full_scale_log2": "--full-scale-log2",
              "counts_per_rev": "--counts-per-rev", "encoder bits": "--encoder-bits", "dac_bits": "--dac-bits",
-             "i_max_a": "--i-max", "rate_lsb_rad_s": "--rate-lsb"}
+             "i_max_a": "--i-max", "rate_lsb_rad_s": "--rate-lsb", "hold_ticks": "--hold-ticks",
+             "rearm_ticks": "--rearm-ticks", "command_timeout_ticks": "--command-timeout"}
 
 
 def explain(error: Exception, context: str = "") -> str:
@@ -72,7 +87,8 @@ def config(args, table=None):
             io = IoSpec.with_encoder_bits(args.encoder_bits, **board)
         return FirmwareConfig(fmt=fmt, period_s=period, latency_ticks=args.latency, velocity_source=args.velocity,
                               velocity_cutoff_hz=args.cutoff, integrator_limit_rad_s=args.integrator_limit,
-                              state_full_scale_log2=args.full_scale_log2, io=io)
+                              state_full_scale_log2=args.full_scale_log2, hold_ticks=args.hold_ticks,
+                              rearm_ticks=args.rearm_ticks, command_timeout_ticks=args.command_timeout, io=io)
     except (FirmwareConfigError, IoSpecError) as e:
         raise InputError(explain(e)) from None
 
@@ -86,10 +102,34 @@ def to_args(args) -> list[str]:
                        ("--velocity", args.velocity), ("--cutoff", args.cutoff),
                        ("--integrator-limit", args.integrator_limit), ("--full-scale-log2", args.full_scale_log2),
                        ("--encoder-bits", args.encoder_bits), ("--counts-per-rev", args.counts_per_rev),
-                       ("--dac-bits", args.dac_bits), ("--i-max", args.i_max), ("--rate-lsb", args.rate_lsb)):
+                       ("--dac-bits", args.dac_bits), ("--i-max", args.i_max), ("--rate-lsb", args.rate_lsb),
+                       ("--hold-ticks", args.hold_ticks), ("--rearm-ticks", args.rearm_ticks),
+                       ("--command-timeout", args.command_timeout), ("--fault-seed", args.fault_seed)):
         if value is not None:
             out += [opt, repr(value) if isinstance(value, float) else str(value)]
+    for spec in args.fault:
+        out += ["--fault", spec]
     return out
+
+
+def fault_plan(args, scenario):
+    """The scenario's [faults] plus the --fault options (seed: --fault-seed,
+    else the scenario's)."""
+    import dataclasses
+
+    from hil import faults as X
+    from hil.errors import InputError
+
+    try:
+        extra = [X.parse(s) for s in args.fault]
+    except X.FaultError as e:
+        raise InputError(f"--fault: {e}") from None
+    plan = scenario.faults.plus(*extra)
+    if args.fault_seed is not None:
+        if not 0 <= args.fault_seed < 2 ** 63:
+            raise InputError(f"--fault-seed: expected a whole number >= 0, got {args.fault_seed}")
+        plan = dataclasses.replace(plan, seed=args.fault_seed)
+    return plan
 
 
 def gain_table(path: str | None, fmt: str, period_s: float):

@@ -63,6 +63,13 @@ def run(args) -> int:
             if cap and time.time() >= next_flush:
                 cap.flush()
                 next_flush = time.time() + 0.1
+        # stopped: take what is still in the socket's buffer (the last frames of the run) before closing
+        drain_end = time.time() + 0.5
+        while time.time() < drain_end and (msg := bus.recv(0.0)) is not None:
+            if cap:
+                cap.on_message(msg)
+            if args.decode:
+                print(describe(contract, msg), flush=True)
     finally:
         if cap:
             cap.close()

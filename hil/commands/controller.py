@@ -60,10 +60,14 @@ def run(args) -> int:
         node = ControllerNode(F.Contract(), create(args.backend, config, table, sc.theta1_rad, sc.theta2_rad))
     sched = set_realtime(args.rt_priority, args.cpu)
     stop = Stop().install()
+    plan = _firmware_options.fault_plan(args, sc)
+    injector = plan.injector() if plan.has_frame_faults else None
+    hb_stop = [f.at_s for f in plan.of(("heartbeat-stop",))]
     bus = open_bus(_bus_options.spec(args))
     try:
         stats = serve(bus, node, config.period_s, config.latency_ticks, stop, args.trigger, args.duration,
-                      on_ready=(lambda: print("READY", flush=True)) if args.ready else None)
+                      on_ready=(lambda: print("READY", flush=True)) if args.ready else None, injector=injector,
+                      heartbeat_stop_s=min(hb_stop) if hb_stop else None)
     finally:
         bus.shutdown()
     stats.update(backend=args.backend, format=config.fmt, trigger=args.trigger, latency_ticks=config.latency_ticks,

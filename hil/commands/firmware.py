@@ -26,7 +26,6 @@ import sys
 import time
 
 from hil.commands import _firmware_options
-from hil.validate import ticks
 
 HELP = "run the emulated firmware in a scenario, or export its config and test vectors for a target"
 
@@ -117,7 +116,7 @@ def _run_scenario(args, table, config) -> int:
     if args.json:
         print(json.dumps(report.json_safe(out), indent=2))
         return 0 if lr.completed else 1
-    print(f"{sc.title}: firmware {config.fmt} ({args.backend}), latency {ticks(config.latency_ticks)}, "
+    print(f"{sc.title}: firmware {config.fmt} ({args.backend}), latency {config.latency_ticks:g} tick{'' if config.latency_ticks == 1 else 's'}, "
           f"{config.io.dac_bits}-bit DAC over +/-{config.io.i_max_a:g} A")
     if not lr.completed:
         print(f"DIVERGED at t = {lr.diverged_at_s:.3f} s")

@@ -34,8 +34,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fmi", type=int, choices=(2, 3), default=3, help="plant FMU version (default 3)")
     p.add_argument("--wait", type=float, default=10.0, metavar="S",
                    help="how long to wait for the controller's heartbeat (default 10)")
-    p.add_argument("--command-timeout", type=int, default=20, metavar="TICKS",
-                   help="ticks without a valid command before the currents go to zero (default 20)")
     p.add_argument("--ready", action="store_true", help="print READY on stdout once the bus is open")
     _bus_options.add(p)
     _bus_options.add_scheduling(p)
@@ -60,7 +58,8 @@ def run(args) -> int:
     ready = (lambda: print("READY", flush=True)) if args.ready else None
     try:
         rep = plant.run_node(sc, config, _bus_options.spec(args), n, args.out, args.fmi, args.wait,
-                             args.command_timeout, stop=stop, on_ready=ready, scheduling=sched)
+                             stop=stop, on_ready=ready, scheduling=sched,
+                             faults=_firmware_options.fault_plan(args, sc))
     except plant.RigError as e:
         print(f"hil plant: {e}", file=sys.stderr)
         return 1

@@ -66,8 +66,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args) -> int:
     from hil import scenario as S
     from hil.errors import InputError
-    from hil.rig import summary as R
-    from hil.rig.supervisor import run_rig, write_json
 
     config = _firmware_options.config(args)
     sc = S.load(args.scenario)
@@ -76,8 +74,9 @@ def run(args) -> int:
     if not 0 < args.duration <= 3600:
         raise InputError(f"--duration must be in (0, 3600] s, got {args.duration}")
     out = pathlib.Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"--out {out}: exists and is not a folder")
+    from hil.errors import check_output_folder
+
+    check_output_folder(out)
     fw = _firmware_options.to_args(args)
     bus_args = bus.to_args()
     common = ["--scenario", args.scenario, *bus_args]
@@ -108,9 +107,36 @@ def run(args) -> int:
             server = address(bus.channel)
         except ValueError as e:
             raise InputError(f"--channel: {e}") from None
+    plan = _firmware_options.fault_plan(args, sc)
+    node_faults = plan.of(("kill", "pause", "restart-transport"))
+    for f in node_faults:
+        if f.kind == "restart-transport" and bus.interface != "remote":
+            raise InputError(f"--fault {f.describe()}: only the remote interface has a transport server to restart")
+        if f.at_s >= args.duration:
+            raise InputError(f"--fault {f.describe()}: at_s={f.at_s:g} is not inside the run's {args.duration:g} s")
+        if f.kind in ("kill", "pause") and f.node == "controller" and args.backend == "external":
+            raise InputError(f"--fault {f.describe()}: the controller is a board on the bus, not a process of ours")
+    from bus.files import run_folder
+
+    with run_folder(out, "hil run", {"scenario": sc.name, "duration_s": args.duration, "backend": args.backend,
+                                     "faults": plan.describe()}) as state:
+        for stale in ("summary.json", "summary.txt", "plant.json", "controller.json", "ticks.csv"):
+            (out / stale).unlink(missing_ok=True)  # a folder holds one run, never parts of two
+        code = _run_and_summarise(args, out, sc, config, table, bus, plant_args, ctrl_args, bus_args, cap_cpu,
+                                  plant_cpu, ctrl_cpu, progress, show, server, node_faults)
+        state.completed = code == 0
+        state.reason = None if code == 0 else (json.loads((out / "summary.json").read_text()).get("reason")
+                                               if (out / "summary.json").exists() else "no summary")
+    return code
+
+
+def _run_and_summarise(args, out, sc, config, table, bus, plant_args, ctrl_args, bus_args, cap_cpu, plant_cpu,
+                       ctrl_cpu, progress, show, server, node_faults) -> int:
+    from hil.rig import summary as R
+    from hil.rig.supervisor import run_rig, write_json
+
     outcome = run_rig(out, plant_args, None if args.backend == "external" else ctrl_args, [*bus_args, *cap_cpu],
-                      args.duration,
-                      progress, server)
+                      args.duration, progress, server, node_faults)
     outcome["cpu_layout"] = {"plant": plant_cpu, "controller": ctrl_cpu, "capture": cap_cpu}
     if show:
         print("\r" + " " * 40 + "\r", end="", file=sys.stderr)

@@ -59,36 +59,53 @@ def run(args) -> int:
         scenarios = [s.with_disturbance_mode(args.disturbance) for s in scenarios]
     if args.gains:
         scenarios = [dataclasses.replace(s, gains=args.gains) for s in scenarios]
+    from bus.files import run_folder
+    from hil.errors import check_output_folder
+
+    for sc in scenarios:
+        check_output_folder(pathlib.Path(args.out) / sc.name)
+        if sc.faults:
+            raise InputError(f"{sc.source}: [faults] act on the firmware's frames, sensors and drivers; run this "
+                             f"scenario with `hil firmware run` or `hil run`, not with the float law")
     out_json = {}
     show = not args.quiet and sys.stderr.isatty()
     with PlantFMU(fmi_version=args.fmi) as plant:
         for sc in scenarios:
-            t0 = time.perf_counter()
-
-            def progress(what, frac, name=sc.name):
-                if show:
-                    print(f"\r[{name}] {what:<18} {frac * 100:5.1f} %", end="", file=sys.stderr, flush=True)
-
-            result = S.run(sc, plant=plant, progress=progress)
-            wall_s = time.perf_counter() - t0
-            if show:
-                print("\r" + " " * 40 + "\r", end="", file=sys.stderr)
             folder = pathlib.Path(args.out) / sc.name
-            data = result.to_json()
-            data["wall_time_s"] = wall_s
-            data["real_time_factor"] = sum(len(r.u_a) for r in result.runs.values()) * sc.period_s / wall_s
-            files = report.write_csv(result, folder)
-            if not args.no_plots:
-                files += report.write_plots(result, folder)
-            report.write_json(folder / "results.json", report.json_safe(data))
-            out_json[sc.name] = data
-            if not args.json:
-                print(report.format_tables(result))
-                print(f"{sc.name}: {wall_s:.2f} s wall, {data['real_time_factor']:.0f}x real time; "
-                      f"{len(files) + 1} files in {folder}/\n")
-            elif not args.quiet:
-                print(f"[{sc.name}] done in {wall_s:.2f} s, files in {folder}/", file=sys.stderr)
+            with run_folder(folder, "hil scenario", {"scenario": sc.name, "source": str(sc.source)}):
+                out_json[sc.name] = _run_one(sc, plant, folder, args, show)
     if args.json:
         print(json.dumps(report.json_safe(out_json if len(out_json) > 1 else next(iter(out_json.values()))),
                          indent=2))
     return 0
+
+
+def _run_one(sc, plant, folder: pathlib.Path, args, show: bool) -> dict:
+    """One scenario into its folder: CSVs, plots, results.json; returns its numbers."""
+    from hil import report
+    from hil import scenario as S
+
+    t0 = time.perf_counter()
+
+    def progress(what, frac, name=sc.name):
+        if show:
+            print(f"\r[{name}] {what:<18} {frac * 100:5.1f} %", end="", file=sys.stderr, flush=True)
+
+    result = S.run(sc, plant=plant, progress=progress)
+    wall_s = time.perf_counter() - t0
+    if show:
+        print("\r" + " " * 40 + "\r", end="", file=sys.stderr)
+    data = result.to_json()
+    data["wall_time_s"] = wall_s
+    data["real_time_factor"] = sum(len(r.u_a) for r in result.runs.values()) * sc.period_s / wall_s
+    files = report.write_csv(result, folder)
+    if not args.no_plots:
+        files += report.write_plots(result, folder)
+    report.write_json(folder / "results.json", report.json_safe(data))
+    if not args.json:
+        print(report.format_tables(result))
+        print(f"{sc.name}: {wall_s:.2f} s wall, {data['real_time_factor']:.0f}x real time; "
+              f"{len(files) + 1} files in {folder}/\n")
+    elif not args.quiet:
+        print(f"[{sc.name}] done in {wall_s:.2f} s, files in {folder}/", file=sys.stderr)
+    return data

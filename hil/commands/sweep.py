@@ -69,26 +69,36 @@ def run(args) -> int:
             raise InputError(f"--metric: {args.metric!r} is not a column of results.csv")
         print(f"wrote {R.heatmap(folder, sweep, rows, x, y, args.metric)}")
         return 0
+    from bus.files import run_folder
+    from hil.errors import check_output_folder
+
+    if args.workers < 1:
+        raise InputError(f"--workers must be >= 1, got {args.workers}")
     if args.resume:
         folder = pathlib.Path(args.resume)
         source = folder / "sweep.toml"
         if not source.exists():
             raise InputError(f"--resume {folder}: no sweep.toml there (not a sweep folder)")
         sweep = W.load(source)
-    else:
-        if not args.file:
-            raise InputError("give a sweep file, --resume DIR or --plot DIR")
-        sweep = W.load(args.file)
-        folder = pathlib.Path(args.out or f"runs/sweep-{sweep.name}")
-        if folder.exists() and not folder.is_dir():
-            raise InputError(f"--out {folder}: exists and is not a folder")
+        with run_folder(folder, "hil sweep --resume", {"sweep": str(source)}) as state:
+            return _execute(args, sweep, folder, state)
+    if not args.file:
+        raise InputError("give a sweep file, --resume DIR or --plot DIR")
+    sweep = W.load(args.file)
+    folder = pathlib.Path(args.out or f"runs/sweep-{sweep.name}")
+    check_output_folder(folder)
+    with run_folder(folder, "hil sweep", {"sweep": str(sweep.path)}) as state:
         if (folder / "results.csv").exists():
             raise InputError(f"--out {folder}: has results.csv already; use --resume {folder} or another --out")
-        folder.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(sweep.path, folder / "sweep.toml")
         sweep = W.load(folder / "sweep.toml")  # gain-table paths relative to the copy
-    if args.workers < 1:
-        raise InputError(f"--workers must be >= 1, got {args.workers}")
+        return _execute(args, sweep, folder, state)
+
+
+def _execute(args, sweep, folder, state) -> int:
+    from hil import sweep as W
+    from hil import sweep_report as R
+
     total = len(sweep.points())
     bar = None
     if not args.quiet and sys.stderr.isatty():
@@ -119,6 +129,9 @@ def run(args) -> int:
     for p in paths:
         print(f"  {p}")
     print(R.summary_lines(sweep, rows)[0] if rows else "")
+    state.completed = bool(not interrupted and res and res["done"] == total)
+    state.reason = f"interrupted after {done} of {total} points" if interrupted else \
+        f"{done} of {total} points" if not state.completed else None
     if interrupted:
         return 130
-    return 0 if res and res["done"] == total else 1
+    return 0 if state.completed else 1

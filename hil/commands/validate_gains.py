@@ -69,12 +69,22 @@ def run(args) -> int:
     from hil import report
     from hil import scenario as S
     from hil import validate as V
-    from hil.errors import InputError
+    from hil.errors import InputError, check_output_file
 
     config = _firmware_options.config(args)
     if not 0 < args.rmse_tol < 10:
         raise InputError(f"--rmse-tol must be in (0, 10), got {args.rmse_tol}")
-    scenarios = [s for s in args.scenarios.split(",") if s]
+    import math
+
+    for opt, v in (("--envelope-angle", args.envelope_angle), ("--envelope-velocity", args.envelope_velocity)):
+        if not (math.isfinite(v) and v > 0):
+            raise InputError(f"{opt} must be a finite number > 0, got {v}")
+    scenarios = [s.strip() for s in args.scenarios.split(",") if s.strip()]
+    if not scenarios:
+        raise InputError(f"--scenarios: no scenario in {args.scenarios!r}; check 5 needs at least one")
+    for opt, path in (("--out", args.out), ("--plot", args.plot)):
+        if path:
+            check_output_file(path, opt)
     for s in scenarios:
         S.load(s)  # names the scenario if it does not exist
     design_k, source = None, None

@@ -38,29 +38,50 @@ class Stop:
 
 
 def serve(bus, node, period_s: float, latency_ticks: float, stop: Stop, trigger: str = "sync",
-          duration_s: float | None = None, on_ready=None) -> dict:
-    """Run the node on ``bus`` until ``stop`` (or ``duration_s``); returns its statistics."""
+          duration_s: float | None = None, on_ready=None, injector=None, heartbeat_stop_s: float | None = None) -> dict:
+    """Run the node on ``bus`` until ``stop`` (or ``duration_s``); returns its
+    statistics. ``injector`` (:class:`hil.faults.Injector`) puts its frame
+    faults on the frames this node sends, at the plant's time (the newest
+    FA_SYNC's tick times the period); ``heartbeat_stop_s``: from that plant
+    time on, no more heartbeats (the commands go on)."""
     import can
 
     from bus.frames import Contract
+    from hil.rig.plant import HEARTBEAT_TIMEOUT_S
 
     contract = getattr(node, "contract", None) or Contract()
+    sync_id, hb_plant_id = contract.frame_id(F.SYNC), contract.frame_id(F.HB_PLANT)
+    plant_tick = -1
+    last_plant_hb, plant_lost = None, None
     delay_s = latency_ticks * period_s
     hb_alive, next_hb = 0, 0.0
-    queue: list = []  # (due_s, seq, frame_id, data)
+    queue: list = []  # (due_s, seq, frame_id, data, already through the faults)
     seq = 0
     held: list = []  # timer trigger: the newest complete tick's answer, waiting for the timer
     next_timer = time.time() + period_s
     end = time.time() + duration_s if duration_s else None
 
-    def send(fid, data):
+    def put(fid, data):
         bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+
+    def send(fid, data):
+        if injector is None:
+            return put(fid, data)
+        nonlocal seq
+        for due, f, d in injector.transmit(max(plant_tick, 0) * period_s, [(fid, data)]):
+            if due <= max(plant_tick, 0) * period_s:
+                put(f, d)
+            else:  # a delay fault: the plant's time runs with the wall clock
+                heapq.heappush(queue, (time.time() + due - max(plant_tick, 0) * period_s, seq, f, d, True))
+                seq += 1
 
     def heartbeat(state):
         nonlocal hb_alive, next_hb
-        send(*contract.encode(F.HB_CTRL, {"state": F.HEARTBEAT_STATES[state]}, hb_alive))
-        hb_alive = (hb_alive + 1) & 0xF
         next_hb = time.time() + F.HEARTBEAT_PERIOD_S
+        if heartbeat_stop_s is not None and plant_tick * period_s >= heartbeat_stop_s and state != "stopping":
+            return
+        put(*contract.encode(F.HB_CTRL, {"state": F.HEARTBEAT_STATES[state]}, hb_alive))
+        hb_alive = (hb_alive + 1) & 0xF
 
     heartbeat("ready")
     if on_ready:
@@ -68,8 +89,8 @@ def serve(bus, node, period_s: float, latency_ticks: float, stop: Stop, trigger:
     while not stop.requested and (end is None or time.time() < end):
         now = time.time()
         while queue and queue[0][0] <= now:
-            _, _, fid, data = heapq.heappop(queue)
-            send(fid, data)
+            _, _, fid, data, faulted = heapq.heappop(queue)
+            (put if faulted else send)(fid, data)
         if trigger == "timer" and now >= next_timer:
             for fid, data in held:
                 send(fid, data)
@@ -80,11 +101,19 @@ def serve(bus, node, period_s: float, latency_ticks: float, stop: Stop, trigger:
                 next_timer = now + period_s
         if now >= next_hb:
             heartbeat("running" if node.fw_tick else "ready")
+            if last_plant_hb is not None and plant_lost is None and now - last_plant_hb > HEARTBEAT_TIMEOUT_S:
+                plant_lost = {"last_heartbeat_tick": plant_tick, "detected_after_s": round(now - last_plant_hb, 3)}
         wake = min([next_hb] + ([queue[0][0]] if queue else []) + ([next_timer] if trigger == "timer" else []))
         msg = bus.recv(max(0.0, min(wake - time.time(), 0.05)))
         if msg is None:
             continue
-        out = node.on_frame(msg.arbitration_id, bytes(msg.data))
+        fid = msg.arbitration_id
+        if fid == sync_id and len(msg.data) >= 4:
+            echo = msg.data[2] | (msg.data[3] << 8)
+            plant_tick = echo if plant_tick < 0 else plant_tick + ((echo - plant_tick) & 0xFFFF)
+        elif fid == hb_plant_id:
+            last_plant_hb = msg.timestamp
+        out = node.on_frame(fid, bytes(msg.data))
         if not out:
             continue
         if time.time() - msg.timestamp > period_s:
@@ -93,13 +122,17 @@ def serve(bus, node, period_s: float, latency_ticks: float, stop: Stop, trigger:
             held = out
         elif delay_s > 0:
             for fid, data in out:
-                heapq.heappush(queue, (msg.timestamp + delay_s, seq, fid, data))
+                heapq.heappush(queue, (msg.timestamp + delay_s, seq, fid, data, False))
                 seq += 1
         else:
             for fid, data in out:
                 send(fid, data)
     heartbeat("stopping")
-    return node.to_json()
+    stats = node.to_json()
+    stats["plant_heartbeat_lost"] = plant_lost
+    if injector is not None:
+        stats["faults"] = injector.report()
+    return stats
 
 
 def set_realtime(priority: int, cpu: int | None = None, nice: int = 0) -> str:

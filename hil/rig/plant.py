@@ -19,15 +19,17 @@ receive timestamps, so the capture can measure latencies across processes.
 from __future__ import annotations
 
 import dataclasses
+import heapq
 import time
 
 import numpy as np
 
 from bus import frames as F
-from bus.board import IoSpecError
 from hil.loop import ZERO_A, Link, StopRun
 
 SPIN_S = 0.0003  # sleep until this long before a deadline, then spin
+#: no controller heartbeat (every 100 ms) for this long ends the run: three missed heartbeats
+HEARTBEAT_TIMEOUT_S = 0.35
 
 
 class RealTimeClock:
@@ -65,31 +67,49 @@ class Received:
 
 
 class BusLink(Link):
-    """The link stage over a python-can bus (see the module doc)."""
+    """The link stage over a python-can bus (see the module doc). The
+    command rules are :class:`hil.receiver.CommandReceiver`'s; an
+    ``injector`` (:class:`hil.faults.Injector`) puts its frame faults on the
+    frames this node sends (a delayed frame goes out at the first tick at or
+    after its time). No FA_HB_CTRL for :data:`HEARTBEAT_TIMEOUT_S` ends the
+    run (:class:`hil.loop.StopRun`, the reason names the time)."""
 
     def __init__(self, bus, contract: F.Contract, driver, clock: RealTimeClock, with_rates: bool, n_ticks: int,
-                 command_timeout_ticks: int = 20):
+                 command_timeout_ticks: int = 20, injector=None):
         import can
+
+        from hil.receiver import CommandReceiver
 
         self._message = can.Message
         self.bus, self.contract, self.driver, self.clock = bus, contract, driver, clock
         self.with_rates = with_rates
-        self.timeout_ticks = command_timeout_ticks
+        self.injector = injector
+        self.receiver = CommandReceiver(contract, driver, command_timeout_ticks)
         self.cmd_id = contract.frame_id(F.CMD)
         self.hb_ctrl_id = contract.frame_id(F.HB_CTRL)
         self.status_id = contract.frame_id(F.STATUS)
         self.command_age = np.full(n_ticks, -1, dtype=np.int64)  # -1: no new command at this tick
         self.pending: list[Received] = []
-        self.accepted = 0
-        self.rejected = 0
-        self.zeroed_ticks = 0
+        self.rejected_status = 0
         self.last_status: dict | None = None
         self.last_ctrl_heartbeat_s: float | None = None
-        self._current = ZERO_A
-        self._since_command = 0
-        self._cmd_alive = F.AliveCheck()
+        self.heartbeat_lost: dict | None = None
+        self._delayed: list = []  # (due_s, seq, id, data)
+        self._seq = 0
         self._hb_alive = 0
         self._next_hb_s = 0.0
+
+    @property
+    def accepted(self) -> int:
+        return self.receiver.accepted
+
+    @property
+    def rejected(self) -> int:
+        return self.receiver.rejected + self.rejected_status
+
+    @property
+    def zeroed_ticks(self) -> int:
+        return self.receiver.zeroed_ticks
 
     # -- frames in -------------------------------------------------------------------------------------
     def drain(self) -> None:
@@ -100,49 +120,58 @@ class BusLink(Link):
     def _take(self, msg) -> None:
         fid = msg.arbitration_id
         if fid == self.cmd_id:
-            try:
-                _, v = self.contract.decode(fid, bytes(msg.data))
-                codes = (v["code1"], v["code2"])
-                self.driver.currents(codes)  # the DAC's range
-            except (F.FrameError, IoSpecError):
-                self.rejected += 1
-                return
-            if self._cmd_alive.step(v["alive"]) is None:  # a repeat: stale or replayed
-                self.rejected += 1
-                return
-            self.accepted += 1
-            self.pending.append(Received(msg.timestamp, codes, v["tick"]))
+            got = self.receiver.take(bytes(msg.data))
+            if got is not None:
+                self.pending.append(Received(msg.timestamp, got[0], got[1]))
         elif fid == self.hb_ctrl_id:
             self.last_ctrl_heartbeat_s = msg.timestamp
         elif fid == self.status_id:
             try:
                 self.last_status = self.contract.decode(fid, bytes(msg.data))[1]
             except F.FrameError:
-                self.rejected += 1
+                self.rejected_status += 1
 
     # -- the stage -------------------------------------------------------------------------------------
     def exchange(self, k, words):
         self.drain()
         deadline = self.clock.deadline(k)
+        last_hb = self.last_ctrl_heartbeat_s
+        if last_hb is not None and deadline - last_hb > HEARTBEAT_TIMEOUT_S:
+            t0 = self.clock.start_s
+            self.heartbeat_lost = {"last_heartbeat_s": round(last_hb - t0, 4), "detected_s": round(deadline - t0, 4),
+                                   "tick": k}
+            raise StopRun(f"controller heartbeat lost: the last FA_HB_CTRL came {last_hb - t0:.3f} s into the run, "
+                          f"none for {HEARTBEAT_TIMEOUT_S * 1e3:g} ms (detected at tick {k}, "
+                          f"{deadline - t0:.3f} s)")
         take = [r for r in self.pending if r.timestamp_s <= deadline]
         if take:
             newest = take[-1]
             self.pending = [r for r in self.pending if r.timestamp_s > deadline]
-            self._current = self.driver.currents(newest.codes)
+            codes = self.receiver.fresh(newest.codes)
             self.command_age[k] = k - F.echo_tick(k, newest.echo16)
-            self._since_command = 0
         else:
-            self._since_command += 1
-            if self._since_command > self.timeout_ticks:  # no valid command for too long: currents to zero
-                self._current = ZERO_A
-                self.zeroed_ticks += 1
+            codes = self.receiver.idle()
+        current = self.driver.currents(codes) if self.injector is None else \
+            self.driver.currents(self.injector.actuate(k * self.clock.period_s, codes))
         counts, rates = words
-        send, msg = self.bus.send, self._message
-        for fid, data in F.tick_frames(self.contract, k, counts, rates if self.with_rates else None):
-            send(msg(arbitration_id=fid, data=data, is_extended_id=False))
+        frames = F.tick_frames(self.contract, k, counts, rates if self.with_rates else None)
+        self._send(k * self.clock.period_s, frames)
         if time.time() >= self._next_hb_s:
             self.heartbeat("running")
-        return None, self._current, self._current, 0.0
+        return None, current, current, 0.0
+
+    def _send(self, t_s: float, frames) -> None:
+        send, msg = self.bus.send, self._message
+        if self.injector is None:
+            for fid, data in frames:
+                send(msg(arbitration_id=fid, data=data, is_extended_id=False))
+            return
+        for due, fid, data in self.injector.transmit(t_s, frames):
+            heapq.heappush(self._delayed, (due, self._seq, fid, data))
+            self._seq += 1
+        while self._delayed and self._delayed[0][0] <= t_s + 1e-9:
+            _, _, fid, data = heapq.heappop(self._delayed)
+            send(msg(arbitration_id=fid, data=data, is_extended_id=False))
 
     def heartbeat(self, state: str) -> None:
         fid, data = self.contract.encode(F.HB_PLANT, {"state": F.HEARTBEAT_STATES[state]}, self._hb_alive)
@@ -168,10 +197,14 @@ class BusLink(Link):
 
 # -- the node's run ---------------------------------------------------------------------------------------
 def run_node(scenario, config, bus_spec, n_ticks: int, out_dir, fmi_version: int = 3, wait_s: float = 10.0,
-             command_timeout_ticks: int = 20, stop=None, on_ready=None, scheduling: str = "") -> dict:
+             command_timeout_ticks: int | None = None, stop=None, on_ready=None, scheduling: str = "",
+             faults=None) -> dict:
     """Open the bus and the FMU, wait for the controller's heartbeat, run
     ``n_ticks`` real-time ticks; write ``plant.json`` and ``ticks.csv`` into
-    ``out_dir`` (also when stopped early) and return the plant's report."""
+    ``out_dir`` (also when stopped early) and return the plant's report.
+    ``faults`` (a :class:`hil.faults.FaultPlan`, default the scenario's): its
+    frame faults on the frames this node sends, its sensor and driver faults
+    on the board."""
     import gc
     import pathlib
 
@@ -187,11 +220,19 @@ def run_node(scenario, config, bus_spec, n_ticks: int, out_dir, fmi_version: int
     contract = F.Contract()
     params = Params(g=scenario.g_mps2)
     with_rates = config.velocity_source == "sensor"
+    plan = faults if faults is not None else scenario.faults
+    injector = plan.injector() if plan else None
+    timeout = command_timeout_ticks if command_timeout_ticks is not None else config.command_timeout_ticks
+    sense = sense_stage(config)
+    if injector is not None:
+        from hil.lockstep import FaultStage
+
+        sense = FaultStage(injector, config.period_s).sense(sense)
     bus = open_bus(bus_spec)
     try:
         with PlantFMU(fmi_version=fmi_version) as plant:
             clock = RealTimeClock(config.period_s, n_ticks, stop=stop)
-            link = BusLink(bus, contract, CurrentDriver(config.io), clock, with_rates, n_ticks, command_timeout_ticks)
+            link = BusLink(bus, contract, CurrentDriver(config.io), clock, with_rates, n_ticks, timeout, injector)
             if on_ready:
                 on_ready()
             if not link.wait_for_controller(wait_s, stop):
@@ -204,7 +245,7 @@ def run_node(scenario, config, bus_spec, n_ticks: int, out_dir, fmi_version: int
             clock.start_s = time.time() + 0.02
             gc.disable()  # no collector pauses inside the real-time loop
             try:
-                r = loop.run(plant, scenario, sense_stage(config), link, params, period_s=config.period_s,
+                r = loop.run(plant, scenario, sense, link, params, period_s=config.period_s,
                              n_steps=n_ticks, pace=clock)
             finally:
                 gc.enable()
@@ -216,6 +257,7 @@ def run_node(scenario, config, bus_spec, n_ticks: int, out_dir, fmi_version: int
     n = r.n_ticks
     report = plant_report(scenario, config, bus_spec, run, r, clock, link, n)
     report["scheduling"] = scheduling
+    report["faults"] = injector.report() if injector is not None else []
     write_ticks_csv(out_dir / "ticks.csv", run, clock, link, n)
     _write_json(out_dir / "plant.json", report)
     return report
@@ -257,6 +299,7 @@ def plant_report(scenario, config, bus_spec, run, r, clock, link, n: int) -> dic
         # applied a tick or more after the run's best case: it missed the tick it was meant for
         "commands_late": int((age[fresh] > best_age).sum()) if fresh.any() else 0,
         "commands_superseded": link.accepted - int(fresh.sum()) - len(link.pending),
+        "command_timeouts": link.receiver.timeouts, "controller_heartbeat_lost": link.heartbeat_lost,
         "last_controller_status": link.last_status, "energy": r.energy,
     }
 

@@ -31,6 +31,15 @@ def load_json(path: pathlib.Path):
         return None
 
 
+def _reason(outcome: dict, plant: dict) -> str | None:
+    """Why the run did not complete: the supervisor's word, unless the plant
+    stopped itself and said why (a lost heartbeat)."""
+    said = outcome.get("reason")
+    if plant.get("stopped") and (said is None or said.startswith("plant exited")):
+        return f"plant stopped: {plant['stopped']}"
+    return said
+
+
 def build(out: pathlib.Path, outcome: dict, bus_json: dict, config, scenario, lockstep=None) -> dict:
     contract = F.Contract()
     plant = load_json(out / "plant.json") or {}
@@ -51,7 +60,7 @@ def build(out: pathlib.Path, outcome: dict, bus_json: dict, config, scenario, lo
                                  late=plant.get("commands_late"), rejected=plant.get("commands_rejected"))
     summary = {
         "completed": bool(outcome["completed"] and plant.get("completed")),
-        "reason": outcome.get("reason") or plant.get("stopped"),
+        "reason": _reason(outcome, plant),
         "exit_codes": outcome.get("exit_codes"),
         "scenario": scenario.name, "desired_rad": [scenario.theta1_rad, scenario.theta2_rad], "ticks": plant.get("ticks"), "period_s": config.period_s,
         "firmware": config.to_json(), "bus": bus_json,
@@ -65,6 +74,14 @@ def build(out: pathlib.Path, outcome: dict, bus_json: dict, config, scenario, lo
         "bus_load_percent": cap["bus_load_percent"] if cap else None,
         "bus_load_worst_case_percent": worst["load_percent"], "bus_fits": worst["fits"],
         "controller": ctrl, "lockstep": lockstep,
+        "faults": {"plant": plant.get("faults", []), "controller": ctrl.get("faults", []),
+                   "nodes": outcome.get("node_faults", [])},
+        "watchdogs": {"ticks_at_zero_current": plant.get("ticks_at_zero_current"),
+                      "command_timeouts": plant.get("command_timeouts"),
+                      "controller_heartbeat_lost": plant.get("controller_heartbeat_lost"),
+                      "plant_heartbeat_lost": ctrl.get("plant_heartbeat_lost"),
+                      "controller_safe_entries": ctrl.get("safe_entries"),
+                      "controller_held_ticks": ctrl.get("held_ticks")},
         "scheduling": {"plant": plant.get("scheduling"), "controller": ctrl.get("scheduling")},
         "files": sorted(p.name for p in out.iterdir() if p.is_file() and not p.name.startswith(".")),
     }
@@ -135,6 +152,20 @@ def text(s: dict) -> str:
         got = "" if e.get("received") is None else e["received"]
         late = "" if e.get("late") is None else e["late"]
         lines.append(f"{name:<14} {sent:>7} {e['captured']:>9} {e['lost']:>5} {e['bad_crc']:>8} {got:>9} {late:>5}")
+    fl = s.get("faults") or {}
+    injected = [(who, f) for who in ("plant", "controller") for f in fl.get(who, []) if f.get("injected")]
+    if injected or fl.get("nodes"):
+        lines.append("faults injected:")
+        lines += [f"  {who}: {f['fault']} x{f['injected']}" for who, f in injected]
+        lines += [f"  at {n['done_at_s']:.3f} s: {n['fault']}: {n['result']}" for n in fl.get("nodes", [])]
+    w = s.get("watchdogs") or {}
+    if any(w.get(k) for k in w):
+        lines.append(f"watchdogs: plant {w.get('ticks_at_zero_current')} ticks at zero current "
+                     f"({w.get('command_timeouts')} timeouts); controller safe state entered "
+                     f"{w.get('controller_safe_entries')} times, {w.get('controller_held_ticks')} ticks on held words")
+        for who in ("controller_heartbeat_lost", "plant_heartbeat_lost"):
+            if w.get(who):
+                lines.append(f"  {who.replace('_', ' ')}: {w[who]}")
     return "\n".join(lines)
 
 

@@ -91,12 +91,18 @@ def child_argv(command: str, *args: str) -> list[str]:
 
 
 def run_rig(out: pathlib.Path, plant_args: list[str], controller_args: list[str] | None, capture_args: list[str],
-            duration_s: float, progress=None, remote_server: tuple[str, int] | None = None) -> dict:
+            duration_s: float, progress=None, remote_server: tuple[str, int] | None = None,
+            node_faults=()) -> dict:
     """Run the three nodes (and, for the ``remote`` interface, the
     python-can-remote server they meet at, first; no controller where
     ``controller_args`` is None: a board on the bus is the controller);
-    returns {"completed", "reason", "exit_codes"} and leaves each node's files
-    in ``out``."""
+    returns {"completed", "reason", "exit_codes", "node_faults"} and leaves
+    each node's files in ``out``.
+
+    ``node_faults`` (:class:`hil.faults.Fault` of kind kill, pause or
+    restart-transport) are done to the children at their ``at_s`` after the
+    plant's first tick (about: the supervisor polls every 10 ms), each logged
+    with the time it was done."""
     out.mkdir(parents=True, exist_ok=True)
     children = [] if remote_server is None else [
         Child("remote", [sys.executable, "-m", "bus.remote", "--host", remote_server[0], "--port",
@@ -115,13 +121,25 @@ def run_rig(out: pathlib.Path, plant_args: list[str], controller_args: list[str]
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     reason, completed = None, False
+    done: list[dict] = []
     try:
         for c in children:
             c.start(out)
             c.wait_ready(30.0)
         plant = by["plant"]
         t0, end = time.time(), time.time() + duration_s + 30.0
+        todo = sorted(((f.at_s, i, f) for i, f in enumerate(node_faults)), key=lambda e: e[:2])
+        resume: list = []  # (time, child) to SIGCONT
         while plant.alive and time.time() < end:
+            now = time.time() - t0
+            while todo and todo[0][0] <= now:
+                _, _, f = todo.pop(0)
+                done.append(_do_fault(f, by, now, resume, out))
+            for when, c in list(resume):
+                if when <= now:
+                    if c.alive:
+                        c.proc.send_signal(signal.SIGCONT)
+                    resume.remove((when, c))
             if interrupted:
                 reason = f"interrupted (signal {interrupted[0]})"
                 plant.stop()
@@ -136,7 +154,7 @@ def run_rig(out: pathlib.Path, plant_args: list[str], controller_args: list[str]
                 break
             if progress:
                 progress(min(1.0, (time.time() - t0) / max(duration_s, 1e-9)))
-            time.sleep(0.05)
+            time.sleep(0.01 if todo or resume else 0.05)
         if plant.alive:
             reason = reason or "the plant did not finish in time"
             plant.stop()
@@ -149,10 +167,44 @@ def run_rig(out: pathlib.Path, plant_args: list[str], controller_args: list[str]
     finally:
         codes = {}
         for c in reversed(children):
+            if c.alive:
+                c.proc.send_signal(signal.SIGCONT)  # a paused child must be able to stop
             codes[c.name] = c.stop()
         for s, h in old.items():
             signal.signal(s, h)
-    return {"completed": completed, "reason": reason, "exit_codes": codes, "interrupted": bool(interrupted)}
+    return {"completed": completed, "reason": reason, "exit_codes": codes, "interrupted": bool(interrupted),
+            "node_faults": done}
+
+
+def _do_fault(fault, by: dict, now_s: float, resume: list, out: pathlib.Path) -> dict:
+    """One node fault, now; returns what was done and when."""
+    entry = {"fault": fault.describe(), "done_at_s": round(now_s, 3)}
+    if fault.kind == "restart-transport":
+        server = by.get("remote")
+        if server is None:
+            entry["result"] = "no transport server to restart"
+            return entry
+        server.stop()
+        server.ready.clear()
+        server.start(out)
+        try:
+            server.wait_ready(10.0)
+            entry["result"] = "restarted"
+        except RigFailed as e:
+            entry["result"] = str(e)
+        return entry
+    c = by.get(fault.node)
+    if c is None or not c.alive:
+        entry["result"] = f"no live {fault.node} process"
+        return entry
+    if fault.kind == "kill":
+        c.proc.kill()
+        entry["result"] = f"SIGKILL to {fault.node} (pid {c.proc.pid})"
+    else:  # pause
+        c.proc.send_signal(signal.SIGSTOP)
+        resume.append((now_s + fault.for_s, c))
+        entry["result"] = f"SIGSTOP to {fault.node} (pid {c.proc.pid}) for {fault.for_s * 1e3:g} ms"
+    return entry
 
 
 def write_json(path: pathlib.Path, data) -> None:

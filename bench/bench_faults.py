@@ -1,0 +1,81 @@
+"""Each fault of hil/faults.py injected in lock-step on scenario 4.1 (2 s,
+q31, the C node; seeded, so every run gives the same table): how often it
+acted, how the nodes detected it, whether the loop survived, how soon the
+controller reached its safe state, and the frames lost. The table goes in
+docs/RELIABILITY.md.
+
+    .venv/bin/python bench/bench_faults.py [--backend c|python] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+
+import numpy as np
+
+from firmware_model import gains as G
+from firmware_model.firmware import FirmwareConfig
+from hil import faults as X
+from hil import paper
+from hil import scenario as S
+from hil.spec import RunSpec, run_spec
+from plant_fmu.fmu import PlantFMU
+
+CASES = [
+    "none", "drop:p=0.05", "drop:id=FA_ENC_LINK,p=0.2", "delay:id=FA_ENC_MOTOR,delay_ms=2,p=0.1", "duplicate:p=0.05",
+    "corrupt:p=0.05", "burst:id=FA_ENC_LINK,n=3,at_s=1", "burst:id=FA_ENC_LINK,n=30,at_s=1",
+    "burst:id=FA_CMD,n=40,at_s=1", "replay:id=FA_ENC_LINK,p=0.05", "busoff:at_s=1,for_ms=50",
+    "encoder-stuck:channel=1,at_s=1,for_ms=100", "encoder-jump:channel=2,counts=50,at_s=1",
+    "driver-stuck:motor=1,code=200,at_s=1,for_ms=50",
+]
+
+
+def run_case(plant, text: str, backend: str) -> dict:
+    sc = dataclasses.replace(S.load("fixed-point"), horizon_s=2.0)
+    table = G.quantize(np.hstack([paper.K_LQR, paper.K_I]), "q31")
+    fault = X.parse(text) if text != "none" else None
+    spec = RunSpec(sc, table, FirmwareConfig(), backend, framed=True,
+                   faults=X.FaultPlan((fault,) if fault else (), seed=1))
+    lr, fw = run_spec(spec, plant)
+    node = fw.node.to_json()
+    injected = sum(lr.injector.counts.values()) if lr.injector is not None else 0
+    codes = lr.codes
+    k0 = int(round(fault.at_s / spec.config.period_s)) if fault else 0
+    safe_at = None
+    if node["safe_entries"]:
+        zero = np.flatnonzero(np.all(codes[k0:] == 0, axis=1))
+        safe_at = int(zero[0]) if zero.size else None
+    err = float(np.max(np.abs(lr.run.x[-1, [0, 2]] - lr.run.x_d[[0, 2]]))) if lr.completed else float("inf")
+    return {"fault": text, "injected": injected, "ctrl_rx_errors": node["rx_errors"],
+            "ctrl_lost_frames": node["lost_frames"], "ctrl_held_ticks": node["held_ticks"],
+            "ctrl_safe_entries": node["safe_entries"], "ctrl_safe_ticks": node["safe_ticks"],
+            "ticks_to_safe": safe_at, "plant_rejected": fw.receiver.rejected,
+            "plant_zero_current_ticks": fw.receiver.zeroed_ticks, "survived": bool(lr.completed),
+            "final_link_error_rad": err}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--backend", choices=("c", "python"), default="c")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+    with PlantFMU(fmi_version=3) as plant:
+        rows = [run_case(plant, c, args.backend) for c in CASES]
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return
+    print("| fault | injected | ctrl refused | ctrl lost | held ticks | safe entries | safe ticks | ticks to safe "
+          "| plant refused | plant ticks at 0 A | survived | final link error (rad) |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| `{r['fault']}` | {r['injected']} | {r['ctrl_rx_errors']} | {r['ctrl_lost_frames']} | "
+              f"{r['ctrl_held_ticks']} | {r['ctrl_safe_entries']} | {r['ctrl_safe_ticks']} | "
+              f"{'' if r['ticks_to_safe'] is None else r['ticks_to_safe']} | {r['plant_rejected']} | "
+              f"{r['plant_zero_current_ticks']} | {'yes' if r['survived'] else 'NO'} | "
+              f"{r['final_link_error_rad']:.2e} |")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,181 @@
+"""Bad input refused the way a good Unix tool refuses it: exit 2, a message
+naming the file, line, field or option, no traceback, before any long work;
+and run folders that say what they hold (manifest.json) and are never
+written by two runs at once."""
+
+import json
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from bus.files import FolderBusy, run_folder
+from firmware_model import gains as G
+from hil import paper
+from hil import scenario as S
+
+HIL = [sys.executable, "-m", "hil"]
+TABLE = G.quantize(np.hstack([paper.K_LQR, paper.K_I]), "q31")
+
+
+def hil(*args, timeout=120):
+    return subprocess.run([*HIL, *map(str, args)], capture_output=True, text=True, timeout=timeout)
+
+
+def refused(r, *words):
+    assert r.returncode == 2, (r.returncode, r.stderr[-800:])
+    assert "Traceback" not in r.stderr, r.stderr
+    for w in words:
+        assert w in r.stderr, (w, r.stderr)
+
+
+def _scenario(tmp_path, name, replace=(), extra=""):
+    text = (S.SCENARIO_DIR / "fixed-point.toml").read_text()
+    for a, b in replace:
+        assert a in text, a
+        text = text.replace(a, b)
+    p = tmp_path / f"{name}.toml"
+    p.write_text(text + extra)
+    return p
+
+
+SCENARIO_CASES = [
+    ("period1", [("period_s = 0.001", "period_s = 1.0")], "", "field 'period_s'"),
+    ("period_tiny", [("period_s = 0.001", "period_s = 1e-9")], "", "field 'period_s'"),
+    ("horizon", [("horizon_s = 20.0", "horizon_s = 1e9")], "", "field 'horizon_s'"),
+    ("horizon_hours", [("horizon_s = 20.0", "horizon_s = 1e5")], "", "field 'horizon_s'"),
+    ("pi0", [('theta1_rad = "pi/2"', 'theta1_rad = "pi/0"')], "", "divides by zero"),
+    ("nan", [('theta1_rad = "pi/2"', "theta1_rad = nan")], "", "desired.theta1_rad"),
+    ("traversal", [('name = "fixed-point"', 'name = "../../x"')], "", "field 'name'"),
+    ("absolute", [('name = "fixed-point"', 'name = "/tmp/x"')], "", "field 'name'"),
+    ("desired_extra", [("[desired]", "[desired]\nthetaX_rad = 1")], "", "desired.thetaX_rad"),
+    ("initial_num", [("[initial]\nstate = [0, 0, 0, 0, 0, 0, 0, 0]\n", ""), ("[desired]", "initial = 5\n[desired]")],
+     "", "field 'initial'"),
+    ("faults", [], '\n[faults]\ndrop = {p = 3}\n', "key 'p'"),
+]
+
+
+@pytest.mark.parametrize("name,replace,extra,words", SCENARIO_CASES, ids=[c[0] for c in SCENARIO_CASES])
+def test_bad_scenarios_are_refused_at_once(tmp_path, name, replace, extra, words):
+    p = _scenario(tmp_path, name, replace, extra)
+    with pytest.raises(S.ScenarioError, match=None) as e:
+        S.load(p)
+    assert words in str(e.value) and str(p) in str(e.value)
+
+
+def test_bad_scenarios_through_the_cli(tmp_path):
+    t0 = time.time()
+    refused(hil("scenario", tmp_path / "nope.toml"), "no such file")
+    big = _scenario(tmp_path, "huge", [("period_s = 0.001", "period_s = 5.0")])
+    h = tmp_path / "t.h"
+    G.write(TABLE, h)
+    refused(hil("firmware", "run", h, "--scenario", big), "period_s")
+    d = tmp_path / "dir.toml"
+    d.mkdir()
+    refused(hil("scenario", d), "not a regular file")
+    fifo = tmp_path / "fifo.toml"
+    os.mkfifo(fifo)
+    refused(hil("scenario", fifo), "not a regular file")
+    assert time.time() - t0 < 60  # refused, not run
+
+
+def test_gain_table_edge_cases(tmp_path):
+    h = tmp_path / "t.h"
+    G.write(TABLE, h)
+    text = h.read_text()
+    # valid C the reader accepts: suffixes, parentheses, comments inside the array and a commented-out #define
+    variants = {
+        "suffix": text.replace(f"#define FLEXARM_PERIOD_US {TABLE.period_us}u", f"#define FLEXARM_PERIOD_US "
+                                                                                 f"{TABLE.period_us}UL"),
+        "parens": text.replace(f"#define FLEXARM_K_SHIFT {TABLE.shift}", f"#define FLEXARM_K_SHIFT ({TABLE.shift})"),
+        "comments": text.replace("= {\n", "= { /* K_LQR | K_I */\n").replace(
+            "#define FLEXARM_K_SHIFT", "/* #define FLEXARM_K_SHIFT 99 */\n// #define FLEXARM_K_SHIFT 98\n"
+                                       "#define FLEXARM_K_SHIFT"),
+        "int_min": text.replace(str(int(TABLE.raw[0, 0])), f"({int(TABLE.raw[0, 0]) + 1} - 1)", 1),
+    }
+    for name, v in variants.items():
+        p = tmp_path / f"{name}.h"
+        p.write_text(v)
+        t = G.read(p)
+        assert np.array_equal(t.raw, TABLE.raw) and t.shift == TABLE.shift, name
+    twice = tmp_path / "twice.h"
+    twice.write_text(text.replace("#define FLEXARM_K_SHIFT", "#define FLEXARM_K_SHIFT 3\n#define FLEXARM_K_SHIFT"))
+    with pytest.raises(G.GainTableError, match=r"twice.h:\d+: field 'FLEXARM_K_SHIFT': defined twice"):
+        G.read(twice)
+    word = tmp_path / "word.h"
+    word.write_text(text.replace(str(int(TABLE.raw[1, 3])), "oops", 1))
+    with pytest.raises(G.GainTableError, match=r"word.h:(1[5-9]|2\d): field 'FLEXARM_K\[1\]\[3\]': cannot read"):
+        G.read(word)
+    d = G.to_json(TABLE)
+    for field, value, words in (("shift", None, "field 'shift'"), ("numeric_format", ["q31"], "numeric_format"),
+                                ("period_us", -1, "period_us"), ("shift", 32767, "field 'shift'")):
+        p = tmp_path / "j.json"
+        p.write_text(json.dumps(dict(d, **{field: value})))
+        with pytest.raises(G.GainTableError, match=words):
+            G.read(p)
+    p.write_text("5")
+    with pytest.raises(G.GainTableError, match="top level must be an object"):
+        G.read(p)
+    z = tmp_path / "zero.bin"
+    z.symlink_to("/dev/zero")
+    with pytest.raises(G.GainTableError, match="not a regular file"):
+        G.read(z)
+
+
+def test_validate_gains_refuses_checks_that_cannot_run(tmp_path):
+    h = tmp_path / "t.h"
+    G.write(TABLE, h)
+    refused(hil("validate-gains", h, "--envelope-angle", "nan"), "--envelope-angle")
+    refused(hil("validate-gains", h, "--envelope-angle", "-1"), "--envelope-angle")
+    refused(hil("validate-gains", h, "--scenarios", ","), "--scenarios")
+    f = tmp_path / "file"
+    f.write_text("x")
+    refused(hil("validate-gains", h, "--out", f / "report.json"), "is a file")
+    refused(hil("gains", "export", "--period", "inf", "--out", tmp_path / "g.h"), "period")
+    refused(hil("firmware", "run", h, "--hold-ticks", "-1"), "--hold-ticks")
+
+
+def test_run_folders_have_a_manifest_and_one_writer(tmp_path):
+    out = tmp_path / "runs"
+    r = hil("scenario", "fixed-point", "--out", out, "--no-plots", "--json")
+    assert r.returncode == 0, r.stderr
+    m = json.loads((out / "fixed-point" / "manifest.json").read_text())
+    assert m["completed"] is True and m["reason"] is None and "results.json" in m["files"]
+    assert not (out / "fixed-point" / ".lock").exists()
+    # a second writer is refused while the first holds the folder
+    with run_folder(tmp_path / "busy", "test") as state:
+        with pytest.raises(FolderBusy, match=rf"another run \(pid {os.getpid()}\)"):
+            with run_folder(tmp_path / "busy", "test"):
+                pass
+        m = json.loads((tmp_path / "busy" / "manifest.json").read_text())
+        assert m["completed"] is False and m["reason"] == "running"
+        state.completed = True
+    assert json.loads((tmp_path / "busy" / "manifest.json").read_text())["completed"] is True
+    f = tmp_path / "afile"
+    f.write_text("x")
+    refused(hil("scenario", "fixed-point", "--out", f), "is a file")
+
+
+def test_sigterm_leaves_an_incomplete_manifest_and_no_temporary_files(tmp_path):
+    """SIGTERM to a sweep in the middle: exit 143 or 130, manifest.json says
+    not completed and why, no hidden half-written file is left."""
+    sweep = tmp_path / "s.toml"
+    sweep.write_text('name = "s"\nscenario = "fixed-point"\nhorizon_s = 2\n[axes]\n'
+                     'latency_ticks = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11]\n')
+    out = tmp_path / "out"
+    p = subprocess.Popen([*HIL, "sweep", str(sweep), "--out", str(out), "--quiet"], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 60
+    while time.time() < deadline and not (out / "results.csv").exists():
+        time.sleep(0.1)
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode in (130, 143) and "Traceback" not in err, err
+    m = json.loads((out / "manifest.json").read_text())
+    assert m["completed"] is False and "interrupted" in m["reason"]
+    assert not [q.name for q in out.iterdir() if q.name.startswith(".")]

@@ -1,0 +1,162 @@
+"""Faults injected in lock-step (hil/faults.py) and what the nodes do under
+them: the controller's hold, safe state and re-arm (both nodes), the plant's
+command watchdog, the CRC catching every corrupted frame, the refusals of bad
+fault specs, and a sweep over the loss rate."""
+
+import csv
+import dataclasses
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from bus import frames as F
+from firmware_model import gains as G
+from firmware_model.firmware import FirmwareConfig
+from hil import faults as X
+from hil import paper
+from hil import scenario as S
+from hil.spec import RunSpec, run_point, run_spec
+from plant_fmu.fmu import PlantFMU
+
+TABLE = G.quantize(np.hstack([paper.K_LQR, paper.K_I]), "q31")
+C = F.Contract()
+
+
+def _spec(faults, backend="c", horizon_s=2.0, **cfg):
+    sc = dataclasses.replace(S.load("fixed-point"), horizon_s=horizon_s)
+    return RunSpec(sc, TABLE, FirmwareConfig(**cfg), backend, framed=True, faults=X.FaultPlan(tuple(faults), 3))
+
+
+@pytest.fixture(scope="module")
+def plant():
+    with PlantFMU(fmi_version=3) as p:
+        yield p
+
+
+def test_parse_describe_and_refusals():
+    for text in ("drop:p=0.1", "drop:id=FA_ENC_LINK+FA_SYNC,p=0.5", "busoff:at_s=1,for_ms=50",
+                 "encoder-jump:channel=2,counts=-100", "burst:id=FA_ENC_LINK,n=5,at_s=0.5",
+                 "pause:node=controller,for_ms=200", "driver-stuck:motor=1,code=100,at_s=1,for_ms=10"):
+        f = X.parse(text)
+        assert X.parse(f.describe()) == f, text
+    for bad, words in (("drop:q=1", "unknown key 'q'"), ("drop:p=2", "key 'p'"), ("nothing", "unknown fault"),
+                       ("delay", "'delay_ms' is required"), ("drop:id=FOO", "no frame 'FOO'"),
+                       ("busoff", "'for_ms' is required"), ("kill:node=x", "key 'node'"),
+                       ("encoder-stuck:channel=5", "key 'channel'"), ("drop:p", "expected key=value"),
+                       ("drop:p=nan", "finite")):
+        with pytest.raises(X.FaultError, match=words):
+            X.parse(bad)
+    with pytest.raises(X.FaultError, match=r"f.toml: key 'faults.drop': unknown key 'x'"):
+        X.from_table({"drop": {"x": 1}}, "f.toml")
+
+
+def test_injector_is_seeded_and_drops_at_its_rate():
+    """Same seed, same frames; the loss count of p = 0.2 over 6000 frames
+    inside the binomial's 4.5 sigma."""
+    frames = [f for k in range(1000) for f in F.tick_frames(C, k, [k, 2 * k, 3 * k, 4 * k])]
+    plan = X.FaultPlan((X.parse("drop:p=0.2"),), seed=11)
+    a = plan.injector().transmit(0.0, frames)
+    assert a == plan.injector().transmit(0.0, frames)
+    assert a != X.FaultPlan(plan.faults, seed=12).injector().transmit(0.0, frames)
+    n, lost = 3000, 3000 - len(a)  # drop acts on the tick frames (and commands) only: 3 of them a tick here
+    assert abs(lost - 0.2 * n) < 4.5 * math.sqrt(n * 0.2 * 0.8), lost
+
+
+@pytest.mark.parametrize("backend", ["python", "c"])
+def test_burst_hold_safe_state_and_rearm_in_the_loop(plant, backend):
+    """30 link-encoder frames lost from 1.0 s (hold 5, re-arm 10): 5 ticks on
+    held words, then the safe state from age 6 to the 10th fresh tick: 25 +
+    9 ticks of zero codes, one entry; the plant sees zero codes then, and the
+    loop recovers (settles, no divergence)."""
+    lr, fw = run_spec(_spec([X.parse("burst:id=FA_ENC_LINK,n=30,at_s=1.0")], backend), plant)
+    j = fw.node.to_json()
+    assert (j["held_ticks"], j["safe_entries"], j["safe_ticks"], j["mode"]) == (5, 1, 34, "run")
+    assert lr.completed and lr.injector.counts["burst:id=FA_ENC_LINK,n=30,at_s=1"] == 30
+    k0 = 1000
+    assert np.all(lr.codes[k0 + 5:k0 + 39] == 0) and np.any(lr.codes[k0 + 39] != 0)
+    assert not np.all(lr.codes[k0:k0 + 5] == 0)
+    assert abs(lr.run.x[-1, 0] - lr.run.x_d[0]) < 0.05
+
+
+def test_every_corrupted_frame_is_refused(plant):
+    """One bit flipped in 3 % of the plant's frames and the commands: the
+    controller refuses every corrupted plant frame, the plant every
+    corrupted command (CRC-8 catches all single-bit errors)."""
+    plan_specs = [X.parse("corrupt:id=FA_ENC_LINK+FA_ENC_MOTOR+FA_SYNC,p=0.03"), X.parse("corrupt:id=FA_CMD,p=0.03")]
+    lr, fw = run_spec(_spec(plan_specs, horizon_s=1.0), plant)
+    sensor, command = (lr.injector.counts[f.describe()] for f in plan_specs)
+    assert sensor > 40 and command > 10
+    assert fw.node.to_json()["rx_errors"] == sensor
+    assert fw.receiver.rejected == command
+    assert lr.completed
+
+
+def test_duplicates_and_replays_are_refused(plant):
+    specs = [X.parse("duplicate:id=FA_SYNC,p=0.05"), X.parse("replay:id=FA_ENC_MOTOR,p=0.05")]
+    lr, fw = run_spec(_spec(specs, horizon_s=1.0), plant)
+    dup, rep = (lr.injector.counts[f.describe()] for f in specs)
+    assert dup > 20 and rep > 20
+    j = fw.node.to_json()
+    assert j["rx_errors"] == dup + rep  # each is a repeated alive counter
+    assert j["held_ticks"] == rep  # a replayed encoder frame leaves its tick on held words
+
+
+def test_busoff_zeroes_the_currents_after_the_timeout(plant):
+    """50 ms bus-off at 1 s: no frame either way. The plant holds the last
+    command for 20 ticks (command_timeout_ticks) and then drives zero for the
+    remaining 30; the controller, which gets no FA_SYNC, does not tick."""
+    lr, fw = run_spec(_spec([X.parse("busoff:at_s=1.0,for_ms=50")]), plant)
+    assert fw.receiver.zeroed_ticks == 30 and fw.receiver.timeouts == 1
+    assert np.all(lr.run.u_a[1021:1050] == 0) and np.any(lr.run.u_a[1019] != 0)
+    assert fw.node.to_json()["ticks"] == 2000 - 50 and lr.completed
+
+
+def test_sensor_and_driver_faults(plant):
+    """An encoder stuck for 100 ms reads one count; a jump offsets it; a
+    driver stuck at a code outputs that code's current."""
+    specs = [X.parse("encoder-stuck:channel=1,at_s=0.5,for_ms=100"), X.parse("encoder-jump:channel=2,counts=500"),
+             X.parse("driver-stuck:motor=2,code=100,at_s=1.0,for_ms=20")]
+    lr, fw = run_spec(_spec(specs, horizon_s=1.2), plant)
+    clean, _ = run_spec(_spec([], horizon_s=1.2), plant)
+    assert len(set(lr.counts[500:600, 0])) == 1 and len(set(lr.counts[400:500, 0])) > 1
+    from plant_fmu.sensors import Sensors
+
+    truth = np.array([Sensors(FirmwareConfig().io).counts(x) for x in lr.run.x[:-1]])
+    assert np.array_equal(lr.counts[:, 1] - truth[:, 1], np.full(len(truth), 500))
+    i_code = 100 * FirmwareConfig().io.i_max_a / 2 ** 11
+    # the drivers hold the code over [1.0, 1.02) s; the controller's latency is 1 tick
+    assert np.allclose(lr.run.u_a[1001:1020, 1], i_code)
+    assert not np.allclose(clean.run.u_a[1001:1020, 1], i_code)
+
+
+def test_faults_table_in_a_scenario_file_and_refusals(tmp_path):
+    base = (S.SCENARIO_DIR / "fixed-point.toml").read_text()
+    good = tmp_path / "lossy.toml"
+    good.write_text(base.replace('name = "fixed-point"', 'name = "lossy"') +
+                    '\n[faults]\nseed = 4\ndrop = {id = "FA_ENC_LINK", p = 0.01}\n'
+                    'busoff = [{at_s = 1.0, for_ms = 5}, {at_s = 2.0, for_ms = 5}]\n')
+    sc = S.load(good)
+    assert sc.faults.seed == 4 and [f.kind for f in sc.faults.faults] == ["drop", "busoff", "busoff"]
+    bad = tmp_path / "bad.toml"
+    bad.write_text(base + '\n[faults]\ndrop = {id = "FA_NOPE"}\n')
+    with pytest.raises(S.ScenarioError, match=r"bad.toml: key 'faults.drop': key 'id': no frame 'FA_NOPE'"):
+        S.load(bad)
+
+
+def test_sweep_over_the_loss_rate(tmp_path):
+    """A sweep axis over the drop probability: the map's points report what
+    was injected and what the watchdogs did; more loss, more held ticks."""
+    f = tmp_path / "loss.toml"
+    f.write_text('name = "loss"\nscenario = "fixed-point"\nhorizon_s = 1\n[axes]\n'
+                 'drop_probability = [0, 0.02, 0.2]\n')
+    r = subprocess.run([sys.executable, "-m", "hil", "sweep", str(f), "--out", str(tmp_path / "out"), "--quiet"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    rows = list(csv.DictReader(open(tmp_path / "out" / "results.csv")))
+    held = [int(r["controller_held_ticks"]) for r in rows]
+    injected = [int(r["faults_injected"]) for r in rows]
+    assert injected[0] == 0 and 0 < injected[1] < injected[2]
+    assert held[0] == 0 and 0 < held[1] < held[2]
