@@ -72,11 +72,21 @@ class Capture:
 
     def flush(self) -> None:
         """Flush every writer's file (python-can's writers have no flush of their
-        own; the BLF writer's open container is written when it fills or at close)."""
+        own). The BLF writer keeps frames in an open container until it fills
+        and writes the file header (object count, size) only at its close: here
+        the container is written and the header brought up to date, so a BLF
+        file of a capture that is killed reads back up to its last flush."""
         for w in self.writers:
             f = getattr(w, "file", None)
-            if f is not None and not f.closed:
-                f.flush()
+            if f is None or f.closed:
+                continue
+            if hasattr(w, "_flush") and hasattr(w, "_write_header") and f.seekable():  # can.BLFWriter
+                w._flush()
+                end = f.tell()
+                f.seek(0)
+                w._write_header(end)
+                f.seek(end)
+            f.flush()
 
     def close(self) -> None:
         for w in self.writers:

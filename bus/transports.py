@@ -149,7 +149,8 @@ def open_bus(spec: BusSpec, **kwargs):
                 raise TransportError("slcan: --channel names the serial port (for example /dev/ttyACM0)")
             return can.Bus(interface="slcan", channel=channel, bitrate=spec.bitrate, **kwargs)
         if spec.interface == "remote":
-            return can.Bus(interface="remote", channel=channel, bitrate=spec.bitrate, **kwargs)
+            return ReconnectingBus(lambda: can.Bus(interface="remote", channel=channel, bitrate=spec.bitrate,
+                                                   **kwargs))
         return can.Bus(interface="virtual", channel=channel, **kwargs)
     except TransportError:
         raise
@@ -216,3 +217,98 @@ def LoopbackMulticastBus(channel: str = DEFAULT_GROUP, port: int = DEFAULT_PORT,
     if _LOOPBACK is None:
         _LOOPBACK = _loopback_classes()
     return _LOOPBACK(channel, port=port, **kwargs)
+
+
+class ReconnectingBus:
+    """A bus that outlives its transport (python-can-remote's server going
+    away and coming back): a send or receive that fails on the transport
+    drops its frame (``dropped_tx``) and the bus is opened again, at most
+    every :attr:`RETRY_S`, on the next call (``reconnects``). In between,
+    sends are dropped and receives return nothing, as on a bus that is off;
+    the nodes' own watchdogs see the gap. The rest is python-can's ``BusABC``
+    interface (``send``, ``recv``, ``shutdown``, ``channel_info``)."""
+
+    RETRY_S = 0.05
+
+    def __init__(self, factory):
+        import can
+
+        try:
+            from can_remote.websocket import WebsocketClosed
+        except ImportError:  # pragma: no cover - the remote interface needs it anyway
+            WebsocketClosed = OSError
+        self._errors = (OSError, EOFError, can.CanError, WebsocketClosed)
+        self._factory = factory
+        self._bus = factory()
+        self.channel_info = getattr(self._bus, "channel_info", "")
+        self.reconnects = 0
+        self.dropped_tx = 0
+        self.outages = 0
+        self._next_try_s = 0.0
+
+    def _live(self):
+        import time
+
+        if self._bus is None and time.time() >= self._next_try_s:
+            try:
+                self._bus = self._factory()
+                self.reconnects += 1
+            except self._errors:
+                self._next_try_s = time.time() + self.RETRY_S
+        return self._bus
+
+    def _lost(self) -> None:
+        import time
+
+        bus, self._bus = self._bus, None
+        self.outages += 1
+        self._next_try_s = time.time() + self.RETRY_S
+        _close_dead(bus, self._errors)
+
+    def send(self, msg, timeout=None) -> None:
+        bus = self._live()
+        if bus is None:
+            self.dropped_tx += 1
+            return
+        try:
+            bus.send(msg, timeout)
+        except self._errors:
+            self.dropped_tx += 1
+            self._lost()
+
+    def recv(self, timeout=None):
+        import time
+
+        bus = self._live()
+        if bus is None:
+            if timeout:
+                time.sleep(min(timeout, self.RETRY_S))
+            return None
+        try:
+            return bus.recv(timeout)
+        except self._errors:
+            self._lost()
+            return None
+
+    def shutdown(self) -> None:
+        if self._bus is not None:
+            _close_dead(self._bus, self._errors)
+            self._bus = None
+
+    def to_json(self) -> dict:
+        return {"outages": self.outages, "reconnects": self.reconnects, "frames_dropped": self.dropped_tx}
+
+
+def _close_dead(bus, errors) -> None:
+    """Shut a bus down whose transport may be gone. python-can-remote's
+    shutdown fails on a dead socket before it marks the bus shut, and
+    python-can's ``BusABC.__del__`` would then try again and print the error;
+    so the socket is closed directly and the bus marked shut."""
+    import contextlib
+
+    try:
+        bus.shutdown()
+    except (*errors, Exception):
+        with contextlib.suppress(Exception):
+            bus.socket.close()
+        bus._is_shutdown = True  # BusABC's flag: nothing left to shut

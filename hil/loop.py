@@ -123,11 +123,13 @@ class LoopResult:
 
 def run(plant, scenario, sense: Callable, link: Link, params, *, period_s: float | None = None,
         n_steps: int | None = None, pace: Callable[[int], None] | None = None,
-        progress: Callable[[float], None] | None = None, record_words: bool = False) -> LoopResult:
+        progress: Callable[[float], None] | None = None, record_words: bool = False,
+        observe: Callable[[int, np.ndarray, np.ndarray], None] | None = None) -> LoopResult:
     """Run ``scenario`` on an open :class:`plant_fmu.fmu.PlantFMU` (reset here,
     its step set to ``period_s``, default the scenario's) for ``n_steps`` ticks
     (default: as many whole ticks as fit in the horizon). ``sense(y)`` returns
-    the words as a tuple of the controller tick's arguments."""
+    the words as a tuple of the controller tick's arguments. ``observe(k, x_k,
+    u_k)``, if given, sees each tick once it is done (the rig's per-tick log)."""
     h = period_s or scenario.period_s
     n = n_steps or int(scenario.horizon_s / h + 1e-9)
     plant.step_s = h
@@ -172,6 +174,8 @@ def run(plant, scenario, sense: Callable, link: Link, params, *, period_s: float
                 diverged, k_end = k * h, k
                 break
             xs[k + 1] = x
+            if observe is not None:
+                observe(k, xs[k], us[k])
             if k % 10 == 9 or k == n - 1:  # every 10 ticks is soon enough, and cheaper
                 lo = max(0, k - 9)
                 ok = np.all(np.abs(xs[lo:k + 2] - x_d) <= DIVERGED_RAD, axis=1)  # False for NaN too

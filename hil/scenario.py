@@ -138,6 +138,8 @@ def load(name_or_path: str | pathlib.Path) -> Scenario:
             raise ScenarioError(f"no scenario {str(name_or_path)!r}; available: {', '.join(available())}")
     try:
         if not path.is_file():  # a directory, a FIFO or a device is not a scenario (and a FIFO would hang)
+            if path.is_symlink() and not path.exists():
+                raise ScenarioError(f"{path}: a symbolic link to nothing (or to itself)")
             raise ScenarioError(f"{path}: no such file" if not path.exists() else f"{path}: not a regular file")
         if path.stat().st_size > 1 << 20:
             raise ScenarioError(f"{path}: {path.stat().st_size} bytes; a scenario file is at most 1 MiB")

@@ -60,6 +60,27 @@ def test_capture_files_are_read_back_by_python_can(tmp_path):
     assert a["bits"] == sum(F.frame_bits(m.arbitration_id, bytes(m.data)) for m in msgs)
 
 
+def test_a_flushed_capture_reads_back_without_its_close(tmp_path):
+    """What Capture.flush (every 100 ms) has written is readable even if the
+    capture process dies before closing its files: python-can reads every
+    frame of the .log, .asc and .blf files and the CSV has every row."""
+    import shutil as sh
+
+    msgs = _frames()
+    cap = C.Capture(tmp_path / "live", CONTRACT)
+    for m in msgs:
+        cap.on_message(m)
+    cap.flush()
+    dead = tmp_path / "dead"  # the files as a SIGKILL would leave them: copied before any close
+    sh.copytree(tmp_path / "live", dead)
+    cap.close()
+    for fmt in ("log", "asc", "blf"):
+        back = C.read(dead / f"capture.{fmt}")
+        assert [(m.arbitration_id, bytes(m.data)) for m in back] == \
+               [(m.arbitration_id, bytes(m.data)) for m in msgs], fmt
+    assert len((dead / "capture.csv").read_text().splitlines()) == len(msgs) + 1
+
+
 @pytest.mark.skipif(shutil.which("log2asc") is None, reason="can-utils is not installed (apt-get install can-utils)")
 def test_capture_files_are_read_by_can_utils(tmp_path):
     msgs = _frames()
@@ -303,3 +324,30 @@ def test_controller_heartbeat_loss_stops_the_rig(tmp_path):
     rows = (out / "ticks.csv").read_text().splitlines()
     assert len(rows) == n + 1
     assert s["frames"]["FA_SYNC"]["captured"] >= n - 1
+
+
+def test_a_restarted_transport_server_is_survived(tmp_path):
+    """The python-can-remote server is stopped and started again 1 s into the
+    run. No node crashes: each reconnects (its transport counts the outage
+    and the frames it could not send). The outage outlasts the heartbeat
+    timeout, so the plant stops the run and says why; the run folder is
+    complete up to there and says it did not complete."""
+    out = tmp_path / "remote"
+    r = subprocess.run([sys.executable, "-m", "hil", "run", "--interface", "remote", "--channel",
+                        "ws://127.0.0.1:54795/", "--duration", "3", "--out", str(out), "--no-lockstep",
+                        "--fault", "restart-transport:at_s=1"], capture_output=True, text=True, timeout=120)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["faults"]["nodes"][0]["result"] == "restarted", s["faults"]
+    plant, ctrl = (json.loads((out / f"{n}.json").read_text()) for n in ("plant", "controller"))
+    for who in (plant, ctrl):  # each saw the outage; whether it got back before the run stopped is timing
+        assert who["transport"]["outages"] >= 1 and who["transport"]["frames_dropped"] >= 1, who["transport"]
+    assert s["exit_codes"]["controller"] == 0 and s["exit_codes"]["capture"] == 0, s["exit_codes"]
+    for name in ("plant", "controller", "capture"):
+        assert "Traceback" not in (out / f"{name}.stderr").read_text(), name
+    if r.returncode == 1:  # the usual case here: the server needs longer than 350 ms to come back
+        assert "heartbeat lost" in s["reason"]
+    else:
+        assert r.returncode == 0 and s["completed"]
+    m = json.loads((out / "manifest.json").read_text())
+    assert m["completed"] is (r.returncode == 0) and "capture.log" in m["files"]
+    assert _children_with(str(out)) == [] and _tcp_listeners(54795) == []

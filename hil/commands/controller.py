@@ -70,6 +70,7 @@ def run(args) -> int:
                       heartbeat_stop_s=min(hb_stop) if hb_stop else None)
     finally:
         bus.shutdown()
+    stats["transport"] = bus.to_json() if hasattr(bus, "to_json") else None
     stats.update(backend=args.backend, format=config.fmt, trigger=args.trigger, latency_ticks=config.latency_ticks,
                  scheduling=sched)
     if args.out:

@@ -96,7 +96,8 @@ def _run_scenario(args, table, config) -> int:
         if show:
             print(f"\r[{sc.name}] firmware {config.fmt} {frac * 100:5.1f} %", end="", file=sys.stderr, flush=True)
 
-    spec = RunSpec(sc, table, config, args.backend, fmi_version=args.fmi)
+    plan = _firmware_options.fault_plan(args, sc)
+    spec = RunSpec(sc, table, config, args.backend, fmi_version=args.fmi, faults=plan)
     with PlantFMU(fmi_version=args.fmi) as plant:
         ref = S.run_closed_loop(plant, sc, "lqr_ki", params, gains=design_mod.paper_design(params))
         t0 = time.perf_counter()
@@ -113,6 +114,12 @@ def _run_scenario(args, table, config) -> int:
            "wall_time_s": wall_s, "real_time_factor": len(lr.codes) * config.period_s / wall_s}
     if fw.has_stats:
         out["firmware_stats"] = fw.stats.to_json()
+    if plan:
+        node = getattr(fw, "node", None)
+        receiver = getattr(fw, "receiver", None)
+        out["faults"] = {"injected": lr.injector.report() if lr.injector is not None else [],
+                         "controller": node.to_json() if node is not None else None,
+                         "plant": receiver.to_json() if receiver is not None else None}
     if args.json:
         print(json.dumps(report.json_safe(out), indent=2))
         return 0 if lr.completed else 1
@@ -131,5 +138,16 @@ def _run_scenario(args, table, config) -> int:
                  f"full scale; {st['product_overflows']} overflows, {st['state_saturations']} state saturations, "
                  if config.fmt in ("q31", "q15") else "")
         print(f"{fixed}{st['integrator_clamps']} integrator clamps, {st['output_saturations']} current saturations")
+    if "faults" in out:
+        f = out["faults"]
+        print("faults: " + ", ".join(f"{e['fault']} x{e['injected']}" for e in f["injected"]))
+        if f["controller"]:
+            c = f["controller"]
+            print(f"  controller: {c['rx_errors']} frames refused, {c['held_ticks']} ticks on held words, safe state "
+                  f"entered {c['safe_entries']} times ({c['safe_ticks']} ticks)")
+        if f["plant"]:
+            pl = f["plant"]
+            print(f"  plant: {pl['commands_rejected']} commands refused, {pl['ticks_at_zero_current']} ticks at zero "
+                  f"current ({pl['command_timeouts']} timeouts)")
     print(f"{wall_s:.2f} s wall, {out['real_time_factor']:.0f}x real time")
     return 0 if lr.completed else 1

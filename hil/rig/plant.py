@@ -243,12 +243,15 @@ def run_node(scenario, config, bus_spec, n_ticks: int, out_dir, fmi_version: int
                                                      "stopped": why, "bus": bus_spec.to_json()})
                 raise RigError(why)
             clock.start_s = time.time() + 0.02
+            out_dir.mkdir(parents=True, exist_ok=True)
+            log = TickLog(out_dir / "ticks.csv", clock, link, int(round(0.1 / config.period_s)))
             gc.disable()  # no collector pauses inside the real-time loop
             try:
                 r = loop.run(plant, scenario, sense, link, params, period_s=config.period_s,
-                             n_steps=n_ticks, pace=clock)
+                             n_steps=n_ticks, pace=clock, observe=log)
             finally:
                 gc.enable()
+                log.close()
             link.heartbeat("stopping")
             run = Run("rig", "lqr_ki", "flexible", r.t_s, r.x, r.u_a, scenario.desired_state, r.energy,
                       plant.params["kt"])
@@ -258,7 +261,7 @@ def run_node(scenario, config, bus_spec, n_ticks: int, out_dir, fmi_version: int
     report = plant_report(scenario, config, bus_spec, run, r, clock, link, n)
     report["scheduling"] = scheduling
     report["faults"] = injector.report() if injector is not None else []
-    write_ticks_csv(out_dir / "ticks.csv", run, clock, link, n)
+    report["transport"] = bus.to_json() if hasattr(bus, "to_json") else None
     _write_json(out_dir / "plant.json", report)
     return report
 
@@ -304,17 +307,35 @@ def plant_report(scenario, config, bus_spec, run, r, clock, link, n: int) -> dic
     }
 
 
-def write_ticks_csv(path, run, clock, link, n: int) -> None:
-    import csv
+class TickLog:
+    """``ticks.csv``, written as the run goes: one row a tick, flushed every
+    100 ms of run time, so a plant process that dies keeps its log up to its
+    last flush (the run's manifest.json says whether it completed)."""
 
-    from bus.files import atomic_write
+    COLUMNS = ["tick", "t_s", "lateness_us", "overrun", "command_age_ticks", "i1_a", "i2_a",
+               "theta1_rad", "theta2_rad", "theta3_rad", "theta4_rad"]
 
-    with atomic_write(path) as f:
-        w = csv.writer(f)
-        w.writerow(["tick", "t_s", "lateness_us", "overrun", "command_age_ticks", "i1_a", "i2_a",
-                    "theta1_rad", "theta2_rad", "theta3_rad", "theta4_rad"])
-        for k in range(n):
-            x = run.x[k]
-            w.writerow([k, f"{run.t_s[k]:.6f}", f"{clock.lateness_s[k] * 1e6:.1f}", int(clock.overrun[k]),
-                        int(link.command_age[k]), f"{run.u_a[k, 0]:.6g}", f"{run.u_a[k, 1]:.6g}",
-                        *(f"{x[i]:.9g}" for i in (0, 2, 4, 6))])
+    def __init__(self, path, clock: RealTimeClock, link: BusLink, flush_every: int):
+        self.file = open(path, "w", newline="")
+        self.file.write(",".join(self.COLUMNS) + "\n")
+        self.clock, self.link, self.every = clock, link, max(1, flush_every)
+        self.period_s = clock.period_s
+        self._rows: list[str] = []
+
+    def __call__(self, k: int, x, u) -> None:
+        self._rows.append(f"{k},{k * self.period_s:.6f},{self.clock.lateness_s[k] * 1e6:.1f},"
+                          f"{int(self.clock.overrun[k])},{int(self.link.command_age[k])},{u[0]:.6g},{u[1]:.6g},"
+                          f"{x[0]:.9g},{x[2]:.9g},{x[4]:.9g},{x[6]:.9g}\n")
+        if len(self._rows) >= self.every:
+            self.flush()
+
+    def flush(self) -> None:
+        if self._rows:
+            self.file.write("".join(self._rows))
+            self._rows.clear()
+        self.file.flush()
+
+    def close(self) -> None:
+        if not self.file.closed:
+            self.flush()
+            self.file.close()

@@ -1,0 +1,206 @@
+"""The CLI against bad input, as a hostile user would try it: each case is a
+command line with a bad file or option; each must end with exit 2, a message
+that names the file, field or option, and no traceback, within a short time.
+Prints one line per case and a table of the classes for docs/RELIABILITY.md.
+
+    .venv/bin/python bench/hostile_inputs.py [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from firmware_model import gains as G  # noqa: E402
+from hil import paper  # noqa: E402
+from hil import scenario as S  # noqa: E402
+
+HIL = [sys.executable, "-m", "hil"]
+
+
+def _tables(d: pathlib.Path) -> list[tuple[str, pathlib.Path, str]]:
+    t = G.quantize(np.hstack([paper.K_LQR, paper.K_I]), "q31")
+    G.write(t, d / "ok.h")
+    G.write(t, d / "ok.json")
+    G.write(t, d / "ok.bin")
+    h, j, b = (d / "ok.h").read_text(), G.to_json(t), (d / "ok.bin").read_bytes()
+    out = []
+
+    def put(name, data, words):
+        p = d / name
+        (p.write_bytes if isinstance(data, bytes) else p.write_text)(data)
+        out.append((name, p, words))
+
+    put("truncated.bin", b[:30], "bytes")
+    put("magic.bin", b"XXXX" + b[4:], "magic")
+    put("crc.bin", b[:-1] + bytes([b[-1] ^ 1]), "crc32")
+    put("empty.json", "", "empty")
+    put("number.json", "5", "top level")
+    put("inf.json", json.dumps(dict(j, values=[[float("inf")] * 10] * 2)), "values")
+    put("big.json", json.dumps(dict(j, values=[[2 ** 70] * 10] * 2)), "values")
+    put("q31range.json", json.dumps(dict(j, values=[[2 ** 31] * 10] * 2)), "values")
+    put("dims.json", json.dumps(dict(j, values=[[1] * 9] * 2)), "values")
+    put("negperiod.json", json.dumps(dict(j, period_us=-1)), "period_us")
+    put("fmtlist.json", json.dumps(dict(j, numeric_format=["q31"])), "numeric_format")
+    put("shiftnull.json", json.dumps(dict(j, shift=None)), "shift")
+    put("shift.json", json.dumps(dict(j, shift=32767)), "shift")
+    put("crc.json", json.dumps(dict(j, crc32="0x0")), "crc32")
+    put("notjson.json", "{", "JSON")
+    put("hugevalue.h", h.replace(str(int(t.raw[0, 0])), "99999999999999999999", 1), "FLEXARM_K[0][0]")
+    put("negperiod.h", h.replace(f"#define FLEXARM_PERIOD_US {t.period_us}u", "#define FLEXARM_PERIOD_US -5"),
+        "period_us")
+    put("word.h", h.replace(str(int(t.raw[1, 1])), "oops", 1), "FLEXARM_K[1][1]")
+    put("nodefine.h", h.replace("#define FLEXARM_K_SHIFT", "// #define FLEXARM_K_SHIFT"), "FLEXARM_K_SHIFT")
+    put("twice.h", h.replace("#define FLEXARM_K_SHIFT", "#define FLEXARM_K_SHIFT 1\n#define FLEXARM_K_SHIFT"),
+        "twice")
+    put("dims.h", h.replace("FLEXARM_K[2][10]", "FLEXARM_K[2][9]"), "FLEXARM_K")
+    put("binary.h", b, "UTF-8")
+    put("huge.json", " " * (2 << 20), "bytes")
+    (d / "dir.h").mkdir()
+    out.append(("dir.h", d / "dir.h", "directory"))
+    os.mkfifo(d / "fifo.bin")
+    out.append(("fifo.bin", d / "fifo.bin", "regular"))
+    (d / "zero.bin").symlink_to("/dev/zero")
+    out.append(("zero.bin", d / "zero.bin", "regular"))
+    out.append(("missing.h", d / "missing.h", "cannot read"))
+    out.append(("suffix.txt", d / "ok.txt", "cannot read"))
+    return out
+
+
+def _scenarios(d: pathlib.Path) -> list[tuple[str, pathlib.Path, str]]:
+    base = (S.SCENARIO_DIR / "fixed-point.toml").read_text()
+    cases = {
+        "period1": ("period_s = 0.001", "period_s = 1.0", "period_s"),
+        "period5": ("period_s = 0.001", "period_s = 5.0", "period_s"),
+        "periodneg": ("period_s = 0.001", "period_s = -0.001", "period_s"),
+        "period0": ("period_s = 0.001", "period_s = 0", "period_s"),
+        "periodtiny": ("period_s = 0.001", "period_s = 1e-9", "period_s"),
+        "horizon_huge": ("horizon_s = 20.0", "horizon_s = 1e9", "horizon_s"),
+        "horizon_hours": ("horizon_s = 20.0", "horizon_s = 1e5", "horizon_s"),
+        "horizon_str": ("horizon_s = 20.0", 'horizon_s = "20"', "horizon_s"),
+        "x0_huge": ("state = [0, 0, 0, 0, 0, 0, 0, 0]", "state = [1e6, 0, 0, 0, 0, 0, 0, 0]", "initial.state"),
+        "x0_short": ("state = [0, 0, 0, 0, 0, 0, 0, 0]", "state = [0, 0]", "initial.state"),
+        "pi0": ('theta1_rad = "pi/2"', 'theta1_rad = "pi/0"', "zero"),
+        "nan": ('theta1_rad = "pi/2"', "theta1_rad = nan", "theta1_rad"),
+        "inf": ('theta1_rad = "pi/2"', "theta1_rad = inf", "theta1_rad"),
+        "name_abs": ('name = "fixed-point"', 'name = "/tmp/x"', "name"),
+        "name_up": ('name = "fixed-point"', 'name = ".."', "name"),
+        "name_up2": ('name = "fixed-point"', 'name = "../../x"', "name"),
+        "desired_key": ("[desired]", "[desired]\nthetaX_rad = 1", "desired.thetaX_rad"),
+        "initial_key": ("[initial]", "[initial]\nspeed = 1", "initial.speed"),
+        "initial_num": ("[initial]\nstate = [0, 0, 0, 0, 0, 0, 0, 0]\n", "", None),
+        "dist_amp": ('mode = "none"', 'mode = "measurement"\ntheta1_amplitude_rad = 1e6', "theta1_amplitude_rad"),
+        "unknown_top": ("paper_table = 2", "paper_table = 2\nspeed = 3", "speed"),
+        "faults_kind": ('mode = "none"', 'mode = "none"\n[faults]\nnope = {}', "faults.nope"),
+        "faults_key": ('mode = "none"', 'mode = "none"\n[faults]\ndrop = {p = 2}', "key 'p'"),
+        "bad_toml": ("[desired]", "[desired", "TOML"),
+    }
+    out = []
+    for name, (a, b, words) in cases.items():
+        text = base.replace(a, b)
+        if name == "initial_num":
+            text = text.replace("[desired]", "initial = 5\n[desired]")
+            words = "initial"
+        p = d / f"{name}.toml"
+        p.write_text(text)
+        out.append((name, p, words))
+    (d / "dir.toml").mkdir()
+    out.append(("dir.toml", d / "dir.toml", "regular"))
+    os.mkfifo(d / "fifo.toml")
+    out.append(("fifo.toml", d / "fifo.toml", "regular"))
+    (d / "loop.toml").symlink_to(d / "loop.toml")
+    out.append(("loop.toml", d / "loop.toml", "symbolic link"))
+    return out
+
+
+def cases(d: pathlib.Path) -> list[tuple[str, str, list[str], str]]:
+    """(class, name, argv, a word the message must hold)."""
+    out = []
+    for name, p, words in _tables(d):
+        out.append(("gain table", name, ["validate-gains", str(p), "--quiet"], words))
+    ok = str(d / "ok.h")
+    for name, p, words in _scenarios(d):
+        out.append(("scenario file", name, ["firmware", "run", ok, "--scenario", str(p)], words))
+    for name, argv, words in [
+        ("envelope nan", ["validate-gains", ok, "--envelope-angle", "nan"], "--envelope-angle"),
+        ("envelope negative", ["validate-gains", ok, "--envelope-angle", "-1"], "--envelope-angle"),
+        ("scenarios empty", ["validate-gains", ok, "--scenarios", ","], "--scenarios"),
+        ("scenarios unknown", ["validate-gains", ok, "--scenarios", "nope"], "nope"),
+        ("rmse-tol", ["validate-gains", ok, "--rmse-tol", "0"], "--rmse-tol"),
+        ("period inf", ["gains", "export", "--period", "inf", "--out", str(d / "g.h")], "period"),
+        ("period negative", ["gains", "export", "--period", "-1", "--out", str(d / "g.h")], "period"),
+        ("export suffix", ["gains", "export", "--out", str(d / "g.txt")], "suffix"),
+        ("latency", ["firmware", "run", ok, "--latency", "-1"], "--latency"),
+        ("latency huge", ["firmware", "run", ok, "--latency", "1e9"], "--latency"),
+        ("cutoff", ["firmware", "run", ok, "--cutoff", "0"], "--cutoff"),
+        ("cutoff nyquist", ["firmware", "run", ok, "--cutoff", "600"], "--cutoff"),
+        ("dac bits", ["firmware", "run", ok, "--dac-bits", "0"], "dac_bits"),
+        ("i-max", ["firmware", "run", ok, "--i-max", "-5"], "i_max"),
+        ("i-max huge", ["firmware", "run", ok, "--i-max", "1e300"], "i_max"),
+        ("counts", ["firmware", "run", ok, "--counts-per-rev", "a,b"], "--counts-per-rev"),
+        ("hold ticks", ["firmware", "run", ok, "--hold-ticks", "-1"], "--hold-ticks"),
+        ("rearm ticks", ["firmware", "run", ok, "--rearm-ticks", "0"], "--rearm-ticks"),
+        ("fault kind", ["firmware", "run", ok, "--fault", "explode"], "--fault"),
+        ("fault key", ["firmware", "run", ok, "--fault", "drop:q=1"], "--fault"),
+        ("fault id", ["firmware", "run", ok, "--fault", "drop:id=FA_NOPE"], "FA_NOPE"),
+        ("fault value", ["firmware", "run", ok, "--fault", "drop:p=nan"], "--fault"),
+        ("run duration", ["run", "--duration", "-1", "--out", str(d / "r")], "--duration"),
+        ("run out file", ["run", "--duration", "1", "--out", str(d / "ok.h")], "--out"),
+        ("run out under file", ["run", "--duration", "1", "--out", str(d / "ok.h" / "x")], "--out"),
+        ("run fault at", ["run", "--duration", "1", "--out", str(d / "r"), "--fault", "kill:node=controller,at_s=5"],
+         "at_s"),
+        ("run restart", ["run", "--duration", "1", "--out", str(d / "r"), "--fault", "restart-transport"],
+         "remote"),
+        ("scenario out file", ["scenario", "fixed-point", "--out", str(d / "ok.h")], "--out"),
+        ("sweep out file", ["sweep", str(ROOT / "sweeps" / "bus.toml"), "--out", str(d / "ok.h")], "--out"),
+        ("sweep workers", ["sweep", str(ROOT / "sweeps" / "bus.toml"), "--workers", "0"], "--workers"),
+        ("validate out dir", ["validate-gains", ok, "--out", str(d)], "--out"),
+        ("no command", [], "usage"),
+        ("unknown command", ["explode"], "invalid choice"),
+    ]:
+        out.append(("option", name, argv, words))
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        d = pathlib.Path(tmp)
+        for cls, name, argv, words in cases(d):
+            t0 = time.time()
+            r = subprocess.run([*HIL, *argv], capture_output=True, text=True, timeout=120, cwd=tmp)
+            wall = time.time() - t0
+            said = r.stderr + r.stdout  # validate-gains reports an unreadable table in its report (exit 2)
+            ok = r.returncode == 2 and "Traceback" not in said and words.lower() in said.lower()
+            lines = [ln for ln in said.strip().splitlines() if words.lower() in ln.lower()] or \
+                said.strip().splitlines() or [""]
+            rows.append({"class": cls, "case": name, "exit": r.returncode, "ok": ok, "wall_s": round(wall, 2),
+                         "message": lines[0].strip()[:160]})
+            if not args.json:
+                print(f"{'ok ' if ok else 'BAD'} {cls:<14} {name:<20} exit {r.returncode} {wall:5.2f} s  "
+                      f"{rows[-1]['message']}")
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return
+    print("\n| class | tried | exit 2, named, no traceback | slowest (s) |\n|---|---|---|---|")
+    for cls in dict.fromkeys(r["class"] for r in rows):
+        rs = [r for r in rows if r["class"] == cls]
+        print(f"| {cls} | {len(rs)} | {sum(r['ok'] for r in rs)} | {max(r['wall_s'] for r in rs):.1f} |")
+
+
+if __name__ == "__main__":
+    main()
