@@ -90,6 +90,8 @@ bench: fmu firmware
 	$(BIN)/python bench/bench_firmware.py
 	$(BIN)/python bench/bench_rig.py
 	$(BIN)/python bench/bench_sweep.py --points 16
+	$(BIN)/python bench/bench_faults.py
+	$(BIN)/python bench/hostile_inputs.py
 
 clean:
 	rm -rf build runs .pytest_cache

@@ -6,7 +6,13 @@
 
 Each point is a q31 firmware-in-the-loop run through the C back-end and the
 rig's frames (no bus timing), a latency axis of N values. The 2-worker time
-includes starting the worker processes (each opens its FMU once).
+includes starting the worker processes (each opens its FMU once). A warm-up
+point first (imports and the parent's FMU, paid once by any sweep); then
+1 and 2 workers alternately, ``--repeat`` times. The host's speed drifts by
+10 % and more within a minute (the same 16 points took 14.4 to 17.8 s on one
+worker in three consecutive runs), so one pair can read 79 % or 96 %: the
+efficiency is the median of the pairs' ratios, with their range; the
+throughputs are the medians.
 """
 
 from __future__ import annotations
@@ -14,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
+import statistics
 import sys
 import tempfile
 import time
@@ -42,6 +49,7 @@ def timed(path: pathlib.Path, out: pathlib.Path, workers: int) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--points", type=int, default=8)
+    ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     res = []
@@ -50,18 +58,29 @@ def main() -> None:
         for scenario in ("fixed-point", "vibration"):
             for horizon in (10.0, 20.0):
                 path = sweep_file(d, scenario, horizon, args.points)
-                t1 = timed(path, d / f"{scenario}{horizon}-1", 1)
-                t2 = timed(path, d / f"{scenario}{horizon}-2", 2)
+                if not res:  # warm-up: one short point
+                    timed(sweep_file(d, scenario, 1.0, 1), d / "warm", 1)
+                pairs = []
+                for i in range(args.repeat):
+                    pairs.append((timed(path, d / f"{scenario}{horizon}-1-{i}", 1),
+                                  timed(path, d / f"{scenario}{horizon}-2-{i}", 2)))
+                t1 = statistics.median(a for a, _ in pairs)
+                t2 = statistics.median(b for _, b in pairs)
+                eff = [a / (2 * b) for a, b in pairs]
                 res.append({"scenario": scenario, "horizon_s": horizon, "points": args.points, "t1_s": t1, "t2_s": t2,
                             "points_per_min_1": 60 * args.points / t1, "points_per_min_2": 60 * args.points / t2,
-                            "efficiency": t1 / (2 * t2)})
+                            "efficiency": statistics.median(eff), "efficiency_range": [min(eff), max(eff)],
+                            "pairs": pairs})
     if args.json:
         print(json.dumps(res, indent=2))
         return
-    print("| scenario | horizon | 1 worker | 2 workers | speed-up | parallel efficiency |\n|---|---|---|---|---|---|")
+    print("| scenario | horizon | 1 worker | 2 workers | speed-up | parallel efficiency (median, range) |\n"
+          "|---|---|---|---|---|---|")
     for r in res:
+        lo, hi = r["efficiency_range"]
         print(f"| {r['scenario']} | {r['horizon_s']:g} s | {r['points_per_min_1']:.1f} points/min | "
-              f"{r['points_per_min_2']:.1f} points/min | {r['t1_s'] / r['t2_s']:.2f}x | {100 * r['efficiency']:.0f} % |")
+              f"{r['points_per_min_2']:.1f} points/min | {r['t1_s'] / r['t2_s']:.2f}x | {100 * r['efficiency']:.0f} % "
+              f"({100 * lo:.0f}-{100 * hi:.0f} %) |")
 
 
 if __name__ == "__main__":

@@ -179,3 +179,19 @@ def test_sigterm_leaves_an_incomplete_manifest_and_no_temporary_files(tmp_path):
     m = json.loads((out / "manifest.json").read_text())
     assert m["completed"] is False and "interrupted" in m["reason"]
     assert not [q.name for q in out.iterdir() if q.name.startswith(".")]
+
+
+def test_a_long_run_answers_ctrl_c_within_a_second(tmp_path):
+    """validate-gains runs two 20 s scenarios with the firmware in the loop
+    (several seconds): SIGINT 2 s in ends it within a second, exit 130,
+    no traceback."""
+    h = tmp_path / "t.h"
+    G.write(TABLE, h)
+    p = subprocess.Popen([*HIL, "validate-gains", str(h), "--quiet"], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    time.sleep(2.0)
+    assert p.poll() is None, "finished before the interrupt: the test needs a longer run"
+    t0 = time.time()
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=30)
+    assert time.time() - t0 < 1.0 and p.returncode == 130 and "Traceback" not in err, (p.returncode, err)

@@ -351,3 +351,25 @@ def test_a_restarted_transport_server_is_survived(tmp_path):
     m = json.loads((out / "manifest.json").read_text())
     assert m["completed"] is (r.returncode == 0) and "capture.log" in m["files"]
     assert _children_with(str(out)) == [] and _tcp_listeners(54795) == []
+
+
+def test_a_killed_plant_leaves_its_log_and_capture(tmp_path):
+    """SIGKILL to the plant 1.5 s into a 3 s run: `hil run` names it, stops
+    the others cleanly and exits 1; the plant's ticks.csv (streamed, flushed
+    every 100 ms) and the capture hold the run up to the kill, and the
+    manifest says the run did not complete."""
+    out = tmp_path / "rig"
+    r = subprocess.run([sys.executable, "-m", "hil", "run", "--duration", "3", "--out", str(out), "--no-lockstep",
+                        "--fault", "kill:node=plant,at_s=1.5"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 1, r.stderr[-2000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert not s["completed"] and "plant" in s["reason"] and "-9" in s["reason"], s["reason"]
+    rows = (out / "ticks.csv").read_text().splitlines()
+    assert rows[0].startswith("tick,") and 1200 <= len(rows) - 1 <= 1700
+    assert int(rows[-1].split(",")[0]) == len(rows) - 2  # whole rows only, in order
+    syncs = s["frames"]["FA_SYNC"]["captured"]
+    assert len(rows) - 1 <= syncs <= len(rows) - 1 + 200
+    assert s["exit_codes"]["controller"] == 0 and s["exit_codes"]["capture"] == 0
+    m = json.loads((out / "manifest.json").read_text())
+    assert m["completed"] is False and "plant" in m["reason"]
+    assert _children_with(str(out)) == []
