@@ -195,3 +195,22 @@ def test_a_long_run_answers_ctrl_c_within_a_second(tmp_path):
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=30)
     assert time.time() - t0 < 1.0 and p.returncode == 130 and "Traceback" not in err, (p.returncode, err)
+
+
+def test_bad_dbc_files_are_refused_with_their_name(tmp_path):
+    """The contract's loader (bus.frames.Contract): garbage, an empty file, a
+    folder, a missing file, overlapping signals, a frame without the CRC and
+    alive counter where they belong: each a FrameError naming the file."""
+    from bus import frames as F
+
+    good = pathlib.Path(F.DBC_PATH).read_text()
+    cases = {"garbage.dbc": "garbage {{{", "empty.dbc": "",
+             "overlap.dbc": good.replace("BO_ 16 FA_CMD: 8 CONTROLLER",
+                                         'BO_ 16 FA_CMD: 8 CONTROLLER\n SG_ x : 0|8@1+ (1,0) [0|255] "" PLANT'),
+             "nocrc.dbc": good.replace(" SG_ crc : 0|8@1+ (1,0) [0|255] \"\" PLANT\n", "", 1)}
+    for name, text in cases.items():
+        (tmp_path / name).write_text(text)
+    (tmp_path / "dir.dbc").mkdir()
+    for name in (*cases, "dir.dbc", "missing.dbc"):
+        with pytest.raises(F.FrameError, match=str(tmp_path / name)):
+            F.Contract(tmp_path / name)
