@@ -166,6 +166,7 @@ def cases(d: pathlib.Path) -> list[tuple[str, str, list[str], str]]:
         ("sweep out file", ["sweep", str(ROOT / "sweeps" / "bus.toml"), "--out", str(d / "ok.h")], "--out"),
         ("sweep workers", ["sweep", str(ROOT / "sweeps" / "bus.toml"), "--workers", "0"], "--workers"),
         ("validate out dir", ["validate-gains", ok, "--out", str(d)], "--out"),
+        ("export out-dir file", ["firmware", "export", ok, "--out-dir", ok], "--out-dir"),
         ("no command", [], "usage"),
         ("unknown command", ["explode"], "invalid choice"),
     ]:

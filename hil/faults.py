@@ -9,8 +9,9 @@ sender's transmit path (:meth:`FaultPlan.transmit`): in lock-step between the
 plant's frames and the controller node and back (:class:`hil.lockstep.FramedController`,
 :class:`hil.bustime.BusTimedLink`), on the rig in the plant process for the
 frames it sends. Each applies to the frames named by ``id`` (DBC names or
-IDs, ``+`` between several; default: every frame of the plant's tick and
-the command):
+IDs, or a payload signal for the frame that carries it, e.g. ``count3``;
+``+`` between several; default: every frame of the plant's tick and the
+command):
 
 ==============  =====================================================================
 ``drop``        each frame lost with probability ``p``
@@ -133,10 +134,14 @@ def _frame_ids(value, where: str) -> tuple[int, ...]:
         try:
             fid = int(item, 0)
         except ValueError:
-            fid = c.specs[item].frame_id if item in c.specs else None
+            if item in c.specs:
+                fid = c.specs[item].frame_id
+            else:  # a signal names the frame that carries it
+                carriers = [sp.frame_id for sp in c.specs.values() if item in sp.signals]
+                fid = carriers[0] if len(carriers) == 1 else None
         if fid is None or c.name_of(fid) is None:
-            raise FaultError(f"{where}: key 'id': no frame {item!r} in bus/flexarm.dbc "
-                             f"(frames: {', '.join(c.specs)})")
+            raise FaultError(f"{where}: key 'id': no frame or payload signal {item!r} in bus/flexarm.dbc "
+                             f"(frames: {', '.join(c.specs)}; or a signal such as count1, rate3, code2)")
         out.append(fid)
     return tuple(out)
 

@@ -43,12 +43,15 @@ def test_parse_describe_and_refusals():
         f = X.parse(text)
         assert X.parse(f.describe()) == f, text
     for bad, words in (("drop:q=1", "unknown key 'q'"), ("drop:p=2", "key 'p'"), ("nothing", "unknown fault"),
-                       ("delay", "'delay_ms' is required"), ("drop:id=FOO", "no frame 'FOO'"),
+                       ("delay", "'delay_ms' is required"), ("drop:id=FOO", "no frame or payload signal 'FOO'"),
                        ("busoff", "'for_ms' is required"), ("kill:node=x", "key 'node'"),
                        ("encoder-stuck:channel=5", "key 'channel'"), ("drop:p", "expected key=value"),
                        ("drop:p=nan", "finite")):
         with pytest.raises(X.FaultError, match=words):
             X.parse(bad)
+    assert X.parse("drop:id=count3+code2").frame_ids == (C.frame_id(F.ENC_MOTOR), C.frame_id(F.CMD))  # by signal
+    with pytest.raises(X.FaultError, match="no frame or payload signal 'alive'"):  # in every frame: ambiguous
+        X.parse("drop:id=alive")
     with pytest.raises(X.FaultError, match=r"f.toml: key 'faults.drop': unknown key 'x'"):
         X.from_table({"drop": {"x": 1}}, "f.toml")
 
@@ -142,7 +145,7 @@ def test_faults_table_in_a_scenario_file_and_refusals(tmp_path):
     assert sc.faults.seed == 4 and [f.kind for f in sc.faults.faults] == ["drop", "busoff", "busoff"]
     bad = tmp_path / "bad.toml"
     bad.write_text(base + '\n[faults]\ndrop = {id = "FA_NOPE"}\n')
-    with pytest.raises(S.ScenarioError, match=r"bad.toml: key 'faults.drop': key 'id': no frame 'FA_NOPE'"):
+    with pytest.raises(S.ScenarioError, match=r"bad.toml: key 'faults.drop': key 'id': no frame or payload signal 'FA_NOPE'"):
         S.load(bad)
 
 

@@ -69,8 +69,11 @@ def run(args) -> int:
     if args.action == "export":
         from hil import target
 
+        from hil.errors import check_output_folder
+
         if not 1 <= args.ticks <= 100_000:
             raise InputError(f"--ticks must be in [1, 100000], got {args.ticks}")
+        check_output_folder(args.out_dir, "--out-dir")
         paths = target.export(table, config, pathlib.Path(args.out_dir), args.scenario, args.ticks)
         for p in paths:
             print(f"wrote {p}")
