@@ -183,7 +183,11 @@ class Firmware(Backend):
             shift = self.table.shift
             factor = 2.0 ** (shift + c.state_full_scale_log2) / io.i_max_a
             self._k_rows = [[int(v) for v in row] for row in self.table.raw]
-            self._out_scale = (fx.scale_constant_q31 if c.fmt == "q31" else fx.scale_constant_q15)(factor)
+            try:
+                self._out_scale = (fx.scale_constant_q31 if c.fmt == "q31" else fx.scale_constant_q15)(factor)
+            except ValueError as e:
+                raise FirmwareConfigError(f"i_max_a: {io.i_max_a:g} A with a table shift of {shift} cannot be "
+                                          f"scaled in {c.fmt} ({e})") from None
             self._dac_shift = (32 if c.fmt == "q31" else 16) - io.dac_bits
         else:
             f = np.float32 if c.fmt == "float32" else float

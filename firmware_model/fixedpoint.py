@@ -208,6 +208,8 @@ def scale_constant_q31(factor: float) -> tuple[int, int]:
         shift += 1
     while factor / 2.0 ** shift < 0.5:
         shift -= 1
+    if not -128 <= shift <= 127:
+        raise ValueError(f"scale factor {factor:g} needs a shift of {shift}, outside arm_scale's int8 range")
     return min(Q31_MAX, int(round(factor / 2.0 ** shift * 2.0 ** 31))), shift
 
 
@@ -220,6 +222,8 @@ def scale_constant_q15(factor: float) -> tuple[int, int]:
         shift += 1
     while factor / 2.0 ** shift < 0.5:
         shift -= 1
+    if not -128 <= shift <= 127:
+        raise ValueError(f"scale factor {factor:g} needs a shift of {shift}, outside arm_scale's int8 range")
     if shift > 15:
         raise ValueError(f"scale factor {factor} needs a shift > 15, beyond scale_q15")
     return min(Q15_MAX, int(round(factor / 2.0 ** shift * 2.0 ** 15))), shift
