@@ -214,3 +214,17 @@ def test_bad_dbc_files_are_refused_with_their_name(tmp_path):
     for name in (*cases, "dir.dbc", "missing.dbc"):
         with pytest.raises(F.FrameError, match=str(tmp_path / name)):
             F.Contract(tmp_path / name)
+
+
+@pytest.mark.parametrize("backend", ["python", "c"])
+def test_an_i_max_the_output_scale_cannot_hold_is_refused(backend):
+    """--i-max 1e300 used to run on the Python back-end (zero current) and
+    diverge on the C one: arm_scale's int8 shift cannot hold the scale.
+    Both refuse it now, naming the field."""
+    from bus.board import IoSpec
+    from firmware_model.backends import create
+    from firmware_model.firmware import FirmwareConfig, FirmwareConfigError
+
+    with pytest.raises(FirmwareConfigError, match=r"^i_max_a: .*int8"):
+        create(backend, FirmwareConfig(io=IoSpec(i_max_a=1e300)), TABLE)
+    create(backend, FirmwareConfig(io=IoSpec(i_max_a=1e6)), TABLE)  # large but representable
