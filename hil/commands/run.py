@@ -31,6 +31,7 @@ exit status: 0 completed, 1 a node failed or the run was stopped, 2 bad input
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import pathlib
 import sys
@@ -77,15 +78,6 @@ def run(args) -> int:
     from hil.errors import check_output_folder
 
     check_output_folder(out)
-    fw = _firmware_options.to_args(args)
-    bus_args = bus.to_args()
-    common = ["--scenario", args.scenario, *bus_args]
-    rt = ["--rt-priority", str(args.rt_priority)]
-    plant_cpu, ctrl_cpu, cap_cpu = cpu_layout(args.cpu_layout)
-    plant_args = [*common, "--fmi", str(args.fmi), *rt, *plant_cpu, *fw]
-    ctrl_args = [*common, "--backend", args.backend, "--trigger", args.trigger, *rt, *ctrl_cpu, *fw]
-    if args.gains:
-        ctrl_args += ["--gains", str(pathlib.Path(args.gains).resolve())]
     show = not args.quiet and sys.stderr.isatty()
 
     def progress(frac):
@@ -99,6 +91,51 @@ def run(args) -> int:
             vcan_up(bus.resolved_channel)
         except TransportError as e:
             raise InputError(str(e)) from None
+    plan = _firmware_options.fault_plan(args, sc)
+    launch = _launch(args, bus, plan)
+    from bus.files import run_folder
+    from hil.rig.supervisor import run_rig
+
+    with run_folder(out, "hil run", {"scenario": sc.name, "duration_s": args.duration, "backend": args.backend,
+                                     "faults": plan.describe()}) as state:
+        for stale in ("summary.json", "summary.txt", "plant.json", "controller.json", "ticks.csv"):
+            (out / stale).unlink(missing_ok=True)  # a folder holds one run, never parts of two
+        outcome = run_rig(out, launch.plant_args, launch.controller_args, launch.capture_args, args.duration,
+                          progress, launch.server, launch.node_faults)
+        outcome["cpu_layout"] = launch.cpu_layout
+        if show:
+            print("\r" + " " * 40 + "\r", end="", file=sys.stderr)
+        s = _summarise(args, out, sc, config, table, bus, outcome)
+        state.completed, state.reason = s["completed"], s["reason"]
+    return 0 if s["completed"] else 1
+
+
+@dataclasses.dataclass
+class Launch:
+    """What the supervisor starts: each node's command line, the remote
+    server's address (or None), the faults it does to the processes."""
+
+    plant_args: list[str]
+    controller_args: list[str] | None  # None: a board on the bus is the controller
+    capture_args: list[str]
+    cpu_layout: dict
+    server: tuple[str, int] | None
+    node_faults: tuple
+
+
+def _launch(args, bus, plan) -> Launch:
+    """The nodes' command lines from the options, and the node faults, checked."""
+    from hil.errors import InputError
+
+    fw = _firmware_options.to_args(args)
+    bus_args = bus.to_args()
+    common = ["--scenario", args.scenario, *bus_args]
+    rt = ["--rt-priority", str(args.rt_priority)]
+    plant_cpu, ctrl_cpu, cap_cpu = cpu_layout(args.cpu_layout)
+    plant_args = [*common, "--fmi", str(args.fmi), *rt, *plant_cpu, *fw]
+    ctrl_args = [*common, "--backend", args.backend, "--trigger", args.trigger, *rt, *ctrl_cpu, *fw]
+    if args.gains:
+        ctrl_args += ["--gains", str(pathlib.Path(args.gains).resolve())]
     server = None
     if bus.interface == "remote":
         from bus.remote import address
@@ -107,7 +144,6 @@ def run(args) -> int:
             server = address(bus.channel)
         except ValueError as e:
             raise InputError(f"--channel: {e}") from None
-    plan = _firmware_options.fault_plan(args, sc)
     node_faults = plan.of(("kill", "pause", "restart-transport"))
     for f in node_faults:
         if f.kind == "restart-transport" and bus.interface != "remote":
@@ -116,30 +152,15 @@ def run(args) -> int:
             raise InputError(f"--fault {f.describe()}: at_s={f.at_s:g} is not inside the run's {args.duration:g} s")
         if f.kind in ("kill", "pause") and f.node == "controller" and args.backend == "external":
             raise InputError(f"--fault {f.describe()}: the controller is a board on the bus, not a process of ours")
-    from bus.files import run_folder
-
-    with run_folder(out, "hil run", {"scenario": sc.name, "duration_s": args.duration, "backend": args.backend,
-                                     "faults": plan.describe()}) as state:
-        for stale in ("summary.json", "summary.txt", "plant.json", "controller.json", "ticks.csv"):
-            (out / stale).unlink(missing_ok=True)  # a folder holds one run, never parts of two
-        code = _run_and_summarise(args, out, sc, config, table, bus, plant_args, ctrl_args, bus_args, cap_cpu,
-                                  plant_cpu, ctrl_cpu, progress, show, server, node_faults)
-        state.completed = code == 0
-        state.reason = None if code == 0 else (json.loads((out / "summary.json").read_text()).get("reason")
-                                               if (out / "summary.json").exists() else "no summary")
-    return code
+    return Launch(plant_args, None if args.backend == "external" else ctrl_args, [*bus_args, *cap_cpu],
+                  {"plant": plant_cpu, "controller": ctrl_cpu, "capture": cap_cpu}, server, node_faults)
 
 
-def _run_and_summarise(args, out, sc, config, table, bus, plant_args, ctrl_args, bus_args, cap_cpu, plant_cpu,
-                       ctrl_cpu, progress, show, server, node_faults) -> int:
+def _summarise(args, out: pathlib.Path, sc, config, table, bus, outcome: dict) -> dict:
+    """summary.json, summary.txt and rig.png from the nodes' files; prints the summary; returns it."""
     from hil.rig import summary as R
-    from hil.rig.supervisor import run_rig, write_json
+    from hil.rig.supervisor import write_json
 
-    outcome = run_rig(out, plant_args, None if args.backend == "external" else ctrl_args, [*bus_args, *cap_cpu],
-                      args.duration, progress, server, node_faults)
-    outcome["cpu_layout"] = {"plant": plant_cpu, "controller": ctrl_cpu, "capture": cap_cpu}
-    if show:
-        print("\r" + " " * 40 + "\r", end="", file=sys.stderr)
     plant = R.load_json(out / "plant.json") or {}
     lockstep = None
     if not args.no_lockstep and plant.get("ticks") and args.backend != "external":
@@ -153,7 +174,7 @@ def _run_and_summarise(args, out, sc, config, table, bus, plant_args, ctrl_args,
     txt = R.text(s)
     (out / "summary.txt").write_text(txt + "\n")
     print(json.dumps(s, indent=2, default=float) if args.json else txt)
-    return 0 if s["completed"] else 1
+    return s
 
 
 def cpu_layout(mode: str) -> tuple[list[str], list[str], list[str]]:
