@@ -1,5 +1,6 @@
 """Each fault of hil/faults.py injected in lock-step on scenario 4.1 (2 s,
-q31, the C node; seeded, so every run gives the same table): how often it
+q31, the C node, estimated velocities (rate sensors for rate-saturated);
+seeded, so every run gives the same table): how often it
 acted, how the nodes detected it, whether the loop survived, how soon the
 controller reached its safe state, and the frames lost. The table goes in
 docs/RELIABILITY.md.
@@ -28,6 +29,7 @@ CASES = [
     "corrupt:p=0.05", "burst:id=FA_ENC_LINK,n=3,at_s=1", "burst:id=FA_ENC_LINK,n=30,at_s=1",
     "burst:id=FA_CMD,n=40,at_s=1", "replay:id=FA_ENC_LINK,p=0.05", "busoff:at_s=1,for_ms=50",
     "encoder-stuck:channel=1,at_s=1,for_ms=100", "encoder-jump:channel=2,counts=50,at_s=1",
+    "encoder-jump:channel=2,counts=500,at_s=1", "rate-saturated:channel=3,at_s=1,for_ms=20",
     "driver-stuck:motor=1,code=200,at_s=1,for_ms=50",
 ]
 
@@ -36,7 +38,8 @@ def run_case(plant, text: str, backend: str) -> dict:
     sc = dataclasses.replace(S.load("fixed-point"), horizon_s=2.0)
     table = G.quantize(np.hstack([paper.K_LQR, paper.K_I]), "q31")
     fault = X.parse(text) if text != "none" else None
-    spec = RunSpec(sc, table, FirmwareConfig(), backend, framed=True,
+    config = FirmwareConfig(velocity_source="sensor" if fault and fault.kind == "rate-saturated" else "estimate")
+    spec = RunSpec(sc, table, config, backend, framed=True,
                    faults=X.FaultPlan((fault,) if fault else (), seed=1))
     lr, fw = run_spec(spec, plant)
     node = fw.node.to_json()
@@ -48,7 +51,7 @@ def run_case(plant, text: str, backend: str) -> dict:
         zero = np.flatnonzero(np.all(codes[k0:] == 0, axis=1))
         safe_at = int(zero[0]) if zero.size else None
     err = float(np.max(np.abs(lr.run.x[-1, [0, 2]] - lr.run.x_d[[0, 2]]))) if lr.completed else float("inf")
-    return {"fault": text, "injected": injected, "ctrl_rx_errors": node["rx_errors"],
+    return {"fault": text, "injected": injected, "ctrl_rx_errors": node["rx_errors"] + node["implausible"],
             "ctrl_lost_frames": node["lost_frames"], "ctrl_held_ticks": node["held_ticks"],
             "ctrl_safe_entries": node["safe_entries"], "ctrl_safe_ticks": node["safe_ticks"],
             "ticks_to_safe": safe_at, "plant_rejected": fw.receiver.rejected,

@@ -38,7 +38,7 @@ class FwConfig(ctypes.Structure):
         ("format", ctypes.c_int32),
         ("velocity_from_counts", ctypes.c_int32),
         ("dac_bits", ctypes.c_int32),
-        ("hold_ticks", ctypes.c_int32), ("rearm_ticks", ctypes.c_int32),
+        ("hold_ticks", ctypes.c_int32), ("rearm_ticks", ctypes.c_int32), ("max_count_step", _I32_4),
         ("k_fixed", (ctypes.c_int32 * 10) * 2),
         ("angle_mul", _I32_4), ("angle_shift", _I32_4),
         ("diff_mul", _I32_4), ("diff_shift", _I32_4),
@@ -112,6 +112,8 @@ def config_struct(py: Firmware) -> FwConfig:
     cfg.velocity_from_counts = 1 if c.velocity_source == "estimate" else 0
     cfg.dac_bits = c.io.dac_bits
     cfg.hold_ticks, cfg.rearm_ticks = c.hold_ticks, c.rearm_ticks
+    for j, step in enumerate(c.max_count_steps):
+        cfg.max_count_step[j] = step
     if c.fmt in ("q31", "q15"):
         for i in range(2):
             for j in range(10):
@@ -262,7 +264,7 @@ class CNode:
         return ev[0], ev[1], 0, 0
 
     def _counters(self) -> list[int]:
-        c = (ctypes.c_uint32 * 8)()
+        c = (ctypes.c_uint32 * 9)()
         self._lib.fa_node_counters(self._node, c)
         return list(c)
 
@@ -274,10 +276,11 @@ class CNode:
         self._lib.fa_node_overrun(self._node)
 
     def to_json(self) -> dict:
-        ticks, rx_errors, lost, missed, overruns, held, safe, entries = self._counters()
+        ticks, rx_errors, lost, missed, overruns, held, safe, entries, implausible = self._counters()
         mode = self._lib.fa_node_mode(self._node)
         return {"ticks": ticks, "rx_errors": rx_errors, "lost_frames": lost, "missed_ticks": missed,
                 "overruns": overruns, "held_ticks": held, "safe_ticks": safe, "safe_entries": entries,
+                "implausible": implausible,
                 "mode": MODE_NAMES.get(mode, str(mode)), "node": "c"}
 
     def status_frame(self) -> tuple[int, bytes]:

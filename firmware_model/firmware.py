@@ -73,6 +73,7 @@ class FirmwareConfig:
     hold_ticks: int = 5  # a missing sensor frame's last good words are used for at most this many ticks
     rearm_ticks: int = 10  # the safe state ends after this many consecutive ticks of fresh words
     command_timeout_ticks: int = 20  # the plant sets the currents to zero after this many ticks without a command
+    max_speed_rad_s: float = 50.0  # an encoder moving faster is implausible (the paper's runs stay below 5 rad/s)
     io: IoSpec = dataclasses.field(default_factory=IoSpec)
 
     def __post_init__(self):
@@ -99,6 +100,8 @@ class FirmwareConfig:
             v = getattr(self, field)
             if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= 10_000:
                 bad(field, f"must be an integer number of ticks in [0, 10000], got {v!r}")
+        if not (self.max_speed_rad_s > 0 and math.isfinite(self.max_speed_rad_s)):
+            bad("max_speed_rad_s", f"must be a finite number > 0, got {self.max_speed_rad_s!r}")
         if self.rearm_ticks < 1:
             bad("rearm_ticks", f"must be at least 1, got {self.rearm_ticks!r}")
         if self.fmt in ("q31", "q15") and self.integrator_limit_rad_s >= self.state_full_scale:
@@ -113,6 +116,14 @@ class FirmwareConfig:
     def filter_alpha(self) -> float:
         """The first-order filter's gain per tick: 1 - exp(-2 pi f_c T)."""
         return 1.0 - math.exp(-2.0 * math.pi * self.velocity_cutoff_hz * self.period_s)
+
+    @property
+    def max_count_steps(self) -> tuple[int, ...]:
+        """The largest plausible change of each encoder's count in one tick:
+        max_speed_rad_s * period_s in counts, rounded up (fa_fw_config_t's
+        max_count_step)."""
+        return tuple(min(2 ** 31 - 1, math.ceil(self.max_speed_rad_s * self.period_s * c / (2.0 * math.pi)))
+                     for c in self.io.counts_per_rev)
 
     def replace(self, **kw) -> "FirmwareConfig":
         return dataclasses.replace(self, **kw)

@@ -23,7 +23,13 @@ returns the frames to send in answer (a command, and every
    stay frozen), FA_STATUS says mode ``safe`` (``safe_entries``,
    ``safe_ticks``). After ``config.rearm_ticks`` consecutive ticks with all
    words fresh it re-arms (:meth:`Backend.rearm`: velocity estimator
-   primed again, integrators kept) and ticks from that tick on.
+   primed again, integrators kept) and ticks from that tick on;
+5. plausibility: an encoder frame whose count moved more than
+   ``config.max_count_steps`` per tick since that frame's last good words,
+   or a rate frame with a word at its rail (-32768 or 32767), is refused as
+   implausible (``implausible``, FA_STATUS flag) and its words are held; in
+   the safe state encoder frames are taken as they come, so that the counts
+   are in step again before re-arming.
 
 The node knows no clock: the process around it (``hil controller``) adds
 the modelled latency and sends the heartbeat.
@@ -40,6 +46,7 @@ class ControllerNode:
         self.backend = backend
         config = backend.config
         self.hold_ticks, self.rearm_ticks = config.hold_ticks, config.rearm_ticks
+        self.max_steps = config.max_count_steps
         self.reset()
 
     @property
@@ -64,7 +71,7 @@ class ControllerNode:
         self.age = dict.fromkeys(F.TICK_FRAMES_WITH_RATES, 0)  # ticks since each frame's words were fresh
         self.good_run = 0
         self.alive = {n: F.AliveCheck() for n in (*F.TICK_FRAMES_WITH_RATES,)}
-        self.counts: list[int | None] = [None] * 4
+        self.counts: list[int] = [0] * 4  # extended to 32 bits, on receipt
         self.cmd_alive = 0
         self.status_alive = 0
         self.fw_tick = 0
@@ -72,9 +79,9 @@ class ControllerNode:
         self.lost_frames = 0
         self.missed_ticks = 0
         self.overruns = 0
-        self.held_ticks = self.safe_ticks = self.safe_entries = 0
+        self.held_ticks = self.safe_ticks = self.safe_entries = self.implausible = 0
         self.mode = F.MODES["init"]
-        self._flags = dict(sat_output=0, clamp_integrator=0, sat_state=0, overflow=0, rx_error=0, held=0)
+        self._flags = dict(sat_output=0, clamp_integrator=0, sat_state=0, overflow=0, rx_error=0, held=0, implausible=0)
         self._events_seen = (0, 0, 0, 0)
 
     # -- frames in -------------------------------------------------------------------------------------
@@ -95,10 +102,37 @@ class ControllerNode:
             return []
         self.lost_frames += lost
         if name != F.SYNC:
+            if not self._plausible(name, values):
+                self.implausible += 1
+                self._flags["implausible"] = 1
+                return []
             self.words[name] = (values["alive"], values)
             self.fresh.add(name)
             return []
         return self._tick(values, lost)
+
+    _ENCODERS = {F.ENC_LINK: (0, "count1", "count2"), F.ENC_MOTOR: (2, "count3", "count4")}
+    _RATE_RAIL = (-(1 << 15), (1 << 15) - 1)
+
+    def _plausible(self, name: str, values: dict) -> bool:
+        """Take an encoder frame's counts (extended to 32 bits against the last
+        good ones) if they moved no faster than allowed; refuse a rate word at
+        its rail."""
+        if name in self._ENCODERS:
+            j, a, b = self._ENCODERS[name]
+            if name not in self.words:  # the first words: nothing to compare with
+                self.counts[j], self.counts[j + 1] = values[a], values[b]
+                return True
+            c = (F.extend_count(values[a], self.counts[j]), F.extend_count(values[b], self.counts[j + 1]))
+            if self.mode != F.MODES["safe"]:
+                ticks = self.age[name] + 1
+                for i in range(2):
+                    lim = self.max_steps[j + i] * ticks
+                    if lim > 0 and abs(c[i] - self.counts[j + i]) > lim:
+                        return False
+            self.counts[j], self.counts[j + 1] = c
+            return True
+        return not any(values[k] in self._RATE_RAIL for k in values if k.startswith("rate"))
 
     def _reject(self) -> None:
         self.rx_errors += 1
@@ -122,10 +156,7 @@ class ControllerNode:
         if never:
             self.missed_ticks += 1
             return []
-        link, motor = words[F.ENC_LINK][1], words[F.ENC_MOTOR][1]
-        wrapped = (link["count1"], link["count2"], motor["count3"], motor["count4"])
-        counts = [F.extend_count(w, p) for w, p in zip(wrapped, self.counts)]
-        self.counts = counts
+        counts = list(self.counts)  # extended on receipt
         run = False
         if self.mode != F.MODES["safe"]:
             if worst <= self.hold_ticks:
@@ -186,5 +217,5 @@ class ControllerNode:
     def to_json(self) -> dict:
         return {"ticks": self.fw_tick, "rx_errors": self.rx_errors, "lost_frames": self.lost_frames,
                 "missed_ticks": self.missed_ticks, "overruns": self.overruns, "held_ticks": self.held_ticks,
-                "safe_ticks": self.safe_ticks, "safe_entries": self.safe_entries,
+                "safe_ticks": self.safe_ticks, "safe_entries": self.safe_entries, "implausible": self.implausible,
                 "mode": F.MODE_NAMES[self.mode], "node": "python"}

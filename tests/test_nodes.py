@@ -201,3 +201,38 @@ def test_status_flags_report_saturation():
                 frames += node.on_frame(fid, data)
         status = [CONTRACT.decode(f, d)[1] for f, d in frames if f == CONTRACT.frame_id(F.STATUS)]
         assert len(status) == 1 and status[0]["sat_output"] == 1, backend
+
+
+@pytest.mark.parametrize("backend", ["python", "c"])
+def test_implausible_sensor_words_are_refused(backend):
+    """An encoder that jumps by 1000 counts at tick 10 and stays off by it
+    (the default 50 rad/s allows 131 counts a tick at 14 bits, 1 ms, times
+    the ticks since the frame's last good words): refused at ticks 10-13 as
+    the allowance grows to 524, safe at tick 13 (held past hold_ticks 3),
+    taken as it is in the safe state, re-armed at the 4th fresh tick. A rate
+    word at its rail is refused too, and its words held."""
+    cfg = FirmwareConfig(fmt="q31", hold_ticks=3, rearm_ticks=4)
+    assert cfg.max_count_steps == (131, 131, 131, 131)
+    k = table("q31")
+    make = (lambda c: CNode(c, k, 1.0, 0.5)) if backend == "c" else \
+        (lambda c: ControllerNode(CONTRACT, create("python", c, k, 1.0, 0.5)))
+    node = make(cfg)
+    codes = {}
+    for t in range(25):
+        counts = [1000 + 3 * t + (1000 if t >= 10 else 0), 2000, 1000 + 3 * t, 2000]
+        for fid, data in F.tick_frames(CONTRACT, t, counts):
+            for ofid, odata in node.on_frame(fid, data):
+                if ofid == CONTRACT.frame_id(F.CMD):
+                    v = CONTRACT.decode(ofid, odata)[1]
+                    codes[v["tick"]] = (v["code1"], v["code2"])
+    j = node.to_json()
+    assert (j["implausible"], j["held_ticks"], j["safe_entries"], j["safe_ticks"]) == (4, 3, 1, 4), j
+    assert all(codes[t] == (0, 0) for t in range(13, 17)) and codes[17] != (0, 0)
+    rates_cfg = FirmwareConfig(fmt="q31", velocity_source="sensor")
+    node = make(rates_cfg)
+    for t in range(3):
+        rates = [10, 10, 32767 if t == 2 else 10, 10]
+        for fid, data in F.tick_frames(CONTRACT, t, [100, 200, 100, 200], rates):
+            node.on_frame(fid, data)
+    j = node.to_json()
+    assert (j["implausible"], j["held_ticks"]) == (1, 1), j

@@ -15,6 +15,7 @@
 #define FLAG_CLAMP_INTEGRATOR 0x02u
 #define FLAG_RX_ERROR 0x10u
 #define FLAG_HELD 0x20u
+#define FLAG_IMPLAUSIBLE 0x40u
 
 uint32_t fa_node_size(void) { return (uint32_t)sizeof(fa_node_t); }
 uint8_t fa_node_mode(const fa_node_t *n) { return n->mode; }
@@ -28,6 +29,7 @@ void fa_node_counters(const fa_node_t *n, uint32_t counters[FA_NODE_N_COUNTERS])
     counters[5] = n->held_ticks;
     counters[6] = n->safe_ticks;
     counters[7] = n->safe_entries;
+    counters[8] = n->implausible;
 }
 
 void fa_node_overrun(fa_node_t *n) { n->overruns++; }
@@ -57,15 +59,14 @@ void fa_node_reset(fa_node_t *n) {
         n->word_alive[i] = -1;
         n->fresh[i] = 0;
         n->age[i] = 0;
-        n->wrapped[i] = n->rates[i] = n->counts[i] = 0;
+        n->rates[i] = n->counts[i] = 0;
     }
-    n->counts_valid = 0;
     n->cmd_alive = n->status_alive = n->hb_alive = 0;
     n->mode = FA_MODE_INIT;
     n->flags = 0;
     n->good_run = 0;
     n->fw_tick = n->rx_errors = n->lost_frames = n->missed_ticks = n->overruns = 0;
-    n->held_ticks = n->safe_ticks = n->safe_entries = 0;
+    n->held_ticks = n->safe_ticks = n->safe_entries = n->implausible = 0;
     n->seen_output_sat = n->seen_integrator_clamp = 0;
 }
 
@@ -76,8 +77,7 @@ int fa_node_init(fa_node_t *n, const fa_fw_config_t *cfg) {
 }
 
 /* the 32-bit count from a frame's 24 bits, against the previous count */
-static int32_t extend(int32_t wrapped, int32_t prev, int valid) {
-    if (!valid) return wrapped;
+static int32_t extend(int32_t wrapped, int32_t prev) {
     uint32_t d = ((uint32_t)wrapped - (uint32_t)prev) & 0xFFFFFFu;
     int32_t sd = (d & 0x800000u) ? (int32_t)d - 0x1000000 : (int32_t)d;
     return (int32_t)((uint32_t)prev + (uint32_t)sd);
@@ -99,6 +99,7 @@ void fa_node_status(fa_node_t *n, fa_frame_t *out) {
     s.overflow = 0u;
     s.rx_error = (n->flags & FLAG_RX_ERROR) ? 1u : 0u;
     s.held = (n->flags & FLAG_HELD) ? 1u : 0u;
+    s.implausible = (n->flags & FLAG_IMPLAUSIBLE) ? 1u : 0u;
     s.safe_entries = (uint8_t)(n->safe_entries & 0xFFu);
     s.overruns = (uint8_t)(n->overruns & 0xFFu);
     s.fw_tick = (uint16_t)(n->fw_tick & 0xFFFFu);
@@ -138,8 +139,6 @@ static int tick(fa_node_t *n, const struct flexarm_fa_sync_t *sync, uint32_t los
         n->missed_ticks++;
         return 0;
     }
-    for (int j = 0; j < 4; j++) n->counts[j] = extend(n->wrapped[j], n->counts[j], n->counts_valid);
-    n->counts_valid = 1;
     const uint32_t hold = (uint32_t)n->fw.cfg.hold_ticks;
     int run = 0;
     if (n->mode != FA_MODE_SAFE) {
@@ -188,6 +187,37 @@ static int tick(fa_node_t *n, const struct flexarm_fa_sync_t *sync, uint32_t los
     return 1;
 }
 
+static void implausible(fa_node_t *n) {
+    n->implausible++;
+    n->flags |= FLAG_IMPLAUSIBLE;
+}
+
+/* An encoder frame's two counts (encoders j, j + 1): extended against the last
+ * good counts and taken, or 0 if a count moved further than max_count_step per
+ * tick since the frame's last good words (not checked before the first words
+ * and in the safe state, where the counts re-synchronise). */
+static int take_counts(fa_node_t *n, int rx, int j, int32_t w0, int32_t w1) {
+    if (n->word_alive[rx] < 0) {
+        n->counts[j] = w0;
+        n->counts[j + 1] = w1;
+        return 1;
+    }
+    const int32_t c[2] = {extend(w0, n->counts[j]), extend(w1, n->counts[j + 1])};
+    if (n->mode != FA_MODE_SAFE) {
+        const int64_t ticks = (int64_t)n->age[rx] + 1;
+        for (int i = 0; i < 2; i++) {
+            const int64_t lim = (int64_t)n->fw.cfg.max_count_step[j + i] * ticks;
+            const int64_t step = (int64_t)c[i] - n->counts[j + i];
+            if (lim > 0 && (step > lim || step < -lim)) return 0;
+        }
+    }
+    n->counts[j] = c[0];
+    n->counts[j + 1] = c[1];
+    return 1;
+}
+
+static int rate_on_rail(int32_t a, int32_t b) { return a == INT16_MAX || a == INT16_MIN || b == INT16_MAX || b == INT16_MIN; }
+
 int fa_node_rx(fa_node_t *n, uint32_t id, const uint8_t *data, uint8_t len, fa_frame_t out[FA_NODE_MAX_OUT]) {
     int rx;
     uint8_t dlc;
@@ -219,20 +249,28 @@ int fa_node_rx(fa_node_t *n, uint32_t id, const uint8_t *data, uint8_t len, fa_f
     case RX_ENC_LINK: {
         struct flexarm_fa_enc_link_t m;
         flexarm_fa_enc_link_unpack(&m, data, len);
-        n->wrapped[0] = m.count1;
-        n->wrapped[1] = m.count2;
+        if (!take_counts(n, rx, 0, m.count1, m.count2)) {
+            implausible(n);
+            return 0;
+        }
         break;
     }
     case RX_ENC_MOTOR: {
         struct flexarm_fa_enc_motor_t m;
         flexarm_fa_enc_motor_unpack(&m, data, len);
-        n->wrapped[2] = m.count3;
-        n->wrapped[3] = m.count4;
+        if (!take_counts(n, rx, 2, m.count3, m.count4)) {
+            implausible(n);
+            return 0;
+        }
         break;
     }
     case RX_RATE_LINK: {
         struct flexarm_fa_rate_link_t m;
         flexarm_fa_rate_link_unpack(&m, data, len);
+        if (rate_on_rail(m.rate1, m.rate2)) {
+            implausible(n);
+            return 0;
+        }
         n->rates[0] = m.rate1;
         n->rates[1] = m.rate2;
         break;
@@ -240,6 +278,10 @@ int fa_node_rx(fa_node_t *n, uint32_t id, const uint8_t *data, uint8_t len, fa_f
     case RX_RATE_MOTOR: {
         struct flexarm_fa_rate_motor_t m;
         flexarm_fa_rate_motor_unpack(&m, data, len);
+        if (rate_on_rail(m.rate3, m.rate4)) {
+            implausible(n);
+            return 0;
+        }
         n->rates[2] = m.rate3;
         n->rates[3] = m.rate4;
         break;

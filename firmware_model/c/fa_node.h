@@ -20,6 +20,13 @@
  * were all fresh: fa_fw_rearm (velocity estimator primed again, integrators
  * kept) and the tick runs again from that tick on.
  *
+ * Plausibility: an encoder frame whose count moved more than
+ * cfg->max_count_step[j] per tick since that frame's last good words, or a
+ * rate frame with a word at its rail (-32768 or 32767: the real rate is not
+ * known), is refused as implausible (counted, FA_STATUS flag `implausible`)
+ * and its words are held. In the safe state encoder frames are taken as they
+ * come, so that the counts are in step again before the node re-arms.
+ *
  * CRC: CRC-8/SAE-J1850 (poly 0x1D, init 0xFF, final XOR 0xFF) over the 11-bit
  * ID as two bytes (low first) and data bytes 1..len-1; stored in byte 0.
  */
@@ -51,13 +58,11 @@ typedef struct {
     uint8_t fresh[4];                 /* received since the last FA_SYNC */
     uint32_t age[4];                  /* ticks since the stored words were fresh */
     uint32_t good_run;                /* consecutive ticks with all words fresh, in the safe state */
-    int32_t wrapped[4];               /* the frames' 24-bit counts */
     int32_t rates[4];
-    int32_t counts[4];                /* extended to 32 bits */
-    int32_t counts_valid;
+    int32_t counts[4];                /* extended to 32 bits, on receipt */
     uint8_t cmd_alive, status_alive, hb_alive, mode, flags;
     uint32_t fw_tick, rx_errors, lost_frames, missed_ticks, overruns;
-    uint32_t held_ticks, safe_ticks, safe_entries;
+    uint32_t held_ticks, safe_ticks, safe_entries, implausible;
     uint32_t seen_output_sat, seen_integrator_clamp;
 } fa_node_t;
 
@@ -72,8 +77,9 @@ int fa_node_rx(fa_node_t *node, uint32_t id, const uint8_t *data, uint8_t len, f
 void fa_node_status(fa_node_t *node, fa_frame_t *out);
 void fa_node_heartbeat(fa_node_t *node, uint8_t state, fa_frame_t *out);
 
-/* counters[0..7]: fw_tick, rx_errors, lost_frames, missed_ticks, overruns, held_ticks, safe_ticks, safe_entries */
-#define FA_NODE_N_COUNTERS 8
+/* counters[0..8]: fw_tick, rx_errors, lost_frames, missed_ticks, overruns, held_ticks, safe_ticks, safe_entries,
+ * implausible */
+#define FA_NODE_N_COUNTERS 9
 void fa_node_counters(const fa_node_t *node, uint32_t counters[FA_NODE_N_COUNTERS]);
 /* the board's main loop counts an overrun (a command sent after the next tick frame arrived) */
 void fa_node_overrun(fa_node_t *node);

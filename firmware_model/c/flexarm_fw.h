@@ -37,6 +37,7 @@ typedef struct {
     /* the node's fault rules (fa_node.c, docs/REAL_MCU.md) */
     int32_t hold_ticks;           /* a sensor frame's last good words are used for at most this many ticks */
     int32_t rearm_ticks;          /* the safe state ends after this many ticks of complete, fresh words */
+    int32_t max_count_step[FA_N_ENC]; /* the largest plausible count change per tick (0: no check) */
     /* q31 and q15: every state element is a fraction of one full scale */
     q31_t k_fixed[FA_N_OUT][FA_N_STATE]; /* the gain table's integers (q15 values in q15 builds) */
     int32_t angle_mul[FA_N_ENC];         /* counts -> q31: (n * mul) >> shift */

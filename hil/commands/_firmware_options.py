@@ -28,6 +28,8 @@ def add(p: argparse.ArgumentParser) -> None:
                         "safe state (default 5)")
     r.add_argument("--rearm-ticks", type=int, default=10, metavar="R",
                    help="controller: the safe state ends after R consecutive ticks of fresh words (default 10)")
+    r.add_argument("--max-speed", type=float, default=50.0, metavar="RAD_S",
+                   help="controller: an encoder count moving faster is refused as implausible (default 50)")
     r.add_argument("--command-timeout", type=int, default=20, metavar="N",
                    help="plant: ticks without a valid command before the currents go to zero (default 20)")
     r.add_argument("--fault", action="append", default=[], metavar="SPEC",
@@ -53,7 +55,8 @@ OPTION_OF = {"format": "--format", "period_s": "--period", "latency_ticks": "--l
              "integrator_limit_rad_s": "--integrator-limit", "state_full_scale_log2": "--full-scale-log2",
              "counts_per_rev": "--counts-per-rev", "encoder bits": "--encoder-bits", "dac_bits": "--dac-bits",
              "i_max_a": "--i-max", "rate_lsb_rad_s": "--rate-lsb", "hold_ticks": "--hold-ticks",
-             "rearm_ticks": "--rearm-ticks", "command_timeout_ticks": "--command-timeout"}
+             "rearm_ticks": "--rearm-ticks", "command_timeout_ticks": "--command-timeout",
+             "max_speed_rad_s": "--max-speed"}
 
 
 def explain(error: Exception, context: str = "") -> str:
@@ -88,7 +91,8 @@ def config(args, table=None):
         return FirmwareConfig(fmt=fmt, period_s=period, latency_ticks=args.latency, velocity_source=args.velocity,
                               velocity_cutoff_hz=args.cutoff, integrator_limit_rad_s=args.integrator_limit,
                               state_full_scale_log2=args.full_scale_log2, hold_ticks=args.hold_ticks,
-                              rearm_ticks=args.rearm_ticks, command_timeout_ticks=args.command_timeout, io=io)
+                              rearm_ticks=args.rearm_ticks, command_timeout_ticks=args.command_timeout,
+                              max_speed_rad_s=args.max_speed, io=io)
     except (FirmwareConfigError, IoSpecError) as e:
         raise InputError(explain(e)) from None
 
@@ -104,7 +108,8 @@ def to_args(args) -> list[str]:
                        ("--encoder-bits", args.encoder_bits), ("--counts-per-rev", args.counts_per_rev),
                        ("--dac-bits", args.dac_bits), ("--i-max", args.i_max), ("--rate-lsb", args.rate_lsb),
                        ("--hold-ticks", args.hold_ticks), ("--rearm-ticks", args.rearm_ticks),
-                       ("--command-timeout", args.command_timeout), ("--fault-seed", args.fault_seed)):
+                       ("--command-timeout", args.command_timeout), ("--max-speed", args.max_speed),
+                       ("--fault-seed", args.fault_seed)):
         if value is not None:
             out += [opt, repr(value) if isinstance(value, float) else str(value)]
     for spec in args.fault:
