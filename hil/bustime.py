@@ -82,17 +82,15 @@ class BusTimedLink(Link):
         self.period_s, self.bitrate, self.delay_s = config.period_s, bitrate, config.latency_ticks * config.period_s
         self.with_rates = config.velocity_source == "sensor"
         self.injector = injector
-        self._receiver_args = (contract, CurrentDriver(config.io), config.command_timeout_ticks)
+        self.receiver = CommandReceiver(contract, CurrentDriver(config.io), config.command_timeout_ticks)
         self._cmd_id = contract.frame_id(F.CMD)
         self.commands: list = []
         self.latency_s: list[float] = []  # tick start to the end of its command, per command
         self.arrivals: list[tuple[float, tuple]] = []  # (end of each valid FA_CMD in s, its currents), all of them
 
     def start(self) -> None:
-        from hil.receiver import CommandReceiver
-
         self.bus = BusTimeline(self.bitrate)
-        self.receiver = CommandReceiver(*self._receiver_args)
+        self.receiver.reset()
         self.commands.clear()
         self.latency_s.clear()
         self.arrivals.clear()

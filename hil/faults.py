@@ -278,7 +278,7 @@ class Injector:
         self.plan = plan
         self.rng = random.Random(plan.seed)
         self.frame_faults = plan.of(FRAME_KINDS)
-        self.sensor_faults = plan.of(SENSOR_KINDS[:3])
+        self.sensor_faults = plan.of(("encoder-stuck", "encoder-jump", "rate-saturated"))
         self.driver_faults = plan.of(("driver-stuck",))
         self.counts = {f.describe(): 0 for f in plan.faults}
         self._last: dict[int, bytes] = {}
@@ -367,3 +367,27 @@ class Injector:
 
     def report(self) -> list[dict]:
         return [{"fault": k, "injected": v} for k, v in self.counts.items()]
+
+
+class Wire:
+    """One direction of the bus through an injector's frame faults, for a
+    sender that acts once a tick: :meth:`carry` takes the frames sent at
+    ``t_s`` and returns those due now, the delayed frames of earlier calls
+    first; a delayed frame comes out at the first call at or after its time."""
+
+    def __init__(self, injector: Injector):
+        self.injector = injector
+        self._queue: list = []  # heap of (due_s, seq, id, data)
+        self._seq = 0
+
+    def carry(self, t_s: float, frames) -> list[tuple[int, bytes]]:
+        import heapq
+
+        for due, fid, data in self.injector.transmit(t_s, frames):
+            heapq.heappush(self._queue, (due, self._seq, fid, data))
+            self._seq += 1
+        now = []
+        while self._queue and self._queue[0][0] <= t_s + 1e-9:
+            _, _, fid, data = heapq.heappop(self._queue)
+            now.append((fid, data))
+        return now

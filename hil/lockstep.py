@@ -9,7 +9,6 @@ No wall clock is involved: the result is the same on any machine.
 from __future__ import annotations
 
 import dataclasses
-import heapq
 from typing import Callable
 
 import numpy as np
@@ -63,51 +62,38 @@ class FramedController(Backend):
         self.receiver = CommandReceiver(contract, CurrentDriver(config.io), config.command_timeout_ticks)
         self.k = 0
         self.frames: list[tuple[int, bytes]] = []  # everything the node sent
-        self._to_node: list = []  # (due_s, seq, id, data) delayed by a fault
-        self._to_plant: list = []
-        self._seq = 0
+        self._wires = self._new_wires()  # (to the node, to the plant), with an injector
 
     def set_reference(self, theta1_rad: float, theta2_rad: float) -> None:
         self.node.set_reference(theta1_rad, theta2_rad)
 
     def reset(self) -> None:
-        from hil.receiver import CommandReceiver
-
         self.node.reset()
-        r = self.receiver
-        self.receiver = CommandReceiver(r.contract, r.driver, r.timeout_ticks)
+        self.receiver.reset()
         self.k = 0
         self.frames.clear()
-        self._to_node.clear()
-        self._to_plant.clear()
+        self._wires = self._new_wires()
+
+    def _new_wires(self):
+        from hil.faults import Wire
+
+        return (Wire(self.injector), Wire(self.injector)) if self.injector is not None else None
 
     def events(self):
         return self.node.events()
 
-    def _through(self, t_s: float, frames, queue: list) -> list[tuple[int, bytes]]:
-        """The frames sent at t_s, after the faults: those due now (the
-        delayed ones of earlier ticks first); the rest wait in ``queue``."""
-        if self.injector is None and not queue:
-            return list(frames)
-        sent = self.injector.transmit(t_s, frames) if self.injector is not None else [(t_s, f, d) for f, d in frames]
-        for due, fid, data in sent:
-            heapq.heappush(queue, (due, self._seq, fid, data))
-            self._seq += 1
-        now = []
-        while queue and queue[0][0] <= t_s + 1e-12:
-            _, _, fid, data = heapq.heappop(queue)
-            now.append((fid, data))
-        return now
-
     def tick(self, counts, rates=None) -> tuple[int, int]:
         t_s = self.k * self.period_s
+        sent = self._tick_frames(self.contract, self.k, counts, rates)
+        if self._wires is not None:
+            sent = self._wires[0].carry(t_s, sent)
         out = []
-        for fid, data in self._through(t_s, self._tick_frames(self.contract, self.k, counts, rates), self._to_node):
+        for fid, data in sent:
             out += self.node.on_frame(fid, data)
         self.k += 1
         self.frames += out
         newest = None
-        for fid, data in self._through(t_s, out, self._to_plant):
+        for fid, data in (self._wires[1].carry(t_s, out) if self._wires is not None else out):
             if fid == self._cmd_id and (got := self.receiver.take(data)) is not None:
                 newest = got[0]
         return self.receiver.fresh(newest) if newest is not None else self.receiver.idle()

@@ -24,6 +24,10 @@ class CommandReceiver:
     def __init__(self, contract: F.Contract, driver, timeout_ticks: int):
         self.contract, self.driver, self.timeout_ticks = contract, driver, timeout_ticks
         self.cmd_id = contract.frame_id(F.CMD)
+        self.reset()
+
+    def reset(self) -> None:
+        """Power-on: no command yet, the counts at zero."""
         self.accepted = 0
         self.rejected = 0
         self.zeroed_ticks = 0

@@ -208,11 +208,12 @@ def load(path: str | pathlib.Path) -> Sweep:
             raise err("gains", str(e), "axes" if "gains" in axes else None) from None
     plan = sc.faults
     if "faults" in data:
+        line = _line_of(text, "seed", "faults")
         try:
-            plan = plan.plus(*X.from_table(data["faults"], f"{path}:{_line_of(text, 'seed', 'faults') or ''}").faults)
-            plan = X.FaultPlan(plan.faults, data["faults"].get("seed", sc.faults.seed))
+            own = X.from_table(data["faults"], f"{path}:{line}" if line else str(path))
         except X.FaultError as e:
-            raise SweepError(str(e).replace(f"{path}:: ", f"{path}: ")) from None
+            raise SweepError(str(e)) from None
+        plan = X.FaultPlan(plan.faults + own.faults, own.seed if "seed" in data["faults"] else sc.faults.seed)
     for key in ("fault",):
         for v in axes.get(key, []) + ([fixed[key]] if key in fixed else []):
             if v != "none":

@@ -19,7 +19,6 @@ receive timestamps, so the capture can measure latencies across processes.
 from __future__ import annotations
 
 import dataclasses
-import heapq
 import time
 
 import numpy as np
@@ -94,8 +93,11 @@ class BusLink(Link):
         self.last_status: dict | None = None
         self.last_ctrl_heartbeat_s: float | None = None
         self.heartbeat_lost: dict | None = None
-        self._delayed: list = []  # (due_s, seq, id, data)
-        self._seq = 0
+        self._wire = None
+        if injector is not None:
+            from hil.faults import Wire
+
+            self._wire = Wire(injector)
         self._hb_alive = 0
         self._next_hb_s = 0.0
 
@@ -162,15 +164,7 @@ class BusLink(Link):
 
     def _send(self, t_s: float, frames) -> None:
         send, msg = self.bus.send, self._message
-        if self.injector is None:
-            for fid, data in frames:
-                send(msg(arbitration_id=fid, data=data, is_extended_id=False))
-            return
-        for due, fid, data in self.injector.transmit(t_s, frames):
-            heapq.heappush(self._delayed, (due, self._seq, fid, data))
-            self._seq += 1
-        while self._delayed and self._delayed[0][0] <= t_s + 1e-9:
-            _, _, fid, data = heapq.heappop(self._delayed)
+        for fid, data in (self._wire.carry(t_s, frames) if self._wire is not None else frames):
             send(msg(arbitration_id=fid, data=data, is_extended_id=False))
 
     def heartbeat(self, state: str) -> None:
