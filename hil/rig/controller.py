@@ -68,11 +68,12 @@ def serve(bus, node, period_s: float, latency_ticks: float, stop: Stop, trigger:
         if injector is None:
             return put(fid, data)
         nonlocal seq
-        for due, f, d in injector.transmit(max(plant_tick, 0) * period_s, [(fid, data)]):
-            if due <= max(plant_tick, 0) * period_s:
+        t_s = max(plant_tick, 0) * period_s
+        for due, f, d in injector.transmit(t_s, [(fid, data)]):
+            if due <= t_s:
                 put(f, d)
             else:  # a delay fault: the plant's time runs with the wall clock
-                heapq.heappush(queue, (time.time() + due - max(plant_tick, 0) * period_s, seq, f, d, True))
+                heapq.heappush(queue, (time.time() + due - t_s, seq, f, d, True))
                 seq += 1
 
     def heartbeat(state):

@@ -70,11 +70,13 @@ class BusLink(Link):
     command rules are :class:`hil.receiver.CommandReceiver`'s; an
     ``injector`` (:class:`hil.faults.Injector`) puts its frame faults on the
     frames this node sends (a delayed frame goes out at the first tick at or
-    after its time). No FA_HB_CTRL for :data:`HEARTBEAT_TIMEOUT_S` ends the
-    run (:class:`hil.loop.StopRun`, the reason names the time)."""
+    after its time); ``actuate`` turns the drivers' codes into currents
+    (default ``driver.currents``; with driver faults, their stage). No
+    FA_HB_CTRL for :data:`HEARTBEAT_TIMEOUT_S` ends the run
+    (:class:`hil.loop.StopRun`, the reason names the time)."""
 
     def __init__(self, bus, contract: F.Contract, driver, clock: RealTimeClock, with_rates: bool, n_ticks: int,
-                 command_timeout_ticks: int = 20, injector=None):
+                 command_timeout_ticks: int = 20, injector=None, actuate=None):
         import can
 
         from hil.receiver import CommandReceiver
@@ -83,6 +85,7 @@ class BusLink(Link):
         self.bus, self.contract, self.driver, self.clock = bus, contract, driver, clock
         self.with_rates = with_rates
         self.injector = injector
+        self.actuate = actuate or driver.currents  # codes -> currents, the driver faults included
         self.receiver = CommandReceiver(contract, driver, command_timeout_ticks)
         self.cmd_id = contract.frame_id(F.CMD)
         self.hb_ctrl_id = contract.frame_id(F.HB_CTRL)
@@ -153,8 +156,7 @@ class BusLink(Link):
             self.command_age[k] = k - F.echo_tick(k, newest.echo16)
         else:
             codes = self.receiver.idle()
-        current = self.driver.currents(codes) if self.injector is None else \
-            self.driver.currents(self.injector.actuate(k * self.clock.period_s, codes))
+        current = self.actuate(codes)
         counts, rates = words
         frames = F.tick_frames(self.contract, k, counts, rates if self.with_rates else None)
         self._send(k * self.clock.period_s, frames)
@@ -218,15 +220,18 @@ def run_node(scenario, config, bus_spec, n_ticks: int, out_dir, fmi_version: int
     injector = plan.injector() if plan else None
     timeout = command_timeout_ticks if command_timeout_ticks is not None else config.command_timeout_ticks
     sense = sense_stage(config)
+    driver = CurrentDriver(config.io)
+    actuate = driver.currents
     if injector is not None:
         from hil.lockstep import FaultStage
 
-        sense = FaultStage(injector, config.period_s).sense(sense)
+        stage = FaultStage(injector, config.period_s)
+        sense, actuate = stage.sense(sense), stage.actuate(actuate)
     bus = open_bus(bus_spec)
     try:
         with PlantFMU(fmi_version=fmi_version) as plant:
             clock = RealTimeClock(config.period_s, n_ticks, stop=stop)
-            link = BusLink(bus, contract, CurrentDriver(config.io), clock, with_rates, n_ticks, timeout, injector)
+            link = BusLink(bus, contract, driver, clock, with_rates, n_ticks, timeout, injector, actuate)
             if on_ready:
                 on_ready()
             if not link.wait_for_controller(wait_s, stop):
