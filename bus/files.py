@@ -100,7 +100,7 @@ def run_folder(path, command: str, settings: dict | None = None):
         try:
             yield state
         except KeyboardInterrupt as e:
-            state.write(False, f"interrupted ({e or 'SIGINT'})", finished=True)
+            state.write(False, f"interrupted ({str(e) or 'SIGINT'})", finished=True)
             raise
         except BaseException as e:
             state.write(False, f"failed: {type(e).__name__}: {e}", finished=True)

@@ -41,10 +41,30 @@ def main(argv: list[str] | None = None) -> int:
     if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
         signal.signal(signal.SIGTERM, _terminate)
     try:
-        return _main(argv)
+        code = _main(argv)
     except KeyboardInterrupt as e:  # before a command started (while importing, say)
-        print(f"hil: interrupted ({e or 'SIGINT'})", file=sys.stderr)
-        return 143 if str(e) == "SIGTERM" else 130
+        print(f"hil: interrupted ({str(e) or 'SIGINT'})", file=sys.stderr)
+        code = 143 if str(e) == "SIGTERM" else 130
+    if code in (130, 143) and argv is None:  # as the program, not called from Python
+        _exit_interrupted(code)
+    return code
+
+
+def _exit_interrupted(code: int) -> None:
+    """End the program now with ``code``. An interrupt that lands while a C
+    extension runs Python code (importing scipy, say) leaves CPython's
+    unhandled-interrupt mark set even though it was caught, and the
+    interpreter would end by killing itself with SIGINT (status -2) instead
+    of this code. Everything the command opened is closed by now (context
+    managers, finally blocks); the standard streams are flushed here."""
+    import os
+
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(code)
 
 
 def _main(argv: list[str] | None) -> int:
@@ -72,7 +92,7 @@ def _main(argv: list[str] | None) -> int:
         print(f"hil {args.command}: C reference: {e}", file=sys.stderr)
         return 1
     except KeyboardInterrupt as e:
-        print(f"hil {args.command}: interrupted ({e or 'SIGINT'})", file=sys.stderr)
+        print(f"hil {args.command}: interrupted ({str(e) or 'SIGINT'})", file=sys.stderr)
         return 143 if str(e) == "SIGTERM" else 130
 
 

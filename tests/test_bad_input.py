@@ -195,6 +195,7 @@ def test_a_long_run_answers_ctrl_c_within_a_second(tmp_path):
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=30)
     assert time.time() - t0 < 1.0 and p.returncode == 130 and "Traceback" not in err, (p.returncode, err)
+    assert "interrupted (SIGINT)" in err, err
 
 
 def test_bad_dbc_files_are_refused_with_their_name(tmp_path):
