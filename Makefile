@@ -49,12 +49,14 @@ $(FW_LIB): $(FW_SRC) $(BUS_C)
 firmware: $(FW_LIB)
 
 # the native lock-step engine (hil/c/fa_engine.c): one compiled loop a point, the FMU called through its C API;
-# -ffp-contract=off so that its time arithmetic rounds as the Python loop's does
+# -ffp-contract=off so that its time arithmetic rounds as the Python loop's does. It takes the frames' CRC and
+# their generated pack/unpack code from the C reference's library (found next to it: rpath $ORIGIN)
 ENGINE_LIB := build/libflexarm_engine.so
-$(ENGINE_LIB): hil/c/fa_engine.c hil/c/fa_engine.h $(STAMP)
+$(ENGINE_LIB): hil/c/fa_engine.c hil/c/fa_engine.h $(FW_LIB) $(STAMP)
 	mkdir -p build
-	gcc $(FW_CFLAGS) -fPIC -shared -I hil/c -I "$$($(BIN)/python -c 'from plant_fmu.build import fmi_header_dir; print(fmi_header_dir())')" \
-	  -o $@ hil/c/fa_engine.c -lm
+	gcc $(FW_CFLAGS) -fPIC -shared -I hil/c -I build/bus_c -I firmware_model/c \
+	  -I "$$($(BIN)/python -c 'from plant_fmu.build import fmi_header_dir; print(fmi_header_dir())')" \
+	  -o $@ hil/c/fa_engine.c -L build -lflexarm_fw -Wl,-rpath,'$$ORIGIN' -lm
 
 engine: $(ENGINE_LIB)
 

@@ -3,13 +3,15 @@ measured in the same run): a whole firmware-in-the-loop tick of scenarios
 4.1 and 4.2 (FMU, q31 C tick, sensors, drivers, latency 1 tick,
 disturbance), with the plant's accurate adaptive solver and with its graded
 fixed steps (solver_substeps 2 or 3, first step 10 us); the cost split of the
-native tick (solver, firmware, sensors, loop); and a sweep of 20 s points
+native tick (solver, firmware, sensors, loop); the same tick behind the
+timed CAN bus (hil/bustime.py: the C node acting on each frame as it ends,
+the plant's step split at each command's end); and a sweep of 20 s points
 on two workers.
 
     .venv/bin/python bench/bench_engine.py [--points 1000] [--json]
 
 Per-tick figures: best of 3 whole runs (4.1: 10 s, 4.2: 20 s of simulated
-time). The sweep: about --points points of 20 s of 4.2 (a quantization map:
+time; behind the bus 10 s of 4.2). The sweep: about --points points of 20 s of 4.2 (a quantization map:
 encoder bits by DAC bits by velocity cut-off, 1 tick of latency, and its
 float references), solver 2@10us, through `hil.sweep.execute` with 2
 workers, wall time including the workers' start. A fractional latency splits
@@ -81,6 +83,48 @@ def per_tick(runs: int = 3) -> list[dict]:
     return rows
 
 
+def bus_per_tick(runs: int = 3, horizon_s: float = 10.0) -> list[dict]:
+    """10 s of 4.2 with the C node behind the timed bus at 1 Mbit/s and
+    500 kbit/s (modelled latency 0: the bus's own), native against Python."""
+    import dataclasses
+
+    import numpy as np
+
+    from firmware_model import gains as G
+    from firmware_model.firmware import FirmwareConfig
+    from hil import paper
+    from hil import scenario as S
+    from hil.lockstep import run_firmware_loop
+    from hil.native import run_native
+    from hil.spec import RunSpec, native_node, plant_params
+    from plant_fmu.fmu import PlantFMU
+
+    table = G.quantize(np.hstack([paper.K_LQR, paper.K_I]), "q31")
+    cfg = FirmwareConfig(fmt="q31", latency_ticks=0.0)
+    sc = dataclasses.replace(S.load("vibration"), horizon_s=horizon_s)
+    rows = []
+    with PlantFMU(fmi_version=3) as plant:
+        for bitrate in (1_000_000, 500_000):
+            for mode in ("adaptive", "graded 2@10us"):
+                n_sub, first = MODES[mode]
+                values = plant_params(RunSpec(sc, table, cfg, solver_substeps=n_sub, solver_first_step_s=first))
+                best = {}
+                for engine, run in (("python", run_firmware_loop), ("native", run_native)):
+                    for _ in range(runs):
+                        node = native_node("c", cfg, G.convert(table, "q31"), sc.theta1_rad, sc.theta2_rad)
+                        t = time.perf_counter()
+                        lr = run(plant, sc, node, cfg, values, bitrate=bitrate)
+                        wall = time.perf_counter() - t
+                        best[engine] = min(best.get(engine, wall), wall)
+                n = len(lr.codes)
+                rows.append({"bitrate": bitrate, "solver": mode, "ticks": n, "python_us": best["python"] / n * 1e6,
+                             "native_us": best["native"] / n * 1e6, "speedup": best["python"] / best["native"],
+                             "real_time_factor": n * cfg.period_s / best["native"],
+                             "mean_latency_us": float(np.mean(lr.link.latency_s)) * 1e6,
+                             "bus_load_percent": lr.link.load_percent})
+    return rows
+
+
 def sweep(points: int, workers: int = 2) -> dict:
     """A quantization map of ``points`` points (plus its float references):
     encoder bits by DAC bits by velocity cut-off, 1 tick of latency."""
@@ -112,9 +156,10 @@ def main() -> None:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     rows = per_tick()
+    bus_rows = bus_per_tick()
     sw = sweep(args.points) if args.points else None
     out = {"machine": platform.processor() or platform.machine(), "python": platform.python_version(),
-           "per_tick": rows, "sweep": sw}
+           "per_tick": rows, "bus_per_tick": bus_rows, "sweep": sw}
     if args.json:
         print(json.dumps(out, indent=2))
         return
@@ -125,6 +170,11 @@ def main() -> None:
               f"({r['speedup']:4.1f}x, {r['real_time_factor']:4.0f}x real time)  {r['solver_steps_per_tick']:5.2f} "
               f"solver steps/tick; split: solver {s['solver']:.2f}, firmware {s['firmware']:.2f}, sensors "
               f"{s['sensors']:.2f}, loop {s['loop']:.2f} us")
+    print("the same tick behind the timed CAN bus (C node, 10 s of 4.2, modelled latency 0), best of 3")
+    for r in bus_rows:
+        print(f"{r['bitrate'] // 1000:>5} kbit/s {r['solver']:<14} Python {r['python_us']:6.1f} us  native "
+              f"{r['native_us']:5.2f} us ({r['speedup']:4.1f}x, {r['real_time_factor']:4.0f}x real time)  latency "
+              f"{r['mean_latency_us']:.0f} us, bus load {r['bus_load_percent']:.1f} %")
     if sw:
         print(f"sweep: {sw['done']} of {sw['points']} points of 20 s (4.2, solver 2@10us) on {sw['workers']} workers "
               f"in {sw['wall_s']:.1f} s ({sw['points_per_minute']:.0f} points a minute)")

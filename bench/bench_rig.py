@@ -190,7 +190,7 @@ def main() -> None:
     print(f"{res['machine']}, Python {res['python']}")
     print(f"\nround trip of one 8-byte frame ({n} each); classic CAN at 1 Mbit/s, worst case: "
           f"{res['round_trip_classic_can_1mbit_us']} us")
-    print(f"| transport | p50 | p99 | p50 x baseline |\n|---|---|---|---|")
+    print("| transport | p50 | p99 | p50 x baseline |\n|---|---|---|---|")
     for k, v in res["round_trip"].items():
         print(f"| {k} | {v['p50_us']:.0f} us | {v['p99_us']:.0f} us | {v['x_baseline']:.1f} |")
     r = res["rig_1khz"]

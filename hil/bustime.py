@@ -19,6 +19,10 @@ frame is interrupted once it has started. So at tick k:
 The sensor-to-actuation latency of a point therefore includes the bus: at
 1 Mbit/s about 0.42 ms for the default frame set, a little less than the
 worst case 0.5 ms because real frames carry fewer stuff bits.
+
+The native engine (``hil/c/fa_engine.c``, ``bus_exchange``) runs the same
+stage without faults, operation for operation: tests/test_engine.py holds
+the two to the same numbers bit for bit.
 """
 
 from __future__ import annotations
@@ -27,6 +31,12 @@ import heapq
 
 from bus import frames as F
 from hil.loop import Link
+
+
+#: a command that ends within this fraction of a period (1 ns at 1 ms) of the period's start, of the switch
+#: before it, or of the period's end, switches there: no plant step shorter than that (one of a few float
+#: rounding errors of t_k would be a step of zero length, which the FMU refuses)
+SWITCH_EPS = 1e-6
 
 
 class BusTimeline:
@@ -136,14 +146,14 @@ class BusTimedLink(Link):
                     self.latency_s.append(end - F.echo_tick(k, echo) * self.period_s)
         schedule = [(0.0, self.actuate(self._codes))]
         fresh = False
-        while self._arrivals and self._arrivals[0][0] < t_next:
+        while self._arrivals and (self._arrivals[0][0] - t_k) / self.period_s < 1.0 - SWITCH_EPS:
             end, codes = self._arrivals.pop(0)
             cur = self.actuate(self.receiver.fresh(codes))
             fresh = True
             f = (end - t_k) / self.period_s
-            if f <= 1e-12:
+            if f <= SWITCH_EPS:
                 schedule[0] = (0.0, cur)
-            elif f > schedule[-1][0] + 1e-12:
+            elif f > schedule[-1][0] + SWITCH_EPS:
                 schedule.append((f, cur))
             else:
                 schedule[-1] = (schedule[-1][0], cur)

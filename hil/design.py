@@ -14,7 +14,14 @@ import control
 import numpy as np
 
 from hil import paper
+from hil.signals import held_signals
 from plant_fmu.reference import Params, linearize
+
+# python-control looks for its optional Slycot (an import inside a bare except) the first time control.lqr
+# runs: an interrupt landing there was swallowed with it, and the command ran on to exit 0. Looked for here,
+# with the signals held, the interrupt acts once the look is done.
+with held_signals():
+    control.exception.slycot_check()
 
 CQ = np.zeros((2, 8))
 CQ[0, 0] = CQ[1, 2] = 1.0

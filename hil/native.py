@@ -10,9 +10,15 @@ directly; any other back-end (the Python emulator, the emulated Cortex-M4)
 is called back once a tick. Python runs once per chunk of ticks (for the
 progress report), not once per tick.
 
-What it does not run: frame faults, sensor and driver faults, a timed bus
-(``bitrate``) and framed controllers; :func:`hil.spec.run_spec` sends
-those runs to the Python loop.
+With ``bitrate`` the link is the timed CAN bus of :mod:`hil.bustime`
+instead of the latency, and the controller is a node (the C node's
+``fa_node_rx`` called directly, any other node called back once a frame):
+the plant's frames packed by the DBC's generated C code, arbitration, the
+node acting on each frame as it ends, and the plant's end of the command
+(:class:`hil.receiver.CommandReceiver`), again bit for bit.
+
+What it does not run: frame faults, sensor and driver faults;
+:func:`hil.spec.run_spec` sends those runs to the Python loop.
 """
 
 from __future__ import annotations
@@ -29,7 +35,8 @@ from hil.scenario import Run
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 LIBRARY = ROOT / "build" / "libflexarm_engine.so"
-SOURCES = [ROOT / "hil" / "c" / "fa_engine.c", ROOT / "hil" / "c" / "fa_engine.h"]
+SOURCES = [ROOT / "hil" / "c" / "fa_engine.c", ROOT / "hil" / "c" / "fa_engine.h",
+           ROOT / "firmware_model" / "c" / "fa_node.h", ROOT / "bus" / "flexarm.dbc"]
 CHUNKS = 50  # progress reports per run
 CHUNK_TICKS = 2000  # at most this many ticks a call: Python sees Ctrl-C and SIGTERM between calls
 
@@ -38,7 +45,9 @@ _U32_4, _U32_8, _D4, _D8, _I32_4 = (ctypes.c_uint32 * 4, ctypes.c_uint32 * 8, ct
 TICK_FN = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.POINTER(ctypes.c_int32), ctypes.POINTER(ctypes.c_int32),
                            ctypes.POINTER(ctypes.c_int32))
 
-RUNNING, DONE, DIVERGED, PLANT_FAILED, DAC_RANGE, ABORTED = range(6)
+RUNNING, DONE, DIVERGED, PLANT_FAILED, DAC_RANGE, ABORTED, BUS_FULL = range(7)
+MAX_PENDING = 64  # FA_BUS_MAX_PENDING
+FRAMES_PER_TICK = 9  # at most queued a tick: 5 tick frames, 2 heartbeats, the node's 2 answers
 
 
 class EngineError(RuntimeError):
@@ -56,7 +65,41 @@ class Engine(ctypes.Structure):
         ("latency_m", ctypes.c_int32), ("latency_f", ctypes.c_double),
         ("offset", ctypes.c_void_p), ("base", ctypes.c_void_p), ("x_d", _D8), ("diverged_rad", ctypes.c_double),
         ("tick", ctypes.c_void_p), ("tick_ctx", ctypes.c_void_p), ("abort_flag", ctypes.c_void_p),
-        ("profile", ctypes.c_int32),
+        ("profile", ctypes.c_int32), ("bus", ctypes.c_void_p),
+    ]
+
+
+class Frame(ctypes.Structure):
+    _fields_ = [("id", ctypes.c_uint32), ("len", ctypes.c_uint8), ("data", ctypes.c_uint8 * 8)]
+
+
+NODE_FN = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_uint32, ctypes.POINTER(ctypes.c_uint8),
+                           ctypes.c_uint8, ctypes.POINTER(Frame))
+
+
+class BusEntry(ctypes.Structure):
+    _fields_ = [("ready_s", ctypes.c_double), ("seq", ctypes.c_uint64), ("id", ctypes.c_uint32),
+                ("bits", ctypes.c_int32), ("kind", ctypes.c_int32), ("tick", ctypes.c_int32),
+                ("len", ctypes.c_uint8), ("data", ctypes.c_uint8 * 8)]
+
+
+class Bus(ctypes.Structure):
+    _fields_ = [
+        ("bit_s", ctypes.c_double), ("delay_s", ctypes.c_double), ("period_s", ctypes.c_double),
+        ("heartbeat_s", ctypes.c_double), ("with_rates", ctypes.c_int32), ("timeout_ticks", ctypes.c_int32),
+        ("cmd_id", ctypes.c_uint32), ("node_rx", ctypes.c_void_p), ("node_ctx", ctypes.c_void_p),
+        ("heartbeat", Frame * 2),
+        ("waiting", ctypes.c_void_p), ("waiting_cap", ctypes.c_int32), ("commands", ctypes.c_void_p),
+        ("has_command", ctypes.c_void_p), ("latency_s", ctypes.c_void_p), ("arrival_s", ctypes.c_void_p),
+        ("arrival_codes", ctypes.c_void_p),
+        ("n_waiting", ctypes.c_int32), ("n_latency", ctypes.c_int32), ("n_arrivals", ctypes.c_int32),
+        ("seq", ctypes.c_uint64), ("frames", ctypes.c_uint64),
+        ("free_at_s", ctypes.c_double), ("busy_s", ctypes.c_double), ("next_hb_s", ctypes.c_double),
+        ("codes", ctypes.c_int32 * 2), ("pending_head", ctypes.c_int32), ("pending_n", ctypes.c_int32),
+        ("pending_s", ctypes.c_double * MAX_PENDING), ("pending_codes", (ctypes.c_int32 * 2) * MAX_PENDING),
+        ("rx_last_alive", ctypes.c_int32), ("since", ctypes.c_int32),
+        ("accepted", ctypes.c_uint32), ("rejected", ctypes.c_uint32), ("zeroed_ticks", ctypes.c_uint32),
+        ("timeouts", ctypes.c_uint32),
     ]
 
 
@@ -81,13 +124,15 @@ def load_library(path: pathlib.Path = LIBRARY):
     from firmware_model.cref import open_built_library
 
     lib = open_built_library(path, SOURCES, "make engine", EngineError)
-    lib.fa_engine_size.restype = lib.fa_engine_out_size.restype = ctypes.c_uint32
-    if (lib.fa_engine_size(), lib.fa_engine_out_size()) != (ctypes.sizeof(Engine), ctypes.sizeof(EngineOut)):
-        raise EngineError(f"{path}: the structures are {lib.fa_engine_size()} and {lib.fa_engine_out_size()} "
-                          f"bytes, the binding {ctypes.sizeof(Engine)} and {ctypes.sizeof(EngineOut)}: "
-                          f"rebuild with `make engine`")
+    lib.fa_engine_size.restype = lib.fa_engine_out_size.restype = lib.fa_engine_bus_size.restype = ctypes.c_uint32
+    sizes = (lib.fa_engine_size(), lib.fa_engine_out_size(), lib.fa_engine_bus_size())
+    ours = (ctypes.sizeof(Engine), ctypes.sizeof(EngineOut), ctypes.sizeof(Bus))
+    if sizes != ours:
+        raise EngineError(f"{path}: the structures are {sizes} bytes, the binding {ours}: rebuild with `make engine`")
     lib.fa_engine_run.argtypes = [ctypes.POINTER(Engine), ctypes.POINTER(EngineOut), ctypes.c_int32]
     lib.fa_engine_run.restype = ctypes.c_int32
+    lib.fa_engine_frame_bits.argtypes = [ctypes.c_uint32, ctypes.c_char_p, ctypes.c_uint8]
+    lib.fa_engine_frame_bits.restype = ctypes.c_int32
     _lib = lib
     return lib
 
@@ -100,12 +145,82 @@ def _ptr(a: np.ndarray) -> int:
     return a.ctypes.data
 
 
+class BusResult:
+    """What :class:`hil.bustime.BusTimedLink` keeps of a run, from the engine:
+    ``commands`` (the node's codes per tick, None where it did not answer),
+    ``latency_s``, ``arrivals`` ((end s, currents) of each valid FA_CMD),
+    ``load_percent`` and ``receiver`` (the plant end's counts)."""
+
+    def __init__(self, bus: Bus, commands, has_command, latency_s, arrival_s, arrival_codes, receiver, actuate,
+                 n_ticks: int):
+        self.commands = [tuple(int(c) for c in commands[k]) if has_command[k] else None for k in range(n_ticks)]
+        self.latency_s = latency_s[:bus.n_latency].tolist()
+        self.arrivals = [(float(t), actuate(tuple(int(c) for c in codes)))
+                         for t, codes in zip(arrival_s[:bus.n_arrivals], arrival_codes[:bus.n_arrivals])]
+        self.load_percent = 100.0 * bus.busy_s / max(bus.free_at_s, 1e-12)
+        self.frames = int(bus.frames)
+        receiver.accepted, receiver.rejected = int(bus.accepted), int(bus.rejected)
+        receiver.zeroed_ticks, receiver.timeouts = int(bus.zeroed_ticks), int(bus.timeouts)
+        receiver.codes = (int(bus.codes[0]), int(bus.codes[1]))
+        self.receiver = receiver
+
+
+def _bus(config, node, bitrate: int, n: int, keep: list):
+    """The engine's timed bus for ``node``, its storage in ``keep`` (alive while the engine runs)."""
+    from bus import frames as F
+    from firmware_model.cref import CNode
+    from hil.receiver import CommandReceiver
+    from plant_fmu.sensors import CurrentDriver
+
+    contract = F.Contract()
+    b = Bus(bit_s=1.0 / bitrate, delay_s=config.latency_ticks * config.period_s, period_s=config.period_s,
+            heartbeat_s=F.HEARTBEAT_PERIOD_S, with_rates=int(config.velocity_source == "sensor"),
+            timeout_ticks=config.command_timeout_ticks, cmd_id=contract.frame_id(F.CMD), rx_last_alive=-1)
+    for i, name in enumerate((F.HB_PLANT, F.HB_CTRL)):  # queued by the plant's side, as BusTimedLink does
+        fid, data = contract.encode(name, {"state": 2}, 0)
+        b.heartbeat[i].id, b.heartbeat[i].len = fid, len(data)
+        b.heartbeat[i].data[:len(data)] = list(data)
+    if type(node) is CNode:  # fa_node_rx on the node's own state, no Python
+        b.node_rx = _address(node._rx)
+        b.node_ctx = ctypes.addressof(node._node)
+    else:
+        on_frame = node.on_frame
+
+        def node_rx(_ctx, frame_id, data, length, out):
+            try:
+                answers = on_frame(frame_id, ctypes.string_at(data, length))
+                for i, (fid, payload) in enumerate(answers[:2]):
+                    out[i].id, out[i].len = fid, len(payload)
+                    out[i].data[:len(payload)] = list(payload)
+                return min(len(answers), 2)
+            except BaseException as err:  # noqa: BLE001 - handed back to Python after the engine returns
+                keep[0].append(err)
+                keep[1].value = 1
+                return 0
+
+        callback = NODE_FN(node_rx)
+        keep.append(callback)
+        b.node_rx = _address(callback)
+    cap = FRAMES_PER_TICK * n + 16
+    arrays = {"waiting": (BusEntry * cap)(), "commands": np.zeros((n, 2), dtype=np.int32),
+              "has_command": np.zeros(n, dtype=np.uint8), "latency_s": np.zeros(n), "arrival_s": np.zeros(n),
+              "arrival_codes": np.zeros((n, 2), dtype=np.int32)}
+    keep.append(arrays)
+    b.waiting, b.waiting_cap = ctypes.addressof(arrays["waiting"]), cap
+    for key in ("commands", "has_command", "latency_s", "arrival_s", "arrival_codes"):
+        setattr(b, key, _ptr(arrays[key]))
+    receiver = CommandReceiver(contract, CurrentDriver(config.io), config.command_timeout_ticks)
+    return b, arrays, receiver
+
+
 def run_native(plant, scenario, firmware, config, params=None, label: str | None = None, progress=None,
-               n_steps: int | None = None, profile: bool = False):
-    """:func:`hil.lockstep.run_firmware_loop` without faults or a bus, in the
-    engine: the same :class:`hil.lockstep.LoopRun`, bit for bit. With
-    ``profile`` the stages are timed: ``LoopRun.profile`` has the seconds in
-    sense, tick and plant, and the whole loop's."""
+               n_steps: int | None = None, profile: bool = False, bitrate: int | None = None):
+    """:func:`hil.lockstep.run_firmware_loop` without faults, in the engine:
+    the same :class:`hil.lockstep.LoopRun`, bit for bit. With ``bitrate``
+    ``firmware`` is a controller node behind the timed bus (``LoopRun.link``
+    a :class:`BusResult`). With ``profile`` the stages are timed:
+    ``LoopRun.profile`` has the seconds in sense, link (tick, or bus and
+    node) and plant, and the whole loop's."""
     from firmware_model.firmware import split_latency
     from hil.lockstep import LoopRun
     from plant_fmu.reference import Params
@@ -150,7 +265,13 @@ def run_native(plant, scenario, firmware, config, params=None, label: str | None
     callback = None
     from firmware_model.cref import CFirmware
 
-    if type(firmware) is CFirmware:  # the C reference: fa_fw_tick on the back-end's own state, no Python
+    keep: list = [failure, abort]
+    bus = arrays = receiver = None
+    if bitrate:
+        bus, arrays, receiver = _bus(config, firmware, bitrate, n, keep)
+        e.bus = ctypes.addressof(bus)
+        e.tick = e.tick_ctx = None
+    elif type(firmware) is CFirmware:  # the C reference: fa_fw_tick on the back-end's own state, no Python
         e.tick = _address(firmware._tick_c)
         e.tick_ctx = ctypes.addressof(firmware._state)
     else:
@@ -201,9 +322,21 @@ def run_native(plant, scenario, firmware, config, params=None, label: str | None
         from bus.board import IoSpecError
 
         k = out.k_end
-        raise IoSpecError(f"DAC codes {tuple(int(c) for c in codes[k])} outside [{driver._lo}, {driver._hi}] "
+        bad = arrays["commands"][k] if bus is not None else codes[k]
+        raise IoSpecError(f"DAC codes {tuple(int(c) for c in bad)} outside [{driver._lo}, {driver._hi}] "
                           f"of a {config.io.dac_bits}-bit DAC")
+    if out.status == BUS_FULL:
+        raise EngineError(f"more frames waiting for the bus than the engine holds at tick {out.k_end}")
     k_end = out.k_end
+    link = None
+    if bus is not None:
+        link = BusResult(bus, arrays["commands"], arrays["has_command"], arrays["latency_s"], arrays["arrival_s"],
+                         arrays["arrival_codes"], receiver, driver.currents, k_end)
+        held, filled = (0, 0), []
+        for c in link.commands:  # a tick the node did not answer holds the last codes (run_firmware_loop)
+            held = c if c is not None else held
+            filled.append(held)
+        codes = np.array(filled, dtype=np.int32).reshape(-1, 2)
     diverged = k_end * h if out.status in (DIVERGED, PLANT_FAILED) else None
     done = out.status == DONE
     energy = plant.get(loop.ENERGY_OUTPUTS) if done else {name: math.nan for name in loop.ENERGY_OUTPUTS}
@@ -211,7 +344,7 @@ def run_native(plant, scenario, firmware, config, params=None, label: str | None
               us[:k_end], scenario.desired_state, energy, plant.params["kt"])
     lr = LoopRun(run, codes[:k_end].astype(np.int64), counts[:k_end].astype(np.int64),
                  rates[:k_end].astype(np.int64) if read_rates else None, diverged, getattr(firmware, "name", "?"))
-    lr.link = None
+    lr.link = link
     lr.injector = None
     lr.engine = "native"
     lr.profile = {"sense_s": out.ns_sense * 1e-9, "tick_s": out.ns_tick * 1e-9, "plant_s": out.ns_plant * 1e-9,

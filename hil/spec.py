@@ -121,10 +121,10 @@ def plant_params(spec: RunSpec, params=None) -> dict:
 def run_spec(spec: RunSpec, plant, params=None, progress=None, label: str | None = None):
     """The spec through the one loop on an open PlantFMU: (LoopRun, the
     back-end, for its statistics). With ``engine = "native"`` the point runs
-    in the compiled engine (hil/native.py) unless it has a timed bus or
-    faults; ``LoopRun.engine`` says which ran. A framed point without either
-    runs unframed there: without faults the frames give the direct loop's
-    codes and states bit for bit (tests/test_nodes.py)."""
+    in the compiled engine (hil/native.py) unless it has faults;
+    ``LoopRun.engine`` says which ran. A timed bus runs there with its node; a
+    framed point without one runs unframed: without faults the frames give
+    the direct loop's codes and states bit for bit (tests/test_nodes.py)."""
     from firmware_model.backends import create
     from hil.lockstep import run_firmware_loop
 
@@ -132,11 +132,12 @@ def run_spec(spec: RunSpec, plant, params=None, progress=None, label: str | None
     gains = G.convert(spec.table, cfg.fmt) if spec.table is not None else spec.gains
     plan = spec.plan
     values = plant_params(spec, params)
-    if spec.engine == "native" and not spec.bitrate and not plan:
-        from hil import native
+    native = spec.engine == "native" and not plan
+    if native and not spec.bitrate:
+        from hil import native as engine
 
         fw = create(spec.backend, cfg, gains, sc.theta1_rad, sc.theta2_rad)
-        lr = native.run_native(plant, sc, fw, cfg, values, label=label, progress=progress)
+        lr = engine.run_native(plant, sc, fw, cfg, values, label=label, progress=progress)
         return lr, fw
     if spec.framed or spec.bitrate or plan.has_frame_faults:
         from bus.frames import Contract
@@ -147,6 +148,11 @@ def run_spec(spec: RunSpec, plant, params=None, progress=None, label: str | None
             node = native_node(spec.backend, cfg, gains, sc.theta1_rad, sc.theta2_rad)
         else:
             node = ControllerNode(Contract(), create(spec.backend, cfg, gains, sc.theta1_rad, sc.theta2_rad))
+        if native:  # the timed bus, in the engine
+            from hil import native as engine
+
+            return engine.run_native(plant, sc, node, cfg, values, label=label, progress=progress,
+                                     bitrate=spec.bitrate), node
         fw = node if spec.bitrate else FramedController(node, Contract(), cfg, plan.injector() if plan else None)
     else:
         fw = create(spec.backend, cfg, gains, sc.theta1_rad, sc.theta2_rad)
@@ -203,7 +209,7 @@ def run_point(spec: RunSpec, plant) -> dict:
         out[key] = stats.get(name, "")
     out["plant_commands_rejected"] = receiver.rejected if receiver is not None else ""
     out["plant_ticks_at_zero_current"] = receiver.zeroed_ticks if receiver is not None else ""
-    if spec.framed and lr.engine == "native":  # no faults: the frames lose nothing, refuse nothing (as framed)
+    if spec.framed and lr.engine == "native" and not spec.bitrate:  # no faults, no bus: nothing lost or refused
         for key in ("controller_rx_errors", "controller_held_ticks", "controller_safe_entries",
                     "controller_safe_ticks", "plant_commands_rejected", "plant_ticks_at_zero_current"):
             out[key] = 0

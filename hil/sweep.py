@@ -88,7 +88,7 @@ class Sweep:
     axes: dict[str, list]
     tables: dict[str, G.GainTable | None]  # gains value -> table (None: the paper's)
     faults: FaultPlan = FaultPlan()  # the file's [faults], in every point
-    engine: str = "native"  # hil/native.py for the points it can run (no faults, no timed bus)
+    engine: str = "native"  # hil/native.py for the points it can run (no faults)
     solver_substeps: int = 0  # the plant's solver: 0 adaptive, N fixed steps a tick (docs/PLANT.md)
     solver_first_step_s: float = 0.0  # with N > 0: the first step, the rest graded (0: equal steps)
 

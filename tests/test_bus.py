@@ -7,7 +7,6 @@ import random
 import socket
 
 import can
-import cantools
 import numpy as np
 import pytest
 

@@ -156,9 +156,100 @@ def test_run_spec_takes_the_engine_where_it_can():
         native, _ = run_spec(RunSpec(sc, table, cfg, framed=True), plant)
         python, _ = run_spec(RunSpec(sc, table, cfg, framed=True, engine="python"), plant)
         bus, _ = run_spec(RunSpec(sc, table, cfg, bitrate=1_000_000), plant)
+        bus_python, _ = run_spec(RunSpec(sc, table, cfg, bitrate=1_000_000, engine="python"), plant)
         faulty, _ = run_spec(RunSpec(sc, table, cfg, faults=X.FaultPlan((X.parse("drop:p=0.01"),))), plant)
-    assert (native.engine, python.engine, bus.engine, faulty.engine) == ("native", "python", "python", "python")
+    assert (native.engine, python.engine, bus.engine, bus_python.engine, faulty.engine) == (
+        "native", "python", "native", "python", "python")
     assert_same(native, python)  # a framed point without faults: the direct loop's numbers
+    assert_same(bus, bus_python)
+
+
+def _node(backend, cfg, table, sc):
+    from bus.frames import Contract
+    from firmware_model.node import ControllerNode
+    from hil.spec import native_node
+
+    gains = G.convert(table, cfg.fmt) if cfg.fmt != "float64" else table
+    if backend in ("c", "pil"):
+        return native_node(backend, cfg, gains, sc.theta1_rad, sc.theta2_rad)
+    return ControllerNode(Contract(), create(backend, cfg, gains, sc.theta1_rad, sc.theta2_rad))
+
+
+# (scenario, back-end, format, latency, velocity source, bitrate, FMI): the node acts on each frame as it ends
+BUS_CASES = [
+    ("fixed-point", "c", "q31", 0.0, "estimate", 1_000_000, 3),
+    ("vibration", "c", "q31", 0.7, "sensor", 1_000_000, 2),
+    ("vibration", "c", "q15", 1.3, "estimate", 500_000, 3),
+    ("energy", "c", "float32", 0.35, "estimate", 500_000, 2),
+    ("vibration", "c", "q31", 0.0, "sensor", 500_000, 3),  # rate frames at 500 kbit/s: 149 %, falls behind
+    ("fixed-point", "c", "q31", 0.0, "estimate", 250_000, 3),  # too slow: commands time out, currents to zero
+    ("vibration", "python", "q15", 0.35, "estimate", 1_000_000, 3),  # a Python node, called back a frame
+    ("vibration", "pil", "q31", 1.0, "estimate", 1_000_000, 2),  # fa_node_rx on the emulated Cortex-M4
+]
+
+
+@pytest.mark.parametrize("case", BUS_CASES, ids=lambda c: f"{c[0]}-{c[1]}-{c[2]}-L{c[3]}-{c[4]}-{c[5] // 1000}k-fmi{c[6]}")
+def test_native_timed_bus_equals_the_python_bus_bit_for_bit(case):
+    """The timed bus of hil/bustime.py in the engine: codes, words, currents
+    and states bit for bit, and what the bus and both ends kept (latency per
+    command, arrivals, load, the node's and the plant end's counters), over
+    bitrates that fit, one that is overloaded and one that starves the plant
+    into its command timeout."""
+    scenario, backend, fmt, latency, velocity, bitrate, fmi = case
+    sc = S.load(scenario)
+    cfg = FirmwareConfig(fmt=fmt, latency_ticks=latency, velocity_source=velocity)
+    table = table_for(fmt)
+    n = 600 if backend == "pil" else 1500
+    runs, nodes = [], []
+    with PlantFMU(fmi_version=fmi) as plant:
+        for run in (run_firmware_loop, run_native):
+            node = _node(backend, cfg, table, sc)
+            runs.append(run(plant, sc, node, cfg, n_steps=n, bitrate=bitrate))
+            nodes.append(node.to_json())
+    ref, got = runs
+    assert_same(ref, got)
+    a, b = ref.link, got.link
+    assert a.commands[:n] == b.commands and a.latency_s == b.latency_s and a.arrivals == b.arrivals
+    assert a.load_percent == b.load_percent
+    assert a.receiver.to_json() == b.receiver.to_json() and nodes[0] == nodes[1]
+    if bitrate == 250_000:
+        assert b.receiver.timeouts >= 1 and b.receiver.zeroed_ticks > 50 and len(b.latency_s) < n // 10
+    elif bitrate == 500_000 and velocity == "sensor":
+        assert b.load_percent > 99.0 and b.latency_s[-1] > 0.1  # ever further behind
+    else:
+        assert len(np.unique(ref.codes[:, 0])) > 20
+        assert max(b.latency_s) < (latency + 2.0) * cfg.period_s  # the modelled latency and the bus: bounded
+
+
+def test_a_switch_a_rounding_error_after_another_makes_no_empty_plant_step():
+    """4.2 behind 500 kbit/s, modelled latency 0: at tick 4190 a command
+    ended 1e-12 periods after the one before it, and both loops asked the FMU
+    for a step of 0 s (refused: a run that "diverged"). Switches that close
+    are one (hil/bustime.py SWITCH_EPS): both loops run on, equal."""
+    sc = S.load("vibration")
+    cfg = FirmwareConfig(fmt="q31", latency_ticks=0.0)
+    runs = []
+    with PlantFMU(fmi_version=3) as plant:
+        for run in (run_firmware_loop, run_native):
+            runs.append(run(plant, sc, _node("c", cfg, table_for("q31"), sc), cfg, n_steps=4300, bitrate=500_000))
+    assert runs[0].completed and len(runs[0].codes) == 4300
+    assert_same(*runs)
+
+
+def test_frame_bits_in_c_equal_the_python_count():
+    """The engine's bit count of a frame (stuff bits from the CRC-15 on)
+    against bus/frames.py's, over random IDs, lengths and payloads, and the
+    runs of equal bits that stuff the most."""
+    from bus import frames as F
+    from hil.native import load_library
+
+    lib = load_library()
+    rng = np.random.default_rng(7)
+    cases = [(0x000, bytes(8)), (0x7FF, b"\xff" * 8), (0x010, bytes(0)), (0x555, b"\x55" * 8)]
+    cases += [(int(rng.integers(0, 2048)), rng.integers(0, 256, int(rng.integers(0, 9))).astype(np.uint8).tobytes())
+              for _ in range(2000)]
+    for fid, data in cases:
+        assert lib.fa_engine_frame_bits(fid, data, len(data)) == F.frame_bits(fid, data), (hex(fid), data.hex())
 
 
 def _one_tick_errors(params, sc, run, ticks):

@@ -18,7 +18,7 @@ from firmware_model.firmware import FirmwareConfig
 from hil import faults as X
 from hil import paper
 from hil import scenario as S
-from hil.spec import RunSpec, run_point, run_spec
+from hil.spec import RunSpec, run_spec
 from plant_fmu.fmu import PlantFMU
 
 TABLE = G.quantize(np.hstack([paper.K_LQR, paper.K_I]), "q31")

@@ -243,7 +243,6 @@ def test_sigterm_stops_the_rig_cleanly(tmp_path):
     """SIGTERM 2 s into a 30 s run: every node stops, the capture is complete
     and readable, the summary says the run did not complete and why, exit 1."""
     import signal
-    import time
 
     out = tmp_path / "stopped"
     p = subprocess.Popen([sys.executable, "-m", "hil", "run", "--duration", "30", "--out", str(out), "--json"],
@@ -264,7 +263,6 @@ def test_a_dead_controller_is_named(tmp_path):
     """The controller killed 2 s into a run: the supervisor says so, stops the
     plant, keeps what was captured, exit 1."""
     import signal
-    import time
 
     out = tmp_path / "dead"
     p = subprocess.Popen([sys.executable, "-m", "hil", "run", "--duration", "30", "--out", str(out)],

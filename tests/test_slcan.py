@@ -10,7 +10,6 @@ import subprocess
 import sys
 import time
 
-import can
 import numpy as np
 
 from bus import frames as F

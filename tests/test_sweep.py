@@ -3,8 +3,6 @@ and 2 workers and on a Dask LocalCluster on 127.0.0.1; --resume runs only the
 missing points; the boundary agrees with validate-gains check 4; the maps and
 SUMMARY.md are written."""
 
-import csv
-import pathlib
 import subprocess
 import sys
 

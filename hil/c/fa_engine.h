@@ -20,6 +20,70 @@
 /* a controller tick: words in, two DAC codes out (fa_fw_tick's signature) */
 typedef void (*fa_engine_tick_fn)(void *ctx, const int32_t counts[4], const int32_t rates[4], int32_t codes[2]);
 
+/* a CAN frame, laid out as fa_node.h's fa_frame_t */
+typedef struct {
+    uint32_t id;
+    uint8_t len;
+    uint8_t data[8];
+} fa_engine_frame_t;
+
+/* a controller node: one received frame in, the frames it answers with out (fa_node_rx's signature) */
+typedef int (*fa_engine_node_fn)(void *ctx, uint32_t id, const uint8_t *data, uint8_t len, fa_engine_frame_t out[2]);
+
+/* a frame waiting for the bus (hil/bustime.py BusTimeline) */
+typedef struct {
+    double ready_s;
+    uint64_t seq;
+    uint32_t id;
+    int32_t bits;                 /* its exact length on the wire, interframe space included */
+    int32_t kind;                 /* FA_BUS_PLANT, FA_BUS_CONTROLLER or FA_BUS_HEARTBEAT */
+    int32_t tick;                 /* the tick that queued it */
+    uint8_t len;
+    uint8_t data[8];
+} fa_bus_entry_t;
+
+enum { FA_BUS_PLANT = 0, FA_BUS_CONTROLLER = 1, FA_BUS_HEARTBEAT = 2 };
+#define FA_BUS_MAX_PENDING 64     /* commands on the bus that end after the tick they were sent in */
+
+/* The timed bus of hil/bustime.py BusTimedLink, in place of the latency: the
+ * plant's tick frames (packed by the DBC's generated C code) and heartbeats
+ * queued on a non-preemptive, ID-arbitrated bus; the node acting on each
+ * frame as its last bit ends, its answers queued delay_s later; the plant's
+ * end taking FA_CMD as hil/receiver.py CommandReceiver does (CRC, length, DAC
+ * range, alive counter; hold, zero current after timeout_ticks); the plant's
+ * step split at each command's end. */
+typedef struct {
+    /* configuration */
+    double bit_s;                 /* 1 / bitrate */
+    double delay_s;               /* the modelled latency: latency_ticks * period */
+    double period_s;
+    double heartbeat_s;           /* the heartbeats' period */
+    int32_t with_rates;           /* the plant sends the rate frames */
+    int32_t timeout_ticks;        /* the plant's command timeout */
+    uint32_t cmd_id;
+    fa_engine_node_fn node_rx;
+    void *node_ctx;
+    fa_engine_frame_t heartbeat[2]; /* FA_HB_PLANT and FA_HB_CTRL, queued by the plant's side every heartbeat_s */
+    /* storage the caller provides */
+    fa_bus_entry_t *waiting;      /* capacity waiting_cap */
+    int32_t waiting_cap;
+    int32_t *commands;            /* n x 2: the codes of the node's FA_CMD for tick k */
+    uint8_t *has_command;         /* n: 1 where the node answered tick k */
+    double *latency_s;            /* up to n: tick start to the end of each valid FA_CMD */
+    double *arrival_s;            /* up to n: the end of each valid FA_CMD on the bus */
+    int32_t *arrival_codes;       /* up to n x 2: its codes */
+    /* state, zero before the first tick (but rx_last_alive = -1) */
+    int32_t n_waiting, n_latency, n_arrivals;
+    uint64_t seq, frames;
+    double free_at_s, busy_s, next_hb_s;
+    int32_t codes[2];             /* what the drivers output now */
+    int32_t pending_head, pending_n;
+    double pending_s[FA_BUS_MAX_PENDING];
+    int32_t pending_codes[FA_BUS_MAX_PENDING][2];
+    int32_t rx_last_alive, since;
+    uint32_t accepted, rejected, zeroed_ticks, timeouts;
+} fa_engine_bus_t;
+
 typedef struct {
     /* the plant */
     int32_t fmi_version;          /* 2 or 3 */
@@ -50,6 +114,7 @@ typedef struct {
     void *tick_ctx;
     volatile int32_t *abort_flag; /* set by a callback that failed; NULL: none */
     int32_t profile;              /* 1: time the stages (fa_engine_out_t.ns_*) */
+    fa_engine_bus_t *bus;         /* NULL: the latency of latency_m and latency_f; else the timed bus (tick unused) */
 } fa_engine_t;
 
 enum {
@@ -58,7 +123,8 @@ enum {
     FA_ENGINE_DIVERGED = 2,       /* an error passed diverged_rad, or a state was not finite */
     FA_ENGINE_PLANT_FAILED = 3,   /* the FMU refused a call (counted as diverged at that tick) */
     FA_ENGINE_DAC_RANGE = 4,      /* the controller returned a code outside the DAC's range */
-    FA_ENGINE_ABORTED = 5         /* the tick callback set abort_flag */
+    FA_ENGINE_ABORTED = 5,        /* the tick callback set abort_flag */
+    FA_ENGINE_BUS_FULL = 6        /* more frames waiting than the storage holds */
 };
 
 typedef struct {
@@ -83,8 +149,12 @@ typedef struct {
 /* Run ticks out->k .. min(k_stop, n_ticks) - 1. Returns out->status. */
 int32_t fa_engine_run(const fa_engine_t *engine, fa_engine_out_t *out, int32_t k_stop);
 
-/* sizeof the two structures, for bindings to check their layout */
+/* sizeof the structures, for bindings to check their layout */
 uint32_t fa_engine_size(void);
 uint32_t fa_engine_out_size(void);
+uint32_t fa_engine_bus_size(void);
+
+/* a frame's exact bits on the wire (bus/frames.py frame_bits, interframe space included) */
+int32_t fa_engine_frame_bits(uint32_t id, const uint8_t *data, uint8_t len);
 
 #endif

@@ -70,7 +70,7 @@ def add_engine(p: argparse.ArgumentParser) -> None:
     e = p.add_argument_group("lock-step engine (docs/PERFORMANCE.md)")
     e.add_argument("--engine", choices=("native", "python"), default="native",
                    help="native (default): the compiled loop, hil/c/fa_engine.c, the same numbers bit for bit; "
-                        "python: the reference loop. Runs with faults or a timed bus always take the Python loop")
+                        "python: the reference loop. Runs with faults always take the Python loop")
     e.add_argument("--solver-substeps", type=int, default=0, metavar="N",
                    help="plant solver: 0 (default) adaptive Rodas4, the accurate mode; N: N L-stable steps a tick "
                         "without error control, several times faster under quantized commands (docs/PLANT.md "

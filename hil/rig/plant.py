@@ -24,7 +24,7 @@ import time
 import numpy as np
 
 from bus import frames as F
-from hil.loop import ZERO_A, Link, StopRun
+from hil.loop import Link, StopRun
 
 SPIN_S = 0.0003  # sleep until this long before a deadline, then spin
 #: no controller heartbeat (every 100 ms) for this long ends the run: three missed heartbeats
