@@ -17,7 +17,10 @@ solver: its feedback is quantized, so a difference of 1e-12 rad can move an
 encoder count across a boundary, after which the two runs take different
 codes. So the firmware rows also give the one-tick error: from the FMU's own
 state at every 10th tick, Radau over the tick with the same currents,
-against the FMU's next state. The FMU runs in the native engine
+against the FMU's next state. With --replay they also give the replay
+error: Radau from the initial state with the currents the FMU run held,
+tick by tick (the closed loop with its commands held to the run's), against
+the run's states over the whole horizon. The FMU runs in the native engine
 (hil/native.py); the baseline of the cost columns is the adaptive mode,
 measured in the same run.
 """
@@ -72,6 +75,19 @@ def one_tick_error(params, scenario, run, latency_ticks: int, every: int = 10) -
     return worst
 
 
+def replay_error(params, scenario, run, latency_ticks: int) -> dict:
+    """Radau (rtol 1e-9) from the run's initial state with the currents it
+    held (``latency_ticks`` whole ticks after they were commanded), tick by
+    tick: the largest angle difference from the run's states, by 1 s and
+    over the run."""
+    held = np.zeros_like(run.u_a)
+    held[latency_ticks:] = run.u_a[:len(run.u_a) - latency_ticks]
+    ref = radau(params, scenario, lambda k, x: held[k], len(run.u_a))
+    err = np.abs(ref[:, ANGLES] - run.x[:len(ref), ANGLES]).max(axis=1)
+    per_s = int(round(1.0 / scenario.period_s))
+    return {"by_1_s": float(err[:per_s + 1].max()), "whole_run": float(err.max())}
+
+
 def float_law(scenario, gains, n):
     from firmware_model.law import LqrKiLaw
 
@@ -103,6 +119,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--horizon", type=float, default=10.0)
     ap.add_argument("--modes", default="0,1,2,3,3@10,4@10")
+    ap.add_argument("--scenarios", default="fixed-point,vibration")
+    ap.add_argument("--controllers", default="float law,q31 firmware")
+    ap.add_argument("--replay", action="store_true", help="the q31 rows also give the replay error (minutes a mode)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
 
@@ -124,12 +143,12 @@ def main() -> None:
     table = G.quantize(k_aug, "q31")
     cfg = FirmwareConfig(fmt="q31", latency_ticks=1.0, velocity_source="estimate")
     rows = []
-    for name in ("fixed-point", "vibration"):
+    for name in args.scenarios.split(","):
         sc = dataclasses.replace(S.load(name), horizon_s=args.horizon)
         n = sc.n_steps
         params = Params(g=sc.g_mps2)
         gains = S.gains_for(sc, "lqr_ki", params)
-        for controller in ("float law", "q31 firmware"):
+        for controller in args.controllers.split(","):
             t0 = time.perf_counter()
             ctl = float_law(sc, gains, n) if controller == "float law" else q31_firmware(sc, cfg, table, n)
             ref = radau(params, sc, ctl, n)
@@ -149,14 +168,19 @@ def main() -> None:
                 err = float(np.abs(x[:, ANGLES] - ref[: len(x), ANGLES]).max())
                 one_tick = one_tick_error(params, sc, run, int(cfg.latency_ticks)) if controller != "float law" \
                     else None
+                replay = replay_error(params, sc, run, int(cfg.latency_ticks)) \
+                    if args.replay and controller != "float law" else None
                 rows.append({"scenario": name, "controller": controller, "mode": label,
                              "max_angle_error_rad": err, "one_tick_angle_error_rad": one_tick,
+                             "replay_angle_error_rad": replay,
                              "steps_per_tick": steps["solver_steps"] / n,
                              "rejected_per_tick": steps["solver_rejected"] / n, "us_per_tick": wall / n * 1e6,
                              "radau_s": radau_s})
                 if not args.json:
                     r = rows[-1]
                     extra = f", one tick {one_tick:.2e} rad" if one_tick is not None else ""
+                    if replay is not None:
+                        extra += f", replay {replay['by_1_s']:.2e} rad by 1 s, {replay['whole_run']:.2e} rad in all"
                     print(f"{name:<12} {controller:<13} mode {label:<6}: closed loop {err:.2e} rad{extra}, "
                           f"{r['steps_per_tick']:.2f} steps ({r['rejected_per_tick']:.2f} rejected) a tick, "
                           f"{r['us_per_tick']:.1f} us a tick", flush=True)

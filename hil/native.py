@@ -202,12 +202,14 @@ def _bus(config, node, bitrate: int, n: int, keep: list):
         keep.append(callback)
         b.node_rx = _address(callback)
     cap = FRAMES_PER_TICK * n + 16
-    arrays = {"waiting": (BusEntry * cap)(), "commands": np.zeros((n, 2), dtype=np.int32),
+    # np.zeros: pages the queue never reaches (it stays short unless the bus is overloaded) are never touched
+    arrays = {"waiting": np.zeros(cap * ctypes.sizeof(BusEntry), dtype=np.uint8),
+              "commands": np.zeros((n, 2), dtype=np.int32),
               "has_command": np.zeros(n, dtype=np.uint8), "latency_s": np.zeros(n), "arrival_s": np.zeros(n),
               "arrival_codes": np.zeros((n, 2), dtype=np.int32)}
     keep.append(arrays)
-    b.waiting, b.waiting_cap = ctypes.addressof(arrays["waiting"]), cap
-    for key in ("commands", "has_command", "latency_s", "arrival_s", "arrival_codes"):
+    b.waiting_cap = cap
+    for key in ("waiting", "commands", "has_command", "latency_s", "arrival_s", "arrival_codes"):
         setattr(b, key, _ptr(arrays[key]))
     receiver = CommandReceiver(contract, CurrentDriver(config.io), config.command_timeout_ticks)
     return b, arrays, receiver
