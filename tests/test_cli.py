@@ -91,3 +91,30 @@ def test_a_closed_pipe_ends_quietly(monkeypatch):
 
     monkeypatch.setattr(sys, "stdout", ClosedPipe())
     assert main(["design", "--paper-gains", "--json"]) == 0
+
+
+def test_firmware_run_behind_a_timed_bus(tmp_path):
+    """--bitrate: the median sensor-to-actuation latency (modelled latency 0)
+    is the four frames of a tick (two encoder frames, FA_SYNC, FA_CMD) on the
+    bus, between their unstuffed and worst-case lengths by the standard
+    formulas; every tick's command arrives; a bitrate classic CAN does not
+    have is refused with exit 2."""
+    import numpy as np
+
+    from bus import frames as F
+    from firmware_model import gains as G
+
+    table = tmp_path / "t.h"
+    G.write(G.quantize(np.hstack([paper.K_LQR, paper.K_I]), "q31"), table)
+    r = hil("firmware", "run", str(table), "--backend", "c", "--bitrate", "500000", "--latency", "0", "--json",
+            "--quiet")
+    assert r.returncode == 0, r.stderr
+    bus = json.loads(r.stdout)["bus"]
+    dlcs = (8, 8, 4, 8)
+    low = sum(F.unstuffed_bits(n) for n in dlcs) / 500_000 * 1e6
+    high = sum(F.worst_case_bits(n) for n in dlcs) / 500_000 * 1e6
+    assert low < bus["latency_us"]["p50"] < high, (low, bus["latency_us"], high)
+    assert bus["commands_arrived"] == bus["ticks"] and bus["plant"]["ticks_at_zero_current"] == 0
+    assert 0 < bus["load_percent"] < 100
+    r = hil("firmware", "run", str(table), "--bitrate", "2000000", "--quiet")
+    assert r.returncode == 2 and "bitrate" in r.stderr and "Traceback" not in r.stderr

@@ -1,10 +1,14 @@
 """Run the emulated firmware in the loop, or export what a target needs.
 
-  hil firmware run TABLE [--scenario fixed-point] [--backend python|c|pil]
+  hil firmware run TABLE [--scenario fixed-point] [--backend python|c|pil] [--bitrate BIT_S]
       runs a scenario in lock-step with the firmware (the table's format,
       latency, sensors and DAC as set by the options) and prints the errors
       beside the float design's, the firmware's statistics and the speed.
       pil: the Cortex-M4 build (make firmware-arm) on an emulated Cortex-M4.
+      --bitrate: the controller node behind the rig's frames on a CAN bus
+      at that bitrate, in virtual time (docs/SWEEPS.md, hil/bustime.py):
+      each frame takes its exact bit length, the latency is the bus's plus
+      --latency; prints the sensor-to-actuation latency and the bus load.
 
   hil firmware pil TABLE [--clock-mhz 168] [--scenario vibration] [--ticks 2000]
       the cycle budget of the Cortex-M4 build, for each format: the table
@@ -48,6 +52,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="the emulator (with statistics), the C reference (faster) or its Cortex-M4 build on an "
                         "emulated Cortex-M4")
     r.add_argument("--fmi", type=int, choices=(2, 3), default=3, help="plant FMU version (default 3)")
+    r.add_argument("--bitrate", type=int, metavar="BIT_S",
+                   help="the words and the command cross a timed CAN bus at this bitrate (10000 to 1000000): "
+                        "the latency is the bus's plus --latency (default: no bus)")
     r.add_argument("--json", action="store_true", help="print the result as JSON")
     r.add_argument("--quiet", action="store_true", help="no progress on stderr")
     _firmware_options.add(r)
@@ -177,8 +184,8 @@ def _run_scenario(args, table, config) -> int:
             print(f"\r[{sc.name}] firmware {config.fmt} {frac * 100:5.1f} %", end="", file=sys.stderr, flush=True)
 
     plan = _firmware_options.fault_plan(args, sc)
-    spec = RunSpec(sc, table, config, args.backend, fmi_version=args.fmi, faults=plan, engine=args.engine,
-                   **_firmware_options.solver(args))
+    spec = RunSpec(sc, table, config, args.backend, args.bitrate, fmi_version=args.fmi, faults=plan,
+                   engine=args.engine, **_firmware_options.solver(args))
     with PlantFMU(fmi_version=args.fmi) as plant:
         ref = S.run_closed_loop(plant, sc, "lqr_ki", params, gains=design_mod.paper_design(params))
         t0 = time.perf_counter()
@@ -194,8 +201,17 @@ def _run_scenario(args, table, config) -> int:
            "reference_final_abs_error": mref["final_abs_error"], "reference_rmse": mref["rmse"],
            "peak_current_a": [float(v) for v in np.max(np.abs(lr.run.u_a), axis=0)] if len(lr.run.u_a) else [],
            "wall_time_s": wall_s, "real_time_factor": len(lr.codes) * config.period_s / wall_s}
-    if fw.has_stats:
+    if getattr(fw, "has_stats", False):
         out["firmware_stats"] = fw.stats.to_json()
+    if args.bitrate:
+        link = lr.link
+        lat = np.array(link.latency_s) * 1e6
+        out["bus"] = {"bitrate": args.bitrate, "load_percent": link.load_percent,
+                      "commands_arrived": len(lat), "ticks": len(lr.codes),
+                      "latency_us": {"mean": float(lat.mean()), "p50": float(np.percentile(lat, 50)),
+                                     "p99": float(np.percentile(lat, 99)), "max": float(lat.max())}
+                      if len(lat) else None,
+                      "controller": fw.to_json(), "plant": link.receiver.to_json()}
     if plan:
         node = getattr(fw, "node", None)
         receiver = getattr(fw, "receiver", None)
@@ -220,6 +236,13 @@ def _run_scenario(args, table, config) -> int:
                  f"full scale; {st['product_overflows']} overflows, {st['state_saturations']} state saturations, "
                  if config.fmt in ("q31", "q15") else "")
         print(f"{fixed}{st['integrator_clamps']} integrator clamps, {st['output_saturations']} current saturations")
+    if "bus" in out:
+        b = out["bus"]
+        lat = b["latency_us"]
+        text = (f"latency (tick start to the end of its FA_CMD) mean {lat['mean']:.0f} us, p50 {lat['p50']:.0f}, "
+                f"p99 {lat['p99']:.0f}, max {lat['max']:.0f} us" if lat else "no command ever reached the plant")
+        print(f"bus at {args.bitrate / 1000:g} kbit/s: load {b['load_percent']:.1f} %, {b['commands_arrived']} commands "
+              f"for {b['ticks']} ticks; {text}; {b['plant']['ticks_at_zero_current']} ticks at zero current")
     if "faults" in out:
         f = out["faults"]
         print("faults: " + ", ".join(f"{e['fault']} x{e['injected']}" for e in f["injected"]))
