@@ -213,8 +213,8 @@ def _run_scenario(args, table, config) -> int:
                       if len(lat) else None,
                       "controller": fw.to_json(), "plant": link.receiver.to_json()}
     if plan:
-        node = getattr(fw, "node", None)
-        receiver = getattr(fw, "receiver", None)
+        node = fw if args.bitrate else getattr(fw, "node", None)  # behind a timed bus the node is the back-end
+        receiver = lr.link.receiver if args.bitrate else getattr(fw, "receiver", None)
         out["faults"] = {"injected": lr.injector.report() if lr.injector is not None else [],
                          "controller": node.to_json() if node is not None else None,
                          "plant": receiver.to_json() if receiver is not None else None}
