@@ -166,9 +166,13 @@ static double geometric_sum(double r, int n) {
 }
 
 /* The ratio r > 1 with h0 (1 + r + ... + r^(n-1)) = span (bisection: 60
- * halvings are exact to the last bit); 1 where equal steps are as short. */
+ * halvings are exact to the last bit); 1 where equal steps are as short.
+ * With two steps the second is what is left of the span whatever r is, so
+ * any r > 1 gives the same steps: no search (a split step, at a fractional
+ * latency or a command's arrival on the bus, has a new span every time). */
 static double grading_ratio(double span, double h0, int n) {
     if (n < 2 || h0 * n >= span) return 1.0;
+    if (n == 2) return 2.0;
     double lo = 1.0, hi = 2.0;
     while (h0 * geometric_sum(hi, n) < span) {  /* grow hi until its steps reach past the span */
         lo = hi;
