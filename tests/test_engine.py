@@ -305,3 +305,34 @@ def test_solver_substeps_is_checked():
         plant.reset(params={"solver_substeps": 3})  # and the instance is usable again
         plant.step(1.0, 1.0)
         assert plant.get(["solver_steps"])["solver_steps"] == 3
+
+
+def test_a_node_that_fails_behind_the_bus_fails_the_native_run_alike():
+    """A node called back a frame (a Python node) that raises: the engine
+    stops and raises the node's own exception, as the Python loop does."""
+    sc = S.load("fixed-point")
+    cfg = FirmwareConfig()
+
+    class Failing:
+        def __init__(self):
+            self.node, self.frames = _node("c", cfg, table_for("q31"), sc), 0
+
+        def set_reference(self, t1, t2):
+            self.node.set_reference(t1, t2)
+
+        def reset(self):
+            self.node.reset()
+
+        def on_frame(self, frame_id, data):
+            self.frames += 1
+            if self.frames == 300:
+                raise ZeroDivisionError("the node failed at frame 300")
+            return self.node.on_frame(frame_id, data)
+
+    messages = []
+    with PlantFMU(fmi_version=3) as plant:
+        for run in (run_firmware_loop, run_native):
+            with pytest.raises(ZeroDivisionError) as info:
+                run(plant, sc, Failing(), cfg, n_steps=500, bitrate=1_000_000)
+            messages.append(str(info.value))
+    assert messages == ["the node failed at frame 300"] * 2
