@@ -250,6 +250,7 @@ def test_frame_bits_in_c_equal_the_python_count():
               for _ in range(2000)]
     for fid, data in cases:
         assert lib.fa_engine_frame_bits(fid, data, len(data)) == F.frame_bits(fid, data), (hex(fid), data.hex())
+    assert lib.fa_engine_frame_bits(0x10, bytes(9), 9) == -1 and lib.fa_engine_frame_bits(0x800, bytes(8), 8) == -1
 
 
 def _one_tick_errors(params, sc, run, ticks):

@@ -92,6 +92,7 @@ static int plant_step(const fa_engine_t *e, fa_engine_out_t *out, int n_seg, con
 int32_t fa_engine_frame_bits(uint32_t id, const uint8_t *data, uint8_t len) {
     uint8_t bits[19 + 64 + 15];
     int nb = 0;
+    if (len > 8 || id > 0x7FFu) return -1; /* not a classic base frame */
     bits[nb++] = 0; /* SOF */
     for (int i = 0; i < 11; i++) bits[nb++] = (uint8_t)((id >> (10 - i)) & 1u);
     bits[nb++] = 0; /* RTR: a data frame */

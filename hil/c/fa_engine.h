@@ -154,7 +154,8 @@ uint32_t fa_engine_size(void);
 uint32_t fa_engine_out_size(void);
 uint32_t fa_engine_bus_size(void);
 
-/* a frame's exact bits on the wire (bus/frames.py frame_bits, interframe space included) */
+/* a frame's exact bits on the wire (bus/frames.py frame_bits, interframe space included); -1 for a frame that
+ * is not a classic base frame (more than 8 bytes, an ID past 11 bits) */
 int32_t fa_engine_frame_bits(uint32_t id, const uint8_t *data, uint8_t len);
 
 #endif
