@@ -189,10 +189,13 @@ def _bus(config, node, bitrate: int, n: int, keep: list):
         def node_rx(_ctx, frame_id, data, length, out):
             try:
                 answers = on_frame(frame_id, ctypes.string_at(data, length))
-                for i, (fid, payload) in enumerate(answers[:2]):
+                if len(answers) > 2:
+                    raise EngineError(f"the node answered frame 0x{frame_id:03X} with {len(answers)} frames: "
+                                      f"the engine takes at most 2 (FA_NODE_MAX_OUT)")
+                for i, (fid, payload) in enumerate(answers):
                     out[i].id, out[i].len = fid, len(payload)
                     out[i].data[:len(payload)] = list(payload)
-                return min(len(answers), 2)
+                return len(answers)
             except BaseException as err:  # noqa: BLE001 - handed back to Python after the engine returns
                 keep[0].append(err)
                 keep[1].value = 1
