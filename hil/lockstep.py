@@ -118,6 +118,16 @@ class FaultStage:
         return lambda codes: currents(self.injector.actuate(self.k * self.period_s, codes))
 
 
+def held_codes(commands) -> np.ndarray:
+    """(N, 2) DAC codes from a link's commands per tick: a tick the node did
+    not answer (or not before the run ended), None, holds the last codes."""
+    held, filled = (0, 0), []
+    for c in commands:
+        held = c if c is not None else held
+        filled.append(held)
+    return np.array(filled, dtype=np.int64).reshape(-1, 2)
+
+
 def sense_stage(config: FirmwareConfig) -> Callable:
     """The board's sensors as the loop's sense stage: state -> (counts, rates or None)."""
     sensors = Sensors(config.io)
@@ -178,11 +188,7 @@ def run_firmware_loop(plant, scenario: Scenario, firmware, config: FirmwareConfi
     counts = np.array([w[0] for w in r.words], dtype=np.int64).reshape(-1, 4)
     rates = np.array([w[1] for w in r.words], dtype=np.int64).reshape(-1, 4) \
         if config.velocity_source == "sensor" else None
-    held, filled = (0, 0), []
-    for c in link.commands[:n]:  # a tick the node did not answer (or not before the run ended) holds the last codes
-        held = c if c is not None else held
-        filled.append(held)
-    codes = np.array(filled, dtype=np.int64).reshape(-1, 2)
+    codes = held_codes(link.commands[:n])
     lr = LoopRun(run, codes, counts, rates, r.diverged_at_s, getattr(firmware, "name", "?"))
     lr.link = link
     lr.injector = injector

@@ -165,8 +165,9 @@ class BusResult:
         self.receiver = receiver
 
 
-def _bus(config, node, bitrate: int, n: int, keep: list):
-    """The engine's timed bus for ``node``, its storage in ``keep`` (alive while the engine runs)."""
+def _bus(config, node, bitrate: int, n: int, fail, keep: list):
+    """The engine's timed bus for ``node``, its storage in ``keep`` (alive while the engine runs);
+    ``fail(err)`` hands an exception of a called-back node to Python and stops the engine."""
     from bus import frames as F
     from firmware_model.cref import CNode
     from hil.receiver import CommandReceiver
@@ -197,8 +198,7 @@ def _bus(config, node, bitrate: int, n: int, keep: list):
                     out[i].data[:len(payload)] = list(payload)
                 return len(answers)
             except BaseException as err:  # noqa: BLE001 - handed back to Python after the engine returns
-                keep[0].append(err)
-                keep[1].value = 1
+                fail(err)
                 return 0
 
         callback = NODE_FN(node_rx)
@@ -227,7 +227,7 @@ def run_native(plant, scenario, firmware, config, params=None, label: str | None
     ``LoopRun.profile`` has the seconds in sense, link (tick, or bus and
     node) and plant, and the whole loop's."""
     from firmware_model.firmware import split_latency
-    from hil.lockstep import LoopRun
+    from hil.lockstep import LoopRun, held_codes
     from plant_fmu.reference import Params
     from plant_fmu.sensors import CurrentDriver, Sensors
 
@@ -267,13 +267,17 @@ def run_native(plant, scenario, firmware, config, params=None, label: str | None
     abort = ctypes.c_int32(0)
     e.abort_flag = ctypes.addressof(abort)
     failure: list = []
-    callback = None
+
+    def fail(err: BaseException) -> None:
+        failure.append(err)
+        abort.value = 1
+
     from firmware_model.cref import CFirmware
 
-    keep: list = [failure, abort]
+    keep: list = []  # what the engine points at while it runs: callbacks, the bus's storage
     bus = arrays = receiver = None
     if bitrate:
-        bus, arrays, receiver = _bus(config, firmware, bitrate, n, keep)
+        bus, arrays, receiver = _bus(config, firmware, bitrate, n, fail, keep)
         e.bus = ctypes.addressof(bus)
         e.tick = e.tick_ctx = None
     elif type(firmware) is CFirmware:  # the C reference: fa_fw_tick on the back-end's own state, no Python
@@ -288,11 +292,10 @@ def run_native(plant, scenario, firmware, config, params=None, label: str | None
                               [rates[0], rates[1], rates[2], rates[3]] if read_rates else None)
                 codes[0], codes[1] = c1, c2
             except BaseException as err:  # noqa: BLE001 - handed back to Python after the engine returns
-                failure.append(err)
-                abort.value = 1
+                fail(err)
 
-        callback = TICK_FN(on_tick)
-        e.tick = _address(callback)
+        keep.append(TICK_FN(on_tick))
+        e.tick = _address(keep[-1])
         e.tick_ctx = None
 
     xs = np.empty((n + 1, 8))
@@ -323,13 +326,10 @@ def run_native(plant, scenario, firmware, config, params=None, label: str | None
         if failure:
             raise failure[0]
         raise KeyboardInterrupt  # a signal whose handler did not raise: stop all the same
-    if out.status == DAC_RANGE:
-        from bus.board import IoSpecError
-
-        k = out.k_end
-        bad = arrays["commands"][k] if bus is not None else codes[k]
-        raise IoSpecError(f"DAC codes {tuple(int(c) for c in bad)} outside [{driver._lo}, {driver._hi}] "
-                          f"of a {config.io.dac_bits}-bit DAC")
+    if out.status == DAC_RANGE:  # the driver's own check raises the error the Python loop raises
+        bad = arrays["commands"][out.k_end] if bus is not None else codes[out.k_end]
+        driver.currents(tuple(int(c) for c in bad))
+        raise EngineError(f"the engine saw DAC codes {tuple(bad)} out of range at tick {out.k_end}, the driver not")
     if out.status == BUS_FULL:
         raise EngineError(f"more frames waiting for the bus than the engine holds at tick {out.k_end}")
     k_end = out.k_end
@@ -337,11 +337,7 @@ def run_native(plant, scenario, firmware, config, params=None, label: str | None
     if bus is not None:
         link = BusResult(bus, arrays["commands"], arrays["has_command"], arrays["latency_s"], arrays["arrival_s"],
                          arrays["arrival_codes"], receiver, driver.currents, k_end)
-        held, filled = (0, 0), []
-        for c in link.commands:  # a tick the node did not answer holds the last codes (run_firmware_loop)
-            held = c if c is not None else held
-            filled.append(held)
-        codes = np.array(filled, dtype=np.int32).reshape(-1, 2)
+        codes = held_codes(link.commands)
     diverged = k_end * h if out.status in (DIVERGED, PLANT_FAILED) else None
     done = out.status == DONE
     energy = plant.get(loop.ENERGY_OUTPUTS) if done else {name: math.nan for name in loop.ENERGY_OUTPUTS}

@@ -133,13 +133,9 @@ def run_spec(spec: RunSpec, plant, params=None, progress=None, label: str | None
     plan = spec.plan
     values = plant_params(spec, params)
     native = spec.engine == "native" and not plan
-    if native and not spec.bitrate:
-        from hil import native as engine
-
-        fw = create(spec.backend, cfg, gains, sc.theta1_rad, sc.theta2_rad)
-        lr = engine.run_native(plant, sc, fw, cfg, values, label=label, progress=progress)
-        return lr, fw
-    if spec.framed or spec.bitrate or plan.has_frame_faults:
+    # through the frames and a node: a timed bus, frame faults, or a framed point outside the engine (in it,
+    # a framed point without faults runs unframed: the same numbers)
+    if spec.bitrate or plan.has_frame_faults or (spec.framed and not native):
         from bus.frames import Contract
         from firmware_model.node import ControllerNode
         from hil.lockstep import FramedController
@@ -148,14 +144,13 @@ def run_spec(spec: RunSpec, plant, params=None, progress=None, label: str | None
             node = native_node(spec.backend, cfg, gains, sc.theta1_rad, sc.theta2_rad)
         else:
             node = ControllerNode(Contract(), create(spec.backend, cfg, gains, sc.theta1_rad, sc.theta2_rad))
-        if native:  # the timed bus, in the engine
-            from hil import native as engine
-
-            return engine.run_native(plant, sc, node, cfg, values, label=label, progress=progress,
-                                     bitrate=spec.bitrate), node
         fw = node if spec.bitrate else FramedController(node, Contract(), cfg, plan.injector() if plan else None)
     else:
         fw = create(spec.backend, cfg, gains, sc.theta1_rad, sc.theta2_rad)
+    if native:
+        from hil.native import run_native
+
+        return run_native(plant, sc, fw, cfg, values, label=label, progress=progress, bitrate=spec.bitrate), fw
     lr = run_firmware_loop(plant, sc, fw, cfg, values, label=label, progress=progress, bitrate=spec.bitrate,
                            faults=plan)
     return lr, fw

@@ -39,6 +39,11 @@ static int32_t floor_to_int32(double v) {
     return (int32_t)u;
 }
 
+/* plant_fmu/sensors.py CurrentDriver: a code pair the DAC can output */
+static bool dac_ok(const fa_engine_t *e, int32_t c1, int32_t c2) {
+    return c1 >= e->dac_min && c1 <= e->dac_max && c2 >= e->dac_min && c2 <= e->dac_max;
+}
+
 static int set_inputs(const fa_engine_t *e, double i1, double i2, double d1, double d2) {
     const double v[4] = {i1, i2, d1, d2};
     if (e->fmi_version == 2) {
@@ -187,8 +192,7 @@ static int bus_take(const fa_engine_t *e, fa_engine_bus_t *b, const fa_bus_entry
                     uint32_t *echo) {
     struct flexarm_fa_cmd_t cmd;
     if (f->len != FLEXARM_FA_CMD_LENGTH || f->data[0] != fa_frame_crc(f->id, f->data, f->len) ||
-        flexarm_fa_cmd_unpack(&cmd, f->data, f->len) != 0 || cmd.code1 < e->dac_min || cmd.code1 > e->dac_max ||
-        cmd.code2 < e->dac_min || cmd.code2 > e->dac_max) {
+        flexarm_fa_cmd_unpack(&cmd, f->data, f->len) != 0 || !dac_ok(e, cmd.code1, cmd.code2)) {
         b->rejected++;
         return 0;
     }
@@ -343,7 +347,7 @@ static int32_t bus_exchange(const fa_engine_t *e, fa_engine_out_t *out, int32_t 
     *has_now = b->has_command[k];
     if (*has_now) {
         const int32_t c1 = b->commands[2 * (size_t)k], c2 = b->commands[2 * (size_t)k + 1];
-        if (c1 < e->dac_min || c1 > e->dac_max || c2 < e->dac_min || c2 > e->dac_max) return FA_ENGINE_DAC_RANGE;
+        if (!dac_ok(e, c1, c2)) return FA_ENGINE_DAC_RANGE;
         now[0] = (double)c1 * a;
         now[1] = (double)c2 * a;
     }
@@ -411,8 +415,7 @@ int32_t fa_engine_run(const fa_engine_t *e, fa_engine_out_t *out, int32_t k_stop
             e->tick(e->tick_ctx, counts, out->rate_buffer, codes);
             if (e->abort_flag != NULL && *e->abort_flag) {
                 status = FA_ENGINE_ABORTED;
-            } else if (codes[0] < e->dac_min || codes[0] > e->dac_max || codes[1] < e->dac_min ||
-                       codes[1] > e->dac_max) { /* plant_fmu/sensors.py CurrentDriver */
+            } else if (!dac_ok(e, codes[0], codes[1])) {
                 status = FA_ENGINE_DAC_RANGE;
             } else {
                 u[0] = (double)codes[0] * e->amps_per_code;
