@@ -21,6 +21,7 @@ tick and starts within +/- 2^23.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import pathlib
 
 DBC_PATH = pathlib.Path(__file__).resolve().parent / "flexarm.dbc"
@@ -158,6 +159,13 @@ class Contract:
             if data[0] != want:
                 raise FrameError(f"frame {spec.name} (0x{frame_id:03X}): CRC 0x{data[0]:02X}, computed 0x{want:02X}")
         return spec.name, decode(data, scaling=False, decode_choices=False)
+
+
+@functools.lru_cache(maxsize=1)
+def default_contract() -> Contract:
+    """The project's DBC, loaded once a process (a Contract is read-only once built): for the lock-step
+    runs and sweep points that would otherwise load it again each time."""
+    return Contract()
 
 
 class AliveCheck:

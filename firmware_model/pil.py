@@ -431,7 +431,7 @@ class PilNode(_OnTarget):
         milliseconds, the rig's whole tick)."""
         from bus import frames as F
 
-        contract = F.Contract()
+        contract = F.default_contract()
         rates = [0, 0, 0, 0] if self.config.velocity_source == "sensor" else None
         for k in range(n_ticks):
             for fid, data in F.tick_frames(contract, k, [3 * k, 2 * k, 3 * k, 2 * k], rates):

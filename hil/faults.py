@@ -49,7 +49,6 @@ default: to the end). Written as ``KIND:key=value,...`` on the command line
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 import random
 
@@ -102,7 +101,7 @@ class Fault:
         """The fault as ``KIND:key=value,...`` (what :func:`parse` reads)."""
         parts = []
         if self.frame_ids and self.frame_ids != _default_ids():
-            c = _contract()
+            c = F.default_contract()
             parts.append("id=" + "+".join(c.name_of(i) or f"0x{i:03X}" for i in self.frame_ids))
         for key in KEYS[self.kind]:
             if key in ("id",):
@@ -116,17 +115,12 @@ class Fault:
         return self.kind + (":" + ",".join(parts) if parts else "")
 
 
-@functools.lru_cache(maxsize=1)
-def _contract() -> F.Contract:
-    return F.Contract()
-
-
 def _default_ids() -> tuple[int, ...]:
-    return tuple(_contract().frame_id(n) for n in DEFAULT_FRAMES)
+    return tuple(F.default_contract().frame_id(n) for n in DEFAULT_FRAMES)
 
 
 def _frame_ids(value, where: str) -> tuple[int, ...]:
-    c = _contract()
+    c = F.default_contract()
     items = value if isinstance(value, list) else str(value).split("+")
     out = []
     for item in items:

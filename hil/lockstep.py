@@ -175,7 +175,7 @@ def run_firmware_loop(plant, scenario: Scenario, firmware, config: FirmwareConfi
         from firmware_model.node import ControllerNode
         from hil.bustime import BusTimedLink
 
-        contract = F.Contract()
+        contract = F.default_contract()
         node = firmware if hasattr(firmware, "on_frame") else ControllerNode(contract, firmware)
         link = BusTimedLink(node, contract, actuate, config, bitrate, injector)
     else:

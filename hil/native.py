@@ -173,7 +173,7 @@ def _bus(config, node, bitrate: int, n: int, fail, keep: list):
     from hil.receiver import CommandReceiver
     from plant_fmu.sensors import CurrentDriver
 
-    contract = F.Contract()
+    contract = F.default_contract()
     b = Bus(bit_s=1.0 / bitrate, delay_s=config.latency_ticks * config.period_s, period_s=config.period_s,
             heartbeat_s=F.HEARTBEAT_PERIOD_S, with_rates=int(config.velocity_source == "sensor"),
             timeout_ticks=config.command_timeout_ticks, cmd_id=contract.frame_id(F.CMD), rx_last_alive=-1)

@@ -136,15 +136,15 @@ def run_spec(spec: RunSpec, plant, params=None, progress=None, label: str | None
     # through the frames and a node: a timed bus, frame faults, or a framed point outside the engine (in it,
     # a framed point without faults runs unframed: the same numbers)
     if spec.bitrate or plan.has_frame_faults or (spec.framed and not native):
-        from bus.frames import Contract
+        from bus.frames import default_contract
         from firmware_model.node import ControllerNode
         from hil.lockstep import FramedController
 
         if spec.backend in ("c", "pil"):  # fa_node.c: on the host, or the Cortex-M4 build on the emulated core
             node = native_node(spec.backend, cfg, gains, sc.theta1_rad, sc.theta2_rad)
         else:
-            node = ControllerNode(Contract(), create(spec.backend, cfg, gains, sc.theta1_rad, sc.theta2_rad))
-        fw = node if spec.bitrate else FramedController(node, Contract(), cfg, plan.injector() if plan else None)
+            node = ControllerNode(default_contract(), create(spec.backend, cfg, gains, sc.theta1_rad, sc.theta2_rad))
+        fw = node if spec.bitrate else FramedController(node, default_contract(), cfg, plan.injector() if plan else None)
     else:
         fw = create(spec.backend, cfg, gains, sc.theta1_rad, sc.theta2_rad)
     if native:
