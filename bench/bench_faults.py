@@ -30,7 +30,9 @@ CASES = [
     "burst:id=FA_CMD,n=40,at_s=1", "replay:id=FA_ENC_LINK,p=0.05", "busoff:at_s=1,for_ms=50",
     "encoder-stuck:channel=1,at_s=1,for_ms=100", "encoder-jump:channel=2,counts=50,at_s=1",
     "encoder-jump:channel=2,counts=500,at_s=1", "rate-saturated:channel=3,at_s=1,for_ms=20",
-    "driver-stuck:motor=1,code=200,at_s=1,for_ms=50",
+    "driver-stuck:motor=1,code=200,at_s=1,for_ms=50", "driver-stuck:motor=1,code=200,at_s=1",
+    "driver-stuck:motor=1,code=0,at_s=1,for_ms=200", "driver-stuck:motor=2,code=50,at_s=1,for_ms=300",
+    "driver-stuck:motor=2,code=100,at_s=1,for_ms=300",
 ]
 
 
@@ -39,7 +41,7 @@ def run_case(plant, text: str, backend: str) -> dict:
     table = G.quantize(np.hstack([paper.K_LQR, paper.K_I]), "q31")
     fault = X.parse(text) if text != "none" else None
     config = FirmwareConfig(velocity_source="sensor" if fault and fault.kind == "rate-saturated" else "estimate")
-    spec = RunSpec(sc, table, config, backend, framed=True,
+    spec = RunSpec(sc, table, config, backend, framed=True, engine="python",  # the baseline through the node too
                    faults=X.FaultPlan((fault,) if fault else (), seed=1))
     lr, fw = run_spec(spec, plant)
     node = fw.node.to_json()

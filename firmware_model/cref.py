@@ -39,6 +39,8 @@ class FwConfig(ctypes.Structure):
         ("velocity_from_counts", ctypes.c_int32),
         ("dac_bits", ctypes.c_int32),
         ("hold_ticks", ctypes.c_int32), ("rearm_ticks", ctypes.c_int32), ("max_count_step", _I32_4),
+        ("joint_limit", ctypes.c_int32 * 2), ("joint_decay_q24", ctypes.c_int32), ("joint_input_q24", ctypes.c_int32 * 2),
+        ("joint_gain_q24", ctypes.c_int32), ("joint_delay_ticks", ctypes.c_int32), ("joint_delay_frac_q8", ctypes.c_int32),
         ("k_fixed", (ctypes.c_int32 * 10) * 2),
         ("angle_mul", _I32_4), ("angle_shift", _I32_4),
         ("diff_mul", _I32_4), ("diff_shift", _I32_4),
@@ -120,6 +122,11 @@ def config_struct(py: Firmware) -> FwConfig:
     cfg.hold_ticks, cfg.rearm_ticks = c.hold_ticks, c.rearm_ticks
     for j, step in enumerate(c.max_count_steps):
         cfg.max_count_step[j] = step
+    jc = c.joint_check
+    for j in range(2):
+        cfg.joint_limit[j], cfg.joint_input_q24[j] = jc.limit_counts[j], jc.input_q24[j]
+    cfg.joint_decay_q24, cfg.joint_gain_q24 = jc.decay_q24, jc.gain_q24
+    cfg.joint_delay_ticks, cfg.joint_delay_frac_q8 = jc.delay_ticks, jc.delay_frac_q8
     if c.fmt in ("q31", "q15"):
         for i in range(2):
             for j in range(10):
@@ -270,7 +277,7 @@ class CNode:
         return ev[0], ev[1], 0, 0
 
     def _counters(self) -> list[int]:
-        c = (ctypes.c_uint32 * 9)()
+        c = (ctypes.c_uint32 * 10)()
         self._lib.fa_node_counters(self._node, c)
         return list(c)
 
@@ -282,11 +289,11 @@ class CNode:
         self._lib.fa_node_overrun(self._node)
 
     def to_json(self) -> dict:
-        ticks, rx_errors, lost, missed, overruns, held, safe, entries, implausible = self._counters()
+        ticks, rx_errors, lost, missed, overruns, held, safe, entries, implausible, joint = self._counters()
         mode = self._lib.fa_node_mode(self._node)
         return {"ticks": ticks, "rx_errors": rx_errors, "lost_frames": lost, "missed_ticks": missed,
                 "overruns": overruns, "held_ticks": held, "safe_ticks": safe, "safe_entries": entries,
-                "implausible": implausible,
+                "implausible": implausible, "joint_faults": joint,
                 "mode": MODE_NAMES.get(mode, str(mode)), "node": "c"}
 
     def status_frame(self) -> tuple[int, bytes]:

@@ -56,6 +56,53 @@ def split_latency(latency_ticks: float) -> tuple[int, float]:
     return m, (0.0 if f < 1e-9 else f)
 
 
+JOINT_HISTORY = 128  # commands the joint check remembers (fa_node.h FA_JOINT_HISTORY)
+JOINT_Q = 8  # fraction bits of the modelled deflection, in counts
+JOINT_K_Q = 24  # fraction bits of the joint check's coefficients
+
+
+@dataclasses.dataclass(frozen=True)
+class JointCheck:
+    """The joint check as the node runs it, in integers (docs/REAL_MCU.md).
+
+    The motor side of each joint is ``J thm'' = kt i - bv thm' - kb d - bs d'``
+    with the deflection d = thm - theta; with the rotor's inertia and damping
+    left out (J = 0.001 kg m^2: the motor follows its spring within
+    microseconds) it is the first-order lag ``bs d' + kb d = kt i`` (bs / kb =
+    1.3 s). The node runs it in counts on the currents it commanded, delayed
+    by its latency, and pulls it toward the measured deflection with the gain
+    ``gain_q24`` (a tick's share, period / joint_check_tau_s). A measured
+    deflection further than ``limit_counts`` from the model, on a tick with
+    fresh words, is a joint fault: an encoder that jumped or stuck, a current
+    driver that does not output what was commanded, a joint that broke."""
+
+    limit_counts: tuple[int, int]  # per joint; 0: no check
+    decay_q24: int  # 1 - exp(-kb / bs * period)
+    input_q24: tuple[int, int]  # decay * kt / kb * amps per code * counts per rad: counts per DAC code
+    gain_q24: int
+    delay_ticks: int  # the latency's whole ticks
+    delay_frac_q8: int  # and its fraction, in 1/256 tick
+
+    @classmethod
+    def of(cls, c: "FirmwareConfig") -> "JointCheck":
+        one = 1 << JOINT_K_Q
+        decay = 1.0 - math.exp(-c.joint_stiffness_nm_rad / c.joint_damping_nm_s_rad * c.period_s)
+        m, f = split_latency(c.latency_ticks)
+        frac = min(255, int(round(f * 256)))
+        limits, inputs = [], []
+        for j in range(2):
+            cpr_link, cpr_motor = c.io.counts_per_rev[j], c.io.counts_per_rev[j + 2]
+            counts_per_code = (c.torque_constant_nm_a / c.joint_stiffness_nm_rad * c.io.amps_per_code
+                               * cpr_link / (2.0 * math.pi))
+            k_in = int(round(decay * counts_per_code * one))
+            on = (c.joint_check_rad > 0 and cpr_link == cpr_motor and m + 1 < JOINT_HISTORY and 0 < k_in < 2 ** 31)
+            limits.append(max(3, math.ceil(c.joint_check_rad * cpr_link / (2.0 * math.pi))) if on else 0)
+            inputs.append(k_in if on else 0)
+        return cls((limits[0], limits[1]), max(1, int(round(decay * one))), (inputs[0], inputs[1]),
+                   max(1, min(one, int(round(c.period_s / c.joint_check_tau_s * one)))), min(m, JOINT_HISTORY - 2),
+                   frac)
+
+
 class FirmwareConfigError(ValueError):
     """An impossible firmware setting (names the field)."""
 
@@ -74,6 +121,13 @@ class FirmwareConfig:
     rearm_ticks: int = 10  # the safe state ends after this many consecutive ticks of fresh words
     command_timeout_ticks: int = 20  # the plant sets the currents to zero after this many ticks without a command
     max_speed_rad_s: float = 50.0  # an encoder moving faster is implausible (the paper's runs stay below 5 rad/s)
+    # the joint check (docs/REAL_MCU.md): each joint's deflection, motor count - link count, against a model of
+    # the currents commanded; 0 turns it off. The joint data are the firmware's copy of MODEL.md's.
+    joint_check_rad: float = 0.015
+    joint_check_tau_s: float = 0.1  # the model is pulled toward the measured deflection with this time constant
+    joint_stiffness_nm_rad: float = 400.0
+    joint_damping_nm_s_rad: float = 520.0
+    torque_constant_nm_a: float = 0.8
     io: IoSpec = dataclasses.field(default_factory=IoSpec)
 
     def __post_init__(self):
@@ -102,6 +156,12 @@ class FirmwareConfig:
                 bad(field, f"must be an integer number of ticks in [0, 10000], got {v!r}")
         if not (self.max_speed_rad_s > 0 and math.isfinite(self.max_speed_rad_s)):
             bad("max_speed_rad_s", f"must be a finite number > 0, got {self.max_speed_rad_s!r}")
+        if not (0.0 <= self.joint_check_rad <= 10.0):
+            bad("joint_check_rad", f"must be in [0, 10] rad (0: no check), got {self.joint_check_rad!r}")
+        for field in ("joint_check_tau_s", "joint_stiffness_nm_rad", "joint_damping_nm_s_rad", "torque_constant_nm_a"):
+            v = getattr(self, field)
+            if not (isinstance(v, (int, float)) and 0 < v < 1e9):
+                bad(field, f"must be a number in (0, 1e9), got {v!r}")
         if self.rearm_ticks < 1:
             bad("rearm_ticks", f"must be at least 1, got {self.rearm_ticks!r}")
         if self.fmt in ("q31", "q15") and self.integrator_limit_rad_s >= self.state_full_scale:
@@ -124,6 +184,11 @@ class FirmwareConfig:
         max_count_step)."""
         return tuple(min(2 ** 31 - 1, math.ceil(self.max_speed_rad_s * self.period_s * c / (2.0 * math.pi)))
                      for c in self.io.counts_per_rev)
+
+    @property
+    def joint_check(self) -> "JointCheck":
+        """The joint check's integer constants (fa_fw_config_t's joint_*)."""
+        return JointCheck.of(self)
 
     def replace(self, **kw) -> "FirmwareConfig":
         return dataclasses.replace(self, **kw)

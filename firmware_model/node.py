@@ -24,7 +24,13 @@ returns the frames to send in answer (a command, and every
    ``safe_ticks``). After ``config.rearm_ticks`` consecutive ticks with all
    words fresh it re-arms (:meth:`Backend.rearm`: velocity estimator
    primed again, integrators kept) and ticks from that tick on;
-5. plausibility: an encoder frame whose count moved more than
+5. the joint check (:class:`firmware_model.firmware.JointCheck`): on a
+   tick whose words are all fresh, each joint's deflection (motor count -
+   link count) is compared with a model of the currents the node commanded;
+   further off than its limit, and the node enters the safe state
+   (``joint_faults``, FA_STATUS flag ``joint``). It re-arms as in 4, and
+   only on ticks whose deflections are back within the limit;
+6. plausibility: an encoder frame whose count moved more than
    ``config.max_count_steps`` per tick since that frame's last good words,
    or a rate frame with a word at its rail (-32768 or 32767), is refused as
    implausible (``implausible``, FA_STATUS flag) and its words are held; in
@@ -38,6 +44,11 @@ the modelled latency and sends the heartbeat.
 from __future__ import annotations
 
 from bus import frames as F
+from firmware_model.firmware import JOINT_HISTORY, JOINT_K_Q, JOINT_Q
+
+DEFLECTION_MAX = 1 << 28  # counts: a larger measured deflection is taken as this (and is a joint fault)
+MODEL_MAX = 1 << 36  # the modelled deflection's bound, Q8 counts
+ROUND = 1 << (JOINT_K_Q - 1)
 
 
 class ControllerNode:
@@ -47,6 +58,7 @@ class ControllerNode:
         config = backend.config
         self.hold_ticks, self.rearm_ticks = config.hold_ticks, config.rearm_ticks
         self.max_steps = config.max_count_steps
+        self.joint = config.joint_check
         self.reset()
 
     @property
@@ -80,8 +92,14 @@ class ControllerNode:
         self.missed_ticks = 0
         self.overruns = 0
         self.held_ticks = self.safe_ticks = self.safe_entries = self.implausible = 0
+        self.joint_faults = 0
+        self.model = [0, 0]  # the modelled deflections, Q8 counts
+        self.model_seeded = False
+        self.history = [(0, 0)] * JOINT_HISTORY  # the commands sent, a ring: history[pos] the newest
+        self.history_pos = 0
         self.mode = F.MODES["init"]
-        self._flags = dict(sat_output=0, clamp_integrator=0, sat_state=0, overflow=0, rx_error=0, held=0, implausible=0)
+        self._flags = dict(sat_output=0, clamp_integrator=0, sat_state=0, overflow=0, rx_error=0, held=0, implausible=0,
+                           joint=0)
         self._events_seen = (0, 0, 0, 0)
 
     # -- frames in -------------------------------------------------------------------------------------
@@ -157,16 +175,21 @@ class ControllerNode:
             self.missed_ticks += 1
             return []
         counts = list(self.counts)  # extended on receipt
+        deflection = [max(-DEFLECTION_MAX, min(DEFLECTION_MAX, counts[j + 2] - counts[j])) for j in (0, 1)]
+        joint_ok = worst > 0 or self._joint_ok(deflection)
         run = False
         if self.mode != F.MODES["safe"]:
-            if worst <= self.hold_ticks:
+            if worst <= self.hold_ticks and joint_ok:
                 run = True
             else:
                 self.mode = F.MODES["safe"]
                 self.safe_entries += 1
                 self.good_run = 0
+                if not joint_ok:
+                    self.joint_faults += 1
+                    self._flags["joint"] = 1
         else:
-            self.good_run = self.good_run + 1 if worst == 0 else 0
+            self.good_run = self.good_run + 1 if worst == 0 and joint_ok else 0
             if self.good_run >= self.rearm_ticks:
                 self.backend.rearm()
                 run = True
@@ -184,12 +207,46 @@ class ControllerNode:
             code1 = code2 = 0
             self.safe_ticks += 1
         self.fw_tick += 1
+        self._joint_step(worst == 0, deflection, code1, code2)
         out = [self.contract.encode(F.CMD, dict(code1=code1, code2=code2, tick=sync["tick"]), self.cmd_alive)]
         self.cmd_alive = (self.cmd_alive + 1) & 0xF
         self._note_stats()
         if self.fw_tick % F.STATUS_EVERY_TICKS == 0:
             out.append(self.status_frame())
         return out
+
+    def _joint_ok(self, deflection: list[int]) -> bool:
+        """The measured deflections (counts) within their limits of the model."""
+        if not self.model_seeded:
+            return True
+        for j in (0, 1):
+            lim = self.joint.limit_counts[j]
+            if lim and abs((deflection[j] << JOINT_Q) - self.model[j]) > lim << JOINT_Q:
+                return False
+        return True
+
+    def _joint_step(self, fresh: bool, deflection: list[int], code1: int, code2: int) -> None:
+        """Remember this tick's command; the model one tick on, driven by the
+        command the drivers output over it (delayed by the latency) and pulled
+        toward the measured deflection when the words are fresh."""
+        self.history_pos = pos = (self.history_pos + 1) % JOINT_HISTORY
+        self.history[pos] = (code1, code2)
+        jc = self.joint
+        if not self.model_seeded:
+            if fresh:
+                self.model = [d << JOINT_Q for d in deflection]
+                self.model_seeded = True
+            return
+        new, old = self.history[pos - jc.delay_ticks], self.history[pos - jc.delay_ticks - 1]
+        f = jc.delay_frac_q8
+        for j in (0, 1):
+            if not jc.limit_counts[j]:
+                continue
+            m = self.model[j]
+            u = f * old[j] + (256 - f) * new[j]  # Q8 codes
+            e = (deflection[j] << JOINT_Q) - m if fresh else 0
+            m += (jc.input_q24[j] * u - jc.decay_q24 * m + jc.gain_q24 * e + ROUND) >> JOINT_K_Q  # rounded: unbiased
+            self.model[j] = max(-MODEL_MAX, min(MODEL_MAX, m))
 
     def _note_stats(self) -> None:
         """Sticky flags from the back-end's event counts, where it keeps them."""
@@ -218,4 +275,4 @@ class ControllerNode:
         return {"ticks": self.fw_tick, "rx_errors": self.rx_errors, "lost_frames": self.lost_frames,
                 "missed_ticks": self.missed_ticks, "overruns": self.overruns, "held_ticks": self.held_ticks,
                 "safe_ticks": self.safe_ticks, "safe_entries": self.safe_entries, "implausible": self.implausible,
-                "mode": F.MODE_NAMES[self.mode], "node": "python"}
+                "joint_faults": self.joint_faults, "mode": F.MODE_NAMES[self.mode], "node": "python"}

@@ -138,6 +138,7 @@ def test_validate_gains_refuses_checks_that_cannot_run(tmp_path):
     refused(hil("validate-gains", h, "--out", f / "report.json"), "is a file")
     refused(hil("gains", "export", "--period", "inf", "--out", tmp_path / "g.h"), "period")
     refused(hil("firmware", "run", h, "--hold-ticks", "-1"), "--hold-ticks")
+    refused(hil("firmware", "run", h, "--joint-check", "nan"), "--joint-check")
 
 
 def test_run_folders_have_a_manifest_and_one_writer(tmp_path):

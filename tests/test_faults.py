@@ -163,3 +163,63 @@ def test_sweep_over_the_loss_rate(tmp_path):
     injected = [int(r["faults_injected"]) for r in rows]
     assert injected[0] == 0 and 0 < injected[1] < injected[2]
     assert held[0] == 0 and 0 < held[1] < held[2]
+
+
+@pytest.mark.parametrize("backend", ["python", "c"])
+def test_the_joint_check_sees_what_the_frames_do_not(plant, backend):
+    """Faults whose frames are all good (a jump within the speed allowance,
+    a stuck encoder, a stuck or dead driver) are caught by the joint check:
+    the safe state is entered after the fault starts, never before it, and
+    the two nodes count alike. Without the check, none of them is seen."""
+    cases = [("encoder-jump:channel=2,counts=50,at_s=1", 0, 2), ("encoder-stuck:channel=1,at_s=1,for_ms=100", 30, 100),
+             ("driver-stuck:motor=1,code=0,at_s=1,for_ms=200", 30, 200)]
+    for text, lo, hi in cases:
+        lr, fw = run_spec(_spec([X.parse(text)], backend), plant)
+        node = fw.node.to_json()
+        assert lr.completed and node["joint_faults"] >= 1 and node["safe_entries"] >= 1, (text, node)
+        zero = np.flatnonzero(np.all(lr.codes == 0, axis=1))
+        first = int(zero[zero > 10][0]) - 1000  # the first safe tick after the start, from the fault's start
+        assert lo <= first <= hi, (text, first)
+        off, fw_off = run_spec(_spec([X.parse(text)], backend, joint_check_rad=0.0), plant)
+        assert fw_off.node.to_json()["safe_entries"] == 0, text
+
+
+def test_the_joint_check_stays_quiet_in_the_papers_scenarios(plant):
+    """20 s of 4.1 and of 4.2 in both readings, q31, behind the timed bus
+    at 1 Mbit/s (the C node in the engine), at latencies 0 to 2.5 ticks:
+    no joint fault, and the codes are those of the run without the check."""
+    for name, mode, latency in (("fixed-point", None, 1.0), ("vibration", None, 0.0), ("vibration", "base", 2.5)):
+        sc = S.load(name)
+        if mode:
+            sc = dataclasses.replace(sc, disturbance=dataclasses.replace(sc.disturbance, mode=mode))
+        runs = []
+        for rad in (0.015, 0.0):
+            cfg = FirmwareConfig(latency_ticks=latency, joint_check_rad=rad)
+            lr, node = run_spec(RunSpec(sc, TABLE, cfg, "c", bitrate=1_000_000), plant)
+            assert lr.completed and node.to_json()["joint_faults"] == 0, (name, mode, node.to_json())
+            runs.append(lr.codes)
+        assert np.array_equal(*runs)
+
+
+def test_the_joint_model_is_the_joint_lag():
+    """The node's integer model of a joint, driven by a constant command
+    from rest, against the closed form of bs d' + kb d = kt i: within a
+    count over 3 s (the lag's time constant is bs / kb = 1.3 s)."""
+    from firmware_model.backends import create
+    from firmware_model.node import ControllerNode
+
+    cfg = FirmwareConfig(latency_ticks=0.5)
+    node = ControllerNode(C, create("python", cfg, TABLE, 1.0, 0.5))
+    node.model_seeded = True
+    code = 300
+    lsb = 2 * math.pi / cfg.io.counts_per_rev[0]
+    gain = cfg.torque_constant_nm_a * code * cfg.io.amps_per_code / cfg.joint_stiffness_nm_rad / lsb  # counts
+    tau_s = cfg.joint_damping_nm_s_rad / cfg.joint_stiffness_nm_rad
+    worst = 0.0
+    for k in range(3000):
+        node._joint_step(False, [0, 0], code, -code)
+        # the command of tick 0 reaches the drivers half a tick later
+        t_s = (k + 1 - 0.5) * cfg.period_s
+        want = gain * (1 - math.exp(-t_s / tau_s))
+        worst = max(worst, abs(node.model[0] / 256 - want), abs(node.model[1] / 256 + want))
+    assert worst < 1.0, worst

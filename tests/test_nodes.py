@@ -84,9 +84,14 @@ def test_c_node_sends_the_python_nodes_frames_bit_for_bit(fmt, velocity, native)
     nodes (the Python node on the C tick, so that both report the same
     events): every FA_CMD and FA_STATUS byte equal, the counters equal. The
     C node is the host build (c) or the Cortex-M4 build on the emulated core
-    (pil)."""
+    (pil). The stream is replayed open loop: once a node's commands differ
+    from the recording's (held words, the safe state), the recorded
+    deflections no longer follow its commands, which its joint check must
+    see. The fixed-point cases keep the check on, the float cases turn it
+    off so that the hold and re-arm rules see long runs."""
     sc = S.load("vibration")
-    cfg = FirmwareConfig(fmt=fmt, velocity_source=velocity, io=FirmwareConfig().io)
+    joint = fmt in ("q31", "q15")
+    cfg = FirmwareConfig(fmt=fmt, velocity_source=velocity, joint_check_rad=0.015 if joint else 0.0)
     rec = ControllerNode(CONTRACT, create("c", cfg, table(fmt), sc.theta1_rad, sc.theta2_rad))
     framed = FramedController(rec, CONTRACT)
     with PlantFMU(fmi_version=3) as plant:
@@ -103,8 +108,9 @@ def test_c_node_sends_the_python_nodes_frames_bit_for_bit(fmt, velocity, native)
         a, b = py.on_frame(fid, data), c.on_frame(fid, data)
         assert a == b, f"frame {i} (0x{fid:03X} {data.hex()}): Python {a}, C {b}"
         n_cmd += sum(1 for f, _ in a if f == CONTRACT.frame_id(F.CMD))
-    assert py.rx_errors > 50 and py.held_ticks > 50 and py.lost_frames > 20
+    assert py.rx_errors > 50 and py.held_ticks > (20 if joint else 50) and py.lost_frames > 20
     assert py.safe_entries >= 3 and py.safe_ticks > 30
+    assert (py.joint_faults > 2) if joint else py.joint_faults == 0
     assert 2500 < n_cmd < 3000
     assert py.to_json() | {"node": native} == c.to_json()
     assert py.status_frame() == c.status_frame()
@@ -214,8 +220,9 @@ def test_implausible_sensor_words_are_refused(backend):
     the ticks since the frame's last good words): refused at ticks 10-13 as
     the allowance grows to 524, safe at tick 13 (held past hold_ticks 3),
     taken as it is in the safe state, re-armed at the 4th fresh tick. A rate
-    word at its rail is refused too, and its words held."""
-    cfg = FirmwareConfig(fmt="q31", hold_ticks=3, rearm_ticks=4)
+    word at its rail is refused too, and its words held. (The counts follow
+    no command: the joint check is off.)"""
+    cfg = FirmwareConfig(fmt="q31", hold_ticks=3, rearm_ticks=4, joint_check_rad=0.0)
     assert cfg.max_count_steps == (131, 131, 131, 131)
     k = table("q31")
     make = (lambda c: CNode(c, k, 1.0, 0.5)) if backend == "c" else \
@@ -232,7 +239,7 @@ def test_implausible_sensor_words_are_refused(backend):
     j = node.to_json()
     assert (j["implausible"], j["held_ticks"], j["safe_entries"], j["safe_ticks"]) == (4, 3, 1, 4), j
     assert all(codes[t] == (0, 0) for t in range(13, 17)) and codes[17] != (0, 0)
-    rates_cfg = FirmwareConfig(fmt="q31", velocity_source="sensor")
+    rates_cfg = FirmwareConfig(fmt="q31", velocity_source="sensor", joint_check_rad=0.0)
     node = make(rates_cfg)
     for t in range(3):
         rates = [10, 10, 32767 if t == 2 else 10, 10]

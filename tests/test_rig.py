@@ -285,7 +285,10 @@ def test_faults_on_the_rig_are_survived_and_reported(tmp_path):
     150 ms at 1 s and 2 % of the link-encoder frames dropped: the plant
     drives zero current once 20 ticks pass without a command, the
     controller runs lost ticks on held words, both recover and the run
-    completes; the summary lists what was injected and what each watchdog did."""
+    completes; the summary lists what was injected and what each watchdog did.
+    Back from the pause the controller answers the ticks queued for it as if
+    its commands had been applied; its joint check sees that they were not
+    (the plant was at zero current) and is the only way into the safe state."""
     out = tmp_path / "rig"
     r = subprocess.run([sys.executable, "-m", "hil", "run", "--duration", "3", "--out", str(out), "--json",
                         "--no-lockstep", "--fault", "pause:node=controller,at_s=1,for_ms=150",
@@ -298,7 +301,8 @@ def test_faults_on_the_rig_are_survived_and_reported(tmp_path):
     assert 20 < dropped < 110
     w = s["watchdogs"]
     assert w["command_timeouts"] >= 1 and 60 <= w["ticks_at_zero_current"] <= 400  # 150 ms less 20 ticks, wall clock
-    assert w["controller_held_ticks"] >= dropped * 0.8 and w["controller_safe_entries"] == 0
+    assert w["controller_held_ticks"] >= dropped * 0.8
+    assert w["controller_safe_entries"] == w["controller_joint_faults"] <= 10
     assert s["frames"]["FA_ENC_LINK"]["captured"] == s["ticks"] - dropped  # the capture sees the bus as it was
     assert s["final_abs_error"]["link1"] < 0.05
 

@@ -16,6 +16,12 @@
 #define FLAG_RX_ERROR 0x10u
 #define FLAG_HELD 0x20u
 #define FLAG_IMPLAUSIBLE 0x40u
+#define FLAG_JOINT 0x80u
+
+#define JOINT_Q 8
+#define JOINT_K_Q 24
+#define DEFLECTION_MAX ((int64_t)1 << 28)
+#define MODEL_MAX ((int64_t)1 << 36)
 
 uint32_t fa_node_size(void) { return (uint32_t)sizeof(fa_node_t); }
 uint8_t fa_node_mode(const fa_node_t *n) { return n->mode; }
@@ -30,6 +36,7 @@ void fa_node_counters(const fa_node_t *n, uint32_t counters[FA_NODE_N_COUNTERS])
     counters[6] = n->safe_ticks;
     counters[7] = n->safe_entries;
     counters[8] = n->implausible;
+    counters[9] = n->joint_faults;
 }
 
 void fa_node_overrun(fa_node_t *n) { n->overruns++; }
@@ -68,6 +75,11 @@ void fa_node_reset(fa_node_t *n) {
     n->fw_tick = n->rx_errors = n->lost_frames = n->missed_ticks = n->overruns = 0;
     n->held_ticks = n->safe_ticks = n->safe_entries = n->implausible = 0;
     n->seen_output_sat = n->seen_integrator_clamp = 0;
+    n->joint_faults = 0;
+    n->model[0] = n->model[1] = 0;
+    n->model_seeded = 0;
+    n->history_pos = 0;
+    for (int i = 0; i < FA_JOINT_HISTORY; i++) n->history[i][0] = n->history[i][1] = 0;
 }
 
 int fa_node_init(fa_node_t *n, const fa_fw_config_t *cfg) {
@@ -100,6 +112,7 @@ void fa_node_status(fa_node_t *n, fa_frame_t *out) {
     s.rx_error = (n->flags & FLAG_RX_ERROR) ? 1u : 0u;
     s.held = (n->flags & FLAG_HELD) ? 1u : 0u;
     s.implausible = (n->flags & FLAG_IMPLAUSIBLE) ? 1u : 0u;
+    s.joint = (n->flags & FLAG_JOINT) ? 1u : 0u;
     s.safe_entries = (uint8_t)(n->safe_entries & 0xFFu);
     s.overruns = (uint8_t)(n->overruns & 0xFFu);
     s.fw_tick = (uint16_t)(n->fw_tick & 0xFFFFu);
@@ -118,6 +131,50 @@ void fa_node_heartbeat(fa_node_t *n, uint8_t state, fa_frame_t *out) {
     flexarm_fa_hb_ctrl_pack(out->data, &h, sizeof out->data);
     seal(out, FLEXARM_FA_HB_CTRL_FRAME_ID, FLEXARM_FA_HB_CTRL_LENGTH);
     n->hb_alive = (uint8_t)((n->hb_alive + 1u) & 0xFu);
+}
+
+static int64_t clamp64(int64_t v, int64_t lim) { return v > lim ? lim : (v < -lim ? -lim : v); }
+
+/* the measured deflections (counts) within their limits of the model */
+static int joint_ok(const fa_node_t *n, const int64_t deflection[2]) {
+    if (!n->model_seeded) return 1;
+    for (int j = 0; j < 2; j++) {
+        const int64_t lim = n->fw.cfg.joint_limit[j];
+        const int64_t e = deflection[j] * ((int64_t)1 << JOINT_Q) - n->model[j];
+        if (lim > 0 && (e > lim * ((int64_t)1 << JOINT_Q) || e < -lim * ((int64_t)1 << JOINT_Q))) return 0;
+    }
+    return 1;
+}
+
+static int32_t ring(int32_t i) { return (i % FA_JOINT_HISTORY + FA_JOINT_HISTORY) % FA_JOINT_HISTORY; }
+
+/* remember this tick's command; the model one tick on, driven by the command the drivers output over it (delayed
+ * by the latency) and pulled toward the measured deflection when the words are fresh */
+static void joint_step(fa_node_t *n, int fresh, const int64_t deflection[2], const int32_t codes[FA_N_OUT]) {
+    const fa_fw_config_t *c = &n->fw.cfg;
+    n->history_pos = ring(n->history_pos + 1);
+    n->history[n->history_pos][0] = (int16_t)codes[0];
+    n->history[n->history_pos][1] = (int16_t)codes[1];
+    if (!n->model_seeded) {
+        if (fresh) {
+            for (int j = 0; j < 2; j++) n->model[j] = deflection[j] * ((int64_t)1 << JOINT_Q);
+            n->model_seeded = 1;
+        }
+        return;
+    }
+    const int16_t *now = n->history[ring(n->history_pos - c->joint_delay_ticks)];
+    const int16_t *before = n->history[ring(n->history_pos - c->joint_delay_ticks - 1)];
+    const int64_t f = c->joint_delay_frac_q8;
+    for (int j = 0; j < 2; j++) {
+        if (c->joint_limit[j] <= 0) continue;
+        const int64_t m = n->model[j];
+        const int64_t u = f * before[j] + (256 - f) * now[j]; /* Q8 codes */
+        const int64_t e = fresh ? deflection[j] * ((int64_t)1 << JOINT_Q) - m : 0;
+        const int64_t step = (int64_t)c->joint_input_q24[j] * u - (int64_t)c->joint_decay_q24 * m
+                             + (int64_t)c->joint_gain_q24 * e + ((int64_t)1 << (JOINT_K_Q - 1));
+        /* rounded, so that the model has no bias; >> of a negative: arithmetic, as gcc does */
+        n->model[j] = clamp64(m + (step >> JOINT_K_Q), MODEL_MAX);
+    }
 }
 
 static uint32_t grow(uint32_t age, uint32_t by) { return age > UINT32_MAX - by ? UINT32_MAX : age + by; }
@@ -140,16 +197,23 @@ static int tick(fa_node_t *n, const struct flexarm_fa_sync_t *sync, uint32_t los
         return 0;
     }
     const uint32_t hold = (uint32_t)n->fw.cfg.hold_ticks;
+    int64_t deflection[2];
+    for (int j = 0; j < 2; j++) deflection[j] = clamp64((int64_t)n->counts[j + 2] - n->counts[j], DEFLECTION_MAX);
+    const int joint = worst > 0 || joint_ok(n, deflection);
     int run = 0;
     if (n->mode != FA_MODE_SAFE) {
-        if (worst <= hold) run = 1;
+        if (worst <= hold && joint) run = 1;
         else {
             n->mode = FA_MODE_SAFE;
             n->safe_entries++;
             n->good_run = 0;
+            if (!joint) {
+                n->joint_faults++;
+                n->flags |= FLAG_JOINT;
+            }
         }
     } else {
-        n->good_run = worst == 0 ? n->good_run + 1u : 0u;
+        n->good_run = worst == 0 && joint ? n->good_run + 1u : 0u;
         if (n->good_run >= (uint32_t)n->fw.cfg.rearm_ticks) {
             fa_fw_rearm(&n->fw);
             run = 1;
@@ -167,6 +231,7 @@ static int tick(fa_node_t *n, const struct flexarm_fa_sync_t *sync, uint32_t los
         n->safe_ticks++;
     }
     n->fw_tick++;
+    joint_step(n, worst == 0, deflection, codes);
     struct flexarm_fa_cmd_t c;
     flexarm_fa_cmd_init(&c);
     c.alive = n->cmd_alive;

@@ -27,6 +27,13 @@
  * and its words are held. In the safe state encoder frames are taken as they
  * come, so that the counts are in step again before the node re-arms.
  *
+ * The joint check: on a tick whose words are all fresh, each joint's
+ * deflection (motor count - link count) is compared with a model of the
+ * currents the node commanded (cfg->joint_*, firmware_model/firmware.py
+ * JointCheck). Further than cfg->joint_limit[j] counts from it, and the node
+ * enters the safe state (joint_faults, FA_STATUS flag `joint`); it re-arms as
+ * above, counting only ticks whose deflections are within the limit.
+ *
  * CRC: CRC-8/SAE-J1850 (poly 0x1D, init 0xFF, final XOR 0xFF) over the 11-bit
  * ID as two bytes (low first) and data bytes 1..len-1; stored in byte 0.
  */
@@ -39,6 +46,7 @@
 
 #define FA_NODE_MAX_OUT 2
 #define FA_NODE_STATUS_EVERY 10
+#define FA_JOINT_HISTORY 128 /* commands the joint check remembers: latencies up to 126 ticks */
 
 typedef struct {
     uint32_t id;
@@ -64,6 +72,11 @@ typedef struct {
     uint32_t fw_tick, rx_errors, lost_frames, missed_ticks, overruns;
     uint32_t held_ticks, safe_ticks, safe_entries, implausible;
     uint32_t seen_output_sat, seen_integrator_clamp;
+    uint32_t joint_faults;
+    int64_t model[2];                 /* the modelled deflections, Q8 counts */
+    int32_t model_seeded;
+    int32_t history_pos;
+    int16_t history[FA_JOINT_HISTORY][2]; /* the commands sent, a ring: history[history_pos] the newest */
 } fa_node_t;
 
 /* fa_fw_init with cfg, then the node's power-on state. Returns 0 or -1. */
@@ -77,9 +90,9 @@ int fa_node_rx(fa_node_t *node, uint32_t id, const uint8_t *data, uint8_t len, f
 void fa_node_status(fa_node_t *node, fa_frame_t *out);
 void fa_node_heartbeat(fa_node_t *node, uint8_t state, fa_frame_t *out);
 
-/* counters[0..8]: fw_tick, rx_errors, lost_frames, missed_ticks, overruns, held_ticks, safe_ticks, safe_entries,
- * implausible */
-#define FA_NODE_N_COUNTERS 9
+/* counters[0..9]: fw_tick, rx_errors, lost_frames, missed_ticks, overruns, held_ticks, safe_ticks, safe_entries,
+ * implausible, joint_faults */
+#define FA_NODE_N_COUNTERS 10
 void fa_node_counters(const fa_node_t *node, uint32_t counters[FA_NODE_N_COUNTERS]);
 /* the board's main loop counts an overrun (a command sent after the next tick frame arrived) */
 void fa_node_overrun(fa_node_t *node);

@@ -38,6 +38,14 @@ typedef struct {
     int32_t hold_ticks;           /* a sensor frame's last good words are used for at most this many ticks */
     int32_t rearm_ticks;          /* the safe state ends after this many ticks of complete, fresh words */
     int32_t max_count_step[FA_N_ENC]; /* the largest plausible count change per tick (0: no check) */
+    /* the joint check (fa_node.c): each joint's deflection, motor count - link count, against a first-order model
+     * of the commanded currents, bs d' + kb d = kt i; firmware_model/firmware.py JointCheck derives them */
+    int32_t joint_limit[2];       /* counts; 0: no check for that joint */
+    int32_t joint_decay_q24;      /* 1 - exp(-kb / bs * period) */
+    int32_t joint_input_q24[2];   /* the decay times the counts of deflection per DAC code at rest */
+    int32_t joint_gain_q24;       /* the pull toward the measured deflection per tick */
+    int32_t joint_delay_ticks;    /* the latency from a command to the drivers: whole ticks */
+    int32_t joint_delay_frac_q8;  /* and 1/256 ticks */
     /* q31 and q15: every state element is a fraction of one full scale */
     q31_t k_fixed[FA_N_OUT][FA_N_STATE]; /* the gain table's integers (q15 values in q15 builds) */
     int32_t angle_mul[FA_N_ENC];         /* counts -> q31: (n * mul) >> shift */

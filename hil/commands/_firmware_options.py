@@ -36,6 +36,10 @@ def add(p: argparse.ArgumentParser) -> None:
                    help="controller: the safe state ends after R consecutive ticks of fresh words (default 10)")
     r.add_argument("--max-speed", type=float, default=50.0, metavar="RAD_S",
                    help="controller: an encoder count moving faster is refused as implausible (default 50)")
+    r.add_argument("--joint-check", type=float, default=0.015, metavar="RAD",
+                   help="controller: a joint whose deflection (motor - link encoder) departs further from the "
+                        "model of the commanded currents puts the node in the safe state; catches an encoder "
+                        "that jumps or sticks and a driver that does not follow (default 0.015 rad; 0: off)")
     r.add_argument("--command-timeout", type=int, default=20, metavar="N",
                    help="plant: ticks without a valid command before the currents go to zero (default 20)")
     r.add_argument("--fault", action="append", default=[], metavar="SPEC",
@@ -87,7 +91,7 @@ OPTION_OF = {"format": "--format", "period_s": "--period", "latency_ticks": "--l
              "counts_per_rev": "--counts-per-rev", "encoder bits": "--encoder-bits", "dac_bits": "--dac-bits",
              "i_max_a": "--i-max", "rate_lsb_rad_s": "--rate-lsb", "hold_ticks": "--hold-ticks",
              "rearm_ticks": "--rearm-ticks", "command_timeout_ticks": "--command-timeout",
-             "max_speed_rad_s": "--max-speed"}
+             "max_speed_rad_s": "--max-speed", "joint_check_rad": "--joint-check"}
 
 
 def solver(args) -> dict:
@@ -137,7 +141,7 @@ def config(args, table=None):
                              velocity_cutoff_hz=args.cutoff, integrator_limit_rad_s=args.integrator_limit,
                              state_full_scale_log2=args.full_scale_log2, hold_ticks=args.hold_ticks,
                              rearm_ticks=args.rearm_ticks, command_timeout_ticks=args.command_timeout,
-                             max_speed_rad_s=args.max_speed, io=io)
+                             max_speed_rad_s=args.max_speed, joint_check_rad=args.joint_check, io=io)
     except (FirmwareConfigError, IoSpecError) as e:
         raise InputError(explain(e)) from None
     return auto_latency(args, cfg, table) if auto else cfg
@@ -176,6 +180,7 @@ def to_args(args) -> list[str]:
                        ("--dac-bits", args.dac_bits), ("--i-max", args.i_max), ("--rate-lsb", args.rate_lsb),
                        ("--hold-ticks", args.hold_ticks), ("--rearm-ticks", args.rearm_ticks),
                        ("--command-timeout", args.command_timeout), ("--max-speed", args.max_speed),
+                       ("--joint-check", args.joint_check),
                        ("--clock-mhz", args.clock_mhz), ("--wait-states", args.wait_states),
                        ("--fault-seed", args.fault_seed)):
         if value is not None:

@@ -249,7 +249,8 @@ def _run_scenario(args, table, config) -> int:
         if f["controller"]:
             c = f["controller"]
             print(f"  controller: {c['rx_errors']} frames refused, {c['held_ticks']} ticks on held words, safe state "
-                  f"entered {c['safe_entries']} times ({c['safe_ticks']} ticks)")
+                  f"entered {c['safe_entries']} times ({c['safe_ticks']} ticks; {c.get('joint_faults', 0)} by the joint "
+                  "check)")
         if f["plant"]:
             pl = f["plant"]
             print(f"  plant: {pl['commands_rejected']} commands refused, {pl['ticks_at_zero_current']} ticks at zero "

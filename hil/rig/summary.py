@@ -81,7 +81,8 @@ def build(out: pathlib.Path, outcome: dict, bus_json: dict, config, scenario, lo
                       "controller_heartbeat_lost": plant.get("controller_heartbeat_lost"),
                       "plant_heartbeat_lost": ctrl.get("plant_heartbeat_lost"),
                       "controller_safe_entries": ctrl.get("safe_entries"),
-                      "controller_held_ticks": ctrl.get("held_ticks")},
+                      "controller_held_ticks": ctrl.get("held_ticks"),
+                      "controller_joint_faults": ctrl.get("joint_faults")},
         "scheduling": {"plant": plant.get("scheduling"), "controller": ctrl.get("scheduling")},
         "files": sorted(p.name for p in out.iterdir() if p.is_file() and not p.name.startswith(".")),
     }
@@ -162,7 +163,8 @@ def text(s: dict) -> str:
     if any(w.get(k) for k in w):
         lines.append(f"watchdogs: plant {w.get('ticks_at_zero_current')} ticks at zero current "
                      f"({w.get('command_timeouts')} timeouts); controller safe state entered "
-                     f"{w.get('controller_safe_entries')} times, {w.get('controller_held_ticks')} ticks on held words")
+                     f"{w.get('controller_safe_entries')} times ({w.get('controller_joint_faults')} by the joint check), "
+                     f"{w.get('controller_held_ticks')} ticks on held words")
         for who in ("controller_heartbeat_lost", "plant_heartbeat_lost"):
             if w.get(who):
                 lines.append(f"  {who.replace('_', ' ')}: {w[who]}")
