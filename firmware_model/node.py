@@ -49,6 +49,7 @@ from firmware_model.firmware import JOINT_HISTORY, JOINT_K_Q, JOINT_Q
 DEFLECTION_MAX = 1 << 28  # counts: a larger measured deflection is taken as this (and is a joint fault)
 MODEL_MAX = 1 << 36  # the modelled deflection's bound, Q8 counts
 ROUND = 1 << (JOINT_K_Q - 1)
+JOINT_CATCH_UP = 16  # lost FA_SYNCs the model steps through (fa_node.h FA_JOINT_CATCH_UP)
 
 
 class ControllerNode:
@@ -176,6 +177,12 @@ class ControllerNode:
             return []
         counts = list(self.counts)  # extended on receipt
         deflection = [max(-DEFLECTION_MAX, min(DEFLECTION_MAX, counts[j + 2] - counts[j])) for j in (0, 1)]
+        if lost_syncs > JOINT_CATCH_UP:  # too long to step through: the model starts again from the words
+            self.model_seeded = False
+        else:  # ticks whose FA_SYNC was lost: no command went out, the drivers held the last one
+            held = self.history[self.history_pos]
+            for _ in range(lost_syncs):
+                self._joint_step(False, deflection, *held)
         joint_ok = worst > 0 or self._joint_ok(deflection)
         run = False
         if self.mode != F.MODES["safe"]:

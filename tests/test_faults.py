@@ -223,3 +223,21 @@ def test_the_joint_model_is_the_joint_lag():
         want = gain * (1 - math.exp(-t_s / tau_s))
         worst = max(worst, abs(node.model[0] / 256 - want), abs(node.model[1] / 256 + want))
     assert worst < 1.0, worst
+
+
+def test_the_joint_check_steps_through_lost_ticks(plant):
+    """5 % of every frame lost in the first 2 s of 4.2 at no latency, where
+    the deflections move fastest: the model steps through the ticks whose
+    FA_SYNC was lost with the command the drivers held, so no joint fault
+    (stepping over them left it 40 counts behind by tick 37), and the two
+    nodes count alike."""
+    sc = dataclasses.replace(S.load("vibration"), horizon_s=2.0)
+    stats = []
+    for backend in ("python", "c"):
+        spec = RunSpec(sc, TABLE, FirmwareConfig(latency_ticks=0.0), backend, framed=True, engine="python",
+                       faults=X.FaultPlan((X.parse("drop:p=0.05"),), 1))
+        lr, fw = run_spec(spec, plant)
+        j = fw.node.to_json()
+        assert lr.completed and j["joint_faults"] == 0 and j["held_ticks"] > 100 and j["lost_frames"] > 300, j
+        stats.append({k: v for k, v in j.items() if k != "node"})
+    assert stats[0] == stats[1]

@@ -199,6 +199,11 @@ static int tick(fa_node_t *n, const struct flexarm_fa_sync_t *sync, uint32_t los
     const uint32_t hold = (uint32_t)n->fw.cfg.hold_ticks;
     int64_t deflection[2];
     for (int j = 0; j < 2; j++) deflection[j] = clamp64((int64_t)n->counts[j + 2] - n->counts[j], DEFLECTION_MAX);
+    if (lost_syncs > FA_JOINT_CATCH_UP) n->model_seeded = 0; /* too long to step through: start again */
+    else { /* ticks whose FA_SYNC was lost: no command went out, the drivers held the last one */
+        const int32_t held[FA_N_OUT] = {n->history[n->history_pos][0], n->history[n->history_pos][1]};
+        for (uint32_t i = 0; i < lost_syncs; i++) joint_step(n, 0, deflection, held);
+    }
     const int joint = worst > 0 || joint_ok(n, deflection);
     int run = 0;
     if (n->mode != FA_MODE_SAFE) {

@@ -32,7 +32,10 @@
  * currents the node commanded (cfg->joint_*, firmware_model/firmware.py
  * JointCheck). Further than cfg->joint_limit[j] counts from it, and the node
  * enters the safe state (joint_faults, FA_STATUS flag `joint`); it re-arms as
- * above, counting only ticks whose deflections are within the limit.
+ * above, counting only ticks whose deflections are within the limit. Ticks
+ * whose FA_SYNC was lost are stepped through with the command the drivers
+ * held (up to FA_JOINT_CATCH_UP; after a longer gap the model starts again
+ * from the next fresh words).
  *
  * CRC: CRC-8/SAE-J1850 (poly 0x1D, init 0xFF, final XOR 0xFF) over the 11-bit
  * ID as two bytes (low first) and data bytes 1..len-1; stored in byte 0.
@@ -47,6 +50,7 @@
 #define FA_NODE_MAX_OUT 2
 #define FA_NODE_STATUS_EVERY 10
 #define FA_JOINT_HISTORY 128 /* commands the joint check remembers: latencies up to 126 ticks */
+#define FA_JOINT_CATCH_UP 16 /* lost FA_SYNCs the joint model steps through; after more it starts again */
 
 typedef struct {
     uint32_t id;
