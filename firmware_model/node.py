@@ -240,10 +240,10 @@ class ControllerNode:
         self.history[pos] = (code1, code2)
         jc = self.joint
         if not self.model_seeded:
-            if fresh:
-                self.model = [d << JOINT_Q for d in deflection]
-                self.model_seeded = True
-            return
+            if not fresh:
+                return
+            self.model = [d << JOINT_Q for d in deflection]  # then stepped over this tick like any other
+            self.model_seeded = True
         new, old = self.history[pos - jc.delay_ticks], self.history[pos - jc.delay_ticks - 1]
         f = jc.delay_frac_q8
         for j in (0, 1):

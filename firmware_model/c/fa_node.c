@@ -156,11 +156,9 @@ static void joint_step(fa_node_t *n, int fresh, const int64_t deflection[2], con
     n->history[n->history_pos][0] = (int16_t)codes[0];
     n->history[n->history_pos][1] = (int16_t)codes[1];
     if (!n->model_seeded) {
-        if (fresh) {
-            for (int j = 0; j < 2; j++) n->model[j] = deflection[j] * ((int64_t)1 << JOINT_Q);
-            n->model_seeded = 1;
-        }
-        return;
+        if (!fresh) return;
+        for (int j = 0; j < 2; j++) n->model[j] = deflection[j] * ((int64_t)1 << JOINT_Q); /* then stepped */
+        n->model_seeded = 1;
     }
     const int16_t *now = n->history[ring(n->history_pos - c->joint_delay_ticks)];
     const int16_t *before = n->history[ring(n->history_pos - c->joint_delay_ticks - 1)];
