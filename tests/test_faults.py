@@ -241,3 +241,30 @@ def test_the_joint_check_steps_through_lost_ticks(plant):
         assert lr.completed and j["joint_faults"] == 0 and j["held_ticks"] > 100 and j["lost_frames"] > 300, j
         stats.append({k: v for k, v in j.items() if k != "node"})
     assert stats[0] == stats[1]
+
+
+def test_the_joint_model_follows_the_plant_within_a_count(plant):
+    """The node's first-order joint model against the FMU's nonlinear arm
+    (motor inertia and damping included) in 4.1's first second, where the
+    deflections move fastest: within 1.5 counts (the two encoders' own
+    quantization) at latencies 0, 0.35, 1 and 2.5 ticks."""
+    from firmware_model.backends import create
+    from firmware_model.node import ControllerNode
+    from hil.lockstep import FramedController, run_firmware_loop
+
+    class Recording(ControllerNode):
+        worst = 0.0
+
+        def _joint_ok(self, deflection):
+            if self.model_seeded:
+                for j in (0, 1):
+                    self.worst = max(self.worst, abs(deflection[j] - self.model[j] / 256))
+            return super()._joint_ok(deflection)
+
+    sc = S.load("fixed-point")
+    for latency in (0.0, 0.35, 1.0, 2.5):
+        cfg = FirmwareConfig(latency_ticks=latency)
+        node = Recording(C, create("python", cfg, TABLE, sc.theta1_rad, sc.theta2_rad))
+        lr = run_firmware_loop(plant, sc, FramedController(node, C), cfg, n_steps=1000)
+        assert lr.completed and node.joint_faults == 0
+        assert 0.5 < node.worst < 1.5, (latency, node.worst)
