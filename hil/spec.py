@@ -50,7 +50,7 @@ class RunSpec:
     bitrate: int | None = None  # None: no bus, the latency is config.latency_ticks
     fmi_version: int = 3
     framed: bool = False  # through the rig's frames and the controller node (C node for "c"), as on the bus
-    faults: FaultPlan | None = None  # None: the scenario's [faults]; frame faults run the point framed
+    faults: FaultPlan | None = None  # None: the scenario's [faults]; any fault runs the point framed
     engine: str = "native"  # "native" (hil/native.py) where it can run the point, else (and "python") the Python loop
     solver_substeps: int = 0  # the FMU's solver_substeps: 0 adaptive (accurate), N fixed L-stable steps a tick
     solver_first_step_s: float = 0.0  # with N > 0, the FMU's solver_first_step: 0 equal steps, h0 graded from h0
@@ -133,9 +133,10 @@ def run_spec(spec: RunSpec, plant, params=None, progress=None, label: str | None
     plan = spec.plan
     values = plant_params(spec, params)
     native = spec.engine == "native" and not plan
-    # through the frames and a node: a timed bus, frame faults, or a framed point outside the engine (in it,
-    # a framed point without faults runs unframed: the same numbers)
-    if spec.bitrate or plan.has_frame_faults or (spec.framed and not native):
+    # through the frames and a node: a timed bus, any fault (the node's rules are what meet them; a sensor or driver
+    # fault passes every frame check and only the joint check sees it), or a framed point outside the engine (in
+    # it, a framed point without faults runs unframed: the same numbers)
+    if spec.bitrate or plan or (spec.framed and not native):
         from bus.frames import default_contract
         from firmware_model.node import ControllerNode
         from hil.lockstep import FramedController

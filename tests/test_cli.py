@@ -118,3 +118,28 @@ def test_firmware_run_behind_a_timed_bus(tmp_path):
     assert 0 < bus["load_percent"] < 100
     r = hil("firmware", "run", str(table), "--bitrate", "2000000", "--quiet")
     assert r.returncode == 2 and "bitrate" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_firmware_run_shows_the_joint_check_on_a_sensor_fault(tmp_path):
+    """A sensor fault alone runs through the node too: `hil firmware run
+    --fault encoder-jump` (50 counts, within the speed allowance) reports
+    the joint check's safe entry in its JSON; `--joint-check 0` none."""
+    import numpy as np
+
+    from firmware_model import gains as G
+
+    from hil import scenario as S
+
+    table = tmp_path / "t.h"
+    G.write(G.quantize(np.hstack([paper.K_LQR, paper.K_I]), "q31"), table)
+    scenario = tmp_path / "short.toml"
+    text = (S.SCENARIO_DIR / "fixed-point.toml").read_text()
+    scenario.write_text(text.replace("horizon_s = 20.0", "horizon_s = 2.0"))
+    got = []
+    for limit in ("0.015", "0"):
+        r = hil("firmware", "run", str(table), "--scenario", str(scenario), "--backend", "c", "--fault",
+                "encoder-jump:channel=2,counts=50,at_s=1", "--joint-check", limit, "--json", "--quiet")
+        assert r.returncode == 0, r.stderr
+        c = json.loads(r.stdout)["faults"]["controller"]
+        got.append((c["joint_faults"], c["safe_entries"]))
+    assert got[0][0] == got[0][1] >= 1 and got[1] == (0, 0), got
