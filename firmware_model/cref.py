@@ -41,6 +41,7 @@ class FwConfig(ctypes.Structure):
         ("hold_ticks", ctypes.c_int32), ("rearm_ticks", ctypes.c_int32), ("max_count_step", _I32_4),
         ("joint_limit", ctypes.c_int32 * 2), ("joint_decay_q24", ctypes.c_int32), ("joint_input_q24", ctypes.c_int32 * 2),
         ("joint_gain_q24", ctypes.c_int32), ("joint_delay_ticks", ctypes.c_int32), ("joint_delay_frac_q8", ctypes.c_int32),
+        ("joint_divisor", _I32_4),
         ("k_fixed", (ctypes.c_int32 * 10) * 2),
         ("angle_mul", _I32_4), ("angle_shift", _I32_4),
         ("diff_mul", _I32_4), ("diff_shift", _I32_4),
@@ -127,6 +128,8 @@ def config_struct(py: Firmware) -> FwConfig:
         cfg.joint_limit[j], cfg.joint_input_q24[j] = jc.limit_counts[j], jc.input_q24[j]
     cfg.joint_decay_q24, cfg.joint_gain_q24 = jc.decay_q24, jc.gain_q24
     cfg.joint_delay_ticks, cfg.joint_delay_frac_q8 = jc.delay_ticks, jc.delay_frac_q8
+    for j in range(4):
+        cfg.joint_divisor[j] = jc.divisor[j]
     if c.fmt in ("q31", "q15"):
         for i in range(2):
             for j in range(10):

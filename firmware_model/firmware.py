@@ -74,14 +74,22 @@ class JointCheck:
     ``gain_q24`` (a tick's share, period / joint_check_tau_s). A measured
     deflection further than ``limit_counts`` from the model, on a tick with
     fresh words, is a joint fault: an encoder that jumped or stuck, a current
-    driver that does not output what was commanded, a joint that broke."""
+    driver that does not output what was commanded, a joint that broke.
 
-    limit_counts: tuple[int, int]  # per joint; 0: no check
+    Where a joint's two encoders differ in resolution, the finer count is
+    divided (rounding down) to the coarser one's counts, which the check then
+    works in; that needs one resolution to be a whole multiple of the other
+    (16384 and 4096 counts/rev), otherwise the joint is not checked and
+    ``unchecked`` says why."""
+
+    limit_counts: tuple[int, int]  # per joint, in the coarser encoder's counts; 0: no check
     decay_q24: int  # 1 - exp(-kb / bs * period)
     input_q24: tuple[int, int]  # decay * kt / kb * amps per code * counts per rad: counts per DAC code
     gain_q24: int
     delay_ticks: int  # the latency's whole ticks
     delay_frac_q8: int  # and its fraction, in 1/256 tick
+    divisor: tuple[int, int, int, int] = (1, 1, 1, 1)  # per encoder: its count, divided down to its joint's unit
+    unchecked: tuple[str, ...] = ()  # why a joint is not checked, where one is not
 
     @classmethod
     def of(cls, c: "FirmwareConfig") -> "JointCheck":
@@ -89,18 +97,31 @@ class JointCheck:
         decay = 1.0 - math.exp(-c.joint_stiffness_nm_rad / c.joint_damping_nm_s_rad * c.period_s)
         m, f = split_latency(c.latency_ticks)
         frac = min(255, int(round(f * 256)))
-        limits, inputs = [], []
+        limits, inputs, divisor, unchecked = [], [], [1, 1, 1, 1], []
         for j in range(2):
             cpr_link, cpr_motor = c.io.counts_per_rev[j], c.io.counts_per_rev[j + 2]
+            cpr = min(cpr_link, cpr_motor)
             counts_per_code = (c.torque_constant_nm_a / c.joint_stiffness_nm_rad * c.io.amps_per_code
-                               * cpr_link / (2.0 * math.pi))
+                               * cpr / (2.0 * math.pi))
             k_in = int(round(decay * counts_per_code * one))
-            on = (c.joint_check_rad > 0 and cpr_link == cpr_motor and m + 1 < JOINT_HISTORY and 0 < k_in < 2 ** 31)
-            limits.append(max(3, math.ceil(c.joint_check_rad * cpr_link / (2.0 * math.pi))) if on else 0)
+            why = None
+            if max(cpr_link, cpr_motor) % cpr:
+                why = (f"joint {j + 1}: encoders of {cpr_link} and {cpr_motor} counts/rev (one must be a whole "
+                       "multiple of the other)")
+            elif m + 1 >= JOINT_HISTORY:
+                why = f"joint {j + 1}: a latency of {m} ticks is more than the {JOINT_HISTORY - 2} it remembers"
+            elif not 0 < k_in < 2 ** 31:
+                why = f"joint {j + 1}: {counts_per_code:g} counts of deflection per DAC code cannot be scaled"
+            on = c.joint_check_rad > 0 and why is None
+            if why is not None and c.joint_check_rad > 0:
+                unchecked.append(why)
+            if on:
+                divisor[j], divisor[j + 2] = cpr_link // cpr, cpr_motor // cpr
+            limits.append(max(3, math.ceil(c.joint_check_rad * cpr / (2.0 * math.pi))) if on else 0)
             inputs.append(k_in if on else 0)
         return cls((limits[0], limits[1]), max(1, int(round(decay * one))), (inputs[0], inputs[1]),
                    max(1, min(one, int(round(c.period_s / c.joint_check_tau_s * one)))), min(m, JOINT_HISTORY - 2),
-                   frac)
+                   frac, tuple(divisor), tuple(unchecked))
 
 
 class FirmwareConfigError(ValueError):

@@ -176,7 +176,9 @@ class ControllerNode:
             self.missed_ticks += 1
             return []
         counts = list(self.counts)  # extended on receipt
-        deflection = [max(-DEFLECTION_MAX, min(DEFLECTION_MAX, counts[j + 2] - counts[j])) for j in (0, 1)]
+        div = self.joint.divisor
+        deflection = [max(-DEFLECTION_MAX, min(DEFLECTION_MAX, counts[j + 2] // div[j + 2] - counts[j] // div[j]))
+                      for j in (0, 1)]
         if lost_syncs > JOINT_CATCH_UP:  # too long to step through: the model starts again from the words
             self.model_seeded = False
         else:  # ticks whose FA_SYNC was lost: no command went out, the drivers held the last one

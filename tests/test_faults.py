@@ -268,3 +268,42 @@ def test_the_joint_model_follows_the_plant_within_a_count(plant):
         lr = run_firmware_loop(plant, sc, FramedController(node, C), cfg, n_steps=1000)
         assert lr.completed and node.joint_faults == 0
         assert 0.5 < node.worst < 1.5, (latency, node.worst)
+
+
+def test_the_joint_check_with_encoders_of_two_resolutions(plant):
+    """14-bit link encoders and 12-bit motor encoders: the link counts are
+    divided down to the motor's (rounding down, negative counts too: a
+    synthetic stream of falling counts into both nodes gives the same
+    frames), the check stays quiet in 4.1 without a fault and sees a
+    20-count jump of motor 1's encoder, the two nodes alike. Resolutions
+    that are not whole multiples leave that joint unchecked, and say why."""
+    from bus.board import IoSpec
+
+    io = IoSpec(counts_per_rev=(16384, 16384, 4096, 4096))
+    jc = FirmwareConfig(io=io).joint_check
+    assert jc.divisor == (4, 4, 1, 1) and jc.limit_counts == (10, 10) and not jc.unchecked
+    from firmware_model.backends import create
+    from firmware_model.cref import CNode
+    from firmware_model.node import ControllerNode
+
+    cfg = FirmwareConfig(io=io)
+    nodes = ControllerNode(C, create("c", cfg, TABLE, 1.0, 0.5)), CNode(cfg, TABLE, 1.0, 0.5)
+    for t in range(60):  # falling counts, a joint fault and safe state on the way (the counts follow no command)
+        counts = [-5 - 3 * t, -7 - 2 * t, -2 - t, -3 - (t if t < 30 else 40 + t)]
+        for fid, data in F.tick_frames(C, t, counts):
+            a, b = (n.on_frame(fid, data) for n in nodes)
+            assert a == b, (t, a, b)
+    assert nodes[0].to_json() | {"node": "c"} == nodes[1].to_json() and nodes[0].joint_faults >= 1
+    odd = FirmwareConfig(io=IoSpec(counts_per_rev=(16384, 16384, 4096, 1000))).joint_check
+    assert odd.limit_counts[1] == 0 and "joint 2" in odd.unchecked[0] and odd.limit_counts[0] == 10
+    for faults, want in (([], 0), ([X.parse("encoder-jump:channel=3,counts=20,at_s=1")], 1)):
+        stats = []
+        for backend in ("python", "c"):
+            sc = dataclasses.replace(S.load("fixed-point"), horizon_s=2.0)
+            spec = RunSpec(sc, TABLE, FirmwareConfig(io=io), backend, framed=True, engine="python",
+                           faults=X.FaultPlan(tuple(faults), 1))
+            lr, fw = run_spec(spec, plant)
+            j = fw.node.to_json()
+            assert lr.completed and j["joint_faults"] == want, (faults, j)
+            stats.append({k: v for k, v in j.items() if k != "node"})
+        assert stats[0] == stats[1]

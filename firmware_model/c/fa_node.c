@@ -146,6 +146,13 @@ static int joint_ok(const fa_node_t *n, const int64_t deflection[2]) {
     return 1;
 }
 
+/* a / b rounded down (b > 0), as Python's // */
+static int32_t floor_div(int32_t a, int32_t b) {
+    if (b <= 1) return a;
+    const int32_t q = a / b;
+    return (a % b != 0 && a < 0) ? q - 1 : q;
+}
+
 static int32_t ring(int32_t i) { return (i % FA_JOINT_HISTORY + FA_JOINT_HISTORY) % FA_JOINT_HISTORY; }
 
 /* remember this tick's command; the model one tick on, driven by the command the drivers output over it (delayed
@@ -196,7 +203,10 @@ static int tick(fa_node_t *n, const struct flexarm_fa_sync_t *sync, uint32_t los
     }
     const uint32_t hold = (uint32_t)n->fw.cfg.hold_ticks;
     int64_t deflection[2];
-    for (int j = 0; j < 2; j++) deflection[j] = clamp64((int64_t)n->counts[j + 2] - n->counts[j], DEFLECTION_MAX);
+    const int32_t *div = n->fw.cfg.joint_divisor;
+    for (int j = 0; j < 2; j++)
+        deflection[j] = clamp64((int64_t)floor_div(n->counts[j + 2], div[j + 2]) - floor_div(n->counts[j], div[j]),
+                                DEFLECTION_MAX);
     if (lost_syncs > FA_JOINT_CATCH_UP) n->model_seeded = 0; /* too long to step through: start again */
     else { /* ticks whose FA_SYNC was lost: no command went out, the drivers held the last one */
         const int32_t held[FA_N_OUT] = {n->history[n->history_pos][0], n->history[n->history_pos][1]};

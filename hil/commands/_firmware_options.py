@@ -144,7 +144,12 @@ def config(args, table=None):
                              max_speed_rad_s=args.max_speed, joint_check_rad=args.joint_check, io=io)
     except (FirmwareConfigError, IoSpecError) as e:
         raise InputError(explain(e)) from None
-    return auto_latency(args, cfg, table) if auto else cfg
+    cfg = auto_latency(args, cfg, table) if auto else cfg
+    if cfg.joint_check.unchecked:
+        import sys
+
+        print("joint check off for " + "; ".join(cfg.joint_check.unchecked), file=sys.stderr)
+    return cfg
 
 
 def auto_latency(args, cfg, table):
