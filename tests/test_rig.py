@@ -307,6 +307,22 @@ def test_faults_on_the_rig_are_survived_and_reported(tmp_path):
     assert s["final_abs_error"]["link1"] < 0.05
 
 
+def test_a_sensor_fault_on_the_rig_is_seen_by_the_joint_check(tmp_path):
+    """3 s on the rig, link 2's encoder jumping by 50 counts at 1 s (within
+    the speed allowance, so every frame is good): the controller process's
+    joint check puts it in the safe state and it re-arms; the run completes
+    and the summary counts it."""
+    out = tmp_path / "rig"
+    r = subprocess.run([sys.executable, "-m", "hil", "run", "--duration", "3", "--out", str(out), "--json",
+                        "--no-lockstep", "--fault", "encoder-jump:channel=2,counts=50,at_s=1"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    s = json.loads((out / "summary.json").read_text())
+    w = s["watchdogs"]
+    assert s["completed"] and w["controller_joint_faults"] >= 1 and w["controller_safe_entries"] >= 1, w
+    assert s["controller"]["mode"] == "run"
+
+
 def test_controller_heartbeat_loss_stops_the_rig(tmp_path):
     """The controller stops its heartbeat at 1 s but keeps commanding: the
     plant notices within 350 ms (plus a heartbeat period), stops, and `hil
