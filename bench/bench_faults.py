@@ -16,6 +16,7 @@ import json
 
 import numpy as np
 
+from bus.board import IoSpec
 from firmware_model import gains as G
 from firmware_model.firmware import FirmwareConfig
 from hil import faults as X
@@ -23,6 +24,8 @@ from hil import paper
 from hil import scenario as S
 from hil.spec import RunSpec, run_spec
 from plant_fmu.fmu import PlantFMU
+
+SENSE = " (current sense)"
 
 CASES = [
     "none", "drop:p=0.05", "drop:id=FA_ENC_LINK,p=0.2", "delay:id=FA_ENC_MOTOR,delay_ms=2,p=0.1", "duplicate:p=0.05",
@@ -33,14 +36,19 @@ CASES = [
     "driver-stuck:motor=1,code=200,at_s=1,for_ms=50", "driver-stuck:motor=1,code=200,at_s=1",
     "driver-stuck:motor=1,code=0,at_s=1,for_ms=200", "driver-stuck:motor=2,code=50,at_s=1,for_ms=300",
     "driver-stuck:motor=2,code=100,at_s=1,for_ms=300",
+    # a board whose drivers read their output back (FA_DRIVE)
+    "none" + SENSE, "burst:id=FA_CMD,n=40,at_s=1" + SENSE, "driver-stuck:motor=1,code=200,at_s=1,for_ms=50" + SENSE,
+    "driver-stuck:motor=1,code=200,at_s=1" + SENSE,
 ]
 
 
 def run_case(plant, text: str, backend: str) -> dict:
     sc = dataclasses.replace(S.load("fixed-point"), horizon_s=2.0)
     table = G.quantize(np.hstack([paper.K_LQR, paper.K_I]), "q31")
-    fault = X.parse(text) if text != "none" else None
-    config = FirmwareConfig(velocity_source="sensor" if fault and fault.kind == "rate-saturated" else "estimate")
+    spec_text = text.removesuffix(SENSE)
+    fault = X.parse(spec_text) if spec_text != "none" else None
+    config = FirmwareConfig(velocity_source="sensor" if fault and fault.kind == "rate-saturated" else "estimate",
+                            io=IoSpec(current_sense=text.endswith(SENSE)))
     spec = RunSpec(sc, table, config, backend, framed=True, engine="python",  # the baseline through the node too
                    faults=X.FaultPlan((fault,) if fault else (), seed=1))
     lr, fw = run_spec(spec, plant)
@@ -54,6 +62,7 @@ def run_case(plant, text: str, backend: str) -> dict:
         safe_at = int(zero[0]) if zero.size else None
     err = float(np.max(np.abs(lr.run.x[-1, [0, 2]] - lr.run.x_d[[0, 2]]))) if lr.completed else float("inf")
     return {"fault": text, "injected": injected, "ctrl_rx_errors": node["rx_errors"] + node["implausible"],
+            "ctrl_joint_faults": node["joint_faults"], "ctrl_drive_faults": node["drive_faults"],
             "ctrl_lost_frames": node["lost_frames"], "ctrl_held_ticks": node["held_ticks"],
             "ctrl_safe_entries": node["safe_entries"], "ctrl_safe_ticks": node["safe_ticks"],
             "ticks_to_safe": safe_at, "plant_rejected": fw.receiver.rejected,
@@ -71,12 +80,13 @@ def main() -> None:
     if args.json:
         print(json.dumps(rows, indent=2))
         return
-    print("| fault | injected | ctrl refused | ctrl lost | held ticks | safe entries | safe ticks | ticks to safe "
-          "| plant refused | plant ticks at 0 A | survived | final link error (rad) |")
+    print("| fault | injected | ctrl refused | ctrl lost | held ticks | safe entries (joint, drive) | safe ticks "
+          "| ticks to safe | plant refused | plant ticks at 0 A | survived | final link error (rad) |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| `{r['fault']}` | {r['injected']} | {r['ctrl_rx_errors']} | {r['ctrl_lost_frames']} | "
-              f"{r['ctrl_held_ticks']} | {r['ctrl_safe_entries']} | {r['ctrl_safe_ticks']} | "
+        print(f"| `{r['fault'].removesuffix(SENSE)}`{SENSE if r['fault'].endswith(SENSE) else ''} | {r['injected']} | {r['ctrl_rx_errors']} | {r['ctrl_lost_frames']} | "
+              f"{r['ctrl_held_ticks']} | {r['ctrl_safe_entries']} ({r['ctrl_joint_faults']}, {r['ctrl_drive_faults']}) | "
+              f"{r['ctrl_safe_ticks']} | "
               f"{'' if r['ticks_to_safe'] is None else r['ticks_to_safe']} | {r['plant_rejected']} | "
               f"{r['plant_zero_current_ticks']} | {'yes' if r['survived'] else 'NO'} | "
               f"{r['final_link_error_rad']:.2e} |")

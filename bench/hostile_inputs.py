@@ -152,6 +152,7 @@ def cases(d: pathlib.Path) -> list[tuple[str, str, list[str], str]]:
         ("hold ticks", ["firmware", "run", ok, "--hold-ticks", "-1"], "--hold-ticks"),
         ("rearm ticks", ["firmware", "run", ok, "--rearm-ticks", "0"], "--rearm-ticks"),
         ("joint check", ["firmware", "run", ok, "--joint-check", "-1"], "--joint-check"),
+        ("drive ticks", ["firmware", "run", ok, "--current-sense", "--drive-ticks", "0"], "--drive-ticks"),
         ("fault kind", ["firmware", "run", ok, "--fault", "explode"], "--fault"),
         ("fault key", ["firmware", "run", ok, "--fault", "drop:q=1"], "--fault"),
         ("fault id", ["firmware", "run", ok, "--fault", "drop:id=FA_NOPE"], "FA_NOPE"),

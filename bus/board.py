@@ -10,7 +10,8 @@ turns the arm's state into these words, the firmware turns them back).
   saturated.
 * Current drivers (two): a two's-complement DAC code of ``dac_bits`` bits over
   +/- ``i_max_a``: ``current_a = code * i_max_a / 2^(dac_bits - 1)``, code in
-  [-2^(dac_bits-1), 2^(dac_bits-1) - 1].
+  [-2^(dac_bits-1), 2^(dac_bits-1) - 1]. With ``current_sense`` the drivers
+  read their output back, in the same codes (FA_DRIVE).
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ class IoSpec:
     rate_bits: int = 16
     dac_bits: int = 12
     i_max_a: float = 1500.0  # MODEL.md: the paper's runs are unsaturated at 1500 A
+    current_sense: bool = False  # the drivers read their output back (FA_DRIVE each tick)
 
     def __post_init__(self):
         cpr = tuple(int(c) for c in self.counts_per_rev)
@@ -48,6 +50,8 @@ class IoSpec:
             raise IoSpecError(f"dac_bits: must be in [2, 16], got {self.dac_bits!r}")
         if not (self.i_max_a > 0 and math.isfinite(self.i_max_a)):
             raise IoSpecError(f"i_max_a: must be > 0, got {self.i_max_a!r}")
+        if not isinstance(self.current_sense, bool):
+            raise IoSpecError(f"current_sense: expected true or false, got {self.current_sense!r}")
 
     @classmethod
     def with_encoder_bits(cls, bits: int, **kw) -> "IoSpec":

@@ -26,12 +26,14 @@ import pathlib
 
 DBC_PATH = pathlib.Path(__file__).resolve().parent / "flexarm.dbc"
 
-CMD, ENC_LINK, ENC_MOTOR, RATE_LINK, RATE_MOTOR, SYNC, STATUS, HB_PLANT, HB_CTRL = (
-    "FA_CMD", "FA_ENC_LINK", "FA_ENC_MOTOR", "FA_RATE_LINK", "FA_RATE_MOTOR", "FA_SYNC", "FA_STATUS",
+CMD, ENC_LINK, ENC_MOTOR, RATE_LINK, RATE_MOTOR, DRIVE, SYNC, STATUS, HB_PLANT, HB_CTRL = (
+    "FA_CMD", "FA_ENC_LINK", "FA_ENC_MOTOR", "FA_RATE_LINK", "FA_RATE_MOTOR", "FA_DRIVE", "FA_SYNC", "FA_STATUS",
     "FA_HB_PLANT", "FA_HB_CTRL")
 #: the plant's frames of one tick, in the order sent (FA_SYNC last: "the words are complete")
 TICK_FRAMES = (ENC_LINK, ENC_MOTOR, SYNC)
 TICK_FRAMES_WITH_RATES = (ENC_LINK, ENC_MOTOR, RATE_LINK, RATE_MOTOR, SYNC)
+#: every frame a plant tick may carry: FA_RATE_* on boards with rate sensors, FA_DRIVE on boards with current sense
+TICK_FRAMES_ALL = (ENC_LINK, ENC_MOTOR, RATE_LINK, RATE_MOTOR, DRIVE, SYNC)
 COUNT_BITS = 24
 RATE_BITS = 16  # the widest rate word the frames carry
 #: the controller's status goes out every this many ticks; heartbeats at a fixed period
@@ -242,10 +244,11 @@ def unstuffed_bits(dlc: int, with_interframe: bool = True) -> int:
     return 8 * dlc + 44 + (INTERFRAME_BITS if with_interframe else 0)
 
 
-def frame_set(contract: Contract, with_rates: bool) -> list[FrameSpec]:
-    """The frames the rig sends (heartbeats included)."""
-    rates = {RATE_LINK, RATE_MOTOR}
-    return [s for s in contract.specs.values() if with_rates or s.name not in rates]
+def frame_set(contract: Contract, with_rates: bool, with_drive: bool = False) -> list[FrameSpec]:
+    """The frames the rig sends (heartbeats included): the rate frames with
+    rate sensors, FA_DRIVE with current sense."""
+    left_out = ({RATE_LINK, RATE_MOTOR} if not with_rates else set()) | ({DRIVE} if not with_drive else set())
+    return [s for s in contract.specs.values() if s.name not in left_out]
 
 
 def frames_per_second(name: str, tick_hz: float) -> float:
@@ -259,21 +262,24 @@ def frames_per_second(name: str, tick_hz: float) -> float:
     return tick_hz
 
 
-def worst_case_load(contract: Contract, tick_hz: float, bitrate: int, with_rates: bool) -> dict:
+def worst_case_load(contract: Contract, tick_hz: float, bitrate: int, with_rates: bool,
+                    with_drive: bool = False) -> dict:
     """Bus load of the rig's frame set at a tick rate, every frame at its
     worst-case length (stuff bits included)."""
-    per_s = {s.name: frames_per_second(s.name, tick_hz) for s in frame_set(contract, with_rates)}
+    per_s = {s.name: frames_per_second(s.name, tick_hz) for s in frame_set(contract, with_rates, with_drive)}
     bits_per_s = sum(rate * worst_case_bits(contract.spec(n).dlc) for n, rate in per_s.items())
     per_tick = [n for n in per_s if n not in (STATUS, HB_PLANT, HB_CTRL)]
-    return {"tick_hz": tick_hz, "bitrate": bitrate, "with_rates": with_rates, "frames_per_s": per_s,
+    return {"tick_hz": tick_hz, "bitrate": bitrate, "with_rates": with_rates, "with_drive": with_drive,
+            "frames_per_s": per_s,
             "bits_per_s": bits_per_s, "load_percent": 100.0 * bits_per_s / bitrate,
             "tick_frames_us": 1e6 * sum(worst_case_bits(contract.spec(n).dlc) for n in per_tick) / bitrate,
             "fits": bits_per_s < bitrate}
 
 
-def tick_frames(contract: Contract, tick: int, counts, rates=None) -> list[tuple[int, bytes]]:
+def tick_frames(contract: Contract, tick: int, counts, rates=None, drive=None) -> list[tuple[int, bytes]]:
     """The plant's frames of one tick, in the order sent: encoders, rate words
-    (if any), FA_SYNC last. Every frame's alive counter is ``tick mod 16``."""
+    (if any), the drivers' read-back codes (if any), FA_SYNC last. Every
+    frame's alive counter is ``tick mod 16``."""
     a = tick & 0xF
     w = [wrap_count(c) for c in counts]
     out = [contract.encode(ENC_LINK, {"count1": w[0], "count2": w[1]}, a),
@@ -281,7 +287,10 @@ def tick_frames(contract: Contract, tick: int, counts, rates=None) -> list[tuple
     if rates is not None:
         out.append(contract.encode(RATE_LINK, {"rate1": rates[0], "rate2": rates[1]}, a))
         out.append(contract.encode(RATE_MOTOR, {"rate3": rates[2], "rate4": rates[3]}, a))
-    out.append(contract.encode(SYNC, {"rates": int(rates is not None), "tick": tick & 0xFFFF}, a))
+    if drive is not None:
+        out.append(contract.encode(DRIVE, {"sense1": drive[0], "sense2": drive[1]}, a))
+    out.append(contract.encode(SYNC, {"rates": int(rates is not None), "drive": int(drive is not None),
+                                      "tick": tick & 0xFFFF}, a))
     return out
 
 

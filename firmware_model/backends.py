@@ -9,7 +9,9 @@ class attributes instead of being probed:
 * ``has_stats``: it keeps :class:`firmware_model.firmware.TickStats`
   (peaks, saturations) in ``.stats``, which the validation reads;
 * ``in_process``: it runs in this process (an MCU on a real bus does not: the
-  rig's plant node talks to it through frames only).
+  rig's plant node talks to it through frames only);
+* ``reads_drive``: it takes the plant's frames, so a board with current sense
+  sends it the drivers' read-back too: ``tick(counts, rates, drive)``.
 
 Registered back-ends:
 
@@ -37,6 +39,7 @@ class Backend(abc.ABC):
     name: str = "?"
     has_stats: bool = False
     in_process: bool = True
+    reads_drive: bool = False
 
     @abc.abstractmethod
     def set_reference(self, theta1_rad: float, theta2_rad: float) -> None:

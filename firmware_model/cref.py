@@ -42,6 +42,7 @@ class FwConfig(ctypes.Structure):
         ("joint_limit", ctypes.c_int32 * 2), ("joint_decay_q24", ctypes.c_int32), ("joint_input_q24", ctypes.c_int32 * 2),
         ("joint_gain_q24", ctypes.c_int32), ("joint_delay_ticks", ctypes.c_int32), ("joint_delay_frac_q8", ctypes.c_int32),
         ("joint_divisor", _I32_4),
+        ("drive_tolerance", ctypes.c_int32), ("drive_ticks", ctypes.c_int32),
         ("k_fixed", (ctypes.c_int32 * 10) * 2),
         ("angle_mul", _I32_4), ("angle_shift", _I32_4),
         ("diff_mul", _I32_4), ("diff_shift", _I32_4),
@@ -130,6 +131,7 @@ def config_struct(py: Firmware) -> FwConfig:
     cfg.joint_delay_ticks, cfg.joint_delay_frac_q8 = jc.delay_ticks, jc.delay_frac_q8
     for j in range(4):
         cfg.joint_divisor[j] = jc.divisor[j]
+    cfg.drive_tolerance, cfg.drive_ticks = c.drive_tolerance_codes, c.drive_check_ticks
     if c.fmt in ("q31", "q15"):
         for i in range(2):
             for j in range(10):
@@ -280,7 +282,7 @@ class CNode:
         return ev[0], ev[1], 0, 0
 
     def _counters(self) -> list[int]:
-        c = (ctypes.c_uint32 * 10)()
+        c = (ctypes.c_uint32 * 11)()
         self._lib.fa_node_counters(self._node, c)
         return list(c)
 
@@ -292,11 +294,11 @@ class CNode:
         self._lib.fa_node_overrun(self._node)
 
     def to_json(self) -> dict:
-        ticks, rx_errors, lost, missed, overruns, held, safe, entries, implausible, joint = self._counters()
+        ticks, rx_errors, lost, missed, overruns, held, safe, entries, implausible, joint, drive = self._counters()
         mode = self._lib.fa_node_mode(self._node)
         return {"ticks": ticks, "rx_errors": rx_errors, "lost_frames": lost, "missed_ticks": missed,
                 "overruns": overruns, "held_ticks": held, "safe_ticks": safe, "safe_entries": entries,
-                "implausible": implausible, "joint_faults": joint,
+                "implausible": implausible, "joint_faults": joint, "drive_faults": drive,
                 "mode": MODE_NAMES.get(mode, str(mode)), "node": "c"}
 
     def status_frame(self) -> tuple[int, bytes]:

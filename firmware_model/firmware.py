@@ -149,6 +149,10 @@ class FirmwareConfig:
     joint_stiffness_nm_rad: float = 400.0
     joint_damping_nm_s_rad: float = 520.0
     torque_constant_nm_a: float = 0.8
+    # current sense (boards with io.current_sense): a read-back within this many codes of a recent command follows
+    # it; this many ticks in a row that follow none is a driver fault
+    drive_tolerance_codes: int = 2
+    drive_check_ticks: int = 4
     io: IoSpec = dataclasses.field(default_factory=IoSpec)
 
     def __post_init__(self):
@@ -171,10 +175,12 @@ class FirmwareConfig:
             bad("integrator_limit_rad_s", f"must be > 0, got {self.integrator_limit_rad_s!r}")
         if not (0 <= self.state_full_scale_log2 <= 12):
             bad("state_full_scale_log2", f"must be in [0, 12], got {self.state_full_scale_log2!r}")
-        for field in ("hold_ticks", "rearm_ticks", "command_timeout_ticks"):
+        for field in ("hold_ticks", "rearm_ticks", "command_timeout_ticks", "drive_tolerance_codes",
+                      "drive_check_ticks"):
             v = getattr(self, field)
             if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= 10_000:
-                bad(field, f"must be an integer number of ticks in [0, 10000], got {v!r}")
+                unit = "codes" if field.endswith("_codes") else "ticks"
+                bad(field, f"must be an integer number of {unit} in [0, 10000], got {v!r}")
         if not (self.max_speed_rad_s > 0 and math.isfinite(self.max_speed_rad_s)):
             bad("max_speed_rad_s", f"must be a finite number > 0, got {self.max_speed_rad_s!r}")
         if not (0.0 <= self.joint_check_rad <= 10.0):
@@ -183,6 +189,8 @@ class FirmwareConfig:
             v = getattr(self, field)
             if not (isinstance(v, (int, float)) and 0 < v < 1e9):
                 bad(field, f"must be a number in (0, 1e9), got {v!r}")
+        if self.drive_check_ticks < 1:
+            bad("drive_check_ticks", f"must be at least 1, got {self.drive_check_ticks!r}")
         if self.rearm_ticks < 1:
             bad("rearm_ticks", f"must be at least 1, got {self.rearm_ticks!r}")
         if self.fmt in ("q31", "q15") and self.integrator_limit_rad_s >= self.state_full_scale:

@@ -30,7 +30,14 @@ returns the frames to send in answer (a command, and every
    further off than its limit, and the node enters the safe state
    (``joint_faults``, FA_STATUS flag ``joint``). It re-arms as in 4, and
    only on ticks whose deflections are back within the limit;
-6. plausibility: an encoder frame whose count moved more than
+6. current sense (boards whose drivers read their output back: FA_SYNC
+   ``drive``, FA_DRIVE): the read-back codes must match, within
+   ``config.drive_tolerance_codes``, one of the commands the drivers could
+   be outputting (any sent since the one the latency's whole ticks before
+   the last, and up to seven older); after ``config.drive_check_ticks`` ticks in a row
+   that match none, the node enters the safe state with ``mode`` fault
+   (``drive_faults``); it re-arms as in 4, on ticks whose read-back matches;
+7. plausibility: an encoder frame whose count moved more than
    ``config.max_count_steps`` per tick since that frame's last good words,
    or a rate frame with a word at its rail (-32768 or 32767), is refused as
    implausible (``implausible``, FA_STATUS flag) and its words are held; in
@@ -50,6 +57,7 @@ DEFLECTION_MAX = 1 << 28  # counts: a larger measured deflection is taken as thi
 MODEL_MAX = 1 << 36  # the modelled deflection's bound, Q8 counts
 ROUND = 1 << (JOINT_K_Q - 1)
 JOINT_CATCH_UP = 16  # lost FA_SYNCs the model steps through (fa_node.h FA_JOINT_CATCH_UP)
+DRIVE_WINDOW = 8  # a read-back may match the commands up to this many older than the latency's (fa_node.h)
 
 
 class ControllerNode:
@@ -60,6 +68,7 @@ class ControllerNode:
         self.hold_ticks, self.rearm_ticks = config.hold_ticks, config.rearm_ticks
         self.max_steps = config.max_count_steps
         self.joint = config.joint_check
+        self.drive_tolerance, self.drive_ticks = config.drive_tolerance_codes, config.drive_check_ticks
         self.reset()
 
     @property
@@ -83,7 +92,7 @@ class ControllerNode:
         self.fresh: set[str] = set()  # sensor frames received since the last SYNC
         self.age = dict.fromkeys(F.TICK_FRAMES_WITH_RATES, 0)  # ticks since each frame's words were fresh
         self.good_run = 0
-        self.alive = {n: F.AliveCheck() for n in (*F.TICK_FRAMES_WITH_RATES,)}
+        self.alive = {n: F.AliveCheck() for n in F.TICK_FRAMES_ALL}
         self.counts: list[int] = [0] * 4  # extended to 32 bits, on receipt
         self.cmd_alive = 0
         self.status_alive = 0
@@ -93,7 +102,8 @@ class ControllerNode:
         self.missed_ticks = 0
         self.overruns = 0
         self.held_ticks = self.safe_ticks = self.safe_entries = self.implausible = 0
-        self.joint_faults = 0
+        self.joint_faults = self.drive_faults = 0
+        self.drive_bad_run = 0  # consecutive ticks whose read-back codes matched no recent command
         self.model = [0, 0]  # the modelled deflections, Q8 counts
         self.model_seeded = False
         self.history = [(0, 0)] * JOINT_HISTORY  # the commands sent, a ring: history[pos] the newest
@@ -143,7 +153,7 @@ class ControllerNode:
                 self.counts[j], self.counts[j + 1] = values[a], values[b]
                 return True
             c = (F.extend_count(values[a], self.counts[j]), F.extend_count(values[b], self.counts[j + 1]))
-            if self.mode != F.MODES["safe"]:
+            if not self._safe:
                 ticks = self.age[name] + 1
                 for i in range(2):
                     lim = self.max_steps[j + i] * ticks
@@ -171,6 +181,7 @@ class ControllerNode:
             else:
                 age[n] += 1 + lost_syncs
             worst = max(worst, age[n])
+        drive_fresh = F.DRIVE in fresh
         fresh.clear()
         if never:
             self.missed_ticks += 1
@@ -186,19 +197,25 @@ class ControllerNode:
             for _ in range(lost_syncs):
                 self._joint_step(False, deflection, *held)
         joint_ok = worst > 0 or self._joint_ok(deflection)
+        drive = words.get(F.DRIVE) if sync["drive"] and drive_fresh else None
+        if drive is not None and drive[0] == a:
+            self.drive_bad_run = 0 if self._drive_follows(drive[1]) else self.drive_bad_run + 1
+        drive_ok = self.drive_bad_run < self.drive_ticks
         run = False
-        if self.mode != F.MODES["safe"]:
-            if worst <= self.hold_ticks and joint_ok:
+        if not self._safe:
+            if worst <= self.hold_ticks and joint_ok and drive_ok:
                 run = True
             else:
-                self.mode = F.MODES["safe"]
+                self.mode = F.MODES["safe"] if drive_ok else F.MODES["fault"]
                 self.safe_entries += 1
                 self.good_run = 0
                 if not joint_ok:
                     self.joint_faults += 1
                     self._flags["joint"] = 1
+                if not drive_ok:
+                    self.drive_faults += 1
         else:
-            self.good_run = self.good_run + 1 if worst == 0 and joint_ok else 0
+            self.good_run = self.good_run + 1 if worst == 0 and joint_ok and self.drive_bad_run == 0 else 0
             if self.good_run >= self.rearm_ticks:
                 self.backend.rearm()
                 run = True
@@ -223,6 +240,25 @@ class ControllerNode:
         if self.fw_tick % F.STATUS_EVERY_TICKS == 0:
             out.append(self.status_frame())
         return out
+
+    @property
+    def _safe(self) -> bool:
+        """In the safe state (mode safe, or fault: safe because a driver did not follow)."""
+        return self.mode in (F.MODES["safe"], F.MODES["fault"])
+
+    def _drive_follows(self, sense: dict) -> bool:
+        """The drivers' read-back codes match, within the tolerance, one of the
+        commands they could be outputting: any sent since the one the latency's
+        whole ticks before the last, and up to DRIVE_WINDOW - 1 older (a command
+        that came late or not at all leaves an older one on; a node that
+        answers queued ticks in a burst sees them answered early)."""
+        tol, pos, m = self.drive_tolerance, self.history_pos, self.joint.delay_ticks
+        s1, s2 = sense["sense1"], sense["sense2"]
+        for back in range(m + DRIVE_WINDOW):
+            c1, c2 = self.history[(pos - back) % JOINT_HISTORY]
+            if abs(s1 - c1) <= tol and abs(s2 - c2) <= tol:
+                return True
+        return False
 
     def _joint_ok(self, deflection: list[int]) -> bool:
         """The measured deflections (counts) within their limits of the model."""
@@ -284,4 +320,4 @@ class ControllerNode:
         return {"ticks": self.fw_tick, "rx_errors": self.rx_errors, "lost_frames": self.lost_frames,
                 "missed_ticks": self.missed_ticks, "overruns": self.overruns, "held_ticks": self.held_ticks,
                 "safe_ticks": self.safe_ticks, "safe_entries": self.safe_entries, "implausible": self.implausible,
-                "joint_faults": self.joint_faults, "mode": F.MODE_NAMES[self.mode], "node": "python"}
+                "joint_faults": self.joint_faults, "drive_faults": self.drive_faults, "mode": F.MODE_NAMES[self.mode], "node": "python"}

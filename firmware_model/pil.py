@@ -466,7 +466,7 @@ class PilNode(_OnTarget):
 
     def _counters(self) -> list[int]:
         self.core.call("fa_node_counters", self._node, self._scratch)
-        return list(struct.unpack("<10I", self.core.read(self._scratch, 40)))
+        return list(struct.unpack("<11I", self.core.read(self._scratch, 44)))
 
     @property
     def fw_tick(self) -> int:
@@ -476,11 +476,12 @@ class PilNode(_OnTarget):
         self.core.call("fa_node_overrun", self._node)
 
     def to_json(self) -> dict:
-        ticks, rx_errors, lost, missed, overruns, held, safe, entries, implausible, joint = self._counters()
+        ticks, rx_errors, lost, missed, overruns, held, safe, entries, implausible, joint, drive = self._counters()
         mode = self.core.call("fa_node_mode", self._node) & 0xFF
         return {"ticks": ticks, "rx_errors": rx_errors, "lost_frames": lost, "missed_ticks": missed,
                 "overruns": overruns, "held_ticks": held, "safe_ticks": safe, "safe_entries": entries,
-                "implausible": implausible, "joint_faults": joint, "mode": MODE_NAMES.get(mode, str(mode)),
+                "implausible": implausible, "joint_faults": joint, "drive_faults": drive,
+                "mode": MODE_NAMES.get(mode, str(mode)),
                 "node": "pil"}
 
     def status_frame(self) -> tuple[int, bytes]:

@@ -116,9 +116,10 @@ class BusTimedLink(Link):
     def exchange(self, k, words):
         t_k = k * self.period_s
         t_next = t_k + self.period_s
-        counts, rates = words
+        counts, rates, *drive = words
         self.commands.append(None)
-        self._queue(t_k, F.tick_frames(self.contract, k, counts, rates if self.with_rates else None), "plant", k)
+        self._queue(t_k, F.tick_frames(self.contract, k, counts, rates if self.with_rates else None,
+                                       drive[0] if drive else None), "plant", k)
         if t_k >= self._next_hb_s:
             for name in (F.HB_PLANT, F.HB_CTRL):
                 fid, data = self.contract.encode(name, {"state": 2}, 0)

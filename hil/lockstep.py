@@ -82,9 +82,11 @@ class FramedController(Backend):
     def events(self):
         return self.node.events()
 
-    def tick(self, counts, rates=None) -> tuple[int, int]:
+    reads_drive = True
+
+    def tick(self, counts, rates=None, drive=None) -> tuple[int, int]:
         t_s = self.k * self.period_s
-        sent = self._tick_frames(self.contract, self.k, counts, rates)
+        sent = self._tick_frames(self.contract, self.k, counts, rates, drive)
         if self._wires is not None:
             sent = self._wires[0].carry(t_s, sent)
         out = []
@@ -170,6 +172,9 @@ def run_firmware_loop(plant, scenario: Scenario, firmware, config: FirmwareConfi
     if injector is not None:
         stage = FaultStage(injector, config.period_s)
         sense, actuate = stage.sense(sense), stage.actuate(actuate)
+    # a board with current sense reads its drivers back into FA_DRIVE: only where there are frames
+    framed = bitrate or firmware.reads_drive
+    readback = driver.read_back if config.io.current_sense and framed else None
     if bitrate:
         from bus import frames as F
         from firmware_model.node import ControllerNode
@@ -181,7 +186,7 @@ def run_firmware_loop(plant, scenario: Scenario, firmware, config: FirmwareConfi
     else:
         link = loop.LockstepLink(firmware, config.latency_ticks, actuate)
     r = loop.run(plant, scenario, sense, link, params, period_s=config.period_s, n_steps=n_steps,
-                 progress=progress, record_words=True)
+                 progress=progress, record_words=True, readback=readback)
     run = Run(label or f"firmware_{config.fmt}", "lqr_ki", "flexible", r.t_s, r.x, r.u_a,
               scenario.desired_state, r.energy, plant.params["kt"])
     n = r.n_ticks

@@ -124,12 +124,16 @@ class LoopResult:
 def run(plant, scenario, sense: Callable, link: Link, params, *, period_s: float | None = None,
         n_steps: int | None = None, pace: Callable[[int], None] | None = None,
         progress: Callable[[float], None] | None = None, record_words: bool = False,
-        observe: Callable[[int, np.ndarray, np.ndarray], None] | None = None) -> LoopResult:
+        observe: Callable[[int, np.ndarray, np.ndarray], None] | None = None,
+        readback: Callable[[tuple], tuple] | None = None) -> LoopResult:
     """Run ``scenario`` on an open :class:`plant_fmu.fmu.PlantFMU` (reset here,
     its step set to ``period_s``, default the scenario's) for ``n_steps`` ticks
     (default: as many whole ticks as fit in the horizon). ``sense(y)`` returns
     the words as a tuple of the controller tick's arguments. ``observe(k, x_k,
-    u_k)``, if given, sees each tick once it is done (the rig's per-tick log)."""
+    u_k)``, if given, sees each tick once it is done (the rig's per-tick log).
+    ``readback(currents)``, if given, turns the currents the drivers output at
+    the end of the tick before (zero before the first) into the words of a
+    board with current sense, added to the tick's words."""
     h = period_s or scenario.period_s
     n = n_steps or int(scenario.horizon_s / h + 1e-9)
     plant.step_s = h
@@ -145,6 +149,7 @@ def run(plant, scenario, sense: Callable, link: Link, params, *, period_s: float
     exchange, step, step_split = link.exchange, plant.step, plant.step_split
     report_every = max(1, n // 50)
     diverged, k_end, stopped = None, n, None
+    last = ZERO_A  # the drivers' output at the end of the tick before
     link.start()
     try:
         for k in range(n):
@@ -162,6 +167,8 @@ def run(plant, scenario, sense: Callable, link: Link, params, *, period_s: float
                     raise
                 diverged, k_end = k * h, k
                 break
+            if readback is not None:
+                words = (*words, readback(last))
             if keep:
                 keep(words)
             try:
@@ -170,6 +177,7 @@ def run(plant, scenario, sense: Callable, link: Link, params, *, period_s: float
                 stopped, k_end = str(e) or "stopped", k
                 break
             us[k] = command if command is not None else after
+            last = after
             try:
                 if frac.__class__ is tuple:
                     x = plant.step_segments(frac, base[k, 0], base[k, 1])

@@ -36,7 +36,8 @@ METRICS = (
     "energy_motor2_nms", "output_saturations", "integrator_clamps", "state_saturations", "product_overflows",
     "diverged", "diverged_at_s", "spectral_radius", "latency_ticks_effective", "bus_load_percent",
     "faults_injected", "controller_rx_errors", "controller_held_ticks", "controller_safe_entries",
-    "controller_safe_ticks", "controller_joint_faults", "plant_commands_rejected", "plant_ticks_at_zero_current")
+    "controller_safe_ticks", "controller_joint_faults", "controller_drive_faults", "plant_commands_rejected",
+    "plant_ticks_at_zero_current")
 SETTLING_BAND = 0.02  # of the set point
 MAX_RADIUS_TICKS = 400  # the spectral radius is computed up to this latency (the matrix grows 2 states a tick)
 
@@ -132,11 +133,11 @@ def run_spec(spec: RunSpec, plant, params=None, progress=None, label: str | None
     gains = G.convert(spec.table, cfg.fmt) if spec.table is not None else spec.gains
     plan = spec.plan
     values = plant_params(spec, params)
-    native = spec.engine == "native" and not plan
+    native = spec.engine == "native" and not plan and not cfg.io.current_sense  # the engine reads no driver back
     # through the frames and a node: a timed bus, any fault (the node's rules are what meet them; a sensor or driver
     # fault passes every frame check and only the joint check sees it), or a framed point outside the engine (in
     # it, a framed point without faults runs unframed: the same numbers)
-    if spec.bitrate or plan or (spec.framed and not native):
+    if spec.bitrate or plan or cfg.io.current_sense or (spec.framed and not native):
         from bus.frames import default_contract
         from firmware_model.node import ControllerNode
         from hil.lockstep import FramedController
@@ -202,13 +203,14 @@ def run_point(spec: RunSpec, plant) -> dict:
     receiver = getattr(fw, "receiver", None) or getattr(lr.link, "receiver", None)
     for key, name in (("controller_rx_errors", "rx_errors"), ("controller_held_ticks", "held_ticks"),
                       ("controller_safe_entries", "safe_entries"), ("controller_safe_ticks", "safe_ticks"),
-                      ("controller_joint_faults", "joint_faults")):
+                      ("controller_joint_faults", "joint_faults"), ("controller_drive_faults", "drive_faults")):
         out[key] = stats.get(name, "")
     out["plant_commands_rejected"] = receiver.rejected if receiver is not None else ""
     out["plant_ticks_at_zero_current"] = receiver.zeroed_ticks if receiver is not None else ""
     if spec.framed and lr.engine == "native" and not spec.bitrate:  # no faults, no bus: nothing lost or refused
         for key in ("controller_rx_errors", "controller_held_ticks", "controller_safe_entries",
-                    "controller_safe_ticks", "controller_joint_faults", "plant_commands_rejected", "plant_ticks_at_zero_current"):
+                    "controller_safe_ticks", "controller_joint_faults", "controller_drive_faults",
+                    "plant_commands_rejected", "plant_ticks_at_zero_current"):
             out[key] = 0
     applied = spec.gains if spec.table is None else G.convert(spec.table, cfg.fmt).gains
     out["spectral_radius"] = spectral_radius(applied, cfg, latency)

@@ -55,3 +55,9 @@ class CurrentDriver:
             raise IoSpecError(f"DAC codes {tuple(codes)} outside [{self._lo}, {self._hi}] "
                               f"of a {self.spec.dac_bits}-bit DAC")
         return c1 * self._a, c2 * self._a
+
+    def read_back(self, currents) -> tuple[int, int]:
+        """What a driver with current sense reads of its output: the currents
+        in DAC codes again (FA_DRIVE)."""
+        a = self._a
+        return int(round(currents[0] / a)), int(round(currents[1] / a))

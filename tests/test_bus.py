@@ -148,6 +148,10 @@ def test_bus_load_of_the_frame_set():
     assert with_rates["fits"] and with_rates["load_percent"] == pytest.approx(74.5, abs=0.05)
     assert not F.worst_case_load(CONTRACT, 1000.0, 500_000, with_rates=False)["fits"]
     assert not F.worst_case_load(CONTRACT, 2000.0, 1_000_000, with_rates=False)["fits"]
+    # current sense: FA_DRIVE (6 B) a tick more
+    drive = F.worst_case_load(CONTRACT, 1000.0, 1_000_000, with_rates=False, with_drive=True)
+    assert drive["bits_per_s"] == bits_s + 1000 * (48 + 44 + (34 + 48 - 1) // 4 + 3) and drive["fits"]
+    assert F.DRIVE not in load["frames_per_s"] and F.DRIVE in drive["frames_per_s"]
 
 
 def test_tick_frames_carry_the_words():

@@ -307,3 +307,41 @@ def test_the_joint_check_with_encoders_of_two_resolutions(plant):
             assert lr.completed and j["joint_faults"] == want, (faults, j)
             stats.append({k: v for k, v in j.items() if k != "node"})
         assert stats[0] == stats[1]
+
+
+def test_current_sense_sees_a_short_stuck_driver(plant):
+    """With current sense (FA_DRIVE each tick) the driver stuck at 200 for
+    50 ms, which the joint check cannot tell from the loop's own motion, is a
+    drive fault within drive_check_ticks + 1 ticks, in both nodes alike; so
+    are 40 lost commands once the plant's timeout zeroes the drivers. Without
+    a fault, at latencies 0 to 2.5 ticks and behind a 1 Mbit/s bus, no drive
+    fault, and in lock-step the codes are those of the run without current
+    sense (behind the bus FA_DRIVE takes bus time before FA_SYNC, so there
+    they differ)."""
+    from bus.board import IoSpec
+
+    sense = IoSpec(current_sense=True)
+    stats = []
+    for backend in ("python", "c"):
+        spec = RunSpec(dataclasses.replace(S.load("fixed-point"), horizon_s=1.5), TABLE, FirmwareConfig(io=sense),
+                       backend, framed=True, engine="python",
+                       faults=X.FaultPlan((X.parse("driver-stuck:motor=1,code=200,at_s=1,for_ms=50"),), 1))
+        lr, fw = run_spec(spec, plant)
+        j = fw.node.to_json()
+        zero = np.flatnonzero(np.all(lr.codes[1000:] == 0, axis=1))
+        assert j["drive_faults"] == 1 and j["joint_faults"] == 0 and 1 <= zero[0] <= 5, (j, zero[:3])
+        stats.append({k: v for k, v in j.items() if k != "node"})
+    assert stats[0] == stats[1]
+    lr, fw = run_spec(_spec([X.parse("burst:id=FA_CMD,n=40,at_s=1")], io=sense), plant)
+    assert fw.node.to_json()["drive_faults"] == 1 and fw.receiver.zeroed_ticks > 0
+    for latency, bitrate in ((0.0, None), (0.35, None), (2.5, None), (0.0, 1_000_000)):
+        codes = []
+        for io in (sense, IoSpec()):
+            sc = dataclasses.replace(S.load("vibration"), horizon_s=2.0)
+            spec = RunSpec(sc, TABLE, FirmwareConfig(latency_ticks=latency, io=io), "c", bitrate=bitrate,
+                           framed=True, engine="python")
+            lr, fw = run_spec(spec, plant)
+            node = getattr(fw, "node", fw)
+            assert lr.completed and node.to_json()["drive_faults"] == 0, (latency, bitrate)
+            codes.append(lr.codes)
+        assert bitrate or np.array_equal(*codes), latency

@@ -116,6 +116,36 @@ def test_c_node_sends_the_python_nodes_frames_bit_for_bit(fmt, velocity, native)
     assert py.status_frame() == c.status_frame()
 
 
+@pytest.mark.parametrize("native", ["c", "pil"])
+def test_both_nodes_answer_a_current_sense_stream_alike(native):
+    """A recorded closed loop's frames with FA_DRIVE each tick (the drivers'
+    read-back: the command of two ticks before, as at a latency of one
+    tick), a driver stuck at code 200 from tick 1000 to 1100 and faults
+    mixed in: both nodes send the same bytes and count the same, and the
+    stuck driver is a drive fault (safe state, mode fault) in both."""
+    sc = S.load("fixed-point")
+    cfg = FirmwareConfig(fmt="q31")
+    rec = ControllerNode(CONTRACT, create("c", cfg, table("q31"), sc.theta1_rad, sc.theta2_rad))
+    with PlantFMU(fmi_version=3) as plant:
+        lr = run_firmware_loop(plant, sc, FramedController(rec, CONTRACT), cfg, n_steps=1500)
+    sent = []
+    for k, counts in enumerate(lr.counts):
+        drive = (200, int(lr.codes[k - 2][1])) if 1000 <= k < 1100 else \
+            (tuple(int(c) for c in lr.codes[k - 2]) if k >= 2 else (0, 0))
+        sent += F.tick_frames(CONTRACT, k, [int(c) for c in counts], None, drive)
+    stream = _hostile(sent, random.Random(7))
+    py = ControllerNode(CONTRACT, create("c", cfg, table("q31"), sc.theta1_rad, sc.theta2_rad))
+    c = native_node(native, cfg, table("q31"), sc.theta1_rad, sc.theta2_rad)
+    modes = set()
+    for i, (fid, data) in enumerate(stream):
+        a, b = py.on_frame(fid, data), c.on_frame(fid, data)
+        assert a == b, f"frame {i} (0x{fid:03X} {data.hex()}): Python {a}, C {b}"
+        modes.add(py.mode)
+    assert py.drive_faults >= 1 and F.MODES["fault"] in modes
+    assert py.to_json() | {"node": native} == c.to_json()
+    assert py.status_frame() == c.status_frame()
+
+
 def test_node_refusals():
     cfg = FirmwareConfig(fmt="q31")
     node = ControllerNode(CONTRACT, create("python", cfg, table("q31"), 1.0, 0.5))

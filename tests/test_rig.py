@@ -186,7 +186,7 @@ def test_remote_server_listens_on_loopback_only():
         assert _tcp_listeners(54791) == ["0100007F"]  # 127.0.0.1, nothing on 0.0.0.0
         bus_a = can.Bus(interface="remote", channel="ws://127.0.0.1:54791/")
         bus_b = can.Bus(interface="remote", channel="ws://127.0.0.1:54791/")
-        fid, data = CONTRACT.encode(F.SYNC, {"rates": 0, "tick": 9}, 9)
+        fid, data = CONTRACT.encode(F.SYNC, {"rates": 0, "drive": 0, "tick": 9}, 9)
         bus_a.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
         m = bus_b.recv(2.0)
         assert m is not None and CONTRACT.decode(m.arbitration_id, bytes(m.data))[1]["tick"] == 9
@@ -321,6 +321,22 @@ def test_a_sensor_fault_on_the_rig_is_seen_by_the_joint_check(tmp_path):
     w = s["watchdogs"]
     assert s["completed"] and w["controller_joint_faults"] >= 1 and w["controller_safe_entries"] >= 1, w
     assert s["controller"]["mode"] == "run"
+
+
+def test_current_sense_on_the_rig(tmp_path):
+    """3 s on the rig with current sense: FA_DRIVE every tick in the capture,
+    the worst-case load says so (FA_DRIVE's 115 bits a tick more than 51.5 %
+    at 1 kHz, 1 Mbit/s), and a driver stuck for 50 ms is a drive fault of the
+    controller process; the run completes."""
+    out = tmp_path / "rig"
+    r = subprocess.run([sys.executable, "-m", "hil", "run", "--duration", "3", "--out", str(out), "--json",
+                        "--no-lockstep", "--current-sense", "--fault", "driver-stuck:motor=1,code=200,at_s=1,for_ms=50"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["completed"] and s["frames"]["FA_DRIVE"]["captured"] == s["ticks"] == 3000
+    assert s["bus_load_worst_case_percent"] == pytest.approx(51.5 + 11.5, abs=0.1)
+    assert s["watchdogs"]["controller_drive_faults"] >= 1 and s["controller"]["mode"] == "run", s["watchdogs"]
 
 
 def test_controller_heartbeat_loss_stops_the_rig(tmp_path):

@@ -9,7 +9,8 @@
 #define RX_ENC_MOTOR 1
 #define RX_RATE_LINK 2
 #define RX_RATE_MOTOR 3
-#define RX_SYNC 4
+#define RX_DRIVE 4
+#define RX_SYNC 5
 
 #define FLAG_SAT_OUTPUT 0x01u
 #define FLAG_CLAMP_INTEGRATOR 0x02u
@@ -37,6 +38,7 @@ void fa_node_counters(const fa_node_t *n, uint32_t counters[FA_NODE_N_COUNTERS])
     counters[7] = n->safe_entries;
     counters[8] = n->implausible;
     counters[9] = n->joint_faults;
+    counters[10] = n->drive_faults;
 }
 
 void fa_node_overrun(fa_node_t *n) { n->overruns++; }
@@ -63,11 +65,15 @@ void fa_node_reset(fa_node_t *n) {
     fa_fw_reset(&n->fw);
     for (int i = 0; i < FA_NODE_N_RX; i++) n->last_alive[i] = -1;
     for (int i = 0; i < 4; i++) {
-        n->word_alive[i] = -1;
-        n->fresh[i] = 0;
         n->age[i] = 0;
         n->rates[i] = n->counts[i] = 0;
     }
+    for (int i = 0; i < 5; i++) {
+        n->word_alive[i] = -1;
+        n->fresh[i] = 0;
+    }
+    n->sense[0] = n->sense[1] = 0;
+    n->drive_bad_run = 0;
     n->cmd_alive = n->status_alive = n->hb_alive = 0;
     n->mode = FA_MODE_INIT;
     n->flags = 0;
@@ -75,7 +81,7 @@ void fa_node_reset(fa_node_t *n) {
     n->fw_tick = n->rx_errors = n->lost_frames = n->missed_ticks = n->overruns = 0;
     n->held_ticks = n->safe_ticks = n->safe_entries = n->implausible = 0;
     n->seen_output_sat = n->seen_integrator_clamp = 0;
-    n->joint_faults = 0;
+    n->joint_faults = n->drive_faults = 0;
     n->model[0] = n->model[1] = 0;
     n->model_seeded = 0;
     n->history_pos = 0;
@@ -155,6 +161,21 @@ static int32_t floor_div(int32_t a, int32_t b) {
 
 static int32_t ring(int32_t i) { return (i % FA_JOINT_HISTORY + FA_JOINT_HISTORY) % FA_JOINT_HISTORY; }
 
+/* in the safe state: mode SAFE, or FAULT (safe because a driver did not follow) */
+static int is_safe(const fa_node_t *n) { return n->mode == FA_MODE_SAFE || n->mode == FA_MODE_FAULT; }
+
+/* the drivers' read-back codes within the tolerance of one of the commands they could be outputting: any sent since
+ * the one joint_delay_ticks before the last, and up to FA_DRIVE_WINDOW - 1 older */
+static int drive_follows(const fa_node_t *n) {
+    const int32_t tol = n->fw.cfg.drive_tolerance, m = n->fw.cfg.joint_delay_ticks;
+    for (int32_t back = 0; back < m + FA_DRIVE_WINDOW; back++) {
+        const int16_t *c = n->history[ring(n->history_pos - back)];
+        const int32_t d1 = n->sense[0] - c[0], d2 = n->sense[1] - c[1];
+        if (d1 <= tol && d1 >= -tol && d2 <= tol && d2 >= -tol) return 1;
+    }
+    return 0;
+}
+
 /* remember this tick's command; the model one tick on, driven by the command the drivers output over it (delayed
  * by the latency) and pulled toward the measured deflection when the words are fresh */
 static void joint_step(fa_node_t *n, int fresh, const int64_t deflection[2], const int32_t codes[FA_N_OUT]) {
@@ -196,7 +217,8 @@ static int tick(fa_node_t *n, const struct flexarm_fa_sync_t *sync, uint32_t los
         else n->age[i] = grow(n->age[i], 1u + lost_syncs);
         if (n->age[i] > worst) worst = n->age[i];
     }
-    for (int i = 0; i < 4; i++) n->fresh[i] = 0;
+    const int drive_fresh = n->fresh[RX_DRIVE] && n->word_alive[RX_DRIVE] == a;
+    for (int i = 0; i < 5; i++) n->fresh[i] = 0;
     if (never) { /* no words yet for this tick's frames: nothing to answer */
         n->missed_ticks++;
         return 0;
@@ -213,20 +235,23 @@ static int tick(fa_node_t *n, const struct flexarm_fa_sync_t *sync, uint32_t los
         for (uint32_t i = 0; i < lost_syncs; i++) joint_step(n, 0, deflection, held);
     }
     const int joint = worst > 0 || joint_ok(n, deflection);
+    if (sync->drive && drive_fresh) n->drive_bad_run = drive_follows(n) ? 0u : n->drive_bad_run + 1u;
+    const int drive = n->drive_bad_run < (uint32_t)n->fw.cfg.drive_ticks;
     int run = 0;
-    if (n->mode != FA_MODE_SAFE) {
-        if (worst <= hold && joint) run = 1;
+    if (!is_safe(n)) {
+        if (worst <= hold && joint && drive) run = 1;
         else {
-            n->mode = FA_MODE_SAFE;
+            n->mode = drive ? FA_MODE_SAFE : FA_MODE_FAULT;
             n->safe_entries++;
             n->good_run = 0;
             if (!joint) {
                 n->joint_faults++;
                 n->flags |= FLAG_JOINT;
             }
+            if (!drive) n->drive_faults++;
         }
     } else {
-        n->good_run = worst == 0 && joint ? n->good_run + 1u : 0u;
+        n->good_run = worst == 0 && joint && n->drive_bad_run == 0 ? n->good_run + 1u : 0u;
         if (n->good_run >= (uint32_t)n->fw.cfg.rearm_ticks) {
             fa_fw_rearm(&n->fw);
             run = 1;
@@ -281,7 +306,7 @@ static int take_counts(fa_node_t *n, int rx, int j, int32_t w0, int32_t w1) {
         return 1;
     }
     const int32_t c[2] = {extend(w0, n->counts[j]), extend(w1, n->counts[j + 1])};
-    if (n->mode != FA_MODE_SAFE) {
+    if (!is_safe(n)) {
         const int64_t ticks = (int64_t)n->age[rx] + 1;
         for (int i = 0; i < 2; i++) {
             const int64_t lim = (int64_t)n->fw.cfg.max_count_step[j + i] * ticks;
@@ -304,6 +329,7 @@ int fa_node_rx(fa_node_t *n, uint32_t id, const uint8_t *data, uint8_t len, fa_f
     case FLEXARM_FA_ENC_MOTOR_FRAME_ID: rx = RX_ENC_MOTOR; dlc = FLEXARM_FA_ENC_MOTOR_LENGTH; break;
     case FLEXARM_FA_RATE_LINK_FRAME_ID: rx = RX_RATE_LINK; dlc = FLEXARM_FA_RATE_LINK_LENGTH; break;
     case FLEXARM_FA_RATE_MOTOR_FRAME_ID: rx = RX_RATE_MOTOR; dlc = FLEXARM_FA_RATE_MOTOR_LENGTH; break;
+    case FLEXARM_FA_DRIVE_FRAME_ID: rx = RX_DRIVE; dlc = FLEXARM_FA_DRIVE_LENGTH; break;
     case FLEXARM_FA_SYNC_FRAME_ID: rx = RX_SYNC; dlc = FLEXARM_FA_SYNC_LENGTH; break;
     case FLEXARM_FA_HB_PLANT_FRAME_ID:
         if (len != FLEXARM_FA_HB_PLANT_LENGTH || data[0] != fa_frame_crc(id, data, len)) reject(n);
@@ -362,6 +388,13 @@ int fa_node_rx(fa_node_t *n, uint32_t id, const uint8_t *data, uint8_t len, fa_f
         }
         n->rates[2] = m.rate3;
         n->rates[3] = m.rate4;
+        break;
+    }
+    case RX_DRIVE: {
+        struct flexarm_fa_drive_t m;
+        flexarm_fa_drive_unpack(&m, data, len);
+        n->sense[0] = m.sense1;
+        n->sense[1] = m.sense2;
         break;
     }
     default: {

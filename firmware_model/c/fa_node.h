@@ -37,6 +37,14 @@
  * held (up to FA_JOINT_CATCH_UP; after a longer gap the model starts again
  * from the next fresh words).
  *
+ * Current sense: on a board whose drivers read their output back (FA_SYNC
+ * drive = 1, FA_DRIVE with the SYNC's alive counter), the read-back codes must
+ * match, within cfg->drive_tolerance, one of the commands the drivers could be
+ * outputting: any sent since the one joint_delay_ticks before the last, and
+ * up to FA_DRIVE_WINDOW - 1 older. After cfg->drive_ticks ticks in a row that match none, the node
+ * enters the safe state with mode FAULT (drive_faults); it re-arms as above,
+ * on ticks whose read-back matches.
+ *
  * CRC: CRC-8/SAE-J1850 (poly 0x1D, init 0xFF, final XOR 0xFF) over the 11-bit
  * ID as two bytes (low first) and data bytes 1..len-1; stored in byte 0.
  */
@@ -51,6 +59,7 @@
 #define FA_NODE_STATUS_EVERY 10
 #define FA_JOINT_HISTORY 128 /* commands the joint check remembers: latencies up to 126 ticks */
 #define FA_JOINT_CATCH_UP 16 /* lost FA_SYNCs the joint model steps through; after more it starts again */
+#define FA_DRIVE_WINDOW 8 /* a driver's read-back may match commands up to this many older than the latency's */
 
 typedef struct {
     uint32_t id;
@@ -60,15 +69,17 @@ typedef struct {
 
 enum { FA_MODE_INIT = 0, FA_MODE_RUN = 1, FA_MODE_SAFE = 2, FA_MODE_FAULT = 3 };
 
-/* the plant's tick frames, in this order: ENC_LINK, ENC_MOTOR, RATE_LINK, RATE_MOTOR, SYNC */
-#define FA_NODE_N_RX 5
+/* the plant's tick frames, in this order: ENC_LINK, ENC_MOTOR, RATE_LINK, RATE_MOTOR, DRIVE, SYNC */
+#define FA_NODE_N_RX 6
 
 typedef struct {
     fa_fw_t fw;
     int32_t last_alive[FA_NODE_N_RX]; /* -1: none yet */
-    int32_t word_alive[4];            /* alive counter of the stored words of each sensor frame, -1: none */
-    uint8_t fresh[4];                 /* received since the last FA_SYNC */
+    int32_t word_alive[5];            /* alive counter of the stored words of each sensor frame, -1: none */
+    uint8_t fresh[5];                 /* received since the last FA_SYNC */
     uint32_t age[4];                  /* ticks since the stored words were fresh */
+    int32_t sense[2];                 /* the drivers' read-back codes (FA_DRIVE) */
+    uint32_t drive_bad_run;           /* consecutive ticks whose read-back followed no recent command */
     uint32_t good_run;                /* consecutive ticks with all words fresh, in the safe state */
     int32_t rates[4];
     int32_t counts[4];                /* extended to 32 bits, on receipt */
@@ -76,7 +87,7 @@ typedef struct {
     uint32_t fw_tick, rx_errors, lost_frames, missed_ticks, overruns;
     uint32_t held_ticks, safe_ticks, safe_entries, implausible;
     uint32_t seen_output_sat, seen_integrator_clamp;
-    uint32_t joint_faults;
+    uint32_t joint_faults, drive_faults;
     int64_t model[2];                 /* the modelled deflections, Q8 counts */
     int32_t model_seeded;
     int32_t history_pos;
@@ -94,9 +105,9 @@ int fa_node_rx(fa_node_t *node, uint32_t id, const uint8_t *data, uint8_t len, f
 void fa_node_status(fa_node_t *node, fa_frame_t *out);
 void fa_node_heartbeat(fa_node_t *node, uint8_t state, fa_frame_t *out);
 
-/* counters[0..9]: fw_tick, rx_errors, lost_frames, missed_ticks, overruns, held_ticks, safe_ticks, safe_entries,
- * implausible, joint_faults */
-#define FA_NODE_N_COUNTERS 10
+/* counters[0..10]: fw_tick, rx_errors, lost_frames, missed_ticks, overruns, held_ticks, safe_ticks, safe_entries,
+ * implausible, joint_faults, drive_faults */
+#define FA_NODE_N_COUNTERS 11
 void fa_node_counters(const fa_node_t *node, uint32_t counters[FA_NODE_N_COUNTERS]);
 /* the board's main loop counts an overrun (a command sent after the next tick frame arrived) */
 void fa_node_overrun(fa_node_t *node);

@@ -47,6 +47,10 @@ typedef struct {
     int32_t joint_delay_ticks;    /* the latency from a command to the drivers: whole ticks */
     int32_t joint_delay_frac_q8;  /* and 1/256 ticks */
     int32_t joint_divisor[FA_N_ENC]; /* each count divided (rounding down) to its joint's coarser encoder: 1, 4, ... */
+    /* current sense (FA_DRIVE): a read-back within drive_tolerance codes of a recent command follows it; drive_ticks
+     * ticks in a row that follow none put the node in the safe state with mode FAULT */
+    int32_t drive_tolerance;
+    int32_t drive_ticks;
     /* q31 and q15: every state element is a fraction of one full scale */
     q31_t k_fixed[FA_N_OUT][FA_N_STATE]; /* the gain table's integers (q15 values in q15 builds) */
     int32_t angle_mul[FA_N_ENC];         /* counts -> q31: (n * mul) >> shift */

@@ -57,6 +57,13 @@ def add(p: argparse.ArgumentParser) -> None:
     h.add_argument("--i-max", type=float, default=1500.0, metavar="A", help="current limit = DAC full scale")
     h.add_argument("--rate-lsb", type=float, default=0.001, metavar="RAD_S",
                    help="rate sensor LSB (with --velocity sensor; default 0.001)")
+    h.add_argument("--current-sense", action="store_true",
+                   help="the drivers read their output back: the plant sends FA_DRIVE each tick and the controller "
+                        "enters its safe state (mode fault) when the read-back follows none of its recent commands "
+                        "for --drive-ticks ticks (docs/REAL_MCU.md; 11.5 %% more bus load at 1 kHz, 1 Mbit/s)")
+    h.add_argument("--drive-ticks", type=int, default=4, metavar="N",
+                   help="with --current-sense: ticks in a row before a driver that does not follow is a fault "
+                        "(default 4)")
 
 
 def latency_value(text: str):
@@ -91,7 +98,8 @@ OPTION_OF = {"format": "--format", "period_s": "--period", "latency_ticks": "--l
              "counts_per_rev": "--counts-per-rev", "encoder bits": "--encoder-bits", "dac_bits": "--dac-bits",
              "i_max_a": "--i-max", "rate_lsb_rad_s": "--rate-lsb", "hold_ticks": "--hold-ticks",
              "rearm_ticks": "--rearm-ticks", "command_timeout_ticks": "--command-timeout",
-             "max_speed_rad_s": "--max-speed", "joint_check_rad": "--joint-check"}
+             "max_speed_rad_s": "--max-speed", "joint_check_rad": "--joint-check",
+             "drive_check_ticks": "--drive-ticks"}
 
 
 def solver(args) -> dict:
@@ -125,7 +133,8 @@ def config(args, table=None):
 
     fmt, period = settle(table, args.format, args.period)
     try:
-        board = dict(dac_bits=args.dac_bits, i_max_a=args.i_max, rate_lsb_rad_s=args.rate_lsb)
+        board = dict(dac_bits=args.dac_bits, i_max_a=args.i_max, rate_lsb_rad_s=args.rate_lsb,
+                     current_sense=args.current_sense)
         if args.counts_per_rev:
             try:
                 cpr = tuple(int(v) for v in args.counts_per_rev.split(","))
@@ -141,7 +150,8 @@ def config(args, table=None):
                              velocity_cutoff_hz=args.cutoff, integrator_limit_rad_s=args.integrator_limit,
                              state_full_scale_log2=args.full_scale_log2, hold_ticks=args.hold_ticks,
                              rearm_ticks=args.rearm_ticks, command_timeout_ticks=args.command_timeout,
-                             max_speed_rad_s=args.max_speed, joint_check_rad=args.joint_check, io=io)
+                             max_speed_rad_s=args.max_speed, joint_check_rad=args.joint_check,
+                             drive_check_ticks=args.drive_ticks, io=io)
     except (FirmwareConfigError, IoSpecError) as e:
         raise InputError(explain(e)) from None
     cfg = auto_latency(args, cfg, table) if auto else cfg
@@ -185,11 +195,13 @@ def to_args(args) -> list[str]:
                        ("--dac-bits", args.dac_bits), ("--i-max", args.i_max), ("--rate-lsb", args.rate_lsb),
                        ("--hold-ticks", args.hold_ticks), ("--rearm-ticks", args.rearm_ticks),
                        ("--command-timeout", args.command_timeout), ("--max-speed", args.max_speed),
-                       ("--joint-check", args.joint_check),
+                       ("--joint-check", args.joint_check), ("--drive-ticks", args.drive_ticks),
                        ("--clock-mhz", args.clock_mhz), ("--wait-states", args.wait_states),
                        ("--fault-seed", args.fault_seed)):
         if value is not None:
             out += [opt, repr(value) if isinstance(value, float) else str(value)]
+    if args.current_sense:
+        out.append("--current-sense")
     for spec in args.fault:
         out += ["--fault", spec]
     return out

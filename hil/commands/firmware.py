@@ -250,7 +250,7 @@ def _run_scenario(args, table, config) -> int:
             c = f["controller"]
             print(f"  controller: {c['rx_errors']} frames refused, {c['held_ticks']} ticks on held words, safe state "
                   f"entered {c['safe_entries']} times ({c['safe_ticks']} ticks; {c.get('joint_faults', 0)} by the joint "
-                  "check)")
+                  f"check, {c.get('drive_faults', 0)} by current sense)")
         if f["plant"]:
             pl = f["plant"]
             print(f"  plant: {pl['commands_rejected']} commands refused, {pl['ticks_at_zero_current']} ticks at zero "

@@ -23,6 +23,7 @@ class NoAnswer(RuntimeError):
 class BusBackend(Backend):
     name = "bus"
     in_process = False
+    reads_drive = True
 
     def __init__(self, bus, contract: F.Contract | None = None, with_rates: bool = False, timeout_s: float = 1.0):
         import can
@@ -41,9 +42,9 @@ class BusBackend(Backend):
         self.k = 0
         self.round_trip_s.clear()
 
-    def tick(self, counts, rates=None) -> tuple[int, int]:
+    def tick(self, counts, rates=None, drive=None) -> tuple[int, int]:
         t0 = time.perf_counter()
-        for fid, data in F.tick_frames(self.contract, self.k, counts, rates if self.with_rates else None):
+        for fid, data in F.tick_frames(self.contract, self.k, counts, rates if self.with_rates else None, drive):
             self.bus.send(self._message(arbitration_id=fid, data=data, is_extended_id=False))
         want = self.k & 0xFFFF
         end = time.time() + self.timeout_s

@@ -157,8 +157,9 @@ class BusLink(Link):
         else:
             codes = self.receiver.idle()
         current = self.actuate(codes)
-        counts, rates = words
-        frames = F.tick_frames(self.contract, k, counts, rates if self.with_rates else None)
+        counts, rates, *drive = words
+        frames = F.tick_frames(self.contract, k, counts, rates if self.with_rates else None,
+                               drive[0] if drive else None)
         self._send(k * self.clock.period_s, frames)
         if time.time() >= self._next_hb_s:
             self.heartbeat("running")
@@ -247,7 +248,8 @@ def run_node(scenario, config, bus_spec, n_ticks: int, out_dir, fmi_version: int
             gc.disable()  # no collector pauses inside the real-time loop
             try:
                 r = loop.run(plant, scenario, sense, link, params, period_s=config.period_s,
-                             n_steps=n_ticks, pace=clock, observe=log)
+                             n_steps=n_ticks, pace=clock, observe=log,
+                             readback=driver.read_back if config.io.current_sense else None)
             finally:
                 gc.enable()
                 log.close()

@@ -46,14 +46,15 @@ def build(out: pathlib.Path, outcome: dict, bus_json: dict, config, scenario, lo
     ctrl = load_json(out / "controller.json") or {}
     log = out / "capture.log"
     cap = C.analyse(C.read(log), contract, bus_json["bitrate"]) if log.exists() else None
-    with_rates = config.velocity_source == "sensor"
-    worst = F.worst_case_load(contract, 1.0 / config.period_s, bus_json["bitrate"], with_rates)
+    with_rates, with_drive = config.velocity_source == "sensor", config.io.current_sense
+    worst = F.worst_case_load(contract, 1.0 / config.period_s, bus_json["bitrate"], with_rates, with_drive)
     frames = {}
     if cap:
         ticks = plant.get("ticks", 0)
         for name, e in cap["frames"].items():
             frames[name] = {"captured": e["frames"], "lost": e["lost"], "bad_crc": e["bad_crc"]}
-            if name in F.TICK_FRAMES_WITH_RATES and (with_rates or name not in (F.RATE_LINK, F.RATE_MOTOR)):
+            if name in F.TICK_FRAMES_ALL and (with_rates or name not in (F.RATE_LINK, F.RATE_MOTOR)) and \
+                    (with_drive or name != F.DRIVE):
                 frames[name]["sent"] = ticks
         if F.CMD in frames:
             frames[F.CMD].update(sent=ctrl.get("ticks"), received=plant.get("commands_received"),
@@ -82,7 +83,8 @@ def build(out: pathlib.Path, outcome: dict, bus_json: dict, config, scenario, lo
                       "plant_heartbeat_lost": ctrl.get("plant_heartbeat_lost"),
                       "controller_safe_entries": ctrl.get("safe_entries"),
                       "controller_held_ticks": ctrl.get("held_ticks"),
-                      "controller_joint_faults": ctrl.get("joint_faults")},
+                      "controller_joint_faults": ctrl.get("joint_faults"),
+                      "controller_drive_faults": ctrl.get("drive_faults")},
         "scheduling": {"plant": plant.get("scheduling"), "controller": ctrl.get("scheduling")},
         "files": sorted(p.name for p in out.iterdir() if p.is_file() and not p.name.startswith(".")),
     }
@@ -163,7 +165,8 @@ def text(s: dict) -> str:
     if any(w.get(k) for k in w):
         lines.append(f"watchdogs: plant {w.get('ticks_at_zero_current')} ticks at zero current "
                      f"({w.get('command_timeouts')} timeouts); controller safe state entered "
-                     f"{w.get('controller_safe_entries')} times ({w.get('controller_joint_faults')} by the joint check), "
+                     f"{w.get('controller_safe_entries')} times ({w.get('controller_joint_faults')} by the joint check, "
+                     f"{w.get('controller_drive_faults')} by current sense), "
                      f"{w.get('controller_held_ticks')} ticks on held words")
         for who in ("controller_heartbeat_lost", "plant_heartbeat_lost"):
             if w.get(who):
