@@ -71,7 +71,7 @@ REQUIRED = {"delay": ("delay_ms",), "burst": ("n",), "encoder-stuck": ("channel"
             "encoder-jump": ("channel", "counts"), "rate-saturated": ("channel",), "driver-stuck": ("motor", "code"),
             "kill": ("node",), "pause": ("node", "for_ms")}
 #: the frames a fault without ``id`` acts on: the plant's tick and the command
-DEFAULT_FRAMES = (*F.TICK_FRAMES_WITH_RATES, F.CMD)
+DEFAULT_FRAMES = (*F.TICK_FRAMES_ALL, F.CMD)
 MAX_FAULTS = 64
 
 
