@@ -73,9 +73,12 @@ def test_an_impossible_option_at_the_tables_period_names_the_option(tmp_path):
 
 def test_help_loads_no_numerical_stack():
     """`hil --help` and argument errors answer at once: building the parser
-    imports none of scipy, control, matplotlib, cantools or the validation."""
+    imports none of numpy, scipy, control, matplotlib, cantools or the
+    validation. (numpy is also what an interrupt must not land in before
+    the signals are held: inside its import, Python 3.11 wraps the
+    KeyboardInterrupt in a RuntimeError from a class's __set_name__.)"""
     r = subprocess.run([sys.executable, "-c", "import sys; from hil.cli import build_parser; build_parser(); "
-                        "print([m for m in ('scipy', 'control', 'matplotlib', 'cantools', 'hil.validate') "
+                        "print([m for m in ('numpy', 'scipy', 'control', 'matplotlib', 'cantools', 'hil.validate') "
                         "if m in sys.modules])"], capture_output=True, text=True, check=True)
     assert r.stdout.strip() == "[]"
 

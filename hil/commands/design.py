@@ -23,8 +23,6 @@ import math
 import pathlib
 import tomllib
 
-import numpy as np
-
 HELP = "linearise, design LQR/LQR-KI, print gains, poles and margins"
 
 
@@ -41,8 +39,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", metavar="FILE", help="write the gains as JSON (atomically)")
 
 
-def read_weight(text: str, key: str, n: int) -> np.ndarray:
-    """A weighting matrix from a file or a comma-separated diagonal."""
+def read_weight(text: str, key: str, n: int):
+    """A weighting matrix (an n x n array) from a file or a comma-separated diagonal."""
+    import numpy as np
+
     from hil.errors import InputError
 
     path = pathlib.Path(text)

@@ -15,8 +15,6 @@ import argparse
 import json
 import pathlib
 
-import numpy as np
-
 HELP = "export gain tables (C header, JSON, binary) and decode them"
 
 
@@ -33,6 +31,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
+    import numpy as np
+
     from firmware_model import gains as G
     from hil import design as design_mod
     from hil import paper
