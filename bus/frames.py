@@ -244,11 +244,18 @@ def unstuffed_bits(dlc: int, with_interframe: bool = True) -> int:
     return 8 * dlc + 44 + (INTERFRAME_BITS if with_interframe else 0)
 
 
+def tick_frame_names(with_rates: bool, with_drive: bool = False) -> tuple[str, ...]:
+    """The frames a plant tick sends, in order: the rate frames with rate
+    sensors, FA_DRIVE with current sense."""
+    return tuple(n for n in TICK_FRAMES_ALL if (with_rates or n not in (RATE_LINK, RATE_MOTOR))
+                 and (with_drive or n != DRIVE))
+
+
 def frame_set(contract: Contract, with_rates: bool, with_drive: bool = False) -> list[FrameSpec]:
-    """The frames the rig sends (heartbeats included): the rate frames with
-    rate sensors, FA_DRIVE with current sense."""
-    left_out = ({RATE_LINK, RATE_MOTOR} if not with_rates else set()) | ({DRIVE} if not with_drive else set())
-    return [s for s in contract.specs.values() if s.name not in left_out]
+    """The frames the rig sends (heartbeats included): the tick's
+    (:func:`tick_frame_names`) and every frame that is not a tick frame."""
+    sent = tick_frame_names(with_rates, with_drive)
+    return [s for s in contract.specs.values() if s.name in sent or s.name not in TICK_FRAMES_ALL]
 
 
 def frames_per_second(name: str, tick_hz: float) -> float:

@@ -56,6 +56,7 @@ from firmware_model.firmware import JOINT_HISTORY, JOINT_K_Q, JOINT_Q
 DEFLECTION_MAX = 1 << 28  # counts: a larger measured deflection is taken as this (and is a joint fault)
 MODEL_MAX = 1 << 36  # the modelled deflection's bound, Q8 counts
 ROUND = 1 << (JOINT_K_Q - 1)
+SAFE_MODES = (F.MODES["safe"], F.MODES["fault"])  # fault: safe because a driver did not follow
 JOINT_CATCH_UP = 16  # lost FA_SYNCs the model steps through (fa_node.h FA_JOINT_CATCH_UP)
 DRIVE_WINDOW = 8  # a read-back may match the commands up to this many older than the latency's (fa_node.h)
 
@@ -244,7 +245,7 @@ class ControllerNode:
     @property
     def _safe(self) -> bool:
         """In the safe state (mode safe, or fault: safe because a driver did not follow)."""
-        return self.mode in (F.MODES["safe"], F.MODES["fault"])
+        return self.mode in SAFE_MODES
 
     def _drive_follows(self, sense: dict) -> bool:
         """The drivers' read-back codes match, within the tolerance, one of the
@@ -320,4 +321,5 @@ class ControllerNode:
         return {"ticks": self.fw_tick, "rx_errors": self.rx_errors, "lost_frames": self.lost_frames,
                 "missed_ticks": self.missed_ticks, "overruns": self.overruns, "held_ticks": self.held_ticks,
                 "safe_ticks": self.safe_ticks, "safe_entries": self.safe_entries, "implausible": self.implausible,
-                "joint_faults": self.joint_faults, "drive_faults": self.drive_faults, "mode": F.MODE_NAMES[self.mode], "node": "python"}
+                "joint_faults": self.joint_faults, "drive_faults": self.drive_faults, "mode": F.MODE_NAMES[self.mode],
+                "node": "python"}

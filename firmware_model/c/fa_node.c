@@ -68,7 +68,7 @@ void fa_node_reset(fa_node_t *n) {
         n->age[i] = 0;
         n->rates[i] = n->counts[i] = 0;
     }
-    for (int i = 0; i < 5; i++) {
+    for (int i = 0; i < FA_NODE_N_WORDS; i++) {
         n->word_alive[i] = -1;
         n->fresh[i] = 0;
     }
@@ -218,7 +218,7 @@ static int tick(fa_node_t *n, const struct flexarm_fa_sync_t *sync, uint32_t los
         if (n->age[i] > worst) worst = n->age[i];
     }
     const int drive_fresh = n->fresh[RX_DRIVE] && n->word_alive[RX_DRIVE] == a;
-    for (int i = 0; i < 5; i++) n->fresh[i] = 0;
+    for (int i = 0; i < FA_NODE_N_WORDS; i++) n->fresh[i] = 0;
     if (never) { /* no words yet for this tick's frames: nothing to answer */
         n->missed_ticks++;
         return 0;

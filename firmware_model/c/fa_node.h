@@ -71,12 +71,13 @@ enum { FA_MODE_INIT = 0, FA_MODE_RUN = 1, FA_MODE_SAFE = 2, FA_MODE_FAULT = 3 };
 
 /* the plant's tick frames, in this order: ENC_LINK, ENC_MOTOR, RATE_LINK, RATE_MOTOR, DRIVE, SYNC */
 #define FA_NODE_N_RX 6
+#define FA_NODE_N_WORDS (FA_NODE_N_RX - 1) /* the frames with words: all but FA_SYNC */
 
 typedef struct {
     fa_fw_t fw;
     int32_t last_alive[FA_NODE_N_RX]; /* -1: none yet */
-    int32_t word_alive[5];            /* alive counter of the stored words of each sensor frame, -1: none */
-    uint8_t fresh[5];                 /* received since the last FA_SYNC */
+    int32_t word_alive[FA_NODE_N_WORDS]; /* alive counter of the stored words of each sensor frame, -1: none */
+    uint8_t fresh[FA_NODE_N_WORDS];      /* received since the last FA_SYNC */
     uint32_t age[4];                  /* ticks since the stored words were fresh */
     int32_t sense[2];                 /* the drivers' read-back codes (FA_DRIVE) */
     uint32_t drive_bad_run;           /* consecutive ticks whose read-back followed no recent command */

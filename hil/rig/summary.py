@@ -51,10 +51,10 @@ def build(out: pathlib.Path, outcome: dict, bus_json: dict, config, scenario, lo
     frames = {}
     if cap:
         ticks = plant.get("ticks", 0)
+        tick_frames = F.tick_frame_names(with_rates, with_drive)
         for name, e in cap["frames"].items():
             frames[name] = {"captured": e["frames"], "lost": e["lost"], "bad_crc": e["bad_crc"]}
-            if name in F.TICK_FRAMES_ALL and (with_rates or name not in (F.RATE_LINK, F.RATE_MOTOR)) and \
-                    (with_drive or name != F.DRIVE):
+            if name in tick_frames:
                 frames[name]["sent"] = ticks
         if F.CMD in frames:
             frames[F.CMD].update(sent=ctrl.get("ticks"), received=plant.get("commands_received"),
@@ -165,7 +165,8 @@ def text(s: dict) -> str:
     if any(w.get(k) for k in w):
         lines.append(f"watchdogs: plant {w.get('ticks_at_zero_current')} ticks at zero current "
                      f"({w.get('command_timeouts')} timeouts); controller safe state entered "
-                     f"{w.get('controller_safe_entries')} times ({w.get('controller_joint_faults')} by the joint check, "
+                     f"{w.get('controller_safe_entries')} times "
+                     f"({w.get('controller_joint_faults')} by the joint check, "
                      f"{w.get('controller_drive_faults')} by current sense), "
                      f"{w.get('controller_held_ticks')} ticks on held words")
         for who in ("controller_heartbeat_lost", "plant_heartbeat_lost"):
