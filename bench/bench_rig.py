@@ -10,12 +10,14 @@ The baseline, measured in the same run, is python-can's in-process
 each way on a classic CAN bus at 1 Mbit/s with worst-case stuffing
 (2 x 135 us = 270 us, no software). The rig runs are `hil run` with its
 defaults (C node and tick, q31, scenario 4.2, udp_multicast on this host,
-SCHED_FIFO 20 where permitted).
+SCHED_FIFO 20 where permitted, the CPUs kept awake); the 1 kHz run's
+baseline, in the same run, is `--idle halt`.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import multiprocessing as mp
 import pathlib
@@ -133,6 +135,24 @@ def rt_remote(n: int) -> np.ndarray:
         srv.wait(10)
 
 
+@contextlib.contextmanager
+def cpus_kept_awake():
+    """The keepers ``hil run --idle poll`` starts (hil.rig.idle), one per CPU, for a block."""
+    import os
+
+    argv = [sys.executable, "-m", "hil.rig.idle", "--parent", str(os.getpid()), "--ready", "--cpu"]
+    procs = [subprocess.Popen([*argv, str(c)], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, cwd=ROOT, text=True)
+             for c in sorted(os.sched_getaffinity(0))]
+    try:
+        for p in procs:
+            p.stdout.readline()
+        yield
+    finally:
+        for p in procs:
+            p.terminate()
+            p.wait()
+
+
 def pct(a: np.ndarray) -> dict:
     p = np.percentile(a, [50, 99])
     return {"p50_us": float(p[0]), "p99_us": float(p[1])}
@@ -159,18 +179,23 @@ def main() -> None:
     res = {"machine": platform.platform(), "python": platform.python_version()}
 
     rt = {"virtual (in-process, baseline)": rt_virtual(n),
-          "udp_multicast (2 processes, this host)": rt_process(dict(port=43170), n),
-          "slcan (emulated adapter on a pty, 2 processes)": rt_process(dict(port=43171), n, slcan=True),
-          "remote (python-can-remote on 127.0.0.1, 2 clients)": rt_remote(n)}
+          "udp_multicast (2 processes, this host)": rt_process(dict(port=43170), n)}
+    with cpus_kept_awake():
+        rt["udp_multicast, CPUs kept awake (hil run's --idle poll)"] = rt_process(dict(port=43172), n)
+    rt["slcan (emulated adapter on a pty, 2 processes)"] = rt_process(dict(port=43171), n, slcan=True)
+    rt["remote (python-can-remote on 127.0.0.1, 2 clients)"] = rt_remote(n)
     base = np.percentile(rt["virtual (in-process, baseline)"], 50)
     res["round_trip"] = {k: dict(pct(v), x_baseline=float(np.percentile(v, 50) / base)) for k, v in rt.items()}
     res["round_trip_classic_can_1mbit_us"] = 2 * F.worst_case_bits(8)
 
     dur = 10.0 if args.quick else 60.0
+    keys = ("completed", "ticks", "tick_lateness_us", "overruns", "on_time_percent", "latency_us",
+            "command_age_ticks", "ticks_without_new_command", "bus_load_percent", "bus_load_worst_case_percent",
+            "scheduling")
     s = rig_run(dur)
-    res["rig_1khz"] = {k: s[k] for k in ("completed", "ticks", "tick_lateness_us", "overruns", "on_time_percent",
-                                         "latency_us", "command_age_ticks", "ticks_without_new_command",
-                                         "bus_load_percent", "bus_load_worst_case_percent", "scheduling")}
+    res["rig_1khz"] = {k: s[k] for k in keys}
+    s = rig_run(dur, extra=("--idle", "halt"))  # the baseline: the CPUs idle as usual
+    res["rig_1khz_idle_halt"] = {k: s[k] for k in keys}
     rates = []
     for period in (0.001, 0.0005, 0.00025):
         s = rig_run(3.0 if args.quick else 10.0, period)
@@ -193,13 +218,19 @@ def main() -> None:
     print("| transport | p50 | p99 | p50 x baseline |\n|---|---|---|---|")
     for k, v in res["round_trip"].items():
         print(f"| {k} | {v['p50_us']:.0f} us | {v['p99_us']:.0f} us | {v['x_baseline']:.1f} |")
-    r = res["rig_1khz"]
-    lt, lat = r["tick_lateness_us"], r["latency_us"]
-    print(f"\nrig at 1 kHz for {dur:g} s ({r['scheduling']}): on time {r['on_time_percent']:.2f} %, overruns "
-          f"{r['overruns']}, lateness p50 {lt['p50']:.0f} p99 {lt['p99']:.0f} p99.9 {lt['p99.9']:.0f} max "
-          f"{lt['max']:.0f} us; sensor-to-command p50 {lat['p50']:.0f} p99 {lat['p99']:.0f} p99.9 {lat['p99.9']:.0f} "
-          f"max {lat['max']:.0f} us; {r['ticks_without_new_command']} ticks without a new command; bus load "
-          f"{r['bus_load_percent']:.1f} % measured, {r['bus_load_worst_case_percent']:.1f} % worst case")
+    for key, what in (("rig_1khz", "--idle poll (default)"), ("rig_1khz_idle_halt", "--idle halt (baseline)")):
+        r = res[key]
+        lt, lat = r["tick_lateness_us"], r["latency_us"]
+        print(f"\nrig at 1 kHz for {dur:g} s, {what}: on time {r['on_time_percent']:.2f} %, overruns "
+              f"{r['overruns']}, lateness p50 {lt['p50']:.0f} p99 {lt['p99']:.0f} p99.9 {lt['p99.9']:.0f} max "
+              f"{lt['max']:.0f} us; sensor-to-command p50 {lat['p50']:.0f} p99 {lat['p99']:.0f} p99.9 "
+              f"{lat['p99.9']:.0f} max {lat['max']:.0f} us; {r['ticks_without_new_command']} ticks without a new "
+              f"command; bus load {r['bus_load_percent']:.1f} % measured, {r['bus_load_worst_case_percent']:.1f} % "
+              f"worst case")
+    halt, poll = res["rig_1khz_idle_halt"], res["rig_1khz"]
+    print(f"missed ticks, poll against halt: {100 - poll['on_time_percent']:.3f} % / "
+          f"{100 - halt['on_time_percent']:.3f} % = "
+          f"{(100 - poll['on_time_percent']) / max(100 - halt['on_time_percent'], 1e-9):.2f}")
     print("\n| tick rate | on time | overruns | lateness p99.9 | sensor-to-command p99 | ticks without a command | "
           "classic CAN 1 Mbit/s load |\n|---|---|---|---|---|---|---|")
     for x in rates:

@@ -143,6 +143,9 @@ def test_hil_run_three_processes_agree_with_lockstep(tmp_path):
     for name in ("capture.log", "capture.asc", "capture.blf", "capture.csv", "ticks.csv", "rig.png", "summary.txt"):
         assert (out / name).stat().st_size > 0, name
     assert len(C.read(out / "capture.blf")) == s["frames_total"]
+    idle = s["scheduling"]["idle"]  # the default --idle poll: every CPU kept awake for the run, then let go
+    assert idle["mode"] == "poll"
+    assert [(k["cpu"], k["exit_code"]) for k in idle["keepers"]] == [(c, 0) for c in sorted(os.sched_getaffinity(0))]
     assert _children_with(str(out)) == []
     assert _tx_off_host() - before == 0
     assert not any(p.name.startswith(".") for p in out.iterdir())  # no temporary files left
@@ -265,7 +268,7 @@ def test_a_dead_controller_is_named(tmp_path):
     import signal
 
     out = tmp_path / "dead"
-    p = subprocess.Popen([sys.executable, "-m", "hil", "run", "--duration", "30", "--out", str(out)],
+    p = subprocess.Popen([sys.executable, "-m", "hil", "run", "--duration", "30", "--out", str(out), "--idle", "halt"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     _wait_for(out / "plant.stderr")
     _wait_for_ticks(out)
@@ -277,6 +280,106 @@ def test_a_dead_controller_is_named(tmp_path):
     s = json.loads((out / "summary.json").read_text())
     assert not s["completed"] and "controller died" in s["reason"]
     assert s["ticks"] > 0 and s["frames"][F.SYNC]["captured"] == s["ticks"]  # every tick up to the stop was kept
+    assert s["scheduling"]["idle"] == {"mode": "halt", "keepers": []}
+    assert _children_with(str(out)) == []
+
+
+def _keeper(cpu: int):
+    cmd = [sys.executable, "-m", "hil.rig.idle", "--cpu", str(cpu), "--ready", "--rig", "keeper-test"]
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert p.stdout.readline().strip() == "READY"
+    return p
+
+
+def _count_for(seconds: float, cpu: int, q) -> None:
+    import time
+
+    os.sched_setaffinity(0, {cpu})
+    n, end = 0, time.perf_counter() + seconds
+    while time.perf_counter() < end:
+        n += 1
+    q.put(n)
+
+
+def _busy_count(cpu: int) -> int:
+    import multiprocessing as mp
+
+    q = mp.get_context("spawn").Queue()
+    w = mp.get_context("spawn").Process(target=_count_for, args=(0.5, cpu, q))
+    w.start()
+    n = q.get(timeout=30)
+    w.join()
+    return n
+
+
+def test_an_idle_keeper_yields_its_cpu_and_never_outlives_its_parent():
+    """``hil.rig.idle`` (``hil run --idle poll``): pinned to its CPU at
+    SCHED_IDLE, as the kernel reports; a busy process on that CPU runs nearly
+    as fast as without it (at normal priority it would get half the CPU);
+    SIGTERM ends it with status 0, and orphaned it exits by itself."""
+    import signal
+    import time
+
+    cpu = max(os.sched_getaffinity(0))
+    p = _keeper(cpu)
+    alone, shared = [], []
+    try:
+        assert os.sched_getscheduler(p.pid) == os.SCHED_IDLE and os.sched_getaffinity(p.pid) == {cpu}
+        for _ in range(3):  # alternately, the best of each: the host's noise is one-sided
+            p.send_signal(signal.SIGSTOP)
+            alone.append(_busy_count(cpu))
+            p.send_signal(signal.SIGCONT)
+            shared.append(_busy_count(cpu))
+    finally:
+        p.send_signal(signal.SIGCONT)
+        p.send_signal(signal.SIGTERM)
+        assert p.wait(10) == 0
+    assert max(shared) > 0.8 * max(alone), (shared, alone)
+    # its parent, a shell, lives 2 s: the keeper spins meanwhile, then must exit by itself
+    cmd = [sys.executable, "-m", "hil.rig.idle", "--cpu", str(cpu), "--rig", "keeper-test"]
+    sh = subprocess.Popen(["sh", "-c", " ".join(cmd) + " --parent $$ >/dev/null 2>&1 & echo $!; sleep 2"],
+                          stdout=subprocess.PIPE, text=True)
+    pid = int(sh.stdout.readline())
+    end = time.time() + 10
+    while time.time() < end and os.sched_getscheduler(pid) != os.SCHED_IDLE:
+        time.sleep(0.02)
+    assert os.sched_getscheduler(pid) == os.SCHED_IDLE and sh.poll() is None  # spinning, its parent alive
+    sh.wait(10)
+    end = time.time() + 10
+    while time.time() < end and os.path.exists(f"/proc/{pid}") and "zombie" not in _state(pid):
+        time.sleep(0.05)
+    assert not os.path.exists(f"/proc/{pid}") or "zombie" in _state(pid), "an orphaned keeper kept spinning"
+
+
+def _state(pid: int) -> str:
+    try:
+        return next(ln for ln in open(f"/proc/{pid}/status") if ln.startswith("State:")).lower()
+    except (OSError, StopIteration):
+        return "gone"
+
+
+def test_a_lost_idle_keeper_is_reported_and_the_run_goes_on(tmp_path):
+    """One keeper killed 1 s into a 3 s run: the run completes; the summary
+    names the CPU that was no longer kept awake."""
+    import signal
+
+    out = tmp_path / "rig"
+    p = subprocess.Popen([sys.executable, "-m", "hil", "run", "--duration", "3", "--out", str(out), "--no-lockstep"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _wait_for(out / "plant.stderr")
+    _wait_for_ticks(out)
+    cpu = min(os.sched_getaffinity(0))
+    keeper = [pid for pid in _children_with(str(out)) if "hil.rig.idle" in open(f"/proc/{pid}/cmdline").read()
+              and f"--cpu\0{cpu}\0" in open(f"/proc/{pid}/cmdline").read()]
+    assert len(keeper) == 1
+    os.kill(keeper[0], signal.SIGKILL)
+    stdout, stderr = p.communicate(timeout=60)
+    assert p.returncode == 0, stderr[-2000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["completed"]
+    codes = {k["cpu"]: k["exit_code"] for k in s["scheduling"]["idle"]["keepers"]}
+    assert codes[cpu] == -signal.SIGKILL and all(c == 0 for k, c in codes.items() if k != cpu)
+    assert f"not kept awake: CPU {cpu}" in stdout
     assert _children_with(str(out)) == []
 
 

@@ -55,6 +55,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="none (default): the OS places the processes; pinned (2 CPUs or more): the plant alone on "
                         "the last CPU, the controller and the capture (niced) on the one before. On a dedicated "
                         "host pinning helps; on a VM it can hurt (a pinned process cannot leave a stolen vCPU)")
+    p.add_argument("--idle", choices=("poll", "halt"), default="poll",
+                   help="poll (default): for the run, a process per CPU at SCHED_IDLE (it yields to any other) keeps "
+                        "the CPUs from halting, as the kernel's idle=poll would: a halted CPU, above all a virtual "
+                        "one, takes 100s of us to wake for a tick or a frame (docs/PERFORMANCE.md); halt: the CPUs "
+                        "idle as usual, which saves their power")
     p.add_argument("--no-lockstep", action="store_true", help="skip the lock-step comparison in the summary")
     p.add_argument("--json", action="store_true", help="print summary.json instead of the table")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
@@ -101,8 +106,9 @@ def run(args) -> int:
         for stale in ("summary.json", "summary.txt", "plant.json", "controller.json", "ticks.csv"):
             (out / stale).unlink(missing_ok=True)  # a folder holds one run, never parts of two
         outcome = run_rig(out, launch.plant_args, launch.controller_args, launch.capture_args, args.duration,
-                          progress, launch.server, launch.node_faults)
+                          progress, launch.server, launch.node_faults, launch.idle_cpus)
         outcome["cpu_layout"] = launch.cpu_layout
+        outcome["idle"] = {"mode": launch.idle_mode, "keepers": outcome.get("idle", [])}
         if show:
             print("\r" + " " * 40 + "\r", end="", file=sys.stderr)
         s = _summarise(args, out, sc, config, table, bus, outcome)
@@ -121,6 +127,8 @@ class Launch:
     cpu_layout: dict
     server: tuple[str, int] | None
     node_faults: tuple
+    idle_cpus: list[int]
+    idle_mode: str
 
 
 def _launch(args, bus, plan) -> Launch:
@@ -152,8 +160,10 @@ def _launch(args, bus, plan) -> Launch:
             raise InputError(f"--fault {f.describe()}: at_s={f.at_s:g} is not inside the run's {args.duration:g} s")
         if f.kind in ("kill", "pause") and f.node == "controller" and args.backend == "external":
             raise InputError(f"--fault {f.describe()}: the controller is a board on the bus, not a process of ours")
+    idle_cpus, idle_mode = idle_layout(args.idle)
     return Launch(plant_args, None if args.backend == "external" else ctrl_args, [*bus_args, *cap_cpu],
-                  {"plant": plant_cpu, "controller": ctrl_cpu, "capture": cap_cpu}, server, node_faults)
+                  {"plant": plant_cpu, "controller": ctrl_cpu, "capture": cap_cpu}, server, node_faults,
+                  idle_cpus, idle_mode)
 
 
 def _summarise(args, out: pathlib.Path, sc, config, table, bus, outcome: dict) -> dict:
@@ -187,3 +197,15 @@ def cpu_layout(mode: str) -> tuple[list[str], list[str], list[str]]:
     if mode != "pinned" or len(cpus) < 2:
         return [], [], []
     return ["--cpu", str(cpus[-1])], ["--cpu", str(cpus[-2])], ["--cpu", str(cpus[-2]), "--nice", "10"]
+
+
+def idle_layout(mode: str) -> tuple[list[int], str]:
+    """The CPUs to keep awake for ``--idle mode`` (every CPU this process may
+    use), and what the summary says of it."""
+    import os
+
+    if mode != "poll":
+        return [], "halt"
+    if not hasattr(os, "SCHED_IDLE") or not hasattr(os, "sched_getaffinity"):
+        return [], "halt (poll needs SCHED_IDLE, which this OS lacks)"
+    return sorted(os.sched_getaffinity(0)), "poll"

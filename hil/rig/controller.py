@@ -13,6 +13,7 @@ on the bus, as an MCU would sit there.
 
 from __future__ import annotations
 
+import gc
 import heapq
 import signal
 import time
@@ -87,47 +88,54 @@ def serve(bus, node, period_s: float, latency_ticks: float, stop: Stop, trigger:
     heartbeat("ready")
     if on_ready:
         on_ready()
-    while not stop.requested and (end is None or time.time() < end):
-        now = time.time()
-        while queue and queue[0][0] <= now:
-            _, _, fid, data, faulted = heapq.heappop(queue)
-            (put if faulted else send)(fid, data)
-        if trigger == "timer" and now >= next_timer:
-            for fid, data in held:
-                send(fid, data)
-            held = []
-            next_timer += period_s
-            if next_timer < now:  # we fell behind: skip to the next period
-                node.note_overrun()
-                next_timer = now + period_s
-        if now >= next_hb:
-            heartbeat("running" if node.fw_tick else "ready")
-            if last_plant_hb is not None and plant_lost is None and now - last_plant_hb > HEARTBEAT_TIMEOUT_S:
-                plant_lost = {"last_heartbeat_tick": plant_tick, "detected_after_s": round(now - last_plant_hb, 3)}
-        wake = min([next_hb] + ([queue[0][0]] if queue else []) + ([next_timer] if trigger == "timer" else []))
-        msg = bus.recv(max(0.0, min(wake - time.time(), 0.05)))
-        if msg is None:
-            continue
-        fid = msg.arbitration_id
-        if fid == sync_id and len(msg.data) >= 4:
-            echo = msg.data[2] | (msg.data[3] << 8)
-            plant_tick = echo if plant_tick < 0 else plant_tick + ((echo - plant_tick) & 0xFFFF)
-        elif fid == hb_plant_id:
-            last_plant_hb = msg.timestamp
-        out = node.on_frame(fid, bytes(msg.data))
-        if not out:
-            continue
-        if time.time() - msg.timestamp > period_s:
-            node.note_overrun()  # answered more than a period after the tick frame arrived
-        if trigger == "timer":
-            held = out
-        elif delay_s > 0:
-            for fid, data in out:
-                heapq.heappush(queue, (msg.timestamp + delay_s, seq, fid, data, False))
-                seq += 1
-        else:
-            for fid, data in out:
-                send(fid, data)
+    gc.collect()
+    gc.freeze()  # what the set-up made is never collected; no collector pauses inside the loop
+    gc.disable()
+    try:
+        while not stop.requested and (end is None or time.time() < end):
+            now = time.time()
+            while queue and queue[0][0] <= now:
+                _, _, fid, data, faulted = heapq.heappop(queue)
+                (put if faulted else send)(fid, data)
+            if trigger == "timer" and now >= next_timer:
+                for fid, data in held:
+                    send(fid, data)
+                held = []
+                next_timer += period_s
+                if next_timer < now:  # we fell behind: skip to the next period
+                    node.note_overrun()
+                    next_timer = now + period_s
+            if now >= next_hb:
+                heartbeat("running" if node.fw_tick else "ready")
+                if last_plant_hb is not None and plant_lost is None and now - last_plant_hb > HEARTBEAT_TIMEOUT_S:
+                    plant_lost = {"last_heartbeat_tick": plant_tick, "detected_after_s": round(now - last_plant_hb, 3)}
+            wake = min([next_hb] + ([queue[0][0]] if queue else []) + ([next_timer] if trigger == "timer" else []))
+            msg = bus.recv(max(0.0, min(wake - time.time(), 0.05)))
+            if msg is None:
+                continue
+            fid = msg.arbitration_id
+            if fid == sync_id and len(msg.data) >= 4:
+                echo = msg.data[2] | (msg.data[3] << 8)
+                plant_tick = echo if plant_tick < 0 else plant_tick + ((echo - plant_tick) & 0xFFFF)
+            elif fid == hb_plant_id:
+                last_plant_hb = msg.timestamp
+            out = node.on_frame(fid, bytes(msg.data))
+            if not out:
+                continue
+            if time.time() - msg.timestamp > period_s:
+                node.note_overrun()  # answered more than a period after the tick frame arrived
+            if trigger == "timer":
+                held = out
+            elif delay_s > 0:
+                for fid, data in out:
+                    heapq.heappush(queue, (msg.timestamp + delay_s, seq, fid, data, False))
+                    seq += 1
+            else:
+                for fid, data in out:
+                    send(fid, data)
+    finally:
+        gc.enable()
+        gc.unfreeze()
     heartbeat("stopping")
     stats = node.to_json()
     stats["plant_heartbeat_lost"] = plant_lost
@@ -138,8 +146,9 @@ def serve(bus, node, period_s: float, latency_ticks: float, stop: Stop, trigger:
 
 def set_realtime(priority: int, cpu: int | None = None, nice: int = 0) -> str:
     """Scheduling for a rig process: pinned to ``cpu`` (if given), SCHED_FIFO at
-    ``priority`` (1..99) where permitted, else ``nice``; returns what was done
-    (the run folder records it)."""
+    ``priority`` (1..99) where permitted, else ``nice``; with a priority, its
+    memory locked (:func:`lock_memory`); returns what was done (the run folder
+    records it)."""
     import os
 
     done = []
@@ -158,4 +167,27 @@ def set_realtime(priority: int, cpu: int | None = None, nice: int = 0) -> str:
     elif nice:
         os.nice(nice)
         done.append(f"nice {nice}")
+    if priority > 0:
+        done.append(lock_memory())
     return ", ".join(done) or "normal scheduling"
+
+
+def lock_memory() -> str:
+    """mlockall(MCL_CURRENT | MCL_FUTURE) where the process may lock all its
+    memory (root, or no RLIMIT_MEMLOCK), so that no page fault lands in a
+    tick: neither a first touch of a page nor a code page the kernel dropped
+    from its cache; returns what was done. Under a finite RLIMIT_MEMLOCK it
+    locks nothing, since with MCL_FUTURE an allocation past the limit would
+    fail."""
+    import ctypes
+    import ctypes.util
+    import os
+    import resource
+
+    soft, _ = resource.getrlimit(resource.RLIMIT_MEMLOCK)
+    if os.geteuid() != 0 and soft != resource.RLIM_INFINITY:
+        return f"memory not locked (RLIMIT_MEMLOCK {soft} bytes)"
+    libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
+    if libc.mlockall(1 | 2) != 0:
+        return f"memory not locked ({os.strerror(ctypes.get_errno())})"
+    return "memory locked"

@@ -85,10 +85,25 @@ def build(out: pathlib.Path, outcome: dict, bus_json: dict, config, scenario, lo
                       "controller_held_ticks": ctrl.get("held_ticks"),
                       "controller_joint_faults": ctrl.get("joint_faults"),
                       "controller_drive_faults": ctrl.get("drive_faults")},
-        "scheduling": {"plant": plant.get("scheduling"), "controller": ctrl.get("scheduling")},
+        "scheduling": {"plant": plant.get("scheduling"), "controller": ctrl.get("scheduling"),
+                       "idle": outcome.get("idle")},
         "files": sorted(p.name for p in out.iterdir() if p.is_file() and not p.name.startswith(".")),
     }
     return summary
+
+
+def _idle_text(idle: dict | None) -> str:
+    """'; idle CPUs: poll (0, 1)', naming any keeper that did not keep its CPU awake."""
+    if not idle:
+        return ""
+    keepers = idle.get("keepers") or []
+    awake = [k["cpu"] for k in keepers if k.get("exit_code") == 0]
+    text = f"; idle CPUs: {idle['mode']}" + (f" ({', '.join(map(str, awake))})" if awake else "")
+    failed = [k for k in keepers if k.get("exit_code") != 0]
+    if failed:
+        text += "; not kept awake: " + ", ".join(f"CPU {k['cpu']} ({k.get('said') or k.get('exit_code')})"
+                                                   for k in failed)
+    return text
 
 
 def lockstep_agreement(scenario, config, table, backend_name: str, median_age: float | None, n_ticks: int,
@@ -139,7 +154,8 @@ def text(s: dict) -> str:
                  "tick lateness:   -")
     lines.append(f"sensor-to-command on the bus: {pct(s['latency_us'])}")
     sched = s.get("scheduling") or {}
-    lines.append(f"scheduling: plant {sched.get('plant')}; controller {sched.get('controller')}")
+    lines.append(f"scheduling: plant {sched.get('plant')}; controller {sched.get('controller')}"
+                 + _idle_text(sched.get("idle")))
     age = s.get("command_age_ticks") or {}
     lines.append(f"command age: median {age.get('median')} ticks, max {age.get('max')}; "
                  f"{s.get('ticks_without_new_command')} ticks without a new command, "

@@ -1,19 +1,21 @@
 """``hil run``: the rig's three nodes as separate OS processes, supervised.
 
-Start order: the capture (so that it sees every frame), the controller, the
-plant (which waits for the controller's heartbeat before its first tick).
+Start order: a keeper per CPU (``idle_cpus``, :mod:`hil.rig.idle`), the
+capture (so that it sees every frame), the controller, the plant (which
+waits for the controller's heartbeat before its first tick).
 Each child prints READY once it is on the bus. The run ends when the plant
 has run its duration; then the controller and the capture get SIGTERM, stop
 cleanly (the capture flushes and closes its files) and the supervisor writes
 the run folder's summary. Ctrl-C or SIGTERM to the supervisor stops all three
-the same way; a child that does not stop within 5 s is killed. No child
-outlives the supervisor.
+the same way (the keepers last); a child that does not stop within 5 s is
+killed. No child outlives the supervisor.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import pathlib
 import signal
 import subprocess
@@ -37,19 +39,25 @@ class Child:
     proc: subprocess.Popen | None = None
     ready: threading.Event = dataclasses.field(default_factory=threading.Event)
     stderr: list[str] = dataclasses.field(default_factory=list)
+    log: bool = True  # its stderr also goes to <name>.stderr in the run folder
 
     def start(self, log_dir: pathlib.Path) -> None:
         self.proc = subprocess.Popen(self.argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                                      stderr=subprocess.PIPE, text=True, bufsize=1)
         threading.Thread(target=self._read_stdout, daemon=True).start()
-        threading.Thread(target=self._read_stderr, args=(log_dir / f"{self.name}.stderr",), daemon=True).start()
+        threading.Thread(target=self._read_stderr, args=(log_dir / f"{self.name}.stderr" if self.log else None,),
+                         daemon=True).start()
 
     def _read_stdout(self) -> None:
         for line in self.proc.stdout:
             if line.strip() == "READY":
                 self.ready.set()
 
-    def _read_stderr(self, path: pathlib.Path) -> None:
+    def _read_stderr(self, path: pathlib.Path | None) -> None:
+        if path is None:
+            for line in self.proc.stderr:
+                self.stderr.append(line.rstrip())
+            return
         with open(path, "w") as f:
             for line in self.proc.stderr:
                 self.stderr.append(line.rstrip())
@@ -92,19 +100,26 @@ def child_argv(command: str, *args: str) -> list[str]:
 
 def run_rig(out: pathlib.Path, plant_args: list[str], controller_args: list[str] | None, capture_args: list[str],
             duration_s: float, progress=None, remote_server: tuple[str, int] | None = None,
-            node_faults=()) -> dict:
+            node_faults=(), idle_cpus=()) -> dict:
     """Run the three nodes (and, for the ``remote`` interface, the
     python-can-remote server they meet at, first; no controller where
     ``controller_args`` is None: a board on the bus is the controller);
-    returns {"completed", "reason", "exit_codes", "node_faults"} and leaves
-    each node's files in ``out``.
+    returns {"completed", "reason", "exit_codes", "node_faults", "idle"} and
+    leaves each node's files in ``out``.
+
+    ``idle_cpus``: the CPUs a keeper (:mod:`hil.rig.idle`) keeps out of
+    their idle state for the run; "idle" says, per CPU, what it did. A keeper
+    that stops early is reported there; the run goes on without it.
 
     ``node_faults`` (:class:`hil.faults.Fault` of kind kill, pause or
     restart-transport) are done to the children at their ``at_s`` after the
     plant's first tick (about: the supervisor polls every 10 ms), each logged
     with the time it was done."""
     out.mkdir(parents=True, exist_ok=True)
-    children = [] if remote_server is None else [
+    keepers = [Child(f"idle{cpu}", [sys.executable, "-m", "hil.rig.idle", "--cpu", str(cpu), "--parent", str(os.getpid()),
+                                    "--ready", "--rig", str(out)], log=False) for cpu in idle_cpus]
+    children = list(keepers)
+    children += [] if remote_server is None else [
         Child("remote", [sys.executable, "-m", "bus.remote", "--host", remote_server[0], "--port",
                          str(remote_server[1]), "--ready"])]
     children.append(Child("capture", child_argv("capture", "--out", str(out), "--ready", *capture_args)))
@@ -145,7 +160,7 @@ def run_rig(out: pathlib.Path, plant_args: list[str], controller_args: list[str]
                 plant.stop()
                 break
             for c in children:
-                if c is not plant and not c.alive:
+                if c is not plant and c not in keepers and not c.alive:
                     reason = f"{c.name} died (status {c.proc.returncode}) {time.time() - t0:.2f} s into the run" \
                              + c.said()
                     break
@@ -172,8 +187,10 @@ def run_rig(out: pathlib.Path, plant_args: list[str], controller_args: list[str]
             codes[c.name] = c.stop()
         for s, h in old.items():
             signal.signal(s, h)
+    idle = [{"cpu": cpu, "exit_code": codes.pop(c.name, None), "said": " | ".join(c.stderr)}
+            for cpu, c in zip(idle_cpus, keepers)]
     return {"completed": completed, "reason": reason, "exit_codes": codes, "interrupted": bool(interrupted),
-            "node_faults": done}
+            "node_faults": done, "idle": idle}
 
 
 def _do_fault(fault, by: dict, now_s: float, resume: list, out: pathlib.Path) -> dict:
