@@ -24,6 +24,7 @@ examples:
   hil run --interface socketcan --channel vcan0
   hil run --interface remote      # a python-can-remote server on 127.0.0.1:54701, started and stopped here
   hil run --backend external --interface socketcan --channel can0   # a real board is the controller
+  hil run --idle halt             # let idle CPUs halt: saves power, more late ticks on a VM
 
 exit status: 0 completed, 1 a node failed or the run was stopped, 2 bad input
 """
