@@ -11,6 +11,7 @@ microseconds and as ratios against that baseline.
 from __future__ import annotations
 
 import argparse
+import ctypes
 import dataclasses
 import json
 import platform
@@ -50,14 +51,21 @@ def bench_step(version: int, n: int) -> dict:
         state["t"] = 0.0
         base = time_per_call(high_level, n)
         p.reset()
-        h = p._handle
+        api = p.c_api()
+        flag, t_out = ctypes.c_bool(), ctypes.c_double()
+        if version == 2:
+            do_step = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_double,
+                                       ctypes.c_int)(api.do_step)
+            args = (1,)
+        else:
+            do_step = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_bool,
+                                       *[ctypes.POINTER(ctypes.c_bool)] * 3, ctypes.POINTER(ctypes.c_double))(api.do_step)
+            args = (True, ctypes.byref(flag), ctypes.byref(flag), ctypes.byref(flag), ctypes.byref(t_out))
+        h = api.instance
         t = [0.0]
 
         def raw():
-            if version == 2:
-                p._c_step(h, t[0], 0.001, 1)
-            else:
-                p._c_step(h, t[0], 0.001, True, p._b_ref, p._b_ref, p._b_ref, p._t_ref)
+            do_step(h, t[0], 0.001, *args)
             t[0] += 0.001
 
         raw_s = time_per_call(raw, n)

@@ -245,13 +245,13 @@ def run_native(plant, scenario, firmware, config, params=None, label: str | None
     base = np.ascontiguousarray(base, dtype=np.float64)
 
     e = Engine()
-    e.fmi_version = plant.fmi_version
-    e.instance = plant._handle
-    e.set_real, e.get_real, e.do_step = _address(plant._c_set), _address(plant._c_get), _address(plant._c_step)
-    if len(plant._out_vr) != 8:
+    api = plant.c_api()
+    e.fmi_version, e.instance = api.fmi_version, api.instance
+    e.set_real, e.get_real, e.do_step = api.set_real, api.get_real, api.do_step
+    if len(api.output_vrs) != 8:
         raise EngineError("the engine reads the 8 states: open the PlantFMU with its default outputs")
-    e.in_vr[:] = list(plant._in_vr)
-    e.out_vr[:] = list(plant._out_vr)
+    e.in_vr[:] = list(api.input_vrs)
+    e.out_vr[:] = list(api.output_vrs)
     e.start_time_s, e.step_s = plant.start_time_s, h
     sensors, driver = Sensors(config.io), CurrentDriver(config.io)
     e.counts_per_rad[:] = sensors._counts_per_rad

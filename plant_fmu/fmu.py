@@ -2,8 +2,11 @@
 
 :class:`PlantFMU` owns one FMU instance (FMI 2.0 or 3.0, through fmpy) for
 its whole life: sweeps call :meth:`reset` or restore a saved state instead of
-re-instantiating. The hot path (set inputs, step, read outputs) calls the FMI
-functions with ctypes buffers allocated once.
+re-instantiating. What differs between the FMI versions is one adapter class
+each (:class:`_Fmi2`, :class:`_Fmi3`), chosen when the FMU is opened. The hot
+path (set inputs, step, read outputs) calls the binary's C functions (fmpy's
+``dll``) with ctypes buffers allocated once; every other call goes through
+fmpy, which checks its status.
 """
 
 from __future__ import annotations
@@ -12,7 +15,7 @@ import ctypes
 import pathlib
 import shutil
 import tempfile
-from typing import Iterable, Mapping, Sequence
+from typing import Iterable, Mapping, NamedTuple, Sequence
 
 import numpy as np
 
@@ -35,6 +38,88 @@ def fmu_path(fmi_version: int = 3, build_dir: pathlib.Path | None = None) -> pat
     if not path.exists():
         raise PlantError(f"{path} does not exist: run `make fmu` first")
     return path
+
+
+class CApi(NamedTuple):
+    """The FMU instance's hot C functions, for a compiled loop that calls them
+    itself (:mod:`hil.native`): addresses, the instance, the value references
+    of the 4 inputs and of the outputs read each step."""
+
+    fmi_version: int
+    instance: int
+    set_real: int  # fmi2SetReal / fmi3SetFloat64
+    get_real: int  # fmi2GetReal / fmi3GetFloat64
+    do_step: int  # fmi2DoStep / fmi3DoStep
+    input_vrs: tuple[int, ...]
+    output_vrs: tuple[int, ...]
+
+
+class _Fmi2:
+    """FMI 2.0 co-simulation: the calls :class:`PlantFMU` makes."""
+
+    version = 2
+
+    def __init__(self, fmu):
+        self.fmu, self.instance = fmu, fmu.component
+        dll = fmu.dll
+        self.c_set, self.c_get, self.c_step = dll.fmi2SetReal, dll.fmi2GetReal, dll.fmi2DoStep
+
+    def set_inputs(self, vrs, values, n: int) -> int:
+        return self.c_set(self.instance, vrs, n, values)
+
+    def get_outputs(self, vrs, values, n: int) -> int:
+        return self.c_get(self.instance, vrs, n, values)
+
+    def do_step(self, t_s: float, h_s: float) -> int:
+        return self.c_step(self.instance, t_s, h_s, 1)
+
+    def initialize(self, start_time_s: float, real_vrs, reals, bool_vrs, bools) -> None:
+        self.fmu.setupExperiment(startTime=start_time_s)
+        self.fmu.setReal(real_vrs, reals)
+        self.fmu.setBoolean(bool_vrs, bools)
+        self.fmu.enterInitializationMode()
+        self.fmu.exitInitializationMode()
+
+    def get_reals(self, vrs) -> list[float]:
+        return self.fmu.getReal(vrs)
+
+    def get_integers(self, vrs) -> list[int]:
+        return self.fmu.getInteger(vrs)
+
+
+class _Fmi3(_Fmi2):
+    """FMI 3.0 co-simulation: the same calls, the FMI 3 way."""
+
+    version = 3
+
+    def __init__(self, fmu):
+        self.fmu, self.instance = fmu, fmu.component
+        dll = fmu.dll
+        self.c_set, self.c_get, self.c_step = dll.fmi3SetFloat64, dll.fmi3GetFloat64, dll.fmi3DoStep
+        self._flag, self._t = ctypes.c_bool(), ctypes.c_double()  # outputs of fmi3DoStep nobody reads
+        self._flag_ref, self._t_ref = ctypes.byref(self._flag), ctypes.byref(self._t)
+
+    def set_inputs(self, vrs, values, n: int) -> int:
+        return self.c_set(self.instance, vrs, n, values, n)
+
+    def get_outputs(self, vrs, values, n: int) -> int:
+        return self.c_get(self.instance, vrs, n, values, n)
+
+    def do_step(self, t_s: float, h_s: float) -> int:
+        b = self._flag_ref
+        return self.c_step(self.instance, t_s, h_s, True, b, b, b, self._t_ref)
+
+    def initialize(self, start_time_s: float, real_vrs, reals, bool_vrs, bools) -> None:
+        self.fmu.setFloat64(real_vrs, reals)
+        self.fmu.setBoolean(bool_vrs, bools)
+        self.fmu.enterInitializationMode(startTime=start_time_s)
+        self.fmu.exitInitializationMode()
+
+    def get_reals(self, vrs) -> list[float]:
+        return self.fmu.getFloat64(vrs)
+
+    def get_integers(self, vrs) -> list[int]:
+        return self.fmu.getInt32(vrs)
 
 
 class PlantFMU:
@@ -78,15 +163,7 @@ class PlantFMU:
         self._out_vr = (ctypes.c_uint32 * n_out)(*[self._vr[n] for n in self.output_names])
         self._out_val = (ctypes.c_double * n_out)()
         self._out_np = np.frombuffer(self._out_val, dtype=np.float64)
-        f = self._fmu._functions
-        p = "fmi2" if self.fmi_version == 2 else "fmi3"
-        self._c_set = f[f"{p}SetReal" if self.fmi_version == 2 else "fmi3SetFloat64"]
-        self._c_get = f[f"{p}GetReal" if self.fmi_version == 2 else "fmi3GetFloat64"]
-        self._c_step = f[f"{p}DoStep"]
-        self._handle = self._fmu.component
-        self._b = ctypes.c_bool()
-        self._t = ctypes.c_double()
-        self._b_ref, self._t_ref = ctypes.byref(self._b), ctypes.byref(self._t)
+        self._calls = _Fmi2(self._fmu) if self.fmi_version == 2 else _Fmi3(self._fmu)
         self.reset(params=params, x0=x0, gravity_on=gravity_on)
 
     # -- lifecycle -----------------------------------------------------------------
@@ -108,22 +185,12 @@ class PlantFMU:
             raise PlantError(f"x0 must have 8 elements, got shape {x0.shape}")
         for k, v in zip(V.STATE_NAMES, x0):
             values[f"{k}_start"] = float(v)
-        if self.fmi_version == 2:
-            self._fmu.setupExperiment(startTime=start_time_s)
         names = list(values)
-        self._fmu.setReal([self._vr[n] for n in names], [float(values[n]) for n in names]) \
-            if self.fmi_version == 2 else \
-            self._fmu.setFloat64([self._vr[n] for n in names], [float(values[n]) for n in names])
         from fmpy.fmi1 import FMICallException
 
         try:
-            if self.fmi_version == 2:
-                self._fmu.setBoolean([self._vr["gravity_on"]], [gravity_on])
-                self._fmu.enterInitializationMode()
-            else:
-                self._fmu.setBoolean([self._vr["gravity_on"]], [gravity_on])
-                self._fmu.enterInitializationMode(startTime=start_time_s)
-            self._fmu.exitInitializationMode()
+            self._calls.initialize(start_time_s, [self._vr[n] for n in names], [float(values[n]) for n in names],
+                                   [self._vr["gravity_on"]], [gravity_on])
         except FMICallException as e:  # a parameter out of range: the FMU's log line names it
             self._initialized = True  # the instance needs a reset before the next try
             raise PlantError(f"the FMU refused its parameters ({e}); its log above names the parameter") from None
@@ -206,44 +273,44 @@ class PlantFMU:
     def _set_inputs(self, i1_a, i2_a, d_theta1_rad, d_omega1_rad_s, t) -> None:
         v = self._in_val
         v[0], v[1], v[2], v[3] = i1_a, i2_a, d_theta1_rad, d_omega1_rad_s
-        h = self._handle
-        if self._c_set(h, self._in_vr, 4, v) if self.fmi_version == 2 else self._c_set(h, self._in_vr, 4, v, 4):
-            raise PlantError(f"SetReal failed at t = {t:.6f} s")
+        status = self._calls.set_inputs(self._in_vr, v, 4)
+        if status:
+            raise PlantError(f"setting the inputs failed at t = {t:.6f} s (status {status}); see the FMU log")
 
     def _do_step(self, t: float, h: float) -> None:
-        if self.fmi_version == 2:
-            status = self._c_step(self._handle, t, h, 1)
-        else:
-            b = self._b_ref
-            status = self._c_step(self._handle, t, h, True, b, b, b, self._t_ref)
+        status = self._calls.do_step(t, h)
         if status > 1:
             raise PlantError(f"DoStep failed at t = {t:.6f} s (status {status}); see the FMU log")
 
     def _read_outputs(self) -> np.ndarray:
         n = len(self._out_val)
-        if self._c_get(self._handle, self._out_vr, n, self._out_val) if self.fmi_version == 2 else \
-                self._c_get(self._handle, self._out_vr, n, self._out_val, n):
-            raise PlantError(f"GetReal failed at t = {self.time_s:.6f} s")
+        status = self._calls.get_outputs(self._out_vr, self._out_val, n)
+        if status:
+            raise PlantError(f"reading the outputs failed at t = {self.time_s:.6f} s (status {status})")
         return self._out_np
+
+    def c_api(self) -> CApi:
+        """The hot C functions and this instance, for a compiled loop (see :class:`CApi`)."""
+        c = self._calls
+        return CApi(c.version, c.instance, ctypes.cast(c.c_set, ctypes.c_void_p).value,
+                    ctypes.cast(c.c_get, ctypes.c_void_p).value, ctypes.cast(c.c_step, ctypes.c_void_p).value,
+                    tuple(self._in_vr), tuple(self._out_vr))
 
     def get(self, names: Sequence[str]) -> dict[str, float]:
         """Read any Real/Integer outputs by name."""
         real = [n for n in names if V.BY_NAME[n].kind == "Real"]
         out: dict[str, float] = {}
         if real:
-            get = self._fmu.getReal if self.fmi_version == 2 else self._fmu.getFloat64
-            out.update(zip(real, get([self._vr[n] for n in real])))
+            out.update(zip(real, self._calls.get_reals([self._vr[n] for n in real])))
         ints = [n for n in names if V.BY_NAME[n].kind == "Integer"]
         if ints:
-            get = self._fmu.getInteger if self.fmi_version == 2 else self._fmu.getInt32
-            out.update(zip(ints, get([self._vr[n] for n in ints])))
+            out.update(zip(ints, self._calls.get_integers([self._vr[n] for n in ints])))
         return out
 
     # -- FMU state -----------------------------------------------------------------
     def save_state(self):
         """An opaque FMU state; pass it to :meth:`restore_state`."""
-        s = self._fmu.getFMUState() if self.fmi_version == 2 else self._fmu.getFMUState()
-        return (s, self.n_steps, self.start_time_s)
+        return (self._fmu.getFMUState(), self.n_steps, self.start_time_s)
 
     def restore_state(self, saved) -> None:
         s, self.n_steps, self.start_time_s = saved
