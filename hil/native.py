@@ -254,11 +254,11 @@ def run_native(plant, scenario, firmware, config, params=None, label: str | None
     e.out_vr[:] = list(api.output_vrs)
     e.start_time_s, e.step_s = plant.start_time_s, h
     sensors, driver = Sensors(config.io), CurrentDriver(config.io)
-    e.counts_per_rad[:] = sensors._counts_per_rad
-    e.rate_per_lsb, e.rate_min, e.rate_max = sensors._per_lsb, sensors._rate_min, sensors._rate_max
+    e.counts_per_rad[:] = sensors.counts_per_rad
+    e.rate_per_lsb, e.rate_min, e.rate_max = sensors.words_per_rad_s, sensors.rate_word_min, sensors.rate_word_max
     read_rates = config.velocity_source == "sensor"
     e.read_rates = int(read_rates)
-    e.amps_per_code, e.dac_min, e.dac_max = driver._a, driver._lo, driver._hi
+    e.amps_per_code, e.dac_min, e.dac_max = driver.amps_per_code, driver.code_min, driver.code_max
     e.latency_m, e.latency_f = split_latency(config.latency_ticks)
     e.offset = _ptr(offset) if offset is not None else None
     e.base = _ptr(base)
