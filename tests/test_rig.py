@@ -316,7 +316,8 @@ def test_an_idle_keeper_yields_its_cpu_and_never_outlives_its_parent():
     """``hil.rig.idle`` (``hil run --idle poll``): pinned to its CPU at
     SCHED_IDLE, as the kernel reports; a busy process on that CPU runs nearly
     as fast as without it (at normal priority it would get half the CPU);
-    SIGTERM ends it with status 0, and orphaned it exits by itself."""
+    SIGTERM ends it with status 0 (3 for a CPU it could not keep, which it
+    names), and orphaned it exits by itself."""
     import signal
     import time
 
@@ -335,6 +336,10 @@ def test_an_idle_keeper_yields_its_cpu_and_never_outlives_its_parent():
         p.send_signal(signal.SIGTERM)
         assert p.wait(10) == 0
     assert max(shared) > 0.8 * max(alone), (shared, alone)
+    bad = max(os.sched_getaffinity(0)) + 1000  # a CPU the OS refuses: it says so, waits, and ends with status 3
+    p = _keeper(bad)
+    p.send_signal(signal.SIGTERM)
+    assert p.wait(10) == 3 and f"CPU {bad} not kept awake" in p.stderr.read()
     # its parent, a shell, lives 2 s: the keeper spins meanwhile, then must exit by itself
     cmd = [sys.executable, "-m", "hil.rig.idle", "--cpu", str(cpu), "--rig", "keeper-test"]
     sh = subprocess.Popen(["sh", "-c", " ".join(cmd) + " --parent $$ >/dev/null 2>&1 & echo $!; sleep 2"],

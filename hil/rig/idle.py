@@ -10,8 +10,9 @@ it at once), spinning. It costs the CPU's power for the run, nothing else.
 
     python -m hil.rig.idle --cpu N [--parent PID] [--ready] [--rig DIR]
 
-It exits 0 on SIGTERM, and by itself when its parent (the supervisor,
-``--parent``) is gone, so that no spinning process outlives a rig; SIGINT (Ctrl-C at the
+It exits on SIGTERM (status 0; 3 where the OS refused to pin it or to set
+SCHED_IDLE: then it only waits), and by itself when its parent (the
+supervisor, ``--parent``) is gone, so that no spinning process outlives a rig; SIGINT (Ctrl-C at the
 terminal) is left to the supervisor, which stops it last.
 """
 
@@ -45,6 +46,15 @@ def spin(parent_pid: int) -> None:
             pass
 
 
+def wait(parent_pid: int) -> None:
+    """Sleep until the parent is gone (a keeper that could not keep its CPU
+    awake stays until it is stopped, so the supervisor reads what it said)."""
+    import time
+
+    while os.getppid() == parent_pid:
+        time.sleep(0.1)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m hil.rig.idle", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -55,7 +65,8 @@ def main(argv=None) -> int:
     ap.add_argument("--ready", action="store_true", help="print READY once spinning")
     ap.add_argument("--rig", metavar="DIR", help="the run folder it serves (names the process, nothing else)")
     args = ap.parse_args(argv)
-    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(0))
+    status = [0]  # the exit status SIGTERM ends it with: 3 where the CPU was not kept awake
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(status[0]))
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     parent = args.parent if args.parent is not None else os.getppid()
     if os.getppid() != parent:
@@ -65,8 +76,10 @@ def main(argv=None) -> int:
         what = keep_awake(args.cpu)
     except OSError as e:
         print(f"hil.rig.idle: CPU {args.cpu} not kept awake: {e}", file=sys.stderr, flush=True)
+        status[0] = 3
         if args.ready:
             print("READY", flush=True)  # the rig runs on without it
+        wait(parent)
         return 3
     print(what, file=sys.stderr, flush=True)
     if args.ready:
