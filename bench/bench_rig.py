@@ -140,9 +140,10 @@ def cpus_kept_awake():
     """The keepers ``hil run --idle poll`` starts (hil.rig.idle), one per CPU, for a block."""
     import os
 
-    argv = [sys.executable, "-m", "hil.rig.idle", "--parent", str(os.getpid()), "--ready", "--cpu"]
-    procs = [subprocess.Popen([*argv, str(c)], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, cwd=ROOT, text=True)
-             for c in sorted(os.sched_getaffinity(0))]
+    from hil.rig import idle
+
+    procs = [subprocess.Popen(idle.argv(c, os.getpid()), stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, cwd=ROOT,
+                              text=True) for c in sorted(os.sched_getaffinity(0))]
     try:
         for p in procs:
             p.stdout.readline()

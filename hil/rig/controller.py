@@ -13,6 +13,7 @@ on the bus, as an MCU would sit there.
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import heapq
 import signal
@@ -88,10 +89,7 @@ def serve(bus, node, period_s: float, latency_ticks: float, stop: Stop, trigger:
     heartbeat("ready")
     if on_ready:
         on_ready()
-    gc.collect()
-    gc.freeze()  # what the set-up made is never collected; no collector pauses inside the loop
-    gc.disable()
-    try:
+    with collector_paused():
         while not stop.requested and (end is None or time.time() < end):
             now = time.time()
             while queue and queue[0][0] <= now:
@@ -133,15 +131,27 @@ def serve(bus, node, period_s: float, latency_ticks: float, stop: Stop, trigger:
             else:
                 for fid, data in out:
                     send(fid, data)
-    finally:
-        gc.enable()
-        gc.unfreeze()
     heartbeat("stopping")
     stats = node.to_json()
     stats["plant_heartbeat_lost"] = plant_lost
     if injector is not None:
         stats["faults"] = injector.report()
     return stats
+
+
+@contextlib.contextmanager
+def collector_paused():
+    """No garbage collector pauses inside a real-time loop: what was made
+    before it is collected once and frozen (never scanned again), and the
+    collector is off until the block ends."""
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+    try:
+        yield
+    finally:
+        gc.enable()
+        gc.unfreeze()
 
 
 def set_realtime(priority: int, cpu: int | None = None, nice: int = 0) -> str:
@@ -187,7 +197,8 @@ def lock_memory() -> str:
     soft, _ = resource.getrlimit(resource.RLIMIT_MEMLOCK)
     if os.geteuid() != 0 and soft != resource.RLIM_INFINITY:
         return f"memory not locked (RLIMIT_MEMLOCK {soft} bytes)"
+    mcl_current, mcl_future = 1, 2  # <sys/mman.h>
     libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
-    if libc.mlockall(1 | 2) != 0:
+    if libc.mlockall(mcl_current | mcl_future) != 0:
         return f"memory not locked ({os.strerror(ctypes.get_errno())})"
     return "memory locked"

@@ -26,6 +26,13 @@ import sys
 CHECK_EVERY = 100_000  # spins between two looks at the parent (about 2 ms)
 
 
+def argv(cpu: int, parent_pid: int, rig=None) -> list[str]:
+    """The command line of a keeper for ``cpu`` that serves ``parent_pid``
+    and prints READY once spinning (``rig``: the run folder, to name it)."""
+    return [sys.executable, "-m", "hil.rig.idle", "--cpu", str(cpu), "--parent", str(parent_pid), "--ready",
+            *(["--rig", str(rig)] if rig is not None else [])]
+
+
 def keep_awake(cpu: int) -> str:
     """Pin this process to ``cpu`` at SCHED_IDLE; returns what was done, or
     raises OSError naming what the OS refused."""

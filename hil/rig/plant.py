@@ -202,11 +202,11 @@ def run_node(scenario, config, bus_spec, n_ticks: int, out_dir, fmi_version: int
     ``faults`` (a :class:`hil.faults.FaultPlan`, default the scenario's): its
     frame faults on the frames this node sends, its sensor and driver faults
     on the board."""
-    import gc
     import pathlib
 
     from bus.transports import open_bus
     from hil import loop
+    from hil.rig.controller import collector_paused
     from hil.lockstep import sense_stage
     from hil.scenario import Run
     from plant_fmu.fmu import PlantFMU
@@ -242,16 +242,15 @@ def run_node(scenario, config, bus_spec, n_ticks: int, out_dir, fmi_version: int
                 _write_json(out_dir / "plant.json", {"scenario": scenario.name, "ticks": 0, "completed": False,
                                                      "stopped": why, "bus": bus_spec.to_json()})
                 raise RigError(why)
-            clock.start_s = time.time() + 0.02
             out_dir.mkdir(parents=True, exist_ok=True)
             log = TickLog(out_dir / "ticks.csv", clock, link, int(round(0.1 / config.period_s)))
-            gc.disable()  # no collector pauses inside the real-time loop
             try:
-                r = loop.run(plant, scenario, sense, link, params, period_s=config.period_s,
-                             n_steps=n_ticks, pace=clock, observe=log,
-                             readback=driver.read_back if config.io.current_sense else None)
+                with collector_paused():
+                    clock.start_s = time.time() + 0.02
+                    r = loop.run(plant, scenario, sense, link, params, period_s=config.period_s,
+                                 n_steps=n_ticks, pace=clock, observe=log,
+                                 readback=driver.read_back if config.io.current_sense else None)
             finally:
-                gc.enable()
                 log.close()
             link.heartbeat("stopping")
             run = Run("rig", "lqr_ki", "flexible", r.t_s, r.x, r.u_a, scenario.desired_state, r.energy,

@@ -13,6 +13,7 @@ killed. No child outlives the supervisor.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import os
@@ -54,15 +55,12 @@ class Child:
                 self.ready.set()
 
     def _read_stderr(self, path: pathlib.Path | None) -> None:
-        if path is None:
+        with open(path, "w") if path is not None else contextlib.nullcontext() as f:
             for line in self.proc.stderr:
                 self.stderr.append(line.rstrip())
-            return
-        with open(path, "w") as f:
-            for line in self.proc.stderr:
-                self.stderr.append(line.rstrip())
-                f.write(line)
-                f.flush()
+                if f is not None:
+                    f.write(line)
+                    f.flush()
 
     @property
     def alive(self) -> bool:
@@ -116,8 +114,9 @@ def run_rig(out: pathlib.Path, plant_args: list[str], controller_args: list[str]
     plant's first tick (about: the supervisor polls every 10 ms), each logged
     with the time it was done."""
     out.mkdir(parents=True, exist_ok=True)
-    keepers = [Child(f"idle{cpu}", [sys.executable, "-m", "hil.rig.idle", "--cpu", str(cpu), "--parent", str(os.getpid()),
-                                    "--ready", "--rig", str(out)], log=False) for cpu in idle_cpus]
+    from hil.rig import idle
+
+    keepers = [Child(f"idle{cpu}", idle.argv(cpu, os.getpid(), out), log=False) for cpu in idle_cpus]
     children = list(keepers)
     children += [] if remote_server is None else [
         Child("remote", [sys.executable, "-m", "bus.remote", "--host", remote_server[0], "--port",
