@@ -11,7 +11,6 @@ microseconds and as ratios against that baseline.
 from __future__ import annotations
 
 import argparse
-import ctypes
 import dataclasses
 import json
 import platform
@@ -51,21 +50,11 @@ def bench_step(version: int, n: int) -> dict:
         state["t"] = 0.0
         base = time_per_call(high_level, n)
         p.reset()
-        api = p.c_api()
-        flag, t_out = ctypes.c_bool(), ctypes.c_double()
-        if version == 2:
-            do_step = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_double,
-                                       ctypes.c_int)(api.do_step)
-            args = (1,)
-        else:
-            do_step = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_bool,
-                                       *[ctypes.POINTER(ctypes.c_bool)] * 3, ctypes.POINTER(ctypes.c_double))(api.do_step)
-            args = (True, ctypes.byref(flag), ctypes.byref(flag), ctypes.byref(flag), ctypes.byref(t_out))
-        h = api.instance
+        do_step = p._calls.do_step  # the doStep call PlantFMU.step makes, nothing around it
         t = [0.0]
 
         def raw():
-            do_step(h, t[0], 0.001, *args)
+            do_step(t[0], 0.001)
             t[0] += 0.001
 
         raw_s = time_per_call(raw, n)

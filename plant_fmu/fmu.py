@@ -87,8 +87,8 @@ class _Fmi2:
         return self.fmu.getInteger(vrs)
 
 
-class _Fmi3(_Fmi2):
-    """FMI 3.0 co-simulation: the same calls, the FMI 3 way."""
+class _Fmi3:
+    """FMI 3.0 co-simulation: the calls of :class:`_Fmi2`, the FMI 3 way."""
 
     version = 3
 
