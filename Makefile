@@ -19,7 +19,8 @@ ARM_CC ?= arm-none-eabi-gcc
 ARM_CFLAGS := -std=c99 -mcpu=cortex-m4 -mthumb -mfloat-abi=hard -mfpu=fpv4-sp-d16 -O2 -ffreestanding \
 	-ffp-contract=off -Wall -Wextra -Werror
 
-.PHONY: setup fmu bus-c firmware engine firmware-arm arm-toolchain can-utils run test bench validate clean
+.PHONY: setup fmu bus-c firmware engine firmware-arm arm-toolchain can-utils run run-design run-scenarios run-gains test \
+	bench validate clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -41,10 +42,11 @@ $(BUS_C) &: $(DBC) bus/c_glue.py $(STAMP)
 
 bus-c: $(BUS_C)
 
-# the C reference of the controller tick and node, for the host (called through ctypes)
+# the C reference of the controller tick and node, for the host (called through ctypes), with the statistics the
+# emulator keeps (FA_FW_STATS: peaks, saturations, overflows), so that it can stand in for the emulator
 $(FW_LIB): $(FW_SRC) $(BUS_C)
 	mkdir -p build
-	gcc $(FW_CFLAGS) -fPIC -shared -I build/bus_c -I firmware_model/c -o $@ $(FW_C)
+	gcc $(FW_CFLAGS) -DFA_FW_STATS=1 -fPIC -shared -I build/bus_c -I firmware_model/c -o $@ $(FW_C)
 
 firmware: $(FW_LIB)
 
@@ -89,11 +91,19 @@ validate: fmu
 	$(BIN)/python -m fmpy validate build/flexarm_fmi3.fmu
 
 # the main job: the CAN rig (plant, controller, capture as separate processes), then the paper's
-# scenarios and a gain table checked before flashing
+# scenarios and a gain table checked before flashing. The rig runs alone (its real-time figures want quiet CPUs);
+# the three analyses after it are independent and run side by side, each one's output printed whole when it ends
 run: fmu firmware engine
 	$(BIN)/hil run --out runs/rig
+	@$(MAKE) --no-print-directory -j3 --output-sync=target run-design run-scenarios run-gains
+
+run-design:
 	$(BIN)/hil design --margins
-	$(BIN)/hil scenario all --out runs
+
+run-scenarios:
+	$(BIN)/hil scenario all --out runs --quiet
+
+run-gains:
 	$(BIN)/hil gains export --format q15 --out runs/gains_q15.bin
 	$(BIN)/hil validate-gains runs/gains_q15.bin --out runs/validate_q15.json --plot runs/validate_q15.png
 
@@ -114,6 +124,8 @@ bench: fmu firmware engine firmware-arm
 	$(BIN)/python bench/bench_sweep.py --points 16
 	$(BIN)/python bench/bench_faults.py
 	$(BIN)/python bench/hostile_inputs.py
+	$(BIN)/python bench/bench_solver_codes.py
+	$(BIN)/python bench/bench_defaults.py
 
 clean:
 	rm -rf build runs .pytest_cache

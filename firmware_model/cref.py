@@ -15,7 +15,7 @@ import pathlib
 from bus import formats as number_formats
 from bus.frames import MODE_NAMES
 from firmware_model.backends import Backend
-from firmware_model.firmware import Firmware, FirmwareConfig
+from firmware_model.firmware import Firmware, FirmwareConfig, TickStats
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 LIBRARY = ROOT / "build" / "libflexarm_fw.so"
@@ -59,6 +59,14 @@ class FwConfig(ctypes.Structure):
     ]
 
 
+class FwStats(ctypes.Structure):
+    """fa_fw_stats_t: what the host build (FA_FW_STATS) counts as the emulator's TickStats do."""
+
+    _fields_ = [("ticks", ctypes.c_uint32), ("state_saturations", ctypes.c_uint32),
+                ("product_overflows", ctypes.c_uint32), ("peak_state", ctypes.c_uint32),
+                ("peak_acc", ctypes.c_uint32 * 3)]
+
+
 _lib = None
 
 
@@ -93,6 +101,8 @@ def load_library(path: pathlib.Path = LIBRARY):
     lib.fa_fw_tick.restype = None
     lib.fa_fw_events.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
     lib.fa_fw_events.restype = None
+    lib.fa_fw_stats.argtypes = [ctypes.c_void_p, ctypes.POINTER(FwStats)]
+    lib.fa_fw_stats.restype = ctypes.c_int
     lib.fa_node_size.restype = ctypes.c_uint32
     lib.fa_node_mode.argtypes = [ctypes.c_void_p]
     lib.fa_node_mode.restype = ctypes.c_uint8
@@ -193,10 +203,28 @@ def config_header(py: Firmware, name: str = "FA_FW_CONFIG", note: str = "") -> s
         f"static const fa_fw_config_t {name} = {{", *lines, "};", "", f"#endif /* {guard} */", ""])
 
 
+def tick_stats(lib, state, fmt: str, events) -> TickStats:
+    """The emulator's TickStats of an fa_fw_t (``state``, or a node whose first
+    member it is) in the host library: the same numbers as the emulator's
+    (tests/test_firmware.py). ``events``: its (clips, clamps, ...)."""
+    raw = FwStats()
+    if not lib.fa_fw_stats(state, ctypes.byref(raw)):
+        raise CReferenceError(f"{LIBRARY} was built without FA_FW_STATS: rebuild with `make firmware`")
+    peak_acc = raw.peak_acc[0] | raw.peak_acc[1] << 32 | raw.peak_acc[2] << 64
+    fixed = fmt in ("q31", "q15")
+    return TickStats(ticks=raw.ticks,
+                     peak_acc_frac=peak_acc / 2.0 ** (62 if fmt == "q31" else 30) if fixed else 0.0,
+                     peak_state_frac=raw.peak_state / 2.0 ** 31 if fixed else 0.0,
+                     product_overflows=raw.product_overflows, state_saturations=raw.state_saturations,
+                     integrator_clamps=events[1], output_saturations=events[0])
+
+
 class CFirmware(Backend):
-    """The C reference tick, same interface as the emulator."""
+    """The C reference tick, same interface as the emulator, with its
+    statistics (``stats``, from the host build's FA_FW_STATS counters)."""
 
     name = "c"
+    has_stats = True
 
     def __init__(self, config: FirmwareConfig, gains, theta1_rad: float = 0.0, theta2_rad: float = 0.0):
         self._lib = load_library()
@@ -235,11 +263,20 @@ class CFirmware(Backend):
         return self._codes[0], self._codes[1]
 
     def events(self) -> tuple[int, int, int, int]:
-        """The C tick counts clipped commands and integrator clamps; the state
-        saturations and overflows are the emulator's statistics only (0 here)."""
-        ev = (ctypes.c_uint32 * 2)()
-        self._lib.fa_fw_events(self._state, ev)
-        return ev[0], ev[1], 0, 0
+        """What the status frame's flags report on the MCU: clipped commands and
+        integrator clamps; the state saturations and overflows it does not count
+        (0 here, as in fa_node.c). The host build counts them too: ``stats``."""
+        return _events(self._lib, self._state)
+
+    @property
+    def stats(self) -> TickStats:
+        return tick_stats(self._lib, self._state, self.config.fmt, self.events())
+
+
+def _events(lib, state) -> tuple[int, int, int, int]:
+    ev = (ctypes.c_uint32 * 2)()
+    lib.fa_fw_events(state, ev)
+    return ev[0], ev[1], 0, 0
 
 
 class Frame(ctypes.Structure):
@@ -252,6 +289,7 @@ class CNode:
     the same counters (``fw_tick``, ``rx_errors``, ...) and ``to_json``."""
 
     name = "c"
+    has_stats = True
 
     def __init__(self, config: FirmwareConfig, gains, theta1_rad: float = 0.0, theta2_rad: float = 0.0):
         self._lib = load_library()
@@ -278,9 +316,11 @@ class CNode:
 
     def events(self) -> tuple[int, int, int, int]:
         """As CFirmware.events (the node's fa_fw_t is its first member)."""
-        ev = (ctypes.c_uint32 * 2)()
-        self._lib.fa_fw_events(self._node, ev)
-        return ev[0], ev[1], 0, 0
+        return _events(self._lib, self._node)
+
+    @property
+    def stats(self) -> TickStats:
+        return tick_stats(self._lib, self._node, self.config.fmt, self.events())
 
     def _counters(self) -> list[int]:
         c = (ctypes.c_uint32 * 11)()

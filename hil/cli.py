@@ -75,32 +75,57 @@ def _main(argv: list[str] | None) -> int:
         return 2
     from hil.signals import held_signals
 
-    with held_signals():  # the libraries every command loads (numpy, scipy, fmpy) and the errors it may raise
-        from firmware_model.cref import CReferenceError
-        from firmware_model.pil import PilError
-        from hil.native import EngineError
-        from hil.scenario import ScenarioError
-        from plant_fmu.fmu import PlantError
+    import importlib
+
+    # the libraries the command loads, imported with the signals held: an interrupt raised inside a C extension's
+    # import can leave it half imported, and a library that tries an optional import in a bare `except:` swallows
+    # it (the command then ran on to exit 0). Each command module names its own (IMPORTS: names, or a function of
+    # the options that gives them), so that a short command loads only what it uses
+    names = getattr(sys.modules[args._run.__module__], "IMPORTS", ("numpy",))
+    with held_signals():
+        for name in names(args) if callable(names) else names:
+            importlib.import_module(name)
 
     try:
         return int(args._run(args) or 0)
     except BrokenPipeError:  # the reader went away (`hil ... --json | head`): end quietly, as Unix tools do
         _quiet_stdout()
         return 0
-    except (InputError, ScenarioError, ValueError, OSError) as e:
-        print(f"hil {args.command}: error: {e}", file=sys.stderr)
-        return 2
-    except PlantError as e:
-        print(f"hil {args.command}: plant error: {e}", file=sys.stderr)
-        return 1
-    except (CReferenceError, PilError, EngineError) as e:  # a compiled part missing, stale or failing
-        part = next(name for kind, name in ((CReferenceError, "C reference"), (PilError, "processor in the loop"),
-                                            (EngineError, "native engine")) if isinstance(e, kind))
-        print(f"hil {args.command}: {part}: {e}", file=sys.stderr)
-        return 1
     except KeyboardInterrupt as e:
         print(f"hil {args.command}: interrupted ({str(e) or 'SIGINT'})", file=sys.stderr)
         return 143 if str(e) == "SIGTERM" else 130
+    except Exception as e:
+        kind = _known_error(e)
+        if kind is None:
+            raise
+        code, label = kind
+        print(f"hil {args.command}: {label}: {e}", file=sys.stderr)
+        return code
+
+
+#: (module, class, exit code, what the message starts with); a class is looked up only in a module the command
+#: already imported (an error of a module never imported cannot have been raised), so that a short command does
+#: not import the numerical stack to be ready for errors it cannot meet
+KNOWN_ERRORS = (
+    ("hil.errors", "InputError", 2, "error"),
+    ("hil.scenario", "ScenarioError", 2, "error"),
+    ("plant_fmu.fmu", "PlantError", 1, "plant error"),
+    ("firmware_model.cref", "CReferenceError", 1, "C reference"),
+    ("firmware_model.pil", "PilError", 1, "processor in the loop"),
+    ("hil.native", "EngineError", 1, "native engine"),
+    ("bus.transports", "TransportError", 2, "bus"),  # the bus of --interface / --channel cannot be opened here
+    ("builtins", "ValueError", 2, "error"),
+    ("builtins", "OSError", 2, "error"),
+)
+
+
+def _known_error(e: Exception) -> tuple[int, str] | None:
+    """(exit code, label) of an error the CLI reports in a line, or None."""
+    for module, name, code, label in KNOWN_ERRORS:
+        m = sys.modules.get(module)
+        if m is not None and isinstance(e, getattr(m, name)):
+            return code, label
+    return None
 
 
 def _quiet_stdout() -> None:

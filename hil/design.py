@@ -10,18 +10,25 @@ from __future__ import annotations
 import dataclasses
 import math
 
-import control
 import numpy as np
 
 from hil import paper
 from hil.signals import held_signals
 from plant_fmu.reference import Params, linearize
 
-# python-control looks for its optional Slycot (an import inside a bare except) the first time control.lqr
-# runs: an interrupt landing there was swallowed with it, and the command ran on to exit 0. Looked for here,
-# with the signals held, the interrupt acts once the look is done.
-with held_signals():
-    control.exception.slycot_check()
+
+def _control():
+    """python-control, imported where a design or a margin is computed (about 1 s
+    of imports: scipy.signal, matplotlib), not by every command that reads this
+    module. It looks for its optional Slycot (an import inside a bare except)
+    the first time control.lqr runs: an interrupt landing there was swallowed
+    with it, and the command ran on to exit 0. Looked for here, with the
+    signals held, the interrupt acts once the look is done."""
+    with held_signals():
+        import control
+
+        control.exception.slycot_check()
+    return control
 
 CQ = np.zeros((2, 8))
 CQ[0, 0] = CQ[1, 2] = 1.0
@@ -119,11 +126,11 @@ def design_lqr_ki(q: np.ndarray | None = None, r: np.ndarray | None = None, para
     if integral:
         q = paper.Q_MODEL if q is None else np.asarray(q, dtype=float)
         _check_weights(q, r, 10)
-        k, _, _ = control.lqr(*augment(a, b), q, r)
+        k, _, _ = _control().lqr(*augment(a, b), q, r)
         return Design(np.asarray(k)[:, :8], np.asarray(k)[:, 8:], a, b, "lqr_ki design")
     q = paper.Q_MODEL[:8, :8] if q is None else np.asarray(q, dtype=float)
     _check_weights(q, r, 8)
-    k, _, _ = control.lqr(a, b, q, r)
+    k, _, _ = _control().lqr(a, b, q, r)
     return Design(np.asarray(k), None, a, b, "lqr design")
 
 
@@ -151,7 +158,7 @@ def _db(gm: float) -> float:
 
 
 def _margins(sys) -> dict:
-    gm, pm, wcg, wcp = control.stability_margins(sys)[:4]
+    gm, pm, wcg, wcp = _control().stability_margins(sys)[:4]
     return {"gain_margin_db": _db(gm), "phase_margin_deg": float(pm) if np.isfinite(pm) else math.inf,
             "phase_crossover_rad_s": float(wcg) if np.isfinite(wcg) else None,
             "gain_crossover_rad_s": float(wcp) if np.isfinite(wcp) else None}
@@ -166,7 +173,7 @@ def input_margins(d: Design) -> dict:
     for j, name in enumerate(("motor1", "motor2")):
         o = 1 - j
         a_j = a - np.outer(b[:, o], k[o])  # other channel closed
-        loop = control.ss(a_j, b[:, [j]], k[[j]], 0)
+        loop = _control().ss(a_j, b[:, [j]], k[[j]], 0)
         out[name] = _margins(loop)
     return out
 
@@ -180,7 +187,7 @@ def open_loop_margins(theta1_rad: float, theta2_rad: float, params: Params | Non
     for j, (name, row) in enumerate((("link1", 0), ("link2", 2))):
         c = np.zeros((1, 8))
         c[0, row] = 1.0
-        out[name] = _margins(control.ss(a, b[:, [j]], c, 0))
+        out[name] = _margins(_control().ss(a, b[:, [j]], c, 0))
     unstable = any(z.real > 1e-9 for z in out["open_loop_poles"])
     out["open_loop_stable"] = not unstable
     return out

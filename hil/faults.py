@@ -208,6 +208,8 @@ def parse(text: str) -> Fault:
         key, eq, value = item.partition("=")
         if not eq or not key.strip():
             raise FaultError(f"fault {text!r}: expected key=value, got {item!r}")
+        if key.strip() in values:
+            raise FaultError(f"fault {text!r}: key {key.strip()!r} given twice")
         values[key.strip()] = value.strip()
     return make(kind.strip(), values, f"fault {text!r}")
 

@@ -297,14 +297,18 @@ def gains_for(scenario: Scenario, controller: str, params: Params) -> design_mod
 
 
 def run_closed_loop(plant, scenario: Scenario, controller: str, params: Params, variant: str = "flexible",
-                    gains: design_mod.Design | None = None, progress: Callable[[float], None] | None = None) -> Run:
+                    gains: design_mod.Design | None = None, progress: Callable[[float], None] | None = None,
+                    solver=None) -> Run:
     """The float law on the true state, in lock-step on an open
     :class:`plant_fmu.fmu.PlantFMU` (reset here, its step set to the
     scenario's period): the loop of :mod:`hil.loop` with no sensors, no
-    latency and currents commanded directly."""
+    latency and currents commanded directly. ``solver``: a
+    :class:`plant_fmu.solver.SolverMode` (None: the FMU's default, adaptive)."""
     gains = gains or gains_for(scenario, controller, Params(g=scenario.g_mps2))
     law = LqrKiLaw(gains.k_lqr, gains.k_i, scenario.desired_state, scenario.period_s)
     link = loop.LockstepLink(law, 0.0, tuple)
+    if solver is not None:
+        params = {**(params.as_dict() if isinstance(params, Params) else params), **solver.fmu_params}
     r = loop.run(plant, scenario, lambda y: (y,), link, params, progress=progress)
     label = controller if variant == "flexible" else f"{controller}_{variant}"
     return Run(label, controller, variant, r.t_s, r.x, r.u_a, scenario.desired_state, r.energy, plant.params["kt"])

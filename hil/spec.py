@@ -53,8 +53,11 @@ class RunSpec:
     framed: bool = False  # through the rig's frames and the controller node (C node for "c"), as on the bus
     faults: FaultPlan | None = None  # None: the scenario's [faults]; any fault runs the point framed
     engine: str = "native"  # "native" (hil/native.py) where it can run the point, else (and "python") the Python loop
-    solver_substeps: int = 0  # the FMU's solver_substeps: 0 adaptive (accurate), N fixed L-stable steps a tick
-    solver_first_step_s: float = 0.0  # with N > 0, the FMU's solver_first_step: 0 equal steps, h0 graded from h0
+    # the FMU's solver (plant_fmu/solver.py): 0 adaptive, the reference of the bit-identity tests and this class's
+    # default; N fixed L-stable steps a tick, with N > 0 solver_first_step_s 0 for equal steps, h0 graded from h0.
+    # The commands default to the fast mode (2 steps from 10 us) instead
+    solver_substeps: int = 0
+    solver_first_step_s: float = 0.0
 
     def __post_init__(self):
         if self.backend not in BACKEND_NAMES:
@@ -65,12 +68,14 @@ class RunSpec:
             raise ValueError(f"format {self.config.fmt} needs a gain table")
         if self.engine not in ENGINES:
             raise ValueError(f"engine: expected one of {', '.join(ENGINES)}, got {self.engine!r}")
-        if isinstance(self.solver_substeps, bool) or not isinstance(self.solver_substeps, int) \
-                or not 0 <= self.solver_substeps <= 1000:
-            raise ValueError(f"solver_substeps: expected a whole number in [0, 1000] (0: adaptive), "
-                             f"got {self.solver_substeps!r}")
-        if not (isinstance(self.solver_first_step_s, (int, float)) and 0.0 <= self.solver_first_step_s <= 1.0):
-            raise ValueError(f"solver_first_step_s: expected 0 (equal steps) to 1 s, got {self.solver_first_step_s!r}")
+        self.solver  # checks the two solver fields
+
+    @property
+    def solver(self):
+        """The plant's :class:`plant_fmu.solver.SolverMode`."""
+        from plant_fmu.solver import SolverMode
+
+        return SolverMode(self.solver_substeps, self.solver_first_step_s)
 
     @property
     def plan(self) -> FaultPlan:
@@ -114,8 +119,7 @@ def plant_params(spec: RunSpec, params=None) -> dict:
 
     params = params or Params(g=spec.scenario.g_mps2)
     values = params.as_dict() if isinstance(params, Params) else dict(params)
-    values["solver_substeps"] = float(spec.solver_substeps)
-    values["solver_first_step"] = float(spec.solver_first_step_s)
+    values.update(spec.solver.fmu_params)
     return values
 
 
@@ -158,6 +162,18 @@ def run_spec(spec: RunSpec, plant, params=None, progress=None, label: str | None
     return lr, fw
 
 
+def stats_of(fw):
+    """The :class:`firmware_model.firmware.TickStats` of what :func:`run_spec`
+    returned as the back-end: itself, the node behind a timed bus, or the
+    back-end inside a framed controller's node; None where none are kept (the
+    Cortex-M4 image does not count them)."""
+    node = getattr(fw, "node", None)
+    for obj in (fw, node, getattr(node, "backend", None)):
+        if obj is not None and getattr(obj, "has_stats", False):
+            return obj.stats
+    return None
+
+
 def run_point(spec: RunSpec, plant) -> dict:
     """Run one point on an open PlantFMU; returns its metrics (see ``METRICS``)."""
     lr, fw = run_spec(spec, plant)
@@ -183,7 +199,9 @@ def run_point(spec: RunSpec, plant) -> dict:
             out[f"settling_time_{name}_s"] = float(run.t_s[outside[-1] + 1]) if outside.size else 0.0
     out["energy_motor1_nms"] = run.energy.get("torque_integral1", math.nan)
     out["energy_motor2_nms"] = run.energy.get("torque_integral2", math.nan)
-    events = fw.events() or (0, 0, 0, 0)
+    ts = stats_of(fw)  # the emulator's or the host C build's TickStats; else what the status flags count
+    events = (ts.output_saturations, ts.integrator_clamps, ts.state_saturations, ts.product_overflows) \
+        if ts is not None else fw.events() or (0, 0, 0, 0)
     for key, v in zip(("output_saturations", "integrator_clamps", "state_saturations", "product_overflows"), events):
         out[key] = int(v)
     out["diverged"] = not lr.completed

@@ -70,7 +70,7 @@ SETTINGS = {
 #: the axes a float reference is run for
 QUANTIZATION_AXES = ("encoder_bits", "counts_per_rev", "rate_lsb_rad_s", "dac_bits", "format")
 TOP = {"name", "title", "scenario", "gains", "horizon_s", "backend", "fixed", "axes", "faults", "engine",
-       "solver_substeps", "solver_first_step_us"}
+       "solver", "solver_substeps", "solver_first_step_us"}
 MAX_POINTS = 100_000
 
 
@@ -89,8 +89,15 @@ class Sweep:
     tables: dict[str, G.GainTable | None]  # gains value -> table (None: the paper's)
     faults: FaultPlan = FaultPlan()  # the file's [faults], in every point
     engine: str = "native"  # hil/native.py for the points it can run (no faults)
-    solver_substeps: int = 0  # the plant's solver: 0 adaptive, N fixed steps a tick (docs/PLANT.md)
-    solver_first_step_s: float = 0.0  # with N > 0: the first step, the rest graded (0: equal steps)
+    solver_substeps: int = 2  # the plant's solver (plant_fmu/solver.py): 0 adaptive, N fixed steps a tick
+    solver_first_step_s: float = 1e-5  # with N > 0: the first step, the rest graded (0: equal steps)
+
+    @property
+    def solver(self):
+        """The plant's :class:`plant_fmu.solver.SolverMode` for every point."""
+        from plant_fmu.solver import SolverMode
+
+        return SolverMode(self.solver_substeps, self.solver_first_step_s)
 
     @property
     def axis_names(self) -> list[str]:
@@ -139,11 +146,13 @@ def _line_of(text: str, key: str, table: str | None = None) -> int | None:
     return None
 
 
-def load(path: str | pathlib.Path, latency_auto: bool = False) -> Sweep:
+def load(path: str | pathlib.Path, latency_auto: bool = False, base_dir: str | pathlib.Path | None = None) -> Sweep:
     """The sweep of a file, every point checked. ``latency_auto`` (``hil sweep
     --latency auto``): ``latency_ticks = "auto"`` in place of the file's
-    latency."""
+    latency. Gain-table paths are relative to ``base_dir`` (default: the
+    file's folder; a run folder's copy names the original's)."""
     path = pathlib.Path(path)
+    base_dir = pathlib.Path(base_dir) if base_dir is not None else path.parent
     try:
         text = path.read_text()
     except FileNotFoundError:
@@ -216,7 +225,7 @@ def load(path: str | pathlib.Path, latency_auto: bool = False) -> Sweep:
             continue
         gp = pathlib.Path(g)
         if not gp.is_absolute():
-            gp = path.parent / gp
+            gp = base_dir / gp
         try:
             tables[g] = G.read(gp)
         except G.GainTableError as e:
@@ -243,14 +252,8 @@ def load(path: str | pathlib.Path, latency_auto: bool = False) -> Sweep:
     engine = data.get("engine", "native")
     if engine not in ENGINES:
         raise err("engine", f"expected one of {', '.join(map(repr, ENGINES))}, got {engine!r}")
-    substeps = data.get("solver_substeps", 0)
-    if isinstance(substeps, bool) or not isinstance(substeps, int) or not 0 <= substeps <= 1000:
-        raise err("solver_substeps", f"expected a whole number in [0, 1000] (0: adaptive), got {substeps!r}")
-    first_us = data.get("solver_first_step_us", 10.0)
-    if isinstance(first_us, bool) or not isinstance(first_us, (int, float)) or not 0 <= first_us <= 1e6:
-        raise err("solver_first_step_us", f"expected 0 (equal steps) to 1e6 us, got {first_us!r}")
-    sweep = Sweep(name, path, sc, backend, fixed, axes, tables, plan, engine, substeps,
-                  first_us * 1e-6 if substeps else 0.0)
+    mode = _solver(data, err)
+    sweep = Sweep(name, path, sc, backend, fixed, axes, tables, plan, engine, mode.substeps, mode.first_step_s)
     for point in sweep.points():  # every point must be a valid run, before any work starts
         try:
             build_spec(sweep, point)
@@ -259,6 +262,29 @@ def load(path: str | pathlib.Path, latency_auto: bool = False) -> Sweep:
             raise err(key, f"the point {point} is not a valid run: {e}", "axes" if key in axes else
                       "fixed" if key in fixed else None) from None
     return sweep
+
+
+def _solver(data: dict, err):
+    """The SolverMode of ``solver = "fast" | "accurate"`` (default fast), or of
+    ``solver_substeps`` and ``solver_first_step_us``."""
+    from plant_fmu import solver as P
+
+    if "solver_substeps" not in data:
+        if "solver_first_step_us" in data:
+            raise err("solver_first_step_us", "goes with solver_substeps")
+        name = data.get("solver", "fast")
+        if name not in P.MODES:
+            raise err("solver", f"expected one of {', '.join(map(repr, P.MODES))}, got {name!r}")
+        return P.MODES[name]
+    if "solver" in data:
+        raise err("solver", "give solver or solver_substeps, not both")
+    substeps = data["solver_substeps"]
+    if isinstance(substeps, bool) or not isinstance(substeps, int) or not 0 <= substeps <= 1000:
+        raise err("solver_substeps", f"expected a whole number in [0, 1000] (0: adaptive), got {substeps!r}")
+    first_us = data.get("solver_first_step_us", 10.0)
+    if isinstance(first_us, bool) or not isinstance(first_us, (int, float)) or not 0 <= first_us <= 1e6:
+        raise err("solver_first_step_us", f"expected 0 (equal steps) to 1e6 us, got {first_us!r}")
+    return P.SolverMode(substeps, first_us * 1e-6 if substeps else 0.0)
 
 
 def _values(v, key: str, err) -> list:
@@ -412,7 +438,7 @@ def run_indexed(item: tuple[int, RunSpec]) -> tuple[int, dict]:
 
 def columns(sweep: Sweep) -> list[str]:
     return ["point", "reference", *sweep.axis_names, "period_s", "latency_ticks", "format", "velocity_source", "dac_bits",
-            "counts_per_rev", "i_max_a", "bitrate", *METRICS]
+            "counts_per_rev", "i_max_a", "bitrate", "solver", *METRICS]
 
 
 def row(spec: RunSpec, index: int, point: dict, metrics: dict) -> dict:
@@ -420,7 +446,7 @@ def row(spec: RunSpec, index: int, point: dict, metrics: dict) -> dict:
     c = spec.config
     r = {"point": index, **point, "reference": int(bool(point.get("reference"))), "period_s": c.period_s, "latency_ticks": c.latency_ticks, "format": c.fmt,
          "velocity_source": c.velocity_source, "dac_bits": c.io.dac_bits, "counts_per_rev": c.io.counts_per_rev[0],
-         "i_max_a": c.io.i_max_a, "bitrate": spec.bitrate or 0}
+         "i_max_a": c.io.i_max_a, "bitrate": spec.bitrate or 0, "solver": spec.solver.name}
     r.update(metrics)
     return r
 
@@ -498,7 +524,7 @@ def execute(sweep: Sweep, out: pathlib.Path, workers: int = 1, dask_address: str
                 futures = client.map(run_indexed, todo, pure=False)
                 for fut in as_completed(futures):
                     take(*fut.result())
-        elif workers <= 1:
+        elif min(workers, len(todo)) <= 1:
             for item in todo:
                 take(*run_indexed(item))
         else:
@@ -506,7 +532,7 @@ def execute(sweep: Sweep, out: pathlib.Path, workers: int = 1, dask_address: str
             import multiprocessing as mp
 
             # fork: the workers inherit the imports (spawn re-imports numpy, scipy, fmpy: seconds per worker)
-            with cf.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("fork"),
+            with cf.ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=mp.get_context("fork"),
                                         initializer=_ignore_sigint) as pool:
                 futures = [pool.submit(run_indexed, item) for item in todo]
                 try:

@@ -32,7 +32,7 @@ from hil import design as design_mod
 from hil import discrete
 from hil import scenario as S
 from hil.loop import DIVERGED_RAD
-from hil.spec import RunSpec, run_spec, settle
+from hil.spec import RunSpec, run_spec, settle, stats_of
 from plant_fmu.reference import Params
 
 DEFAULT_SCENARIOS = ("fixed-point", "vibration")
@@ -76,6 +76,8 @@ class Report:
     firmware: dict | None
     design_source: str
     unreadable: bool = False
+    solver: dict | None = None  # the plant's solver mode of check 5 and its error (plant_fmu/solver.py)
+    backend: str | None = None  # the firmware back-end of check 5
 
     @property
     def passed(self) -> bool:
@@ -92,7 +94,8 @@ class Report:
     def to_json(self) -> dict:
         return {"file": self.file, "verdict": self.verdict, "unreadable": self.unreadable,
                 "failed_checks": [c.name for c in self.failed], "table": self.table, "firmware": self.firmware,
-                "design": self.design_source, "checks": [c.to_json() for c in self.checks]}
+                "design": self.design_source, "check5_backend": self.backend, "solver": self.solver,
+                "checks": [c.to_json() for c in self.checks]}
 
     def text(self) -> str:
         lines = [f"validate-gains {self.file}"]
@@ -112,6 +115,11 @@ class Report:
                          f"{io['dac_bits']}-bit DAC over +/-{io['i_max_a']:g} A, velocity {vel}")
         if self.table:
             lines.append(f"  design:   {self.design_source}")
+        if self.solver:
+            from plant_fmu.solver import SolverMode
+
+            mode = SolverMode(self.solver["substeps"], self.solver["first_step_us"] * 1e-6)
+            lines.append(f"  check 5:  {self.backend} back-end; {mode.describe()}")
         for c in self.checks:
             lines.append(f"  {c.number} {c.status:<4} {c.name:<13} {c.summary}")
         if self.failed:
@@ -261,10 +269,16 @@ def check_stability(applied: G.GainTable, design_k: np.ndarray, config: Firmware
 
 def run_scenarios(applied: G.GainTable, design_k: np.ndarray, config: FirmwareConfig, scenarios, tolerance: float,
                   fmi_version: int = 3, progress: Callable[[str, float], None] | None = None,
-                  engine: str = "native", solver: dict | None = None):
-    """Check 5. Returns (Check, [TickStats], largest |command| in A, {name: (ref Run, LoopRun)})."""
+                  engine: str = "native", solver=None, backend: str = "c"):
+    """Check 5: each scenario with the firmware on ``backend`` (c, the host build
+    with the emulator's statistics, or python, the emulator) against the float
+    reference, both with the plant's ``solver`` (a SolverMode; None: the fast
+    mode). Returns (Check, [TickStats], largest |command| in A, {name: (ref Run, LoopRun)})."""
+    from plant_fmu import solver as P
+
     from plant_fmu.fmu import PlantFMU
 
+    solver = solver or P.DEFAULT
     design = design_mod.Design(design_k[:, :8], design_k[:, 8:], None, None, "reference")
     stats, runs, largest = [], {}, 0.0
     details: dict = {"tolerance": tolerance, "scenarios": {}}
@@ -274,12 +288,14 @@ def run_scenarios(applied: G.GainTable, design_k: np.ndarray, config: FirmwareCo
             sc = S.load(name)
             params = Params(g=sc.g_mps2)
             cb = (lambda f, n=name: progress(f"{n} float reference", f)) if progress else None
-            ref = S.run_closed_loop(plant, sc, "lqr_ki", params, gains=design, progress=cb)
+            ref = S.run_closed_loop(plant, sc, "lqr_ki", params, gains=design, progress=cb, solver=solver)
             cb = (lambda f, n=name: progress(f"{n} firmware {config.fmt}", f)) if progress else None
-            lr, fw = run_spec(RunSpec(sc, applied, config, backend="python", engine=engine, **(solver or {})),
+            lr, fw = run_spec(RunSpec(sc, applied, config, backend=backend, engine=engine,
+                                      solver_substeps=solver.substeps, solver_first_step_s=solver.first_step_s),
                               plant, params, progress=cb)
+            fw_stats = stats_of(fw)
             if lr.completed:  # a diverging run saturates everything: that is check 5's finding, not check 3's
-                stats.append(fw.stats)
+                stats.append(fw_stats)
             runs[name] = (ref, lr)
             largest = max(largest, float(np.max(np.abs(lr.run.u_a), initial=0.0)))
             ref_rmse = ref.metrics()["rmse"]
@@ -299,7 +315,7 @@ def run_scenarios(applied: G.GainTable, design_k: np.ndarray, config: FirmwareCo
                 "difference_rmse": diff, "reference_rmse": ref_rmse, "ratio": ratio,
                 "firmware_final_abs_error": lr.run.metrics()["final_abs_error"],
                 "reference_final_abs_error": ref.metrics()["final_abs_error"],
-                "firmware_stats": fw.stats.to_json()}
+                "firmware_stats": fw_stats.to_json()}
             worst_text.append(f"{name} {ratio[worst] * 100:.2f} % ({worst})")
             if ratio[worst] > tolerance:
                 problems.append(f"{name}: {worst} differs from the float reference by an RMSE of "
@@ -317,7 +333,7 @@ def validate(path: str | pathlib.Path, config: FirmwareConfig | None = None, per
              scenarios=DEFAULT_SCENARIOS, rmse_tolerance: float = DEFAULT_RMSE_TOLERANCE,
              envelope: dict | None = None, fmi_version: int = 3,
              progress: Callable[[str, float], None] | None = None, keep_runs: bool = False,
-             engine: str = "native", solver: dict | None = None):
+             engine: str = "native", solver=None, backend: str = "c"):
     """Run the five checks. ``config`` gives the firmware settings; its format
     and period are overridden by ``fmt`` / ``period_s`` or else taken from the
     table. Returns the :class:`Report` (and the runs, if ``keep_runs``)."""
@@ -334,12 +350,15 @@ def validate(path: str | pathlib.Path, config: FirmwareConfig | None = None, per
     config = (config or FirmwareConfig()).replace(fmt=fmt, period_s=period_s)
     checks = [c1, check_quantization(applied, design_k)]
     c5, stats, largest, runs = run_scenarios(applied, design_k, config, scenarios, rmse_tolerance, fmi_version,
-                                             progress, engine, solver)
+                                             progress, engine, solver, backend)
     checks += [check_headroom(applied, config, stats, largest, envelope), check_stability(applied, design_k, config),
                c5]
     tinfo = {"format": table.fmt, "shift": table.shift, "period_us": table.period_us,
              "crc32": f"0x{table.crc32:08X}", "gains": table.gains.tolist()}
-    rep = Report(str(path), checks, tinfo, config.to_json(), design_source or "")
+    from plant_fmu import solver as P
+
+    rep = Report(str(path), checks, tinfo, config.to_json(), design_source or "",
+                 solver=(solver or P.DEFAULT).to_json(), backend=backend)
     return (rep, runs) if keep_runs else rep
 
 

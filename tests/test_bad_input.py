@@ -183,13 +183,17 @@ def test_sigterm_leaves_an_incomplete_manifest_and_no_temporary_files(tmp_path):
     assert not [q.name for q in out.iterdir() if q.name.startswith(".")]
 
 
+#: validate-gains the slow way (the emulator, the adaptive solver: about 5 s), so that an interrupt meets it running
+SLOW = ("--backend", "python", "--solver", "accurate")
+
+
 def test_a_long_run_answers_ctrl_c_within_a_second(tmp_path):
     """validate-gains runs two 20 s scenarios with the firmware in the loop
-    (several seconds): SIGINT 2 s in ends it within a second, exit 130,
-    no traceback."""
+    (several seconds with the emulator and the accurate solver): SIGINT 2 s
+    in ends it within a second, exit 130, no traceback."""
     h = tmp_path / "t.h"
     G.write(TABLE, h)
-    p = subprocess.Popen([*HIL, "validate-gains", str(h), "--quiet"], stdout=subprocess.PIPE,
+    p = subprocess.Popen([*HIL, "validate-gains", str(h), "--quiet", *SLOW], stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True)
     time.sleep(2.0)
     assert p.poll() is None, "finished before the interrupt: the test needs a longer run"
@@ -211,7 +215,7 @@ def test_an_interrupt_while_the_libraries_import_ends_the_command(tmp_path):
     G.write(TABLE, h)
     rng = random.Random(11)
     for _ in range(12):
-        p = subprocess.Popen([*HIL, "validate-gains", str(h), "--quiet"], stdout=subprocess.PIPE,
+        p = subprocess.Popen([*HIL, "validate-gains", str(h), "--quiet", *SLOW], stdout=subprocess.PIPE,
                              stderr=subprocess.PIPE, text=True)
         time.sleep(rng.uniform(0.05, 0.6))
         p.send_signal(signal.SIGINT)
@@ -250,3 +254,36 @@ def test_an_i_max_the_output_scale_cannot_hold_is_refused(backend):
     with pytest.raises(FirmwareConfigError, match=r"^i_max_a: .*int8"):
         create(backend, FirmwareConfig(io=IoSpec(i_max_a=1e300)), TABLE)
     create(backend, FirmwareConfig(io=IoSpec(i_max_a=1e6)), TABLE)  # large but representable
+
+
+@pytest.mark.parametrize("argv,words", [
+    (["controller", "--duration", "-1"], "--duration"),
+    (["controller", "--duration", "nan"], "--duration"),
+    (["capture", "--decode", "--duration", "0"], "--duration"),
+    (["plant", "--wait", "inf"], "--wait"),
+    (["plant", "--rt-priority", "1000"], "--rt-priority"),
+    (["plant", "--cpu", "99"], "--cpu"),
+    (["capture", "--decode", "--cpu", "-1"], "--cpu"),
+    (["sweep", "x.toml", "--workers", "1000"], "--workers"),
+    (["sweep", "x.toml", "--dask", ""], "--dask"),
+    (["replay", "x.log", "--bitrate", "0"], "--bitrate"),
+    (["replay", "x.log", "--bitrate", "-5"], "--bitrate"),
+    (["capture", "--decode", "--interface", "slcan", "--channel", "/dev/null", "--duration", "1"], "slcan"),
+    (["controller", "--interface", "remote", "--channel", "ws://127.0.0.1:9/", "--duration", "2"], "remote"),
+    (["firmware", "run", "{table}", "--fault", "kill:node=plant,at_s=1"], "hil run"),
+    (["firmware", "run", "{table}", "--fault", "drop:id=FA_CMD,p=0.1,p=0.2"], "twice"),
+])
+def test_values_that_cannot_be_meant_are_refused(tmp_path, argv, words):
+    """A duration of 0, -1 or nan, an impossible priority or CPU, a zero
+    bitrate, 1000 workers, an empty scheduler address, a bus that cannot be
+    opened here, a node fault in lock-step, a fault key given twice: each
+    refused at once (a bus within its connect timeout) with exit 2, the
+    option or the interface named, no traceback. Before: `--duration 0` ran
+    for ever, `-1` exited 0, `--bitrate 0` divided by zero, a bus that could
+    not open was a traceback with exit 1."""
+    table = tmp_path / "t.h"
+    G.write(TABLE, table)
+    t0 = time.time()
+    r = subprocess.run([*HIL, *[a.format(table=table) for a in argv]], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and words in r.stderr and "Traceback" not in r.stderr, (r.returncode, r.stderr[-800:])
+    assert time.time() - t0 < 30

@@ -4,6 +4,7 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from hil import paper
@@ -81,6 +82,48 @@ def test_help_loads_no_numerical_stack():
                         "print([m for m in ('numpy', 'scipy', 'control', 'matplotlib', 'cantools', 'hil.validate') "
                         "if m in sys.modules])"], capture_output=True, text=True, check=True)
     assert r.stdout.strip() == "[]"
+
+
+#: the libraries worth not loading: python-control pulls scipy.signal and matplotlib (about 1 s), matplotlib alone
+#: about 0.3 s, the CAN stack, the FMU's loader, the cluster client, the emulated core
+HEAVY = ("scipy", "control", "matplotlib", "can", "cantools", "fmpy", "distributed", "unicorn", "capstone")
+#: a command line run as the program, with what it imported written to a file at its exit
+_TRACE = ("import atexit, json, sys\n"
+          "out, sys.argv = sys.argv[1], ['hil'] + sys.argv[2:]\n"
+          "atexit.register(lambda: json.dump(sorted(m for m in sys.modules if '.' not in m), open(out, 'w')))\n"
+          "from hil.cli import main\n"
+          "sys.exit(main())\n")
+
+
+@pytest.mark.parametrize("argv,needs", [
+    (["firmware", "run", "{table}", "--scenario", "vibration", "--quiet"], {"fmpy"}),
+    (["validate-gains", "{table}", "--quiet"], {"scipy", "fmpy"}),
+    (["gains", "show", "{table}"], set()),
+    (["gains", "export", "--format", "q15", "--out", "{tmp}/g15.bin"], set()),
+    (["scenario", "--list"], set()),
+    (["design", "--paper-gains", "--json"], {"control", "scipy", "matplotlib"}),
+    (["capture", "--decode", "--duration", "0.2"], {"can", "cantools"}),
+    (["scenario", "fixed-point", "--no-plots", "--out", "{tmp}/sc", "--quiet"], {"fmpy"}),
+    (["sweep", "--plot", "{tmp}/none"], {"matplotlib"}),
+    (["vcan", "up", "--help"], set()),
+])
+def test_each_command_loads_only_what_it_uses(tmp_path, argv, needs):
+    """Short commands start short: python-control only where a design or a
+    margin is computed, matplotlib only where a plot is drawn, scipy only
+    where a matrix function is needed, the CAN stack only on a bus, the FMU
+    loader only where the plant runs. Each command line loads exactly the
+    heavy libraries it needs (whatever its exit code: an error path must not
+    load more either)."""
+    from firmware_model import gains as G
+
+    table = tmp_path / "t.bin"
+    G.write(G.quantize(np.hstack([paper.K_LQR, paper.K_I]), "q31"), table)
+    argv = [a.format(table=table, tmp=tmp_path) for a in argv]
+    trace = tmp_path / "modules.json"
+    r = subprocess.run([sys.executable, "-c", _TRACE, str(trace), *argv], capture_output=True, text=True, timeout=120)
+    assert "Traceback" not in r.stderr, r.stderr
+    loaded = {m for m in json.loads(trace.read_text()) if m in HEAVY}
+    assert loaded == needs, (argv, r.returncode, r.stderr[-500:])
 
 
 def test_a_closed_pipe_ends_quietly(monkeypatch):

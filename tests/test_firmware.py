@@ -36,13 +36,16 @@ def test_c_reference_equals_emulator_over_10000_closed_loop_ticks(fmt, velocity)
     same way (no FMA), so they are equal there too."""
     sc = S.load("vibration")
     cfg = FirmwareConfig(fmt=fmt, latency_ticks=0.35, velocity_source=velocity)
-    codes = {}
+    codes, stats = {}, {}
     with PlantFMU(fmi_version=2) as plant:
         for backend in ("python", "c"):
             fw = create(backend, cfg, table_for(fmt))
             lr = run_firmware_loop(plant, sc, fw, cfg, n_steps=10_000)
             assert lr.completed and lr.backend == backend
             codes[backend] = lr.codes
+            stats[backend] = fw.stats.to_json()
+    assert stats["c"] == stats["python"]  # peaks, overflows, saturations, clamps: the same numbers
+    assert stats["c"]["ticks"] == 10_000 and (fmt not in ("q31", "q15") or stats["c"]["peak_state_frac"] > 0.1)
     assert codes["c"].shape == (10_000, 2)
     assert len(np.unique(codes["c"][:, 0])) > 50  # the loop did move
     mismatch = np.flatnonzero(np.any(codes["python"] != codes["c"], axis=1))
@@ -67,8 +70,14 @@ def test_c_reference_equals_emulator_on_hostile_words(fmt, velocity):
             counts = [int(v) for v in np.sign(k[1, [0, 2, 4, 6]]) * (2 ** 31 - 1)]
         rates = [int(v) for v in rng.integers(-2 ** 15, 2 ** 15, 4)]
         assert py.tick(counts, rates) == c.tick(counts, rates), f"tick {t}: counts {counts} rates {rates}"
+        if t % 500 == 0:
+            assert c.stats == py.stats, f"tick {t}"
+    assert c.stats == py.stats and c.events()[:2] == py.events()[:2]  # the status flags' counts: what an MCU keeps
     if fmt == "q31":
         assert py.stats.product_overflows > 0  # the hostile case did reach the wrap
+        assert py.stats.peak_acc_frac > 4.0  # past the 64 bits of a wrapping accumulator: the C sum is exact
+    if fmt in ("q31", "q15"):
+        assert py.stats.state_saturations > 0 and py.stats.peak_state_frac == 1.0
 
 
 @pytest.mark.parametrize("fmt,tol_codes", [("q31", 1), ("q15", 2), ("float32", 1)])

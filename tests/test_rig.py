@@ -262,6 +262,30 @@ def test_sigterm_stops_the_rig_cleanly(tmp_path):
     assert _children_with(str(out)) == []
 
 
+def test_no_node_outlives_a_killed_supervisor(tmp_path):
+    """SIGKILL to `hil run` 1 s into its ticks, which no handler can see: each
+    node's stdin (hil/rig/startup.py) ends with it, and the capture, the
+    controller and the plant stop by themselves within 5 s, the capture
+    closing its files (the BLF reads back whole). Before, the capture ran on
+    for ever."""
+    import signal
+    import time
+
+    out = tmp_path / "killed"
+    p = subprocess.Popen([sys.executable, "-m", "hil", "run", "--duration", "30", "--out", str(out), "--quiet"],
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    _wait_for(out / "plant.stderr")
+    _wait_for_ticks(out)
+    assert len(_children_with(str(out))) >= 3
+    p.send_signal(signal.SIGKILL)
+    p.wait(10)
+    end = time.time() + 5
+    while time.time() < end and _children_with(str(out)):
+        time.sleep(0.05)
+    assert _children_with(str(out)) == []
+    assert len(C.read(out / "capture.blf")) > 500  # closed properly: every frame flushed
+
+
 def test_a_dead_controller_is_named(tmp_path):
     """The controller killed 2 s into a run: the supervisor says so, stops the
     plant, keeps what was captured, exit 1."""

@@ -131,7 +131,8 @@ def test_ctrl_c_keeps_the_finished_points(tmp_path, workers):
     import signal
     import time
 
-    path = write(tmp_path, TINY.replace("horizon_s = 0.5", "horizon_s = 8").replace("[0, 1.5, 60]",
+    # the accurate solver: points slow enough (about 0.5 s each) that the interrupt lands half way
+    path = write(tmp_path, TINY.replace("horizon_s = 0.5", 'horizon_s = 8\nsolver = "accurate"').replace("[0, 1.5, 60]",
                  "[0, 0.5, 1, 1.5, 2, 2.5]").replace("dac_bits = [10, 12]", "dac_bits = [10, 12, 14, 16]"))
     out = tmp_path / "int"
     p = subprocess.Popen([sys.executable, "-m", "hil", "sweep", str(path), "--out", str(out), "--workers",
@@ -148,3 +149,40 @@ def test_ctrl_c_keeps_the_finished_points(tmp_path, workers):
     r = _run(["--resume", str(out)])
     assert r.returncode == 0 and len(W.read_results(out / "results.csv")) == 30
     assert "Interrupted" not in (out / "SUMMARY.md").read_text()
+
+
+def test_gain_tables_beside_the_sweep_file(tmp_path):
+    """SWEEPS.md: gain-table paths are relative to the sweep file. A table
+    beside it and one in a folder beside its folder (../outside/g.bin) are
+    found by the run, by --resume and by --plot, which read the copy in the
+    run folder; the manifest records the mode of the plant's solver (fast,
+    with its error) and results.csv names it per point. (The run used to
+    resolve them against the copy and fail, leaving a folder whose manifest
+    said failed.)"""
+    import json
+
+    import numpy as np
+
+    from firmware_model import gains as G
+    from hil import paper
+
+    (tmp_path / "sweeps").mkdir()
+    (tmp_path / "outside").mkdir()
+    k = np.hstack([paper.K_LQR, paper.K_I])
+    G.write(G.quantize(k, "q31"), tmp_path / "sweeps" / "g.bin")
+    G.write(G.quantize(k, "q15"), tmp_path / "outside" / "g.bin")
+    path = write(tmp_path / "sweeps", TINY.replace("[axes]", '[axes]\ngains = ["g.bin", "../outside/g.bin"]')
+                 .replace("[fixed]\nformat = \"q31\"\n", "").replace("dac_bits = [10, 12]", "dac_bits = [12]"))
+    out = tmp_path / "runs" / "rel"
+    r = _run([str(path), "--out", str(out), "--workers", "1"])
+    assert r.returncode == 0, r.stderr
+    rows = W.read_results(out / "results.csv")
+    points = [row for row in rows if row["reference"] == "0"]  # and the float references of the dac_bits axis
+    assert sorted({row["format"] for row in points}) == ["q15", "q31"] and {row["solver"] for row in rows} == {"fast"}
+    solver = json.loads((out / "manifest.json").read_text())["settings"]["solver"]
+    assert solver["mode"] == "fast" and solver["within_contract"] and \
+        solver["error_against_radau"]["float_law_closed_loop_10s_rad"] < solver["contract_rad"]
+    r = _run(["--resume", str(out)])
+    assert r.returncode == 0, r.stderr
+    r = _run(["--plot", str(out), "--x", "latency_ticks", "--y", "gains"])
+    assert r.returncode == 0, r.stderr

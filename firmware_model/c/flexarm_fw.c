@@ -13,6 +13,11 @@ void fa_fw_events(const fa_fw_t *fw, uint32_t events[2]) {
     events[1] = fw->n_integrator_clamp;
 }
 
+int fa_fw_stats(const fa_fw_t *fw, fa_fw_stats_t *out) {
+    *out = fw->stats;
+    return FA_FW_STATS;
+}
+
 int fa_fw_init(fa_fw_t *fw, const fa_fw_config_t *cfg) {
     if (cfg->format < FA_FORMAT_FLOAT64 || cfg->format > FA_FORMAT_Q15) return -1;
     fw->cfg = *cfg;
@@ -48,6 +53,7 @@ void fa_fw_reset(fa_fw_t *fw) {
     fw->primed = 0;
     fw->n_output_sat = 0;
     fw->n_integrator_clamp = 0;
+    fw->stats = (fa_fw_stats_t){0};
 }
 
 void fa_fw_rearm(fa_fw_t *fw) {
@@ -72,6 +78,44 @@ static void prime(fa_fw_t *fw, const int32_t counts[FA_N_ENC]) {
     }
 }
 
+#if FA_FW_STATS
+/* |a| for the peak of the states */
+static uint32_t magnitude_q31(q31_t a) { return a < 0 ? (uint32_t)0 - (uint32_t)a : (uint32_t)a; }
+
+/* a value outside q31 (before fa_sat_q31 clips it) */
+static int outside_q31(int64_t a) { return a > FA_Q31_MAX || a < FA_Q31_MIN; }
+
+/* The exact sum of a row's products as hi * 2^32 + lo (lo in [0, 2^32)): up to 10 products of 2^62 need 66
+ * bits, more than the accumulator fa_dot_q31 wraps in. */
+static void exact_dot_q31(const q31_t *a, const q31_t *x, int n, int64_t *hi, uint32_t *lo) {
+    int64_t h = 0;
+    uint64_t l = 0;
+    for (int j = 0; j < n; j++) {
+        q63_t p = (q63_t)a[j] * x[j];
+        h += p >> 32; /* arithmetic: p = (p >> 32) * 2^32 + its low word */
+        l += (uint32_t)((uint64_t)p & 0xFFFFFFFFu);
+    }
+    *hi = h + (int64_t)(l >> 32);
+    *lo = (uint32_t)l;
+}
+
+/* the peak of |hi * 2^32 + lo| */
+static void note_acc(fa_fw_stats_t *st, int64_t hi, uint32_t lo) {
+    uint64_t mhi = (uint64_t)hi;
+    uint32_t mlo = lo;
+    if (hi < 0) { /* -(hi 2^32 + lo) = (-hi - 1) 2^32 + (2^32 - lo) where lo > 0 */
+        mhi = lo ? (uint64_t)(-(hi + 1)) : (uint64_t)0 - (uint64_t)hi;
+        mlo = lo ? (uint32_t)(0x100000000ULL - lo) : 0u;
+    }
+    uint64_t phi = ((uint64_t)st->peak_acc[2] << 32) | st->peak_acc[1];
+    if (mhi > phi || (mhi == phi && mlo > st->peak_acc[0])) {
+        st->peak_acc[0] = mlo;
+        st->peak_acc[1] = (uint32_t)mhi;
+        st->peak_acc[2] = (uint32_t)(mhi >> 32);
+    }
+}
+#endif
+
 /* ------------------------------------------------------------------------------------------------- */
 static void tick_fixed(fa_fw_t *fw, const int32_t counts[FA_N_ENC], const int32_t rates[FA_N_ENC],
                        int32_t codes[FA_N_OUT]) {
@@ -80,6 +124,9 @@ static void tick_fixed(fa_fw_t *fw, const int32_t counts[FA_N_ENC], const int32_
     for (int j = 0; j < FA_N_ENC; j++) {
         /* angle error, a fraction of the full scale */
         int64_t e = (((int64_t)counts[j] * c->angle_mul[j]) >> c->angle_shift[j]) - c->ref_q31[j];
+#if FA_FW_STATS
+        fw->stats.state_saturations += (uint32_t)outside_q31(e);
+#endif
         s[2 * j] = fa_sat_q31(e);
     }
     if (c->velocity_from_counts) {
@@ -90,18 +137,41 @@ static void tick_fixed(fa_fw_t *fw, const int32_t counts[FA_N_ENC], const int32_
             fw->vf_q31[j] = fa_add_q31(fw->vf_q31[j], fa_mult_q31(c->alpha_q31, fa_sub_q31(raw, fw->vf_q31[j])));
             s[2 * j + 1] = fw->vf_q31[j];
             fw->prev_counts[j] = counts[j];
+#if FA_FW_STATS
+            fw->stats.state_saturations += (uint32_t)(raw == FA_Q31_MAX || raw == FA_Q31_MIN ||
+                                                      fw->vf_q31[j] == FA_Q31_MAX || fw->vf_q31[j] == FA_Q31_MIN);
+#endif
         }
     } else {
-        for (int j = 0; j < FA_N_ENC; j++)
-            s[2 * j + 1] = fa_sat_q31(((int64_t)rates[j] * c->rate_mul) >> c->rate_shift);
+        for (int j = 0; j < FA_N_ENC; j++) {
+            int64_t v = ((int64_t)rates[j] * c->rate_mul) >> c->rate_shift;
+#if FA_FW_STATS
+            fw->stats.state_saturations += (uint32_t)outside_q31(v);
+#endif
+            s[2 * j + 1] = fa_sat_q31(v);
+        }
     }
     s[8] = fw->z_q31[0];
     s[9] = fw->z_q31[1];
+#if FA_FW_STATS
+    for (int j = 0; j < FA_N_STATE; j++) {
+        uint32_t m = magnitude_q31(s[j]);
+        if (m > fw->stats.peak_state) fw->stats.peak_state = m;
+    }
+#endif
 
     const int dac_shift = (c->format == FA_FORMAT_Q31 ? 32 : 16) - c->dac_bits;
     for (int i = 0; i < FA_N_OUT; i++) {
         if (c->format == FA_FORMAT_Q31) {
             q31_t v = fa_dot_q31(c->k_fixed[i], s, FA_N_STATE);
+#if FA_FW_STATS
+            int64_t hi;
+            uint32_t lo;
+            exact_dot_q31(c->k_fixed[i], s, FA_N_STATE, &hi, &lo);
+            int64_t out = hi * 2 + (int64_t)(lo >> 31); /* the exact sum >> 31 */
+            fw->stats.product_overflows += (uint32_t)outside_q31(out);
+            note_acc(&fw->stats, hi, lo);
+#endif
             q31_t f = fa_scale_q31(fa_negate_q31(v), c->out_scale, (int8_t)c->out_shift);
             if (f == INT32_MAX || f == INT32_MIN) fw->n_output_sat++;
             codes[i] = f >> dac_shift;
@@ -112,6 +182,12 @@ static void tick_fixed(fa_fw_t *fw, const int32_t counts[FA_N_ENC], const int32_
                 s15[j] = fa_q31_to_q15(s[j]);
             }
             q15_t v = fa_dot_q15(k15, s15, FA_N_STATE);
+#if FA_FW_STATS
+            q63_t acc = 0;
+            for (int j = 0; j < FA_N_STATE; j++) acc += (int32_t)k15[j] * s15[j];
+            fw->stats.product_overflows += (uint32_t)((acc >> 15) > FA_Q15_MAX || (acc >> 15) < FA_Q15_MIN);
+            note_acc(&fw->stats, acc >> 32, (uint32_t)((uint64_t)acc & 0xFFFFFFFFu));
+#endif
             q15_t f = fa_scale_q15(fa_negate_q15(v), (q15_t)c->out_scale, (int8_t)c->out_shift);
             if (f == INT16_MAX || f == INT16_MIN) fw->n_output_sat++;
             codes[i] = (int32_t)f >> dac_shift;
@@ -215,6 +291,9 @@ static void tick_f64(fa_fw_t *fw, const int32_t counts[FA_N_ENC], const int32_t 
 
 void fa_fw_tick(fa_fw_t *fw, const int32_t counts[FA_N_ENC], const int32_t rates[FA_N_ENC],
                 int32_t codes[FA_N_OUT]) {
+#if FA_FW_STATS
+    fw->stats.ticks++;
+#endif
     switch (fw->cfg.format) {
     case FA_FORMAT_Q31:
     case FA_FORMAT_Q15: tick_fixed(fw, counts, rates, codes); break;

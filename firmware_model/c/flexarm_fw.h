@@ -78,6 +78,23 @@ typedef struct {
     double dac_codes_per_a;
 } fa_fw_config_t;
 
+/* FA_FW_STATS (0 by default; the host library is built with 1): the tick also keeps what the emulator's
+ * TickStats keep and an MCU has no use for, so that the C tick can stand in for the emulator in the tools.
+ * Built without it (the Cortex-M4 image) the fields stay zero and the tick costs what it costs on the MCU. */
+#ifndef FA_FW_STATS
+#define FA_FW_STATS 0
+#endif
+
+typedef struct {
+    uint32_t ticks;             /* ticks run since reset */
+    uint32_t state_saturations; /* state conversions clipped to the full scale (q31, q15) */
+    uint32_t product_overflows; /* rows whose exact sum did not fit the product's output: wrapped (q31) or
+                                   saturated (q15) */
+    uint32_t peak_state;        /* max |state element| in q31 LSBs (2^-31 of the full scale) */
+    uint32_t peak_acc[3];       /* max |exact sum of products|, 96 bits little-endian words, in the products'
+                                   LSBs (q31: 2^-62, q15: 2^-30 of the output's range) */
+} fa_fw_stats_t;
+
 typedef struct {
     fa_fw_config_t cfg;
     float k_f32[FA_N_OUT][FA_N_STATE];
@@ -90,6 +107,7 @@ typedef struct {
     int32_t primed;
     uint32_t n_output_sat;       /* commands clipped at +/- I_max, since reset */
     uint32_t n_integrator_clamp; /* integrator states held by the anti-windup clamp, since reset */
+    fa_fw_stats_t stats;         /* with FA_FW_STATS, else zero */
 } fa_fw_t;
 
 /* Copy the configuration and reset. Returns 0, or -1 for an unknown format. */
@@ -109,6 +127,9 @@ void fa_fw_tick(fa_fw_t *fw, const int32_t counts[FA_N_ENC], const int32_t rates
 
 /* events[0]: commands clipped at +/- I_max, events[1]: integrator clamps, since reset */
 void fa_fw_events(const fa_fw_t *fw, uint32_t events[2]);
+
+/* the statistics of FA_FW_STATS (zero in a build without them); returns FA_FW_STATS */
+int fa_fw_stats(const fa_fw_t *fw, fa_fw_stats_t *out);
 
 /* sizeof(fa_fw_config_t) and sizeof(fa_fw_t), for bindings to check their layout */
 uint32_t fa_fw_config_size(void);

@@ -77,15 +77,17 @@ def latency_value(text: str):
 
 
 def add_engine(p: argparse.ArgumentParser) -> None:
-    """--engine and --solver-substeps: how a lock-step point is computed."""
-    e = p.add_argument_group("lock-step engine (docs/PERFORMANCE.md)")
+    """--engine, --solver and the solver's parameters: how a lock-step point is computed."""
+    e = p.add_argument_group("lock-step engine and plant solver (docs/PLANT.md, docs/PERFORMANCE.md)")
     e.add_argument("--engine", choices=("native", "python"), default="native",
                    help="native (default): the compiled loop, hil/c/fa_engine.c, the same numbers bit for bit; "
                         "python: the reference loop. Runs with faults always take the Python loop")
-    e.add_argument("--solver-substeps", type=int, default=0, metavar="N",
-                   help="plant solver: 0 (default) adaptive Rodas4, the accurate mode; N: N L-stable steps a tick "
-                        "without error control, several times faster under quantized commands (docs/PLANT.md "
-                        "gives the accuracy; 2 is the fast setting)")
+    e.add_argument("--solver", choices=("fast", "accurate"), default="fast",
+                   help="plant solver: fast (default) 2 Rodas4 steps a tick from 10 us, within 5e-8 rad of Radau "
+                        "over 10 s with the float law (the FMU's contract is 1e-6); accurate: adaptive Rodas4, "
+                        "3e-12 rad, 10 to 20 times slower. Every result names the mode and its error")
+    e.add_argument("--solver-substeps", type=int, metavar="N",
+                   help="instead of --solver: N Rodas4 steps a tick without error control (0: adaptive)")
     e.add_argument("--solver-first-step-us", type=float, default=10.0, metavar="US",
                    help="with --solver-substeps N: the first step in us, the rest growing geometrically over the "
                         "tick (default 10: resolves the motor-link layer after each command); 0: equal steps")
@@ -102,16 +104,25 @@ OPTION_OF = {"format": "--format", "period_s": "--period", "latency_ticks": "--l
              "drive_check_ticks": "--drive-ticks"}
 
 
-def solver(args) -> dict:
-    """The RunSpec fields of --solver-substeps and --solver-first-step-us."""
+def solver_mode(args):
+    """The plant's SolverMode of --solver, or of --solver-substeps and
+    --solver-first-step-us where given."""
     from hil.errors import InputError
+    from plant_fmu import solver as P
 
+    if args.solver_substeps is None:
+        return P.by_name(args.solver)
     if not 0 <= args.solver_substeps <= 1000:
         raise InputError(f"--solver-substeps: expected 0 (adaptive) to 1000, got {args.solver_substeps}")
     if not 0.0 <= args.solver_first_step_us <= 1e6:
         raise InputError(f"--solver-first-step-us: expected 0 to 1e6 us, got {args.solver_first_step_us}")
-    return {"solver_substeps": args.solver_substeps,
-            "solver_first_step_s": args.solver_first_step_us * 1e-6 if args.solver_substeps else 0.0}
+    return P.SolverMode(args.solver_substeps, args.solver_first_step_us * 1e-6 if args.solver_substeps else 0.0)
+
+
+def solver(args) -> dict:
+    """The RunSpec fields of the solver options."""
+    mode = solver_mode(args)
+    return {"solver_substeps": mode.substeps, "solver_first_step_s": mode.first_step_s}
 
 
 def explain(error: Exception, context: str = "") -> str:

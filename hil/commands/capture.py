@@ -14,19 +14,25 @@ from __future__ import annotations
 import argparse
 import time
 
-from hil.commands import _bus_options
+from hil.commands import _bus_options, _values
 
 HELP = "capture the bus to .log/.asc/.blf/.csv, or print decoded frames live"
+#: the libraries it loads, imported by hil.cli with the signals held
+IMPORTS = ("numpy", "can", "cantools")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", metavar="DIR", help="folder for the capture files (default: none, with --decode)")
     p.add_argument("--formats", default="log,asc,blf,csv", help="which files (default log,asc,blf,csv)")
     p.add_argument("--decode", action="store_true", help="print each frame decoded through the DBC")
-    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: at SIGTERM)")
-    p.add_argument("--cpu", type=int, metavar="N", help="pin the process to CPU N")
-    p.add_argument("--nice", type=int, default=0, metavar="N", help="lower the process's priority by N")
+    p.add_argument("--duration", type=_values.seconds(), metavar="S", help="stop after S seconds (default: at SIGTERM)")
+    p.add_argument("--cpu", type=_values.cpu, metavar="N", help="pin the process to CPU N")
+    p.add_argument("--nice", type=_values.number(0, 19, whole=True), default=0, metavar="N",
+                   help="lower the process's priority by N (0 to 19)")
     p.add_argument("--ready", action="store_true", help="print READY on stdout once on the bus")
+    p.add_argument("--supervised", action="store_true",
+                   help="started by hil run: print READY once set up, listen at once, "
+                        "and stop when stdin ends (the supervisor is gone; hil/rig/startup.py)")
     _bus_options.add(p)
 
 
@@ -49,7 +55,11 @@ def run(args) -> int:
     bus = open_bus(_bus_options.spec(args))
     cap = C.Capture(args.out, contract, formats) if args.out else None
     try:
-        if args.ready:
+        if args.supervised:
+            from hil.rig.startup import announce
+
+            announce(stop, wait_for_go=False)
+        elif args.ready:
             print("READY", flush=True)
         end = time.time() + args.duration if args.duration else None
         next_flush = time.time() + 0.1

@@ -18,9 +18,11 @@ from __future__ import annotations
 import argparse
 import json
 
-from hil.commands import _bus_options, _firmware_options
+from hil.commands import _bus_options, _firmware_options, _values
 
 HELP = "the rig's controller node: a firmware back-end on the bus"
+#: the libraries it loads, imported by hil.cli with the signals held
+IMPORTS = ("numpy", "can", "cantools")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -32,9 +34,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", default="vibration", help="scenario whose set points it holds (default vibration)")
     p.add_argument("--trigger", choices=("sync", "timer"), default="sync",
                    help="tick on FA_SYNC (default) or on its own timer at the period")
-    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: at SIGTERM)")
+    p.add_argument("--duration", type=_values.seconds(), metavar="S", help="stop after S seconds (default: at SIGTERM)")
     p.add_argument("--out", metavar="FILE", help="write the node's statistics as JSON")
     p.add_argument("--ready", action="store_true", help="print READY on stdout once on the bus")
+    p.add_argument("--supervised", action="store_true",
+                   help="started by hil run: print READY once set up, wait for GO on stdin before sending, "
+                        "and stop when stdin ends (the supervisor is gone; hil/rig/startup.py)")
     _bus_options.add(p)
     _bus_options.add_scheduling(p)
     _firmware_options.add(p)
@@ -65,9 +70,15 @@ def run(args) -> int:
     injector = plan.injector() if plan.has_frame_faults else None
     hb_stop = [f.at_s for f in plan.of(("heartbeat-stop",))]
     bus = open_bus(_bus_options.spec(args))
+    if args.supervised:
+        from hil.rig.startup import announce
+
+        on_ready = lambda: announce(stop)  # noqa: E731
+    else:
+        on_ready = (lambda: print("READY", flush=True)) if args.ready else None
     try:
         stats = serve(bus, node, config.period_s, config.latency_ticks, stop, args.trigger, args.duration,
-                      on_ready=(lambda: print("READY", flush=True)) if args.ready else None, injector=injector,
+                      on_ready=on_ready, injector=injector,
                       heartbeat_stop_s=min(hb_stop) if hb_stop else None)
     finally:
         bus.shutdown()
@@ -77,6 +88,6 @@ def run(args) -> int:
     if args.out:
         with atomic_write(args.out) as f:
             json.dump(stats, f, indent=2)
-    elif not args.ready:
+    elif not (args.ready or args.supervised):
         print(json.dumps(stats, indent=2))
     return 0

@@ -24,6 +24,8 @@ import pathlib
 import tomllib
 
 HELP = "linearise, design LQR/LQR-KI, print gains, poles and margins"
+#: the libraries it loads, imported by hil.cli with the signals held
+IMPORTS = ("numpy", "control")  # python-control: the design and its margins
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

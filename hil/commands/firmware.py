@@ -41,6 +41,8 @@ import time
 from hil.commands import _firmware_options
 
 HELP = "run the emulated firmware in a scenario, or export its config and test vectors for a target"
+#: the libraries it loads, imported by hil.cli with the signals held
+IMPORTS = ("numpy", "fmpy")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -48,9 +50,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     r = sub.add_parser("run", help="a scenario with the firmware in the loop")
     r.add_argument("table", help="gain table: .h, .json or .bin")
     r.add_argument("--scenario", default="fixed-point", help="scenario name or TOML path (default fixed-point)")
-    r.add_argument("--backend", choices=("python", "c", "pil"), default="python",
-                   help="the emulator (with statistics), the C reference (faster) or its Cortex-M4 build on an "
-                        "emulated Cortex-M4")
+    r.add_argument("--backend", choices=("c", "python", "pil"), default="c",
+                   help="c (default): the C reference, what the MCU runs, in the native engine, with the "
+                        "emulator's statistics; python: the emulator, the reference of the bit-identity tests "
+                        "(the same codes, about 20 times slower); pil: the Cortex-M4 build on an emulated "
+                        "Cortex-M4 (no peaks, saturations or overflows: the image does not count them)")
     r.add_argument("--fmi", type=int, choices=(2, 3), default=3, help="plant FMU version (default 3)")
     r.add_argument("--bitrate", type=int, metavar="BIT_S",
                    help="the words and the command cross a timed CAN bus at this bitrate (10000 to 1000000): "
@@ -171,7 +175,8 @@ def _run_scenario(args, table, config) -> int:
     from hil import design as design_mod
     from hil import report
     from hil import scenario as S
-    from hil.spec import RunSpec, run_spec
+    from hil.errors import InputError
+    from hil.spec import RunSpec, run_spec, stats_of
     from plant_fmu.fmu import PlantFMU
     from plant_fmu.reference import Params
 
@@ -184,10 +189,15 @@ def _run_scenario(args, table, config) -> int:
             print(f"\r[{sc.name}] firmware {config.fmt} {frac * 100:5.1f} %", end="", file=sys.stderr, flush=True)
 
     plan = _firmware_options.fault_plan(args, sc)
+    on_nodes = plan.of(("kill", "pause", "restart-transport"))
+    if on_nodes:
+        raise InputError(f"fault {on_nodes[0].describe()}: acts on the rig's processes, which a lock-step run does "
+                         f"not have; run it with `hil run --fault ...`")
+    solver = _firmware_options.solver_mode(args)
     spec = RunSpec(sc, table, config, args.backend, args.bitrate, fmi_version=args.fmi, faults=plan,
                    engine=args.engine, **_firmware_options.solver(args))
     with PlantFMU(fmi_version=args.fmi) as plant:
-        ref = S.run_closed_loop(plant, sc, "lqr_ki", params, gains=design_mod.paper_design(params))
+        ref = S.run_closed_loop(plant, sc, "lqr_ki", params, gains=design_mod.paper_design(params), solver=solver)
         t0 = time.perf_counter()
         lr, fw = run_spec(spec, plant, params, progress=progress)
         wall_s = time.perf_counter() - t0
@@ -195,14 +205,18 @@ def _run_scenario(args, table, config) -> int:
         print("\r" + " " * 50 + "\r", end="", file=sys.stderr)
     m, mref = lr.run.metrics(), ref.metrics()
     out = {"scenario": sc.name, "table": str(args.table), "backend": args.backend, "engine": lr.engine,
-           "solver": _firmware_options.solver(args), "firmware": config.to_json(),
+           "solver": solver.to_json(), "firmware": config.to_json(),
            "completed": lr.completed, "diverged_at_s": lr.diverged_at_s,
            "final_abs_error": m["final_abs_error"], "rmse": m["rmse"],
            "reference_final_abs_error": mref["final_abs_error"], "reference_rmse": mref["rmse"],
            "peak_current_a": [float(v) for v in np.max(np.abs(lr.run.u_a), axis=0)] if len(lr.run.u_a) else [],
            "wall_time_s": wall_s, "real_time_factor": len(lr.codes) * config.period_s / wall_s}
-    if getattr(fw, "has_stats", False):
-        out["firmware_stats"] = fw.stats.to_json()
+    stats = stats_of(fw)
+    if stats is not None:
+        out["firmware_stats"] = stats.to_json()
+    else:
+        out["firmware_stats_note"] = (f"the {args.backend} back-end keeps no peaks, state saturations or product "
+                                      f"overflows (--backend c or python does)")
     if args.bitrate:
         link = lr.link
         lat = np.array(link.latency_s) * 1e6
@@ -230,6 +244,8 @@ def _run_scenario(args, table, config) -> int:
     for el in S.ELEMENT_INDEX:
         print(f"{el:<8} | {mref['final_abs_error'][el]:>15.6f} {m['final_abs_error'][el]:>12.6f} | "
               f"{mref['rmse'][el]:>11.6f} {m['rmse'][el]:>11.6f}")
+    if "firmware_stats_note" in out:
+        print("statistics: " + out["firmware_stats_note"])
     if "firmware_stats" in out:
         st = out["firmware_stats"]
         fixed = (f"peak accumulator {st['peak_acc_frac']:.3f} of range, peak state {st['peak_state_frac']:.3f} of "
@@ -255,6 +271,6 @@ def _run_scenario(args, table, config) -> int:
             pl = f["plant"]
             print(f"  plant: {pl['commands_rejected']} commands refused, {pl['ticks_at_zero_current']} ticks at zero "
                   f"current ({pl['command_timeouts']} timeouts)")
-    print(f"{wall_s:.2f} s wall, {out['real_time_factor']:.0f}x real time ({lr.engine} engine"
-          f"{', solver ' + (f'{args.solver_substeps} fixed steps a tick' if args.solver_substeps else 'adaptive')})")
+    print(f"{wall_s:.2f} s wall, {out['real_time_factor']:.0f}x real time ({lr.engine} engine); {solver.describe()}")
     return 0 if lr.completed else 1
+

@@ -16,6 +16,8 @@ import json
 import pathlib
 
 HELP = "export gain tables (C header, JSON, binary) and decode them"
+#: the libraries it loads, imported by hil.cli with the signals held
+IMPORTS = ("numpy",)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

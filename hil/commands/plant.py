@@ -22,9 +22,11 @@ import argparse
 import json
 import sys
 
-from hil.commands import _bus_options, _firmware_options
+from hil.commands import _bus_options, _firmware_options, _values
 
 HELP = "the rig's plant node: the FMU at real-time pace on the bus"
+#: the libraries it loads, imported by hil.cli with the signals held
+IMPORTS = ("numpy", "can", "cantools", "fmpy")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -32,9 +34,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=10.0, metavar="S", help="seconds to run (default 10)")
     p.add_argument("--out", default="runs/plant", metavar="DIR", help="where plant.json and ticks.csv go")
     p.add_argument("--fmi", type=int, choices=(2, 3), default=3, help="plant FMU version (default 3)")
-    p.add_argument("--wait", type=float, default=10.0, metavar="S",
+    p.add_argument("--wait", type=_values.seconds(3600), default=10.0, metavar="S",
                    help="how long to wait for the controller's heartbeat (default 10)")
     p.add_argument("--ready", action="store_true", help="print READY on stdout once the bus is open")
+    p.add_argument("--supervised", action="store_true",
+                   help="started by hil run: print READY once set up, wait for GO on stdin before its first frame, "
+                        "and stop when stdin ends (the supervisor is gone; hil/rig/startup.py)")
     _bus_options.add(p)
     _bus_options.add_scheduling(p)
     _firmware_options.add(p)
@@ -55,7 +60,12 @@ def run(args) -> int:
 
     sched = set_realtime(args.rt_priority, args.cpu)
     stop = Stop().install()
-    ready = (lambda: print("READY", flush=True)) if args.ready else None
+    if args.supervised:
+        from hil.rig.startup import announce
+
+        ready = lambda: announce(stop)  # noqa: E731
+    else:
+        ready = (lambda: print("READY", flush=True)) if args.ready else None
     try:
         rep = plant.run_node(sc, config, _bus_options.spec(args), n, args.out, args.fmi, args.wait,
                              stop=stop, on_ready=ready, scheduling=sched,
@@ -63,7 +73,7 @@ def run(args) -> int:
     except plant.RigError as e:
         print(f"hil plant: {e}", file=sys.stderr)
         return 1
-    if not args.ready:
+    if not (args.ready or args.supervised):
         print(json.dumps({k: rep[k] for k in ("ticks", "completed", "rmse", "tick_lateness_us", "overruns")},
                          indent=2))
     return 0 if rep["completed"] else 1

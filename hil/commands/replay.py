@@ -18,7 +18,11 @@ import json
 import math
 import pathlib
 
+from hil.commands import _values
+
 HELP = "decode a capture (.log/.asc/.blf) and plot angles, codes and counters against time"
+#: the libraries it loads, imported by hil.cli with the signals held
+IMPORTS = ("numpy", "can", "cantools")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -27,7 +31,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-plot", action="store_true", help="only print the figures")
     p.add_argument("--encoder-bits", type=int, default=14, metavar="N",
                    help="encoder resolution for the angles (default 14)")
-    p.add_argument("--bitrate", type=int, default=1_000_000, help="bitrate for the load figure (default 1000000)")
+    p.add_argument("--bitrate", type=_values.number(10_000, 1_000_000, "bit/s", whole=True), default=1_000_000,
+                   help="bitrate for the load figure (default 1000000)")
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
 
 

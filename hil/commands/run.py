@@ -40,6 +40,8 @@ import sys
 from hil.commands import _bus_options, _firmware_options
 
 HELP = "run the CAN rig: plant, controller and capture as separate processes (the main job)"
+#: the libraries it loads, imported by hil.cli with the signals held
+IMPORTS = ("numpy",)  # the nodes import their own; the summary's lock-step run and plot come after the run
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

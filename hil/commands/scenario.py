@@ -25,6 +25,11 @@ import time
 HELP = "run the paper's scenarios 4.1-4.3 and print Tables 2-4 beside the paper"
 
 
+def IMPORTS(args) -> tuple[str, ...]:  # noqa: N802 - the name hil.cli looks for
+    """The libraries it loads (hil.cli imports them with the signals held)."""
+    return ("numpy",) if args.list else ("numpy", "fmpy") if args.no_plots else ("numpy", "fmpy", "matplotlib")
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("name", nargs="?", help="fixed-point | vibration | energy | all | path/to/scenario.toml")
     p.add_argument("--list", action="store_true", help="list the built-in scenarios and exit")
@@ -72,7 +77,8 @@ def run(args) -> int:
     with PlantFMU(fmi_version=args.fmi) as plant:
         for sc in scenarios:
             folder = pathlib.Path(args.out) / sc.name
-            with run_folder(folder, "hil scenario", {"scenario": sc.name, "source": str(sc.source)}):
+            with run_folder(folder, "hil scenario", {"scenario": sc.name, "source": str(sc.source),
+                                                     "solver": "accurate"}):
                 out_json[sc.name] = _run_one(sc, plant, folder, args, show)
     if args.json:
         print(json.dumps(report.json_safe(out_json if len(out_json) > 1 else next(iter(out_json.values()))),
@@ -84,6 +90,7 @@ def _run_one(sc, plant, folder: pathlib.Path, args, show: bool) -> dict:
     """One scenario into its folder: CSVs, plots, results.json; returns its numbers."""
     from hil import report
     from hil import scenario as S
+    from plant_fmu.solver import ACCURATE
 
     t0 = time.perf_counter()
 
@@ -96,6 +103,7 @@ def _run_one(sc, plant, folder: pathlib.Path, args, show: bool) -> dict:
     if show:
         print("\r" + " " * 40 + "\r", end="", file=sys.stderr)
     data = result.to_json()
+    data["solver"] = ACCURATE.to_json()  # the FMU's default: the paper's tables are reproduced with it
     data["wall_time_s"] = wall_s
     data["real_time_factor"] = sum(len(r.u_a) for r in result.runs.values()) * sc.period_s / wall_s
     files = report.write_csv(result, folder)

@@ -32,15 +32,23 @@ import pathlib
 import shutil
 import sys
 
+from hil.commands import _values
+
 HELP = "map a gain table over latency, period, quantization, word length, bus: in parallel or on Dask"
+
+
+def IMPORTS(args) -> tuple[str, ...]:  # noqa: N802 - the name hil.cli looks for
+    """The libraries it loads (hil.cli imports them with the signals held); a run imports the points' before the
+    workers fork, so that they inherit them."""
+    return ("numpy", "matplotlib") if args.plot else ("numpy", "scipy.linalg", "fmpy", "matplotlib")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("file", nargs="?", help="sweep file (TOML)")
     p.add_argument("--out", metavar="DIR", help="output folder (default runs/sweep-NAME)")
-    p.add_argument("--workers", type=int, default=os.cpu_count() or 1, metavar="N",
+    p.add_argument("--workers", type=_values.number(1, 256, whole=True), default=os.cpu_count() or 1, metavar="N",
                    help=f"worker processes (default: all cores, {os.cpu_count()})")
-    p.add_argument("--dask", metavar="ADDRESS", help="run the points on a dask.distributed scheduler, "
+    p.add_argument("--dask", type=_values.text("a scheduler address"), metavar="ADDRESS", help="run the points on a dask.distributed scheduler, "
                                                      "e.g. tcp://127.0.0.1:8786")
     p.add_argument("--resume", metavar="DIR", help="run only the points missing from DIR/results.csv")
     p.add_argument("--plot", metavar="DIR", help="redraw a map from DIR/results.csv without running")
@@ -63,7 +71,8 @@ def run(args) -> int:
 
     if args.plot:
         folder = pathlib.Path(args.plot)
-        sweep = W.load(folder / "sweep.toml")
+        base = _manifest_settings(folder).get("gains_base_dir")
+        sweep = W.load(folder / "sweep.toml", base_dir=base if isinstance(base, str) else None)
         rows = W.read_results(folder / "results.csv")
         if not rows:
             raise InputError(f"{folder}/results.csv: no points to plot")
@@ -85,9 +94,11 @@ def run(args) -> int:
         source = folder / "sweep.toml"
         if not source.exists():
             raise InputError(f"--resume {folder}: no sweep.toml there (not a sweep folder)")
-        latency = args.latency or _manifest_latency(folder)
-        sweep = W.load(source, latency_auto=latency == "auto")
-        with run_folder(folder, "hil sweep --resume", {"sweep": str(source), "latency": latency}) as state:
+        before = _manifest_settings(folder)
+        latency = args.latency or before.get("latency")
+        base = before.get("gains_base_dir")  # where the original file's relative gain-table paths point
+        sweep = W.load(source, latency_auto=latency == "auto", base_dir=base if isinstance(base, str) else None)
+        with run_folder(folder, "hil sweep --resume", _settings(sweep, latency, base)) as state:
             return _execute(args, sweep, folder, state)
     if not args.file:
         raise InputError("give a sweep file, --resume DIR or --plot DIR")
@@ -95,21 +106,29 @@ def run(args) -> int:
     sweep = W.load(args.file, latency_auto=auto)
     folder = pathlib.Path(args.out or f"runs/sweep-{sweep.name}")
     check_output_folder(folder)
-    with run_folder(folder, "hil sweep", {"sweep": str(sweep.path), "latency": args.latency}) as state:
+    base = str(sweep.path.resolve().parent)
+    with run_folder(folder, "hil sweep", _settings(sweep, args.latency, base)) as state:
         if (folder / "results.csv").exists():
             raise InputError(f"--out {folder}: has results.csv already; use --resume {folder} or another --out")
-        shutil.copyfile(sweep.path, folder / "sweep.toml")
-        sweep = W.load(folder / "sweep.toml", latency_auto=auto)  # gain-table paths relative to the copy
+        shutil.copyfile(sweep.path, folder / "sweep.toml")  # the copy --resume and --plot read
         return _execute(args, sweep, folder, state)
 
 
-def _manifest_latency(folder: pathlib.Path) -> str | None:
+def _settings(sweep, latency, base_dir) -> dict:
+    """What the manifest records: the file, --latency, where its gain-table paths
+    point, and the plant's solver mode with its error (plant_fmu/solver.py)."""
+    return {"sweep": str(sweep.path), "latency": latency, "gains_base_dir": base_dir,
+            "solver": sweep.solver.to_json()}
+
+
+def _manifest_settings(folder: pathlib.Path) -> dict:
     import json
 
     try:
-        return json.loads((folder / "manifest.json").read_text()).get("settings", {}).get("latency")
+        settings = json.loads((folder / "manifest.json").read_text()).get("settings", {})
     except (OSError, ValueError, AttributeError):
-        return None
+        return {}
+    return settings if isinstance(settings, dict) else {}
 
 
 def _execute(args, sweep, folder, state) -> int:

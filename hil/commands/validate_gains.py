@@ -41,6 +41,8 @@ import sys
 from hil.commands import _firmware_options
 
 HELP = "check a gain table before flashing: CRC, quantization, headroom, stability, scenarios"
+#: the libraries it loads, imported by hil.cli with the signals held
+IMPORTS = ("numpy", "scipy.linalg", "fmpy")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -48,6 +50,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     _firmware_options.add(p)
     _firmware_options.add_engine(p)
     v = p.add_argument_group("validation")
+    v.add_argument("--backend", choices=("c", "python"), default="c",
+                   help="check 5's firmware: c (default), the C reference with the emulator's statistics; "
+                        "python, the emulator itself (the same codes and statistics, about 20 times slower)")
     v.add_argument("--design", metavar="FILE", help="float design JSON (default: the paper's appendix gains)")
     v.add_argument("--scenarios", default="fixed-point,vibration", metavar="LIST",
                    help="scenarios for check 5, comma-separated (default fixed-point,vibration)")
@@ -113,7 +118,7 @@ def run(args) -> int:
                                envelope={"angle_error_rad": args.envelope_angle,
                                          "velocity_rad_s": args.envelope_velocity},
                                fmi_version=args.fmi, progress=progress, keep_runs=True, engine=args.engine,
-                               solver=_firmware_options.solver(args))
+                               solver=_firmware_options.solver_mode(args), backend=args.backend)
     except FirmwareConfigError as e:  # the table's period made the options impossible
         raise InputError(f"{args.file}: {_firmware_options.explain(e, 'at the period of this table')}") from None
     if show:

@@ -12,6 +12,8 @@ from __future__ import annotations
 import argparse
 
 HELP = "create the vcan0 interface (SocketCAN) where the kernel supports it"
+#: the libraries it loads, imported by hil.cli with the signals held
+IMPORTS = ()
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -28,6 +28,7 @@ class Stop:
     def __init__(self):
         self.requested = False
         self.signal = None
+        self.reason: str | None = None  # why, in words
 
     def install(self) -> "Stop":
         for sig in (signal.SIGTERM, signal.SIGINT):
@@ -37,6 +38,7 @@ class Stop:
     def _set(self, signum, frame):
         self.requested = True
         self.signal = signum
+        self.reason = f"signal {signum}"
 
 
 def serve(bus, node, period_s: float, latency_ticks: float, stop: Stop, trigger: str = "sync",
@@ -86,9 +88,9 @@ def serve(bus, node, period_s: float, latency_ticks: float, stop: Stop, trigger:
         put(*contract.encode(F.HB_CTRL, {"state": F.HEARTBEAT_STATES[state]}, hb_alive))
         hb_alive = (hb_alive + 1) & 0xF
 
-    heartbeat("ready")
     if on_ready:
-        on_ready()
+        on_ready()  # before the first frame: a supervised node waits here for the word to go
+    heartbeat("ready")
     with collector_paused():
         while not stop.requested and (end is None or time.time() < end):
             now = time.time()

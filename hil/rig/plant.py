@@ -46,7 +46,7 @@ class RealTimeClock:
 
     def __call__(self, k: int) -> None:
         if self.stop is not None and self.stop.requested:
-            raise StopRun(f"signal {self.stop.signal}")
+            raise StopRun(self.stop.reason or f"signal {self.stop.signal}")
         deadline = self.start_s + k * self.period_s
         now = time.time()
         if now > deadline:
@@ -236,7 +236,8 @@ def run_node(scenario, config, bus_spec, n_ticks: int, out_dir, fmi_version: int
             if on_ready:
                 on_ready()
             if not link.wait_for_controller(wait_s, stop):
-                why = f"signal {stop.signal} before the first tick" if stop is not None and stop.requested else \
+                stopped = stop is not None and stop.requested
+                why = f"{stop.reason or stop.signal} before the first tick" if stopped else \
                     (f"no controller heartbeat (FA_HB_CTRL) on {bus_spec.interface} {bus_spec.resolved_channel} "
                      f"within {wait_s:g} s")
                 _write_json(out_dir / "plant.json", {"scenario": scenario.name, "ticks": 0, "completed": False,

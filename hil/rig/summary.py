@@ -19,6 +19,7 @@ import numpy as np
 
 from bus import capture as C
 from bus import frames as F
+from plant_fmu.solver import ACCURATE
 
 ELEMENTS = ("link1", "link2", "motor1", "motor2")
 
@@ -74,7 +75,7 @@ def build(out: pathlib.Path, outcome: dict, bus_json: dict, config, scenario, lo
         "frames": frames, "frames_total": cap["frames_total"] if cap else 0,
         "bus_load_percent": cap["bus_load_percent"] if cap else None,
         "bus_load_worst_case_percent": worst["load_percent"], "bus_fits": worst["fits"],
-        "controller": ctrl, "lockstep": lockstep,
+        "controller": ctrl, "lockstep": lockstep, "solver": ACCURATE.to_json(),  # the plant node's, the FMU's default
         "faults": {"plant": plant.get("faults", []), "controller": ctrl.get("faults", []),
                    "nodes": outcome.get("node_faults", [])},
         "watchdogs": {"ticks_at_zero_current": plant.get("ticks_at_zero_current"),
@@ -113,13 +114,13 @@ def lockstep_agreement(scenario, config, table, backend_name: str, median_age: f
     if median_age is None or not rig_rmse:
         return None
     from firmware_model.backends import create
-    from hil.lockstep import run_firmware_loop
+    from hil.native import run_native
     from plant_fmu.fmu import PlantFMU
 
     cfg = config.replace(latency_ticks=float(median_age))
     fw = create(backend_name, cfg, table, scenario.theta1_rad, scenario.theta2_rad)
-    with PlantFMU(fmi_version=fmi_version) as plant:
-        lr = run_firmware_loop(plant, scenario, fw, cfg, n_steps=n_ticks)
+    with PlantFMU(fmi_version=fmi_version) as plant:  # the compiled loop, the rig plant's (adaptive) solver
+        lr = run_native(plant, scenario, fw, cfg, n_steps=n_ticks)
     m = lr.run.metrics()["rmse"]
     diff = {el: abs(rig_rmse[el] - m[el]) / m[el] * 100.0 for el in ELEMENTS if m[el] > 0}
     return {"latency_ticks": float(median_age), "rmse": m, "rig_rmse": rig_rmse, "difference_percent": diff,

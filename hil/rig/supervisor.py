@@ -1,9 +1,13 @@
 """``hil run``: the rig's three nodes as separate OS processes, supervised.
 
-Start order: a keeper per CPU (``idle_cpus``, :mod:`hil.rig.idle`), the
-capture (so that it sees every frame), the controller, the plant (which
-waits for the controller's heartbeat before its first tick).
-Each child prints READY once it is on the bus. The run ends when the plant
+Start: a keeper per CPU (``idle_cpus``, :mod:`hil.rig.idle`) and the
+transport's server, if any; then the capture, the controller and the plant
+at once (``--supervised``, :mod:`hil.rig.startup`), so that their imports,
+FMU and bus set-up overlap. Each prints READY once set up; once the capture
+listens (so that it sees every frame), the controller and then the plant
+get GO on their stdin and start sending (the plant waits for the
+controller's heartbeat before its first tick). A node whose stdin ends (the
+supervisor gone, even by SIGKILL) stops as on SIGTERM. The run ends when the plant
 has run its duration; then the controller and the capture get SIGTERM, stop
 cleanly (the capture flushes and closes its files) and the supervisor writes
 the run folder's summary. Ctrl-C or SIGTERM to the supervisor stops all three
@@ -27,6 +31,7 @@ import time
 from bus.files import atomic_write
 
 STOP_GRACE_S = 5.0
+READY_TIMEOUT_S = 30.0  # for each node to be set up (imports, FMU, bus)
 
 
 class RigFailed(RuntimeError):
@@ -41,10 +46,11 @@ class Child:
     ready: threading.Event = dataclasses.field(default_factory=threading.Event)
     stderr: list[str] = dataclasses.field(default_factory=list)
     log: bool = True  # its stderr also goes to <name>.stderr in the run folder
+    supervised: bool = False  # --supervised: it waits for GO on stdin, and stops when stdin ends
 
     def start(self, log_dir: pathlib.Path) -> None:
-        self.proc = subprocess.Popen(self.argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                     stderr=subprocess.PIPE, text=True, bufsize=1)
+        self.proc = subprocess.Popen(self.argv, stdin=subprocess.PIPE if self.supervised else subprocess.DEVNULL,
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, bufsize=1)
         threading.Thread(target=self._read_stdout, daemon=True).start()
         threading.Thread(target=self._read_stderr, args=(log_dir / f"{self.name}.stderr" if self.log else None,),
                          daemon=True).start()
@@ -76,6 +82,16 @@ class Child:
                                 + self.said())
         raise RigFailed(f"{self.name} was not ready within {timeout_s:g} s" + self.said())
 
+    def go(self) -> None:
+        """The word to start sending (hil.rig.startup)."""
+        from hil.rig.startup import GO
+
+        try:
+            self.proc.stdin.write(GO + "\n")
+            self.proc.stdin.flush()
+        except (BrokenPipeError, OSError):
+            pass  # it is gone: the next check names it
+
     def said(self) -> str:
         return (": " + " | ".join(self.stderr[-3:])) if self.stderr else ""
 
@@ -89,6 +105,9 @@ class Child:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait()
+        if self.proc.stdin is not None:
+            with contextlib.suppress(OSError):
+                self.proc.stdin.close()
         return self.proc.returncode
 
 
@@ -121,12 +140,14 @@ def run_rig(out: pathlib.Path, plant_args: list[str], controller_args: list[str]
     children += [] if remote_server is None else [
         Child("remote", [sys.executable, "-m", "bus.remote", "--host", remote_server[0], "--port",
                          str(remote_server[1]), "--ready"])]
-    children.append(Child("capture", child_argv("capture", "--out", str(out), "--ready", *capture_args)))
+    nodes = [Child("capture", child_argv("capture", "--out", str(out), "--supervised", *capture_args),
+                   supervised=True)]
     if controller_args is not None:
-        children.append(Child("controller", child_argv("controller", "--ready", "--out", str(out / "controller.json"),
-                                                       *controller_args)))
-    children.append(Child("plant", child_argv("plant", "--ready", "--out", str(out), "--duration", repr(duration_s),
-                                              *plant_args)))
+        nodes.append(Child("controller", child_argv("controller", "--supervised", "--out",
+                                                    str(out / "controller.json"), *controller_args), supervised=True))
+    nodes.append(Child("plant", child_argv("plant", "--supervised", "--out", str(out), "--duration", repr(duration_s),
+                                           *plant_args), supervised=True))
+    children += nodes
     by = {c.name: c for c in children}
     interrupted = []
 
@@ -138,8 +159,15 @@ def run_rig(out: pathlib.Path, plant_args: list[str], controller_args: list[str]
     done: list[dict] = []
     try:
         for c in children:
+            if c not in nodes:  # the keepers and the transport's server come first, one by one
+                c.start(out)
+                c.wait_ready(READY_TIMEOUT_S)
+        for c in nodes:  # then the nodes at once: their set-up overlaps
             c.start(out)
-            c.wait_ready(30.0)
+        for c in nodes:  # the capture first: it listens before anything is sent
+            c.wait_ready(READY_TIMEOUT_S)
+        for c in nodes[1:]:
+            c.go()
         plant = by["plant"]
         t0, end = time.time(), time.time() + duration_s + 30.0
         todo = sorted(((f.at_s, i, f) for i, f in enumerate(node_faults)), key=lambda e: e[:2])

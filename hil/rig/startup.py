@@ -1,0 +1,69 @@
+"""How a node that ``hil run`` starts (``--supervised``) tells it is set up,
+waits for the word to go, and stops when its supervisor is gone.
+
+The supervisor starts the capture, the controller and the plant at once, so
+that their imports, the FMU and the bus are set up side by side instead of
+one after the other. Each prints ``READY`` on stdout once it is set up; the
+controller and the plant then send nothing until the supervisor writes
+``GO`` on their stdin, which it does once the capture listens, so that the
+capture still sees every frame. From then on a thread reads stdin to its
+end: the end comes when the supervisor closes it or dies, even by SIGKILL,
+and the node stops as on SIGTERM, so no node outlives a killed ``hil run``.
+"""
+
+from __future__ import annotations
+
+import os
+import select
+import signal
+import sys
+import threading
+
+READY = "READY"
+GO = "GO"
+#: what a node says of its stop when stdin ended: the supervisor closed it or is gone
+SUPERVISOR_GONE = "the supervisor closed stdin or is gone"
+
+
+def announce(stop, wait_for_go: bool = True) -> bool:
+    """Print READY; with ``wait_for_go``, block until GO arrives on stdin (False,
+    with ``stop`` requested, where stdin ends first or ``stop`` is requested by
+    a signal). Then watch stdin for its end in a thread."""
+    print(READY, flush=True)
+    fd = sys.stdin.fileno()
+    if wait_for_go:
+        line = b""
+        while not stop.requested:
+            ready, _, _ = select.select([fd], [], [], 0.1)
+            if not ready:
+                continue
+            chunk = os.read(fd, 64)
+            if not chunk:
+                _gone(stop)
+                return False
+            line += chunk
+            if b"\n" in line:
+                break
+        if stop.requested:
+            return False
+        if line.split(b"\n", 1)[0].strip() != GO.encode():
+            _gone(stop)
+            return False
+    threading.Thread(target=_watch, args=(fd, stop), name="supervisor-watch", daemon=True).start()
+    return True
+
+
+def _watch(fd: int, stop) -> None:
+    try:
+        while os.read(fd, 64):
+            pass
+    except OSError:
+        pass
+    _gone(stop)
+
+
+def _gone(stop) -> None:
+    if not stop.requested:
+        stop.requested = True
+        stop.signal = signal.SIGTERM
+        stop.reason = SUPERVISOR_GONE
