@@ -10,6 +10,48 @@ import pathlib
 import tempfile
 
 
+#: the largest input text file the tools read (a design, a weight matrix, a sweep file is a few KB)
+MAX_INPUT_BYTES = 1 << 20
+
+
+class UnreadableFile(ValueError):
+    """An input file that is not a small regular text file: names it and why."""
+
+
+def read_input_bytes(path, what: str, max_bytes: int = MAX_INPUT_BYTES) -> bytes:
+    """The bytes of a small input file. A directory, a FIFO, a device
+    (/dev/zero) or a file over ``max_bytes`` is refused with the file and
+    ``what`` it should be named, before anything is read that could block or
+    fill the memory."""
+    import stat
+
+    path = pathlib.Path(path)
+    try:
+        st = os.stat(path)
+    except OSError as e:
+        raise UnreadableFile(f"{path}: cannot read ({e.strerror})") from None
+    if not stat.S_ISREG(st.st_mode):
+        kind = "a directory" if stat.S_ISDIR(st.st_mode) else "not a regular file (a FIFO, socket or device)"
+        raise UnreadableFile(f"{path}: {kind}; {what} is a regular file")
+    if st.st_size > max_bytes:
+        raise UnreadableFile(f"{path}: {st.st_size} bytes; {what} is at most {max_bytes} bytes")
+    try:
+        with open(path, "rb") as f:
+            return f.read(max_bytes + 1)
+    except OSError as e:
+        raise UnreadableFile(f"{path}: cannot read ({e.strerror})") from None
+
+
+def read_input(path, what: str, max_bytes: int = MAX_INPUT_BYTES) -> str:
+    """The UTF-8 text of a small input file (:func:`read_input_bytes`); bytes
+    that are not UTF-8 are refused with the file named."""
+    data = read_input_bytes(path, what, max_bytes)
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise UnreadableFile(f"{path}: not UTF-8 text ({e.reason} at byte {e.start}); expected {what}") from None
+
+
 @contextlib.contextmanager
 def atomic_write(path: pathlib.Path, mode: str = "w"):
     """Write to a temporary file beside ``path``, then rename it into place."""

@@ -198,29 +198,18 @@ def read(path: pathlib.Path) -> GainTable:
     """Decode any of the three encodings, checking dimensions, ranges, CRC and
     finiteness. Only a regular file of at most 1 MiB is read (a FIFO, a
     device or a directory is refused before it is opened)."""
-    import os
-    import stat
+    from bus.files import UnreadableFile, read_input_bytes
 
     path = pathlib.Path(path)
     try:
-        st = os.stat(path)
-    except OSError as e:
-        raise GainTableError(f"{path}: cannot read ({e.strerror})") from None
-    if not stat.S_ISREG(st.st_mode):
-        kind = "a directory" if stat.S_ISDIR(st.st_mode) else "not a regular file (a FIFO, socket or device)"
-        raise GainTableError(f"{path}: {kind}; a gain table is a .h, .json or .bin file")
-    if st.st_size > MAX_FILE_BYTES:
-        raise GainTableError(f"{path}: {st.st_size} bytes; a gain table is at most {MAX_FILE_BYTES} bytes")
-    if st.st_size == 0:
+        data = read_input_bytes(path, "a gain table (.h, .json or .bin)", MAX_FILE_BYTES)
+    except UnreadableFile as e:
+        raise GainTableError(str(e)) from None
+    if not data:
         raise GainTableError(f"{path}: empty file")
     suffix = path.suffix.lower()
     if suffix not in (".bin", ".json", ".h"):
         raise GainTableError(f"{path}: unknown suffix {suffix!r}; use .h, .json or .bin")
-    try:
-        with open(path, "rb") as f:
-            data = f.read(MAX_FILE_BYTES + 1)
-    except OSError as e:
-        raise GainTableError(f"{path}: cannot read ({e.strerror})") from None
     if suffix == ".bin":
         return _from_binary(data, path)
     if suffix == ".json":

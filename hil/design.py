@@ -41,12 +41,14 @@ def load_gains(path) -> np.ndarray:
 
     from hil.errors import InputError
 
+    from bus.files import UnreadableFile, read_input
+
     p = pathlib.Path(path)
     try:
-        d = json.loads(p.read_text())
-    except OSError as e:
-        raise InputError(f"{p}: cannot read ({e.strerror})") from None
-    except json.JSONDecodeError as e:
+        d = json.loads(read_input(p, "a design JSON (hil design --out)"))
+    except UnreadableFile as e:
+        raise InputError(str(e)) from None
+    except (json.JSONDecodeError, RecursionError) as e:
         raise InputError(f"{p}: not valid JSON ({e})") from None
     if not isinstance(d, dict):
         raise InputError(f"{p}: expected a JSON object with K_lqr and K_i")

@@ -153,16 +153,19 @@ def load(path: str | pathlib.Path, latency_auto: bool = False, base_dir: str | p
     file's folder; a run folder's copy names the original's)."""
     path = pathlib.Path(path)
     base_dir = pathlib.Path(base_dir) if base_dir is not None else path.parent
+    from bus.files import UnreadableFile, read_input
+
+    if not path.exists() and not path.is_symlink():
+        raise SweepError(f"{path}: no such file")
     try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise SweepError(f"{path}: no such file") from None
-    except (IsADirectoryError, UnicodeDecodeError, OSError) as e:
-        raise SweepError(f"{path}: cannot read ({e})") from None
+        text = read_input(path, "a sweep file (TOML)")
+    except UnreadableFile as e:
+        raise SweepError(str(e)) from None
     try:
         data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise SweepError(f"{path}: not valid TOML ({e})") from None
+    except (tomllib.TOMLDecodeError, RecursionError) as e:
+        raise SweepError(f"{path}: not valid TOML ({'nested too deeply' if isinstance(e, RecursionError) else e})") \
+            from None
 
     def err(key: str, msg: str, table: str | None = None) -> SweepError:
         line = _line_of(text, key, table)
@@ -175,6 +178,9 @@ def load(path: str | pathlib.Path, latency_auto: bool = False, base_dir: str | p
     name = data.get("name", path.stem)
     if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_.-]+", name):
         raise err("name", f"expected a plain name (letters, digits, _ . -), got {name!r}")
+    for key in ("scenario", "gains", "name", "backend", "engine", "solver"):
+        if key in data and not isinstance(data[key], str):
+            raise err(key, f"expected text, got {data[key]!r}")
     try:
         sc = S.load(data.get("scenario", "fixed-point"))
     except S.ScenarioError as e:
@@ -298,7 +304,10 @@ def _values(v, key: str, err) -> list:
             raise err(key, "range bounds and step must be finite numbers", "axes")
         if step <= 0 or b < a:
             raise err(key, f"range needs step > 0 and stop >= start, got {v}", "axes")
-        n = int(math.floor((b - a) / step + 1e-9)) + 1
+        span = (b - a) / step
+        if not math.isfinite(span) or span + 1 > MAX_POINTS:
+            raise err(key, f"range of more than {MAX_POINTS} values", "axes")
+        n = int(math.floor(span + 1e-9)) + 1
         if n > MAX_POINTS:
             raise err(key, f"range of {n} values", "axes")
         v = [a + i * step for i in range(n)]
@@ -397,9 +406,16 @@ def _worker_plant(fmi_version: int = 3):
     """One FMU per worker process, reset between points."""
     global _PLANT
     if _PLANT is None:
+        import atexit
+        from multiprocessing import util
+
         from plant_fmu.fmu import PlantFMU
 
         _PLANT = PlantFMU(fmi_version=fmi_version)
+        # its extracted FMU folder goes with the process: a pool worker ends through multiprocessing's exit
+        # function (its finalizers run, atexit's do not), the parent or a Dask worker through atexit
+        util.Finalize(None, _PLANT.close, exitpriority=10)
+        atexit.register(_PLANT.close)
     return _PLANT
 
 
@@ -452,10 +468,19 @@ def row(spec: RunSpec, index: int, point: dict, metrics: dict) -> dict:
 
 
 def read_results(path: pathlib.Path) -> list[dict]:
+    """The rows of a results.csv (none if it does not exist). A file that is not
+    one (not text, not CSV, not a regular file) is a SweepError naming it;
+    rows without a whole-number ``point`` are left out, so --resume runs them again."""
+    from bus.files import UnreadableFile, read_input
+
     if not path.exists():
         return []
-    with open(path, newline="") as f:
-        return list(csv.DictReader(f))
+    try:
+        text = read_input(path, "a sweep's results.csv", max_bytes=1 << 30)
+        rows = list(csv.DictReader(text.splitlines()))
+    except (UnreadableFile, csv.Error) as e:
+        raise SweepError(f"{path}: not a sweep's results.csv ({e})") from None
+    return [r for r in rows if isinstance(r.get("point"), str) and r["point"].isdigit()]
 
 
 def write_results(path: pathlib.Path, cols: list[str], rows: list[dict]) -> None:
@@ -496,7 +521,7 @@ def execute(sweep: Sweep, out: pathlib.Path, workers: int = 1, dask_address: str
     path = out / "results.csv"
     cols = columns(sweep)
     points = sweep.points()
-    have = {int(r["point"]): r for r in read_results(path) if r.get("point", "").isdigit()}
+    have = {int(r["point"]): r for r in read_results(path)}
     have = {i: r for i, r in have.items() if i < len(points)}
     specs = {i: sweep.spec(p) for i, p in enumerate(points) if i not in have}
     todo = list(specs.items())

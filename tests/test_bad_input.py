@@ -287,3 +287,49 @@ def test_values_that_cannot_be_meant_are_refused(tmp_path, argv, words):
     r = subprocess.run([*HIL, *[a.format(table=table) for a in argv]], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and words in r.stderr and "Traceback" not in r.stderr, (r.returncode, r.stderr[-800:])
     assert time.time() - t0 < 30
+
+
+@pytest.mark.parametrize("kind", ["gains number", "scenario number", "huge range", "deep nesting", "dev zero",
+                                  "fifo", "q number", "q dev zero", "design dev zero", "bad results"])
+def test_hostile_sweep_and_design_inputs_are_named(tmp_path, kind):
+    """Inputs that used to raise (TypeError, OverflowError, RecursionError,
+    AttributeError) or to read until memory ran out or block for ever: each
+    refused with exit 2 within seconds, the file or key named, no traceback."""
+    s = tmp_path / "s.toml"
+    base = 'name = "s"\nscenario = "fixed-point"\nhorizon_s = 0.2\n[axes]\nlatency_ticks = [0, 1]\n'
+    argv = ["sweep", str(s), "--out", str(tmp_path / "out"), "--quiet"]
+    name = str(s)
+    if kind == "gains number":
+        s.write_text("gains = 5\n" + base)
+        name = "gains"
+    elif kind == "scenario number":
+        s.write_text(base.replace('scenario = "fixed-point"', "scenario = 5"))
+        name = "scenario"
+    elif kind == "huge range":
+        s.write_text(base.replace("[0, 1]", "{start = 0, stop = 1e308, step = 1e-308}"))
+        name = "latency_ticks"
+    elif kind == "deep nesting":
+        s.write_text(base.replace("[0, 1]", "[" * 5000 + "]" * 5000))
+    elif kind == "dev zero":
+        argv[1] = name = "/dev/zero"
+    elif kind == "fifo":
+        os.mkfifo(tmp_path / "f.toml")
+        argv[1] = name = str(tmp_path / "f.toml")
+    elif kind in ("q number", "q dev zero"):
+        q = tmp_path / "q.json"
+        q.write_text("5")
+        argv = ["design", "--q", "/dev/zero" if kind == "q dev zero" else str(q)]
+        name = "/dev/zero" if kind == "q dev zero" else str(q)
+    elif kind == "design dev zero":
+        h = tmp_path / "t.h"
+        G.write(TABLE, h)
+        argv = ["validate-gains", str(h), "--design", "/dev/zero"]
+        name = "/dev/zero"
+    else:  # a run folder whose results.csv is random bytes: --resume names it
+        s.write_text(base)
+        out = tmp_path / "out"
+        assert subprocess.run([*HIL, *argv], capture_output=True, timeout=120).returncode == 0
+        (out / "results.csv").write_bytes(bytes(range(256)) * 8)
+        argv, name = ["sweep", "--resume", str(out), "--quiet"], "results.csv"
+    r = subprocess.run([*HIL, *argv], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and name in r.stderr and "Traceback" not in r.stderr, (r.returncode, r.stderr[-800:])

@@ -244,7 +244,8 @@ def _wait_for_ticks(out: pathlib.Path, n: int = 500, timeout_s: float = 60.0) ->
 
 def test_sigterm_stops_the_rig_cleanly(tmp_path):
     """SIGTERM 2 s into a 30 s run: every node stops, the capture is complete
-    and readable, the summary says the run did not complete and why, exit 1."""
+    and readable, the summary says the run did not complete and why, exit
+    143 (128 + SIGTERM, as every command)."""
     import signal
 
     out = tmp_path / "stopped"
@@ -254,7 +255,7 @@ def test_sigterm_stops_the_rig_cleanly(tmp_path):
     _wait_for_ticks(out)
     p.send_signal(signal.SIGTERM)
     stdout, stderr = p.communicate(timeout=60)
-    assert p.returncode == 1, stderr[-2000:]
+    assert p.returncode == 143, stderr[-2000:]
     s = json.loads((out / "summary.json").read_text())
     assert not s["completed"] and "interrupted" in s["reason"]
     assert 0 < s["ticks"] < 30000 and s["frames"][F.SYNC]["captured"] == s["ticks"]

@@ -186,3 +186,19 @@ def test_gain_tables_beside_the_sweep_file(tmp_path):
     assert r.returncode == 0, r.stderr
     r = _run(["--plot", str(out), "--x", "latency_ticks", "--y", "gains"])
     assert r.returncode == 0, r.stderr
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_sweep_leaves_no_extracted_fmu_behind(tmp_path, workers):
+    """Each process that runs points extracts the FMU once into $TMPDIR; it is
+    removed when the process ends (pool workers and the parent alike)."""
+    import os
+
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    path = write(tmp_path, TINY)
+    r = subprocess.run([sys.executable, "-m", "hil", "sweep", str(path), "--out", str(tmp_path / "o"), "--workers",
+                        str(workers), "--quiet"], capture_output=True, text=True, timeout=600,
+                       env={**os.environ, "TMPDIR": str(tmp)})
+    assert r.returncode == 0, r.stderr
+    assert list(tmp.iterdir()) == []

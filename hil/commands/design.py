@@ -49,14 +49,18 @@ def read_weight(text: str, key: str, n: int):
 
     path = pathlib.Path(text)
     if path.suffix in (".json", ".toml") or path.exists():
+        from bus.files import UnreadableFile, read_input
+
         try:
-            raw = path.read_text()
-        except OSError as e:
-            raise InputError(f"{path}: cannot read ({e.strerror})") from None
+            raw = read_input(path, f"a {key} matrix (JSON or TOML)")
+        except UnreadableFile as e:
+            raise InputError(str(e)) from None
         try:
             data = json.loads(raw) if path.suffix == ".json" else tomllib.loads(raw)
-        except (json.JSONDecodeError, tomllib.TOMLDecodeError) as e:
+        except (json.JSONDecodeError, tomllib.TOMLDecodeError, RecursionError) as e:
             raise InputError(f"{path}: not valid {path.suffix[1:].upper()} ({e})") from None
+        if not isinstance(data, dict):
+            raise InputError(f"{path}: expected an object with a field '{key}', got {type(data).__name__}")
         if key not in data:
             raise InputError(f"{path}: no field '{key}'")
         value, where = data[key], f"{path}: field '{key}'"
@@ -66,7 +70,10 @@ def read_weight(text: str, key: str, n: int):
         except ValueError:
             raise InputError(f"--{key.lower()}: expected a file or comma-separated numbers, got {text!r}") from None
         where = f"--{key.lower()}"
-    m = np.asarray(value, dtype=float)
+    try:
+        m = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise InputError(f"{where}: expected numbers (a diagonal or a matrix)") from None
     if m.ndim == 1:
         m = np.diag(m)
     if m.shape != (n, n):

@@ -72,6 +72,8 @@ def run(args) -> int:
                              faults=_firmware_options.fault_plan(args, sc))
     except plant.RigError as e:
         print(f"hil plant: {e}", file=sys.stderr)
+        if stop.requested and isinstance(stop.signal, int):  # stopped before its first tick: 130 / 143
+            return 128 + int(stop.signal)
         return 1
     if not (args.ready or args.supervised):
         print(json.dumps({k: rep[k] for k in ("ticks", "completed", "rmse", "tick_lateness_us", "overruns")},

@@ -116,6 +116,8 @@ def run(args) -> int:
             print("\r" + " " * 40 + "\r", end="", file=sys.stderr)
         s = _summarise(args, out, sc, config, table, bus, outcome)
         state.completed, state.reason = s["completed"], s["reason"]
+    if outcome.get("signal"):  # Ctrl-C or SIGTERM: the summary is written, the exit code says it was stopped
+        return 128 + int(outcome["signal"])
     return 0 if s["completed"] else 1
 
 

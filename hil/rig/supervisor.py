@@ -217,6 +217,7 @@ def run_rig(out: pathlib.Path, plant_args: list[str], controller_args: list[str]
     idle = [{"cpu": cpu, "exit_code": codes.pop(c.name, None), "said": " | ".join(c.stderr)}
             for cpu, c in zip(idle_cpus, keepers)]
     return {"completed": completed, "reason": reason, "exit_codes": codes, "interrupted": bool(interrupted),
+            "signal": interrupted[0] if interrupted else None,
             "node_faults": done, "idle": idle}
 
 
