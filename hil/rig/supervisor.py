@@ -211,6 +211,9 @@ def run_rig(out: pathlib.Path, plant_args: list[str], controller_args: list[str]
         for c in reversed(children):
             if c.alive:
                 c.proc.send_signal(signal.SIGCONT)  # a paused child must be able to stop
+                if c in keepers:  # at SCHED_IDLE a busy host can starve it past the grace: it must run to stop
+                    with contextlib.suppress(OSError):
+                        os.sched_setscheduler(c.proc.pid, os.SCHED_OTHER, os.sched_param(0))
             codes[c.name] = c.stop()
         for s, h in old.items():
             signal.signal(s, h)
