@@ -308,7 +308,7 @@ def run_closed_loop(plant, scenario: Scenario, controller: str, params: Params, 
     law = LqrKiLaw(gains.k_lqr, gains.k_i, scenario.desired_state, scenario.period_s)
     link = loop.LockstepLink(law, 0.0, tuple)
     if solver is not None:
-        params = {**(params.as_dict() if isinstance(params, Params) else params), **solver.fmu_params}
+        params = solver.plant_values(params)
     r = loop.run(plant, scenario, lambda y: (y,), link, params, progress=progress)
     label = controller if variant == "flexible" else f"{controller}_{variant}"
     return Run(label, controller, variant, r.t_s, r.x, r.u_a, scenario.desired_state, r.energy, plant.params["kt"])

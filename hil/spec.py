@@ -117,10 +117,7 @@ def plant_params(spec: RunSpec, params=None) -> dict:
     """The FMU parameters of a point: the scenario's (or ``params``) and the solver mode."""
     from plant_fmu.reference import Params
 
-    params = params or Params(g=spec.scenario.g_mps2)
-    values = params.as_dict() if isinstance(params, Params) else dict(params)
-    values.update(spec.solver.fmu_params)
-    return values
+    return spec.solver.plant_values(params or Params(g=spec.scenario.g_mps2))
 
 
 def run_spec(spec: RunSpec, plant, params=None, progress=None, label: str | None = None):

@@ -44,6 +44,7 @@ from hil import scenario as S
 from hil import faults as X
 from hil.faults import FaultPlan
 from hil.spec import BACKEND_NAMES, ENGINES, METRICS, RunSpec, settle
+from plant_fmu.solver import FAST, SolverMode
 
 #: axis or fixed setting -> (type, unit note)
 SETTINGS = {
@@ -89,15 +90,7 @@ class Sweep:
     tables: dict[str, G.GainTable | None]  # gains value -> table (None: the paper's)
     faults: FaultPlan = FaultPlan()  # the file's [faults], in every point
     engine: str = "native"  # hil/native.py for the points it can run (no faults)
-    solver_substeps: int = 2  # the plant's solver (plant_fmu/solver.py): 0 adaptive, N fixed steps a tick
-    solver_first_step_s: float = 1e-5  # with N > 0: the first step, the rest graded (0: equal steps)
-
-    @property
-    def solver(self):
-        """The plant's :class:`plant_fmu.solver.SolverMode` for every point."""
-        from plant_fmu.solver import SolverMode
-
-        return SolverMode(self.solver_substeps, self.solver_first_step_s)
+    solver: SolverMode = FAST  # the plant's solver for every point (plant_fmu/solver.py)
 
     @property
     def axis_names(self) -> list[str]:
@@ -178,7 +171,7 @@ def load(path: str | pathlib.Path, latency_auto: bool = False, base_dir: str | p
     name = data.get("name", path.stem)
     if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_.-]+", name):
         raise err("name", f"expected a plain name (letters, digits, _ . -), got {name!r}")
-    for key in ("scenario", "gains", "name", "backend", "engine", "solver"):
+    for key in ("scenario", "gains"):  # the others are checked against their values below
         if key in data and not isinstance(data[key], str):
             raise err(key, f"expected text, got {data[key]!r}")
     try:
@@ -258,8 +251,7 @@ def load(path: str | pathlib.Path, latency_auto: bool = False, base_dir: str | p
     engine = data.get("engine", "native")
     if engine not in ENGINES:
         raise err("engine", f"expected one of {', '.join(map(repr, ENGINES))}, got {engine!r}")
-    mode = _solver(data, err)
-    sweep = Sweep(name, path, sc, backend, fixed, axes, tables, plan, engine, mode.substeps, mode.first_step_s)
+    sweep = Sweep(name, path, sc, backend, fixed, axes, tables, plan, engine, _solver(data, err))
     for point in sweep.points():  # every point must be a valid run, before any work starts
         try:
             build_spec(sweep, point)
@@ -275,6 +267,8 @@ def _solver(data: dict, err):
     ``solver_substeps`` and ``solver_first_step_us``."""
     from plant_fmu import solver as P
 
+    if "solver" in data and not isinstance(data["solver"], str):
+        raise err("solver", f"expected text, got {data['solver']!r}")
     if "solver_substeps" not in data:
         if "solver_first_step_us" in data:
             raise err("solver_first_step_us", "goes with solver_substeps")
@@ -284,13 +278,10 @@ def _solver(data: dict, err):
         return P.MODES[name]
     if "solver" in data:
         raise err("solver", "give solver or solver_substeps, not both")
-    substeps = data["solver_substeps"]
-    if isinstance(substeps, bool) or not isinstance(substeps, int) or not 0 <= substeps <= 1000:
-        raise err("solver_substeps", f"expected a whole number in [0, 1000] (0: adaptive), got {substeps!r}")
-    first_us = data.get("solver_first_step_us", 10.0)
-    if isinstance(first_us, bool) or not isinstance(first_us, (int, float)) or not 0 <= first_us <= 1e6:
-        raise err("solver_first_step_us", f"expected 0 (equal steps) to 1e6 us, got {first_us!r}")
-    return P.SolverMode(substeps, first_us * 1e-6 if substeps else 0.0)
+    try:
+        return P.SolverMode.parse(data["solver_substeps"], data.get("solver_first_step_us", 10.0))
+    except P.SolverError as e:
+        raise err(e.field, e.message) from None
 
 
 def _values(v, key: str, err) -> list:
@@ -395,7 +386,7 @@ def build_spec(sweep: Sweep, point: dict) -> RunSpec:
     if s.get("fault", "none") != "none":
         plan = plan.plus(X.parse(s["fault"]))
     return RunSpec(sc, table, cfg, sweep.backend, bitrate, framed=True, faults=plan, engine=sweep.engine,
-                   solver_substeps=sweep.solver_substeps, solver_first_step_s=sweep.solver_first_step_s)
+                   solver_substeps=sweep.solver.substeps, solver_first_step_s=sweep.solver.first_step_s)
 
 
 # -- running ----------------------------------------------------------------------------------------------

@@ -34,6 +34,7 @@ from hil import scenario as S
 from hil.loop import DIVERGED_RAD
 from hil.spec import RunSpec, run_spec, settle, stats_of
 from plant_fmu.reference import Params
+from plant_fmu.solver import DEFAULT as DEFAULT_SOLVER, SolverMode
 
 DEFAULT_SCENARIOS = ("fixed-point", "vibration")
 DEFAULT_RMSE_TOLERANCE = 0.05
@@ -76,7 +77,7 @@ class Report:
     firmware: dict | None
     design_source: str
     unreadable: bool = False
-    solver: dict | None = None  # the plant's solver mode of check 5 and its error (plant_fmu/solver.py)
+    solver: SolverMode | None = None  # the plant's solver mode of check 5 (plant_fmu/solver.py)
     backend: str | None = None  # the firmware back-end of check 5
 
     @property
@@ -94,7 +95,8 @@ class Report:
     def to_json(self) -> dict:
         return {"file": self.file, "verdict": self.verdict, "unreadable": self.unreadable,
                 "failed_checks": [c.name for c in self.failed], "table": self.table, "firmware": self.firmware,
-                "design": self.design_source, "check5_backend": self.backend, "solver": self.solver,
+                "design": self.design_source, "check5_backend": self.backend,
+                "solver": self.solver.to_json() if self.solver else None,
                 "checks": [c.to_json() for c in self.checks]}
 
     def text(self) -> str:
@@ -116,10 +118,7 @@ class Report:
         if self.table:
             lines.append(f"  design:   {self.design_source}")
         if self.solver:
-            from plant_fmu.solver import SolverMode
-
-            mode = SolverMode(self.solver["substeps"], self.solver["first_step_us"] * 1e-6)
-            lines.append(f"  check 5:  {self.backend} back-end; {mode.describe()}")
+            lines.append(f"  check 5:  {self.backend} back-end; {self.solver.describe()}")
         for c in self.checks:
             lines.append(f"  {c.number} {c.status:<4} {c.name:<13} {c.summary}")
         if self.failed:
@@ -274,11 +273,9 @@ def run_scenarios(applied: G.GainTable, design_k: np.ndarray, config: FirmwareCo
     with the emulator's statistics, or python, the emulator) against the float
     reference, both with the plant's ``solver`` (a SolverMode; None: the fast
     mode). Returns (Check, [TickStats], largest |command| in A, {name: (ref Run, LoopRun)})."""
-    from plant_fmu import solver as P
-
     from plant_fmu.fmu import PlantFMU
 
-    solver = solver or P.DEFAULT
+    solver = solver or DEFAULT_SOLVER
     design = design_mod.Design(design_k[:, :8], design_k[:, 8:], None, None, "reference")
     stats, runs, largest = [], {}, 0.0
     details: dict = {"tolerance": tolerance, "scenarios": {}}
@@ -355,10 +352,8 @@ def validate(path: str | pathlib.Path, config: FirmwareConfig | None = None, per
                c5]
     tinfo = {"format": table.fmt, "shift": table.shift, "period_us": table.period_us,
              "crc32": f"0x{table.crc32:08X}", "gains": table.gains.tolist()}
-    from plant_fmu import solver as P
-
-    rep = Report(str(path), checks, tinfo, config.to_json(), design_source or "",
-                 solver=(solver or P.DEFAULT).to_json(), backend=backend)
+    rep = Report(str(path), checks, tinfo, config.to_json(), design_source or "", solver=solver or DEFAULT_SOLVER,
+                 backend=backend)
     return (rep, runs) if keep_runs else rep
 
 

@@ -33,6 +33,15 @@ KNOWN_ERRORS = {
 CONTRACT_RAD = 1e-6
 
 
+class SolverError(ValueError):
+    """Solver parameters a user gave that make no mode; ``field`` names the one at fault
+    (``solver_substeps`` or ``solver_first_step_us``), for a message in the user's own terms."""
+
+    def __init__(self, field: str, message: str):
+        super().__init__(f"{field}: {message}")
+        self.field, self.message = field, message
+
+
 @dataclasses.dataclass(frozen=True)
 class SolverMode:
     """One setting of the FMU's solver parameters."""
@@ -64,11 +73,27 @@ class SolverMode:
             return f"{self.substeps} steps from {self.first_step_s * 1e6:g} us"
         return f"{self.substeps} equal steps"
 
+    @classmethod
+    def parse(cls, substeps, first_step_us) -> "SolverMode":
+        """The mode of ``solver_substeps`` and ``solver_first_step_us`` as a user
+        gives them (an option, a sweep file's keys); SolverError names the bad one."""
+        if isinstance(substeps, bool) or not isinstance(substeps, int) or not 0 <= substeps <= 1000:
+            raise SolverError("solver_substeps", f"expected a whole number in [0, 1000] (0: adaptive), got {substeps!r}")
+        if isinstance(first_step_us, bool) or not isinstance(first_step_us, (int, float)) \
+                or not 0 <= first_step_us <= 1e6:
+            raise SolverError("solver_first_step_us", f"expected 0 (equal steps) to 1e6 us, got {first_step_us!r}")
+        return cls(substeps, first_step_us * 1e-6 if substeps else 0.0)
+
     @property
     def fmu_params(self) -> dict[str, float]:
         """The FMU parameters of this mode."""
         return {"solver_substeps": float(self.substeps),
                 "solver_first_step": float(self.first_step_s) if self.substeps else 0.0}
+
+    def plant_values(self, params) -> dict[str, float]:
+        """``params`` (a :class:`plant_fmu.reference.Params` or a mapping of FMU
+        parameters) with this mode's solver parameters, for ``PlantFMU.reset``."""
+        return {**(params.as_dict() if hasattr(params, "as_dict") else dict(params)), **self.fmu_params}
 
     @property
     def known_error(self) -> dict[str, float] | None:

@@ -112,17 +112,10 @@ def solver_mode(args):
 
     if args.solver_substeps is None:
         return P.by_name(args.solver)
-    if not 0 <= args.solver_substeps <= 1000:
-        raise InputError(f"--solver-substeps: expected 0 (adaptive) to 1000, got {args.solver_substeps}")
-    if not 0.0 <= args.solver_first_step_us <= 1e6:
-        raise InputError(f"--solver-first-step-us: expected 0 to 1e6 us, got {args.solver_first_step_us}")
-    return P.SolverMode(args.solver_substeps, args.solver_first_step_us * 1e-6 if args.solver_substeps else 0.0)
-
-
-def solver(args) -> dict:
-    """The RunSpec fields of the solver options."""
-    mode = solver_mode(args)
-    return {"solver_substeps": mode.substeps, "solver_first_step_s": mode.first_step_s}
+    try:
+        return P.SolverMode.parse(args.solver_substeps, args.solver_first_step_us)
+    except P.SolverError as e:
+        raise InputError(f"--{e.field.replace('_', '-')}: {e.message}") from None
 
 
 def explain(error: Exception, context: str = "") -> str:

@@ -55,12 +55,11 @@ def run(args) -> int:
     bus = open_bus(_bus_options.spec(args))
     cap = C.Capture(args.out, contract, formats) if args.out else None
     try:
-        if args.supervised:
-            from hil.rig.startup import announce
+        from hil.rig.startup import on_ready
 
-            announce(stop, wait_for_go=False)
-        elif args.ready:
-            print("READY", flush=True)
+        ready = on_ready(args, stop, wait_for_go=False)  # a listener: nothing to wait for
+        if ready:
+            ready()
         end = time.time() + args.duration if args.duration else None
         next_flush = time.time() + 0.1
         while not stop.requested and (end is None or time.time() < end):

@@ -54,6 +54,7 @@ def run(args) -> int:
     from firmware_model.node import ControllerNode
     from hil import scenario as S
     from hil.rig.controller import Stop, serve, set_realtime
+    from hil.rig.startup import on_ready
 
     config = _firmware_options.config(args)
     sc = S.load(args.scenario)
@@ -70,15 +71,9 @@ def run(args) -> int:
     injector = plan.injector() if plan.has_frame_faults else None
     hb_stop = [f.at_s for f in plan.of(("heartbeat-stop",))]
     bus = open_bus(_bus_options.spec(args))
-    if args.supervised:
-        from hil.rig.startup import announce
-
-        on_ready = lambda: announce(stop)  # noqa: E731
-    else:
-        on_ready = (lambda: print("READY", flush=True)) if args.ready else None
     try:
         stats = serve(bus, node, config.period_s, config.latency_ticks, stop, args.trigger, args.duration,
-                      on_ready=on_ready, injector=injector,
+                      on_ready=on_ready(args, stop), injector=injector,
                       heartbeat_stop_s=min(hb_stop) if hb_stop else None)
     finally:
         bus.shutdown()

@@ -38,11 +38,11 @@ import pathlib
 import sys
 import time
 
-from hil.commands import _firmware_options
+from hil.commands import FMU_LIBRARIES, _firmware_options
 
 HELP = "run the emulated firmware in a scenario, or export its config and test vectors for a target"
 #: the libraries it loads, imported by hil.cli with the signals held
-IMPORTS = ("numpy", "fmpy")
+IMPORTS = ("numpy", *FMU_LIBRARIES)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -195,7 +195,7 @@ def _run_scenario(args, table, config) -> int:
                          f"not have; run it with `hil run --fault ...`")
     solver = _firmware_options.solver_mode(args)
     spec = RunSpec(sc, table, config, args.backend, args.bitrate, fmi_version=args.fmi, faults=plan,
-                   engine=args.engine, **_firmware_options.solver(args))
+                   engine=args.engine, solver_substeps=solver.substeps, solver_first_step_s=solver.first_step_s)
     with PlantFMU(fmi_version=args.fmi) as plant:
         ref = S.run_closed_loop(plant, sc, "lqr_ki", params, gains=design_mod.paper_design(params), solver=solver)
         t0 = time.perf_counter()

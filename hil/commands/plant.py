@@ -22,11 +22,11 @@ import argparse
 import json
 import sys
 
-from hil.commands import _bus_options, _firmware_options, _values
+from hil.commands import FMU_LIBRARIES, _bus_options, _firmware_options, _values
 
 HELP = "the rig's plant node: the FMU at real-time pace on the bus"
 #: the libraries it loads, imported by hil.cli with the signals held
-IMPORTS = ("numpy", "can", "cantools", "fmpy")
+IMPORTS = ("numpy", "can", "cantools", *FMU_LIBRARIES)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -60,15 +60,11 @@ def run(args) -> int:
 
     sched = set_realtime(args.rt_priority, args.cpu)
     stop = Stop().install()
-    if args.supervised:
-        from hil.rig.startup import announce
+    from hil.rig.startup import on_ready
 
-        ready = lambda: announce(stop)  # noqa: E731
-    else:
-        ready = (lambda: print("READY", flush=True)) if args.ready else None
     try:
         rep = plant.run_node(sc, config, _bus_options.spec(args), n, args.out, args.fmi, args.wait,
-                             stop=stop, on_ready=ready, scheduling=sched,
+                             stop=stop, on_ready=on_ready(args, stop), scheduling=sched,
                              faults=_firmware_options.fault_plan(args, sc))
     except plant.RigError as e:
         print(f"hil plant: {e}", file=sys.stderr)

@@ -53,6 +53,16 @@ def announce(stop, wait_for_go: bool = True) -> bool:
     return True
 
 
+def on_ready(args, stop, wait_for_go: bool = True):
+    """What a node calls once it is set up, by its options: ``--supervised``,
+    :func:`announce`; ``--ready``, print READY; else nothing (None)."""
+    if args.supervised:
+        return lambda: announce(stop, wait_for_go)
+    if args.ready:
+        return lambda: print(READY, flush=True)
+    return None
+
+
 def _watch(fd: int, stop) -> None:
     try:
         while os.read(fd, 64):
