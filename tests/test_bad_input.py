@@ -219,8 +219,9 @@ def test_an_interrupt_while_the_libraries_import_ends_the_command(tmp_path):
                              stderr=subprocess.PIPE, text=True)
         time.sleep(rng.uniform(0.05, 0.6))
         p.send_signal(signal.SIGINT)
-        _, err = p.communicate(timeout=60)
-        assert p.returncode == 130 and "Traceback" not in err and "interrupted (SIGINT)" in err, (p.returncode, err)
+        out, err = p.communicate(timeout=60)
+        assert p.returncode == 130 and "Traceback" not in err and "interrupted (SIGINT)" in err, \
+            (p.returncode, err, out[-300:])
 
 
 def test_bad_dbc_files_are_refused_with_their_name(tmp_path):

@@ -22,12 +22,15 @@ import pathlib
 import sys
 import time
 
+from hil.commands import FMU_LIBRARIES
+
 HELP = "run the paper's scenarios 4.1-4.3 and print Tables 2-4 beside the paper"
 
 
 def IMPORTS(args) -> tuple[str, ...]:  # noqa: N802 - the name hil.cli looks for
     """The libraries it loads (hil.cli imports them with the signals held)."""
-    return ("numpy",) if args.list else ("numpy", "fmpy") if args.no_plots else ("numpy", "fmpy", "matplotlib")
+    return ("numpy",) if args.list else ("numpy", *FMU_LIBRARIES) if args.no_plots else \
+        ("numpy", *FMU_LIBRARIES, "matplotlib")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -32,7 +32,7 @@ import pathlib
 import shutil
 import sys
 
-from hil.commands import _values
+from hil.commands import FMU_LIBRARIES, _values
 
 HELP = "map a gain table over latency, period, quantization, word length, bus: in parallel or on Dask"
 
@@ -40,7 +40,7 @@ HELP = "map a gain table over latency, period, quantization, word length, bus: i
 def IMPORTS(args) -> tuple[str, ...]:  # noqa: N802 - the name hil.cli looks for
     """The libraries it loads (hil.cli imports them with the signals held); a run imports the points' before the
     workers fork, so that they inherit them."""
-    return ("numpy", "matplotlib") if args.plot else ("numpy", "scipy.linalg", "fmpy", "matplotlib")
+    return ("numpy", "matplotlib") if args.plot else ("numpy", "scipy.linalg", *FMU_LIBRARIES, "matplotlib")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

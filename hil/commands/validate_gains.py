@@ -38,11 +38,11 @@ import json
 import pathlib
 import sys
 
-from hil.commands import _firmware_options
+from hil.commands import FMU_LIBRARIES, _firmware_options
 
 HELP = "check a gain table before flashing: CRC, quantization, headroom, stability, scenarios"
 #: the libraries it loads, imported by hil.cli with the signals held
-IMPORTS = ("numpy", "scipy.linalg", "fmpy")
+IMPORTS = ("numpy", "scipy.linalg", *FMU_LIBRARIES)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
