@@ -19,14 +19,26 @@ ARM_CC ?= arm-none-eabi-gcc
 ARM_CFLAGS := -std=c99 -mcpu=cortex-m4 -mthumb -mfloat-abi=hard -mfpu=fpv4-sp-d16 -O2 -ffreestanding \
 	-ffp-contract=off -Wall -Wextra -Werror
 
-.PHONY: setup fmu bus-c firmware engine firmware-arm arm-toolchain can-utils run run-design run-scenarios run-gains test \
+.PHONY: lock setup fmu bus-c firmware engine firmware-arm arm-toolchain can-utils run run-design run-scenarios run-gains test \
 	bench validate clean
 
-$(STAMP): pyproject.toml
+# the versions are pinned by constraints.txt (the ones the tests and figures were measured with); `make lock`
+# refreshes it from a fresh venv with the newest versions pyproject.toml allows
+$(STAMP): pyproject.toml constraints.txt
 	$(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -e '.[test]'
+	$(BIN)/python -m pip install -q -c constraints.txt -e '.[test]'
 	touch $@
+
+LOCK_VENV := build/lock-venv
+lock:
+	rm -rf $(LOCK_VENV)
+	$(PY) -m venv $(LOCK_VENV)
+	$(LOCK_VENV)/bin/python -m pip install -q --upgrade pip
+	$(LOCK_VENV)/bin/python -m pip install -q -e '.[test]'
+	{ sed -n '/^#/p' constraints.txt; $(LOCK_VENV)/bin/python -m pip freeze --exclude-editable; } > constraints.txt.new
+	mv constraints.txt.new constraints.txt
+	rm -rf $(LOCK_VENV)
 
 setup: $(STAMP)
 

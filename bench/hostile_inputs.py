@@ -124,6 +124,37 @@ def _scenarios(d: pathlib.Path) -> list[tuple[str, pathlib.Path, str]]:
     return out
 
 
+def _captures(d: pathlib.Path) -> list[tuple[str, pathlib.Path]]:
+    """Capture files no reader can parse: empty, random, truncated, bit-flipped."""
+    import gzip
+
+    import can
+
+    from bus import frames as F
+
+    contract = F.Contract()
+    msgs = []
+    for k in range(300):
+        for fid, data in F.tick_frames(contract, k, [k, -k, k, k], [0, 0, 0, 0]):
+            msgs.append(can.Message(timestamp=k * 1e-3, arbitration_id=fid, data=data, is_extended_id=False))
+    for suffix in ("blf", "log.gz"):
+        with can.Logger(str(d / f"good.{suffix}")) as w:
+            for m in msgs:
+                w.on_message_received(m)
+    blf, gz = (d / "good.blf").read_bytes(), (d / "good.log.gz").read_bytes()
+    noise = np.random.default_rng(1).integers(0, 256, 8000, dtype=np.uint8).tobytes()
+    flipped = bytearray(blf)
+    flipped[::101] = bytes(b ^ 0xA5 for b in flipped[::101])
+    out = []
+    for name, data in {"empty.blf": b"", "random.blf": noise, "truncated.blf": blf[: len(blf) // 2],
+                       "flipped.blf": bytes(flipped), "truncated.log.gz": gz[: len(gz) // 2],
+                       "gzip-noise.log.gz": gzip.compress(noise), "random.db": noise, "random.mf4": noise,
+                       "random.log": noise, "random.asc": noise, "random.csv": noise}.items():
+        (d / name).write_bytes(data)
+        out.append((name, d / name))
+    return out
+
+
 def cases(d: pathlib.Path) -> list[tuple[str, str, list[str], str]]:
     """(class, name, argv, a word the message must hold)."""
     out = []
@@ -132,7 +163,11 @@ def cases(d: pathlib.Path) -> list[tuple[str, str, list[str], str]]:
     ok = str(d / "ok.h")
     for name, p, words in _scenarios(d):
         out.append(("scenario file", name, ["firmware", "run", ok, "--scenario", str(p)], words))
+    for name, p in _captures(d):
+        out.append(("capture file", name, ["replay", str(p), "--no-plot"], name))
     for name, argv, words in [
+        ("replay plot in /proc", ["replay", str(d / "good.blf"), "--plot", "/proc/x.png"], "--plot"),
+        ("validate out in /proc", ["validate-gains", ok, "--out", "/proc/x.json"], "--out"),
         ("envelope nan", ["validate-gains", ok, "--envelope-angle", "nan"], "--envelope-angle"),
         ("envelope negative", ["validate-gains", ok, "--envelope-angle", "-1"], "--envelope-angle"),
         ("scenarios empty", ["validate-gains", ok, "--scenarios", ","], "--scenarios"),

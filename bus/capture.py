@@ -7,12 +7,16 @@ sensor-to-command latency, bus load from each frame's exact bit length).
 
 from __future__ import annotations
 
+import array
+import collections
+import contextlib
 import csv
 import pathlib
 
 import numpy as np
 
 from bus import frames as F
+from bus.files import fresh_output
 
 FORMATS = ("log", "asc", "blf", "csv")
 
@@ -26,7 +30,7 @@ class DecodedCsvWriter:
         self.contract = contract
         self.columns = [f"{s.name}.{sig}" for s in contract.specs.values() for sig in ("alive", *s.signals)]
         self._index = {c: i for i, c in enumerate(self.columns)}
-        self.file = open(path, "w", newline="")
+        self.file = open(fresh_output(path), "w", newline="")
         self._w = csv.writer(self.file)
         self._w.writerow(["timestamp_s", "frame_id", "frame", "dlc", "data", "crc_ok", *self.columns])
 
@@ -62,6 +66,7 @@ class Capture:
         self.paths = {fmt: folder / f"{stem}.{fmt}" for fmt in formats}
         self.writers = []
         for fmt, path in self.paths.items():
+            fresh_output(path)
             self.writers.append(DecodedCsvWriter(path, contract) if fmt == "csv" else can.Logger(str(path)))
         self.frames = 0
 
@@ -93,63 +98,195 @@ class Capture:
             w.stop()
 
 
-def read(path: pathlib.Path):
-    """The frames of a capture file (any suffix python-can reads), in order."""
+class CaptureError(ValueError):
+    """A capture file its reader cannot parse: names the file and how far it was read."""
+
+
+def iter_frames(path: pathlib.Path):
+    """The frames of a capture file (any suffix python-can reads), in order,
+    one at a time: a capture of hours is never held whole. Whatever the
+    reader raises on a file it cannot parse (empty, truncated, random bytes,
+    bit flips: a BLF's or a gzip's own errors, a struct or zlib error, an
+    SQLite error) becomes :class:`CaptureError`, naming the file and the
+    number of frames read before it."""
     import can
 
-    return list(can.LogReader(str(path)))
+    path = pathlib.Path(path)
+    n = 0
+    try:
+        reader = can.LogReader(str(path))
+    except MemoryError:
+        raise
+    except Exception as e:  # the reader is a parser of untrusted bytes: any failure means the file is not readable
+        raise CaptureError(f"{path}: not a capture python-can reads ({_why(e)})") from None
+    try:
+        it = iter(reader)
+        while True:
+            try:
+                msg = next(it)
+            except StopIteration:
+                _check_complete(path, reader, n)
+                return
+            except MemoryError:
+                raise
+            except Exception as e:
+                raise CaptureError(f"{path}: unreadable after {n} frames ({_why(e)})") from None
+            n += 1
+            yield msg
+    finally:
+        with contextlib.suppress(Exception):
+            reader.stop()
+
+
+def _check_complete(path: pathlib.Path, reader, frames: int) -> None:
+    """A BLF file whose header promises more bytes than the file holds was cut
+    short (its reader just stops at the last whole container)."""
+    promised = getattr(reader, "file_size", None)
+    if isinstance(promised, int) and path.suffix.lower() == ".blf":
+        size = path.stat().st_size
+        if size < promised:
+            raise CaptureError(f"{path}: truncated: its header says {promised} bytes, the file has {size} "
+                               f"({frames} frames read before the end)")
+
+
+def _why(e: Exception) -> str:
+    return f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
+
+
+def read(path: pathlib.Path) -> list:
+    """Every frame of a capture file, in a list (:func:`iter_frames`)."""
+    return list(iter_frames(path))
+
+
+class Analysis:
+    """What the bus carried, taken one frame at a time (:meth:`add`):
+    frames per ID, alive-counter gaps (lost) and CRC failures (rejected) of
+    the contract's frames; frames the contract does not know (another ID, an
+    extended or CAN FD frame) counted apart as foreign; the latency from each
+    FA_SYNC to the FA_CMD that echoes its tick; and the bus load from the
+    frames' exact bit lengths over the ticking span (first to last FA_SYNC,
+    plus one mean tick), or over the whole capture where it has no FA_SYNC.
+    CAN FD frames are left out of the load (their data phase runs at a rate
+    the capture does not record); the result says how many."""
+
+    def __init__(self, contract: F.Contract, bitrate: int):
+        self.contract, self.bitrate = contract, bitrate
+        self.per: dict[str, dict] = {}
+        self.foreign: dict[str, int] = {}
+        self.alive: dict[str, int] = {}
+        self.sync_s: dict[int, float] = {}
+        self.latency_s = array.array("d")
+        # the bus load counts the bits inside the ticking span, known only at the end: the frames before the
+        # first FA_SYNC are kept (the last few thousand: only those within half a tick of it can count), those
+        # between two FA_SYNCs are summed as the second arrives, those after the last are kept until the next
+        self._before: collections.deque = collections.deque(maxlen=4096)
+        self._since_sync: list[tuple[float, int]] = []
+        self._between_bits = 0
+        self._bits_total = 0
+        self._first_s = self._last_s = None
+        self.sync_first_s = self.sync_last_s = None
+        self.syncs = 0
+        self.error_frames = self.remote_frames = self.fd_frames = 0
+
+    def add(self, msg) -> tuple[str, dict] | None:
+        """Take one frame; returns its (name, values) where it is a contract
+        frame whose CRC holds, else None."""
+        if msg.is_error_frame:
+            self.error_frames += 1
+            return None
+        if msg.is_remote_frame:
+            self.remote_frames += 1
+            return None
+        fid, data = msg.arbitration_id, bytes(msg.data)
+        if getattr(msg, "is_fd", False):
+            self.fd_frames += 1
+            self._foreign(msg, "FD")
+            return None
+        extended = bool(msg.is_extended_id)
+        try:
+            bits = F.frame_bits(fid, data, extended=extended)
+        except F.FrameError:  # a length no classic frame has: not counted in the load
+            bits = None
+        decoded = self._decode(msg, fid, data, extended)
+        if bits is not None:
+            self._count_bits(msg.timestamp, bits, decoded is not None and decoded[0] == F.SYNC)
+        return decoded
+
+    def _decode(self, msg, fid: int, data: bytes, extended: bool) -> tuple[str, dict] | None:
+        name = None if extended else self.contract.name_of(fid)
+        if name is None:
+            self._foreign(msg, "extended" if extended else "")
+            return None
+        e = self.per.setdefault(name, {"frames": 0, "bad_crc": 0, "lost": 0})
+        e["frames"] += 1
+        try:
+            _, v = self.contract.decode(fid, data)
+        except F.FrameError:
+            e["bad_crc"] += 1
+            return None
+        last = self.alive.get(name)
+        if last is not None:
+            e["lost"] += (v["alive"] - last - 1) & 0xF
+        self.alive[name] = v["alive"]
+        if name == F.SYNC:
+            self.sync_s[v["tick"]] = msg.timestamp
+            if len(self.sync_s) > 1024:
+                self.sync_s.clear()
+            if self.sync_first_s is None:
+                self.sync_first_s = msg.timestamp
+            self.sync_last_s = msg.timestamp
+            self.syncs += 1
+        elif name == F.CMD and v["tick"] in self.sync_s:
+            self.latency_s.append(msg.timestamp - self.sync_s.pop(v["tick"]))
+        return name, v
+
+    def _count_bits(self, t_s: float, bits: int, sync: bool) -> None:
+        self._bits_total += bits
+        if self._first_s is None:
+            self._first_s = t_s
+        self._last_s = t_s
+        if sync:  # the frames since the last FA_SYNC lie inside the span
+            self._between_bits += sum(b for _, b in self._since_sync)
+            self._since_sync = [(t_s, bits)]
+        elif self.sync_first_s is None:
+            self._before.append((t_s, bits))
+        else:
+            self._since_sync.append((t_s, bits))
+
+    def _foreign(self, msg, kind: str) -> None:
+        width = 8 if msg.is_extended_id else 3
+        key = f"0x{msg.arbitration_id:0{width}X}" + (f" ({kind})" if kind else "")
+        self.foreign[key] = self.foreign.get(key, 0) + 1
+
+    def result(self) -> dict:
+        if self.syncs >= 2:
+            tick_s = (self.sync_last_s - self.sync_first_s) / (self.syncs - 1)
+            lo, hi = self.sync_first_s - tick_s / 2, self.sync_last_s + tick_s / 2
+            in_span = (sum(b for t, b in self._before if t >= lo) + self._between_bits
+                       + sum(b for t, b in self._since_sync if t <= hi))
+        elif self._first_s is not None and self._last_s > self._first_s:
+            lo, hi = self._first_s, self._last_s
+            in_span = self._bits_total
+        else:
+            lo = hi = 0.0
+            in_span = 0
+        span = hi - lo
+        lat = np.frombuffer(self.latency_s, dtype=float) * 1e6 if len(self.latency_s) else np.zeros(0)
+        return {"frames": self.per, "frames_total": sum(e["frames"] for e in self.per.values()) + sum(self.foreign.values()),
+                "foreign": dict(sorted(self.foreign.items())), "foreign_total": sum(self.foreign.values()),
+                "error_frames": self.error_frames, "remote_frames": self.remote_frames,
+                "fd_frames_not_in_load": self.fd_frames,
+                "bits": self._bits_total, "span_s": span if span > 0 else None,
+                "bus_load_percent": (100.0 * in_span / span / self.bitrate) if span > 0 else None,
+                "latency_us": percentiles(lat), "commands_matched": int(lat.size)}
 
 
 def analyse(messages, contract: F.Contract, bitrate: int) -> dict:
-    """What the bus carried: frames per ID, alive-counter gaps (lost) and CRC
-    failures (rejected), the latency from each FA_SYNC to the FA_CMD that
-    echoes its tick, and the bus load from the frames' exact bit lengths over
-    the ticking span (first to last FA_SYNC, plus one mean tick), or over the
-    whole capture where it has no FA_SYNC."""
-    per = {}
-    alive = {}
-    sync_s = {}
-    latency = []
-    stamped = []  # (timestamp, bits)
-    sync_t = []
+    """:class:`Analysis` of an iterable of frames (a list, or :func:`iter_frames` of a file)."""
+    a = Analysis(contract, bitrate)
     for msg in messages:
-        if msg.is_error_frame or msg.is_remote_frame:
-            continue
-        data = bytes(msg.data)
-        stamped.append((msg.timestamp, F.frame_bits(msg.arbitration_id, data)))
-        name = contract.name_of(msg.arbitration_id) or f"0x{msg.arbitration_id:03X}"
-        e = per.setdefault(name, {"frames": 0, "bad_crc": 0, "lost": 0})
-        e["frames"] += 1
-        try:
-            _, v = contract.decode(msg.arbitration_id, data)
-        except F.FrameError:
-            e["bad_crc"] += 1
-            continue
-        last = alive.get(name)
-        if last is not None:
-            e["lost"] += (v["alive"] - last - 1) & 0xF
-        alive[name] = v["alive"]
-        if name == F.SYNC:
-            sync_s[v["tick"]] = msg.timestamp
-            sync_t.append(msg.timestamp)
-        elif name == F.CMD and v["tick"] in sync_s:
-            latency.append(msg.timestamp - sync_s.pop(v["tick"]))
-            if len(sync_s) > 1024:
-                sync_s.clear()
-    if len(sync_t) >= 2:
-        tick_s = (sync_t[-1] - sync_t[0]) / (len(sync_t) - 1)
-        lo, hi = sync_t[0] - tick_s / 2, sync_t[-1] + tick_s / 2
-    elif len(stamped) >= 2:
-        lo, hi = stamped[0][0], stamped[-1][0]
-    else:
-        lo = hi = 0.0
-    span = hi - lo
-    bits = sum(b for t, b in stamped if lo <= t <= hi)
-    lat = np.array(latency) * 1e6
-    return {"frames": per, "frames_total": sum(e["frames"] for e in per.values()),
-            "bits": sum(b for _, b in stamped), "span_s": span if span > 0 else None,
-            "bus_load_percent": (100.0 * bits / span / bitrate) if span > 0 else None,
-            "latency_us": percentiles(lat), "commands_matched": int(lat.size)}
+        a.add(msg)
+    return a.result()
 
 
 def percentiles(values_us: np.ndarray) -> dict:

@@ -52,6 +52,24 @@ def read_input(path, what: str, max_bytes: int = MAX_INPUT_BYTES) -> str:
         raise UnreadableFile(f"{path}: not UTF-8 text ({e.reason} at byte {e.start}); expected {what}") from None
 
 
+def fresh_output(path) -> pathlib.Path:
+    """Make ``path`` safe to open for writing in an output folder: a symbolic
+    link (to a file outside the folder, say), a FIFO, socket or device
+    already there under the name is removed, so that the writer makes a new
+    regular file in the folder instead of writing through it (a FIFO would
+    also block the open). A regular file is left to be truncated."""
+    import stat
+
+    path = pathlib.Path(path)
+    try:
+        st = os.lstat(path)
+    except FileNotFoundError:
+        return path
+    if stat.S_ISLNK(st.st_mode) or not (stat.S_ISREG(st.st_mode) or stat.S_ISDIR(st.st_mode)):
+        os.unlink(path)
+    return path
+
+
 @contextlib.contextmanager
 def atomic_write(path: pathlib.Path, mode: str = "w"):
     """Write to a temporary file beside ``path``, then rename it into place."""
@@ -123,7 +141,7 @@ def run_folder(path, command: str, settings: dict | None = None):
     path = pathlib.Path(path)
     path.mkdir(parents=True, exist_ok=True)
     lock_path = path / ".lock"
-    lock = open(lock_path, "a+")
+    lock = open(fresh_output(lock_path), "a+")
     try:
         fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:

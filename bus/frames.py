@@ -23,6 +23,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import pathlib
+import re
 
 DBC_PATH = pathlib.Path(__file__).resolve().parent / "flexarm.dbc"
 
@@ -194,43 +195,81 @@ INTERFRAME_BITS = 3
 _CAN_CRC15_POLY = 0x4599
 
 
-def _can_crc15(bits: list[int]) -> int:
+def _crc15_table() -> list[int]:
+    table = []
+    for byte in range(256):
+        crc = byte << 7
+        for _ in range(8):
+            crc = ((crc << 1) ^ _CAN_CRC15_POLY) if crc & 0x4000 else (crc << 1)
+        table.append(crc & 0x7FFF)
+    return table
+
+
+_CRC15_TABLE = _crc15_table()
+
+
+def _can_crc15(value: int, n_bits: int) -> int:
+    """CAN's CRC-15 of the ``n_bits`` bits of ``value`` (most significant
+    first): the bits above a whole byte one at a time, then a byte at a time."""
     crc = 0
-    for b in bits:
-        nxt = b ^ ((crc >> 14) & 1)
+    head = n_bits % 8
+    for i in range(head - 1, -1, -1) if head else ():
+        bit = ((value >> (n_bits - head + i)) & 1) ^ ((crc >> 14) & 1)
         crc = (crc << 1) & 0x7FFF
-        if nxt:
+        if bit:
             crc ^= _CAN_CRC15_POLY
+    t = _CRC15_TABLE
+    for shift in range(n_bits - head - 8, -1, -8):
+        crc = ((crc << 8) & 0x7FFF) ^ t[((crc >> 7) ^ (value >> shift)) & 0xFF]
     return crc
 
 
-def frame_bits(frame_id: int, data: bytes, with_interframe: bool = True) -> int:
-    """Exact bit length of a classic base-format (11-bit ID) data frame on the
-    wire: SOF, ID, RTR, IDE, r0, DLC, data and CRC-15 with their stuff bits
-    (one after every run of five equal bits, counting stuff bits), then the
-    unstuffed CRC delimiter, ACK slot and delimiter and 7-bit EOF, plus the
-    3-bit interframe space."""
-    n = len(data)
-    if not 0 <= n <= 8 or not 0 <= frame_id < 2048:
-        raise FrameError(f"frame 0x{frame_id:X}: not a classic base frame ({n} bytes)")
-    bits = [0]
-    bits += [(frame_id >> (10 - i)) & 1 for i in range(11)]
-    bits += [0, 0, 0]  # RTR (data frame), IDE (base format), r0
-    bits += [(n >> (3 - i)) & 1 for i in range(4)]
-    for byte in data:
-        bits += [(byte >> (7 - i)) & 1 for i in range(8)]
-    crc = _can_crc15(bits)
-    bits += [(crc >> (14 - i)) & 1 for i in range(15)]
-    stuffed, run, last = 0, 0, None
-    for b in bits:
-        if b == last:
-            run += 1
+_RUNS = re.compile(r"0+|1+")
+
+
+def _stuff_bits(bit_text: str) -> int:
+    """How many stuff bits a transmitter inserts into ``bit_text`` ('0'/'1'):
+    one after every five equal bits, the stuff bit (the other value) counting
+    towards the next run. Worked out a run of equal bits at a time: a run
+    that starts after a stuff bit of its own value continues that bit's run."""
+    stuffed, last, run = 0, None, 0
+    for m in _RUNS.finditer(bit_text):
+        b, n = bit_text[m.start()], m.end() - m.start()
+        start = run if b == last else 0  # only a stuff bit can leave `last` equal to the next run's value
+        first = 5 - start  # bits of this run until its first stuff bit
+        if n < first:
+            last, run = b, start + n
+            continue
+        k = (n - first) // 5 + 1
+        stuffed += k
+        rest = (n - first) % 5
+        if rest == 0:  # the run ended on a stuff bit: that bit (the other value) starts a run of 1
+            last, run = ("1" if b == "0" else "0"), 1
         else:
-            run, last = 1, b
-        if run == 5:
-            stuffed += 1
-            run, last = 1, 1 - b  # the stuff bit starts the next run
-    return len(bits) + stuffed + 1 + 2 + 7 + (INTERFRAME_BITS if with_interframe else 0)
+            last, run = b, rest
+    return stuffed
+
+
+def frame_bits(frame_id: int, data: bytes, with_interframe: bool = True, extended: bool = False) -> int:
+    """Exact bit length of a classic data frame on the wire: SOF, ID, RTR,
+    IDE, r0, DLC, data and CRC-15 with their stuff bits (one after every run
+    of five equal bits, counting stuff bits), then the unstuffed CRC
+    delimiter, ACK slot and delimiter and 7-bit EOF, plus the 3-bit
+    interframe space. ``extended``: the 29-bit format (base ID, SRR, IDE,
+    18 more ID bits, RTR, r1, r0)."""
+    n = len(data)
+    if not 0 <= n <= 8 or not 0 <= frame_id < (1 << 29 if extended else 2048):
+        raise FrameError(f"frame 0x{frame_id:X}: not a classic {'extended' if extended else 'base'} frame "
+                         f"({n} bytes)")
+    if extended:  # SOF, base ID (11), SRR and IDE recessive, ID extension (18), RTR, r1, r0 dominant
+        head, head_bits = (((frame_id >> 18) << 2 | 0b11) << 18 | (frame_id & 0x3FFFF)) << 3, 1 + 11 + 2 + 18 + 3
+    else:  # SOF, ID (11), RTR, IDE, r0 dominant
+        head, head_bits = frame_id << 3, 1 + 11 + 3
+    value = ((head << 4) | n) << (8 * n) | int.from_bytes(data, "big")
+    n_bits = head_bits + 4 + 8 * n
+    crc = _can_crc15(value, n_bits)
+    stuffed = _stuff_bits(f"{(value << 15) | crc:0{n_bits + 15}b}")
+    return n_bits + 15 + stuffed + 1 + 2 + 7 + (INTERFRAME_BITS if with_interframe else 0)
 
 
 def worst_case_bits(dlc: int, with_interframe: bool = True) -> int:

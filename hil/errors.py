@@ -23,6 +23,15 @@ def check_output_file(path, option: str) -> None:
             break
     if parent.exists() and not os.access(parent, os.W_OK):
         raise InputError(f"{option} {path}: the folder {parent} is not writable")
+    if parent.is_dir():  # the results are written beside it and renamed in place: try that (/proc refuses it)
+        import tempfile
+
+        try:
+            fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=parent)
+        except OSError as e:
+            raise InputError(f"{option} {path}: cannot write in {parent} ({e.strerror})") from None
+        os.close(fd)
+        os.unlink(tmp)
 
 
 def check_output_folder(path, option: str = "--out") -> None:

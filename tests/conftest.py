@@ -24,3 +24,13 @@ def fmi_version(request):
 def plant(fmi_version):
     with fmu_mod.PlantFMU(fmi_version=fmi_version) as p:
         yield p
+
+
+def free_port(udp: bool = False) -> int:
+    """A port free on loopback now (the kernel's choice), so that two runs of
+    the suite at once never meet on one."""
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM if udp else socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]

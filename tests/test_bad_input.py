@@ -163,8 +163,8 @@ def test_run_folders_have_a_manifest_and_one_writer(tmp_path):
 
 
 def test_sigterm_leaves_an_incomplete_manifest_and_no_temporary_files(tmp_path):
-    """SIGTERM to a sweep in the middle: exit 143 or 130, manifest.json says
-    not completed and why, no hidden half-written file is left."""
+    """SIGTERM to a sweep in the middle: exit 143 (128 + SIGTERM), manifest.json
+    says not completed and why, no hidden half-written file is left."""
     sweep = tmp_path / "s.toml"
     # long enough (about 6 s in the native engine) that results.csv, first saved after 2 s, comes mid-way
     sweep.write_text('name = "s"\nscenario = "fixed-point"\nhorizon_s = 10\n[axes]\n'
@@ -177,9 +177,9 @@ def test_sigterm_leaves_an_incomplete_manifest_and_no_temporary_files(tmp_path):
         time.sleep(0.1)
     p.send_signal(signal.SIGTERM)
     _, err = p.communicate(timeout=60)
-    assert p.returncode in (130, 143) and "Traceback" not in err, err
+    assert p.returncode == 143 and "Traceback" not in err, (p.returncode, err)
     m = json.loads((out / "manifest.json").read_text())
-    assert m["completed"] is False and "interrupted" in m["reason"]
+    assert m["completed"] is False and "interrupted" in m["reason"] and "SIGTERM" in m["reason"], m["reason"]
     assert not [q.name for q in out.iterdir() if q.name.startswith(".")]
 
 

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from bus import frames as F
+from conftest import free_port
 from bus import transports as T
 from firmware_model import cref
 
@@ -87,11 +88,15 @@ def test_24_bit_counts_extend_back_to_the_count():
             assert prev == c
 
 
-def _destuffed_length(frame_id, data):
+def _destuffed_length(frame_id, data, extended=False):
     """An independent count: build the stuffed stream bit by bit, then check
     that removing the stuff bits gives the raw stream back."""
-    raw = [0] + [(frame_id >> (10 - i)) & 1 for i in range(11)] + [0, 0, 0] + \
-          [(len(data) >> (3 - i)) & 1 for i in range(4)] + [(b >> (7 - i)) & 1 for b in data for i in range(8)]
+    if extended:  # ISO 11898-1: base ID, SRR, IDE recessive, 18-bit extension, RTR, r1, r0
+        head = [0] + [(frame_id >> (28 - i)) & 1 for i in range(11)] + [1, 1] + \
+               [(frame_id >> (17 - i)) & 1 for i in range(18)] + [0, 0, 0]
+    else:
+        head = [0] + [(frame_id >> (10 - i)) & 1 for i in range(11)] + [0, 0, 0]
+    raw = head + [(len(data) >> (3 - i)) & 1 for i in range(4)] + [(b >> (7 - i)) & 1 for b in data for i in range(8)]
     crc = 0
     for b in raw:
         fb = b ^ (crc >> 14)
@@ -134,6 +139,25 @@ def test_frame_bits_between_the_standard_bounds():
         bits = F.frame_bits(fid, data)
         assert F.unstuffed_bits(n) <= bits <= F.worst_case_bits(n)
         assert bits == _destuffed_length(fid, data)
+
+
+def test_extended_frame_bits_between_the_standard_bounds():
+    """29-bit frames (a capture may hold them beside the contract's): never
+    above the worst case 8n + 67 + floor((54 + 8n - 1) / 4) with the
+    interframe space (Davis et al., 2007: g = 54 bits of stuffable header), never below 8n + 67, and
+    equal to the stuffed stream built bit by bit; the all-ones and all-zeros
+    frames that stuff the most among them."""
+    rng = random.Random(6)
+    cases = [(0, bytes(8)), ((1 << 29) - 1, b"\xff" * 8), (0x15555555, b"\x55" * 8)]
+    cases += [(rng.randrange(1 << 29), bytes(rng.choice([0, 0xFF, rng.randrange(256)]) for _ in range(rng.randint(0, 8))))
+              for _ in range(2000)]
+    for fid, data in cases:
+        n = len(data)
+        bits = F.frame_bits(fid, data, extended=True)
+        assert 8 * n + 67 <= bits <= 8 * n + 67 + (54 + 8 * n - 1) // 4, (hex(fid), data.hex())
+        assert bits == _destuffed_length(fid, data, extended=True), (hex(fid), data.hex())
+    with pytest.raises(F.FrameError, match="extended"):
+        F.frame_bits(1 << 29, b"", extended=True)
 
 
 def test_bus_load_of_the_frame_set():
@@ -182,7 +206,8 @@ def test_udp_multicast_stays_on_this_host():
     on any interface but lo (the join's membership reports included)."""
     for attempt in range(2):  # a packet of the host's own on eth0 can fall in the window once
         before = _tx_packets()
-        a, b = T.open_bus(T.BusSpec(port=43190)), T.open_bus(T.BusSpec(port=43190))
+        port = free_port(udp=True)
+        a, b = T.open_bus(T.BusSpec(port=port)), T.open_bus(T.BusSpec(port=port))
         try:
             for i in range(500):
                 a.send(can.Message(arbitration_id=0x10, data=bytes([i & 0xFF] * 8), is_extended_id=False))

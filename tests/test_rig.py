@@ -9,11 +9,13 @@ import json
 import os
 import pathlib
 import shutil
+import socket
 import subprocess
 import sys
 
 import can
 import pytest
+from conftest import free_port
 
 from bus import capture as C
 from bus import frames as F
@@ -122,8 +124,18 @@ def test_hil_run_three_processes_agree_with_lockstep(tmp_path):
     processes over udp_multicast on this host): it completes, its summary has
     the keys scripts rely on, the capture saw every tick, the link RMSE is
     within 10 % of the lock-step run at the rig's median latency, no frame
-    left the host and no process outlived the run."""
+    left the host and no process outlived the run. The folder held symbolic
+    links under the names the run writes: the files they point to are left
+    as they were."""
     out = tmp_path / "rig"
+    out.mkdir()
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    names = ("capture.log", "capture.asc", "capture.blf", "capture.csv", "plant.stderr", "ticks.csv", "summary.txt",
+             "summary.json", ".lock")
+    for name in names:
+        (outside / name).write_text("keep me\n")
+        (out / name).symlink_to(outside / name)
     before = _tx_off_host()
     r = subprocess.run([sys.executable, "-m", "hil", "run", "--duration", "3", "--out", str(out), "--json"],
                        capture_output=True, text=True, timeout=120)
@@ -149,6 +161,9 @@ def test_hil_run_three_processes_agree_with_lockstep(tmp_path):
     assert _children_with(str(out)) == []
     assert _tx_off_host() - before == 0
     assert not any(p.name.startswith(".") for p in out.iterdir())  # no temporary files left
+    for name in names:
+        assert (outside / name).read_text() == "keep me\n", name
+        assert name == ".lock" or not (out / name).is_symlink(), name
 
 
 def test_hil_run_refuses_bad_options(tmp_path):
@@ -182,13 +197,14 @@ def test_remote_server_listens_on_loopback_only():
     from bus import remote
 
     stop, ready = threading.Event(), threading.Event()
-    t = threading.Thread(target=remote.serve, args=("127.0.0.1", 54791, ready.set, stop), daemon=True)
+    port = free_port()
+    t = threading.Thread(target=remote.serve, args=("127.0.0.1", port, ready.set, stop), daemon=True)
     t.start()
     try:
         assert ready.wait(5)
-        assert _tcp_listeners(54791) == ["0100007F"]  # 127.0.0.1, nothing on 0.0.0.0
-        bus_a = can.Bus(interface="remote", channel="ws://127.0.0.1:54791/")
-        bus_b = can.Bus(interface="remote", channel="ws://127.0.0.1:54791/")
+        assert _tcp_listeners(port) == ["0100007F"]  # 127.0.0.1, nothing on 0.0.0.0
+        bus_a = can.Bus(interface="remote", channel=f"ws://127.0.0.1:{port}/")
+        bus_b = can.Bus(interface="remote", channel=f"ws://127.0.0.1:{port}/")
         fid, data = CONTRACT.encode(F.SYNC, {"rates": 0, "drive": 0, "tick": 9}, 9)
         bus_a.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
         m = bus_b.recv(2.0)
@@ -205,17 +221,32 @@ def test_remote_server_listens_on_loopback_only():
 
 def test_hil_run_over_python_can_remote(tmp_path):
     """hil run starts the python-can-remote server, the nodes meet there, and
-    it is stopped with them. Timing over websockets is looser; the run
-    completes and the capture sees the ticks."""
+    it is stopped with them. Timing over websockets is looser: the run
+    completes and the capture sees the ticks; where the commands come back
+    later than the firmware allows (a busy host: a median of 7 ticks and
+    safe-state entries by the joint check were seen with two busy processes
+    beside it), the verdict says the transport is too slow before anything
+    else, and the exit code is 3, not a pass."""
     out = tmp_path / "remote"
+    port = free_port()
     r = subprocess.run([sys.executable, "-m", "hil", "run", "--interface", "remote", "--channel",
-                        "ws://127.0.0.1:54793/", "--duration", "2", "--out", str(out), "--no-lockstep"],
+                        f"ws://127.0.0.1:{port}/", "--duration", "2", "--out", str(out), "--no-lockstep"],
                        capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.returncode in (0, 3), r.stderr[-2000:]
     s = json.loads((out / "summary.json").read_text())
     assert s["completed"] and s["bus"]["interface"] == "remote"
     assert s["frames"][F.SYNC]["captured"] == 2000 and s["frames"][F.CMD]["captured"] > 1000
-    assert _children_with(str(out)) == [] and _tcp_listeners(54793) == []
+    v = s["verdict"]
+    assert v["exit_code"] == r.returncode and (v["status"] == "pass") == (r.returncode == 0)
+    median = s["command_age_ticks"]["median"]
+    if r.returncode == 0:
+        assert v["findings"] == []
+    if median > 3:  # latency 0 (the bus's own) + the tick it waits for + 2 of slack
+        assert v["findings"][0].startswith("the transport is too slow for 1000 Hz"), v
+    elif r.returncode == 3:
+        assert s["watchdogs"]["controller_safe_entries"] or s["watchdogs"]["command_timeouts"], v
+    assert r.stdout.splitlines()[0].startswith("PASS" if r.returncode == 0 else "NOT A CLEAN PASS")
+    assert _children_with(str(out)) == [] and _tcp_listeners(port) == []
 
 
 def _wait_for(path: pathlib.Path, timeout_s: float = 30.0) -> None:
@@ -500,8 +531,9 @@ def test_a_restarted_transport_server_is_survived(tmp_path):
     timeout, so the plant stops the run and says why; the run folder is
     complete up to there and says it did not complete."""
     out = tmp_path / "remote"
+    port = free_port()
     r = subprocess.run([sys.executable, "-m", "hil", "run", "--interface", "remote", "--channel",
-                        "ws://127.0.0.1:54795/", "--duration", "3", "--out", str(out), "--no-lockstep",
+                        f"ws://127.0.0.1:{port}/", "--duration", "3", "--out", str(out), "--no-lockstep",
                         "--fault", "restart-transport:at_s=1"], capture_output=True, text=True, timeout=120)
     s = json.loads((out / "summary.json").read_text())
     assert s["faults"]["nodes"][0]["result"] == "restarted", s["faults"]
@@ -517,17 +549,21 @@ def test_a_restarted_transport_server_is_survived(tmp_path):
         assert r.returncode == 0 and s["completed"]
     m = json.loads((out / "manifest.json").read_text())
     assert m["completed"] is (r.returncode == 0) and "capture.log" in m["files"]
-    assert _children_with(str(out)) == [] and _tcp_listeners(54795) == []
+    assert _children_with(str(out)) == [] and _tcp_listeners(port) == []
 
 
 def test_a_killed_plant_leaves_its_log_and_capture(tmp_path):
     """SIGKILL to the plant 1.5 s into a 3 s run: `hil run` names it, stops
     the others cleanly and exits 1; the plant's ticks.csv (streamed, flushed
     every 100 ms) and the capture hold the run up to the kill, and the
-    manifest says the run did not complete."""
+    manifest says the run did not complete; the FMU the plant had extracted
+    is gone from the temporary folder all the same."""
     out = tmp_path / "rig"
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
     r = subprocess.run([sys.executable, "-m", "hil", "run", "--duration", "3", "--out", str(out), "--no-lockstep",
-                        "--fault", "kill:node=plant,at_s=1.5"], capture_output=True, text=True, timeout=120)
+                        "--fault", "kill:node=plant,at_s=1.5"], capture_output=True, text=True, timeout=120,
+                       env={**os.environ, "TMPDIR": str(tmp)})
     assert r.returncode == 1, r.stderr[-2000:]
     s = json.loads((out / "summary.json").read_text())
     assert not s["completed"] and "plant" in s["reason"] and "-9" in s["reason"], s["reason"]
@@ -540,3 +576,4 @@ def test_a_killed_plant_leaves_its_log_and_capture(tmp_path):
     m = json.loads((out / "manifest.json").read_text())
     assert m["completed"] is False and "plant" in m["reason"]
     assert _children_with(str(out)) == []
+    assert list(tmp.iterdir()) == []

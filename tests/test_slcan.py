@@ -17,6 +17,7 @@ from bus.slcan_adapter import SlcanAdapter
 from bus.transports import BusSpec, open_bus
 from firmware_model import gains as G
 from firmware_model.backends import create
+from conftest import free_port
 from firmware_model.firmware import FirmwareConfig
 from hil import paper
 from hil import scenario as S
@@ -25,7 +26,7 @@ from hil.rig.external import BusBackend
 from plant_fmu.fmu import PlantFMU
 
 CONTRACT = F.Contract()
-PORT = 43192
+PORT = free_port(udp=True)
 
 
 def test_adapter_answers_the_slcan_commands():

@@ -36,61 +36,114 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
 
 
-def decode(messages, contract) -> dict:
-    """Time series of the signals: t, angles (rad), codes, alive counters, latency."""
-    from bus import frames as F
+#: the most points a plotted line keeps; a longer series is thinned as it comes (every k-th point, k doubling)
+PLOT_POINTS_MAX = 100_000
 
-    out = {"enc_t": [], "counts": [], "cmd_t": [], "codes": [], "alive_t": {}, "alive": {}, "lat_t": [],
-           "lat_us": []}
-    prev = [None] * 4
-    sync_s = {}
-    pending = {}
-    t0 = messages[0].timestamp if messages else 0.0
-    for m in messages:
-        try:
-            name, v = contract.decode(m.arbitration_id, bytes(m.data))
-        except F.FrameError:
-            continue
-        t = m.timestamp - t0
-        out["alive_t"].setdefault(name, []).append(t)
-        out["alive"].setdefault(name, []).append(v["alive"])
+
+class Thinned:
+    """A time series of ``width`` values a point that never holds more than
+    2 x :data:`PLOT_POINTS_MAX` points: when full it drops every other point
+    and from then on keeps every second one offered, so that a capture of
+    any length is drawn from evenly spaced points in bounded memory."""
+
+    def __init__(self, width: int = 1, typecode: str = "d"):
+        from array import array
+
+        self.width = width
+        self.t, self.v = array("d"), array(typecode)
+        self.stride, self._offered = 1, 0
+
+    def add(self, t_s: float, *values) -> None:
+        self._offered += 1
+        if (self._offered - 1) % self.stride:
+            return
+        self.t.append(t_s)
+        self.v.extend(values)
+        if len(self.t) >= 2 * PLOT_POINTS_MAX:
+            from array import array
+
+            self.t = array("d", self.t[::2])
+            w = self.width
+            self.v = array(self.v.typecode, (x for i in range(0, len(self.v), 2 * w) for x in self.v[i:i + w]))
+            self.stride *= 2
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def arrays(self):
+        import numpy as np
+
+        return np.asarray(self.t), np.asarray(self.v).reshape(-1, self.width)
+
+
+class Series:
+    """The time series the plot draws, taken one decoded frame at a time
+    (:meth:`add`): the encoder counts (extended to 32 bits), the DAC codes,
+    each frame's alive counter and the SYNC-to-CMD latency, each thinned
+    (:class:`Thinned`)."""
+
+    def __init__(self):
+        self.counts = Thinned(4, "q")
+        self.codes = Thinned(2, "q")
+        self.alive: dict[str, Thinned] = {}
+        self.latency_us = Thinned(1)
+        self._prev = [None] * 4
+        self._sync_s: dict[int, float] = {}
+        self._pending: dict[str, tuple] = {}
+        self._t0 = None
+
+    def add(self, t_s: float, name: str, v: dict) -> None:
+        """One frame that decoded (its name and values; the CRC held)."""
+        from bus import frames as F
+
+        if self._t0 is None:
+            self._t0 = t_s
+        t = t_s - self._t0
+        self.alive.setdefault(name, Thinned(1, "b")).add(t, v["alive"])
         if name == F.ENC_LINK:
-            pending["link"] = (v["alive"], v["count1"], v["count2"])
+            self._pending["link"] = (v["alive"], v["count1"], v["count2"])
         elif name == F.ENC_MOTOR:
-            pending["motor"] = (v["alive"], v["count3"], v["count4"])
+            self._pending["motor"] = (v["alive"], v["count3"], v["count4"])
         elif name == F.SYNC:
-            sync_s[v["tick"]] = m.timestamp
-            link, motor = pending.get("link"), pending.get("motor")
+            self._sync_s[v["tick"]] = t_s
+            if len(self._sync_s) > 1024:
+                self._sync_s.clear()
+            link, motor = self._pending.get("link"), self._pending.get("motor")
             if link and motor and link[0] == motor[0] == v["alive"]:
-                counts = [F.extend_count(w, p) for w, p in zip((*link[1:], *motor[1:]), prev)]
-                prev = counts
-                out["enc_t"].append(t)
-                out["counts"].append(counts)
+                counts = [F.extend_count(w, p) for w, p in zip((*link[1:], *motor[1:]), self._prev)]
+                self._prev = counts
+                self.counts.add(t, *counts)
         elif name == F.CMD:
-            out["cmd_t"].append(t)
-            out["codes"].append((v["code1"], v["code2"]))
-            if v["tick"] in sync_s:
-                out["lat_t"].append(t)
-                out["lat_us"].append((m.timestamp - sync_s.pop(v["tick"])) * 1e6)
-    return out
+            self.codes.add(t, v["code1"], v["code2"])
+            if v["tick"] in self._sync_s:
+                self.latency_us.add(t, (t_s - self._sync_s.pop(v["tick"])) * 1e6)
 
 
 def run(args) -> int:
     from bus import capture as C
     from bus import frames as F
-    from hil.errors import InputError
+    from hil.errors import InputError, check_output_file
 
     path = pathlib.Path(args.file)
     if not path.is_file():
         raise InputError(f"{path}: no such capture file")
-    try:
-        messages = C.read(path)
-    except (ValueError, OSError, KeyError) as e:
-        raise InputError(f"{path}: not a capture python-can reads ({e})") from None
     if not 2 <= args.encoder_bits <= 24:
         raise InputError(f"--encoder-bits must be in [2, 24], got {args.encoder_bits}")
+    png = None
+    if not args.no_plot:
+        png = pathlib.Path(args.plot) if args.plot else path.with_suffix(".png")
+        check_output_file(png, "--plot")
     contract = F.Contract()
-    figures = C.analyse(messages, contract, args.bitrate)
+    analysis = C.Analysis(contract, args.bitrate)
+    series = Series() if png is not None else None
+    try:
+        for msg in C.iter_frames(path):
+            decoded = analysis.add(msg)
+            if series is not None and decoded is not None:
+                series.add(msg.timestamp, *decoded)
+    except C.CaptureError as e:
+        raise InputError(str(e)) from None
+    figures = analysis.result()
     if args.json:
         print(json.dumps(figures, indent=2))
     else:
@@ -104,42 +157,50 @@ def run(args) -> int:
         print(f"{'frame':<14} {'frames':>8} {'lost':>6} {'bad CRC':>8}")
         for name, e in sorted(figures["frames"].items()):
             print(f"{name:<14} {e['frames']:>8} {e['lost']:>6} {e['bad_crc']:>8}")
-    if not args.no_plot and messages:
-        png = pathlib.Path(args.plot) if args.plot else path.with_suffix(".png")
-        plot(decode(messages, contract), args.encoder_bits, png, path.name)
+        if figures["foreign"]:
+            shown = ", ".join(f"{k} x{n}" for k, n in list(figures["foreign"].items())[:8])
+            more = len(figures["foreign"]) - 8
+            print(f"not in the contract: {figures['foreign_total']} frames ({shown}{f', {more} more IDs' if more > 0 else ''})")
+        if figures["fd_frames_not_in_load"]:
+            print(f"{figures['fd_frames_not_in_load']} CAN FD frames are left out of the bus load")
+        if figures["error_frames"]:
+            print(f"{figures['error_frames']} error frames")
+    if series is not None and figures["frames_total"]:
+        plot(series, args.encoder_bits, png, path.name)
         if not args.json:
             print(f"wrote {png}")
     return 0
 
 
-def plot(series: dict, encoder_bits: int, png: pathlib.Path, title: str) -> None:
+def plot(series: Series, encoder_bits: int, png: pathlib.Path, title: str) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import numpy as np
-
     from hil.report import _save
 
     fig, axes = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
     per_rad = (1 << encoder_bits) / (2 * math.pi)
-    if series["counts"]:
-        c = np.array(series["counts"], dtype=float) / per_rad
+    if len(series.counts):
+        t, c = series.counts.arrays()
         for i, label in enumerate(("link 1", "link 2", "motor 1", "motor 2")):
-            axes[0].plot(series["enc_t"], c[:, i], lw=0.8, label=label)
+            axes[0].plot(t, c[:, i] / per_rad, lw=0.8, label=label)
+        axes[0].legend(fontsize=7, ncol=4)
     axes[0].set_ylabel(f"angle [rad] ({encoder_bits}-bit)")
-    axes[0].legend(fontsize=7, ncol=4)
-    if series["codes"]:
-        codes = np.array(series["codes"])
-        axes[1].plot(series["cmd_t"], codes[:, 0], lw=0.6, label="code1")
-        axes[1].plot(series["cmd_t"], codes[:, 1], lw=0.6, label="code2")
+    if len(series.codes):
+        t, codes = series.codes.arrays()
+        axes[1].plot(t, codes[:, 0], lw=0.6, label="code1")
+        axes[1].plot(t, codes[:, 1], lw=0.6, label="code2")
         axes[1].legend(fontsize=7)
     axes[1].set_ylabel("DAC code")
-    for name in sorted(series["alive"]):
-        axes[2].plot(series["alive_t"][name], series["alive"][name], ".", ms=1, label=name)
+    for name in sorted(series.alive):
+        t, a = series.alive[name].arrays()
+        axes[2].plot(t, a[:, 0], ".", ms=1, label=name)
     axes[2].set_ylabel("alive counter")
-    axes[2].legend(fontsize=6, ncol=3, markerscale=6)
-    axes[3].plot(series["lat_t"], series["lat_us"], ".", ms=1)
+    if series.alive:
+        axes[2].legend(fontsize=6, ncol=3, markerscale=6)
+    t, lat = series.latency_us.arrays()
+    axes[3].plot(t, lat[:, 0], ".", ms=1)
     axes[3].set_ylabel("SYNC to CMD [us]")
     axes[3].set_xlabel("t [s] from the first frame")
     for ax in axes:

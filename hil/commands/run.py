@@ -26,7 +26,16 @@ examples:
   hil run --backend external --interface socketcan --channel can0   # a real board is the controller
   hil run --idle halt             # let idle CPUs halt: saves power, more late ticks on a VM
 
-exit status: 0 completed, 1 a node failed or the run was stopped, 2 bad input
+The summary's first line is the verdict: PASS; NOT A CLEAN PASS where the
+run completed but the lock-step agreement failed, the controller entered its
+safe state or the plant's command timeout fired with no fault injected, or
+the transport was too slow for the rate (each finding named, and the host's
+stolen time or page faults where they are the likely cause); FAILED where it
+did not complete. Timing figures taken while the host took the CPU away are
+marked with *.
+
+exit status: 0 pass, 1 failed (a node failed or the run did not complete), 2 bad input, 3 completed but not a
+clean pass, 128+N stopped by signal N (130 Ctrl-C, 143 SIGTERM)
 """
 
 from __future__ import annotations
@@ -118,7 +127,7 @@ def run(args) -> int:
         state.completed, state.reason = s["completed"], s["reason"]
     if outcome.get("signal"):  # Ctrl-C or SIGTERM: the summary is written, the exit code says it was stopped
         return 128 + int(outcome["signal"])
-    return 0 if s["completed"] else 1
+    return s["verdict"]["exit_code"]
 
 
 @dataclasses.dataclass
@@ -173,6 +182,7 @@ def _launch(args, bus, plan) -> Launch:
 
 def _summarise(args, out: pathlib.Path, sc, config, table, bus, outcome: dict) -> dict:
     """summary.json, summary.txt and rig.png from the nodes' files; prints the summary; returns it."""
+    from bus.files import atomic_write
     from hil.rig import summary as R
     from hil.rig.supervisor import write_json
 
@@ -187,7 +197,8 @@ def _summarise(args, out: pathlib.Path, sc, config, table, bus, outcome: dict) -
     R.plot(out, s)
     write_json(out / "summary.json", s)
     txt = R.text(s)
-    (out / "summary.txt").write_text(txt + "\n")
+    with atomic_write(out / "summary.txt") as f:
+        f.write(txt + "\n")
     print(json.dumps(s, indent=2, default=float) if args.json else txt)
     return s
 

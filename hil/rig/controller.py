@@ -53,7 +53,10 @@ def serve(bus, node, period_s: float, latency_ticks: float, stop: Stop, trigger:
     from bus.frames import Contract
     from hil.rig.plant import HEARTBEAT_TIMEOUT_S
 
+    from hil.rig import host
+
     contract = getattr(node, "contract", None) or Contract()
+    counted = host.counters()
     sync_id, hb_plant_id = contract.frame_id(F.SYNC), contract.frame_id(F.HB_PLANT)
     plant_tick = -1
     last_plant_hb, plant_lost = None, None
@@ -136,6 +139,7 @@ def serve(bus, node, period_s: float, latency_ticks: float, stop: Stop, trigger:
     heartbeat("stopping")
     stats = node.to_json()
     stats["plant_heartbeat_lost"] = plant_lost
+    stats["host"] = host.delta(counted)
     if injector is not None:
         stats["faults"] = injector.report()
     return stats

@@ -24,6 +24,7 @@ import time
 import numpy as np
 
 from bus import frames as F
+from bus.files import fresh_output
 from hil.loop import Link, StopRun
 
 SPIN_S = 0.0003  # sleep until this long before a deadline, then spin
@@ -206,6 +207,7 @@ def run_node(scenario, config, bus_spec, n_ticks: int, out_dir, fmi_version: int
 
     from bus.transports import open_bus
     from hil import loop
+    from hil.rig import host
     from hil.rig.controller import collector_paused
     from hil.lockstep import sense_stage
     from hil.scenario import Run
@@ -244,6 +246,7 @@ def run_node(scenario, config, bus_spec, n_ticks: int, out_dir, fmi_version: int
                                                      "stopped": why, "bus": bus_spec.to_json()})
                 raise RigError(why)
             out_dir.mkdir(parents=True, exist_ok=True)
+            counted = host.counters()
             log = TickLog(out_dir / "ticks.csv", clock, link, int(round(0.1 / config.period_s)))
             try:
                 with collector_paused():
@@ -261,6 +264,7 @@ def run_node(scenario, config, bus_spec, n_ticks: int, out_dir, fmi_version: int
     n = r.n_ticks
     report = plant_report(scenario, config, bus_spec, run, r, clock, link, n)
     report["scheduling"] = scheduling
+    report["host"] = host.delta(counted)
     report["faults"] = injector.report() if injector is not None else []
     report["transport"] = bus.to_json() if hasattr(bus, "to_json") else None
     _write_json(out_dir / "plant.json", report)
@@ -294,6 +298,7 @@ def plant_report(scenario, config, bus_spec, run, r, clock, link, n: int) -> dic
         "stopped": r.stopped, "diverged_at_s": r.diverged_at_s, "bus": bus_spec.to_json(),
         "rmse": m["rmse"], "final_abs_error": m["final_abs_error"],
         "tick_lateness_us": percentiles(late_us), "overruns": int(clock.overrun[:n].sum()),
+        "stalls": stalls(clock, n), "stall_count": int((clock.lateness_s[:n] * 1e6 >= STALL_US).sum()),
         "on_time_percent": float(100.0 * on_time.mean()) if n else None,
         "command_age_ticks": {"median": float(np.median(age[fresh])) if fresh.any() else None,
                               "max": int(age[fresh].max()) if fresh.any() else None,
@@ -308,6 +313,22 @@ def plant_report(scenario, config, bus_spec, run, r, clock, link, n: int) -> dic
     }
 
 
+#: a tick this late is a stall: the whole period lost, more than scheduling noise
+STALL_US = 1000.0
+STALLS_LISTED = 500
+
+
+def stalls(clock: RealTimeClock, n: int) -> list[dict]:
+    """The ticks that started :data:`STALL_US` or more late (the worst
+    :data:`STALLS_LISTED`, in tick order): tick, wall-clock deadline, lateness."""
+    late_us = clock.lateness_s[:n] * 1e6
+    ks = np.flatnonzero(late_us >= STALL_US)
+    if ks.size > STALLS_LISTED:
+        ks = np.sort(ks[np.argsort(late_us[ks])[-STALLS_LISTED:]])
+    return [{"tick": int(k), "t_s": round(clock.deadline(int(k)), 6), "late_us": round(float(late_us[k]), 1)}
+            for k in ks]
+
+
 class TickLog:
     """``ticks.csv``, written as the run goes: one row a tick, flushed every
     100 ms of run time, so a plant process that dies keeps its log up to its
@@ -317,7 +338,7 @@ class TickLog:
                "theta1_rad", "theta2_rad", "theta3_rad", "theta4_rad"]
 
     def __init__(self, path, clock: RealTimeClock, link: BusLink, flush_every: int):
-        self.file = open(path, "w", newline="")
+        self.file = open(fresh_output(path), "w", newline="")
         self.file.write(",".join(self.COLUMNS) + "\n")
         self.clock, self.link, self.every = clock, link, max(1, flush_every)
         self.period_s = clock.period_s

@@ -7,12 +7,17 @@ motor), ``tick_lateness_us`` and ``latency_us`` (each ``p50``, ``p99``,
 ``p99.9``, ``max``), ``overruns``, ``on_time_percent``, ``command_age_ticks``,
 ``frames`` (per frame: sent, received by the capture, lost, bad CRC),
 ``bus_load_percent`` (measured, from each frame's exact bit length) and
-``bus_load_worst_case_percent``, ``lockstep`` (the agreement), ``files``.
+``bus_load_worst_case_percent``, ``lockstep`` (the agreement), ``host``
+(stolen time, each node's major page faults and involuntary switches, the
+plant's stalls, ``interfered``: whether the timing figures were taken while
+the host took the time), ``verdict`` (``status`` pass, not clean or failed,
+its ``findings`` and the ``exit_code``), ``files``.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import pathlib
 
 import numpy as np
@@ -46,7 +51,18 @@ def build(out: pathlib.Path, outcome: dict, bus_json: dict, config, scenario, lo
     plant = load_json(out / "plant.json") or {}
     ctrl = load_json(out / "controller.json") or {}
     log = out / "capture.log"
-    cap = C.analyse(C.read(log), contract, bus_json["bitrate"]) if log.exists() else None
+    cap = None
+    if log.exists():
+        a = C.Analysis(contract, bus_json["bitrate"])
+        try:
+            for msg in C.iter_frames(log):
+                a.add(msg)
+        except C.CaptureError as e:  # a capture cut off mid-line (its process killed): what was read counts
+            capture_error = str(e)
+        else:
+            capture_error = None
+        cap = a.result()
+        cap["read_error"] = capture_error
     with_rates, with_drive = config.velocity_source == "sensor", config.io.current_sense
     worst = F.worst_case_load(contract, 1.0 / config.period_s, bus_json["bitrate"], with_rates, with_drive)
     frames = {}
@@ -73,6 +89,7 @@ def build(out: pathlib.Path, outcome: dict, bus_json: dict, config, scenario, lo
         "commands_rejected": plant.get("commands_rejected"), "commands_late": plant.get("commands_late"),
         "latency_us": cap["latency_us"] if cap else None,
         "frames": frames, "frames_total": cap["frames_total"] if cap else 0,
+        "frames_foreign": cap["foreign"] if cap else {}, "capture_read_error": cap["read_error"] if cap else None,
         "bus_load_percent": cap["bus_load_percent"] if cap else None,
         "bus_load_worst_case_percent": worst["load_percent"], "bus_fits": worst["fits"],
         "controller": ctrl, "lockstep": lockstep, "solver": ACCURATE.to_json(),  # the plant node's, the FMU's default
@@ -90,7 +107,81 @@ def build(out: pathlib.Path, outcome: dict, bus_json: dict, config, scenario, lo
                        "idle": outcome.get("idle")},
         "files": sorted(p.name for p in out.iterdir() if p.is_file() and not p.name.startswith(".")),
     }
+    summary["host"] = host_report(outcome.get("steal"), plant, ctrl, outcome.get("rig_system_s"))
+    summary["memory_kb"] = outcome.get("rss") or {}
+    summary["verdict"] = verdict(summary, config)
     return summary
+
+
+def host_report(monitor, plant: dict, ctrl: dict, rig_system_s: float | None = None) -> dict:
+    """What the host did during the run (:mod:`hil.rig.host`): stolen time,
+    each node's page faults and involuntary switches, the plant's stalls and
+    how many fell where the host stole time, and whether that marks the
+    timing figures."""
+    from hil.rig import host
+
+    own = rig_system_s if rig_system_s is not None else \
+        sum((n or {}).get("system_s", 0.0) for n in (plant.get("host"), ctrl.get("host")))
+    steal = monitor.report(own_kernel_s=own) if monitor is not None else {"available": False}
+    stalls = [dict(st) for st in plant.get("stalls") or []]
+    period_s = plant.get("period_s") or 0.001
+    for st in stalls:
+        st["in_steal"] = bool(monitor is not None and monitor.stolen_during(
+            st["t_s"] - period_s, st["t_s"] + st["late_us"] * 1e-6) > 0)
+    nodes = {"plant": plant.get("host"), "controller": ctrl.get("host")}
+    v = host.verdict(steal, stalls, nodes, plant.get("stall_count"))
+    return {"steal": steal, "nodes": nodes, "stalls": stalls, **v}
+
+
+def _injected(s: dict) -> bool:
+    fl = s.get("faults") or {}
+    return bool(fl.get("nodes")) or any(f.get("injected") for who in ("plant", "controller") for f in fl.get(who, []))
+
+
+def verdict(s: dict, config) -> dict:
+    """The run's outcome in one word and why. ``pass``: it completed, the
+    lock-step agreement held (where checked), the controller never entered
+    its safe state without an injected fault, and the commands came back
+    within the firmware's latency budget. ``not clean``: it completed but
+    one of those did not hold (``hil run`` exits 3; with a fault injected,
+    only the lock-step agreement counts). ``failed``: it did not
+    complete (exit 1). Where the host took the time, the findings say so:
+    a stalled host, not the board, is then the likely cause."""
+    if not s["completed"]:
+        return {"status": "failed", "findings": [s.get("reason") or "not completed"], "exit_code": 1}
+    findings = []
+    ls = s.get("lockstep")
+    if ls and not ls.get("link_within_10_percent"):
+        worst = max((ls["difference_percent"].get(el, 0.0) for el in ("link1", "link2")), default=0.0)
+        findings.append(f"the link RMSE is {worst:.1f} % away from lock-step at the rig's latency (10 % allowed)")
+    w = s.get("watchdogs") or {}
+    if w.get("controller_safe_entries") and not _injected(s):
+        findings.append(f"the controller entered its safe state {w['controller_safe_entries']} times with no fault "
+                        f"injected ({w.get('controller_joint_faults') or 0} by the joint check, "
+                        f"{w.get('controller_drive_faults') or 0} by current sense)")
+    if w.get("command_timeouts") and not _injected(s):
+        findings.append(f"the plant's command timeout zeroed the drivers {w['command_timeouts']} times with no fault "
+                        f"injected")
+    age = (s.get("command_age_ticks") or {}).get("median")
+    budget = math.ceil(config.latency_ticks) + 1 + TRANSPORT_SLACK_TICKS
+    if age is not None and age > budget and not _injected(s):
+        findings.insert(0, f"the transport is too slow for {1 / config.period_s:g} Hz: commands came back "
+                           f"{age:g} ticks after their sample (median), beyond the {budget} the firmware's latency "
+                           f"of {config.latency_ticks:g} tick(s) allows")
+    h = s.get("host") or {}
+    if findings and h.get("interfered"):
+        findings.append("the host took the time: " + "; ".join(h["why"]) + " (likely the cause, not the board)")
+    elif findings and (h.get("worst_stall") or {}).get("late_us", 0) >= 5000:
+        st = h["worst_stall"]
+        where = "in a window where the host stole time" if st.get("in_steal") else "with no time stolen by the host"
+        findings.append(f"the plant stalled {st['late_us'] / 1e3:.1f} ms at tick {st['tick']} ({where}): a stall "
+                        f"of the host, not of the board, can look like this")
+    return {"status": "not clean" if findings else "pass", "findings": findings, "exit_code": 3 if findings else 0}
+
+
+#: ticks a command may come back beyond the firmware's latency (rounded up) plus the tick it waits for, before
+#: the transport is called too slow for the rate
+TRANSPORT_SLACK_TICKS = 2
 
 
 def _idle_text(idle: dict | None) -> str:
@@ -135,9 +226,15 @@ def text(s: dict) -> str:
                f"max {d['max']:.0f} {unit}"
 
     b = s["bus"]
-    lines = [f"hil run: {s['scenario']}, {s['ticks']} ticks at {s['period_s'] * 1e3:g} ms, firmware "
+    v = s.get("verdict") or {"status": "pass" if s["completed"] else "failed", "findings": []}
+    head = {"pass": "PASS", "not clean": "NOT A CLEAN PASS", "failed": "FAILED"}[v["status"]]
+    lines = [head + (": " + "; ".join(v["findings"]) if v["findings"] else ": completed, nothing amiss")]
+    lines += [f"hil run: {s['scenario']}, {s['ticks']} ticks at {s['period_s'] * 1e3:g} ms, firmware "
              f"{s['firmware']['format']}, bus {b['interface']} {b['channel']} ({b['bitrate'] / 1e6:g} Mbit/s)"]
-    lines.append("completed" if s["completed"] else f"NOT COMPLETED: {s['reason']}")
+    if not s["completed"]:
+        lines.append(f"NOT COMPLETED: {s['reason']}")
+    h = s.get("host") or {}
+    mark = " *" if h.get("interfered") else ""
     if s.get("rmse"):
         ls = s.get("lockstep") or {}
         lines.append(f"{'element':<8} {'RMSE rig':>12} {'lock-step':>12} {'diff %':>8}")
@@ -151,9 +248,10 @@ def text(s: dict) -> str:
             lines.append(f"lock-step at the rig's median command age of {ls['latency_ticks']:g} tick(s): link RMSE "
                          f"{'within' if ls['link_within_10_percent'] else 'NOT within'} 10 %")
     lines.append(f"tick lateness:   {pct(s['tick_lateness_us'])}; overruns {s['overruns']}; "
-                 f"on time {s['on_time_percent']:.2f} %" if s.get("on_time_percent") is not None else
+                 f"on time {s['on_time_percent']:.2f} %{mark}" if s.get("on_time_percent") is not None else
                  "tick lateness:   -")
-    lines.append(f"sensor-to-command on the bus: {pct(s['latency_us'])}")
+    lines.append(f"sensor-to-command on the bus: {pct(s['latency_us'])}{mark}")
+    lines.append(_host_text(h))
     sched = s.get("scheduling") or {}
     lines.append(f"scheduling: plant {sched.get('plant')}; controller {sched.get('controller')}"
                  + _idle_text(sched.get("idle")))
@@ -190,6 +288,31 @@ def text(s: dict) -> str:
             if w.get(who):
                 lines.append(f"  {who.replace('_', ' ')}: {w[who]}")
     return "\n".join(lines)
+
+
+def _host_text(h: dict) -> str:
+    """'host: ...': stolen time, the stalls and how many fell where the host
+    stole time; '*' marks the figures taken under host interference."""
+    steal = h.get("steal") or {}
+    st = (f"{steal['steal_s']:.3f} s stolen ({steal['steal_percent']:.2f} %), kernel for others "
+          f"{steal.get('others_kernel_s', 0):.2f} s ({steal.get('others_kernel_percent', 0):.1f} %)"
+          if steal.get("available") else "steal time not available")
+    from hil.rig.plant import STALL_US
+
+    stalls = f"{h.get('stall_count', 0)} stalls of {STALL_US / 1e3:g} ms or more"
+    if h.get("stall_count"):
+        listed = h.get("stalls_listed", h["stall_count"])
+        of = f" of the worst {listed}" if listed < h["stall_count"] else ""
+        stalls += f" ({h.get('stalls_in_steal_windows', 0)}{of} where the host stole time; worst " \
+                  f"{h['worst_stall']['late_us'] / 1e3:.1f} ms)"
+    nodes = h.get("nodes") or {}
+    counts = ", ".join(f"{n} {c.get('major_page_faults', 0)} major faults / {c.get('involuntary_switches', 0)} "
+                       f"involuntary switches" for n, c in nodes.items() if c)
+    text = f"host: {st}; {stalls}" + (f"; {counts}" if counts else "")
+    if h.get("interfered"):
+        text += "\n  * taken while the host took the time: " + "; ".join(h["why"])
+    return text
+
 
 
 def plot(out: pathlib.Path, s: dict) -> pathlib.Path | None:

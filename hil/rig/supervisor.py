@@ -28,7 +28,7 @@ import sys
 import threading
 import time
 
-from bus.files import atomic_write
+from bus.files import atomic_write, fresh_output
 
 STOP_GRACE_S = 5.0
 READY_TIMEOUT_S = 30.0  # for each node to be set up (imports, FMU, bus)
@@ -47,10 +47,12 @@ class Child:
     stderr: list[str] = dataclasses.field(default_factory=list)
     log: bool = True  # its stderr also goes to <name>.stderr in the run folder
     supervised: bool = False  # --supervised: it waits for GO on stdin, and stops when stdin ends
+    env: dict | None = None
 
     def start(self, log_dir: pathlib.Path) -> None:
         self.proc = subprocess.Popen(self.argv, stdin=subprocess.PIPE if self.supervised else subprocess.DEVNULL,
-                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, bufsize=1)
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, bufsize=1,
+                                     env=self.env)
         threading.Thread(target=self._read_stdout, daemon=True).start()
         threading.Thread(target=self._read_stderr, args=(log_dir / f"{self.name}.stderr" if self.log else None,),
                          daemon=True).start()
@@ -61,7 +63,7 @@ class Child:
                 self.ready.set()
 
     def _read_stderr(self, path: pathlib.Path | None) -> None:
-        with open(path, "w") if path is not None else contextlib.nullcontext() as f:
+        with open(fresh_output(path), "w") if path is not None else contextlib.nullcontext() as f:
             for line in self.proc.stderr:
                 self.stderr.append(line.rstrip())
                 if f is not None:
@@ -133,7 +135,15 @@ def run_rig(out: pathlib.Path, plant_args: list[str], controller_args: list[str]
     plant's first tick (about: the supervisor polls every 10 ms), each logged
     with the time it was done."""
     out.mkdir(parents=True, exist_ok=True)
+    import shutil
+    import tempfile
+
     from hil.rig import idle
+
+    # the nodes' temporary files (the plant's extracted FMU) go into a folder of the run's own, removed at its
+    # end: a node that has to be killed cannot clean up after itself
+    scratch = tempfile.mkdtemp(prefix="flexarm-rig-")
+    env = {**os.environ, "TMPDIR": scratch}
 
     keepers = [Child(f"idle{cpu}", idle.argv(cpu, os.getpid(), out), log=False) for cpu in idle_cpus]
     children = list(keepers)
@@ -148,6 +158,8 @@ def run_rig(out: pathlib.Path, plant_args: list[str], controller_args: list[str]
     nodes.append(Child("plant", child_argv("plant", "--supervised", "--out", str(out), "--duration", repr(duration_s),
                                            *plant_args), supervised=True))
     children += nodes
+    for c in children:
+        c.env = env
     by = {c.name: c for c in children}
     interrupted = []
 
@@ -157,6 +169,11 @@ def run_rig(out: pathlib.Path, plant_args: list[str], controller_args: list[str]
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     reason, completed = None, False
     done: list[dict] = []
+    rss: dict = {}
+    from hil.rig import host
+
+    steal = host.StealMonitor().start()
+    own_before = _system_s()
     try:
         for c in children:
             if c not in nodes:  # the keepers and the transport's server come first, one by one
@@ -168,6 +185,8 @@ def run_rig(out: pathlib.Path, plant_args: list[str], controller_args: list[str]
             c.wait_ready(READY_TIMEOUT_S)
         for c in nodes[1:]:
             c.go()
+        rss = {c.name: {"start_kb": _rss_kb(c.proc.pid), "end_kb": None} for c in nodes}
+        next_rss = time.time() + 1.0
         plant = by["plant"]
         t0, end = time.time(), time.time() + duration_s + 30.0
         todo = sorted(((f.at_s, i, f) for i, f in enumerate(node_faults)), key=lambda e: e[:2])
@@ -194,6 +213,12 @@ def run_rig(out: pathlib.Path, plant_args: list[str], controller_args: list[str]
             if reason:
                 plant.stop()
                 break
+            if time.time() >= next_rss:  # each node's resident memory, last seen alive (a leak shows at the end)
+                for c in nodes:
+                    kb = _rss_kb(c.proc.pid) if c.alive else None
+                    if kb is not None:
+                        rss[c.name]["end_kb"] = kb
+                next_rss = time.time() + 1.0
             if progress:
                 progress(min(1.0, (time.time() - t0) / max(duration_s, 1e-9)))
             time.sleep(0.01 if todo or resume else 0.05)
@@ -217,11 +242,34 @@ def run_rig(out: pathlib.Path, plant_args: list[str], controller_args: list[str]
             codes[c.name] = c.stop()
         for s, h in old.items():
             signal.signal(s, h)
+        shutil.rmtree(scratch, ignore_errors=True)
+        steal.stop()
+        own_system_s = _system_s() - own_before
     idle = [{"cpu": cpu, "exit_code": codes.pop(c.name, None), "said": " | ".join(c.stderr)}
             for cpu, c in zip(idle_cpus, keepers)]
     return {"completed": completed, "reason": reason, "exit_codes": codes, "interrupted": bool(interrupted),
             "signal": interrupted[0] if interrupted else None,
-            "node_faults": done, "idle": idle}
+            "node_faults": done, "idle": idle, "steal": steal, "rss": rss,
+            "rig_system_s": own_system_s}
+
+
+def _system_s() -> float:
+    """Kernel time of this process and of its children that ended (all the rig's processes once stopped)."""
+    import resource
+
+    return sum(resource.getrusage(who).ru_stime for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN))
+
+
+def _rss_kb(pid: int) -> int | None:
+    """A process's resident memory (VmRSS, kB), or None where it is gone."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1])
+    except (OSError, ValueError):
+        return None
+    return None
 
 
 def _do_fault(fault, by: dict, now_s: float, resume: list, out: pathlib.Path) -> dict:
