@@ -322,10 +322,29 @@ def worst_case_load(contract: Contract, tick_hz: float, bitrate: int, with_rates
             "fits": bits_per_s < bitrate}
 
 
-def tick_frames(contract: Contract, tick: int, counts, rates=None, drive=None) -> list[tuple[int, bytes]]:
+#: FA_SYNC's cmd_age: the plant does not say which command its drivers output (lock-step: the loop applies them
+#: with the configured latency, which the controller's joint check assumes)
+CMD_AGE_UNKNOWN = 254
+#: FA_SYNC's cmd_age: the drivers output zero (no command yet, or the plant's command timeout)
+CMD_AGE_ZERO = 255
+
+
+def command_age(tick: int, echo_tick_applied: int | None) -> int:
+    """FA_SYNC's cmd_age for a plant that output, from ``tick`` on, the
+    command answering tick ``echo_tick_applied`` (None: zero output): the
+    difference in ticks, 253 at most."""
+    if echo_tick_applied is None:
+        return CMD_AGE_ZERO
+    return max(0, min(CMD_AGE_UNKNOWN - 1, tick - echo_tick_applied))
+
+
+def tick_frames(contract: Contract, tick: int, counts, rates=None, drive=None,
+                cmd_age: int = CMD_AGE_UNKNOWN) -> list[tuple[int, bytes]]:
     """The plant's frames of one tick, in the order sent: encoders, rate words
     (if any), the drivers' read-back codes (if any), FA_SYNC last. Every
-    frame's alive counter is ``tick mod 16``."""
+    frame's alive counter is ``tick mod 16``. ``cmd_age``
+    (:func:`command_age`): which command the drivers output from this tick
+    on, for the controller's joint check."""
     a = tick & 0xF
     w = [wrap_count(c) for c in counts]
     out = [contract.encode(ENC_LINK, {"count1": w[0], "count2": w[1]}, a),
@@ -336,7 +355,7 @@ def tick_frames(contract: Contract, tick: int, counts, rates=None, drive=None) -
     if drive is not None:
         out.append(contract.encode(DRIVE, {"sense1": drive[0], "sense2": drive[1]}, a))
     out.append(contract.encode(SYNC, {"rates": int(rates is not None), "drive": int(drive is not None),
-                                      "tick": tick & 0xFFFF}, a))
+                                      "tick": tick & 0xFFFF, "cmd_age": cmd_age}, a))
     return out
 
 

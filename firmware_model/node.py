@@ -196,7 +196,7 @@ class ControllerNode:
         else:  # ticks whose FA_SYNC was lost: no command went out, the drivers held the last one
             held = self.history[self.history_pos]
             for _ in range(lost_syncs):
-                self._joint_step(False, deflection, *held)
+                self._joint_step(False, deflection, *held, F.CMD_AGE_UNKNOWN)
         joint_ok = worst > 0 or self._joint_ok(deflection)
         drive = words.get(F.DRIVE) if sync["drive"] and drive_fresh else None
         if drive is not None and drive[0] == a:
@@ -234,7 +234,7 @@ class ControllerNode:
             code1 = code2 = 0
             self.safe_ticks += 1
         self.fw_tick += 1
-        self._joint_step(worst == 0, deflection, code1, code2)
+        self._joint_step(worst == 0, deflection, code1, code2, sync.get("cmd_age", F.CMD_AGE_UNKNOWN))
         out = [self.contract.encode(F.CMD, dict(code1=code1, code2=code2, tick=sync["tick"]), self.cmd_alive)]
         self.cmd_alive = (self.cmd_alive + 1) & 0xF
         self._note_stats()
@@ -271,20 +271,35 @@ class ControllerNode:
                 return False
         return True
 
-    def _joint_step(self, fresh: bool, deflection: list[int], code1: int, code2: int) -> None:
+    def _joint_step(self, fresh: bool, deflection: list[int], code1: int, code2: int,
+                    cmd_age: int = F.CMD_AGE_UNKNOWN) -> None:
         """Remember this tick's command; the model one tick on, driven by the
-        command the drivers output over it (delayed by the latency) and pulled
-        toward the measured deflection when the words are fresh."""
+        command the drivers output over it and pulled toward the measured
+        deflection when the words are fresh. Which command that is, FA_SYNC's
+        ``cmd_age`` says where the plant knows it (the whole tick on the
+        command that answered ``cmd_age`` ticks ago, or on zero); where it
+        does not (254), the one the latency gives. A command older than the
+        history holds: the model starts again from the next fresh words."""
         self.history_pos = pos = (self.history_pos + 1) % JOINT_HISTORY
         self.history[pos] = (code1, code2)
         jc = self.joint
+        if F.CMD_AGE_UNKNOWN > cmd_age > JOINT_HISTORY - 2:
+            self.model_seeded = False
+            return
         if not self.model_seeded:
             if not fresh:
                 return
             self.model = [d << JOINT_Q for d in deflection]  # then stepped over this tick like any other
             self.model_seeded = True
-        new, old = self.history[pos - jc.delay_ticks], self.history[pos - jc.delay_ticks - 1]
-        f = jc.delay_frac_q8
+        if cmd_age == F.CMD_AGE_UNKNOWN:
+            new, old = self.history[pos - jc.delay_ticks], self.history[pos - jc.delay_ticks - 1]
+            f = jc.delay_frac_q8
+        elif cmd_age == F.CMD_AGE_ZERO:
+            new = old = (0, 0)
+            f = 0
+        else:
+            new = old = self.history[pos - cmd_age]
+            f = 0
         for j in (0, 1):
             if not jc.limit_counts[j]:
                 continue

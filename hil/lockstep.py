@@ -14,7 +14,8 @@ from typing import Callable
 import numpy as np
 
 from firmware_model.backends import Backend
-from firmware_model.firmware import FirmwareConfig
+from bus import frames as F
+from firmware_model.firmware import FirmwareConfig, split_latency
 from hil import loop
 from hil.scenario import Run, Scenario
 from plant_fmu.reference import Params
@@ -49,13 +50,18 @@ class FramedController(Backend):
     through its frame faults at t = k period; a delayed frame is delivered at
     the first tick at or after its time, before that tick's own frames."""
 
-    def __init__(self, node, contract, config: FirmwareConfig | None = None, injector=None):
+    def __init__(self, node, contract, config: FirmwareConfig | None = None, injector=None,
+                 say_cmd_age: bool = False):
         from bus import frames as F
         from hil.receiver import CommandReceiver
         from plant_fmu.sensors import CurrentDriver
 
         config = config or node.config
         self.node, self.contract, self.injector = node, contract, injector
+        # say_cmd_age: FA_SYNC names the command the drivers output from each tick on (as the rig's plant does),
+        # the one the receiver took latency_ticks (whole ticks, at least 1) before; else 254, the latency assumed
+        self._age_lag = split_latency(config.latency_ticks)[0] if say_cmd_age else 0
+        self._echoes: list[int | None] = []  # per tick: the tick the receiver's command answers, None: zero
         self.period_s = config.period_s
         self.name = f"{node.name} node"
         self._tick_frames, self._cmd_id = F.tick_frames, contract.frame_id(F.CMD)
@@ -72,6 +78,7 @@ class FramedController(Backend):
         self.receiver.reset()
         self.k = 0
         self.frames.clear()
+        self._echoes.clear()
         self._wires = self._new_wires()
 
     def _new_wires(self):
@@ -86,7 +93,11 @@ class FramedController(Backend):
 
     def tick(self, counts, rates=None, drive=None) -> tuple[int, int]:
         t_s = self.k * self.period_s
-        sent = self._tick_frames(self.contract, self.k, counts, rates, drive)
+        age = F.CMD_AGE_UNKNOWN
+        if self._age_lag >= 1:
+            back = self.k - self._age_lag
+            age = F.command_age(self.k, self._echoes[back] if back >= 0 else None)
+        sent = self._tick_frames(self.contract, self.k, counts, rates, drive, age)
         if self._wires is not None:
             sent = self._wires[0].carry(t_s, sent)
         out = []
@@ -97,8 +108,14 @@ class FramedController(Backend):
         newest = None
         for fid, data in (self._wires[1].carry(t_s, out) if self._wires is not None else out):
             if fid == self._cmd_id and (got := self.receiver.take(data)) is not None:
-                newest = got[0]
-        return self.receiver.fresh(newest) if newest is not None else self.receiver.idle()
+                newest = got
+        if newest is not None:
+            codes = self.receiver.fresh(newest[0], F.echo_tick(self.k - 1, newest[1]))
+        else:
+            codes = self.receiver.idle()
+        if self._age_lag:
+            self._echoes.append(self.receiver.echo)
+        return codes
 
 
 class FaultStage:

@@ -33,6 +33,7 @@ class CommandReceiver:
         self.zeroed_ticks = 0
         self.timeouts = 0
         self.codes = ZERO_CODES  # what the drivers output now
+        self.echo: int | None = None  # the tick that command answers (given to fresh); None: zero output
         self._since = 0
         self._alive = F.AliveCheck()
 
@@ -51,10 +52,11 @@ class CommandReceiver:
         self.accepted += 1
         return codes, v["tick"]
 
-    def fresh(self, codes: tuple[int, int]) -> tuple[int, int]:
-        """A tick with a new valid command: the drivers output it."""
+    def fresh(self, codes: tuple[int, int], echo: int | None = None) -> tuple[int, int]:
+        """A tick with a new valid command (answering tick ``echo``): the drivers output it."""
         self._since = 0
         self.codes = codes
+        self.echo = echo
         return codes
 
     def idle(self) -> tuple[int, int]:
@@ -64,6 +66,7 @@ class CommandReceiver:
             if self._since == self.timeout_ticks + 1:
                 self.timeouts += 1
             self.codes = ZERO_CODES
+            self.echo = None
             self.zeroed_ticks += 1
         return self.codes
 

@@ -161,15 +161,17 @@ def test_extended_frame_bits_between_the_standard_bounds():
 
 
 def test_bus_load_of_the_frame_set():
-    """At 1 kHz: 2 encoder frames (8 B), FA_SYNC (4 B), FA_CMD (8 B) a tick;
+    """At 1 kHz: 2 encoder frames (8 B), FA_SYNC (5 B), FA_CMD (8 B) a tick;
     FA_STATUS (8 B) every 10 ticks; two 2-byte heartbeats at 10 Hz."""
-    per_tick = 2 * 135 + (32 + 44 + (34 + 32 - 1) // 4 + 3) + 135
+    per_tick = 2 * 135 + (40 + 44 + (34 + 40 - 1) // 4 + 3) + 135
     bits_s = 1000 * per_tick + 100 * 135 + 2 * 10 * (16 + 44 + (34 + 16 - 1) // 4 + 3)
     load = F.worst_case_load(CONTRACT, 1000.0, 1_000_000, with_rates=False)
     assert load["bits_per_s"] == bits_s and load["fits"]
-    assert load["load_percent"] == pytest.approx(51.5, abs=0.05)
+    assert load["load_percent"] == pytest.approx(52.5, abs=0.05)
     with_rates = F.worst_case_load(CONTRACT, 1000.0, 1_000_000, with_rates=True)
-    assert with_rates["fits"] and with_rates["load_percent"] == pytest.approx(74.5, abs=0.05)
+    rate_frames = 2 * (48 + 44 + (34 + 48 - 1) // 4 + 3)  # FA_RATE_LINK and FA_RATE_MOTOR, 6 B each: 230 bits a tick
+    assert with_rates["fits"] and with_rates["bits_per_s"] == bits_s + 1000 * rate_frames
+    assert with_rates["load_percent"] == pytest.approx(75.5, abs=0.05)
     assert not F.worst_case_load(CONTRACT, 1000.0, 500_000, with_rates=False)["fits"]
     assert not F.worst_case_load(CONTRACT, 2000.0, 1_000_000, with_rates=False)["fits"]
     # current sense: FA_DRIVE (6 B) a tick more

@@ -270,6 +270,45 @@ def test_the_joint_model_follows_the_plant_within_a_count(plant):
         assert 0.5 < node.worst < 1.5, (latency, node.worst)
 
 
+def test_commands_the_plant_names_are_no_joint_fault(plant):
+    """Every command lost for 200 ms from 1 s into 4.2 (latency 1 tick): the
+    plant holds the last one 20 ticks, then its command timeout zeroes the
+    drivers. Where FA_SYNC names the command the drivers output (cmd_age,
+    as the rig's plant sends it), the joint check steps on zero current and
+    sees no joint fault; where it does not (254), the check assumes its
+    commands went out and takes the zeroed drivers for a broken joint. The
+    Python node and the C node count alike either way."""
+    from firmware_model.backends import create
+    from firmware_model.cref import CNode
+    from firmware_model.node import ControllerNode
+    from hil.lockstep import FramedController, run_firmware_loop
+
+    sc = S.load("vibration")
+    cfg = FirmwareConfig(latency_ticks=1.0)
+    plan = X.FaultPlan((X.parse("drop:id=FA_CMD,p=1,at_s=1,for_ms=200"),), 1)
+    faults = {}
+    for say in (False, True):
+        counted = []
+        for node in (ControllerNode(C, create("python", cfg, TABLE, sc.theta1_rad, sc.theta2_rad)),
+                     CNode(cfg, TABLE, sc.theta1_rad, sc.theta2_rad)):
+            link = FramedController(node, C, cfg, plan.injector(), say_cmd_age=say)
+            lr = run_firmware_loop(plant, sc, link, cfg, n_steps=3000)
+            j = node.to_json()
+            assert lr.completed and link.receiver.timeouts == 1 and link.receiver.zeroed_ticks == 180, \
+                (link.receiver.timeouts, link.receiver.zeroed_ticks)
+            counted.append((j["joint_faults"], j["safe_entries"]))
+        assert counted[0] == counted[1], counted
+        faults[say] = counted[0][0]
+    assert faults[True] == 0 and faults[False] >= 1, faults
+    # with every command applied as the latency says, naming them changes nothing: the same trajectory, bit for bit
+    runs = []
+    for say in (False, True):
+        node = ControllerNode(C, create("python", cfg, TABLE, sc.theta1_rad, sc.theta2_rad))
+        runs.append(run_firmware_loop(plant, sc, FramedController(node, C, cfg, say_cmd_age=say), cfg,
+                                      n_steps=1000).run.x)
+    assert np.array_equal(*runs)
+
+
 def test_the_joint_check_with_encoders_of_two_resolutions(plant):
     """14-bit link encoders and 12-bit motor encoders: the link counts are
     divided down to the motor's (rounding down, negative counts too: a

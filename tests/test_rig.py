@@ -205,7 +205,7 @@ def test_remote_server_listens_on_loopback_only():
         assert _tcp_listeners(port) == ["0100007F"]  # 127.0.0.1, nothing on 0.0.0.0
         bus_a = can.Bus(interface="remote", channel=f"ws://127.0.0.1:{port}/")
         bus_b = can.Bus(interface="remote", channel=f"ws://127.0.0.1:{port}/")
-        fid, data = CONTRACT.encode(F.SYNC, {"rates": 0, "drive": 0, "tick": 9}, 9)
+        fid, data = CONTRACT.encode(F.SYNC, {"rates": 0, "drive": 0, "tick": 9, "cmd_age": F.CMD_AGE_UNKNOWN}, 9)
         bus_a.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
         m = bus_b.recv(2.0)
         assert m is not None and CONTRACT.decode(m.arbitration_id, bytes(m.data))[1]["tick"] == 9
@@ -450,9 +450,13 @@ def test_faults_on_the_rig_are_survived_and_reported(tmp_path):
     drives zero current once 20 ticks pass without a command, the
     controller runs lost ticks on held words, both recover and the run
     completes; the summary lists what was injected and what each watchdog did.
-    Back from the pause the controller answers the ticks queued for it as if
-    its commands had been applied; its joint check sees that they were not
-    (the plant was at zero current) and is the only way into the safe state."""
+    Back from the pause the controller answers the ticks queued for it; the
+    plant says in each FA_SYNC which command its drivers output (zero, then
+    the late ones), and the joint check steps on those: the lateness is no
+    joint fault. (It was 3 in 3 of 3 runs when the check assumed the
+    latency; now 0 in most runs, and 1 where the answers came back more than
+    126 ticks late, beyond the check's history, and the model, started again
+    in the recovery transient, strayed.)"""
     out = tmp_path / "rig"
     r = subprocess.run([sys.executable, "-m", "hil", "run", "--duration", "3", "--out", str(out), "--json",
                         "--no-lockstep", "--fault", "pause:node=controller,at_s=1,for_ms=150",
@@ -466,7 +470,7 @@ def test_faults_on_the_rig_are_survived_and_reported(tmp_path):
     w = s["watchdogs"]
     assert w["command_timeouts"] >= 1 and 60 <= w["ticks_at_zero_current"] <= 400  # 150 ms less 20 ticks, wall clock
     assert w["controller_held_ticks"] >= dropped * 0.8
-    assert w["controller_safe_entries"] == w["controller_joint_faults"] <= 10
+    assert w["controller_safe_entries"] == w["controller_joint_faults"] <= 1
     assert s["frames"]["FA_ENC_LINK"]["captured"] == s["ticks"] - dropped  # the capture sees the bus as it was
     assert s["final_abs_error"]["link1"] < 0.05
 
@@ -499,7 +503,7 @@ def test_current_sense_on_the_rig(tmp_path):
     assert r.returncode == 0, r.stderr[-2000:]
     s = json.loads((out / "summary.json").read_text())
     assert s["completed"] and s["frames"]["FA_DRIVE"]["captured"] == s["ticks"] == 3000
-    assert s["bus_load_worst_case_percent"] == pytest.approx(51.5 + 11.5, abs=0.1)
+    assert s["bus_load_worst_case_percent"] == pytest.approx(52.5 + 11.5, abs=0.1)
     assert s["watchdogs"]["controller_drive_faults"] >= 1 and s["controller"]["mode"] == "run", s["watchdogs"]
 
 

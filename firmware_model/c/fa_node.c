@@ -176,21 +176,37 @@ static int drive_follows(const fa_node_t *n) {
     return 0;
 }
 
-/* remember this tick's command; the model one tick on, driven by the command the drivers output over it (delayed
- * by the latency) and pulled toward the measured deflection when the words are fresh */
-static void joint_step(fa_node_t *n, int fresh, const int64_t deflection[2], const int32_t codes[FA_N_OUT]) {
+/* remember this tick's command; the model one tick on, driven by the command the drivers output over it and pulled
+ * toward the measured deflection when the words are fresh. Which command: FA_SYNC's cmd_age where the plant says
+ * it (the whole tick on the command that answered cmd_age ticks ago, or on zero), else (FA_CMD_AGE_UNKNOWN) the one
+ * the latency gives; a command older than the history holds: the model starts again from the next fresh words */
+static void joint_step(fa_node_t *n, int fresh, const int64_t deflection[2], const int32_t codes[FA_N_OUT],
+                       uint32_t cmd_age) {
+    static const int16_t zero[2] = {0, 0};
     const fa_fw_config_t *c = &n->fw.cfg;
     n->history_pos = ring(n->history_pos + 1);
     n->history[n->history_pos][0] = (int16_t)codes[0];
     n->history[n->history_pos][1] = (int16_t)codes[1];
+    if (cmd_age < FA_CMD_AGE_UNKNOWN && cmd_age > FA_JOINT_HISTORY - 2) {
+        n->model_seeded = 0;
+        return;
+    }
     if (!n->model_seeded) {
         if (!fresh) return;
         for (int j = 0; j < 2; j++) n->model[j] = deflection[j] * ((int64_t)1 << JOINT_Q); /* then stepped */
         n->model_seeded = 1;
     }
-    const int16_t *now = n->history[ring(n->history_pos - c->joint_delay_ticks)];
-    const int16_t *before = n->history[ring(n->history_pos - c->joint_delay_ticks - 1)];
-    const int64_t f = c->joint_delay_frac_q8;
+    const int16_t *now, *before;
+    int64_t f = 0;
+    if (cmd_age == FA_CMD_AGE_UNKNOWN) {
+        now = n->history[ring(n->history_pos - c->joint_delay_ticks)];
+        before = n->history[ring(n->history_pos - c->joint_delay_ticks - 1)];
+        f = c->joint_delay_frac_q8;
+    } else if (cmd_age == FA_CMD_AGE_ZERO) {
+        now = before = zero;
+    } else {
+        now = before = n->history[ring(n->history_pos - (int32_t)cmd_age)];
+    }
     for (int j = 0; j < 2; j++) {
         if (c->joint_limit[j] <= 0) continue;
         const int64_t m = n->model[j];
@@ -232,7 +248,7 @@ static int tick(fa_node_t *n, const struct flexarm_fa_sync_t *sync, uint32_t los
     if (lost_syncs > FA_JOINT_CATCH_UP) n->model_seeded = 0; /* too long to step through: start again */
     else { /* ticks whose FA_SYNC was lost: no command went out, the drivers held the last one */
         const int32_t held[FA_N_OUT] = {n->history[n->history_pos][0], n->history[n->history_pos][1]};
-        for (uint32_t i = 0; i < lost_syncs; i++) joint_step(n, 0, deflection, held);
+        for (uint32_t i = 0; i < lost_syncs; i++) joint_step(n, 0, deflection, held, FA_CMD_AGE_UNKNOWN);
     }
     const int joint = worst > 0 || joint_ok(n, deflection);
     if (sync->drive && drive_fresh) n->drive_bad_run = drive_follows(n) ? 0u : n->drive_bad_run + 1u;
@@ -269,7 +285,7 @@ static int tick(fa_node_t *n, const struct flexarm_fa_sync_t *sync, uint32_t los
         n->safe_ticks++;
     }
     n->fw_tick++;
-    joint_step(n, worst == 0, deflection, codes);
+    joint_step(n, worst == 0, deflection, codes, sync->cmd_age);
     struct flexarm_fa_cmd_t c;
     flexarm_fa_cmd_init(&c);
     c.alive = n->cmd_alive;

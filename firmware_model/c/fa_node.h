@@ -58,6 +58,10 @@
 #define FA_NODE_MAX_OUT 2
 #define FA_NODE_STATUS_EVERY 10
 #define FA_JOINT_HISTORY 128 /* commands the joint check remembers: latencies up to 126 ticks */
+/* FA_SYNC's cmd_age: the plant does not say which command its drivers output (use the configured latency); they
+ * output zero (no command yet, or the plant's command timeout) */
+#define FA_CMD_AGE_UNKNOWN 254u
+#define FA_CMD_AGE_ZERO 255u
 #define FA_JOINT_CATCH_UP 16 /* lost FA_SYNCs the joint model steps through; after more it starts again */
 #define FA_DRIVE_WINDOW 8 /* a driver's read-back may match commands up to this many older than the latency's */
 

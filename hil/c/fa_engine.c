@@ -237,7 +237,8 @@ static int tick_frames(const fa_engine_bus_t *b, int32_t k, const int32_t counts
         seal(&f[n], FLEXARM_FA_RATE_MOTOR_FRAME_ID, flexarm_fa_rate_motor_pack(f[n].data, &rm, 8));
         n++;
     }
-    struct flexarm_fa_sync_t sync = {0, alive, (uint8_t)(b->with_rates ? 1 : 0), 0, (uint16_t)(k & 0xFFFF)};
+    /* cmd_age 254: unknown (the loop applies the commands with the configured latency, as the joint check assumes) */
+    struct flexarm_fa_sync_t sync = {0, alive, (uint8_t)(b->with_rates ? 1 : 0), 0, (uint16_t)(k & 0xFFFF), 254};
     /* drive 0: the engine's boards have no current sense (run_spec runs those in the Python loop) */
     seal(&f[n], FLEXARM_FA_SYNC_FRAME_ID, flexarm_fa_sync_pack(f[n].data, &sync, 8));
     return n + 1;

@@ -153,14 +153,17 @@ class BusLink(Link):
         if take:
             newest = take[-1]
             self.pending = [r for r in self.pending if r.timestamp_s > deadline]
-            codes = self.receiver.fresh(newest.codes)
-            self.command_age[k] = k - F.echo_tick(k, newest.echo16)
+            echo = F.echo_tick(k, newest.echo16)
+            codes = self.receiver.fresh(newest.codes, echo)
+            self.command_age[k] = k - echo
         else:
             codes = self.receiver.idle()
         current = self.actuate(codes)
         counts, rates, *drive = words
+        # FA_SYNC says which command the drivers output from this tick on: the joint check steps on it, so that a
+        # command that came late (a stalled host, a slow transport) is not taken for a joint that broke
         frames = F.tick_frames(self.contract, k, counts, rates if self.with_rates else None,
-                               drive[0] if drive else None)
+                               drive[0] if drive else None, F.command_age(k, self.receiver.echo))
         self._send(k * self.clock.period_s, frames)
         if time.time() >= self._next_hb_s:
             self.heartbeat("running")
