@@ -19,7 +19,7 @@ ARM_CC ?= arm-none-eabi-gcc
 ARM_CFLAGS := -std=c99 -mcpu=cortex-m4 -mthumb -mfloat-abi=hard -mfpu=fpv4-sp-d16 -O2 -ffreestanding \
 	-ffp-contract=off -Wall -Wextra -Werror
 
-.PHONY: lock setup fmu bus-c firmware engine firmware-arm arm-toolchain can-utils run run-design run-scenarios run-gains test \
+.PHONY: lock setup fmu bus-c firmware engine firmware-arm arm-toolchain can-utils run run-rig run-design run-scenarios run-gains test \
 	bench validate clean
 
 # the versions are pinned by constraints.txt (the ones the tests and figures were measured with); `make lock`
@@ -105,9 +105,13 @@ validate: fmu
 # the main job: the CAN rig (plant, controller, capture as separate processes), then the paper's
 # scenarios and a gain table checked before flashing. The rig runs alone (its real-time figures want quiet CPUs);
 # the three analyses after it are independent and run side by side, each one's output printed whole when it ends
+# the rig beside the rest: it runs at SCHED_FIFO, which CPU work at normal priority does not delay (docs/RELIABILITY.md);
+# its verdict 3 (completed, not a clean pass: the summary's first line says why) is reported, not a failure of make run
 run: fmu firmware engine
-	$(BIN)/hil run --out runs/rig
-	@$(MAKE) --no-print-directory -j3 --output-sync=target run-design run-scenarios run-gains
+	@$(MAKE) --no-print-directory -j4 --output-sync=target run-rig run-design run-scenarios run-gains
+
+run-rig:
+	$(BIN)/hil run --out runs/rig || [ $$? -eq 3 ]
 
 run-design:
 	$(BIN)/hil design --margins

@@ -155,12 +155,27 @@ def sweep(points: int, folder: pathlib.Path) -> dict:
     return res
 
 
+def make_run(repeat: int) -> dict:
+    """`make run` as a whole (the build already done), its run folders removed before each."""
+    import shutil
+
+    walls = []
+    for _ in range(repeat):
+        shutil.rmtree(ROOT / "runs" / "rig", ignore_errors=True)
+        t = time.time()
+        r = subprocess.run(["make", "run"], cwd=ROOT, capture_output=True, text=True)
+        if r.returncode != 0:
+            raise SystemExit(f"make run: exit {r.returncode}\n{r.stderr[-2000:]}")
+        walls.append(time.time() - t)
+    return median_best(walls)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--sweep-points", type=int, default=1000)
     ap.add_argument("--rig-runs", type=int, default=3)
-    ap.add_argument("--only", choices=("firmware", "validate", "help", "rig", "sweep"), action="append",
+    ap.add_argument("--only", choices=("firmware", "validate", "help", "rig", "sweep", "make"), action="append",
                     help="run only these parts (repeatable)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
@@ -171,7 +186,8 @@ def main() -> None:
         parts = {"firmware": ("firmware_run", lambda: firmware_run(table, args.repeat)),
                  "validate": ("validate_gains", lambda: validate(table, args.repeat)),
                  "help": ("help_s", lambda: helps(args.repeat)), "rig": ("rig", lambda: rig(args.rig_runs, d)),
-                 "sweep": ("sweep", lambda: sweep(args.sweep_points, d))}
+                 "sweep": ("sweep", lambda: sweep(args.sweep_points, d)),
+                 "make": ("make_run_s", lambda: make_run(args.repeat))}
         res = {key: fn() for part, (key, fn) in parts.items() if not args.only or part in args.only}
     if args.json:
         print(json.dumps(res, indent=2))
@@ -203,6 +219,10 @@ def main() -> None:
     if "help_s" in res:
         worst = max(res["help_s"].items(), key=lambda kv: kv[1])
         print(f"| `hil --help`, `hil COMMAND --help` (slowest) | {worst[1]:.2f} s ({worst[0]}) | | < 0.3 s |")
+    if "make_run_s" in res:
+        m = res["make_run_s"]
+        print(f"| `make run` as a whole (build done) | {m['median']:.1f} s (best {m['best']:.1f}) | 38.8 s (7527f1c) "
+              f"| <= 19.4 s |")
 
 if __name__ == "__main__":
     main()

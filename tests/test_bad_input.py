@@ -204,8 +204,25 @@ def test_a_long_run_answers_ctrl_c_within_a_second(tmp_path):
     assert "interrupted (SIGINT)" in err, err
 
 
+def _wait_for_handlers(pid: int, timeout_s: float = 30.0) -> None:
+    """Until the process has its SIGTERM handler (SigCgt in /proc/PID/status):
+    hil.cli.main installs it first thing, so the time it takes the
+    interpreter to start, longer on a busy machine, is not counted."""
+    end = time.time() + timeout_s
+    while time.time() < end:
+        try:
+            with open(f"/proc/{pid}/status") as f:
+                caught = next(int(ln.split()[1], 16) for ln in f if ln.startswith("SigCgt:"))
+        except (OSError, StopIteration):
+            return
+        if caught & (1 << (signal.SIGTERM - 1)):
+            return
+        time.sleep(0.002)
+    raise AssertionError(f"process {pid} did not install its SIGTERM handler within {timeout_s:g} s")
+
+
 def test_an_interrupt_while_the_libraries_import_ends_the_command(tmp_path):
-    """SIGINT in the first 0.6 s, while numpy, scipy and fmpy are importing:
+    """SIGINT in the first 0.55 s after the CLI has its handlers, while numpy, scipy and fmpy are importing:
     every time exit 130 with the one-line message, never a traceback, never
     a run that goes on to exit 0 (an interrupt swallowed by a library's
     optional import)."""
@@ -217,7 +234,8 @@ def test_an_interrupt_while_the_libraries_import_ends_the_command(tmp_path):
     for _ in range(12):
         p = subprocess.Popen([*HIL, "validate-gains", str(h), "--quiet", *SLOW], stdout=subprocess.PIPE,
                              stderr=subprocess.PIPE, text=True)
-        time.sleep(rng.uniform(0.05, 0.6))
+        _wait_for_handlers(p.pid)  # from there on the CLI answers; before it, the interpreter is still starting
+        time.sleep(rng.uniform(0.0, 0.55))
         p.send_signal(signal.SIGINT)
         out, err = p.communicate(timeout=60)
         assert p.returncode == 130 and "Traceback" not in err and "interrupted (SIGINT)" in err, \

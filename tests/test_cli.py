@@ -26,16 +26,41 @@ def test_design_json_shape():
 
 
 def test_design_out_file_and_custom_r(tmp_path, capsys):
+    """An R that is not the default (the paper's 0.01, 0.05): the gains are
+    the Riccati solution for it, computed here with scipy's CARE solver on
+    the same augmented model (python-control is not in this path), and far
+    from the default design's."""
+    from scipy.linalg import solve_continuous_are
+
+    from hil import design
+
     out = tmp_path / "g.json"
-    assert main(["design", "--r", "0.01,0.05", "--out", str(out)]) == 0
+    assert main(["design", "--r", "0.04,0.2", "--out", str(out)]) == 0
     g = json.loads(out.read_text())
-    assert g["K_i"][0][0] == pytest.approx(974.53, rel=1e-3)
+    a, b = design.augment(*design.linear_model())
+    r = np.diag([0.04, 0.2])
+    want = np.linalg.solve(r, b.T @ solve_continuous_are(a, b, paper.Q_MODEL, r))
+    np.testing.assert_allclose(np.hstack([g["K_lqr"], g["K_i"]]), want, rtol=1e-6, atol=1e-9)
+    assert abs(g["K_i"][0][0] / 974.53 - 1) > 0.3  # not the default R's K_I(1,1)
     assert "Table 5" in capsys.readouterr().out
 
 
-def test_design_margins_text():
-    r = hil("design", "--margins")
-    assert r.returncode == 0 and "Table 1" in r.stdout and "-17.48" in r.stdout
+def test_design_margins_text_prints_the_computed_margins():
+    """Table 1's "here" columns are this model's margins as computed (the
+    JSON's), not the paper's: where they differ (link 2 at [pi/2; 0]: the
+    paper prints -17.48 dB, python-control on this model 131.08 dB) the
+    text shows both, each in its column."""
+    r = hil("design", "--margins", "--json")
+    assert r.returncode == 0, r.stderr
+    rows = {tuple(round(v, 6) for v in row["operating_point_rad"]): row for row in json.loads(r.stdout)["table1"]}
+    assert len(rows) == 5
+    text = hil("design", "--margins").stdout.splitlines()
+    line = next(ln for ln in text if ln.startswith("[0.5pi; 0pi]"))
+    here = rows[(round(np.pi / 2, 6), 0.0)]
+    link1, link2 = line.split("|")
+    assert link1.split()[2].startswith(f"{here['link1']['gain_margin_db']:.2f}")
+    assert link2.split()[0] == f"{here['link2']['gain_margin_db']:.2f}" and link2.split()[3] == "-17.48"
+    assert here["link2"]["gain_margin_db"] == pytest.approx(131.08, abs=0.01)
 
 
 @pytest.mark.parametrize("args,needle", [

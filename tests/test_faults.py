@@ -117,6 +117,39 @@ def test_busoff_zeroes_the_currents_after_the_timeout(plant):
     assert fw.node.to_json()["ticks"] == 2000 - 50 and lr.completed
 
 
+def test_delayed_commands_reach_the_plant_that_many_ticks_later(plant):
+    """Every command delayed by 3 ms for 100 ms from 1 s (lock-step: to the
+    tick): the plant's drivers output, at each tick of the window after the
+    first three, the codes the node sent three ticks before (read back from
+    the node's frames with cantools, not the project's decoder)."""
+    import cantools
+
+    db = cantools.database.load_file(str(F.DBC_PATH))
+    lr, fw = run_spec(_spec([X.parse("delay:id=FA_CMD,p=1,delay_ms=3,at_s=1,for_ms=100")], horizon_s=1.3), plant)
+    assert lr.completed and lr.injector.counts["delay:id=FA_CMD,p=1,delay_ms=3,at_s=1,for_ms=100"] == 100
+    sent = {}
+    for fid, data in fw.frames:
+        if fid == C.frame_id(F.CMD):
+            v = db.decode_message(fid, data, scaling=False)
+            sent[v["tick"]] = (v["code1"], v["code2"])
+    for k in range(1003, 1100):
+        assert tuple(lr.codes[k]) == sent[k - 3], k
+    assert tuple(lr.codes[1200]) == sent[1200]  # after the window: the same tick's command again
+
+
+def test_a_saturated_rate_word_is_refused_and_held(plant):
+    """Rate sensors on, the rate word of channel 1 at its positive rail: each
+    such frame is implausible and refused, its tick runs on held words; 3
+    ticks of it stay within hold_ticks (5), 8 ticks go beyond and put the
+    node in the safe state once, from the 6th tick on."""
+    for ticks, safe in ((3, 0), (8, 1)):
+        lr, fw = run_spec(_spec([X.parse(f"rate-saturated:channel=1,at_s=1,for_ms={ticks}")], horizon_s=1.2,
+                                velocity_source="sensor"), plant)
+        j = fw.node.to_json()
+        assert lr.completed and j["implausible"] == ticks, j
+        assert j["safe_entries"] == safe and j["held_ticks"] == min(ticks, 5), j
+
+
 def test_sensor_and_driver_faults(plant):
     """An encoder stuck for 100 ms reads one count; a jump offsets it; a
     driver stuck at a code outputs that code's current."""
@@ -170,9 +203,23 @@ def test_the_joint_check_sees_what_the_frames_do_not(plant, backend):
     """Faults whose frames are all good (a jump within the speed allowance,
     a stuck encoder, a stuck or dead driver) are caught by the joint check:
     the safe state is entered after the fault starts, never before it, and
-    the two nodes count alike. Without the check, none of them is seen."""
-    cases = [("encoder-jump:channel=2,counts=50,at_s=1", 0, 2), ("encoder-stuck:channel=1,at_s=1,for_ms=100", 30, 100),
-             ("driver-stuck:motor=1,code=0,at_s=1,for_ms=200", 30, 200)]
+    the two nodes count alike. Without the check, none of them is seen.
+
+    When: a stuck link encoder makes the measured deflection wrong by the
+    link's own motion since it stuck, so the check cannot trip before that
+    motion passes the limit (39 counts; tick 68 of the run without the
+    fault, read here from the FMU's trajectory) and, pulled toward the
+    measurement with a 0.1 s time constant, trips within 5 ticks of it: 70,
+    as docs/RELIABILITY.md gives; a driver stuck at zero, 84 ticks (the
+    same table)."""
+    base, _ = run_spec(_spec([], backend), plant)
+    counts = np.floor(base.run.x[:, 0] / (2 * math.pi) * 16384)
+    limit = FirmwareConfig().joint_check.limit_counts[0]
+    moved = int(np.argmax(np.abs(counts[1000:] - counts[1000]) > limit))
+    assert 50 < moved < 90, moved
+    cases = [("encoder-jump:channel=2,counts=50,at_s=1", 0, 2),
+             ("encoder-stuck:channel=1,at_s=1,for_ms=100", moved, moved + 5),
+             ("driver-stuck:motor=1,code=0,at_s=1,for_ms=200", 84, 84)]
     for text, lo, hi in cases:
         lr, fw = run_spec(_spec([X.parse(text)], backend), plant)
         node = fw.node.to_json()

@@ -25,10 +25,19 @@ def test_round_trip(tmp_path, fmt, suffix):
     assert np.array_equal(back.raw, t.raw) and back.crc32 == t.crc32
 
 
-@pytest.mark.parametrize("fmt,bound", [("q31", 2.0**-21), ("q15", 2.0**-5), ("float32", 6e-5)])
-def test_quantisation_error_is_half_an_lsb(fmt, bound):
+@pytest.mark.parametrize("fmt,lsb", [("q31", 2.0**-21), ("q15", 2.0**-5), ("float32", None)])
+def test_quantisation_error_is_half_an_lsb(fmt, lsb):
+    """Rounded to the nearest code: every gain within half an LSB (max |K|
+    = 974.53 < 2^10, so the LSB is 2^(10-F)); float32 within half an ulp of
+    each value (2^-24 of it). Truncation would leave errors up to a whole LSB
+    and fail."""
     t = G.quantize(K, fmt)
-    assert np.abs(t.gains - K).max() <= bound  # max |K| = 974.53 < 2^10: LSB 2^(10-F)
+    err = np.abs(t.gains - K)
+    if lsb is None:
+        assert (err <= np.abs(K) * 2.0**-24).all()
+    else:
+        assert err.max() <= lsb / 2
+        assert err.max() > lsb / 4  # the table's 20 values are not all near a code: the bound is a real one
     assert t.shift == (10 if fmt != "float32" else 0)
 
 
@@ -91,3 +100,42 @@ def test_cli_export_show_and_bad_input(tmp_path):
     r = subprocess.run([sys.executable, "-m", "hil.cli", "gains", "show", str(tmp_path / "bad.json")],
                        capture_output=True, text=True)
     assert r.returncode == 2 and "bad.json" in r.stderr
+
+
+@pytest.mark.parametrize("suffix", [".h", ".json"])
+def test_a_changed_value_fails_the_crc_of_h_and_json_tables(tmp_path, suffix):
+    """One stored value changed by one code, everything else as written: the
+    reader computes the CRC-32 (zlib's, over the .bin payload, GAIN_TABLE.md)
+    and refuses the table naming the field and both values; the CRC the
+    writer stored is that of the .bin file's own bytes, read here with zlib."""
+    import zlib
+
+    t = G.quantize(K, "q31")
+    G.write(t, tmp_path / "g.bin")
+    blob = (tmp_path / "g.bin").read_bytes()
+    assert int.from_bytes(blob[-4:], "little") == zlib.crc32(blob[:-4]) == t.crc32
+    path = tmp_path / f"g{suffix}"
+    G.write(t, path)
+    text = path.read_text()
+    old = str(int(t.raw[1, 3]))
+    new = str(int(t.raw[1, 3]) + 1)
+    assert text.count(old) >= 1
+    path.write_text(text.replace(old, new, 1))
+    with pytest.raises(G.GainTableError, match=rf"{path.name}: field 'crc32': stored 0x{t.crc32:08X}, computed 0x"):
+        G.read(path)
+
+
+def test_a_failed_write_leaves_the_old_file_and_no_temporary_file(tmp_path):
+    """A result written atomically (bus.files.atomic_write) that fails half
+    way: the file under its name is the old one, byte for byte, and no
+    temporary file is left beside it."""
+    from bus.files import atomic_write
+
+    path = tmp_path / "results.json"
+    path.write_text('{"old": true}\n')
+    with pytest.raises(RuntimeError, match="half way"):
+        with atomic_write(path) as f:
+            f.write('{"new": ')
+            raise RuntimeError("half way")
+    assert path.read_text() == '{"old": true}\n'
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["results.json"]

@@ -160,3 +160,50 @@ def test_a_plot_that_cannot_be_written_is_refused_before_reading(tmp_path):
     r = _hil(path, "--plot", path / "x.png")
     assert r.returncode == 2 and "--plot" in r.stderr and "is a file, not a folder" in r.stderr, r.stderr
     assert "Traceback" not in r.stderr
+
+
+def test_capture_decode_prints_what_cantools_decodes(tmp_path):
+    """`hil capture --decode` on a udp_multicast bus of its own port: the
+    frames this test sends (the plant's tick frames and a command, a frame
+    with a bad CRC, a foreign ID) come out one line each, their signal
+    values those cantools decodes from the same bytes with the DBC, the bad
+    CRC and the foreign ID named."""
+    import time
+
+    import cantools
+
+    from bus import transports as T
+    from conftest import free_port
+
+    port = free_port(udp=True)
+    p = subprocess.Popen([sys.executable, "-m", "hil", "capture", "--decode", "--duration", "3", "--port", str(port),
+                          "--ready"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert p.stdout.readline().strip() == "READY", p.stderr.read()
+    sent = list(F.tick_frames(CONTRACT, 77, [1000, -2000, 3000, 4000], None, None, 3))
+    sent.append(CONTRACT.encode(F.CMD, dict(code1=-123, code2=456, tick=77), 5))
+    bad = bytearray(sent[0][1])
+    bad[2] ^= 1
+    sent.append((sent[0][0], bytes(bad)))
+    sent.append((0x555, b"\x01\x02"))
+    bus = T.open_bus(T.BusSpec(port=port))
+    try:
+        time.sleep(0.2)
+        for fid, data in sent:
+            bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+    finally:
+        bus.shutdown()
+    out, err = p.communicate(timeout=30)
+    assert p.returncode == 0, err
+    lines = out.strip().splitlines()[1:] if out.startswith("READY") else out.strip().splitlines()
+    assert len(lines) == len(sent), out
+    db = cantools.database.load_file(str(F.DBC_PATH))
+    for (fid, data), line in zip(sent[:-2], lines):
+        msg = db.get_message_by_frame_id(fid)
+        want = db.decode_message(fid, data, decode_choices=False, scaling=False)
+        head, _, decoded = line.partition("  ")
+        assert head.split()[1] == f"{fid:03X}" and bytes.fromhex("".join(head.split("] ")[1].split())) == data
+        name, *pairs = decoded.split()
+        assert name == msg.name
+        assert dict(kv.split("=") for kv in pairs) == {k: str(v) for k, v in want.items() if k != "crc"}
+    assert "CRC" in lines[-2] and "! frame FA_ENC_LINK" in lines[-2]
+    assert "! frame 0x555: not in" in lines[-1]

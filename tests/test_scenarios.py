@@ -22,9 +22,32 @@ def test_table2_reproduced_to_the_printed_digits(fixed_point):
             assert m[ctrl]["final_abs_error"][el] == pytest.approx(want, abs=1.5e-6), (ctrl, el)
 
 
-def test_true_rmse_is_never_zero_from_rest(fixed_point):
-    m = fixed_point.rmse_table()
-    assert m["lqr_ki"]["rmse"]["link1"] > 0.1
+def test_rmse_is_that_of_the_stiff_solver_s_trajectory(fixed_point):
+    """The RMSE the scenario reports is sqrt(mean(e^2)) of its own trajectory,
+    and over the first 2 s (where the error is made: the links start at rest,
+    pi/2 and 0 from their set points) that trajectory is scipy Radau's of
+    the same equations under the same sampled law, within 1e-6 rad, so the
+    RMSE over that window agrees with Radau's to 1e-6."""
+    import dataclasses
+
+    import numpy as np
+
+    from plant_fmu.reference import Params
+    from test_plant_accuracy import radau_closed_loop
+
+    run = fixed_point.runs["lqr_ki"]
+    e = run.errors()
+    assert fixed_point.rmse_table()["lqr_ki"]["rmse"]["link1"] == pytest.approx(np.sqrt(np.mean(e[:, 0] ** 2)))
+    sc = dataclasses.replace(fixed_point.scenario, horizon_s=2.0)
+    params = Params(g=sc.g_mps2)
+    ref = radau_closed_loop(params, sc, S.gains_for(sc, "lqr_ki", params))
+    desired = np.asarray(sc.desired_state)
+    n = ref.shape[0]
+    for i in (0, 2):
+        rmse_ref = np.sqrt(np.mean((ref[:, i] - desired[i]) ** 2))
+        rmse_run = np.sqrt(np.mean((run.x[:n, i] - desired[i]) ** 2))
+        assert rmse_run == pytest.approx(rmse_ref, abs=1e-6)
+    assert np.sqrt(np.mean((ref[:, 0] - desired[0]) ** 2)) > 0.3  # the window holds the transient from pi/2 off
 
 
 def test_vibration_and_energy_run_and_report(tmp_path):

@@ -65,10 +65,20 @@ def test_selftest_cross_compiles_for_cortex_m4(tmp_path, capsys):
     out = export(tmp_path, "q15")
     arm = ["arm-none-eabi-gcc", "-std=c99", "-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv4-sp-d16",
            "-O2", "-ffreestanding", "-ffp-contract=off", "-Wall", "-Wextra", "-Werror", "-I", str(C_DIR), "-I", str(out)]
-    for src in ("fa_selftest.c", "flexarm_fw.c"):
+    from elftools.elf.elffile import ELFFile
+
+    wants = {"fa_selftest.c": "fa_selftest", "flexarm_fw.c": "fa_fw_tick"}
+    for src, symbol in wants.items():
         subprocess.run(arm + ["-c", str(C_DIR / src), "-o", str(tmp_path / (src + ".o"))], check=True,
                        capture_output=True, text=True)
-        assert (tmp_path / (src + ".o")).stat().st_size > 0
+        with open(tmp_path / (src + ".o"), "rb") as f:  # read by pyelftools: a Cortex-M object with the function
+            elf = ELFFile(f)
+            assert elf["e_machine"] == "EM_ARM" and elf["e_type"] == "ET_REL" and elf.elfclass == 32
+            attrs = elf.get_section_by_name(".ARM.attributes")
+            assert attrs is not None and b"7E-M\x00" in attrs.data() and b"\x07M" in attrs.data()  # v7E-M, profile M
+            funcs = {s.name for s in elf.get_section_by_name(".symtab").iter_symbols()
+                     if s["st_info"]["type"] == "STT_FUNC" and s["st_shndx"] != "SHN_UNDEF"}
+            assert symbol in funcs, (src, sorted(funcs)[:10])
 
 
 def test_firmware_run_reports_errors_beside_the_float_design(tmp_path, capsys):

@@ -51,6 +51,36 @@ def tables(tmp_path_factory):
     return out
 
 
+def _continuous_delay_margin_s() -> float:
+    """The smallest delay in both inputs of the continuous LQR-KI loop (the
+    paper's gains) that makes it unstable: a 6th-order Pade delay per
+    channel, bisected on the closed loop's eigenvalues. Independent of the
+    sampled loop hil.discrete builds."""
+    d = design_mod.paper_design()
+    a, b = design_mod.augment(d.a, d.b)
+    k = d.k_aug
+    n = a.shape[0]
+
+    def unstable(tau):
+        p = control.ss(control.tf(*control.pade(tau, 6)))
+        m = p.A.shape[0]
+        big = np.zeros((n + 2 * m, n + 2 * m))
+        big[:n, :n] = a
+        for j in range(2):
+            s = slice(n + j * m, n + (j + 1) * m)
+            big[s, :n] = p.B @ -k[j:j + 1]
+            big[s, s] = p.A
+            big[:n, :n] += b[:, [j]] @ (p.D @ -k[j:j + 1])
+            big[:n, s] = b[:, [j]] @ p.C
+        return np.linalg.eigvals(big).real.max() > 0
+
+    lo, hi = 0.0, 0.2
+    for _ in range(30):
+        mid = (lo + hi) / 2
+        lo, hi = (lo, mid) if unstable(mid) else (mid, hi)
+    return lo
+
+
 def test_paper_q31_table_passes_all_five_checks(tables, capsys, tmp_path):
     code, rep = run_cli(capsys, tables["q31.bin"], "--out", tmp_path / "r.json", "--plot", tmp_path / "r.png")
     assert code == 0, rep["failed_checks"]
@@ -58,8 +88,11 @@ def test_paper_q31_table_passes_all_five_checks(tables, capsys, tmp_path):
                              "scenarios": "PASS"}
     c = {x["name"]: x["details"] for x in rep["checks"]}
     assert c["quantization"]["max_error_lsb"] <= 0.5 + 1e-9
-    assert 0.9990 < c["stability"]["spectral_radius"] < 1.0
-    assert 40 <= c["stability"]["unstable_from_latency_ticks"] <= 55  # the paper's gains stand ~47 ticks
+    # the slowest closed-loop pole of Table 5, -0.76922, sampled at 1 ms: exp(-0.76922e-3) = 0.999231
+    assert c["stability"]["spectral_radius"] == pytest.approx(np.exp(-0.76922e-3), abs=2e-6)
+    # the delay margin of the continuous loop (both channels delayed, Pade 6), less the sampler's half tick
+    margin_ticks = _continuous_delay_margin_s() / 1e-3 - 0.5
+    assert abs(c["stability"]["unstable_from_latency_ticks"] - margin_ticks) <= 1.5, margin_ticks
     assert c["headroom"]["observed_product_overflows"] == 0
     for name in ("fixed-point", "vibration"):
         assert max(c["scenarios"]["scenarios"][name]["ratio"].values()) < 0.05

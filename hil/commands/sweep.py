@@ -21,7 +21,7 @@ a heatmap PNG for the first two axes (and any --plot), SUMMARY.md (the
 stability boundary in words, the best and worst points) and sweep.toml (the
 file it ran). Ctrl-C keeps the finished points and their summary, exit 130.
 
-exit status: 0 done, 1 failed, 2 bad input, 130 interrupted
+exit status: 0 done, 1 failed, 2 bad input, 130 / 143 interrupted by Ctrl-C / SIGTERM
 """
 
 from __future__ import annotations
@@ -151,11 +151,11 @@ def _execute(args, sweep, folder, state) -> int:
             bar.n = done
             bar.refresh()
 
-    interrupted = False
+    interrupted = None  # the signal's name, where one stopped it
     try:
         res = W.execute(sweep, folder, workers=args.workers, dask_address=args.dask, progress=progress)
-    except KeyboardInterrupt:
-        interrupted = True
+    except KeyboardInterrupt as e:
+        interrupted = str(e) or "SIGINT"
         res = None
     finally:
         if bar is not None:
@@ -170,8 +170,8 @@ def _execute(args, sweep, folder, state) -> int:
         print(f"  {p}")
     print(R.summary_lines(sweep, rows)[0] if rows else "")
     state.completed = bool(not interrupted and res and res["done"] == total)
-    state.reason = f"interrupted after {done} of {total} points" if interrupted else \
+    state.reason = f"interrupted ({interrupted}) after {done} of {total} points" if interrupted else \
         f"{done} of {total} points" if not state.completed else None
     if interrupted:
-        return 130
+        return 143 if interrupted == "SIGTERM" else 130  # 128 + the signal, as every command
     return 0 if state.completed else 1
