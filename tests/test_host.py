@@ -10,8 +10,14 @@ import sys
 
 import pytest
 
+from conftest import free_port
 from hil.rig import host
 from hil.rig import summary as R
+
+
+def _hil_run() -> list[str]:
+    """`hil run` on a udp_multicast port of its own: two runs of the suite at once never share a bus."""
+    return [sys.executable, "-m", "hil", "run", "--port", str(free_port(udp=True))]
 
 
 def test_steal_is_the_eighth_value_of_the_cpu_line(tmp_path):
@@ -94,7 +100,7 @@ def test_a_short_run_reports_its_host_and_its_stalls(tmp_path):
     exit code is the verdict's."""
     out = tmp_path / "rig"
     before = _proc_stat()
-    r = subprocess.run([sys.executable, "-m", "hil", "run", "--duration", "2", "--out", str(out), "--json"],
+    r = subprocess.run([*_hil_run(), "--duration", "2", "--out", str(out), "--json"],
                        capture_output=True, text=True, timeout=120)
     after = _proc_stat()
     s = json.loads((out / "summary.json").read_text())

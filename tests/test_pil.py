@@ -302,3 +302,33 @@ def test_framed_pil_node_in_lockstep_equals_the_c_node():
             codes[backend] = lr.codes
             assert lr.completed
     assert np.array_equal(codes["c"], codes["pil"])
+
+
+def test_hil_run_with_the_cortex_m4_build_as_the_controller(tmp_path):
+    """2 s of 4.2 on the rig with the controller process running the
+    flashed machine code on the emulated Cortex-M4 (--backend pil): it
+    completes, the controller says what it ran, and its link RMSE is within
+    10 % of a lock-step run of the C reference built for this host at the
+    rig's median command age (another build of the same source, another
+    instruction set, run here in process)."""
+    import sys
+
+    from conftest import free_port
+    from hil.native import run_native
+
+    out = tmp_path / "rig"
+    r = subprocess.run([sys.executable, "-m", "hil", "run", "--port", str(free_port(udp=True)), "--backend", "pil",
+                        "--duration", "2", "--out", str(out), "--no-lockstep", "--json"],
+                       capture_output=True, text=True, timeout=180)
+    assert r.returncode in (0, 3), r.stderr[-2000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["completed"] and s["ticks"] == 2000 and s["controller"]["backend"] == "pil", s["controller"]
+    age = s["command_age_ticks"]["median"]
+    sc = dataclasses.replace(S.load("vibration"), horizon_s=2.0)
+    cfg = FirmwareConfig().replace(latency_ticks=float(age))
+    table = G.quantize(np.hstack([paper.K_LQR, paper.K_I]), "q31")
+    with PlantFMU(fmi_version=3) as plant:
+        ref = run_native(plant, sc, create("c", cfg, table, sc.theta1_rad, sc.theta2_rad), cfg,
+                         n_steps=2000).run.metrics()["rmse"]
+    for el in ("link1", "link2"):
+        assert abs(s["rmse"][el] - ref[el]) <= 0.10 * ref[el], (el, s["rmse"][el], ref[el])
