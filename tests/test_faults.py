@@ -402,8 +402,11 @@ def test_current_sense_sees_a_short_stuck_driver(plant):
     are 40 lost commands once the plant's timeout zeroes the drivers. Without
     a fault, at latencies 0 to 2.5 ticks and behind a 1 Mbit/s bus, no drive
     fault, and in lock-step the codes are those of the run without current
-    sense (behind the bus FA_DRIVE takes bus time before FA_SYNC, so there
-    they differ)."""
+    sense; behind the bus FA_DRIVE takes bus time before FA_SYNC, so there
+    the codes differ and every command comes later by that frame's length,
+    between its unstuffed 95 and its worst-case 115 bits (6 data bytes, with
+    the interframe space) on average (the other frames' stuff bits vary by a
+    few with the data)."""
     from bus.board import IoSpec
 
     sense = IoSpec(current_sense=True)
@@ -421,7 +424,7 @@ def test_current_sense_sees_a_short_stuck_driver(plant):
     lr, fw = run_spec(_spec([X.parse("burst:id=FA_CMD,n=40,at_s=1")], io=sense), plant)
     assert fw.node.to_json()["drive_faults"] == 1 and fw.receiver.zeroed_ticks > 0
     for latency, bitrate in ((0.0, None), (0.35, None), (2.5, None), (0.0, 1_000_000)):
-        codes = []
+        codes, latency_s = [], []
         for io in (sense, IoSpec()):
             sc = dataclasses.replace(S.load("vibration"), horizon_s=2.0)
             spec = RunSpec(sc, TABLE, FirmwareConfig(latency_ticks=latency, io=io), "c", bitrate=bitrate,
@@ -430,4 +433,10 @@ def test_current_sense_sees_a_short_stuck_driver(plant):
             node = getattr(fw, "node", fw)
             assert lr.completed and node.to_json()["drive_faults"] == 0, (latency, bitrate)
             codes.append(lr.codes)
-        assert bitrate or np.array_equal(*codes), latency
+            if bitrate:
+                latency_s.append(np.mean(lr.link.latency_s))
+        if bitrate:
+            later_bits = (latency_s[0] - latency_s[1]) * bitrate
+            assert F.unstuffed_bits(6) - 3 <= later_bits <= F.worst_case_bits(6) + 3, later_bits
+        else:
+            assert np.array_equal(*codes), latency

@@ -332,3 +332,42 @@ def test_hil_run_with_the_cortex_m4_build_as_the_controller(tmp_path):
                          n_steps=2000).run.metrics()["rmse"]
     for el in ("link1", "link2"):
         assert abs(s["rmse"][el] - ref[el]) <= 0.10 * ref[el], (el, s["rmse"][el], ref[el])
+
+
+def test_the_cycle_count_is_bounded_by_the_instructions_unicorn_executes():
+    """300 ticks of 4.2's closed loop on the emulated core, q31: unicorn's
+    own per-instruction hook counts what ran (not the cycle model's
+    capstone-decoded blocks); the model's instruction count is within 7 %
+    of it (in q31 the model counts about 47 a tick more than the hook sees,
+    759 against 712, and in float32 the two agree within one: not resolved
+    yet), and its cycles lie between one and 14 a hooked instruction (the Cortex-M4's
+    slowest, VDIV and VSQRT; SDIV takes at most 12, a branch 1 + 3 to
+    refill): so `--latency auto`, the worst tick's cycles over the clock,
+    is never below the instructions' own time."""
+    from unicorn import UC_HOOK_CODE
+
+    from bench._common import vibration_states
+    from plant_fmu.sensors import Sensors
+
+    cfg = FirmwareConfig(fmt="q31")
+    table = G.quantize(np.hstack([paper.K_LQR, paper.K_I]), "q31")
+    sc, states = vibration_states(300)
+    fw = pil.PilFirmware(cfg, table, sc.theta1_rad, sc.theta2_rad, measure=True)
+    executed = [0]
+
+    def count(uc, address, size, _):
+        executed[0] += 1
+
+    fw.core.uc.hook_add(UC_HOOK_CODE, count)
+    sensors = Sensors(cfg.io)
+    worst_instructions = 0
+    for x in states:
+        before = executed[0]
+        fw.tick(sensors.counts(x))
+        n = executed[0] - before
+        stats = fw.core.last
+        assert abs(stats.instructions - n) <= 0.07 * n, (stats.instructions, n)
+        assert n <= stats.cycles <= 14 * n, (n, stats.cycles)
+        worst_instructions = max(worst_instructions, n)
+    budget = fw.budget.summary(cfg.period_s)
+    assert budget["cycles"]["max"] >= worst_instructions > 100
