@@ -337,10 +337,12 @@ def test_hil_run_with_the_cortex_m4_build_as_the_controller(tmp_path):
 def test_the_cycle_count_is_bounded_by_the_instructions_unicorn_executes():
     """300 ticks of 4.2's closed loop on the emulated core, q31: unicorn's
     own per-instruction hook counts what ran (not the cycle model's
-    capstone-decoded blocks); the model's instruction count is within 7 %
-    of it (in q31 the model counts about 47 a tick more than the hook sees,
-    759 against 712, and in float32 the two agree within one: not resolved
-    yet), and its cycles lie between one and 14 a hooked instruction (the Cortex-M4's
+    capstone-decoded blocks). The hook does not fire for an IT instruction
+    nor for the instructions of an IT block whose condition fails, which
+    the core still issues (a cycle each): so the model counts at least what
+    the hook sees and at most 10 % more (in q31, with its saturating
+    compares, 759 against 712 a tick; in float32 within one), and its
+    cycles lie between one and 14 a counted instruction (the Cortex-M4's
     slowest, VDIV and VSQRT; SDIV takes at most 12, a branch 1 + 3 to
     refill): so `--latency auto`, the worst tick's cycles over the clock,
     is never below the instructions' own time."""
@@ -366,8 +368,8 @@ def test_the_cycle_count_is_bounded_by_the_instructions_unicorn_executes():
         fw.tick(sensors.counts(x))
         n = executed[0] - before
         stats = fw.core.last
-        assert abs(stats.instructions - n) <= 0.07 * n, (stats.instructions, n)
-        assert n <= stats.cycles <= 14 * n, (n, stats.cycles)
+        assert n <= stats.instructions <= 1.1 * n, (stats.instructions, n)
+        assert stats.instructions <= stats.cycles <= 14 * stats.instructions, (stats.instructions, stats.cycles)
         worst_instructions = max(worst_instructions, n)
     budget = fw.budget.summary(cfg.period_s)
     assert budget["cycles"]["max"] >= worst_instructions > 100
