@@ -3,6 +3,7 @@ decoder and the C code cantools generates; the CRC-8 against its catalogue
 check value; the 24-bit counts; exact frame lengths against the standard
 bounds; the bus load of the frame set; the loopback transport."""
 
+import pathlib
 import random
 import socket
 
@@ -267,3 +268,27 @@ def test_socketcan_refusal_names_the_alternatives():
         T.vcan_up()
     assert T.default_interface() == "udp_multicast"
     assert not hasattr(socket, "AF_CAN") or "AF_CAN" in WHY or "CAN" in WHY
+
+
+def _af_can_works() -> bool:
+    try:
+        socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
+        return True
+    except (OSError, AttributeError):
+        return False
+
+
+@pytest.mark.skipif(_af_can_works(), reason="this kernel has CAN: hil vcan is exercised in the SocketCAN guest")
+def test_hil_vcan_says_what_this_kernel_lacks():
+    """On a kernel without CAN (AF_CAN sockets fail, checked here with the
+    socket module): `hil vcan up` and `status` say so in one line, name the
+    transport to use instead, exit 1, and create nothing."""
+    import subprocess
+    import sys
+
+    for action in ("up", "status"):
+        r = subprocess.run([sys.executable, "-m", "hil", "vcan", action], capture_output=True, text=True, timeout=60)
+        said = (r.stderr + r.stdout).strip()
+        assert r.returncode == 1 and "Traceback" not in said, (action, r.returncode, said)
+        assert "CONFIG_CAN" in said and "udp_multicast" in said and len(said.splitlines()) == 1, said
+    assert not pathlib.Path("/sys/class/net/vcan0").exists()

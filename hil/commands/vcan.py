@@ -26,7 +26,8 @@ def run(args) -> int:
 
     if args.action == "status":
         ok, why = socketcan_available()
-        print("SocketCAN available" if ok else f"SocketCAN not available: {why}")
+        print("SocketCAN available" if ok else
+              f"SocketCAN not available: {why}. Use --interface udp_multicast instead.")
         return 0 if ok else 1
     try:
         print(vcan_up(args.name))
