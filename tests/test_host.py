@@ -56,6 +56,7 @@ def test_stalls_are_matched_to_the_windows_with_stolen_time():
 class _Config:
     period_s = 0.001
     latency_ticks = 1.0
+    command_timeout_ticks = 20
 
 
 def _summary(**changes):
@@ -89,6 +90,13 @@ def test_the_verdict_rule():
     assert slow["findings"][0].startswith("the transport is too slow for 1000 Hz: commands came back 7 ticks")
     assert len(slow["findings"]) == 2  # the transport first, then the safe state it caused
     assert R.verdict(_summary(command_age_ticks={"median": 4.0}), _Config)["exit_code"] == 0  # 1 + 1 + 2 allowed
+    held_up = R.verdict(_summary(watchdogs={"command_timeouts": 1}, controller={"worst_answer_lag_ms": 31.0}),
+                        _Config)
+    assert held_up["findings"] == ["the plant's command timeout zeroed the drivers 1 times with no fault injected "
+                                   "(the controller answered a tick frame as late as 31.0 ms after it arrived: its "
+                                   "process was held up)"]
+    on_time = R.verdict(_summary(watchdogs={"command_timeouts": 1}, controller={"worst_answer_lag_ms": 3.0}), _Config)
+    assert "held up" not in on_time["findings"][0]  # under the 20 ticks of the timeout: not the controller's doing
     hosted = R.verdict(_summary(watchdogs=safe, host={"interfered": True, "why": ["the hypervisor took 4.5 s"]}),
                        _Config)
     assert hosted["findings"][-1].startswith("the host took the time: the hypervisor took 4.5 s")

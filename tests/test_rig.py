@@ -476,6 +476,7 @@ def test_faults_on_the_rig_are_survived_and_reported(tmp_path):
     assert w["command_timeouts"] >= 1 and 60 <= w["ticks_at_zero_current"] <= 400  # 150 ms less 20 ticks, wall clock
     assert w["controller_held_ticks"] >= dropped * 0.8
     assert w["controller_safe_entries"] == w["controller_joint_faults"] <= 1
+    assert 140 <= s["controller"]["worst_answer_lag_ms"] < 1000  # the 150 ms pause, seen from the frames' arrival
     assert s["frames"]["FA_ENC_LINK"]["captured"] == s["ticks"] - dropped  # the capture sees the bus as it was
     assert s["final_abs_error"]["link1"] < 0.05
 

@@ -59,6 +59,7 @@ def serve(bus, node, period_s: float, latency_ticks: float, stop: Stop, trigger:
     counted = host.counters()
     sync_id, hb_plant_id = contract.frame_id(F.SYNC), contract.frame_id(F.HB_PLANT)
     plant_tick = -1
+    worst_lag_s = 0.0
     last_plant_hb, plant_lost = None, None
     delay_s = latency_ticks * period_s
     hb_alive, next_hb = 0, 0.0
@@ -125,8 +126,10 @@ def serve(bus, node, period_s: float, latency_ticks: float, stop: Stop, trigger:
             out = node.on_frame(fid, bytes(msg.data))
             if not out:
                 continue
-            if time.time() - msg.timestamp > period_s:
+            lag_s = time.time() - msg.timestamp
+            if lag_s > period_s:
                 node.note_overrun()  # answered more than a period after the tick frame arrived
+            worst_lag_s = max(worst_lag_s, lag_s)
             if trigger == "timer":
                 held = out
             elif delay_s > 0:
@@ -140,6 +143,7 @@ def serve(bus, node, period_s: float, latency_ticks: float, stop: Stop, trigger:
     stats = node.to_json()
     stats["plant_heartbeat_lost"] = plant_lost
     stats["host"] = host.delta(counted)
+    stats["worst_answer_lag_ms"] = round(worst_lag_s * 1e3, 3)  # from a tick frame's arrival to its answer
     if injector is not None:
         stats["faults"] = injector.report()
     return stats

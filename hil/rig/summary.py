@@ -160,8 +160,14 @@ def verdict(s: dict, config) -> dict:
                         f"injected ({w.get('controller_joint_faults') or 0} by the joint check, "
                         f"{w.get('controller_drive_faults') or 0} by current sense)")
     if w.get("command_timeouts") and not _injected(s):
+        why = ""
+        lag = (s.get("controller") or {}).get("worst_answer_lag_ms")
+        timeout_ms = config.command_timeout_ticks * config.period_s * 1e3
+        if lag is not None and lag >= timeout_ms:
+            why = (f" (the controller answered a tick frame as late as {lag:.1f} ms after it arrived: its process "
+                   f"was held up)")
         findings.append(f"the plant's command timeout zeroed the drivers {w['command_timeouts']} times with no fault "
-                        f"injected")
+                        f"injected{why}")
     age = (s.get("command_age_ticks") or {}).get("median")
     budget = math.ceil(config.latency_ticks) + 1 + TRANSPORT_SLACK_TICKS
     if age is not None and age > budget and not _injected(s):
