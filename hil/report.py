@@ -123,12 +123,29 @@ def write_csv(result: ScenarioResult, folder: pathlib.Path) -> list[pathlib.Path
     return paths
 
 
+def pyplot():
+    """matplotlib.pyplot on the Agg backend, imported the first time with
+    SIGINT and SIGTERM held (:mod:`hil.signals`): an interrupt landing in one
+    of matplotlib's C extensions while it initialises ended its import with
+    "ImportError: initialization failed", a traceback instead of the
+    command's clean stop (seen once in a SIGTERM to a sweep as it drew its
+    maps). Held, the signal is raised as soon as the import is done."""
+    import sys
+
+    if "matplotlib.pyplot" not in sys.modules:
+        from hil.signals import held_signals
+
+        with held_signals():
+            import matplotlib
+
+            matplotlib.use("Agg")
+            import matplotlib.pyplot  # noqa: F401
+    return sys.modules["matplotlib.pyplot"]
+
+
 def write_plots(result: ScenarioResult, folder: pathlib.Path) -> list[pathlib.Path]:
     """PNG figures like the paper's: errors per controller, the disturbance, energy tracking."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     paths = []
     s = result.scenario

@@ -58,10 +58,9 @@ def _key(v):
 
 def heatmap(folder: pathlib.Path, sweep: Sweep, rows: list[dict], x: str, y: str | None, metric: str) -> pathlib.Path:
     rows = [r for r in rows if not is_reference(r)]
-    import matplotlib
+    from hil.report import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     from matplotlib.colors import LogNorm
 
     from hil.report import _save

@@ -360,10 +360,9 @@ def validate(path: str | pathlib.Path, config: FirmwareConfig | None = None, per
 def write_plot(rep: Report, runs: dict, config: FirmwareConfig, path: pathlib.Path) -> pathlib.Path:
     """One PNG: the loop's eigenvalues near z = 1, the spectral radius against
     latency, and each scenario's link errors, firmware over float reference."""
-    import matplotlib
+    from hil.report import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     from hil.report import _save
 

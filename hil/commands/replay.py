@@ -173,10 +173,9 @@ def run(args) -> int:
 
 
 def plot(series: Series, encoder_bits: int, png: pathlib.Path, title: str) -> None:
-    import matplotlib
+    from hil.report import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     from hil.report import _save
 
     fig, axes = plt.subplots(4, 1, figsize=(9, 10), sharex=True)

@@ -332,10 +332,9 @@ def plot(out: pathlib.Path, s: dict) -> pathlib.Path | None:
         rows = list(csv.DictReader(f))
     if not rows:
         return None
-    import matplotlib
+    from hil.report import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     from hil.report import _save
 
