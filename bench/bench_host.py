@@ -23,6 +23,8 @@ import sys
 import tempfile
 import time
 
+from _common import rig_run
+
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 
 
@@ -55,17 +57,12 @@ def load(kind: str, tmp: str, gb: float):
 
 
 def run(seconds: float, out: pathlib.Path) -> dict:
-    r = subprocess.run([sys.executable, "-m", "hil", "run", "--duration", repr(seconds), "--out", str(out),
-                        "--quiet", "--no-lockstep"], capture_output=True, text=True, cwd=ROOT)
-    s = json.loads((out / "summary.json").read_text())
-    h = s["host"]
-    return {"exit_code": r.returncode, "verdict": s["verdict"]["status"], "on_time_percent": round(s["on_time_percent"], 2),
-            "overruns": s["overruns"], "late_max_us": round(s["tick_lateness_us"]["max"]),
-            "steal_s": h["steal"].get("steal_s"), "others_kernel_s": h["steal"].get("others_kernel_s"),
-            "stalls": h["stall_count"], "stalls_in_steal_windows": h["stalls_in_steal_windows"],
-            "marked": h["interfered"],
-            "safe_entries": s["watchdogs"]["controller_safe_entries"] or 0,
-            "command_timeouts": s["watchdogs"]["command_timeouts"] or 0}
+    f = rig_run(seconds, out)
+    return {"exit_code": f["exit_code"], "verdict": f["verdict"], "on_time_percent": round(f["on_time_percent"], 2),
+            "overruns": f["overruns"], "late_max_us": round(f["tick_lateness_us"]["max"]), "steal_s": f["steal_s"],
+            "others_kernel_s": f["others_kernel_s"], "stalls": f["stalls"],
+            "stalls_in_steal_windows": f["stalls_in_steal_windows"], "marked": f["host_interfered"],
+            "safe_entries": f["false_safe_entries"], "command_timeouts": f["false_command_timeouts"]}
 
 
 def main() -> None:

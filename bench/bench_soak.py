@@ -15,30 +15,9 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
-import subprocess
-import sys
 import tempfile
-import time
 
-ROOT = pathlib.Path(__file__).resolve().parent.parent
-
-
-def run(seconds: float, out: pathlib.Path) -> dict:
-    t0 = time.time()
-    r = subprocess.run([sys.executable, "-m", "hil", "run", "--duration", repr(seconds), "--out", str(out),
-                        "--quiet", "--no-lockstep"], capture_output=True, text=True, cwd=ROOT)
-    wall = time.time() - t0
-    s = json.loads((out / "summary.json").read_text())
-    w, h = s["watchdogs"], s["host"]
-    lost = sum(e["lost"] for e in s["frames"].values())
-    return {"seconds": seconds, "wall_s": round(wall, 1), "exit_code": r.returncode, "verdict": s["verdict"]["status"],
-            "ticks": s["ticks"], "on_time_percent": round(s["on_time_percent"], 3), "overruns": s["overruns"],
-            "tick_lateness_us": s["tick_lateness_us"], "frames_lost": lost,
-            "frames_bad_crc": sum(e["bad_crc"] for e in s["frames"].values()),
-            "false_safe_entries": w["controller_safe_entries"] or 0, "false_command_timeouts": w["command_timeouts"] or 0,
-            "steal_s": h["steal"].get("steal_s"), "others_kernel_s": h["steal"].get("others_kernel_s"), "stalls": h["stall_count"],
-            "stalls_in_steal_windows": h["stalls_in_steal_windows"], "host_interfered": h["interfered"],
-            "memory_kb": s["memory_kb"]}
+from _common import rig_run
 
 
 def main() -> None:
@@ -47,8 +26,8 @@ def main() -> None:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        base = run(30.0, pathlib.Path(tmp) / "base")
-        soak = run(args.minutes * 60.0, pathlib.Path(tmp) / "soak")
+        base = rig_run(30.0, pathlib.Path(tmp) / "base")
+        soak = rig_run(args.minutes * 60.0, pathlib.Path(tmp) / "soak")
     if args.json:
         print(json.dumps({"baseline": base, "soak": soak}, indent=2))
         return

@@ -187,10 +187,13 @@ class Analysis:
         self.sync_first_s = self.sync_last_s = None
         self.syncs = 0
         self.error_frames = self.remote_frames = self.fd_frames = 0
+        self.matched_latency_s: float | None = None
 
     def add(self, msg) -> tuple[str, dict] | None:
         """Take one frame; returns its (name, values) where it is a contract
-        frame whose CRC holds, else None."""
+        frame whose CRC holds, else None. ``matched_latency_s``: the
+        latency of this frame where it is an FA_CMD matched to its FA_SYNC."""
+        self.matched_latency_s = None
         if msg.is_error_frame:
             self.error_frames += 1
             return None
@@ -237,7 +240,8 @@ class Analysis:
             self.sync_last_s = msg.timestamp
             self.syncs += 1
         elif name == F.CMD and v["tick"] in self.sync_s:
-            self.latency_s.append(msg.timestamp - self.sync_s.pop(v["tick"]))
+            self.matched_latency_s = msg.timestamp - self.sync_s.pop(v["tick"])
+            self.latency_s.append(self.matched_latency_s)
         return name, v
 
     def _count_bits(self, t_s: float, bits: int, sync: bool) -> None:
@@ -272,8 +276,9 @@ class Analysis:
             in_span = 0
         span = hi - lo
         lat = np.frombuffer(self.latency_s, dtype=float) * 1e6 if len(self.latency_s) else np.zeros(0)
-        return {"frames": self.per, "frames_total": sum(e["frames"] for e in self.per.values()) + sum(self.foreign.values()),
-                "foreign": dict(sorted(self.foreign.items())), "foreign_total": sum(self.foreign.values()),
+        foreign = sum(self.foreign.values())
+        return {"frames": self.per, "frames_total": sum(e["frames"] for e in self.per.values()) + foreign,
+                "foreign": dict(sorted(self.foreign.items())), "foreign_total": foreign,
                 "error_frames": self.error_frames, "remote_frames": self.remote_frames,
                 "fd_frames_not_in_load": self.fd_frames,
                 "bits": self._bits_total, "span_s": span if span > 0 else None,

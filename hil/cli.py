@@ -10,7 +10,6 @@ import sys
 
 from hil import __version__
 from hil.commands import discover
-from hil.errors import InputError
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -44,7 +43,9 @@ def main(argv: list[str] | None = None) -> int:
         code = _main(argv)
     except KeyboardInterrupt as e:  # before a command started (while importing, say)
         print(f"hil: interrupted ({str(e) or 'SIGINT'})", file=sys.stderr)
-        code = 143 if str(e) == "SIGTERM" else 130
+        from hil.signals import interrupted_exit_code
+
+        code = interrupted_exit_code(e)
     if code in (130, 143) and argv is None:  # as the program, not called from Python
         _exit_interrupted(code)
     return code
@@ -73,9 +74,9 @@ def _main(argv: list[str] | None) -> int:
     if not getattr(args, "_run", None):
         ap.print_help()
         return 2
-    from hil.signals import held_signals
-
     import importlib
+
+    from hil.signals import held_signals, interrupted_exit_code
 
     # the libraries the command loads, imported with the signals held: an interrupt raised inside a C extension's
     # import can leave it half imported, and a library that tries an optional import in a bare `except:` swallows
@@ -93,7 +94,7 @@ def _main(argv: list[str] | None) -> int:
         return 0
     except KeyboardInterrupt as e:
         print(f"hil {args.command}: interrupted ({str(e) or 'SIGINT'})", file=sys.stderr)
-        return 143 if str(e) == "SIGTERM" else 130
+        return interrupted_exit_code(e)
     except Exception as e:
         kind = _known_error(e)
         if kind is None:

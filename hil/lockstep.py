@@ -52,9 +52,7 @@ class FramedController(Backend):
 
     def __init__(self, node, contract, config: FirmwareConfig | None = None, injector=None,
                  say_cmd_age: bool = False):
-        from bus import frames as F
         from hil.receiver import CommandReceiver
-        from plant_fmu.sensors import CurrentDriver
 
         config = config or node.config
         self.node, self.contract, self.injector = node, contract, injector

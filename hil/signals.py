@@ -26,6 +26,13 @@ import threading
 NAMES = ("SIGINT", "SIGTERM")
 
 
+def interrupted_exit_code(e: KeyboardInterrupt) -> int:
+    """The exit code of a command stopped by ``e``: 128 + the signal, 143
+    for SIGTERM (hil.cli raises KeyboardInterrupt("SIGTERM") for it), 130
+    for Ctrl-C."""
+    return 143 if str(e) == "SIGTERM" else 130
+
+
 class held_signals:
     """``with held_signals(on_signal=None): ...``: the signals are noted
     (``.caught``) and ``on_signal(signum)`` called; raised again on leaving."""

@@ -58,12 +58,10 @@ def _key(v):
 
 def heatmap(folder: pathlib.Path, sweep: Sweep, rows: list[dict], x: str, y: str | None, metric: str) -> pathlib.Path:
     rows = [r for r in rows if not is_reference(r)]
-    from hil.report import pyplot
+    from hil.report import _save, pyplot
 
     plt = pyplot()
     from matplotlib.colors import LogNorm
-
-    from hil.report import _save
 
     xs = sorted({r[x] for r in rows}, key=_key)
     ys = sorted({r[y] for r in rows}, key=_key) if y else [""]

@@ -360,11 +360,9 @@ def validate(path: str | pathlib.Path, config: FirmwareConfig | None = None, per
 def write_plot(rep: Report, runs: dict, config: FirmwareConfig, path: pathlib.Path) -> pathlib.Path:
     """One PNG: the loop's eigenvalues near z = 1, the spectral radius against
     latency, and each scenario's link errors, firmware over float reference."""
-    from hil.report import pyplot
+    from hil.report import _save, pyplot
 
     plt = pyplot()
-
-    from hil.report import _save
 
     k = np.asarray(rep.checks[1].details["applied"] if "applied" in rep.checks[1].details else rep.table["gains"])
     a, b = design_mod.linear_model(Params(g=G_MPS2))

@@ -34,3 +34,10 @@ def free_port(udp: bool = False) -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM if udp else socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def hil_run_argv() -> list[str]:
+    """`hil run` on a udp_multicast port of its own: two runs of the suite at once never share a bus."""
+    import sys
+
+    return [sys.executable, "-m", "hil", "run", "--port", str(free_port(udp=True))]

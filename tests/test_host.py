@@ -10,14 +10,9 @@ import sys
 
 import pytest
 
-from conftest import free_port
+from conftest import hil_run_argv
 from hil.rig import host
 from hil.rig import summary as R
-
-
-def _hil_run() -> list[str]:
-    """`hil run` on a udp_multicast port of its own: two runs of the suite at once never share a bus."""
-    return [sys.executable, "-m", "hil", "run", "--port", str(free_port(udp=True))]
 
 
 def test_steal_is_the_eighth_value_of_the_cpu_line(tmp_path):
@@ -25,11 +20,10 @@ def test_steal_is_the_eighth_value_of_the_cpu_line(tmp_path):
     stat = tmp_path / "stat"
     stat.write_text("cpu  100 2 30 4000 5 7 6 450 0 0\ncpu0 50 1 15 2000 2 0 3 225 0 0\n")
     tick = host._clock_ticks_s()
-    assert host.read_steal_s(str(stat)) == pytest.approx(450 * tick)
     assert host.read_cpu_s(str(stat)) == pytest.approx((450 * tick, (30 + 7 + 6) * tick))
     stat.write_text("cpu  100 2 30 4000\n")  # a kernel without the field
-    assert host.read_steal_s(str(stat)) is None
-    assert host.read_steal_s(str(tmp_path / "missing")) is None
+    assert host.read_cpu_s(str(stat)) is None
+    assert host.read_cpu_s(str(tmp_path / "missing")) is None
 
 
 def test_stalls_are_matched_to_the_windows_with_stolen_time():
@@ -108,7 +102,7 @@ def test_a_short_run_reports_its_host_and_its_stalls(tmp_path):
     exit code is the verdict's."""
     out = tmp_path / "rig"
     before = _proc_stat()
-    r = subprocess.run([*_hil_run(), "--duration", "2", "--out", str(out), "--json"],
+    r = subprocess.run([*hil_run_argv(), "--duration", "2", "--out", str(out), "--json"],
                        capture_output=True, text=True, timeout=120)
     after = _proc_stat()
     s = json.loads((out / "summary.json").read_text())

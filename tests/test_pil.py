@@ -311,14 +311,12 @@ def test_hil_run_with_the_cortex_m4_build_as_the_controller(tmp_path):
     10 % of a lock-step run of the C reference built for this host at the
     rig's median command age (another build of the same source, another
     instruction set, run here in process)."""
-    import sys
-
-    from conftest import free_port
+    from conftest import hil_run_argv
     from hil.native import run_native
 
     out = tmp_path / "rig"
-    r = subprocess.run([sys.executable, "-m", "hil", "run", "--port", str(free_port(udp=True)), "--backend", "pil",
-                        "--duration", "2", "--out", str(out), "--no-lockstep", "--json"],
+    r = subprocess.run([*hil_run_argv(), "--backend", "pil", "--duration", "2", "--out", str(out), "--no-lockstep",
+                        "--json"],
                        capture_output=True, text=True, timeout=180)
     assert r.returncode in (0, 3), r.stderr[-2000:]
     s = json.loads((out / "summary.json").read_text())
@@ -326,7 +324,7 @@ def test_hil_run_with_the_cortex_m4_build_as_the_controller(tmp_path):
     age = s["command_age_ticks"]["median"]
     sc = dataclasses.replace(S.load("vibration"), horizon_s=2.0)
     cfg = FirmwareConfig().replace(latency_ticks=float(age))
-    table = G.quantize(np.hstack([paper.K_LQR, paper.K_I]), "q31")
+    table = table_for("q31")
     with PlantFMU(fmi_version=3) as plant:
         ref = run_native(plant, sc, create("c", cfg, table, sc.theta1_rad, sc.theta2_rad), cfg,
                          n_steps=2000).run.metrics()["rmse"]
@@ -352,7 +350,7 @@ def test_the_cycle_count_is_bounded_by_the_instructions_unicorn_executes():
     from plant_fmu.sensors import Sensors
 
     cfg = FirmwareConfig(fmt="q31")
-    table = G.quantize(np.hstack([paper.K_LQR, paper.K_I]), "q31")
+    table = table_for("q31")
     sc, states = vibration_states(300)
     fw = pil.PilFirmware(cfg, table, sc.theta1_rad, sc.theta2_rad, measure=True)
     executed = [0]

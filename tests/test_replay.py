@@ -194,7 +194,7 @@ def test_capture_decode_prints_what_cantools_decodes(tmp_path):
         bus.shutdown()
     out, err = p.communicate(timeout=30)
     assert p.returncode == 0, err
-    lines = out.strip().splitlines()[1:] if out.startswith("READY") else out.strip().splitlines()
+    lines = out.strip().splitlines()  # READY was read above
     assert len(lines) == len(sent), out
     db = cantools.database.load_file(str(F.DBC_PATH))
     for (fid, data), line in zip(sent[:-2], lines):

@@ -15,17 +15,12 @@ import sys
 
 import can
 import pytest
-from conftest import free_port
+from conftest import free_port, hil_run_argv
 
 from bus import capture as C
 from bus import frames as F
 
 CONTRACT = F.Contract()
-
-
-def _hil_run() -> list[str]:
-    """`hil run` on a udp_multicast port of its own: two runs of the suite at once never share a bus."""
-    return [sys.executable, "-m", "hil", "run", "--port", str(free_port(udp=True))]
 
 
 def _frames(n_ticks=50):
@@ -142,7 +137,7 @@ def test_hil_run_three_processes_agree_with_lockstep(tmp_path):
         (outside / name).write_text("keep me\n")
         (out / name).symlink_to(outside / name)
     before = _tx_off_host()
-    r = subprocess.run([*_hil_run(), "--duration", "3", "--out", str(out), "--json"],
+    r = subprocess.run([*hil_run_argv(), "--duration", "3", "--out", str(out), "--json"],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr[-2000:]
     s = json.loads((out / "summary.json").read_text())
@@ -175,7 +170,7 @@ def test_hil_run_refuses_bad_options(tmp_path):
     for args, what in ((["--duration", "0"], "--duration"), (["--bitrate", "5"], "--bitrate"),
                        (["--gains", str(tmp_path / "none.bin")], "none.bin"),
                        (["--out", __file__], "not a folder")):
-        r = subprocess.run([*_hil_run(), *args], capture_output=True, text=True, timeout=60,
+        r = subprocess.run([*hil_run_argv(), *args], capture_output=True, text=True, timeout=60,
                            env=dict(os.environ))
         assert r.returncode == 2 and what in r.stderr, (args, r.stderr)
 
@@ -234,7 +229,7 @@ def test_hil_run_over_python_can_remote(tmp_path):
     else, and the exit code is 3, not a pass."""
     out = tmp_path / "remote"
     port = free_port()
-    r = subprocess.run([*_hil_run(), "--interface", "remote", "--channel",
+    r = subprocess.run([*hil_run_argv(), "--interface", "remote", "--channel",
                         f"ws://127.0.0.1:{port}/", "--duration", "2", "--out", str(out), "--no-lockstep"],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode in (0, 3), r.stderr[-2000:]
@@ -285,7 +280,7 @@ def test_sigterm_stops_the_rig_cleanly(tmp_path):
     import signal
 
     out = tmp_path / "stopped"
-    p = subprocess.Popen([*_hil_run(), "--duration", "30", "--out", str(out), "--json"],
+    p = subprocess.Popen([*hil_run_argv(), "--duration", "30", "--out", str(out), "--json"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     _wait_for(out / "plant.stderr")
     _wait_for_ticks(out)
@@ -309,7 +304,7 @@ def test_no_node_outlives_a_killed_supervisor(tmp_path):
     import time
 
     out = tmp_path / "killed"
-    p = subprocess.Popen([*_hil_run(), "--duration", "30", "--out", str(out), "--quiet"],
+    p = subprocess.Popen([*hil_run_argv(), "--duration", "30", "--out", str(out), "--quiet"],
                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     _wait_for(out / "plant.stderr")
     _wait_for_ticks(out)
@@ -329,7 +324,7 @@ def test_a_dead_controller_is_named(tmp_path):
     import signal
 
     out = tmp_path / "dead"
-    p = subprocess.Popen([*_hil_run(), "--duration", "30", "--out", str(out), "--idle", "halt"],
+    p = subprocess.Popen([*hil_run_argv(), "--duration", "30", "--out", str(out), "--idle", "halt"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     _wait_for(out / "plant.stderr")
     _wait_for_ticks(out)
@@ -430,7 +425,7 @@ def test_a_lost_idle_keeper_is_reported_and_the_run_goes_on(tmp_path):
     import signal
 
     out = tmp_path / "rig"
-    p = subprocess.Popen([*_hil_run(), "--duration", "3", "--out", str(out), "--no-lockstep"],
+    p = subprocess.Popen([*hil_run_argv(), "--duration", "3", "--out", str(out), "--no-lockstep"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     _wait_for(out / "plant.stderr")
     _wait_for_ticks(out)
@@ -463,7 +458,7 @@ def test_faults_on_the_rig_are_survived_and_reported(tmp_path):
     126 ticks late, beyond the check's history, and the model, started again
     in the recovery transient, strayed.)"""
     out = tmp_path / "rig"
-    r = subprocess.run([*_hil_run(), "--duration", "3", "--out", str(out), "--json",
+    r = subprocess.run([*hil_run_argv(), "--duration", "3", "--out", str(out), "--json",
                         "--no-lockstep", "--fault", "pause:node=controller,at_s=1,for_ms=150",
                         "--fault", "drop:id=FA_ENC_LINK,p=0.02"], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr[-2000:]
@@ -487,7 +482,7 @@ def test_a_sensor_fault_on_the_rig_is_seen_by_the_joint_check(tmp_path):
     joint check puts it in the safe state and it re-arms; the run completes
     and the summary counts it."""
     out = tmp_path / "rig"
-    r = subprocess.run([*_hil_run(), "--duration", "3", "--out", str(out), "--json",
+    r = subprocess.run([*hil_run_argv(), "--duration", "3", "--out", str(out), "--json",
                         "--no-lockstep", "--fault", "encoder-jump:channel=2,counts=50,at_s=1"],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr[-2000:]
@@ -503,7 +498,7 @@ def test_current_sense_on_the_rig(tmp_path):
     at 1 kHz, 1 Mbit/s), and a driver stuck for 50 ms is a drive fault of the
     controller process; the run completes."""
     out = tmp_path / "rig"
-    r = subprocess.run([*_hil_run(), "--duration", "3", "--out", str(out), "--json",
+    r = subprocess.run([*hil_run_argv(), "--duration", "3", "--out", str(out), "--json",
                         "--no-lockstep", "--current-sense", "--fault", "driver-stuck:motor=1,code=200,at_s=1,for_ms=50"],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr[-2000:]
@@ -519,7 +514,7 @@ def test_controller_heartbeat_loss_stops_the_rig(tmp_path):
     run` exits 1 naming it; the run folder keeps the capture and the
     per-tick log up to that point."""
     out = tmp_path / "rig"
-    r = subprocess.run([*_hil_run(), "--duration", "3", "--out", str(out), "--json",
+    r = subprocess.run([*hil_run_argv(), "--duration", "3", "--out", str(out), "--json",
                         "--no-lockstep", "--fault", "heartbeat-stop:at_s=1"], capture_output=True, text=True,
                        timeout=120)
     assert r.returncode == 1, r.stderr[-2000:]
@@ -542,7 +537,7 @@ def test_a_restarted_transport_server_is_survived(tmp_path):
     complete up to there and says it did not complete."""
     out = tmp_path / "remote"
     port = free_port()
-    r = subprocess.run([*_hil_run(), "--interface", "remote", "--channel",
+    r = subprocess.run([*hil_run_argv(), "--interface", "remote", "--channel",
                         f"ws://127.0.0.1:{port}/", "--duration", "3", "--out", str(out), "--no-lockstep",
                         "--fault", "restart-transport:at_s=1"], capture_output=True, text=True, timeout=120)
     s = json.loads((out / "summary.json").read_text())
@@ -571,7 +566,7 @@ def test_a_killed_plant_leaves_its_log_and_capture(tmp_path):
     out = tmp_path / "rig"
     tmp = tmp_path / "tmp"
     tmp.mkdir()
-    r = subprocess.run([*_hil_run(), "--duration", "3", "--out", str(out), "--no-lockstep",
+    r = subprocess.run([*hil_run_argv(), "--duration", "3", "--out", str(out), "--no-lockstep",
                         "--fault", "kill:node=plant,at_s=1.5"], capture_output=True, text=True, timeout=120,
                        env={**os.environ, "TMPDIR": str(tmp)})
     assert r.returncode == 1, r.stderr[-2000:]

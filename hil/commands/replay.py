@@ -17,6 +17,7 @@ import argparse
 import json
 import math
 import pathlib
+from array import array
 
 from hil.commands import _values
 
@@ -47,8 +48,6 @@ class Thinned:
     any length is drawn from evenly spaced points in bounded memory."""
 
     def __init__(self, width: int = 1, typecode: str = "d"):
-        from array import array
-
         self.width = width
         self.t, self.v = array("d"), array(typecode)
         self.stride, self._offered = 1, 0
@@ -60,8 +59,6 @@ class Thinned:
         self.t.append(t_s)
         self.v.extend(values)
         if len(self.t) >= 2 * PLOT_POINTS_MAX:
-            from array import array
-
             self.t = array("d", self.t[::2])
             w = self.width
             self.v = array(self.v.typecode, (x for i in range(0, len(self.v), 2 * w) for x in self.v[i:i + w]))
@@ -79,23 +76,25 @@ class Thinned:
 class Series:
     """The time series the plot draws, taken one decoded frame at a time
     (:meth:`add`): the encoder counts (extended to 32 bits), the DAC codes,
-    each frame's alive counter and the SYNC-to-CMD latency, each thinned
-    (:class:`Thinned`)."""
+    each frame's alive counter and the SYNC-to-CMD latency (matched by
+    :class:`bus.capture.Analysis`), each thinned (:class:`Thinned`)."""
 
     def __init__(self):
+        from bus import frames as F
+
+        self._F = F  # bus.frames, imported once: add runs for every frame
         self.counts = Thinned(4, "q")
         self.codes = Thinned(2, "q")
         self.alive: dict[str, Thinned] = {}
         self.latency_us = Thinned(1)
         self._prev = [None] * 4
-        self._sync_s: dict[int, float] = {}
         self._pending: dict[str, tuple] = {}
         self._t0 = None
 
-    def add(self, t_s: float, name: str, v: dict) -> None:
-        """One frame that decoded (its name and values; the CRC held)."""
-        from bus import frames as F
-
+    def add(self, t_s: float, name: str, v: dict, latency_s: float | None = None) -> None:
+        """One frame that decoded (its name and values; the CRC held), and
+        its SYNC-to-CMD latency where it is a matched FA_CMD."""
+        F = self._F
         if self._t0 is None:
             self._t0 = t_s
         t = t_s - self._t0
@@ -105,9 +104,6 @@ class Series:
         elif name == F.ENC_MOTOR:
             self._pending["motor"] = (v["alive"], v["count3"], v["count4"])
         elif name == F.SYNC:
-            self._sync_s[v["tick"]] = t_s
-            if len(self._sync_s) > 1024:
-                self._sync_s.clear()
             link, motor = self._pending.get("link"), self._pending.get("motor")
             if link and motor and link[0] == motor[0] == v["alive"]:
                 counts = [F.extend_count(w, p) for w, p in zip((*link[1:], *motor[1:]), self._prev)]
@@ -115,8 +111,8 @@ class Series:
                 self.counts.add(t, *counts)
         elif name == F.CMD:
             self.codes.add(t, v["code1"], v["code2"])
-            if v["tick"] in self._sync_s:
-                self.latency_us.add(t, (t_s - self._sync_s.pop(v["tick"])) * 1e6)
+            if latency_s is not None:
+                self.latency_us.add(t, latency_s * 1e6)
 
 
 def run(args) -> int:
@@ -140,7 +136,7 @@ def run(args) -> int:
         for msg in C.iter_frames(path):
             decoded = analysis.add(msg)
             if series is not None and decoded is not None:
-                series.add(msg.timestamp, *decoded)
+                series.add(msg.timestamp, *decoded, analysis.matched_latency_s)
     except C.CaptureError as e:
         raise InputError(str(e)) from None
     figures = analysis.result()
@@ -160,7 +156,8 @@ def run(args) -> int:
         if figures["foreign"]:
             shown = ", ".join(f"{k} x{n}" for k, n in list(figures["foreign"].items())[:8])
             more = len(figures["foreign"]) - 8
-            print(f"not in the contract: {figures['foreign_total']} frames ({shown}{f', {more} more IDs' if more > 0 else ''})")
+            shown += f", {more} more IDs" if more > 0 else ""
+            print(f"not in the contract: {figures['foreign_total']} frames ({shown})")
         if figures["fd_frames_not_in_load"]:
             print(f"{figures['fd_frames_not_in_load']} CAN FD frames are left out of the bus load")
         if figures["error_frames"]:
@@ -173,10 +170,9 @@ def run(args) -> int:
 
 
 def plot(series: Series, encoder_bits: int, png: pathlib.Path, title: str) -> None:
-    from hil.report import pyplot
+    from hil.report import _save, pyplot
 
     plt = pyplot()
-    from hil.report import _save
 
     fig, axes = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
     per_rad = (1 << encoder_bits) / (2 * math.pi)

@@ -48,8 +48,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", metavar="DIR", help="output folder (default runs/sweep-NAME)")
     p.add_argument("--workers", type=_values.number(1, 256, whole=True), default=os.cpu_count() or 1, metavar="N",
                    help=f"worker processes (default: all cores, {os.cpu_count()})")
-    p.add_argument("--dask", type=_values.text("a scheduler address"), metavar="ADDRESS", help="run the points on a dask.distributed scheduler, "
-                                                     "e.g. tcp://127.0.0.1:8786")
+    p.add_argument("--dask", type=_values.text("a scheduler address"), metavar="ADDRESS",
+                   help="run the points on a dask.distributed scheduler, e.g. tcp://127.0.0.1:8786")
     p.add_argument("--resume", metavar="DIR", help="run only the points missing from DIR/results.csv")
     p.add_argument("--plot", metavar="DIR", help="redraw a map from DIR/results.csv without running")
     p.add_argument("--x", help="--plot: the axis across")
@@ -151,27 +151,30 @@ def _execute(args, sweep, folder, state) -> int:
             bar.n = done
             bar.refresh()
 
-    interrupted = None  # the signal's name, where one stopped it
+    interrupted = None  # the interrupt, where one stopped it
     try:
         res = W.execute(sweep, folder, workers=args.workers, dask_address=args.dask, progress=progress)
     except KeyboardInterrupt as e:
-        interrupted = str(e) or "SIGINT"
+        interrupted = e
         res = None
     finally:
         if bar is not None:
             bar.close()
     rows = W.read_results(folder / "results.csv")
-    paths = R.write_all(folder, sweep, rows, complete=not interrupted)
+    paths = R.write_all(folder, sweep, rows, complete=interrupted is None)
     done = len(rows)
     print(f"{sweep.name}: {done} of {total} points in {folder}"
           + (" (interrupted: the finished points and their summary are kept; --resume to go on)"
-             if interrupted else ""))
+             if interrupted is not None else ""))
     for p in paths:
         print(f"  {p}")
     print(R.summary_lines(sweep, rows)[0] if rows else "")
-    state.completed = bool(not interrupted and res and res["done"] == total)
-    state.reason = f"interrupted ({interrupted}) after {done} of {total} points" if interrupted else \
+    state.completed = bool(interrupted is None and res and res["done"] == total)
+    state.reason = f"interrupted ({str(interrupted) or 'SIGINT'}) after {done} of {total} points" \
+        if interrupted is not None else \
         f"{done} of {total} points" if not state.completed else None
-    if interrupted:
-        return 143 if interrupted == "SIGTERM" else 130  # 128 + the signal, as every command
+    if interrupted is not None:
+        from hil.signals import interrupted_exit_code
+
+        return interrupted_exit_code(interrupted)  # 128 + the signal, as every command
     return 0 if state.completed else 1

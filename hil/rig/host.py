@@ -1,14 +1,14 @@
-"""What the host did to the rig while it ran: time the hypervisor stole
-from this VM (``steal`` in ``/proc/stat``), the kernel's own work for
-others, and, per node, major page faults
-and involuntary context switches (``getrusage``). A late tick on a host that
+"""What the host did to the rig while it ran. A late tick on a host that
 took the CPU away is the host's doing, not the rig's; the summary says so
-and marks the timing figures taken under it.
+and marks the timing figures taken under it. Three signals:
 
-And the kernel time spent for other processes (system, irq and softirq
-in ``/proc/stat``, less the rig's own system time): a process deep in a
-system call (writing a large file) is not preempted by a real-time one on a
-kernel without full preemption, and the rig waits for it.
+* the time the hypervisor stole from this VM (``steal`` in ``/proc/stat``);
+* the kernel time spent for other processes (system, irq and softirq in
+  ``/proc/stat``, less the rig's own system time): a process deep in a
+  system call (writing a large file) is not preempted by a real-time one on
+  a kernel without full preemption, and the rig waits for it;
+* per node, major page faults and involuntary context switches
+  (``getrusage``).
 
 The supervisor samples ``/proc/stat`` every :data:`SAMPLE_S` in a thread
 (:class:`StealMonitor`); each node reports its own counters over its run
@@ -57,12 +57,6 @@ def read_cpu_s(path: str = "/proc/stat") -> tuple[float, float] | None:
         return None
     tick = _clock_ticks_s()
     return v[7] * tick, (v[2] + v[5] + v[6]) * tick
-
-
-def read_steal_s(path: str = "/proc/stat") -> float | None:
-    """The host's stolen CPU time so far, summed over its CPUs (seconds), or None."""
-    v = read_cpu_s(path)
-    return None if v is None else v[0]
 
 
 class StealMonitor:

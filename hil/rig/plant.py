@@ -301,7 +301,7 @@ def plant_report(scenario, config, bus_spec, run, r, clock, link, n: int) -> dic
         "stopped": r.stopped, "diverged_at_s": r.diverged_at_s, "bus": bus_spec.to_json(),
         "rmse": m["rmse"], "final_abs_error": m["final_abs_error"],
         "tick_lateness_us": percentiles(late_us), "overruns": int(clock.overrun[:n].sum()),
-        "stalls": stalls(clock, n), "stall_count": int((clock.lateness_s[:n] * 1e6 >= STALL_US).sum()),
+        **stalls(clock, n),
         "on_time_percent": float(100.0 * on_time.mean()) if n else None,
         "command_age_ticks": {"median": float(np.median(age[fresh])) if fresh.any() else None,
                               "max": int(age[fresh].max()) if fresh.any() else None,
@@ -321,15 +321,17 @@ STALL_US = 1000.0
 STALLS_LISTED = 500
 
 
-def stalls(clock: RealTimeClock, n: int) -> list[dict]:
-    """The ticks that started :data:`STALL_US` or more late (the worst
-    :data:`STALLS_LISTED`, in tick order): tick, wall-clock deadline, lateness."""
+def stalls(clock: RealTimeClock, n: int) -> dict:
+    """``stall_count``, the ticks that started :data:`STALL_US` or more late,
+    and ``stalls``, the worst :data:`STALLS_LISTED` of them in tick order:
+    tick, wall-clock deadline, lateness."""
     late_us = clock.lateness_s[:n] * 1e6
     ks = np.flatnonzero(late_us >= STALL_US)
+    count = int(ks.size)
     if ks.size > STALLS_LISTED:
         ks = np.sort(ks[np.argsort(late_us[ks])[-STALLS_LISTED:]])
-    return [{"tick": int(k), "t_s": round(clock.deadline(int(k)), 6), "late_us": round(float(late_us[k]), 1)}
-            for k in ks]
+    return {"stalls": [{"tick": int(k), "t_s": round(clock.deadline(int(k)), 6), "late_us": round(float(late_us[k]), 1)}
+                       for k in ks], "stall_count": count}
 
 
 class TickLog:

@@ -107,22 +107,20 @@ def build(out: pathlib.Path, outcome: dict, bus_json: dict, config, scenario, lo
                        "idle": outcome.get("idle")},
         "files": sorted(p.name for p in out.iterdir() if p.is_file() and not p.name.startswith(".")),
     }
-    summary["host"] = host_report(outcome.get("steal"), plant, ctrl, outcome.get("rig_system_s"))
+    summary["host"] = host_report(outcome.get("steal"), plant, ctrl, outcome.get("rig_system_s", 0.0))
     summary["memory_kb"] = outcome.get("rss") or {}
     summary["verdict"] = verdict(summary, config)
     return summary
 
 
-def host_report(monitor, plant: dict, ctrl: dict, rig_system_s: float | None = None) -> dict:
+def host_report(monitor, plant: dict, ctrl: dict, rig_system_s: float = 0.0) -> dict:
     """What the host did during the run (:mod:`hil.rig.host`): stolen time,
     each node's page faults and involuntary switches, the plant's stalls and
     how many fell where the host stole time, and whether that marks the
     timing figures."""
     from hil.rig import host
 
-    own = rig_system_s if rig_system_s is not None else \
-        sum((n or {}).get("system_s", 0.0) for n in (plant.get("host"), ctrl.get("host")))
-    steal = monitor.report(own_kernel_s=own) if monitor is not None else {"available": False}
+    steal = monitor.report(own_kernel_s=rig_system_s) if monitor is not None else {"available": False}
     stalls = [dict(st) for st in plant.get("stalls") or []]
     period_s = plant.get("period_s") or 0.001
     for st in stalls:
@@ -332,11 +330,9 @@ def plot(out: pathlib.Path, s: dict) -> pathlib.Path | None:
         rows = list(csv.DictReader(f))
     if not rows:
         return None
-    from hil.report import pyplot
+    from hil.report import _save, pyplot
 
     plt = pyplot()
-
-    from hil.report import _save
 
     t = np.array([float(r["t_s"]) for r in rows])
     late = np.array([float(r["lateness_us"]) for r in rows])
