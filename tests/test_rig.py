@@ -299,13 +299,16 @@ def test_no_node_outlives_a_killed_supervisor(tmp_path):
     node's stdin (hil/rig/startup.py) ends with it, and the capture, the
     controller and the plant stop by themselves within 5 s, the capture
     closing its files (the BLF reads back whole). Before, the capture ran on
-    for ever."""
+    for ever. Nothing is left in the temporary folder either: the last node
+    to stop removes the run's scratch folder, which the supervisor could not."""
     import signal
     import time
 
     out = tmp_path / "killed"
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
     p = subprocess.Popen([*hil_run_argv(), "--duration", "30", "--out", str(out), "--quiet"],
-                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env={**os.environ, "TMPDIR": str(tmp)})
     _wait_for(out / "plant.stderr")
     _wait_for_ticks(out)
     assert len(_children_with(str(out))) >= 3
@@ -316,6 +319,7 @@ def test_no_node_outlives_a_killed_supervisor(tmp_path):
         time.sleep(0.05)
     assert _children_with(str(out)) == []
     assert len(C.read(out / "capture.blf")) > 500  # closed properly: every frame flushed
+    assert list(tmp.iterdir()) == []
 
 
 def test_a_dead_controller_is_named(tmp_path):

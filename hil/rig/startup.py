@@ -13,6 +13,7 @@ and the node stops as on SIGTERM, so no node outlives a killed ``hil run``.
 
 from __future__ import annotations
 
+import atexit
 import os
 import select
 import signal
@@ -50,7 +51,25 @@ def announce(stop, wait_for_go: bool = True) -> bool:
             _gone(stop)
             return False
     threading.Thread(target=_watch, args=(fd, stop), name="supervisor-watch", daemon=True).start()
+    atexit.register(_remove_scratch)
     return True
+
+
+#: the prefix of the folder hil run gives its nodes as TMPDIR (hil/rig/supervisor.py)
+SCRATCH_PREFIX = "flexarm-rig-"
+
+
+def _remove_scratch() -> None:
+    """At exit, the run's scratch folder (TMPDIR) if this node leaves it
+    empty: the supervisor removes it at the end of a run, but a supervisor
+    killed with SIGKILL cannot; the last node to stop (each has cleaned its
+    own files by then) does it instead."""
+    folder = os.environ.get("TMPDIR", "")
+    if os.path.basename(folder.rstrip("/")).startswith(SCRATCH_PREFIX):
+        try:
+            os.rmdir(folder)
+        except OSError:  # not empty yet (another node still runs), or already gone
+            pass
 
 
 def on_ready(args, stop, wait_for_go: bool = True):

@@ -142,7 +142,9 @@ def run_rig(out: pathlib.Path, plant_args: list[str], controller_args: list[str]
 
     # the nodes' temporary files (the plant's extracted FMU) go into a folder of the run's own, removed at its
     # end: a node that has to be killed cannot clean up after itself
-    scratch = tempfile.mkdtemp(prefix="flexarm-rig-")
+    from hil.rig.startup import SCRATCH_PREFIX
+
+    scratch = tempfile.mkdtemp(prefix=SCRATCH_PREFIX)
     env = {**os.environ, "TMPDIR": scratch}
 
     keepers = [Child(f"idle{cpu}", idle.argv(cpu, os.getpid(), out), log=False) for cpu in idle_cpus]
