@@ -56,10 +56,18 @@ def _exit_interrupted(code: int) -> None:
     extension runs Python code (importing scipy, say) leaves CPython's
     unhandled-interrupt mark set even though it was caught, and the
     interpreter would end by killing itself with SIGINT (status -2) instead
-    of this code. Everything the command opened is closed by now (context
-    managers, finally blocks); the standard streams are flushed here."""
+    of this code. Everything the command opened in a context manager or a
+    finally block is closed by now; what waits for the interpreter's exit
+    (atexit: the FMU a sweep keeps open for its points, which os._exit would
+    leave extracted in $TMPDIR) is run here, and the standard streams are
+    flushed."""
+    import atexit
     import os
 
+    try:
+        atexit._run_exitfuncs()  # each handler's error is printed and passed over by atexit itself
+    except BaseException:  # noqa: BLE001 - a second interrupt here must not stop the exit
+        pass
     for stream in (sys.stdout, sys.stderr):
         try:
             stream.flush()

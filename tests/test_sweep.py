@@ -127,7 +127,9 @@ def test_dask_local_cluster_gives_the_local_results(tmp_path):
 @pytest.mark.parametrize("workers", [1, 2])
 def test_ctrl_c_keeps_the_finished_points(tmp_path, workers):
     """SIGINT while a sweep runs: the finished points stay in results.csv,
-    SUMMARY.md says the sweep was interrupted, exit 130; --resume finishes it."""
+    SUMMARY.md says the sweep was interrupted, exit 130, and the FMU it had
+    extracted is gone from $TMPDIR; --resume finishes it."""
+    import os
     import signal
     import time
 
@@ -135,8 +137,11 @@ def test_ctrl_c_keeps_the_finished_points(tmp_path, workers):
     path = write(tmp_path, TINY.replace("horizon_s = 0.5", 'horizon_s = 8\nsolver = "accurate"').replace("[0, 1.5, 60]",
                  "[0, 0.5, 1, 1.5, 2, 2.5]").replace("dac_bits = [10, 12]", "dac_bits = [10, 12, 14, 16]"))
     out = tmp_path / "int"
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
     p = subprocess.Popen([sys.executable, "-m", "hil", "sweep", str(path), "--out", str(out), "--workers",
-                          str(workers), "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                          str(workers), "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         env={**os.environ, "TMPDIR": str(tmp)})
     end = time.time() + 60
     while time.time() < end and len(W.read_results(out / "results.csv")) < 2:
         time.sleep(0.1)
@@ -146,6 +151,7 @@ def test_ctrl_c_keeps_the_finished_points(tmp_path, workers):
     done = W.read_results(out / "results.csv")
     assert 2 <= len(done) < 30  # 24 points and 6 float references
     assert "Interrupted" in (out / "SUMMARY.md").read_text() and "Traceback" not in stderr
+    assert list(tmp.iterdir()) == []  # 1 worker: the parent's FMU, closed at exit although os._exit ends it
     r = _run(["--resume", str(out)])
     assert r.returncode == 0 and len(W.read_results(out / "results.csv")) == 30
     assert "Interrupted" not in (out / "SUMMARY.md").read_text()
