@@ -226,26 +226,35 @@ def test_hil_run_over_python_can_remote(tmp_path):
     later than the firmware allows (a busy host: a median of 7 ticks and
     safe-state entries by the joint check were seen with two busy processes
     beside it), the verdict says the transport is too slow before anything
-    else, and the exit code is 3, not a pass."""
+    else, and the exit code is 3, not a pass. With a file being written
+    beside it as well, commands came back a median of 34 ticks late and the
+    loop, that late, diverged (twice in 20 runs): then the run fails (exit 1)
+    and the verdict names the divergence and the slow transport as its cause."""
     out = tmp_path / "remote"
     port = free_port()
     r = subprocess.run([*hil_run_argv(), "--interface", "remote", "--channel",
                         f"ws://127.0.0.1:{port}/", "--duration", "2", "--out", str(out), "--no-lockstep"],
                        capture_output=True, text=True, timeout=120)
-    assert r.returncode in (0, 3), r.stderr[-2000:]
+    assert r.returncode in (0, 1, 3), r.stderr[-2000:]
     s = json.loads((out / "summary.json").read_text())
-    assert s["completed"] and s["bus"]["interface"] == "remote"
-    assert s["frames"][F.SYNC]["captured"] == 2000 and s["frames"][F.CMD]["captured"] > 1000
     v = s["verdict"]
     assert v["exit_code"] == r.returncode and (v["status"] == "pass") == (r.returncode == 0)
+    assert s["bus"]["interface"] == "remote"
     median = s["command_age_ticks"]["median"]
-    if r.returncode == 0:
-        assert v["findings"] == []
-    if median > 3:  # latency 0 (the bus's own) + the tick it waits for + 2 of slack
-        assert v["findings"][0].startswith("the transport is too slow for 1000 Hz"), v
-    elif r.returncode == 3:
-        assert s["watchdogs"]["controller_safe_entries"] or s["watchdogs"]["command_timeouts"], v
-    assert r.stdout.splitlines()[0].startswith("PASS" if r.returncode == 0 else "NOT A CLEAN PASS")
+    if r.returncode == 1:  # only as the slow transport's consequence: the loop diverged
+        assert not s["completed"] and v["findings"][0].startswith("the arm diverged"), (v, r.stdout[:2000])
+        assert median > 3 and v["findings"][1].startswith("the transport is too slow for 1000 Hz"), v
+        assert r.stdout.splitlines()[0].startswith("FAILED")
+    else:
+        assert s["completed"]
+        assert s["frames"][F.SYNC]["captured"] == 2000 and s["frames"][F.CMD]["captured"] > 1000
+        if r.returncode == 0:
+            assert v["findings"] == []
+        if median > 3:  # latency 0 (the bus's own) + the tick it waits for + 2 of slack
+            assert v["findings"][0].startswith("the transport is too slow for 1000 Hz"), v
+        elif r.returncode == 3:
+            assert s["watchdogs"]["controller_safe_entries"] or s["watchdogs"]["command_timeouts"], v
+        assert r.stdout.splitlines()[0].startswith("PASS" if r.returncode == 0 else "NOT A CLEAN PASS")
     assert _children_with(str(out)) == [] and _tcp_listeners(port) == []
 
 

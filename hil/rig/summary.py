@@ -43,6 +43,11 @@ def _reason(outcome: dict, plant: dict) -> str | None:
     said = outcome.get("reason")
     if plant.get("stopped") and (said is None or said.startswith("plant exited")):
         return f"plant stopped: {plant['stopped']}"
+    if plant.get("diverged_at_s") is not None and (said is None or said.startswith("plant exited")):
+        from hil.loop import DIVERGED_RAD
+
+        return (f"the arm diverged {plant['diverged_at_s']:.3f} s into the run (an angle error past "
+                f"{DIVERGED_RAD:g} rad, or the plant failed), and the plant stopped")
     return said
 
 
@@ -145,8 +150,18 @@ def verdict(s: dict, config) -> dict:
     only the lock-step agreement counts). ``failed``: it did not
     complete (exit 1). Where the host took the time, the findings say so:
     a stalled host, not the board, is then the likely cause."""
+    age = (s.get("command_age_ticks") or {}).get("median")
+    budget = math.ceil(config.latency_ticks) + 1 + TRANSPORT_SLACK_TICKS
+    slow = age is not None and age > budget and not _injected(s)
+    too_slow = (f"the transport is too slow for {1 / config.period_s:g} Hz: commands came back {age:g} ticks after "
+                f"their sample (median), beyond the {budget} the firmware's latency of {config.latency_ticks:g} "
+                f"tick(s) allows") if slow else ""
     if not s["completed"]:
-        return {"status": "failed", "findings": [s.get("reason") or "not completed"], "exit_code": 1}
+        findings = [s.get("reason") or "not completed"]
+        if slow:  # commands that late destabilise the loop: the likely cause of a divergence
+            findings.append(too_slow + (" (the likely cause: a loop that late is not stable)"
+                                        if "diverged" in findings[0] else ""))
+        return {"status": "failed", "findings": findings, "exit_code": 1}
     findings = []
     ls = s.get("lockstep")
     if ls and not ls.get("link_within_10_percent"):
@@ -166,12 +181,8 @@ def verdict(s: dict, config) -> dict:
                    f"was held up)")
         findings.append(f"the plant's command timeout zeroed the drivers {w['command_timeouts']} times with no fault "
                         f"injected{why}")
-    age = (s.get("command_age_ticks") or {}).get("median")
-    budget = math.ceil(config.latency_ticks) + 1 + TRANSPORT_SLACK_TICKS
-    if age is not None and age > budget and not _injected(s):
-        findings.insert(0, f"the transport is too slow for {1 / config.period_s:g} Hz: commands came back "
-                           f"{age:g} ticks after their sample (median), beyond the {budget} the firmware's latency "
-                           f"of {config.latency_ticks:g} tick(s) allows")
+    if slow:
+        findings.insert(0, too_slow)
     h = s.get("host") or {}
     if findings and h.get("interfered"):
         findings.append("the host took the time: " + "; ".join(h["why"]) + " (likely the cause, not the board)")
