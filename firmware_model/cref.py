@@ -334,9 +334,14 @@ class CNode:
     def note_overrun(self) -> None:
         self._lib.fa_node_overrun(self._node)
 
+    @property
+    def mode(self) -> int:
+        """The node's mode (bus.frames.MODES), as FA_STATUS says it."""
+        return int(self._lib.fa_node_mode(self._node))
+
     def to_json(self) -> dict:
         ticks, rx_errors, lost, missed, overruns, held, safe, entries, implausible, joint, drive = self._counters()
-        mode = self._lib.fa_node_mode(self._node)
+        mode = self.mode
         return {"ticks": ticks, "rx_errors": rx_errors, "lost_frames": lost, "missed_ticks": missed,
                 "overruns": overruns, "held_ticks": held, "safe_ticks": safe, "safe_entries": entries,
                 "implausible": implausible, "joint_faults": joint, "drive_faults": drive,

@@ -97,6 +97,7 @@ class BusTimedLink(Link):
         self.commands: list = []
         self.latency_s: list[float] = []  # tick start to the end of its command, per command
         self.arrivals: list[tuple[float, tuple]] = []  # (end of each valid FA_CMD in s, its currents), all of them
+        self.trace = None  # a hil.lockstep.TickTrace to record the node's side and the bus tick by tick
 
     def start(self) -> None:
         self.bus = BusTimeline(self.bitrate)
@@ -129,6 +130,8 @@ class BusTimedLink(Link):
         while (start := self.bus.next_start_s()) is not None and start < t_next:
             tag, _, end = self.bus.transmit_next()
             kind, j, fid, data = tag
+            if self.trace is not None:
+                self.trace.frames.append((end, fid))
             if kind == "plant":
                 answers = self.node.on_frame(fid, data)
                 for afid, adata in answers:
@@ -162,6 +165,8 @@ class BusTimedLink(Link):
         if not fresh:
             self._codes = self.receiver.idle()
             schedule = [(0.0, self.actuate(self._codes))]
+        if self.trace is not None:
+            self.trace.note(self.node, self.injector, k, None, self.latency_s[-1] if self.latency_s else float("nan"))
         cmd = self.commands[k]
         now = self.actuate(cmd) if cmd is not None else None
         if len(schedule) == 1:

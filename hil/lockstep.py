@@ -36,6 +36,28 @@ class LoopRun:
         return self.diverged_at_s is None
 
 
+class TickTrace:
+    """What a framed run's controller side did, tick by tick, for the signals
+    of ``hil test`` (hil/testing/signals.py): the node's mode after the tick
+    (bus.frames.MODES), how many times the faults had acted up to it, the
+    age of the command the drivers output (ticks since the sample it answers;
+    -1 at zero output) and, behind a timed bus, the newest command's latency
+    (s) and every frame that finished on the bus (end s, ID)."""
+
+    def __init__(self):
+        self.mode: list[int] = []
+        self.hits: list[int] = []
+        self.cmd_age: list[int] = []
+        self.latency_s: list[float] = []
+        self.frames: list[tuple[float, int]] = []
+
+    def note(self, node, injector, k: int, echo: int | None, latency_s: float = float("nan")) -> None:
+        self.mode.append(int(node.mode))
+        self.hits.append(sum(injector.counts.values()) if injector is not None else 0)
+        self.cmd_age.append(k - echo if echo is not None else -1)
+        self.latency_s.append(latency_s)
+
+
 class FramedController(Backend):
     """A controller node behind the rig's frames, in lock-step: each tick's
     words become the plant's tick frames (:func:`bus.frames.tick_frames`),
@@ -67,6 +89,7 @@ class FramedController(Backend):
         self.k = 0
         self.frames: list[tuple[int, bytes]] = []  # everything the node sent
         self._wires = self._new_wires()  # (to the node, to the plant), with an injector
+        self.trace: TickTrace | None = None  # set to record the node's side tick by tick
 
     def set_reference(self, theta1_rad: float, theta2_rad: float) -> None:
         self.node.set_reference(theta1_rad, theta2_rad)
@@ -113,6 +136,8 @@ class FramedController(Backend):
             codes = self.receiver.idle()
         if self._age_lag:
             self._echoes.append(self.receiver.echo)
+        if self.trace is not None:
+            self.trace.note(self.node, self.injector, self.k - 1, self.receiver.echo)
         return codes
 
 
@@ -156,7 +181,8 @@ def sense_stage(config: FirmwareConfig) -> Callable:
 
 def run_firmware_loop(plant, scenario: Scenario, firmware, config: FirmwareConfig, params: Params | None = None,
                       label: str | None = None, progress: Callable[[float], None] | None = None,
-                      n_steps: int | None = None, bitrate: int | None = None, faults=None) -> LoopRun:
+                      n_steps: int | None = None, bitrate: int | None = None, faults=None,
+                      trace: TickTrace | None = None) -> LoopRun:
     """Run ``scenario`` with ``firmware`` (a :class:`firmware_model.backends.Backend`,
     or with ``bitrate`` also a controller node) on an open PlantFMU, reset
     here. The loop ticks at the firmware's period (the plant steps at it too)
@@ -198,6 +224,7 @@ def run_firmware_loop(plant, scenario: Scenario, firmware, config: FirmwareConfi
         contract = F.default_contract()
         node = firmware if hasattr(firmware, "on_frame") else ControllerNode(contract, firmware)
         link = BusTimedLink(node, contract, actuate, config, bitrate, injector)
+        link.trace = trace
     else:
         link = loop.LockstepLink(firmware, config.latency_ticks, actuate)
     r = loop.run(plant, scenario, sense, link, params, period_s=config.period_s, n_steps=n_steps,

@@ -120,13 +120,15 @@ def plant_params(spec: RunSpec, params=None) -> dict:
     return spec.solver.plant_values(params or Params(g=spec.scenario.g_mps2))
 
 
-def run_spec(spec: RunSpec, plant, params=None, progress=None, label: str | None = None):
+def run_spec(spec: RunSpec, plant, params=None, progress=None, label: str | None = None, trace=None):
     """The spec through the one loop on an open PlantFMU: (LoopRun, the
     back-end, for its statistics). With ``engine = "native"`` the point runs
     in the compiled engine (hil/native.py) unless it has faults;
     ``LoopRun.engine`` says which ran. A timed bus runs there with its node; a
     framed point without one runs unframed: without faults the frames give
-    the direct loop's codes and states bit for bit (tests/test_nodes.py)."""
+    the direct loop's codes and states bit for bit (tests/test_nodes.py).
+    With ``trace`` (a :class:`hil.lockstep.TickTrace`) the point runs framed
+    in the Python loop, and the trace records the node's side tick by tick."""
     from firmware_model.backends import create
     from hil.lockstep import run_firmware_loop
 
@@ -134,11 +136,11 @@ def run_spec(spec: RunSpec, plant, params=None, progress=None, label: str | None
     gains = G.convert(spec.table, cfg.fmt) if spec.table is not None else spec.gains
     plan = spec.plan
     values = plant_params(spec, params)
-    native = spec.engine == "native" and not plan and not cfg.io.current_sense  # the engine reads no driver back
+    native = spec.engine == "native" and not plan and not cfg.io.current_sense and trace is None  # reads no driver
     # through the frames and a node: a timed bus, any fault (the node's rules are what meet them; a sensor or driver
     # fault passes every frame check and only the joint check sees it), or a framed point outside the engine (in
     # it, a framed point without faults runs unframed: the same numbers)
-    if spec.bitrate or plan or cfg.io.current_sense or (spec.framed and not native):
+    if spec.bitrate or plan or cfg.io.current_sense or (spec.framed and not native) or trace is not None:
         from bus.frames import default_contract
         from firmware_model.node import ControllerNode
         from hil.lockstep import FramedController
@@ -148,6 +150,8 @@ def run_spec(spec: RunSpec, plant, params=None, progress=None, label: str | None
         else:
             node = ControllerNode(default_contract(), create(spec.backend, cfg, gains, sc.theta1_rad, sc.theta2_rad))
         fw = node if spec.bitrate else FramedController(node, default_contract(), cfg, plan.injector() if plan else None)
+        if not spec.bitrate:
+            fw.trace = trace
     else:
         fw = create(spec.backend, cfg, gains, sc.theta1_rad, sc.theta2_rad)
     if native:
@@ -155,7 +159,7 @@ def run_spec(spec: RunSpec, plant, params=None, progress=None, label: str | None
 
         return run_native(plant, sc, fw, cfg, values, label=label, progress=progress, bitrate=spec.bitrate), fw
     lr = run_firmware_loop(plant, sc, fw, cfg, values, label=label, progress=progress, bitrate=spec.bitrate,
-                           faults=plan)
+                           faults=plan, trace=trace if spec.bitrate else None)
     return lr, fw
 
 

@@ -501,6 +501,39 @@ def number(v) -> float:
         return math.nan
 
 
+def run_all(fn, todo: list, take, workers: int = 1, dask_address: str | None = None) -> None:
+    """``take(*fn(item))`` for every item, as each finishes: on a Dask
+    scheduler, in this process (one worker), or on a pool of forked
+    workers that ignore Ctrl-C (the parent keeps what finished; the rest is
+    cancelled and the interrupt propagates). What sweeps and ``hil test`` share."""
+    if not todo:
+        return
+    if dask_address:
+        from distributed import Client, as_completed
+
+        with Client(dask_address, timeout="10s") as client:
+            for fut in as_completed(client.map(fn, todo, pure=False)):
+                take(*fut.result())
+    elif min(workers, len(todo)) <= 1:
+        for item in todo:
+            take(*fn(item))
+    else:
+        import concurrent.futures as cf
+        import multiprocessing as mp
+
+        # fork: the workers inherit the imports (spawn re-imports numpy, scipy, fmpy: seconds per worker)
+        with cf.ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=mp.get_context("fork"),
+                                    initializer=_ignore_sigint) as pool:
+            futures = [pool.submit(fn, item) for item in todo]
+            try:
+                for fut in cf.as_completed(futures):
+                    take(*fut.result())
+            except BaseException:
+                for f in futures:
+                    f.cancel()
+                raise
+
+
 def execute(sweep: Sweep, out: pathlib.Path, workers: int = 1, dask_address: str | None = None,
             progress=None, save_every_s: float = 2.0) -> dict:
     """Run the points missing from ``out/results.csv``; rewrite it (atomically)
@@ -531,33 +564,7 @@ def execute(sweep: Sweep, out: pathlib.Path, workers: int = 1, dask_address: str
             last_save = time.time()
 
     try:
-        if not todo:
-            pass
-        elif dask_address:
-            from distributed import Client, as_completed
-
-            with Client(dask_address, timeout="10s") as client:
-                futures = client.map(run_indexed, todo, pure=False)
-                for fut in as_completed(futures):
-                    take(*fut.result())
-        elif min(workers, len(todo)) <= 1:
-            for item in todo:
-                take(*run_indexed(item))
-        else:
-            import concurrent.futures as cf
-            import multiprocessing as mp
-
-            # fork: the workers inherit the imports (spawn re-imports numpy, scipy, fmpy: seconds per worker)
-            with cf.ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=mp.get_context("fork"),
-                                        initializer=_ignore_sigint) as pool:
-                futures = [pool.submit(run_indexed, item) for item in todo]
-                try:
-                    for fut in cf.as_completed(futures):
-                        take(*fut.result())
-                except BaseException:
-                    for f in futures:
-                        f.cancel()
-                    raise
+        run_all(run_indexed, todo, take, workers, dask_address)
     finally:
         write_results(path, cols, list(rows.values()))
     return {"done": len(rows), "total": len(points), "ran": len(todo)}

@@ -55,3 +55,11 @@ def text(what: str):
 
     parse.__name__ = "text"
     return parse
+
+
+def add_pool(p, what: str) -> None:
+    """``--workers N`` and ``--dask ADDRESS``: where the independent runs of a command go (hil.sweep.run_all)."""
+    p.add_argument("--workers", type=number(1, 256, whole=True), default=os.cpu_count() or 1, metavar="N",
+                   help=f"{what} in parallel on N worker processes (default: all cores, {os.cpu_count()})")
+    p.add_argument("--dask", type=text("a scheduler address"), metavar="ADDRESS",
+                   help=f"run the {what} on a dask.distributed scheduler, e.g. tcp://127.0.0.1:8786")

@@ -27,7 +27,6 @@ exit status: 0 done, 1 failed, 2 bad input, 130 / 143 interrupted by Ctrl-C / SI
 from __future__ import annotations
 
 import argparse
-import os
 import pathlib
 import shutil
 import sys
@@ -46,10 +45,7 @@ def IMPORTS(args) -> tuple[str, ...]:  # noqa: N802 - the name hil.cli looks for
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("file", nargs="?", help="sweep file (TOML)")
     p.add_argument("--out", metavar="DIR", help="output folder (default runs/sweep-NAME)")
-    p.add_argument("--workers", type=_values.number(1, 256, whole=True), default=os.cpu_count() or 1, metavar="N",
-                   help=f"worker processes (default: all cores, {os.cpu_count()})")
-    p.add_argument("--dask", type=_values.text("a scheduler address"), metavar="ADDRESS",
-                   help="run the points on a dask.distributed scheduler, e.g. tcp://127.0.0.1:8786")
+    _values.add_pool(p, "points")
     p.add_argument("--resume", metavar="DIR", help="run only the points missing from DIR/results.csv")
     p.add_argument("--plot", metavar="DIR", help="redraw a map from DIR/results.csv without running")
     p.add_argument("--x", help="--plot: the axis across")

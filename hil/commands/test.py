@@ -1,0 +1,326 @@
+"""Run a test suite: cases with pass criteria, in lock-step or on the rig,
+with a margin for every assertion, JUnit XML and an HTML report.
+
+  hil test suite.hil.toml                          # lock-step, all cores, into runs/test-NAME/
+  hil test suite.hil.toml --junit junit.xml --html report.html
+  hil test suite.hil.toml -k "LAT and not 55"      # select cases as pytest -k does
+  hil test suite.hil.toml --target rig             # one case at a time on the CAN rig
+  hil test suite.hil.toml --compare runs/test-gains-v3-before
+  hil test --replay runs/test-gains-v3/cases/FAULT-ENC   # rerun exactly that case
+  hil test suite.hil.toml --list                   # the cases, expanded; --signals: what assertions may name
+
+The suite file (TOML, docs/TESTING.md) has a [suite] table of defaults (the
+gain table, scenario, horizon_s and any setting of a sweep point: latency_ms,
+period_ms, format, encoder_bits, dac_bits, bitrate, fault, ...) and
+[[case]]s, each with an id, optional requirements, its own settings, a
+[case.matrix] (one case per combination, named ID[key=value]) and
+[[case.assert]]s: settle, bound, rmse, stable, response, never,
+frame_cycle, baseline. Every assertion reports its margin: how far it was
+from failing, in the signal's unit or in seconds; negative is a failure.
+
+Each case gets a folder (OUT/cases/ID/) with its signals (series.csv), a
+plot per assertion with the failure shaded, result.json, and a replay
+bundle (the resolved run, fault seed, gain-table CRC, firmware and plant
+hashes). OUT/results.json holds every case. Lock-step cases are
+deterministic: the same file gives the same margins on one worker or many.
+
+exit status: 0 every case passed, 1 a case failed or could not run, 2 bad suite file or option,
+130 / 143 interrupted (the finished cases are reported)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import shlex
+import sys
+import time
+
+from hil.commands import FMU_LIBRARIES, _values
+
+HELP = "run test cases with pass criteria and margins, in lock-step or on the rig: JUnit, HTML, pytest"
+
+
+def IMPORTS(args) -> tuple[str, ...]:  # noqa: N802 - the name hil.cli looks for
+    if args.signals or args.list:
+        return ("numpy",)
+    return ("numpy", "scipy.linalg", *FMU_LIBRARIES, "matplotlib")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("file", nargs="?", help="suite file (TOML; *.hil.toml is what the pytest plugin collects)")
+    p.add_argument("--target", choices=("lockstep", "rig"), default="lockstep",
+                   help="lockstep (default): virtual time, deterministic, in parallel; rig: the CAN rig, one case "
+                        "at a time (hil run), the capture kept in the case's folder")
+    p.add_argument("--out", metavar="DIR", help="output folder (default runs/test-NAME); a new run replaces the "
+                                                "cases of an earlier hil test there")
+    p.add_argument("--junit", metavar="FILE", help="write JUnit XML (requirements and margins as properties)")
+    p.add_argument("--html", metavar="FILE", help="write one self-contained HTML report (plots inlined)")
+    _values.add_pool(p, "lock-step cases")
+    p.add_argument("-k", dest="expr", metavar="EXPR",
+                   help="only the cases whose id, requirement or title matches: words joined with and/or/not, "
+                        "as pytest -k; a word with * is a glob on the id")
+    p.add_argument("--list", action="store_true", help="list the cases (matrix expanded) and stop")
+    p.add_argument("--signals", action="store_true", help="list the signals an assertion may name, with units")
+    p.add_argument("--compare", metavar="OLD_DIR", help="print the margins that shrank against an earlier run's "
+                                                        "results.json")
+    p.add_argument("--replay", metavar="CASE_DIR", help="rerun exactly the case of a case folder (its replay "
+                                                        "bundle) and say whether its signals are the same")
+    p.add_argument("--no-plots", action="store_true", help="no PNG per assertion (and none in the HTML)")
+    p.add_argument("--json", action="store_true", help="print results.json instead of the table")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    r = p.add_argument_group("rig (--target rig)")
+    r.add_argument("--rig-args", metavar="ARGS", default="",
+                   help="more options of hil run for every case, e.g. \"--interface remote\" (quoted)")
+
+
+def run(args) -> int:
+    from hil.errors import InputError
+
+    if args.signals:
+        return _print_signals(args)
+    if args.replay:
+        return _replay(args)
+    if not args.file:
+        raise InputError("give a suite file (hil test SUITE.toml), --replay CASE_DIR or --signals")
+    from hil.testing import suite as T
+
+    T.check_expression(args.expr)
+    suite = T.load(args.file)
+    cases = suite.select(args.expr)
+    if args.list:
+        for c in cases:
+            reqs = f"  [{', '.join(c.requirements)}]" if c.requirements else ""
+            print(f"{c.id}{reqs}  ({'; '.join(a.label for a in c.asserts)})")
+        print(f"{len(cases)} of {len(suite.cases)} cases")
+        return 0
+    if not cases:
+        raise InputError(f"-k {args.expr!r}: selects none of the {len(suite.cases)} cases (--list shows them)")
+    if args.target == "rig" and args.dask:
+        raise InputError("--dask: rig cases run one at a time on this host's rig; drop --dask or use --target "
+                         "lockstep")
+    try:
+        rig_args = shlex.split(args.rig_args)
+    except ValueError as e:
+        raise InputError(f"--rig-args: {e}") from None
+    if rig_args and args.target != "rig":
+        raise InputError("--rig-args: only with --target rig")
+    from hil.errors import check_output_file, check_output_folder
+
+    for opt, path in (("--junit", args.junit), ("--html", args.html)):
+        if path:
+            check_output_file(path, opt)
+    before = _read_compare(args.compare) if args.compare else None
+    folder = pathlib.Path(args.out or f"runs/test-{suite.name}")
+    check_output_folder(folder)
+    _clear_previous(folder)
+    from bus.files import run_folder
+
+    with run_folder(folder, "hil test", {"suite": str(suite.path), "target": args.target, "k": args.expr}) as state:
+        return _execute(args, suite, cases, folder, state, rig_args, before)
+
+
+def _print_signals(args) -> int:
+    from hil.testing import signals as S
+
+    if args.json:
+        print(json.dumps({n: {"unit": u, "description": d, "targets": list(t)} for n, (u, d, t) in
+                          S.SIGNALS.items()}, indent=2))
+        return 0
+    width = max(map(len, S.SIGNALS))
+    for n, (u, d, t) in S.SIGNALS.items():
+        where = "" if len(t) == 2 else f" [{t[0]} only]"
+        print(f"{n:<{width}}  {u:<6} {d}{where}")
+    print("\nconditions (when, then, condition): SIGNAL | not SIGNAL | SIGNAL OP NUMBER | abs(SIGNAL) OP NUMBER")
+    return 0
+
+
+def _read_compare(path) -> list[dict]:
+    from hil.errors import InputError
+
+    p = pathlib.Path(path)
+    p = p / "results.json" if p.is_dir() else p
+    try:
+        data = json.loads(p.read_text())
+        cases = data["cases"]
+        if not isinstance(cases, list):
+            raise TypeError
+        return cases
+    except FileNotFoundError:
+        raise InputError(f"--compare {path}: no results.json there (not a hil test folder)") from None
+    except (OSError, ValueError, KeyError, TypeError, UnicodeDecodeError) as e:
+        raise InputError(f"--compare {path}: not a results.json of hil test ({type(e).__name__})") from None
+
+
+def _clear_previous(folder: pathlib.Path) -> None:
+    """An earlier hil test's cases go (its manifest says it was one); any other folder with files is refused."""
+    import shutil
+
+    from hil.errors import InputError
+
+    if not folder.is_dir() or not any(p.name not in (".lock",) for p in folder.iterdir()):
+        return
+    try:
+        command = json.loads((folder / "manifest.json").read_text()).get("command", "")
+    except (OSError, ValueError, AttributeError):
+        command = ""
+    if not str(command).startswith("hil test"):
+        raise InputError(f"--out {folder}: holds files of something other than hil test; choose another --out")
+    shutil.rmtree(folder / "cases", ignore_errors=True)
+    for name in ("results.json",):
+        (folder / name).unlink(missing_ok=True)
+
+
+def _execute(args, suite, cases, folder, state, rig_args, before) -> int:
+    from hil.testing import report, runner
+
+    t0 = time.time()
+    results: list[dict] = []
+    bar = None
+    if not args.quiet and sys.stderr.isatty():
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(cases), unit="case", desc=suite.name, file=sys.stderr)
+
+    def take(r):
+        results.append(r)
+        if bar is not None:
+            bar.update(1)
+
+    interrupted = None
+    todo = [c for c in cases if args.target in c.targets and not c.skip]
+    where = runner.case_folders(folder, cases)
+    for c in cases:
+        if c.skip or args.target not in c.targets:
+            take(runner.skipped_result(c, where[c.id], args.target,
+                                       c.skip or f"not a {args.target} case (targets = {list(c.targets)})"))
+    try:
+        if args.target == "lockstep":
+            runner.execute_lockstep(todo, folder, workers=args.workers, dask_address=args.dask,
+                                    plots=not args.no_plots, take=take)
+        else:
+            for c in todo:
+                take(runner.run_rig(c, where[c.id], rig_args, plots=not args.no_plots))
+    except KeyboardInterrupt as e:
+        interrupted = e
+    finally:
+        if bar is not None:
+            bar.close()
+    order = {c.id: i for i, c in enumerate(cases)}
+    results.sort(key=lambda r: order.get(r["id"], 0))
+    duration = time.time() - t0
+    shrunk = runner.compare(results, before) if before is not None else None
+    from bus.files import atomic_write
+
+    doc = {"suite": suite.name, "file": str(suite.path), "target": args.target, "duration_s": duration,
+           "cases": results, "complete": interrupted is None, "shrunk": shrunk}
+    with atomic_write(folder / "results.json") as f:
+        json.dump(doc, f, indent=2, default=runner._json_default)
+    if args.junit:
+        report.junit(suite.name, results, pathlib.Path(args.junit), args.target, duration)
+    if args.html:
+        report.html_report(suite.name, suite.title, results, pathlib.Path(args.html), args.target, duration, shrunk)
+    failed = [r for r in results if r.get("passed") is False]
+    ran = [r for r in results if r.get("passed") is not None]
+    if args.json:
+        print(json.dumps(doc, indent=2, default=runner._json_default))
+    else:
+        _print_table(results)
+        print(f"{suite.name}: {len(ran) - len(failed)} passed, {len(failed)} failed, "
+              f"{len(results) - len(ran)} skipped of {len(cases)} cases in {duration:.1f} s ({args.target}); "
+              f"{folder}" + (" (interrupted: the finished cases are reported)" if interrupted else ""))
+        if shrunk is not None:
+            _print_shrunk(shrunk)
+        for p in (args.junit, args.html):
+            if p:
+                print(f"  {p}")
+    state.completed = interrupted is None
+    state.reason = f"interrupted after {len(results)} of {len(cases)} cases" if interrupted else None
+    if interrupted is not None:
+        from hil.signals import interrupted_exit_code
+
+        return interrupted_exit_code(interrupted)
+    return 1 if failed else 0
+
+
+def _fmt(m, unit) -> str:
+    if m is None:
+        return "-"
+    if isinstance(m, str):
+        return m
+    return f"{m:+.4g} {unit}".strip()
+
+
+def _print_table(results) -> None:
+    for r in results:
+        if r.get("skipped"):
+            print(f"SKIP  {r['id']}: {r['skipped']}")
+            continue
+        word = "PASS" if r["passed"] else ("ERROR" if r.get("error") else "FAIL")
+        print(f"{word:<5} {r['id']}" + (f"  [{', '.join(r['requirements'])}]" if r.get("requirements") else ""))
+        if r.get("error"):
+            print(f"      {r['error']}")
+        for a in r.get("assertions", []):
+            print(f"      {'ok ' if a['passed'] else 'NOT'} {a['label']}: margin {_fmt(a.get('margin'), a['unit'])}"
+                  f"  ({a['message']})")
+        rig = r.get("run") or {}
+        if rig.get("target") == "rig" and rig.get("timing"):
+            t = rig["timing"]
+            print(f"      rig {rig.get('rig_status')}: " + ", ".join(
+                f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in t.items()))
+
+
+def _print_shrunk(shrunk) -> None:
+    if not shrunk:
+        print("--compare: no margin shrank")
+        return
+    print(f"--compare: {len(shrunk)} margin(s) shrank:")
+    for d in shrunk:
+        flip = "  (now FAILS)" if d["passed_before"] and not d["passed"] else ""
+        print(f"  {d['case']}: {d['assertion']}: {d['before']:.4g} -> {d['now']:.4g} {d['unit']}{flip}")
+
+
+def _replay(args) -> int:
+    import pickle
+
+    import numpy as np
+
+    from hil.errors import InputError
+    from hil.testing import runner
+    from hil.testing import signals as S
+
+    case_dir = pathlib.Path(args.replay)
+    try:
+        case = pickle.loads((case_dir / "case.pickle").read_bytes())
+        bundle = json.loads((case_dir / "replay.json").read_text())
+    except FileNotFoundError:
+        raise InputError(f"--replay {case_dir}: no replay bundle (case.pickle, replay.json) there") from None
+    except Exception as e:  # noqa: BLE001 - a bundle of another version or a damaged file
+        raise InputError(f"--replay {case_dir}: the replay bundle cannot be read ({type(e).__name__}: {e})") \
+            from None
+    out = pathlib.Path(args.out) if args.out else case_dir / "replay"
+    target = bundle.get("target", "lockstep")
+    now = runner.build_hashes(bundle["spec"]["backend"])
+    changed = [k for k in ("firmware_sha256", "plant_fmu_digest") if bundle.get(k) != now.get(k)]
+    for k in changed:
+        print(f"note: {k} differs from the bundle's (rebuilt since): {bundle.get(k)} -> {now.get(k)}")
+    if target == "rig":
+        r = runner.run_rig(case, out, shlex.split(args.rig_args), plots=not args.no_plots)
+    else:
+        _, r = runner.run_indexed((0, case, out, not args.no_plots))
+    _print_table([r])
+    same = None
+    try:
+        old, new = S.read_csv(case_dir / "series.csv"), S.read_csv(out / "series.csv")
+        keys = sorted(set(old) & set(new))
+        same = all(np.array_equal(old[k], new[k], equal_nan=True) for k in keys) and len(old["time_s"]) == len(
+            new["time_s"])
+    except (OSError, ValueError, KeyError):
+        pass
+    if same is not None:
+        print(f"signals {'identical to' if same else 'DIFFER from'} the recorded run"
+              + (" (lock-step is deterministic: a difference means the build, the case or the machine's libraries "
+                 "changed)" if not same and target == "lockstep" else ""))
+    print(f"  {out}")
+    return 0 if r.get("passed") else 1

@@ -1,0 +1,423 @@
+"""hil test (docs/TESTING.md): the assertion kernels against signals whose
+answers are known in closed form, the suite file's errors, the lock-step
+verdicts against two independent views of the same loop (the run in the FMU
+and the sampled loop's eigenvalues), the JUnit read by junitparser and
+written a second time by pytest's own JUnit through the plugin, the HTML
+report, determinism across workers, --replay and --compare, and a case on
+the rig checked against its capture read by python-can."""
+
+from __future__ import annotations
+
+import html.parser
+import json
+import math
+import pathlib
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import free_port
+from hil.testing import asserts as A
+from hil.testing import signals as S
+from hil.testing import suite as T
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+EXAMPLE = ROOT / "examples" / "firmware-ci"
+PERIOD_S = 1e-3
+
+
+def series(**signals) -> S.Series:
+    n = len(next(iter(signals.values())))
+    return S.Series({"time_s": np.arange(n) * PERIOD_S, **{k: np.asarray(v, float) for k, v in signals.items()}},
+                    PERIOD_S)
+
+
+def check(kind, s, **params):
+    return A.evaluate(A.parse({"kind": kind, **params}, "test", ROOT), s)
+
+
+# -- the kernels, against closed forms ------------------------------------------------------------------
+def test_settle_of_a_first_order_decay():
+    """e^(-t/tau) enters a band b at tau ln(1/b): the margin is within_s minus
+    that, to one tick; a 5 ms excursion out of the band later, with hold_s
+    shorter than the time after it, moves the entry to after the excursion."""
+    tau, band = 0.5, 0.02
+    t = np.arange(5000) * PERIOD_S
+    x = np.exp(-t / tau)
+    o = check("settle", series(link1_error_rad=x), signal="link1_error_rad", band=band, within_s=2.5)
+    enter = tau * math.log(1 / band)
+    assert o.passed and abs(o.margin - (2.5 - enter)) <= PERIOD_S
+    bumped = x.copy()
+    bumped[2500:2505] = 0.05  # out of the band from 2.5 s to 2.505 s
+    o = check("settle", series(link1_error_rad=bumped), signal="link1_error_rad", band=band, within_s=2.5,
+              hold_s=1.0)
+    assert not o.passed and abs(o.margin - (2.5 - 2.505)) <= PERIOD_S and o.window[0] == pytest.approx(2.5)
+    o = check("settle", series(link1_error_rad=bumped), signal="link1_error_rad", band=band, within_s=2.5,
+              hold_s=0.5)
+    assert o.passed and abs(o.margin - (2.5 - enter)) <= PERIOD_S  # 1.956 s + 0.5 s of hold ends before 2.5 s
+    never = check("settle", series(link1_error_rad=np.ones(100)), signal="link1_error_rad", band=band, within_s=0.05)
+    assert not never.passed and never.margin == -math.inf
+
+
+def test_bound_rmse_and_never_of_a_sine():
+    """A sin(w t) sampled over whole periods: max |x| = A, RMS A / sqrt 2;
+    the margins are the limit's distance to those."""
+    amp = 0.3
+    t = np.arange(4000) * PERIOD_S  # 4 periods of 1 Hz
+    x = amp * np.sin(2 * np.pi * t)
+    s = series(link1_error_rad=x)
+    assert check("bound", s, signal="link1_error_rad", limit=0.5).margin == pytest.approx(0.5 - amp, abs=1e-6)
+    lo = check("bound", s, signal="link1_error_rad", min=-0.25, max=1.0)
+    assert not lo.passed and lo.margin == pytest.approx(-0.05, abs=1e-6)
+    assert lo.window[0] == pytest.approx(0.5 + math.asin(0.25 / amp) / (2 * np.pi), abs=2 * PERIOD_S)
+    r = check("rmse", s, signal="link1_error_rad", max=0.25)
+    assert r.measured["rmse"] == pytest.approx(amp / math.sqrt(2), rel=1e-6) and r.margin == pytest.approx(
+        0.25 - amp / math.sqrt(2), rel=1e-6)
+    n = check("never", s, condition="abs(link1_error_rad) > 0.35")
+    assert n.passed and n.margin == pytest.approx(0.05, abs=1e-6)
+    n = check("never", s, condition="link1_error_rad > 0.29", from_s=0.5)
+    assert not n.passed and n.margin < 0
+
+
+def test_response_measures_each_trigger():
+    """Two triggers, answered 7 and 3 ms later: the margin is the worst, 10 - 7 ms;
+    no trigger fails unless require_trigger = false."""
+    n = 3000
+    when, then = np.zeros(n), np.zeros(n)
+    when[1000:1100] = 1
+    then[1007:1200] = 1
+    when[2000:2010] = 1
+    then[2003:2500] = 1
+    s = series(fault_active=when, safe=then)
+    o = check("response", s, when="fault_active", then="safe", within_ms=10)
+    assert o.passed and o.margin == pytest.approx(0.003, abs=1e-9) and o.measured["triggers"] == 2
+    late = check("response", s, when="fault_active", then="safe", within_ms=5)
+    assert not late.passed and late.margin == pytest.approx(-0.002, abs=1e-9) and late.window == pytest.approx(
+        (1.0, 1.007))
+    quiet = series(fault_active=np.zeros(n), safe=np.zeros(n))
+    assert not check("response", quiet, when="fault_active", then="safe", within_ms=5).passed
+    assert check("response", quiet, when="fault_active", then="safe", within_ms=5, require_trigger=False).passed
+
+
+def test_frame_cycle_of_jittered_frames():
+    """Frames every 1 ms with known jitter: the margin is the tolerance less the worst deviation."""
+    rng = np.random.default_rng(3)
+    ends = np.arange(2000) * 1e-3 + rng.uniform(-20e-6, 20e-6, 2000)
+    from bus import frames as F
+
+    fid = F.default_contract().frame_id(F.SYNC)
+    s = series(link1_error_rad=np.zeros(2000))
+    s.frames = [(e, fid) for e in ends] + [(0.5, 0x7F0)]  # a foreign frame is not counted
+    o = check("frame_cycle", s, frame="FA_SYNC", tolerance_ms=0.1)
+    worst = np.max(np.abs(np.diff(ends) * 1e3 - 1.0))
+    assert o.passed and o.margin == pytest.approx(0.1 - worst, abs=1e-9)
+    s.frames.append((1.2345, fid))  # one out of turn: two short intervals
+    assert not check("frame_cycle", s, frame="FA_SYNC", tolerance_ms=0.1).passed
+
+
+def test_baseline_tube_with_lag(tmp_path):
+    """A sine 5 ms late fails a 1 mrad tube without lag (its worst deviation is
+    A w 5 ms) and passes with lag_s = 6 ms."""
+    t = np.arange(3000) * PERIOD_S
+    base = series(link1_rad=np.sin(2 * np.pi * t))
+    base.write_csv(tmp_path / "series.csv")
+    late = series(link1_rad=np.sin(2 * np.pi * (t - 0.005)))
+    o = check("baseline", late, file=str(tmp_path), signals=["link1_rad"], abs_tol=1e-3, from_s=0.01)
+    assert not o.passed and o.margin == pytest.approx(1e-3 - 2 * math.sin(np.pi * 0.005), rel=1e-3)
+    o = check("baseline", late, file=str(tmp_path), signals=["link1_rad"], abs_tol=1e-3, lag_s=0.006, from_s=0.01)
+    assert o.passed and 0 < o.margin <= 1e-3
+
+
+# -- the suite file ----------------------------------------------------------------------------------------
+GOOD = """[suite]
+name = "s"
+horizon_s = 1
+[[case]]
+id = "A"
+[[case.assert]]
+kind = "stable"
+"""
+
+
+@pytest.mark.parametrize("text, where", [
+    ("[suite]\nname = 'a b'\n[[case]]\nid='A'\n[[case.assert]]\nkind='stable'\n", ":2: key 'suite.name'"),
+    ("[suite]\nhorizon = 1\n", ":2: key 'suite.horizon'"),
+    ("[[case]]\nid = 'A'\n", ":1: key 'case.assert'"),
+    ("[[case]]\nid = 'A'\nlatency_ms = 'x'\n[[case.assert]]\nkind = 'stable'\n", ":3: key 'latency_ms'"),
+    ("[[case]]\nid = 'A'\n[[case.assert]]\nkind = 'settle'\nsignal = 'link1_error_rad'\nband = 0.1\n",
+     "key 'within_s'"),
+    ("[[case]]\nid = 'A'\n[[case.assert]]\nkind = 'bound'\nsignal = 'nope'\nlimit = 1\n", ":5: key 'signal'"),
+    ("[[case]]\nid = 'A'\n[[case.assert]]\nkind = 'never'\ncondition = 'safe >>> 2'\n", ":5: key 'condition'"),
+    ("[[case]]\nid = 'A'\ntargets = ['lockstep']\n[[case.assert]]\nkind = 'frame_cycle'\nframe = 'FA_SYNC'\n",
+     "needs a timed bus"),
+    ("[[case]]\nid = 'A'\nfaults = ['nope:x=1']\n[[case.assert]]\nkind = 'stable'\n", ":3: key 'faults'"),
+    ("[[case]]\nid = 'A'\n[case.matrix]\nlatency_ms = []\n[[case.assert]]\nkind = 'stable'\n", "latency_ms"),
+    ("[[case]]\nid = 'A'\n[[case.assert]]\nkind = 'stable'\n[[case]]\nid = 'A'\n[[case.assert]]\nkind='stable'\n",
+     ":6: key 'case.id': 'A' appears twice"),
+    ("[[case]]\nid = 'A'\ngains = 'missing.bin'\n[[case.assert]]\nkind = 'stable'\n", ":3: key 'gains'"),
+    ("[[case]]\nid = 'A'\ntargets = ['rig']\n[[case.assert]]\nkind = 'response'\nwhen = 'fault_active'\n"
+     "then = 'safe'\nwithin_ms = 5\n", "not a signal of the rig target"),
+    ("x = [[[[", "not valid TOML"),
+])
+def test_bad_suite_files_name_file_line_and_key(tmp_path, text, where):
+    p = tmp_path / "bad.hil.toml"
+    p.write_text(text)
+    with pytest.raises(T.SuiteError) as e:
+        T.load(p)
+    assert str(e.value).startswith(str(p)) and where in str(e.value), str(e.value)
+
+
+def test_matrix_and_k_selection(tmp_path):
+    p = tmp_path / "m.hil.toml"
+    p.write_text(GOOD.replace("id = \"A\"\n", "id = \"A\"\nrequirements = ['REQ-7']\n") + "[[case]]\nid = 'LAT'\n[case.matrix]\nlatency_ms = [0, 20]\n"
+                        "format = ['q31', 'q15']\n[[case.assert]]\nkind = 'stable'\n")
+    s = T.load(p)
+    assert [c.id for c in s.cases] == ["A", "LAT[latency_ms=0,format=q31]", "LAT[latency_ms=0,format=q15]",
+                                       "LAT[latency_ms=20,format=q31]", "LAT[latency_ms=20,format=q15]"]
+    assert [c.id for c in s.select("LAT and q15 and not latency_ms=0")] == ["LAT[latency_ms=20,format=q15]"]
+    assert [c.id for c in s.select("req-7")] == ["A"]
+    assert len(s.select("LAT*")) == 4 and s.cases[2].spec().config.fmt == "q15"
+    with pytest.raises(T.SuiteError, match="-k"):
+        s.select("LAT and (")
+
+
+# -- the command, in lock-step --------------------------------------------------------------------------
+def hil(*args, cwd=None, timeout=600):
+    return subprocess.run([sys.executable, "-m", "hil", *args], capture_output=True, text=True, cwd=cwd,
+                          timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def gate(tmp_path_factory):
+    """The example gate (examples/firmware-ci) run once: its folder, JUnit and HTML."""
+    d = tmp_path_factory.mktemp("gate")
+    for name in ("gains.hil.toml", "gains.bin"):
+        shutil.copy(EXAMPLE / name, d / name)
+    r = hil("test", str(d / "gains.hil.toml"), "--out", str(d / "out"), "--junit", str(d / "junit.xml"),
+            "--html", str(d / "report.html"), "--workers", "2")
+    return d, r
+
+
+def test_example_table_is_the_exported_paper_table(tmp_path):
+    r = hil("gains", "export", "--format", "q31", "--out", str(tmp_path / "g.bin"))
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "g.bin").read_bytes() == (EXAMPLE / "gains.bin").read_bytes()
+
+
+def test_gate_verdicts_agree_with_the_run_and_the_eigenvalues(gate):
+    """The suite's exit code is 1 (one case fails); the stability verdicts of
+    the latency matrix agree two ways: the nonlinear run in the FMU diverged
+    exactly where the sampled loop's spectral radius passes 1 (between 45 and
+    55 ms: the Pade delay margin of tests/test_validate.py)."""
+    d, r = gate
+    assert r.returncode == 1, r.stdout + r.stderr
+    res = {c["id"]: c for c in json.loads((d / "out" / "results.json").read_text())["cases"]}
+    assert [i for i, c in res.items() if not c["passed"]] == ["LAT-MAP[latency_ms=55]"]
+    for lat in (0, 20, 45, 55):
+        a = res[f"LAT-MAP[latency_ms={lat}]"]["assertions"][0]
+        rho, diverged = a["measured"]["spectral_radius"], a["measured"]["diverged_at_s"]
+        assert (rho < 1) == (diverged is None) == (lat <= 45), a
+    assert r.stdout.splitlines()[-3].startswith("gains-v3: 6 passed, 1 failed")
+
+
+def test_settle_margin_matches_the_sweeps_settling_time(gate):
+    """The settle assertion with hold to the end and the set point's 2 % band
+    is the sweep's settling time, by another implementation (hil.spec)."""
+    from hil import sweep as W
+    from hil.spec import run_point
+    from hil.testing import runner
+
+    d, _ = gate
+    case = T.make_case({"scenario": "fixed-point", "horizon_s": 10, "latency_ms": 2, "gains": "gains.bin"},
+                       [{"kind": "settle", "signal": "link1_error_rad", "band": 0.02 * math.pi / 2,
+                         "within_s": 5}], base_dir=d)
+    _, s, _ = runner.run_lockstep(case)
+    o = A.evaluate(case.asserts[0], s)
+    m = run_point(case.spec(), W._worker_plant(3))
+    assert o.measured["settled_at_s"] == pytest.approx(m["settling_time_link1_s"], abs=1e-12)
+
+
+def test_junit_read_by_junitparser(gate):
+    from junitparser import JUnitXml, Properties
+
+    d, _ = gate
+    xml = JUnitXml.fromfile(str(d / "junit.xml"))
+    suites = list(xml)
+    assert len(suites) == 1 and suites[0].tests == 7 and suites[0].failures == 1 and suites[0].errors == 0
+    cases = {c.name: c for c in suites[0]}
+    assert not cases["LAT-MAP[latency_ms=55]"].is_passed and cases["POS-001"].is_passed
+    assert "stable" in cases["LAT-MAP[latency_ms=55]"].result[0].message
+    props = {}
+    for name, c in cases.items():
+        p = c.child(Properties)
+        props[name] = [(x.name, x.value) for x in p]
+    assert ("requirement", "REQ-31") in props["FAULT-ENC"] and ("requirement", "SAFE-4") in props["FAULT-ENC"]
+    margins = [float(v.split()[0]) for k, v in props["LAT-MAP[latency_ms=55]"] if k.startswith("margin[1]")]
+    assert margins and margins[0] < 0
+    assert all(float(v.split()[0]) > 0 for k, v in props["POS-001"] if k.startswith("margin"))
+
+
+class _Html(html.parser.HTMLParser):
+    def __init__(self):
+        super().__init__()
+        self.links, self.images, self.tags = [], [], set()
+
+    def handle_starttag(self, tag, attrs):
+        self.tags.add(tag)
+        for k, v in attrs:
+            if k in ("src", "href") and v:
+                (self.images if tag == "img" else self.links).append(v)
+
+
+def test_html_report_is_self_contained(gate):
+    """One file: every plot inlined (a PNG that decodes), no external link,
+    no script; a plot per assertion that ran."""
+    import base64
+    import io
+
+    from PIL import Image
+
+    d, _ = gate
+    text = (d / "report.html").read_text()
+    p = _Html()
+    p.feed(text)
+    assert "script" not in p.tags and all(v.startswith("#") for v in p.links), p.links
+    n_asserts = sum(len(c["assertions"]) for c in json.loads((d / "out" / "results.json").read_text())["cases"])
+    assert len(p.images) == n_asserts and all(v.startswith("data:image/png;base64,") for v in p.images)
+    for v in p.images:
+        assert Image.open(io.BytesIO(base64.b64decode(v.split(",", 1)[1]))).size == (512, 208)
+    assert "LAT-MAP[latency_ms=55]" in text and "FAIL" in text
+
+
+def test_deterministic_across_workers_and_replayable(gate, tmp_path):
+    """One worker or two: the same margins; --replay reruns a case folder to the same signals bit for bit."""
+    d, _ = gate
+    r = hil("test", str(d / "gains.hil.toml"), "--out", str(tmp_path / "one"), "--workers", "1", "-k", "FAULT or POS",
+            "--no-plots")
+    assert r.returncode == 0, r.stdout + r.stderr
+    one = {c["id"]: c["assertions"] for c in json.loads((tmp_path / "one" / "results.json").read_text())["cases"]}
+    two = {c["id"]: c["assertions"] for c in json.loads((d / "out" / "results.json").read_text())["cases"]}
+    assert set(one) == {"POS-001", "FAULT-ENC"} and all(one[k] == two[k] for k in one)
+    case_dir = d / "out" / "cases" / "FAULT-ENC"
+    bundle = json.loads((case_dir / "replay.json").read_text())
+    assert bundle["spec"]["fault_seed"] is not None and bundle["spec"]["gains_crc32"] == "0x8149D60B"
+    assert len(bundle["firmware_sha256"]) == 64
+    r = hil("test", "--replay", str(case_dir), "--out", str(tmp_path / "again"))
+    assert r.returncode == 0 and "signals identical to the recorded run" in r.stdout, r.stdout + r.stderr
+
+
+def test_dask_cluster_gives_the_local_margins(gate, tmp_path):
+    """The cases sent to a LocalCluster on 127.0.0.1: the same margins, case for case."""
+    distributed = pytest.importorskip("distributed")
+    d, _ = gate
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, host="127.0.0.1", dashboard_address=None,
+                                  processes=True) as cluster:
+        r = hil("test", str(d / "gains.hil.toml"), "--out", str(tmp_path / "dask"), "--dask",
+                cluster.scheduler_address, "-k", "LAT or BUS", "--no-plots")
+    assert r.returncode == 1, r.stdout + r.stderr
+    remote = {c["id"]: c["assertions"] for c in json.loads((tmp_path / "dask" / "results.json").read_text())["cases"]}
+    local = {c["id"]: c["assertions"] for c in json.loads((d / "out" / "results.json").read_text())["cases"]}
+    assert len(remote) == 5 and all(remote[k] == local[k] for k in remote)
+
+
+def test_compare_names_the_margins_that_shrank(gate, tmp_path):
+    d, _ = gate
+    text = (d / "gains.hil.toml").read_text().replace("latency_ms = 2\n", "latency_ms = 12\n")
+    (tmp_path / "gains.bin").write_bytes((d / "gains.bin").read_bytes())
+    (tmp_path / "later.hil.toml").write_text(text)
+    r = hil("test", str(tmp_path / "later.hil.toml"), "--out", str(tmp_path / "o"), "-k", "POS", "--no-plots",
+            "--compare", str(d / "out"))
+    assert r.returncode == 0, r.stdout + r.stderr
+    shrunk = json.loads((tmp_path / "o" / "results.json").read_text())["shrunk"]
+    assert shrunk and all(s["case"] == "POS-001" and s["now"] < s["before"] for s in shrunk)
+    assert "--compare:" in r.stdout and "shrank" in r.stdout
+
+
+def test_cli_errors_and_listings(tmp_path):
+    bad = tmp_path / "bad.hil.toml"
+    bad.write_text("[[case]]\nid = 'A'\n[[case.assert]]\nkind = 'bound'\nsignal = 'nope'\nlimit = 1\n")
+    r = hil("test", str(bad))
+    assert r.returncode == 2 and f"{bad}:5: key 'signal'" in r.stderr and "Traceback" not in r.stderr
+    good = tmp_path / "good.hil.toml"
+    good.write_text(GOOD)
+    r = hil("test", str(good), "-k", "nothing")
+    assert r.returncode == 2 and "selects none" in r.stderr
+    r = hil("test", str(good), "--list")
+    assert r.returncode == 0 and r.stdout.startswith("A  (stable)")
+    r = hil("test", "--signals", "--json")
+    sig = json.loads(r.stdout)
+    assert sig["safe"]["unit"] == "flag" and sig["lateness_us"]["targets"] == ["rig"]
+    r = hil("test", str(good), "--compare", str(tmp_path))
+    assert r.returncode == 2 and "no results.json" in r.stderr
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "keep.txt").write_text("x")
+    r = hil("test", str(good), "--out", str(tmp_path / "other"))
+    assert r.returncode == 2 and "something other than hil test" in r.stderr
+    assert (tmp_path / "other" / "keep.txt").exists()
+
+
+# -- pytest ------------------------------------------------------------------------------------------------
+def test_pytest_plugin_collects_cases_and_fixtures(tmp_path):
+    """A firmware repository's suite: pytest collects *.hil.toml (one item a
+    case) beside tests using the fixtures; -k, -x, xdist and pytest's own
+    --junitxml (a second writer: the same verdicts as hil test's) work."""
+    for name in ("gains.hil.toml", "gains.bin", "test_gains.py"):
+        shutil.copy(EXAMPLE / name, tmp_path / name)
+    base = [sys.executable, "-m", "pytest", "-p", "no:cacheprovider", "--hil-out", str(tmp_path / "o"),
+            "--rootdir", str(tmp_path), "--hil-no-plots"]
+    r = subprocess.run([*base, "--co", "-q", str(tmp_path)], capture_output=True, text=True, cwd=tmp_path)
+    items = [ln for ln in r.stdout.splitlines() if "::" in ln]
+    assert len(items) == 9 and "gains.hil.toml::LAT-MAP[latency_ms=55]" in r.stdout, r.stdout
+    r = subprocess.run([*base, "-q", "-n", "2", "--junitxml", str(tmp_path / "pj.xml"), str(tmp_path)],
+                       capture_output=True, text=True, cwd=tmp_path, timeout=600)
+    assert r.returncode == 1 and "1 failed, 8 passed" in r.stdout, r.stdout[-3000:]
+    from junitparser import JUnitXml, Properties
+
+    cases = {c.name: c for s in JUnitXml.fromfile(str(tmp_path / "pj.xml")) for c in s}
+    assert not cases["LAT-MAP[latency_ms=55]"].is_passed and cases["test_a_lost_encoder_burst_is_caught"].is_passed
+    props = [(p.name, p.value) for p in cases["FAULT-ENC"].child(Properties)]
+    assert ("requirement", "REQ-31") in props and any(k.startswith("margin[1] whenever") for k, _ in props)
+    r = subprocess.run([*base, "-q", "-x", "-k", "LAT", str(tmp_path)], capture_output=True, text=True,
+                       cwd=tmp_path, timeout=600)
+    assert r.returncode == 1 and "1 failed, 3 passed" in r.stdout, r.stdout[-3000:]
+    # the fixtures of docs/TESTING.md, as written there
+    doc = (ROOT / "docs" / "TESTING.md").read_text()
+    code = doc[doc.index("```python\n") + 10:]
+    code = code[:code.index("```")]
+    assert '"tolerance_ms": 0.5' in code  # the rig's timing on a shared host is not what this checks: 50 ms
+    (tmp_path / "test_doc.py").write_text(code.replace('"tolerance_ms": 0.5', '"tolerance_ms": 50'))
+    r = subprocess.run([*base, "-q", "--hil-rig-args", f"--port {free_port(udp=True)}", str(tmp_path / "test_doc.py")],
+                       capture_output=True, text=True, cwd=tmp_path, timeout=600)
+    assert r.returncode == 0 and "2 passed" in r.stdout, r.stdout[-3000:]
+
+
+# -- the rig ---------------------------------------------------------------------------------------------------
+def test_a_case_on_the_rig_against_its_capture(tmp_path):
+    """The same kind of case on the rig: the series come from the plant's tick
+    log and the capture; the frame-cycle margin equals what python-can's
+    own reader gives from capture.log; the rig's timing figures stand beside
+    the verdict. (The verdicts themselves depend on this host's timing.)"""
+    import can
+
+    p = tmp_path / "rig.hil.toml"
+    p.write_text('[suite]\nname = "rig"\nhorizon_s = 2\n[[case]]\nid = "RIG"\n'
+                 '[[case.assert]]\nkind = "frame_cycle"\nframe = "FA_SYNC"\ntolerance_ms = 0.5\n'
+                 '[[case.assert]]\nkind = "never"\ncondition = "safe"\n'
+                 '[[case.assert]]\nkind = "bound"\nsignal = "lateness_us"\nmax = 100000\n')
+    port = free_port(udp=True)
+    r = hil("test", str(p), "--target", "rig", "--out", str(tmp_path / "o"), "--rig-args", f"--port {port}")
+    assert r.returncode in (0, 1), r.stdout + r.stderr
+    res = json.loads((tmp_path / "o" / "results.json").read_text())["cases"][0]
+    assert res["target"] == "rig" and not res["error"], res
+    assert res["run"]["rig_status"] in ("pass", "not clean") and "on_time_percent" in res["run"]["timing"]
+    log = tmp_path / "o" / "cases" / "RIG" / "rig" / "capture.log"
+    ends = [m.timestamp for m in can.CanutilsLogReader(str(log)) if m.arbitration_id == 0x28]
+    worst_ms = max(abs((b - a) * 1e3 - 1.0) for a, b in zip(ends, ends[1:]))
+    fc = res["assertions"][0]
+    assert fc["margin"] == pytest.approx(0.5 - worst_ms, abs=1e-6) and fc["measured"]["frames"] == len(ends)
+    ticks = json.loads((tmp_path / "o" / "cases" / "RIG" / "rig" / "summary.json").read_text())["ticks"]
+    assert (tmp_path / "o" / "cases" / "RIG" / "series.csv").read_text().count("\n") == ticks + 1
+    assert "rig pass" in r.stdout or "rig not clean" in r.stdout
