@@ -19,7 +19,7 @@ ARM_CC ?= arm-none-eabi-gcc
 ARM_CFLAGS := -std=c99 -mcpu=cortex-m4 -mthumb -mfloat-abi=hard -mfpu=fpv4-sp-d16 -O2 -ffreestanding \
 	-ffp-contract=off -Wall -Wextra -Werror
 
-.PHONY: lock setup fmu bus-c firmware engine firmware-arm arm-toolchain can-utils run run-rig run-design run-scenarios run-gains test \
+.PHONY: chromium lock setup fmu bus-c firmware engine firmware-arm arm-toolchain can-utils run run-rig run-design run-scenarios run-gains test \
 	bench validate clean
 
 # the versions are pinned by constraints.txt (the ones the tests and figures were measured with); `make lock`
@@ -128,7 +128,13 @@ can-utils:
 	@command -v log2asc >/dev/null || [ "$$(id -u)" != 0 ] || { apt-get update -qq && \
 	  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends can-utils >/dev/null; }
 
-test: fmu firmware engine firmware-arm can-utils
+# chromium: the real browser that opens hil test's HTML report (tests/test_testing.py, through playwright);
+# installed as root from Debian, else those tests skip
+chromium:
+	@command -v chromium >/dev/null || [ "$$(id -u)" != 0 ] || { apt-get update -qq && \
+	  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends chromium >/dev/null; }
+
+test: fmu firmware engine firmware-arm can-utils chromium
 	$(BIN)/python -m pytest -q -ra
 
 bench: fmu firmware engine firmware-arm

@@ -42,7 +42,11 @@ returns the frames to send in answer (a command, and every
    or a rate frame with a word at its rail (-32768 or 32767), is refused as
    implausible (``implausible``, FA_STATUS flag) and its words are held; in
    the safe state encoder frames are taken as they come, so that the counts
-   are in step again before re-arming.
+   are in step again before re-arming;
+8. sessions: an FA_HB_PLANT saying ``waiting`` (a plant starting its run,
+   waiting for its controller) after the node has ticked starts a new
+   session: the node resets as at power-on (:meth:`reset`), so that a
+   controller kept running between plant runs starts each as the first.
 
 The node knows no clock: the process around it (``hil controller``) adds
 the modelled latency and sends the heartbeat.
@@ -125,6 +129,8 @@ class ControllerNode:
             self._reject()
             return []
         if name == F.HB_PLANT:
+            if values["state"] == F.HEARTBEAT_STATES["waiting"] and self.fw_tick > 0:
+                self.reset()  # a plant waiting for its controller after this node ticked: a new session
             return []
         lost = self.alive[name].step(values["alive"])
         if lost is None:  # a repeat: stale or replayed

@@ -117,6 +117,42 @@ def test_c_node_sends_the_python_nodes_frames_bit_for_bit(fmt, velocity, native)
 
 
 @pytest.mark.parametrize("native", ["c", "pil"])
+def test_a_waiting_plant_starts_a_new_session(native):
+    """A second plant run against a controller kept running: its FA_HB_PLANT
+    'waiting' resets the node, so that every frame it answers in the second
+    run is the frame a node fresh from power-on answers (the Python node and
+    the C node alike); without the heartbeat the integrators of the first run
+    carry over and the answers differ. A 'running' heartbeat resets nothing."""
+    sc = S.load("fixed-point")
+    cfg = FirmwareConfig(fmt="q31")
+    framed = FramedController(ControllerNode(CONTRACT, create("c", cfg, table("q31"), sc.theta1_rad, sc.theta2_rad)),
+                              CONTRACT)
+    with PlantFMU(fmi_version=3) as plant:
+        lr = run_firmware_loop(plant, sc, framed, cfg, n_steps=400)
+    run = []
+    for k, counts in enumerate(lr.counts):
+        run += F.tick_frames(CONTRACT, k, [int(c) for c in counts], None)
+
+    def hb(state):
+        return CONTRACT.encode(F.HB_PLANT, {"state": F.HEARTBEAT_STATES[state]}, 0)
+
+    def nodes():
+        return (ControllerNode(CONTRACT, create("c", cfg, table("q31"), sc.theta1_rad, sc.theta2_rad)),
+                native_node(native, cfg, table("q31"), sc.theta1_rad, sc.theta2_rad))
+
+    ref = nodes()[0]
+    fresh = [ref.on_frame(*f) for f in run]
+    for between, same in ((["waiting"], True), (["running"], False), ([], False)):
+        py, c = nodes()
+        for f in run[: len(run) // 2] + [hb(s) for s in between]:
+            assert py.on_frame(*f) == c.on_frame(*f)
+        second = [py.on_frame(*f) for f in run]
+        assert second == [c.on_frame(*f) for f in run], between
+        assert (second == fresh) == same, between
+        assert py.to_json() | {"node": native} == c.to_json()
+
+
+@pytest.mark.parametrize("native", ["c", "pil"])
 def test_both_nodes_answer_a_current_sense_stream_alike(native):
     """A recorded closed loop's frames with FA_DRIVE each tick (the drivers'
     read-back: the command of two ticks before, as at a latency of one

@@ -292,6 +292,45 @@ def test_html_report_is_self_contained(gate):
     assert "LAT-MAP[latency_ms=55]" in text and "FAIL" in text
 
 
+def test_html_report_in_a_real_browser(gate):
+    """Debian's chromium (through playwright) opens the report from disk with
+    every request outside the file refused: it asks for nothing else, shows
+    every plot (decoded, 512 x 208), logs no error, and opens the failed case."""
+    chromium = shutil.which("chromium")
+    if chromium is None:
+        pytest.skip("chromium is not installed (make test installs it as root: make chromium)")
+    sync_api = pytest.importorskip("playwright.sync_api")
+    d, _ = gate
+    asked, errors = [], []
+
+    def route(r):
+        url = r.request.url
+        if url.startswith("data:"):
+            return r.continue_()
+        asked.append(url)
+        return r.continue_() if url.startswith("file:") else r.abort()
+
+    with sync_api.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=chromium, args=[
+            "--no-sandbox", "--disable-background-networking", "--disable-component-update", "--no-first-run",
+            "--disable-sync", "--metrics-recording-only", "--disable-default-apps"])
+        try:
+            ctx = browser.new_context()
+            ctx.route("**/*", route)
+            page = ctx.new_page()
+            page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+            page.goto((d / "report.html").as_uri())
+            images = page.eval_on_selector_all("img", "els => els.map(e => [e.complete, e.naturalWidth, "
+                                                      "e.naturalHeight])")
+            opened = page.eval_on_selector_all("details[open]", "els => els.map(e => e.id)")
+            first_row = page.inner_text("table tr:nth-child(2)")
+        finally:
+            browser.close()
+    assert asked == [(d / "report.html").as_uri()] and errors == []
+    assert len(images) == 12 and all(i == [True, 512, 208] for i in images), images
+    assert opened == ["LAT-MAP[latency_ms=55]"] and first_row.startswith("PASS\tPOS-001")
+
+
 def test_deterministic_across_workers_and_replayable(gate, tmp_path):
     """One worker or two: the same margins; --replay reruns a case folder to the same signals bit for bit."""
     d, _ = gate
@@ -391,7 +430,7 @@ def test_pytest_plugin_collects_cases_and_fixtures(tmp_path):
     (tmp_path / "test_doc.py").write_text(code.replace('"tolerance_ms": 0.5', '"tolerance_ms": 50'))
     r = subprocess.run([*base, "-q", "--hil-rig-args", f"--port {free_port(udp=True)}", str(tmp_path / "test_doc.py")],
                        capture_output=True, text=True, cwd=tmp_path, timeout=600)
-    assert r.returncode == 0 and "2 passed" in r.stdout, r.stdout[-3000:]
+    assert r.returncode == 0 and "3 passed" in r.stdout, r.stdout[-3000:]
 
 
 # -- the rig ---------------------------------------------------------------------------------------------------

@@ -348,7 +348,11 @@ int fa_node_rx(fa_node_t *n, uint32_t id, const uint8_t *data, uint8_t len, fa_f
     case FLEXARM_FA_DRIVE_FRAME_ID: rx = RX_DRIVE; dlc = FLEXARM_FA_DRIVE_LENGTH; break;
     case FLEXARM_FA_SYNC_FRAME_ID: rx = RX_SYNC; dlc = FLEXARM_FA_SYNC_LENGTH; break;
     case FLEXARM_FA_HB_PLANT_FRAME_ID:
-        if (len != FLEXARM_FA_HB_PLANT_LENGTH || data[0] != fa_frame_crc(id, data, len)) reject(n);
+        if (len != FLEXARM_FA_HB_PLANT_LENGTH || data[0] != fa_frame_crc(id, data, len)) {
+            reject(n);
+        } else if (((data[1] >> 4) & 0x0F) == FA_HB_WAITING && n->fw_tick > 0) {
+            fa_node_reset(n); /* a plant waiting for its controller after this node ticked: a new session */
+        }
         return 0;
     default: return 0; /* not the plant's: not ours to act on */
     }

@@ -72,6 +72,10 @@ typedef struct {
 } fa_frame_t;
 
 enum { FA_MODE_INIT = 0, FA_MODE_RUN = 1, FA_MODE_SAFE = 2, FA_MODE_FAULT = 3 };
+/* FA_HB_PLANT state "waiting" (for its controller): sent at the start of a plant's run. Received after the node
+ * has ticked, it starts a new session: the node resets as at power-on (fa_node_reset), so that a board kept
+ * powered between runs starts each one as the first (docs/REAL_MCU.md) */
+#define FA_HB_WAITING 1u
 
 /* the plant's tick frames, in this order: ENC_LINK, ENC_MOTOR, RATE_LINK, RATE_MOTOR, DRIVE, SYNC */
 #define FA_NODE_N_RX 6

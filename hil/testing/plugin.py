@@ -226,31 +226,101 @@ def hil_lockstep(request, tmp_path):
     return run
 
 
+#: the settings that configure the controller (the board): fixed for the module's rig, the same in every case
+CONTROLLER_SETTINGS = ("gains", "format", "period_ms", "latency_ms", "latency_ticks", "clock_mhz", "velocity_source",
+                       "velocity_cutoff_hz", "backend", "scenario", "encoder_bits", "counts_per_rev", "dac_bits",
+                       "i_max_a", "rate_lsb_rad_s")
+
+
 class HilRig:
-    """Cases on the CAN rig (``hil run`` each, into the module's folder)."""
+    """The CAN rig of a module: the controller node (``hil controller``, the
+    emulated board) started once on a bus of its own, and each case a plant
+    and capture against it (``hil run --backend external``), as with a board
+    on the bench. ``settings`` configure the controller
+    (:data:`CONTROLLER_SETTINGS`); a case may change the rest (horizon,
+    faults)."""
 
-    def __init__(self, folder: pathlib.Path, rig_args: list[str], base_dir: pathlib.Path):
-        self.folder, self.rig_args, self.base_dir, self.n = folder, rig_args, base_dir, 0
+    def __init__(self, folder: pathlib.Path, rig_args: list[str], base_dir: pathlib.Path, settings: dict):
+        import socket
+        import subprocess
+        import sys
 
-    def run(self, asserts: list[dict], **settings) -> dict:
-        """Run settings on the rig and check ``asserts``; returns the case's
-        result (passed, assertions with margins, the rig's timing)."""
         from hil.testing import runner
         from hil.testing import suite as T
 
+        self.folder, self.rig_args, self.base_dir, self.n = folder, rig_args, base_dir, 0
+        self.settings = dict(settings)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as so:  # a udp_multicast port of its own
+            so.bind(("127.0.0.1", 0))
+            self.port = so.getsockname()[1]
+        case = T.make_case({**self.settings, "targets": ["rig"]}, [{"kind": "stable"}], "controller", base_dir)
+        spec = case.spec()
+        argv = runner.rig_argv(case, spec, folder / "controller")
+        # hil run's firmware and board options are hil controller's too; the run's own go
+        skip = {"--duration": 1, "--out": 1, "--no-lockstep": 0, "--quiet": 0, "--fault": 1, "--fault-seed": 1}
+        keep = []
+        i = 4
+        while i < len(argv):
+            if argv[i] in skip:
+                i += 1 + skip[argv[i]]
+                continue
+            keep.append(argv[i])
+            i += 1
+        self.stderr = open(folder / "controller.stderr", "w")
+        self.proc = subprocess.Popen([sys.executable, "-m", "hil", "controller", *keep, "--duration", "86400",
+                                      "--port", str(self.port), "--out", str(folder / "controller.json")],
+                                     stdout=subprocess.DEVNULL, stderr=self.stderr)
+
+    def run(self, asserts: list[dict], **settings) -> dict:
+        """Run a case against the module's controller and check ``asserts``;
+        returns the case's result (passed, assertions with margins, the
+        rig's timing). A controller setting that differs is refused."""
+        from hil.testing import runner
+        from hil.testing import suite as T
+
+        clash = sorted(k for k in settings if k in CONTROLLER_SETTINGS and settings[k] != self.settings.get(k))
+        if clash:
+            raise ValueError(f"hil_rig: {', '.join(clash)} configure the controller, started once for the module "
+                             f"(hil_rig_settings); a case cannot change them")
+        if self.proc.poll() is not None:
+            raise RuntimeError(f"hil_rig: the controller exited ({self.proc.returncode}); see "
+                               f"{self.folder / 'controller.stderr'}")
         self.n += 1
-        case = T.make_case({**settings, "targets": ["rig"]}, asserts, f"rig{self.n}", self.base_dir)
-        return runner.run_rig(case, self.folder / f"rig{self.n}", self.rig_args)
+        case = T.make_case({**self.settings, **settings, "targets": ["rig"]}, asserts, f"rig{self.n}", self.base_dir)
+        return runner.run_rig(case, self.folder / f"rig{self.n}",
+                              [*self.rig_args, "--backend", "external", "--port", str(self.port)])
+
+    def close(self) -> None:
+        import signal
+        import subprocess
+
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(30)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self.stderr.close()
 
 
 @pytest.fixture(scope="module")
-def hil_rig(request, tmp_path_factory):
-    """The CAN rig for a module's tests; skipped where it cannot run here (no FMU build)."""
+def hil_rig_settings():
+    """The controller's settings of a module's ``hil_rig`` (override it in the module): gains, format, latency,
+    scenario (its set points), board. Default: the paper's gains in q31 on the C node."""
+    return {}
+
+
+@pytest.fixture(scope="module")
+def hil_rig(request, tmp_path_factory, hil_rig_settings):
+    """The CAN rig for a module's tests (:class:`HilRig`); skipped where it cannot run here (no build)."""
     import shlex
 
     from firmware_model import cref
 
     if not cref.LIBRARY.exists():
         pytest.skip("the rig needs the build (make fmu firmware)")
-    return HilRig(tmp_path_factory.mktemp("hil-rig"), shlex.split(request.config.getoption("--hil-rig-args")),
-                  request.path.parent)
+    rig = HilRig(tmp_path_factory.mktemp("hil-rig"), shlex.split(request.config.getoption("--hil-rig-args")),
+                 request.path.parent, hil_rig_settings)
+    yield rig
+    rig.close()
