@@ -155,6 +155,63 @@ def _captures(d: pathlib.Path) -> list[tuple[str, pathlib.Path]]:
     return out
 
 
+def _suites(d: pathlib.Path) -> list[tuple[str, pathlib.Path, str]]:
+    """hil test suite files: (name, path, a word the message must hold)."""
+    ok = '[[case]]\nid = "A"\n[[case.assert]]\nkind = "stable"\n'
+    texts = {
+        "empty": ("", "no cases"),
+        "binary": ("\x00\xff" * 100, "suite"),
+        "not toml": ("[[case]\n", "TOML"),
+        "deep nesting": ("x = " + "[" * 5000 + "]" * 5000 + "\n", "TOML"),
+        "case not table": ("case = 5\n", "case"),
+        "suite not table": ("suite = 5\n" + ok, "suite"),
+        "no id": ('[[case]]\n[[case.assert]]\nkind = "stable"\n', "id"),
+        "id with slash": ('[[case]]\nid = "a/b"\n[[case.assert]]\nkind = "stable"\n', "id"),
+        "no assert": ('[[case]]\nid = "A"\n', "case.assert"),
+        "assert not table": ('[[case]]\nid = "A"\nassert = [5]\n', "case.assert"),
+        "unknown kind": ('[[case]]\nid = "A"\n[[case.assert]]\nkind = "maybe"\n', "kind"),
+        "unknown signal": ('[[case]]\nid = "A"\n[[case.assert]]\nkind = "bound"\nsignal = "x"\nlimit = 1\n',
+                           "signal"),
+        "band nan": ('[[case]]\nid = "A"\n[[case.assert]]\nkind = "settle"\nsignal = "link1_error_rad"\n'
+                     'band = nan\nwithin_s = 1\n', "band"),
+        "band negative": ('[[case]]\nid = "A"\n[[case.assert]]\nkind = "settle"\nsignal = "link1_error_rad"\n'
+                          'band = -1\nwithin_s = 1\n', "band"),
+        "window reversed": ('[[case]]\nid = "A"\n[[case.assert]]\nkind = "stable"\nfrom_s = 2\nto_s = 1\n',
+                            "to_s"),
+        "condition code": ('[[case]]\nid = "A"\n[[case.assert]]\nkind = "never"\n'
+                           'condition = "__import__(\'os\')"\n', "condition"),
+        "frame unknown": ('[[case]]\nid = "A"\ntargets = ["rig"]\n[[case.assert]]\nkind = "frame_cycle"\n'
+                          'frame = "FA_NOPE"\n', "frame"),
+        "baseline missing": ('[[case]]\nid = "A"\n[[case.assert]]\nkind = "baseline"\nfile = "nope.csv"\n'
+                             'signal = "link1_rad"\nabs_tol = 0.1\n', "baseline"),
+        "matrix huge": ('[[case]]\nid = "A"\n[case.matrix]\nlatency_ticks = {start = 0, stop = 1e6, step = 1}\n'
+                        '[[case.assert]]\nkind = "stable"\n', "latency_ticks"),
+        "matrix product": ('[[case]]\nid = "A"\n[case.matrix]\nlatency_ticks = {start = 0, stop = 199, step = 1}\n'
+                           'dac_bits = {start = 4, stop = 16, step = 1}\nperiod_ms = {start = 1, stop = 5, step = 1}\n'
+                           '[[case.assert]]\nkind = "stable"\n', "combinations"),
+        "matrix not list": ('[[case]]\nid = "A"\n[case.matrix]\nlatency_ms = 5\n[[case.assert]]\nkind = "stable"\n',
+                            "latency_ms"),
+        "setting wrong type": ('[[case]]\nid = "A"\nformat = 31\n[[case.assert]]\nkind = "stable"\n', "format"),
+        "faults not list": ('[[case]]\nid = "A"\nfaults = 5\n[[case.assert]]\nkind = "stable"\n', "faults"),
+        "gains a folder": ('[suite]\ngains = "."\n' + ok, "gains"),
+        "horizon huge": ('[suite]\nhorizon_s = 1e9\n' + ok, "horizon_s"),
+        "targets bad": ('[[case]]\nid = "A"\ntargets = ["board"]\n[[case.assert]]\nkind = "stable"\n', "targets"),
+    }
+    out = []
+    for name, (text, words) in texts.items():
+        p = d / f"suite_{len(out)}.hil.toml"
+        p.write_text(text, encoding="latin-1")
+        out.append((name, p, words))
+    (d / "suite_dir.hil.toml").mkdir()
+    out.append(("a folder", d / "suite_dir.hil.toml", "suite_dir"))
+    os.mkfifo(d / "suite_fifo.hil.toml")
+    out.append(("a FIFO", d / "suite_fifo.hil.toml", "suite_fifo"))
+    (d / "suite_zero.hil.toml").symlink_to("/dev/zero")
+    out.append(("/dev/zero", d / "suite_zero.hil.toml", "suite_zero"))
+    out.append(("missing", d / "nope.hil.toml", "no such file"))
+    return out
+
+
 def cases(d: pathlib.Path) -> list[tuple[str, str, list[str], str]]:
     """(class, name, argv, a word the message must hold)."""
     out = []
@@ -165,6 +222,32 @@ def cases(d: pathlib.Path) -> list[tuple[str, str, list[str], str]]:
         out.append(("scenario file", name, ["firmware", "run", ok, "--scenario", str(p)], words))
     for name, p in _captures(d):
         out.append(("capture file", name, ["replay", str(p), "--no-plot"], name))
+    for name, p, words in _suites(d):
+        out.append(("test suite", name, ["test", str(p), "--out", str(d / "t")], words))
+    good = d / "good.hil.toml"
+    good.write_text('[[case]]\nid = "A"\n[[case.assert]]\nkind = "stable"\n')
+    (d / "notacase").mkdir()
+    (d / "badcase").mkdir()
+    (d / "badcase" / "case.toml").write_bytes(os.urandom(200))
+    (d / "badcase" / "replay.json").write_text("{}")
+    (d / "cmp").mkdir()
+    (d / "cmp" / "results.json").write_text('{"cases": 5}')
+    for name, argv, words in [
+        ("test no file", ["test"], "suite file"),
+        ("test -k bad", ["test", str(good), "-k", "A and ("], "-k"),
+        ("test -k none", ["test", str(good), "-k", "nothing"], "-k"),
+        ("test junit dir", ["test", str(good), "--junit", str(d)], "--junit"),
+        ("test html in /proc", ["test", str(good), "--html", "/proc/x.html"], "--html"),
+        ("test out file", ["test", str(good), "--out", ok], "--out"),
+        ("test workers", ["test", str(good), "--workers", "0"], "--workers"),
+        ("test dask rig", ["test", str(good), "--target", "rig", "--dask", "tcp://127.0.0.1:1"], "--dask"),
+        ("test rig-args", ["test", str(good), "--rig-args", "'unclosed"], "--rig-args"),
+        ("test compare none", ["test", str(good), "--compare", str(d / "nope")], "--compare"),
+        ("test compare bad", ["test", str(good), "--compare", str(d / "cmp")], "--compare"),
+        ("test replay none", ["test", "--replay", str(d / "notacase")], "--replay"),
+        ("test replay bad", ["test", "--replay", str(d / "badcase")], "--replay"),
+    ]:
+        out.append(("test option", name, argv, words))
     for name, argv, words in [
         ("replay plot in /proc", ["replay", str(d / "good.blf"), "--plot", "/proc/x.png"], "--plot"),
         ("validate out in /proc", ["validate-gains", ok, "--out", "/proc/x.json"], "--out"),

@@ -11,6 +11,7 @@ from __future__ import annotations
 import html.parser
 import json
 import math
+import os
 import pathlib
 import shutil
 import subprocess
@@ -292,7 +293,7 @@ def test_html_report_is_self_contained(gate):
     assert "LAT-MAP[latency_ms=55]" in text and "FAIL" in text
 
 
-def test_html_report_in_a_real_browser(gate):
+def test_html_report_in_a_real_browser(gate, tmp_path):
     """Debian's chromium (through playwright) opens the report from disk with
     every request outside the file refused: it asks for nothing else, shows
     every plot (decoded, 512 x 208), logs no error, and opens the failed case."""
@@ -300,6 +301,14 @@ def test_html_report_in_a_real_browser(gate):
     if chromium is None:
         pytest.skip("chromium is not installed (make test installs it as root: make chromium)")
     sync_api = pytest.importorskip("playwright.sync_api")
+    # in a network namespace of its own, with no device but loopback: whatever chromium would send (it sent 25
+    # packets on eth0 with background networking off) cannot leave the machine
+    netns = ["unshare", "--net"] if os.geteuid() == 0 else ["unshare", "--user", "--map-root-user", "--net"]
+    if subprocess.run([*netns, "true"], capture_output=True).returncode != 0:
+        pytest.skip("cannot give the browser a network namespace of its own (unshare --net)")
+    wrapper = tmp_path / "chromium"
+    wrapper.write_text(f"#!/bin/sh\nexec {' '.join(netns)} -- {chromium} \"$@\"\n")
+    wrapper.chmod(0o755)
     d, _ = gate
     asked, errors = [], []
 
@@ -311,7 +320,7 @@ def test_html_report_in_a_real_browser(gate):
         return r.continue_() if url.startswith("file:") else r.abort()
 
     with sync_api.sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=chromium, args=[
+        browser = p.chromium.launch(executable_path=str(wrapper), args=[
             "--no-sandbox", "--disable-background-networking", "--disable-component-update", "--no-first-run",
             "--disable-sync", "--metrics-recording-only", "--disable-default-apps"])
         try:

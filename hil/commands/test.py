@@ -282,8 +282,6 @@ def _print_shrunk(shrunk) -> None:
 
 
 def _replay(args) -> int:
-    import pickle
-
     import numpy as np
 
     from hil.errors import InputError
@@ -291,17 +289,21 @@ def _replay(args) -> int:
     from hil.testing import signals as S
 
     case_dir = pathlib.Path(args.replay)
+    from hil.testing import suite as T
+
+    if not (case_dir / "case.toml").is_file() or not (case_dir / "replay.json").is_file():
+        raise InputError(f"--replay {case_dir}: no replay bundle (case.toml, replay.json) there")
     try:
-        case = pickle.loads((case_dir / "case.pickle").read_bytes())
         bundle = json.loads((case_dir / "replay.json").read_text())
-    except FileNotFoundError:
-        raise InputError(f"--replay {case_dir}: no replay bundle (case.pickle, replay.json) there") from None
-    except Exception as e:  # noqa: BLE001 - a bundle of another version or a damaged file
-        raise InputError(f"--replay {case_dir}: the replay bundle cannot be read ({type(e).__name__}: {e})") \
-            from None
+        if not isinstance(bundle, dict) or not isinstance(bundle.get("spec"), dict):
+            raise ValueError("no spec")
+    except (OSError, ValueError, UnicodeDecodeError) as e:
+        raise InputError(f"--replay {case_dir}/replay.json: not a replay bundle ({e})") from None
+    case = T.load(case_dir / "case.toml").cases[0]  # a SuiteError names the file, line and key
+    case.id = str(bundle.get("case", case.id))
     out = pathlib.Path(args.out) if args.out else case_dir / "replay"
     target = bundle.get("target", "lockstep")
-    now = runner.build_hashes(bundle["spec"]["backend"])
+    now = runner.build_hashes(bundle["spec"].get("backend", case.sweep.backend))
     changed = [k for k in ("firmware_sha256", "plant_fmu_digest") if bundle.get(k) != now.get(k)]
     for k in changed:
         print(f"note: {k} differs from the bundle's (rebuilt since): {bundle.get(k)} -> {now.get(k)}")

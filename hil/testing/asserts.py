@@ -153,7 +153,7 @@ class Assertion:
 def parse(table, where: str, base_dir: pathlib.Path) -> Assertion:
     """One ``[[case.assert]]`` table; ``where`` names it in messages, file paths are relative to ``base_dir``."""
     if not isinstance(table, dict):
-        raise AssertionSpecError(f"{where}: expected a table")
+        raise AssertionSpecError(f"{where}: key 'assert': expected a [[case.assert]] table, got {table!r}")
     kind = table.get("kind")
     if kind not in KINDS:
         raise AssertionSpecError(f"{where}: key 'kind': expected one of {', '.join(KINDS)}, got {kind!r}")
@@ -250,6 +250,9 @@ def parse(table, where: str, base_dir: pathlib.Path) -> Assertion:
         path = path if path.is_absolute() else base_dir / path
         if path.is_dir():
             path = path / "series.csv"
+        if not path.is_file():
+            raise AssertionSpecError(f"{where}: key 'file': {path}: no baseline there (a series.csv of hil test, or "
+                                     f"the case folder holding one)")
         p["file"] = path
         if "signals" in table and "signal" in table:
             raise AssertionSpecError(f"{where}: key 'signals': give signal or signals, not both")

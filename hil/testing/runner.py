@@ -7,7 +7,7 @@ case's folder). Each case leaves a folder::
     CASE/<n>-<kind>.png each assertion: its signal, band or limit, the failure shaded
     CASE/result.json    verdicts, margins, timing figures on the rig
     CASE/replay.json    the resolved run: spec, fault seed, gain-table CRC, firmware and plant build hashes
-    CASE/case.pickle    the case itself, for ``hil test --replay CASE``
+    CASE/case.toml      the case alone as a suite file (with gains.bin, scenario.toml), for ``hil test --replay``
     CASE/rig/           on the rig: the run folder of hil run (capture, summary)
 
 and the suite's folder ``results.json`` (every case) beside the reports.
@@ -19,7 +19,6 @@ import hashlib
 import json
 import math
 import pathlib
-import pickle
 import re
 import time
 
@@ -150,9 +149,11 @@ def write_case(case, spec, series, outcomes, info, folder: pathlib.Path, plots: 
               "spec": describe_spec(spec), **build_hashes(spec.backend)}
     with atomic_write(folder / "replay.json") as f:
         json.dump(bundle, f, indent=2)
-    tmp = folder / "case.pickle.tmp"
-    tmp.write_bytes(pickle.dumps(case))
-    tmp.replace(folder / "case.pickle")
+    from hil.testing import suite as T
+
+    text = T.case_toml(case, folder)
+    with atomic_write(folder / "case.toml") as f:
+        f.write(text)
     result = {"id": case.id, "base_id": case.base_id, "title": case.title, "requirements": list(case.requirements),
               "point": {k: v for k, v in case.point.items()}, "target": info.get("target", "lockstep"),
               "passed": all(o.passed for o in outcomes) and not info.get("error"),

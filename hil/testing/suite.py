@@ -55,6 +55,8 @@ class Case:
     scenario_ref: str  # the scenario as the file named it (a name or a path), for the rig
     gains_ref: str  # "paper" or the table's path as resolved
     skip: str | None = None
+    settings: dict = dataclasses.field(default_factory=dict)  # as the file gave them: suite defaults, then the case
+    assert_tables: list = dataclasses.field(default_factory=list)  # the [[case.assert]] tables as given
 
     @property
     def signals(self) -> set[str]:
@@ -232,7 +234,7 @@ def loads(text: str, path: pathlib.Path) -> Suite:
         for point in combos:
             full = cid + ("[" + ",".join(f"{k}={_show(v)}" for k, v in point.items()) + "]" if point else "")
             case = Case(full, cid, ctitle, tuple(reqs), sweep, point, asserts, tuple(targets), sc_ref, gains_ref,
-                        skip)
+                        skip, {k: v for k, v in merged.items() if k not in ("requirements", "skip")}, asserts_raw)
             try:
                 spec = case.spec()
             except (ValueError, W.SweepError) as e:
@@ -274,6 +276,37 @@ def make_case(settings: dict, asserts: list[dict] = (), case_id: str = "case",
     return suite.cases[0]
 
 
+def case_toml(case: Case, folder: pathlib.Path) -> str:
+    """The case alone as a suite file that loads to the same run (``hil test
+    --replay``): its settings with the matrix point fixed, its gain table
+    written beside it (``gains.bin``), its scenario file copied
+    (``scenario.toml``), file paths made absolute. Data only: replaying a
+    bundle runs nothing it holds."""
+    import shutil
+
+    from firmware_model import gains as G
+
+    s = {k: v for k, v in case.settings.items() if k not in case.point}
+    s.update(case.point)
+    g = s.get("gains", "paper")
+    if g != "paper":
+        G.write(case.sweep.tables[g], folder / "gains.bin")
+        s["gains"] = "gains.bin"
+    if pathlib.Path(case.scenario_ref).suffix == ".toml":
+        shutil.copyfile(case.scenario_ref, folder / "scenario.toml")
+        s["scenario"] = "scenario.toml"
+    s["targets"] = list(case.targets)
+    lines = ["# the case " + case.id + " of " + str(case.sweep.path) + ", for hil test --replay", "[[case]]",
+             f"id = {_toml(case.base_id)}", f"title = {_toml(case.title)}",
+             f"requirements = {_toml(list(case.requirements))}"]
+    lines += [f"{k} = {_toml(v)}" for k, v in s.items()]
+    for a, table in zip(case.asserts, case.assert_tables):
+        lines.append("[[case.assert]]")
+        for k, v in table.items():
+            lines.append(f"{k} = {_toml(str(pathlib.Path(a.params['file']).resolve()) if k == 'file' else v)}")
+    return "\n".join(lines) + "\n"
+
+
 def _toml(v) -> str:
     import json
 
@@ -305,7 +338,7 @@ def _sweep_of(s: dict, matrix: dict, path, text, start, line_in, err):
     scen_path = pathlib.Path(sc_ref)
     if scen_path.suffix == ".toml" and not scen_path.is_absolute():
         scen_path = path.parent / scen_path
-        sc_ref = str(scen_path)
+        sc_ref = str(scen_path.resolve())
     try:
         sc = Sc.load(sc_ref)
     except Sc.ScenarioError as e:
