@@ -19,7 +19,7 @@ ARM_CC ?= arm-none-eabi-gcc
 ARM_CFLAGS := -std=c99 -mcpu=cortex-m4 -mthumb -mfloat-abi=hard -mfpu=fpv4-sp-d16 -O2 -ffreestanding \
 	-ffp-contract=off -Wall -Wextra -Werror
 
-.PHONY: chromium lock setup fmu bus-c firmware engine firmware-arm arm-toolchain can-utils run run-rig run-design run-scenarios run-gains test \
+.PHONY: chromium guest-tools test-socketcan lock setup fmu bus-c firmware engine firmware-arm arm-toolchain can-utils run run-rig run-design run-scenarios run-gains test \
 	bench validate clean
 
 # the versions are pinned by constraints.txt (the ones the tests and figures were measured with); `make lock`
@@ -134,7 +134,20 @@ chromium:
 	@command -v chromium >/dev/null || [ "$$(id -u)" != 0 ] || { apt-get update -qq && \
 	  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends chromium >/dev/null; }
 
-test: fmu firmware engine firmware-arm can-utils chromium
+# a Linux guest with SocketCAN (tests/guest.py): QEMU, Debian's kernel (vcan as a module) and a static busybox
+# for its initramfs; installed as root, else tests/test_guest.py skips with the reason
+guest-tools:
+	@{ command -v qemu-system-x86_64 >/dev/null && command -v busybox >/dev/null && command -v cpio >/dev/null && \
+	  ls /lib/modules/*/kernel/drivers/net/can/vcan.ko* >/dev/null 2>&1; } || [ "$$(id -u)" != 0 ] || { \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \
+	  qemu-system-x86 linux-image-amd64 busybox-static cpio >/dev/null; }
+
+# the SocketCAN tests in the guest: hil vcan up, the rig over vcan0 beside candump, a joining capture, foreign and
+# CAN FD traffic (tests/test_socketcan.py through tests/test_guest.py; make test runs them too)
+test-socketcan: fmu firmware engine can-utils guest-tools
+	$(BIN)/python -m pytest -q -ra tests/test_guest.py
+
+test: fmu firmware engine firmware-arm can-utils chromium guest-tools
 	$(BIN)/python -m pytest -q -ra
 
 bench: fmu firmware engine firmware-arm

@@ -24,6 +24,7 @@ import dataclasses
 import errno
 import shutil
 import socket
+import sys
 import subprocess
 
 DEFAULT_GROUP = "239.74.163.2"  # python-can's IPv4 default group (administratively scoped)
@@ -127,6 +128,27 @@ def vcan_up(name: str = "vcan0") -> str:
     return f"created {name} and set it up"
 
 
+SOCKETCAN_RCVBUF_BYTES = 8 << 20  # about 10,000 queued frames (each costs its sk_buff, about 800 bytes)
+
+
+def _deep_receive_queue(sock) -> None:
+    """A receive queue that rides out a reader held up for seconds: the
+    kernel's default (rmem_default, about 200 kB: some 250 CAN frames) drops
+    frames silently once a slow capture falls behind. As root past
+    rmem_max (SO_RCVBUFFORCE), else up to it."""
+    import socket
+
+    force = getattr(socket, "SO_RCVBUFFORCE", 33 if sys.platform.startswith("linux") else None)  # not in Python's
+    for opt in (force, socket.SO_RCVBUF):
+        if opt is None:
+            continue
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, opt, SOCKETCAN_RCVBUF_BYTES)
+            return
+        except OSError:
+            continue
+
+
 def open_bus(spec: BusSpec, **kwargs):
     """A python-can bus for ``spec``; :class:`TransportError` says why not."""
     import can
@@ -143,7 +165,11 @@ def open_bus(spec: BusSpec, **kwargs):
             if not ok:
                 raise TransportError(f"socketcan: {why}; use --interface udp_multicast (multi-process, this host "
                                      f"only) or slcan (a USB adapter)")
-            return can.Bus(interface="socketcan", channel=channel, **kwargs)
+            # fd: CAN FD frames are received too (CAN_RAW_FD_FRAMES): a capture logs all that is on the bus, and the
+            # nodes count what is not theirs; the rig itself sends classic frames
+            bus = can.Bus(interface="socketcan", channel=channel, **{"fd": True, **kwargs})
+            _deep_receive_queue(bus.socket)
+            return bus
         if spec.interface == "slcan":
             if not channel:
                 raise TransportError("slcan: --channel names the serial port (for example /dev/ttyACM0)")

@@ -21,6 +21,11 @@ HELP = "capture the bus to .log/.asc/.blf/.csv, or print decoded frames live"
 IMPORTS = ("numpy", "can", "cantools")
 
 
+#: at the stop, how long the capture may take to write what is still queued for it (a socket's queue: seconds of
+#: frames on a slow host)
+DRAIN_MAX_S = 30.0
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", metavar="DIR", help="folder for the capture files (default: none, with --decode)")
     p.add_argument("--formats", default="log,asc,blf,csv", help="which files (default log,asc,blf,csv)")
@@ -72,9 +77,13 @@ def run(args) -> int:
             if cap and time.time() >= next_flush:
                 cap.flush()
                 next_flush = time.time() + 0.1
-        # stopped: take what is still in the socket's buffer (the last frames of the run) before closing
-        drain_end = time.time() + 0.5
+        # stopped: take what is still queued in the socket (the last frames of the run: a capture on a slow host
+        # runs seconds behind the bus) before closing; frames that reached the bus after the stop are not the run's
+        stopped_at = time.time()
+        drain_end = stopped_at + DRAIN_MAX_S
         while time.time() < drain_end and (msg := bus.recv(0.0)) is not None:
+            if msg.timestamp > stopped_at:
+                break
             if cap:
                 cap.on_message(msg)
             if args.decode:

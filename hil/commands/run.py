@@ -46,7 +46,7 @@ import json
 import pathlib
 import sys
 
-from hil.commands import _bus_options, _firmware_options
+from hil.commands import _bus_options, _firmware_options, _values
 
 HELP = "run the CAN rig: plant, controller and capture as separate processes (the main job)"
 #: the libraries it loads, imported by hil.cli with the signals held
@@ -73,6 +73,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "one, takes 100s of us to wake for a tick or a frame (docs/PERFORMANCE.md); halt: the CPUs "
                         "idle as usual, which saves their power")
     p.add_argument("--no-lockstep", action="store_true", help="skip the lock-step comparison in the summary")
+    p.add_argument("--ready-timeout", type=_values.seconds(3600.0), metavar="S",
+                   help="how long each node may take to set up before the run is called failed (default: 30 s, "
+                        "or 60 times what this command's own start took, if longer: a slow host, a guest under "
+                        "emulation)")
     p.add_argument("--json", action="store_true", help="print summary.json instead of the table")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     _bus_options.add(p)
@@ -118,7 +122,7 @@ def run(args) -> int:
         for stale in ("summary.json", "summary.txt", "plant.json", "controller.json", "ticks.csv"):
             (out / stale).unlink(missing_ok=True)  # a folder holds one run, never parts of two
         outcome = run_rig(out, launch.plant_args, launch.controller_args, launch.capture_args, args.duration,
-                          progress, launch.server, launch.node_faults, launch.idle_cpus)
+                          progress, launch.server, launch.node_faults, launch.idle_cpus, args.ready_timeout)
         outcome["cpu_layout"] = launch.cpu_layout
         outcome["idle"] = {"mode": launch.idle_mode, "keepers": outcome.get("idle", [])}
         if show:

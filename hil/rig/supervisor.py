@@ -31,7 +31,24 @@ import time
 from bus.files import atomic_write, fresh_output
 
 STOP_GRACE_S = 5.0
-READY_TIMEOUT_S = 30.0  # for each node to be set up (imports, FMU, bus)
+READY_TIMEOUT_S = 30.0  # for each node to be set up (imports, FMU, bus), at the least
+#: on a slow host the wait scales: this many times what the supervisor's own start took (its imports are a part of
+#: each node's), so that a guest under emulation (10x slower) waits long enough without an option
+READY_SCALE = 60.0
+
+
+def ready_timeout_s(given: float | None = None) -> float:
+    """How long each node may take to be ready: ``given`` (hil run --ready-timeout), else the larger of
+    READY_TIMEOUT_S and READY_SCALE times this process's age (its start: the interpreter and the imports)."""
+    if given is not None:
+        return given
+    try:
+        ticks = int(pathlib.Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()[19])
+        boot = float(pathlib.Path("/proc/uptime").read_text().split()[0])
+        age_s = boot - ticks / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        age_s = 0.0
+    return max(READY_TIMEOUT_S, READY_SCALE * age_s)
 
 
 class RigFailed(RuntimeError):
@@ -48,6 +65,7 @@ class Child:
     log: bool = True  # its stderr also goes to <name>.stderr in the run folder
     supervised: bool = False  # --supervised: it waits for GO on stdin, and stops when stdin ends
     env: dict | None = None
+    grace_s: float = STOP_GRACE_S  # from SIGTERM to SIGKILL
 
     def start(self, log_dir: pathlib.Path) -> None:
         self.proc = subprocess.Popen(self.argv, stdin=subprocess.PIPE if self.supervised else subprocess.DEVNULL,
@@ -82,7 +100,8 @@ class Child:
             if not self.alive:
                 raise RigFailed(f"{self.name} exited with status {self.proc.returncode} before it was ready"
                                 + self.said())
-        raise RigFailed(f"{self.name} was not ready within {timeout_s:g} s" + self.said())
+        raise RigFailed(f"{self.name} was not ready within {timeout_s:.3g} s (hil run --ready-timeout S to wait longer)"
+                        + self.said())
 
     def go(self) -> None:
         """The word to start sending (hil.rig.startup)."""
@@ -103,7 +122,7 @@ class Child:
         if self.alive:
             self.proc.send_signal(signal.SIGTERM)
             try:
-                self.proc.wait(STOP_GRACE_S)
+                self.proc.wait(self.grace_s)
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait()
@@ -119,7 +138,7 @@ def child_argv(command: str, *args: str) -> list[str]:
 
 def run_rig(out: pathlib.Path, plant_args: list[str], controller_args: list[str] | None, capture_args: list[str],
             duration_s: float, progress=None, remote_server: tuple[str, int] | None = None,
-            node_faults=(), idle_cpus=()) -> dict:
+            node_faults=(), idle_cpus=(), ready_timeout: float | None = None) -> dict:
     """Run the three nodes (and, for the ``remote`` interface, the
     python-can-remote server they meet at, first; no controller where
     ``controller_args`` is None: a board on the bus is the controller);
@@ -152,8 +171,11 @@ def run_rig(out: pathlib.Path, plant_args: list[str], controller_args: list[str]
     children += [] if remote_server is None else [
         Child("remote", [sys.executable, "-m", "bus.remote", "--host", remote_server[0], "--port",
                          str(remote_server[1]), "--ready"])]
+    from hil.commands.capture import DRAIN_MAX_S
+
+    # the capture writes what is still queued for it when it stops (seconds of frames on a slow host): its grace
     nodes = [Child("capture", child_argv("capture", "--out", str(out), "--supervised", *capture_args),
-                   supervised=True)]
+                   supervised=True, grace_s=STOP_GRACE_S + DRAIN_MAX_S)]
     if controller_args is not None:
         nodes.append(Child("controller", child_argv("controller", "--supervised", "--out",
                                                     str(out / "controller.json"), *controller_args), supervised=True))
@@ -174,17 +196,18 @@ def run_rig(out: pathlib.Path, plant_args: list[str], controller_args: list[str]
     rss: dict = {}
     from hil.rig import host
 
+    ready_s = ready_timeout_s(ready_timeout)
     steal = host.StealMonitor().start()
     own_before = _system_s()
     try:
         for c in children:
             if c not in nodes:  # the keepers and the transport's server come first, one by one
                 c.start(out)
-                c.wait_ready(READY_TIMEOUT_S)
+                c.wait_ready(ready_s)
         for c in nodes:  # then the nodes at once: their set-up overlaps
             c.start(out)
         for c in nodes:  # the capture first: it listens before anything is sent
-            c.wait_ready(READY_TIMEOUT_S)
+            c.wait_ready(ready_s)
         for c in nodes[1:]:
             c.go()
         rss = {c.name: {"start_kb": _rss_kb(c.proc.pid), "end_kb": None} for c in nodes}
