@@ -141,7 +141,10 @@ def _captures(d: pathlib.Path) -> list[tuple[str, pathlib.Path]]:
         with can.Logger(str(d / f"good.{suffix}")) as w:
             for m in msgs:
                 w.on_message_received(m)
-    blf, gz = (d / "good.blf").read_bytes(), (d / "good.log.gz").read_bytes()
+    from bus.capture import write_mf4
+
+    write_mf4(d / "good.blf", d / "good.mf4")
+    blf, gz, mf4 = ((d / f"good.{x}").read_bytes() for x in ("blf", "log.gz", "mf4"))
     noise = np.random.default_rng(1).integers(0, 256, 8000, dtype=np.uint8).tobytes()
     flipped = bytearray(blf)
     flipped[::101] = bytes(b ^ 0xA5 for b in flipped[::101])
@@ -149,6 +152,7 @@ def _captures(d: pathlib.Path) -> list[tuple[str, pathlib.Path]]:
     for name, data in {"empty.blf": b"", "random.blf": noise, "truncated.blf": blf[: len(blf) // 2],
                        "flipped.blf": bytes(flipped), "truncated.log.gz": gz[: len(gz) // 2],
                        "gzip-noise.log.gz": gzip.compress(noise), "random.db": noise, "random.mf4": noise,
+                       "truncated.mf4": mf4[: len(mf4) // 2], "header-only.mf4": mf4[:64],
                        "random.log": noise, "random.asc": noise, "random.csv": noise}.items():
         (d / name).write_bytes(data)
         out.append((name, d / name))

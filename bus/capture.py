@@ -1,6 +1,10 @@
 """Capturing the bus: python-can's own writers (the file suffix picks the
 writer: ``.log`` candump format, ``.asc``, ``.blf``) and a CSV decoded
-through the DBC, all fed from one receive loop; and reading a capture back
+through the DBC, all fed from one receive loop; ASAM MDF4 (``.mf4``,
+python-can's MF4Writer on asammdf) written from the BLF when the capture
+ends (:func:`write_mf4`: that writer holds every frame in memory until it
+stops, so the BLF, flushed every 100 ms, is the record a killed capture
+keeps, and the MF4 is made from it); and reading a capture back
 to measure what happened on the bus (frames per ID, lost and rejected frames,
 sensor-to-command latency, bus load from each frame's exact bit length).
 """
@@ -18,7 +22,7 @@ import numpy as np
 from bus import frames as F
 from bus.files import fresh_output
 
-FORMATS = ("log", "asc", "blf", "csv")
+FORMATS = ("log", "asc", "blf", "csv", "mf4")  # mf4: written from the blf at the end
 
 
 class DecodedCsvWriter:
@@ -58,12 +62,17 @@ class DecodedCsvWriter:
 class Capture:
     """Every frame into ``folder/capture.{log,asc,blf,csv}``."""
 
-    def __init__(self, folder: pathlib.Path, contract: F.Contract, formats=FORMATS, stem: str = "capture"):
+    def __init__(self, folder: pathlib.Path, contract: F.Contract, formats=FORMATS, stem: str = "capture",
+                 mf4_at_close: bool = True):
         import can
 
         folder = pathlib.Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
         self.paths = {fmt: folder / f"{stem}.{fmt}" for fmt in formats}
+        self.mf4 = self.paths.pop("mf4", None)  # made from the blf (or the log) at close, or by the caller
+        self.mf4_at_close = mf4_at_close
+        if self.mf4 is not None and not {"blf", "log"} & set(self.paths):
+            self.paths["blf"] = folder / f"{stem}.blf"
         self.writers = []
         for fmt, path in self.paths.items():
             fresh_output(path)
@@ -96,10 +105,50 @@ class Capture:
     def close(self) -> None:
         for w in self.writers:
             w.stop()
+        if self.mf4 is not None and self.mf4_at_close:
+            write_mf4(self.paths["blf"] if "blf" in self.paths else self.paths["log"], self.mf4)
 
 
 class CaptureError(ValueError):
     """A capture file its reader cannot parse: names the file and how far it was read."""
+
+
+def write_mf4(source: pathlib.Path, target: pathlib.Path) -> int:
+    """``target`` (.mf4, ASAM MDF 4.10, CAN bus logging) from the capture
+    file ``source``, frame by frame through python-can's MF4Writer; as much
+    as ``source`` holds readable (a BLF of a killed capture: up to its last
+    flush). Its start time is the first frame's, so that its timestamps are
+    the bus's. Written beside and renamed into place: a reader never sees a
+    half-written file. Returns the frames written."""
+    import datetime
+    import os
+
+    import can
+
+    target = pathlib.Path(target)
+    part = target.with_name(f".{target.name}.part")
+    writer, n = None, 0
+    try:
+        try:
+            for msg in iter_frames(source):
+                if writer is None:
+                    writer = can.io.MF4Writer(str(fresh_output(part)))
+                    # python-can starts the file at its creation; a capture written afterwards starts at its first
+                    # frame (MF4Writer offers no option for it: its start time is set here)
+                    writer._mdf.header.start_time = datetime.datetime.fromtimestamp(msg.timestamp)
+                    writer.last_timestamp = writer._start_time = msg.timestamp
+                writer.on_message_received(msg)
+                n += 1
+        except CaptureError:
+            pass  # what was readable
+        if writer is None:
+            writer = can.io.MF4Writer(str(fresh_output(part)))
+        writer.stop()
+        os.replace(part, fresh_output(target))
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            part.unlink()
+    return n
 
 
 def iter_frames(path: pathlib.Path):
@@ -111,14 +160,27 @@ def iter_frames(path: pathlib.Path):
     number of frames read before it."""
     import can
 
+    import gc
+    import sys
+
     path = pathlib.Path(path)
     n = 0
+    why = None
     try:
         reader = can.LogReader(str(path))
     except MemoryError:
         raise
     except Exception as e:  # the reader is a parser of untrusted bytes: any failure means the file is not readable
-        raise CaptureError(f"{path}: not a capture python-can reads ({_why(e)})") from None
+        why = _why(e)
+        # a reader that failed half-way through its constructor (asammdf's MDF4 on a cut file) complains from its
+        # __del__ once the exception lets it go: "Exception ignored in ..." with a traceback, after the clean error
+        hook, sys.unraisablehook = sys.unraisablehook, lambda unraisable: None
+    if why is not None:
+        try:
+            gc.collect()
+        finally:
+            sys.unraisablehook = hook
+        raise CaptureError(f"{path}: not a capture python-can reads ({why})")
     try:
         it = iter(reader)
         while True:

@@ -32,7 +32,7 @@ word of ``channel`` at its positive limit), ``driver-stuck`` (``motor`` 1-2
 drives ``code`` whatever it is told).
 
 **Node faults**, rig only (``hil run``): ``kill`` and ``pause`` (SIGSTOP for
-``for_ms``) of ``node`` = controller or plant, ``heartbeat-stop`` (the
+``for_ms``) of ``node`` = controller, plant or capture, ``heartbeat-stop`` (the
 controller stops its heartbeat and keeps commanding), ``restart-transport``
 (the python-can-remote server).
 
@@ -58,7 +58,7 @@ FRAME_KINDS = ("drop", "delay", "duplicate", "corrupt", "burst", "replay", "buso
 SENSOR_KINDS = ("encoder-stuck", "encoder-jump", "rate-saturated", "driver-stuck")
 NODE_KINDS = ("kill", "pause", "heartbeat-stop", "restart-transport")
 KINDS = FRAME_KINDS + SENSOR_KINDS + NODE_KINDS
-NODES = ("controller", "plant")
+NODES = ("controller", "plant", "capture")
 #: the keys each kind takes, beyond at_s and for_ms
 KEYS = {
     "drop": ("id", "p"), "delay": ("id", "p", "delay_ms"), "duplicate": ("id", "p"), "corrupt": ("id", "p"),

@@ -85,12 +85,20 @@ def test_the_streamed_measurement_equals_one_over_the_whole_capture():
     assert a["error_frames"] == 6 and a["fd_frames_not_in_load"] == 6
 
 
-@pytest.mark.parametrize("suffix", ["log", "asc", "blf", "log.gz"])
+@pytest.mark.parametrize("suffix", ["log", "asc", "blf", "log.gz", "mf4"])
 def test_replay_counts_foreign_frames_apart(tmp_path, suffix):
-    """Each of python-can's writers; the counts per ID against the frames
+    """Each of python-can's writers (the MF4 as a capture makes it, from its
+    BLF: bus.capture.write_mf4); the counts per ID against the frames
     python-can reads back by itself; foreign frames neither abort the replay
     nor count as bad CRC."""
-    path = _write(tmp_path / f"c.{suffix}", _messages())
+    if suffix == "mf4":
+        from bus import capture as C
+
+        n = C.write_mf4(_write(tmp_path / "c.blf", _messages()), tmp_path / "c.mf4")
+        path = tmp_path / "c.mf4"
+        assert n == len(list(can.LogReader(str(tmp_path / "c.blf"))))
+    else:
+        path = _write(tmp_path / f"c.{suffix}", _messages())
     r = _hil(path, "--json", "--plot", tmp_path / "c.png")
     assert r.returncode == 0, r.stderr
     j = json.loads(r.stdout)

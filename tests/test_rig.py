@@ -20,6 +20,7 @@ from conftest import free_port, hil_run_argv
 from bus import capture as C
 from bus import frames as F
 
+ROOT = pathlib.Path(__file__).resolve().parent.parent
 CONTRACT = F.Contract()
 
 
@@ -155,6 +156,7 @@ def test_hil_run_three_processes_agree_with_lockstep(tmp_path):
     for name in ("capture.log", "capture.asc", "capture.blf", "capture.csv", "ticks.csv", "rig.png", "summary.txt"):
         assert (out / name).stat().st_size > 0, name
     assert len(C.read(out / "capture.blf")) == s["frames_total"]
+    _mf4_matches_the_csv(out)
     idle = s["scheduling"]["idle"]  # the default --idle poll: every CPU kept awake for the run, then let go
     assert idle["mode"] == "poll"
     assert [(k["cpu"], k["exit_code"]) for k in idle["keepers"]] == [(c, 0) for c in sorted(os.sched_getaffinity(0))]
@@ -568,6 +570,52 @@ def test_a_restarted_transport_server_is_survived(tmp_path):
     m = json.loads((out / "manifest.json").read_text())
     assert m["completed"] is (r.returncode == 0) and "capture.log" in m["files"]
     assert _children_with(str(out)) == [] and _tcp_listeners(port) == []
+
+
+def _mf4_matches_the_csv(out: pathlib.Path) -> int:
+    """capture.mf4 read by asammdf, decoded by its bus-logging extraction with
+    the DBC: the FA_CMD codes and the FA_ENC_LINK counts, with their times,
+    are capture.csv's (decoded here); returns the frames in the MF4."""
+    import csv
+
+    from asammdf import MDF
+
+    mdf = MDF(str(out / "capture.mf4"))
+    try:
+        frames = sum(len(mdf.get_master(i)) for i in range(len(mdf.groups)))
+        dec = mdf.extract_bus_logging({"CAN": [(str(ROOT / "bus" / "flexarm.dbc"), 0)]})
+        start = mdf.header.start_time.timestamp()
+        rows = list(csv.DictReader((out / "capture.csv").open()))
+        for frame, sig in (("FA_CMD", "code1"), ("FA_CMD", "code2"), ("FA_ENC_LINK", "count1")):
+            want = [(float(r["timestamp_s"]), int(r[f"{frame}.{sig}"])) for r in rows
+                    if r["frame"] == frame and r["crc_ok"] == "1" and (r.get(f"{frame}.{sig}") or "").lstrip("-").isdigit()]
+            got = dec.get(sig)
+            # the CSV of a killed capture may hold up to 100 ms of frames (one flush) more than its BLF, or a cut row
+            assert len(want) - 150 <= len(got.samples) <= len(want), (frame, sig, len(got.samples), len(want))
+            want = want[:len(got.samples)]
+            assert [int(v) for v in got.samples] == [v for _, v in want], (frame, sig)
+            assert max(abs(t + start - w) for t, (w, _) in zip(got.timestamps, want)) < 2e-6, (frame, sig)
+    finally:
+        mdf.close()
+    return frames
+
+
+def test_a_killed_capture_leaves_a_readable_mf4(tmp_path):
+    """SIGKILL to the capture 1.5 s into a 3 s run: named, the run fails
+    (exit 1), and capture.mf4 is still there, written by hil run from the
+    BLF the capture flushed every 100 ms: asammdf reads it, with the frames
+    of the BLF and the values of capture.csv."""
+    out = tmp_path / "rig"
+    r = subprocess.run([*hil_run_argv(), "--duration", "3", "--out", str(out), "--no-lockstep",
+                        "--fault", "kill:node=capture,at_s=1.5"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 1, r.stderr[-2000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert not s["completed"] and "capture" in s["reason"], s["reason"]
+    blf = sum(1 for _ in C.iter_frames(out / "capture.blf"))
+    assert 4000 < blf < 12000  # about 1.5 s of frames (5 to 6 a tick)
+    assert _mf4_matches_the_csv(out) == blf
+    assert not any(p.name.startswith(".") for p in out.iterdir() if p.name != ".lock")
+    assert _children_with(str(out)) == []
 
 
 def test_a_killed_plant_leaves_its_log_and_capture(tmp_path):

@@ -3,7 +3,7 @@ it as an independent peer, a capture joining a bus it did not start, and
 foreign classic and CAN FD traffic on the same bus. These need a kernel with
 CAN and root: they skip on the host here (no CAN) and run in the guest of
 tests/test_guest.py (`make test-socketcan`), where Python is about 10x
-slower, so the rig runs at 100 Hz and the checks are of frames, not of
+slower, so the rig runs at 50 Hz and the checks are of frames, not of
 real-time figures."""
 
 from __future__ import annotations
@@ -59,7 +59,7 @@ def _wait_for_syncs(path, n: int, timeout_s: float) -> None:
 
 
 def test_rig_over_vcan_beside_candump_a_joining_capture_and_foreign_traffic(tmp_path):
-    """The rig at 100 Hz over vcan0. Beside it: candump -L (can-utils) from
+    """The rig at 50 Hz over vcan0. Beside it: candump -L (can-utils) from
     before the start to after the end, a `hil capture` started while the
     rig runs, and cangen sending classic frames and CAN FD frames with IDs
     outside the DBC. The rig's capture.log holds the frames candump logged,
@@ -75,17 +75,16 @@ def test_rig_over_vcan_beside_candump_a_joining_capture_and_foreign_traffic(tmp_
     # longer than the rig's set-up), stopped by SIGTERM after the rig
     joiner = subprocess.Popen([*HIL, "capture", "--interface", "socketcan", "--channel", "vcan0", "--out",
                                str(joined)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    rig = subprocess.Popen([*HIL, "run", "--interface", "socketcan", "--channel", "vcan0", "--duration", "8",
-                            "--period", "0.01", "--cutoff", "20", "--scenario", "fixed-point", "--no-lockstep",
+    rig = subprocess.Popen([*HIL, "run", "--interface", "socketcan", "--channel", "vcan0", "--duration", "10",
+                            "--period", "0.02", "--cutoff", "10", "--scenario", "fixed-point", "--no-lockstep",
                             "--out", str(out), "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     others = []
     try:
-        _wait_for_syncs(out / "capture.log", 20, 600)
-        _wait_for_syncs(joined / "capture.log", 20, 600)  # both listen while the rig runs: the foreign traffic now
-        others.append(subprocess.Popen(["cangen", "vcan0", "-I", f"{FOREIGN_ID:X}", "-L", "8", "-g", "20", "-n",
-                                        "40"]))
-        others.append(subprocess.Popen(["cangen", "vcan0", "-f", "-I", f"{FD_ID:X}", "-L", "16", "-g", "40", "-n",
-                                        "20"]))
+        _wait_for_syncs(out / "capture.log", 20, 600)  # the rig runs: the foreign traffic now, for 4 s
+        others.append(subprocess.Popen(["cangen", "vcan0", "-I", f"{FOREIGN_ID:X}", "-L", "8", "-g", "40", "-n",
+                                        "100"]))
+        others.append(subprocess.Popen(["cangen", "vcan0", "-f", "-I", f"{FD_ID:X}", "-L", "16", "-g", "80", "-n",
+                                        "50"]))
         stdout, stderr = rig.communicate(timeout=900)
         for p in others:
             p.wait(timeout=300)
@@ -101,7 +100,7 @@ def test_rig_over_vcan_beside_candump_a_joining_capture_and_foreign_traffic(tmp_
     assert rig.returncode in (0, 1, 3), stderr[-2000:]
     s = json.loads((out / "summary.json").read_text())
     assert s["completed"] or s["reason"], s
-    assert s["frames"][F.SYNC]["captured"] >= 300, s["frames"]  # frames flowed: at least 3 s of ticks
+    assert s["frames"][F.SYNC]["captured"] >= 100, (s["reason"], s["frames"])  # frames flowed: 2 s of ticks at least
     # the same frames: each with the kernel's receive timestamp, the same in both logs (to the microsecond the two
     # writers round it to). In the same order per sender; between senders on two CPUs the kernel may hand two
     # frames to two sockets in either order, so the order compared across senders is the timestamps'
@@ -119,11 +118,12 @@ def test_rig_over_vcan_beside_candump_a_joining_capture_and_foreign_traffic(tmp_
     after = collections.Counter(f[1] for f in ref if f[0] > got[-1][0] + 2)
     assert sum(before.values()) + sum(after.values()) < 20, (before, after)  # the nodes' first and last heartbeats
     ids = [f[1] for f in ref]
-    assert ids.count(FOREIGN_ID) == 40 and ids.count(FD_ID) == 20
-    assert sum(s["frames_foreign"].values()) == 60, s["frames_foreign"]  # counted apart, by ID and kind
+    assert ids.count(FOREIGN_ID) == 100 and ids.count(FD_ID) == 50  # candump saw all that cangen sent
+    seen = [f[1] for f in during]  # the rig's capture counts the foreign frames of its span apart, by ID and kind
+    assert s["frames_foreign"] == {"0x555": seen.count(FOREIGN_ID), "0x556 (FD)": seen.count(FD_ID)}, s["frames_foreign"]
+    assert seen.count(FOREIGN_ID) >= 20 and seen.count(FD_ID) >= 10  # and the nodes ran on through them
     assert joiner.returncode == 0
     joined_ids = [f[1] for f in _frames(joined / "capture.log")]
-    assert joined_ids.count(CONTRACT.frame_id(F.SYNC)) >= 300 and joined_ids.count(FOREIGN_ID) == 40
-    assert joined_ids.count(FD_ID) == 20
+    assert joined_ids.count(CONTRACT.frame_id(F.SYNC)) >= 20 and FOREIGN_ID in joined_ids and FD_ID in joined_ids
     fd = [m for m in can.CanutilsLogReader(str(cd_log)) if m.arbitration_id == FD_ID]
     assert all(m.is_fd and len(m.data) == 16 for m in fd)

@@ -28,7 +28,8 @@ DRAIN_MAX_S = 30.0
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", metavar="DIR", help="folder for the capture files (default: none, with --decode)")
-    p.add_argument("--formats", default="log,asc,blf,csv", help="which files (default log,asc,blf,csv)")
+    p.add_argument("--formats", default="log,asc,blf,csv,mf4",
+                   help="which files (default log,asc,blf,csv,mf4; mf4, ASAM MDF4, is written from the blf at the end)")
     p.add_argument("--decode", action="store_true", help="print each frame decoded through the DBC")
     p.add_argument("--duration", type=_values.seconds(), metavar="S", help="stop after S seconds (default: at SIGTERM)")
     p.add_argument("--cpu", type=_values.cpu, metavar="N", help="pin the process to CPU N")
@@ -58,7 +59,9 @@ def run(args) -> int:
     set_realtime(0, args.cpu, args.nice)
     stop = Stop().install()
     bus = open_bus(_bus_options.spec(args))
-    cap = C.Capture(args.out, contract, formats) if args.out else None
+    # under hil run the supervisor writes capture.mf4 while it makes the summary (and from the blf of a capture
+    # that was killed): the capture stops at once
+    cap = C.Capture(args.out, contract, formats, mf4_at_close=not args.supervised) if args.out else None
     try:
         from hil.rig.startup import on_ready
 

@@ -127,7 +127,9 @@ def run(args) -> int:
         outcome["idle"] = {"mode": launch.idle_mode, "keepers": outcome.get("idle", [])}
         if show:
             print("\r" + " " * 40 + "\r", end="", file=sys.stderr)
+        mf4 = _mf4_beside(out)  # from the blf, while the summary is made (also where the capture was killed)
         s = _summarise(args, out, sc, config, table, bus, outcome)
+        mf4.join()
         state.completed, state.reason = s["completed"], s["reason"]
     if outcome.get("signal"):  # Ctrl-C or SIGTERM: the summary is written, the exit code says it was stopped
         return 128 + int(outcome["signal"])
@@ -182,6 +184,29 @@ def _launch(args, bus, plan) -> Launch:
     return Launch(plant_args, None if args.backend == "external" else ctrl_args, [*bus_args, *cap_cpu],
                   {"plant": plant_cpu, "controller": ctrl_cpu, "capture": cap_cpu}, server, node_faults,
                   idle_cpus, idle_mode)
+
+
+def _mf4_beside(out: pathlib.Path):
+    """A thread writing out/capture.mf4 from out/capture.blf (bus.capture.write_mf4); its part file goes with
+    the process on any exit."""
+    import atexit
+    import threading
+
+    from bus import capture as C
+
+    part = out / ".capture.mf4.part"
+    atexit.register(lambda: part.unlink(missing_ok=True))
+
+    def work():
+        try:
+            if (out / "capture.blf").exists():
+                C.write_mf4(out / "capture.blf", out / "capture.mf4")
+        except Exception as e:  # noqa: BLE001 - the run's other files stand; say why this one is missing
+            print(f"hil run: capture.mf4 not written: {type(e).__name__}: {e}", file=sys.stderr)
+
+    t = threading.Thread(target=work, name="mf4")
+    t.start()
+    return t
 
 
 def _summarise(args, out: pathlib.Path, sc, config, table, bus, outcome: dict) -> dict:
