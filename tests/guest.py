@@ -4,7 +4,9 @@ The host kernel here has no CAN; Debian's has (vcan as a module). The guest
 boots that kernel under QEMU (TCG, ``-cpu max``: numpy needs the newer
 instruction sets) with no network device, from a small initramfs (busybox
 and the virtio and 9p modules) that mounts the host's root read-only over
-virtio-9p (so that a clone under /tmp is there too), puts tmpfs on /run
+virtio-9p (``multidevs=remap``: the host's /proc, /sys and /dev are mount
+roots with the same inode number, and without the remap the guest took them
+for one directory, so its own /proc ended up under sysfs) (so that a clone under /tmp is there too), puts tmpfs on /run
 (TMPDIR=/run/tmp) and /dev/shm, loads can, can_raw and
 vcan, brings loopback up and runs one shell script as root in the host's
 tree, from a writable share (``/mnt``: the script, its output, its exit
@@ -40,7 +42,9 @@ $B mount -t devtmpfs dev /dev
 for m in MODULES; do $B insmod /lib/modules/$m.ko || echo "guest: insmod $m failed"; done
 $B mount -t 9p -o trans=virtio,version=9p2000.L,ro,cache=loose,msize=512000 hostroot /newroot || echo "guest: no root"
 $B mount -t 9p -o trans=virtio,version=9p2000.L,msize=512000 work /newroot/mnt || echo "guest: no work share"
-for d in proc sys dev; do $B mount --rbind /$d /newroot/$d; done
+$B mount -t proc proc /newroot/proc || echo "guest: no /proc"
+$B mount -t sysfs sys /newroot/sys || echo "guest: no /sys"
+$B mount -t devtmpfs dev /newroot/dev || echo "guest: no /dev"
 $B mount -t tmpfs run /newroot/run
 $B mkdir -p /newroot/run/tmp
 $B mkdir -p /newroot/dev/shm && $B mount -t tmpfs shm /newroot/dev/shm
@@ -129,7 +133,7 @@ def run(script: str, timeout_s: float = 900.0, memory_mb: int = 3072, cpus: int 
     argv = [QEMU, "-accel", "tcg", "-cpu", "max", "-m", str(memory_mb), "-smp", str(cpus), "-nographic",
             "-no-reboot", "-nic", "none", "-monitor", "none", "-serial", f"file:{work / 'console.txt'}",
             "-kernel", str(image), "-initrd", str(ramfs), "-append", "console=ttyS0 quiet panic=-1",
-            "-fsdev", "local,id=r,path=/,security_model=none,readonly=on",
+            "-fsdev", "local,id=r,path=/,security_model=none,readonly=on,multidevs=remap",
             "-device", "virtio-9p-pci,fsdev=r,mount_tag=hostroot",
             "-fsdev", f"local,id=w,path={work},security_model=none",
             "-device", "virtio-9p-pci,fsdev=w,mount_tag=work"]

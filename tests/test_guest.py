@@ -26,10 +26,10 @@ def test_socketcan_suite_in_a_guest(tmp_path):
     script = (f"cd {ROOT} && .venv/bin/python -m pytest -q -p no:cacheprovider -p no:randomly "
               f"tests/test_socketcan.py 'tests/test_bus.py::test_socketcan_vcan_round_trip' "
               f"--junitxml /mnt/junit.xml -o junit_family=xunit2\n")
-    code, output, wall_s = guest.run(script, work=work)
+    code, output, wall_s = guest.run(script, work=work, timeout_s=720)
     from junitparser import JUnitXml
 
-    assert (work / "junit.xml").exists(), output[-3000:]
+    assert (work / "junit.xml").exists(), output[-3000:] + (work / "console.txt").read_text(errors="replace")[-2000:]
     suites = list(JUnitXml.fromfile(str(work / "junit.xml")))
     cases = [c for s in suites for c in s]
     assert code == 0 and len(cases) == 3, output[-3000:]

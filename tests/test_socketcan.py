@@ -8,6 +8,7 @@ real-time figures."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -49,13 +50,22 @@ def _frames(path):
     return [(round(m.timestamp * 1e6), m.arbitration_id, bytes(m.data)) for m in can.CanutilsLogReader(str(path))]
 
 
-def _wait_for_syncs(path, n: int, timeout_s: float) -> None:
+def _wait_for_syncs(path, n: int, timeout_s: float, proc=None) -> None:
+    """Until ``path`` holds n frames; an error as soon as ``proc`` (the rig) has ended without them, naming
+    what its nodes said."""
     end = time.time() + timeout_s
     while time.time() < end:
         if path.exists() and path.read_text(errors="replace").count("#") >= n:
             return
+        if proc is not None and proc.poll() is not None:
+            break
         time.sleep(0.2)
-    raise AssertionError(f"{path}: no frames within {timeout_s:g} s")
+    said = {f.name: f.read_text(errors="replace")[-800:] for f in sorted(path.parent.glob("*.stderr"))}
+    with contextlib.suppress(OSError, ValueError):
+        said["reason"] = json.loads((path.parent / "summary.json").read_text())["reason"]
+    raise AssertionError(f"{path}: not {n} frames within {timeout_s:g} s (the rig "
+                         f"{'ended, exit ' + str(proc.returncode) if proc is not None and proc.poll() is not None else 'still running'}); "
+                         f"files {sorted(f.name for f in path.parent.glob('*'))}; {said}")
 
 
 def test_rig_over_vcan_beside_candump_a_joining_capture_and_foreign_traffic(tmp_path):
@@ -80,7 +90,7 @@ def test_rig_over_vcan_beside_candump_a_joining_capture_and_foreign_traffic(tmp_
                             "--out", str(out), "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     others = []
     try:
-        _wait_for_syncs(out / "capture.log", 20, 600)  # the rig runs: the foreign traffic now, for 4 s
+        _wait_for_syncs(out / "capture.log", 20, 400, rig)  # the rig runs: the foreign traffic now, for 4 s
         others.append(subprocess.Popen(["cangen", "vcan0", "-I", f"{FOREIGN_ID:X}", "-L", "8", "-g", "40", "-n",
                                         "100"]))
         others.append(subprocess.Popen(["cangen", "vcan0", "-f", "-I", f"{FD_ID:X}", "-L", "16", "-g", "80", "-n",
