@@ -88,6 +88,11 @@ class RunSpec:
 
         return self.table.gains if self.table is not None else np.hstack([paper.K_LQR, paper.K_I])
 
+    @property
+    def applied_gains(self) -> np.ndarray:
+        """The gains the firmware applies: the table converted to the point's format (its quantization)."""
+        return self.gains if self.table is None else G.convert(self.table, self.config.fmt).gains
+
 
 DEFAULT_FORMAT = "q31"
 DEFAULT_PERIOD_S = 0.001
@@ -231,8 +236,7 @@ def run_point(spec: RunSpec, plant) -> dict:
                     "controller_safe_ticks", "controller_joint_faults", "controller_drive_faults",
                     "plant_commands_rejected", "plant_ticks_at_zero_current"):
             out[key] = 0
-    applied = spec.gains if spec.table is None else G.convert(spec.table, cfg.fmt).gains
-    out["spectral_radius"] = spectral_radius(applied, cfg, latency)
+    out["spectral_radius"] = spectral_radius(spec.applied_gains, cfg, latency)
     return out
 
 

@@ -103,7 +103,6 @@ def run_lockstep(case, plant=None, trace: bool | None = None, radius: bool | Non
     """Run a case in virtual time: (its spec, its :class:`hil.testing.signals.Series`, what the run said).
     ``trace``: record the controller's side (default: where an assertion names it); ``radius``: compute the
     spectral radius (default: where a stable assertion needs it)."""
-    from firmware_model import gains as G
     from hil import spec as P
     from hil import sweep as W
     from hil.lockstep import TickTrace
@@ -118,8 +117,7 @@ def run_lockstep(case, plant=None, trace: bool | None = None, radius: bool | Non
     run_s = time.perf_counter() - t0
     rho = None
     if any(a.kind == "stable" for a in case.asserts) if radius is None else radius:
-        applied = spec.gains if spec.table is None else G.convert(spec.table, spec.config.fmt).gains
-        rho = P.spectral_radius(applied, spec.config, _effective_latency(spec, lr))
+        rho = P.spectral_radius(spec.applied_gains, spec.config, _effective_latency(spec, lr))
     series = S.from_loop(lr, spec.config.period_s, trace, rho)
     info = {"engine": getattr(lr, "engine", "python"), "run_s": run_s, "ticks": len(series),
             "diverged_at_s": lr.diverged_at_s}
@@ -308,13 +306,12 @@ def run_rig(case, folder: pathlib.Path, rig_args: list[str] | None = None, plots
         r.update(target="rig", run=info)
         return r
     if any(a.kind == "stable" for a in case.asserts):
-        from firmware_model import gains as G
-        from hil import spec as P
-        from hil.loop import DIVERGED_RAD
         import numpy as np
 
-        applied = spec.gains if spec.table is None else G.convert(spec.table, spec.config.fmt).gains
-        series.spectral_radius = P.spectral_radius(applied, spec.config, spec.config.latency_ticks)
+        from hil import spec as P
+        from hil.loop import DIVERGED_RAD
+
+        series.spectral_radius = P.spectral_radius(spec.applied_gains, spec.config, spec.config.latency_ticks)
         errs = np.abs(np.column_stack([series[f"{e}_error_rad"] for e in S.ELEMENTS]))
         bad = np.flatnonzero(~np.all(np.isfinite(errs) & (errs < DIVERGED_RAD), axis=1))
         series.diverged_at_s = float(series.t_s[bad[0]]) if bad.size else (

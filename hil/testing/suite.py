@@ -412,22 +412,25 @@ def _sweep_of(s: dict, matrix: dict, path, text, start, line_in, err):
     return sweep, sc_ref, gains_ref
 
 
+def _misfit(a, spec, target: str) -> str | None:
+    """Why assertion ``a`` cannot be checked on ``target`` (None: it can)."""
+    missing = sorted(a.signals() - S.available(target, spec.bitrate))
+    if missing:
+        return (f"{', '.join(missing)} {'is' if len(missing) == 1 else 'are'} not a signal of the {target} target "
+                f"(targets = [...] to run it elsewhere; hil test --signals)")
+    if a.kind == "frame_cycle" and target == "lockstep" and not spec.bitrate:
+        return "a frame's cycle needs a timed bus in lock-step (set bitrate) or targets = [\"rig\"]"
+    return None
+
+
 def _fits(case: Case, spec, target: str) -> bool:
-    have = S.available(target, spec.bitrate)
-    return all(a.signals() <= have and not (a.kind == "frame_cycle" and target == "lockstep" and not spec.bitrate)
-               for a in case.asserts)
+    return all(_misfit(a, spec, target) is None for a in case.asserts)
 
 
 def _check_signals(case: Case, spec, err, start, line_in) -> None:
     """Every signal an assertion names must be one the case's targets give."""
     for target in case.targets:
-        have = S.available(target, spec.bitrate)
         for a in case.asserts:
-            missing = sorted(a.signals() - have)
-            if missing:
-                raise err(start, "case.assert", f"case {case.id}: {a.label}: {', '.join(missing)} "
-                          f"{'is' if len(missing) == 1 else 'are'} not a signal of the {target} target "
-                          f"(targets = [...] to run it elsewhere; hil test --signals)")
-            if a.kind == "frame_cycle" and target == "lockstep" and not spec.bitrate:
-                raise err(start, "case.assert", f"case {case.id}: {a.label}: a frame's cycle needs a timed bus in "
-                          f"lock-step (set bitrate) or targets = [\"rig\"]")
+            why = _misfit(a, spec, target)
+            if why:
+                raise err(start, "case.assert", f"case {case.id}: {a.label}: {why}")
