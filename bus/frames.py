@@ -120,7 +120,11 @@ class Contract:
         self.specs: dict[str, FrameSpec] = {}
         self._by_id: dict[int, tuple] = {}
         self._encoders: dict[str, tuple] = {}
+        self.xcp_ids: dict[str, int] = {}  # XCP_CMD, XCP_RES: the XCP slave's default IDs, outside the framing
         for m in self.db.messages:
+            if m.name.startswith("XCP_"):
+                self.xcp_ids[m.name] = m.frame_id
+                continue
             names = [s.name for s in m.signals]
             if names[:2] != ["crc", "alive"] or m.signals[0].start != 0 or m.signals[1].start != 8:
                 raise FrameError(f"{self.path}: frame {m.name}: byte 0 must be 'crc' and bits 8..11 'alive'")

@@ -59,6 +59,21 @@ class Backend(abc.ABC):
         the integrators kept. A controller that owns its own node (a board on
         the bus) re-arms itself: nothing to do here."""
 
+    table = None  # the gain table it was given (None: bare float64 gains)
+
+    def check_gains(self, table) -> str | None:
+        """None if the back-end can switch to this gain table, else why not."""
+        return f"the {self.name} back-end cannot take another gain table"
+
+    def set_gains(self, table) -> None:
+        """Another gain table from the next tick on, the integrators carried
+        over (:func:`firmware_model.firmware.carried_integrators`)."""
+        raise NotImplementedError(self.check_gains(table))
+
+    def state_words(self) -> list[int]:
+        """The last tick's state vector as 32-bit words (XCP measurement)."""
+        return [0] * 10
+
     def events(self) -> tuple[int, int, int, int] | None:
         """Counts since reset of (commands clipped at I_max, integrator clamps,
         saturated state conversions, overflowed products), what the status

@@ -22,7 +22,7 @@ LIBRARY = ROOT / "build" / "libflexarm_fw.so"
 C_DIR = pathlib.Path(__file__).resolve().parent / "c"
 # what the library is built from (the frame codecs are generated from the DBC)
 SOURCES = [C_DIR / "flexarm_fw.c", C_DIR / "flexarm_fw.h", C_DIR / "fa_dsp.h", C_DIR / "fa_node.c", C_DIR / "fa_node.h",
-           ROOT / "bus" / "flexarm.dbc", ROOT / "bus" / "c_glue.py"]
+           C_DIR / "fa_xcp.c", C_DIR / "fa_xcp.h", ROOT / "bus" / "flexarm.dbc", ROOT / "bus" / "c_glue.py"]
 FORMAT_CODE = {name: f.c_code for name, f in number_formats.REGISTRY.items()}  # fa_format_t
 
 _I32_4 = ctypes.c_int32 * 4
@@ -118,6 +118,15 @@ def load_library(path: pathlib.Path = LIBRARY):
     lib.fa_node_reset.restype = None
     lib.fa_node_status.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
     lib.fa_node_heartbeat.argtypes = [ctypes.c_void_p, ctypes.c_uint8, ctypes.c_void_p]
+    lib.fa_fw_set_gains.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int32, ctypes.c_int32]
+    lib.fa_fw_set_gains.restype = None
+    lib.fa_fw_state_words.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
+    lib.fa_fw_state_words.restype = None
+    lib.fa_node_xcp_setup.argtypes = [ctypes.c_void_p, ctypes.c_uint32, ctypes.c_uint32, ctypes.c_char_p,
+                                      ctypes.c_uint32]
+    lib.fa_node_xcp_setup.restype = ctypes.c_int
+    lib.fa_node_xcp_state.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
+    lib.fa_node_xcp_state.restype = None
     lib.fa_frame_crc.argtypes = [ctypes.c_uint32, ctypes.c_char_p, ctypes.c_uint8]
     lib.fa_frame_crc.restype = ctypes.c_uint8
     lib.fa_frame_unpack_values.argtypes = [ctypes.c_uint32, ctypes.c_char_p, ctypes.c_uint8, ctypes.c_void_p]
@@ -169,6 +178,33 @@ def config_struct(py: Firmware) -> FwConfig:
         cfg.z_limit_rad_s, cfg.i_max_a = c.integrator_limit_rad_s, c.io.i_max_a
         cfg.dac_codes_per_a = 2.0 ** (c.io.dac_bits - 1) / c.io.i_max_a
     return cfg
+
+
+K_FIXED = (ctypes.c_int32 * 10) * 2
+K_FLOAT = (ctypes.c_double * 10) * 2
+
+
+def gain_switch(py: Firmware, table) -> tuple[bytes, bytes, int, int]:
+    """``fa_fw_set_gains``'s arguments (the integers and the doubles of K, the
+    output shift, the shift change) for a switch from the table ``py`` holds
+    the constants of to ``table``; ``py`` holds the new table's from then on."""
+    problem = py.check_gains(table)
+    if problem is not None:
+        raise CReferenceError(problem)
+    rows, out_scale, shift = py._gain_constants(table)
+    fixed = py.config.fmt in ("q31", "q15")
+    kq, kf = K_FIXED(), K_FLOAT()
+    for i in range(2):
+        for j in range(10):
+            if fixed:
+                kq[i][j] = rows[i][j]
+            else:
+                kf[i][j] = float(rows[i][j])
+    change = py._shift - shift
+    py._k_rows, py._shift = rows, shift
+    if fixed:
+        py._out_scale = out_scale
+    return bytes(kq), bytes(kf), out_scale[1] if fixed else 0, change
 
 
 def _c_value(v) -> str:
@@ -262,6 +298,22 @@ class CFirmware(Backend):
         self._tick_c(*self._args)
         return self._codes[0], self._codes[1]
 
+    @property
+    def table(self):
+        return self._py.table
+
+    def check_gains(self, table) -> str | None:
+        return self._py.check_gains(table)
+
+    def set_gains(self, table) -> None:
+        kq, kf, out_shift, change = gain_switch(self._py, table)
+        self._lib.fa_fw_set_gains(self._state, kq, kf, out_shift, change)
+
+    def state_words(self) -> list[int]:
+        w = (ctypes.c_uint32 * 10)()
+        self._lib.fa_fw_state_words(self._state, w)
+        return list(w)
+
     def events(self) -> tuple[int, int, int, int]:
         """What the status frame's flags report on the MCU: clipped commands and
         integrator clamps; the state saturations and overflows it does not count
@@ -283,6 +335,16 @@ class Frame(ctypes.Structure):
     _fields_ = [("id", ctypes.c_uint32), ("len", ctypes.c_uint8), ("data", ctypes.c_uint8 * 8)]
 
 
+MAX_OUT = 10  # fa_node.h FA_NODE_MAX_OUT: FA_CMD, FA_STATUS and up to FA_XCP_MAX_ODT DTOs
+
+
+def table_bytes(table) -> bytes:
+    """The .bin of the table a node starts with: its XCP calibration segment (b"": none)."""
+    from firmware_model.gains import to_binary
+
+    return to_binary(table) if table is not None else b""
+
+
 class CNode:
     """The C controller node (``fa_node.c``): ``on_frame(id, data)`` returns the
     frames to send, as :class:`firmware_model.node.ControllerNode` does, with
@@ -291,21 +353,26 @@ class CNode:
     name = "c"
     has_stats = True
 
-    def __init__(self, config: FirmwareConfig, gains, theta1_rad: float = 0.0, theta2_rad: float = 0.0):
+    def __init__(self, config: FirmwareConfig, gains, theta1_rad: float = 0.0, theta2_rad: float = 0.0,
+                 xcp_ids: tuple[int, int] = (0x7F0, 0x7F1)):
         self._lib = load_library()
         self._py = Firmware(config, gains, theta1_rad, theta2_rad)
         self.config = config
         self._node = ctypes.create_string_buffer(self._lib.fa_node_size())
-        self._out = (Frame * 2)()
+        self._out = (Frame * MAX_OUT)()
         self._rx = self._lib.fa_node_rx
+        self._xcp_ids = xcp_ids
         self.set_reference(theta1_rad, theta2_rad)
 
     def set_reference(self, theta1_rad: float, theta2_rad: float) -> None:
-        """New set points (also resets the node, as fa_node_init does)."""
+        """New set points (also resets the node, as fa_node_init does, and its XCP slave)."""
         self._py.set_reference(theta1_rad, theta2_rad)
         self._cfg = config_struct(self._py)
         if self._lib.fa_node_init(self._node, ctypes.byref(self._cfg)) != 0:
             raise CReferenceError(f"fa_node_init rejected format {self.config.fmt}")
+        table = table_bytes(self._py.table)
+        if self._lib.fa_node_xcp_setup(self._node, *self._xcp_ids, table, len(table)) != 0:
+            raise CReferenceError("fa_node_xcp_setup rejected the gain table")
 
     def reset(self) -> None:
         self._lib.fa_node_reset(self._node)
@@ -345,7 +412,12 @@ class CNode:
         return {"ticks": ticks, "rx_errors": rx_errors, "lost_frames": lost, "missed_ticks": missed,
                 "overruns": overruns, "held_ticks": held, "safe_ticks": safe, "safe_entries": entries,
                 "implausible": implausible, "joint_faults": joint, "drive_faults": drive,
-                "mode": MODE_NAMES.get(mode, str(mode)), "node": "c"}
+                "mode": MODE_NAMES.get(mode, str(mode)), **self.xcp_state(), "node": "c"}
+
+    def xcp_state(self) -> dict:
+        s = (ctypes.c_uint32 * 2)()
+        self._lib.fa_node_xcp_state(self._node, s)
+        return {"ecu_page": s[0], "switch_tick": s[1]}
 
     def status_frame(self) -> tuple[int, bytes]:
         f = Frame()

@@ -285,19 +285,12 @@ class Firmware(Backend):
             self._alpha = fx.to_q31(c.filter_alpha)
             self._period = fx.to_q31(c.period_s)
             self._z_limit = fx.to_q31(c.integrator_limit_rad_s / fs)
-            shift = self.table.shift
-            factor = 2.0 ** (shift + c.state_full_scale_log2) / io.i_max_a
-            self._k_rows = [[int(v) for v in row] for row in self.table.raw]
-            try:
-                self._out_scale = (fx.scale_constant_q31 if c.fmt == "q31" else fx.scale_constant_q15)(factor)
-            except ValueError as e:
-                raise FirmwareConfigError(f"i_max_a: {io.i_max_a:g} A with a table shift of {shift} cannot be "
-                                          f"scaled in {c.fmt} ({e})") from None
+            self._k_rows, self._out_scale, self._shift = self._gain_constants(self.table)
             self._dac_shift = (32 if c.fmt == "q31" else 16) - io.dac_bits
         else:
             f = np.float32 if c.fmt == "float32" else float
             self._f = f
-            self._k_rows = [[f(v) for v in row] for row in (self.table.raw if c.fmt == "float32" else self.k)]
+            self._k_rows, _, self._shift = self._gain_constants(self.table if self.table is not None else self.k)
             self._angle_lsb = [f(l) for l in lsb]
             self._rate_lsb = f(io.rate_lsb_rad_s)
             self._diff_lsb = [f(l / c.period_s) for l in lsb]
@@ -308,6 +301,66 @@ class Firmware(Backend):
             self._dac_per_a = f(2.0 ** (io.dac_bits - 1) / io.i_max_a)
             self._dac_lo, self._dac_hi = -(1 << (io.dac_bits - 1)), (1 << (io.dac_bits - 1)) - 1
             self._zero = f(0.0)
+
+    def _gain_constants(self, gains) -> tuple[list, tuple[int, int] | None, int]:
+        """(rows of K as the tick multiplies them, the output scaling, the table's
+        shift) of a gain table (or, for float64, a 2 x 10 array)."""
+        c, io = self.config, self.config.io
+        if c.fmt in ("q31", "q15"):
+            factor = 2.0 ** (gains.shift + c.state_full_scale_log2) / io.i_max_a
+            try:
+                out_scale = (fx.scale_constant_q31 if c.fmt == "q31" else fx.scale_constant_q15)(factor)
+            except ValueError as e:
+                raise FirmwareConfigError(f"i_max_a: {io.i_max_a:g} A with a table shift of {gains.shift} cannot "
+                                          f"be scaled in {c.fmt} ({e})") from None
+            return [[int(v) for v in row] for row in gains.raw], out_scale, gains.shift
+        f = np.float32 if c.fmt == "float32" else float
+        if isinstance(gains, GainTable):
+            gains = gains.raw if c.fmt == "float32" else gains.gains
+        return [[f(v) for v in row] for row in gains], None, 0
+
+    def set_gains(self, table: GainTable) -> None:
+        """Another gain table, from the next tick on; that tick carries the
+        integrators over so that the command does not jump
+        (:func:`carried_integrators`, docs/XCP.md)."""
+        if self.config.fmt not in (table.fmt, "float64") or (self.table is not None and table.fmt != self.table.fmt):
+            raise FirmwareConfigError(f"format: the firmware runs {self.table.fmt if self.table else 'float64'} "
+                                      f"tables, not {table.fmt}")
+        self._pending = self._gain_constants(table)
+
+    def check_gains(self, table: GainTable) -> str | None:
+        """None if this firmware can run the table from the next tick, else why not."""
+        if table.fmt != (self.table.fmt if self.table is not None else table.fmt):
+            return f"format {table.fmt}, the firmware runs {self.table.fmt}"
+        try:
+            self._gain_constants(table)
+        except FirmwareConfigError as e:
+            return str(e)
+        return None
+
+    def state_words(self) -> list[int]:
+        """The last tick's state vector as 32-bit words: q31 fractions, or the
+        float32 bits of the state (rounded to single in float64)."""
+        if self.config.fmt in ("q31", "q15"):
+            return [v & 0xFFFFFFFF for v in self.state]
+        with np.errstate(over="ignore"):
+            return np.asarray(self.state, dtype=np.float32).view(np.uint32).tolist()
+
+    def _switch_gains(self, s: list) -> None:
+        """At a tick whose state s is formed, before the product: the pending
+        gains, with the integrators carried over (s[8], s[9] and z)."""
+        rows, out_scale, shift = self._pending
+        self._pending = None
+        fixed = self.config.fmt in ("q31", "q15")
+        z = carried_integrators(self._k_rows, self._shift, rows, shift, s, self._z_limit, fixed)
+        if z is not None:
+            if not fixed:
+                z = [self._f(v) for v in z]
+            s[8], s[9] = z
+            self.z = list(z)
+        self._k_rows, self._shift = rows, shift
+        if fixed:
+            self._out_scale = out_scale
 
     def set_reference(self, theta1_rad: float, theta2_rad: float) -> None:
         """The link set points (the motors' are the same angles)."""
@@ -327,6 +380,8 @@ class Firmware(Backend):
         self.v_filt = [zero] * 4
         self.prev_counts: list[int] | None = None
         self.stats = TickStats()
+        self.state = [zero] * 10  # the last tick's state vector, as it was multiplied (read over XCP)
+        self._pending = None
 
     def rearm(self) -> None:
         """Leaving a safe state: estimator unprimed, velocity filters at zero,
@@ -377,6 +432,9 @@ class Firmware(Backend):
                     sat += 1
             self.prev_counts = list(counts)
         s[8], s[9] = self.z
+        if self._pending is not None:
+            self._switch_gains(s)
+        self.state = s
         st.state_saturations += sat
         st.peak_state_frac = max(st.peak_state_frac, max(abs(v) for v in s) / 2.0 ** 31)
 
@@ -428,6 +486,9 @@ class Firmware(Backend):
                 s[2 * j + 1] = vf[j]
             self.prev_counts = list(counts)
         s[8], s[9] = self.z
+        if self._pending is not None:
+            self._switch_gains(s)
+        self.state = s
         out = []
         i_max = self._i_max
         for row in self._k_rows:
@@ -448,3 +509,37 @@ class Firmware(Backend):
                 z = lim if z > lim else -lim
             self.z[i] = z
         return out[0], out[1]
+
+
+def carried_integrators(k_old, shift_old: int, k_new, shift_new: int, s, limit, fixed: bool):
+    """The integrator states that make the new gains command what the old ones
+    do for the state ``s`` of this tick (docs/XCP.md): with K = raw 2^shift,
+    solve K_new[:, 8:] z = 2^(shift_old - shift_new) K_old s - K_new[:, :8] s[:8]
+    by Cramer's rule, every operation in IEEE double in this order (fa_fw.c
+    does the same, so that the C tick and the Cortex-M4 give the same bits),
+    then clamp to the anti-windup limit and, in fixed point, round half up.
+    None where K_new's integrator block is singular: the integrators are kept."""
+    scale = 2.0 ** (shift_old - shift_new)
+    r = []
+    for i in range(2):
+        acc = 0.0
+        for j in range(10):
+            acc = acc + float(k_old[i][j]) * float(s[j])
+        acc = acc * scale
+        for j in range(8):
+            acc = acc - float(k_new[i][j]) * float(s[j])
+        r.append(acc)
+    a, b = float(k_new[0][8]), float(k_new[0][9])
+    c, d = float(k_new[1][8]), float(k_new[1][9])
+    det = a * d - b * c
+    if det == 0.0:
+        return None
+    z = [(d * r[0] - b * r[1]) / det, (a * r[1] - c * r[0]) / det]
+    lim = float(limit)
+    out = []
+    for v in z:
+        if not math.isfinite(v):
+            return None
+        v = lim if v > lim else -lim if v < -lim else v
+        out.append(math.floor(v + 0.5) if fixed else v)
+    return out

@@ -244,6 +244,11 @@ def _check(t: GainTable, path, crc: int | None) -> GainTable:
     return t
 
 
+def read_binary(data: bytes, name: str) -> GainTable:
+    """A table from the bytes of a ``.bin`` (a calibration page, ``name`` in the errors)."""
+    return _from_binary(bytes(data), name)
+
+
 def _from_binary(data: bytes, path) -> GainTable:
     if len(data) < HEADER.size + 4:
         raise GainTableError(f"{path}: {len(data)} bytes, too short for a gain table")

@@ -47,6 +47,12 @@ returns the frames to send in answer (a command, and every
    waiting for its controller) after the node has ticked starts a new
    session: the node resets as at power-on (:meth:`reset`), so that a
    controller kept running between plant runs starts each as the first.
+   The calibration (the XCP pages and the page the loop runs) outlives a
+   session, as RAM pages outlive a plant run on an ECU;
+9. XCP (:mod:`firmware_model.xcp`): CMD frames to the slave's ID are
+   answered at once; a page switch takes effect at the next tick that runs
+   the controller; after each tick the running DAQ lists send their ODTs,
+   after the command and status frames.
 
 The node knows no clock: the process around it (``hil controller``) adds
 the modelled latency and sends the heartbeat.
@@ -54,7 +60,10 @@ the modelled latency and sends the heartbeat.
 
 from __future__ import annotations
 
+from bus import formats as number_formats
 from bus import frames as F
+from firmware_model import gains as G
+from firmware_model import xcp as X
 from firmware_model.firmware import JOINT_HISTORY, JOINT_K_Q, JOINT_Q
 
 DEFLECTION_MAX = 1 << 28  # counts: a larger measured deflection is taken as this (and is a joint fault)
@@ -66,7 +75,7 @@ DRIVE_WINDOW = 8  # a read-back may match the commands up to this many older tha
 
 
 class ControllerNode:
-    def __init__(self, contract: F.Contract, backend):
+    def __init__(self, contract: F.Contract, backend, xcp_ids: tuple[int, int] = (X.RX_ID, X.TX_ID)):
         self.contract = contract
         self.backend = backend
         config = backend.config
@@ -74,7 +83,35 @@ class ControllerNode:
         self.max_steps = config.max_count_steps
         self.joint = config.joint_check
         self.drive_tolerance, self.drive_ticks = config.drive_tolerance_codes, config.drive_check_ticks
+        table = backend.table
+        self.xcp = X.XcpSlave(G.to_binary(table) if table is not None else b"", self._page_problem, self._measure,
+                              *xcp_ids)
         self.reset()
+
+    def _page_problem(self, data: bytes) -> str | None:
+        """None if the node can run the table a calibration page holds, else why not."""
+        try:
+            t = G.read_binary(data, "page")
+        except G.GainTableError as e:
+            return str(e)
+        ref = self.backend.table
+        if t.fmt != ref.fmt or t.period_us != ref.period_us:
+            return f"page: a {t.fmt} table of {t.period_us} us, the node runs {ref.fmt} at {ref.period_us} us"
+        return self.backend.check_gains(t)
+
+    def _measure(self) -> bytes:
+        """The XCP measurement block now (firmware_model.xcp.MEAS_FIELDS)."""
+        x = self.xcp
+        c1, c2 = self.history[self.history_pos]
+        return X.MEAS.pack(self.fw_tick & 0xFFFFFFFF, self.mode, x.ecu_page, x.xcp_page, self._format_code, c1, c2,
+                           *(c if -(1 << 31) <= c < (1 << 31) else ((c + (1 << 31)) % (1 << 32)) - (1 << 31)
+                             for c in self.counts),
+                           *self.backend.state_words(), self.rx_errors & 0xFFFFFFFF, self.safe_entries & 0xFFFFFFFF,
+                           x.switch_tick & 0xFFFFFFFF)
+
+    @property
+    def _format_code(self) -> int:
+        return number_formats.REGISTRY[self.config.fmt].c_code
 
     @property
     def name(self) -> str:
@@ -120,6 +157,8 @@ class ControllerNode:
 
     # -- frames in -------------------------------------------------------------------------------------
     def on_frame(self, frame_id: int, data: bytes) -> list[tuple[int, bytes]]:
+        if frame_id == self.xcp.rx_id:
+            return self.xcp.on_command(bytes(data))
         name = self.contract.name_of(frame_id)
         if name is None or self.contract.spec(name).sender != "PLANT":
             return []  # not ours to act on (our own frames, the other node's heartbeat is watched elsewhere)
@@ -231,6 +270,10 @@ class ControllerNode:
             if sync["rates"]:
                 rl, rm = words[F.RATE_LINK][1], words[F.RATE_MOTOR][1]
                 rates = [rl["rate1"], rl["rate2"], rm["rate3"], rm["rate4"]]
+            page = self.xcp.take_pending()
+            if page is not None:  # the switch, at this tick's boundary: the page runs from this tick on
+                self.backend.set_gains(G.read_binary(page, "page"))
+                self.xcp.switch_tick = self.fw_tick + 1
             code1, code2 = self.backend.tick(counts, rates)
             self.mode = F.MODES["run"]
             if worst:
@@ -246,6 +289,8 @@ class ControllerNode:
         self._note_stats()
         if self.fw_tick % F.STATUS_EVERY_TICKS == 0:
             out.append(self.status_frame())
+        if self.xcp.daq:
+            out.extend(self.xcp.daq_frames(self.fw_tick))
         return out
 
     @property
@@ -343,4 +388,4 @@ class ControllerNode:
                 "missed_ticks": self.missed_ticks, "overruns": self.overruns, "held_ticks": self.held_ticks,
                 "safe_ticks": self.safe_ticks, "safe_entries": self.safe_entries, "implausible": self.implausible,
                 "joint_faults": self.joint_faults, "drive_faults": self.drive_faults, "mode": F.MODE_NAMES[self.mode],
-                "node": "python"}
+                "ecu_page": self.xcp.ecu_page, "switch_tick": self.xcp.switch_tick, "node": "python"}

@@ -39,7 +39,7 @@ IMAGE = ROOT / "build" / "arm" / "flexarm_fw.elf"
 ARM_DIR = pathlib.Path(__file__).resolve().parent / "arm"
 C_DIR = pathlib.Path(__file__).resolve().parent / "c"
 SOURCES = [C_DIR / "flexarm_fw.c", C_DIR / "flexarm_fw.h", C_DIR / "fa_dsp.h", C_DIR / "fa_node.c", C_DIR / "fa_node.h",
-           ARM_DIR / "stm32f4.ld", ARM_DIR / "startup.c", ROOT / "bus" / "flexarm.dbc", ROOT / "bus" / "c_glue.py"]
+           C_DIR / "fa_xcp.c", C_DIR / "fa_xcp.h", ARM_DIR / "stm32f4.ld", ARM_DIR / "startup.c", ROOT / "bus" / "flexarm.dbc", ROOT / "bus" / "c_glue.py"]
 # the entry points whose worst-case stack `make firmware-arm` reports
 ENTRY_POINTS = ("fa_fw_tick", "fa_node_rx", "fa_fw_init")
 # where a call returns to: a halfword of the STM32F4's system memory (boot ROM), never executed
@@ -375,6 +375,7 @@ class PilFirmware(_OnTarget, Backend):
         self._state = self.core.alloc(self.core.call("fa_fw_state_size"))
         self._io = self.core.alloc(40)  # counts[4], rates[4], codes[2]
         self._events = self.core.alloc(8, 4)
+        self._scratch_words = self.core.alloc(40, 4)
         self._pack = struct.Struct("<8i").pack
         self._unpack = struct.Struct("<2i").unpack
         self._last_rates = (0, 0, 0, 0)
@@ -406,6 +407,26 @@ class PilFirmware(_OnTarget, Backend):
         a, b = struct.unpack("<2I", self.core.read(self._events, 8))
         return a, b, 0, 0
 
+    @property
+    def table(self):
+        return self._py.table
+
+    def check_gains(self, table) -> str | None:
+        return self._py.check_gains(table)
+
+    def set_gains(self, table) -> None:
+        from firmware_model.cref import gain_switch
+
+        kq, kf, out_shift, change = gain_switch(self._py, table)
+        if not hasattr(self, "_gains_at"):
+            self._gains_at = self.core.alloc(len(kq) + len(kf))
+        self.core.write(self._gains_at, kq + kf)
+        self.core.call("fa_fw_set_gains", self._state, self._gains_at, self._gains_at + len(kq), out_shift, change)
+
+    def state_words(self) -> list[int]:
+        self.core.call("fa_fw_state_words", self._state, self._scratch_words)
+        return list(struct.unpack("<10I", self.core.read(self._scratch_words, 40)))
+
 
 class PilNode(_OnTarget):
     """The controller node (``fa_node_rx``) on the emulated core, the interface
@@ -415,12 +436,19 @@ class PilNode(_OnTarget):
     _FRAME = struct.Struct("<IB8s3x")  # fa_frame_t: id, len, data[8], padded to 16 bytes
 
     def __init__(self, config: FirmwareConfig, gains, theta1_rad: float = 0.0, theta2_rad: float = 0.0,
-                 image: ArmImage | None = None):
+                 image: ArmImage | None = None, xcp_ids: tuple[int, int] = (0x7F0, 0x7F1)):
+        from firmware_model.cref import MAX_OUT, table_bytes
+
         self._open(config, gains, theta1_rad, theta2_rad, image)
         self._node = self.core.alloc(self.core.call("fa_node_size"))
         self._rx = self.core.alloc(8, 4)
-        self._out = self.core.alloc(2 * self._FRAME.size, 4)
+        self._out = self.core.alloc(MAX_OUT * self._FRAME.size, 4)
         self._scratch = self.core.alloc(64, 4)
+        self._xcp_ids = xcp_ids
+        table = table_bytes(self._py.table)
+        self._table_at = self.core.alloc(max(len(table), 4), 4)
+        self.core.write(self._table_at, table)
+        self._table_len = len(table)
         self.set_reference(theta1_rad, theta2_rad)
         self._warm_up()
         self.set_reference(theta1_rad, theta2_rad)  # power-on state again
@@ -440,8 +468,10 @@ class PilNode(_OnTarget):
         self.heartbeat_frame(1)
 
     def set_reference(self, theta1_rad: float, theta2_rad: float) -> None:
-        """New set points (also resets the node, as fa_node_init does)."""
+        """New set points (also resets the node, as fa_node_init does, and its XCP slave)."""
         self._initialise(theta1_rad, theta2_rad, "fa_node_init", self._node)
+        if self.core.call("fa_node_xcp_setup", self._node, *self._xcp_ids, self._table_at, self._table_len):
+            raise PilError("fa_node_xcp_setup rejected the gain table")
 
     def reset(self) -> None:
         self.core.call("fa_node_reset", self._node)
@@ -486,8 +516,13 @@ class PilNode(_OnTarget):
         return {"ticks": ticks, "rx_errors": rx_errors, "lost_frames": lost, "missed_ticks": missed,
                 "overruns": overruns, "held_ticks": held, "safe_ticks": safe, "safe_entries": entries,
                 "implausible": implausible, "joint_faults": joint, "drive_faults": drive,
-                "mode": MODE_NAMES.get(mode, str(mode)),
+                "mode": MODE_NAMES.get(mode, str(mode)), **self.xcp_state(),
                 "node": "pil"}
+
+    def xcp_state(self) -> dict:
+        self.core.call("fa_node_xcp_state", self._node, self._scratch)
+        page, tick = struct.unpack("<2I", self.core.read(self._scratch, 8))
+        return {"ecu_page": page, "switch_tick": tick}
 
     def status_frame(self) -> tuple[int, bytes]:
         self.core.call("fa_node_status", self._node, self._scratch)

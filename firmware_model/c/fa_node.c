@@ -90,6 +90,8 @@ void fa_node_reset(fa_node_t *n) {
 
 int fa_node_init(fa_node_t *n, const fa_fw_config_t *cfg) {
     if (fa_fw_init(&n->fw, cfg) != 0) return -1;
+    n->gain_shift = 0;
+    fa_xcp_init(n);
     fa_node_reset(n);
     return 0;
 }
@@ -275,6 +277,7 @@ static int tick(fa_node_t *n, const struct flexarm_fa_sync_t *sync, uint32_t los
     }
     int32_t codes[FA_N_OUT] = {0, 0};
     if (run) {
+        fa_xcp_take_pending(n); /* a page switch, at this tick's boundary */
         fa_fw_tick(&n->fw, n->counts, sync->rates ? n->rates : NULL, codes);
         n->mode = FA_MODE_RUN;
         if (worst > 0) {
@@ -299,11 +302,10 @@ static int tick(fa_node_t *n, const struct flexarm_fa_sync_t *sync, uint32_t los
     if (n->fw.n_integrator_clamp != n->seen_integrator_clamp) n->flags |= FLAG_CLAMP_INTEGRATOR;
     n->seen_output_sat = n->fw.n_output_sat;
     n->seen_integrator_clamp = n->fw.n_integrator_clamp;
-    if (n->fw_tick % FA_NODE_STATUS_EVERY == 0u) {
-        fa_node_status(n, &out[1]);
-        return 2;
-    }
-    return 1;
+    int k = 1;
+    if (n->fw_tick % FA_NODE_STATUS_EVERY == 0u) fa_node_status(n, &out[k++]);
+    if (n->xcp.n_daq) k += fa_xcp_daq(n, out + k, FA_NODE_MAX_OUT - k);
+    return k;
 }
 
 static void implausible(fa_node_t *n) {
@@ -340,6 +342,7 @@ static int rate_on_rail(int32_t a, int32_t b) { return a == INT16_MAX || a == IN
 int fa_node_rx(fa_node_t *n, uint32_t id, const uint8_t *data, uint8_t len, fa_frame_t out[FA_NODE_MAX_OUT]) {
     int rx;
     uint8_t dlc;
+    if (id == n->xcp.rx_id) return fa_xcp_command(n, data, len, out);
     switch (id) {
     case FLEXARM_FA_ENC_LINK_FRAME_ID: rx = RX_ENC_LINK; dlc = FLEXARM_FA_ENC_LINK_LENGTH; break;
     case FLEXARM_FA_ENC_MOTOR_FRAME_ID: rx = RX_ENC_MOTOR; dlc = FLEXARM_FA_ENC_MOTOR_LENGTH; break;

@@ -53,9 +53,11 @@
 
 #include <stdint.h>
 
+#include "fa_xcp.h"
 #include "flexarm_fw.h"
 
-#define FA_NODE_MAX_OUT 2
+/* FA_CMD, FA_STATUS and the DTOs of the XCP DAQ lists */
+#define FA_NODE_MAX_OUT (2 + FA_XCP_MAX_ODT)
 #define FA_NODE_STATUS_EVERY 10
 #define FA_JOINT_HISTORY 128 /* commands the joint check remembers: latencies up to 126 ticks */
 /* FA_SYNC's cmd_age: the plant does not say which command its drivers output (use the configured latency); they
@@ -101,11 +103,31 @@ typedef struct {
     int32_t model_seeded;
     int32_t history_pos;
     int16_t history[FA_JOINT_HISTORY][2]; /* the commands sent, a ring: history[history_pos] the newest */
+    /* XCP (fa_xcp.h): the slave, its measurement block, the shift of the table the loop runs */
+    fa_xcp_t xcp;
+    fa_xcp_meas_t meas;
+    int32_t gain_shift;
 } fa_node_t;
 
-/* fa_fw_init with cfg, then the node's power-on state. Returns 0 or -1. */
+/* fa_fw_init with cfg, then the node's power-on state (an XCP slave with default IDs and no calibration
+ * segment). Returns 0 or -1. */
 int fa_node_init(fa_node_t *node, const fa_fw_config_t *cfg);
+/* a new session: the control state as at power-on; the XCP pages and the page the loop runs are kept */
 void fa_node_reset(fa_node_t *node);
+/* the XCP slave's IDs and its calibration segment: the .bin of the table cfg was made from (len 0: none).
+ * Returns 0, or -1 for a table the node cannot run (no segment then). */
+int fa_node_xcp_setup(fa_node_t *node, uint32_t rx_id, uint32_t tx_id, const uint8_t *table, uint32_t len);
+/* state[0]: the page the loop runs, state[1]: the tick that first ran it (0: the page it started with) */
+void fa_node_xcp_state(const fa_node_t *node, uint32_t state[2]);
+
+/* fa_xcp.c, for fa_node.c */
+void fa_xcp_init(fa_node_t *node);
+void fa_xcp_power_on(fa_node_t *node);
+void fa_xcp_measure(fa_node_t *node);
+int fa_xcp_command(fa_node_t *node, const uint8_t *data, uint8_t len, fa_frame_t *out);
+int fa_xcp_take_pending(fa_node_t *node);
+int fa_xcp_daq(fa_node_t *node, fa_frame_t *out, int room);
+uint32_t fa_crc32(const uint8_t *data, uint32_t n);
 
 /* One received frame. Returns how many frames it wrote to out (0..FA_NODE_MAX_OUT). */
 int fa_node_rx(fa_node_t *node, uint32_t id, const uint8_t *data, uint8_t len, fa_frame_t out[FA_NODE_MAX_OUT]);

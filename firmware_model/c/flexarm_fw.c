@@ -51,6 +51,8 @@ void fa_fw_reset(fa_fw_t *fw) {
         fw->prev_counts[j] = 0;
     }
     fw->primed = 0;
+    fw->pending = 0;
+    for (int j = 0; j < FA_N_STATE; j++) fw->state_raw[j] = 0u;
     fw->n_output_sat = 0;
     fw->n_integrator_clamp = 0;
     fw->stats = (fa_fw_stats_t){0};
@@ -63,6 +65,120 @@ void fa_fw_rearm(fa_fw_t *fw) {
         fw->vf_f64[j] = 0.0;
     }
     fw->primed = 0;
+}
+
+void fa_fw_set_gains(fa_fw_t *fw, const q31_t k_fixed[FA_N_OUT][FA_N_STATE],
+                     const double k_float[FA_N_OUT][FA_N_STATE], int32_t out_shift, int32_t shift_change) {
+    for (int i = 0; i < FA_N_OUT; i++)
+        for (int j = 0; j < FA_N_STATE; j++) {
+            fw->next_k_fixed[i][j] = k_fixed[i][j];
+            fw->next_k_float[i][j] = k_float[i][j];
+        }
+    fw->next_out_shift = out_shift;
+    fw->next_shift_change = shift_change;
+    fw->pending = 1;
+}
+
+void fa_fw_state_words(const fa_fw_t *fw, uint32_t words[FA_N_STATE]) {
+    for (int j = 0; j < FA_N_STATE; j++) words[j] = fw->state_raw[j];
+}
+
+double fa_power_of_two(int32_t e) {
+    double p = 1.0;
+    for (int32_t i = 0; i < e; i++) p = p * 2.0;
+    for (int32_t i = 0; i > e; i--) p = p * 0.5;
+    return p;
+}
+
+/* the integrators that make k_new command what k_old does for the state s (see fa_fw_set_gains); 0 where the
+ * new integrator block is singular or the result is not finite. Every operation in double, in this order. */
+static int carried(const double k_old[FA_N_OUT][FA_N_STATE], const double k_new[FA_N_OUT][FA_N_STATE],
+                   int32_t shift_change, const double s[FA_N_STATE], double lim, double z[2]) {
+    const double scale = fa_power_of_two(shift_change);
+    double r[2];
+    for (int i = 0; i < 2; i++) {
+        double acc = 0.0;
+        for (int j = 0; j < FA_N_STATE; j++) acc = acc + k_old[i][j] * s[j];
+        acc = acc * scale;
+        for (int j = 0; j < 8; j++) acc = acc - k_new[i][j] * s[j];
+        r[i] = acc;
+    }
+    const double a = k_new[0][8], b = k_new[0][9], c = k_new[1][8], d = k_new[1][9];
+    const double det = a * d - b * c;
+    if (det == 0.0) return 0;
+    z[0] = (d * r[0] - b * r[1]) / det;
+    z[1] = (a * r[1] - c * r[0]) / det;
+    for (int i = 0; i < 2; i++) {
+        if (!(z[i] - z[i] == 0.0)) return 0; /* nan or inf */
+        z[i] = z[i] > lim ? lim : z[i] < -lim ? -lim : z[i];
+    }
+    return 1;
+}
+
+/* half up: floor(v + 0.5), for |v| <= 2^31 */
+static q31_t round_half_up(double v) {
+    const double y = v + 0.5;
+    int64_t t = (int64_t)y;
+    if ((double)t > y) t -= 1;
+    return t > FA_Q31_MAX ? FA_Q31_MAX : t < FA_Q31_MIN ? FA_Q31_MIN : (q31_t)t;
+}
+
+/* noinline: the arrays of a switch stay off the stack of every other tick */
+__attribute__((noinline)) static void switch_fixed(fa_fw_t *fw, q31_t s[FA_N_STATE]) {
+    double ko[FA_N_OUT][FA_N_STATE], kn[FA_N_OUT][FA_N_STATE], sd[FA_N_STATE], z[2];
+    for (int i = 0; i < FA_N_OUT; i++)
+        for (int j = 0; j < FA_N_STATE; j++) {
+            ko[i][j] = (double)fw->cfg.k_fixed[i][j];
+            kn[i][j] = (double)fw->next_k_fixed[i][j];
+        }
+    for (int j = 0; j < FA_N_STATE; j++) sd[j] = (double)s[j];
+    if (carried(ko, kn, fw->next_shift_change, sd, (double)fw->cfg.z_limit_q31, z)) {
+        for (int i = 0; i < 2; i++) fw->z_q31[i] = s[8 + i] = round_half_up(z[i]);
+    }
+    for (int i = 0; i < FA_N_OUT; i++)
+        for (int j = 0; j < FA_N_STATE; j++) fw->cfg.k_fixed[i][j] = fw->next_k_fixed[i][j];
+    fw->cfg.out_shift = fw->next_out_shift;
+    fw->pending = 0;
+}
+
+__attribute__((noinline)) static void switch_f32(fa_fw_t *fw, float s[FA_N_STATE]) {
+    double ko[FA_N_OUT][FA_N_STATE], kn[FA_N_OUT][FA_N_STATE], sd[FA_N_STATE], z[2];
+    for (int i = 0; i < FA_N_OUT; i++)
+        for (int j = 0; j < FA_N_STATE; j++) {
+            ko[i][j] = (double)fw->k_f32[i][j];
+            kn[i][j] = (double)(float)fw->next_k_float[i][j];
+        }
+    for (int j = 0; j < FA_N_STATE; j++) sd[j] = (double)s[j];
+    if (carried(ko, kn, 0, sd, (double)fw->z_limit_f32, z)) {
+        for (int i = 0; i < 2; i++) fw->z_f32[i] = s[8 + i] = (float)z[i];
+    }
+    for (int i = 0; i < FA_N_OUT; i++)
+        for (int j = 0; j < FA_N_STATE; j++) {
+            fw->cfg.k_float[i][j] = fw->next_k_float[i][j];
+            fw->k_f32[i][j] = (float)fw->next_k_float[i][j];
+        }
+    fw->pending = 0;
+}
+
+__attribute__((noinline)) static void switch_f64(fa_fw_t *fw, double s[FA_N_STATE]) {
+    double z[2];
+    if (carried((const double(*)[FA_N_STATE])fw->cfg.k_float, (const double(*)[FA_N_STATE])fw->next_k_float, 0, s,
+                fw->cfg.z_limit_rad_s, z)) {
+        for (int i = 0; i < 2; i++) fw->z_f64[i] = s[8 + i] = z[i];
+    }
+    for (int i = 0; i < FA_N_OUT; i++)
+        for (int j = 0; j < FA_N_STATE; j++) fw->cfg.k_float[i][j] = fw->next_k_float[i][j];
+    fw->pending = 0;
+}
+
+/* a float's bits */
+static uint32_t float_bits(float f) {
+    union {
+        float f;
+        uint32_t u;
+    } b;
+    b.f = f;
+    return b.u;
 }
 
 /* the count difference of one tick, clamped to 32 bits */
@@ -153,6 +269,8 @@ static void tick_fixed(fa_fw_t *fw, const int32_t counts[FA_N_ENC], const int32_
     }
     s[8] = fw->z_q31[0];
     s[9] = fw->z_q31[1];
+    if (fw->pending) switch_fixed(fw, s);
+    for (int j = 0; j < FA_N_STATE; j++) fw->state_raw[j] = (uint32_t)s[j];
 #if FA_FW_STATS
     for (int j = 0; j < FA_N_STATE; j++) {
         uint32_t m = magnitude_q31(s[j]);
@@ -235,6 +353,8 @@ static void tick_f32(fa_fw_t *fw, const int32_t counts[FA_N_ENC], const int32_t 
     }
     s[8] = fw->z_f32[0];
     s[9] = fw->z_f32[1];
+    if (fw->pending) switch_f32(fw, s);
+    for (int j = 0; j < FA_N_STATE; j++) fw->state_raw[j] = float_bits(s[j]);
     for (int i = 0; i < FA_N_OUT; i++) {
         float acc = 0.0f;
         for (int j = 0; j < FA_N_STATE; j++) acc = acc + fw->k_f32[i][j] * s[j];
@@ -271,6 +391,8 @@ static void tick_f64(fa_fw_t *fw, const int32_t counts[FA_N_ENC], const int32_t 
     }
     s[8] = fw->z_f64[0];
     s[9] = fw->z_f64[1];
+    if (fw->pending) switch_f64(fw, s);
+    for (int j = 0; j < FA_N_STATE; j++) fw->state_raw[j] = float_bits((float)s[j]);
     for (int i = 0; i < FA_N_OUT; i++) {
         double acc = 0.0;
         for (int j = 0; j < FA_N_STATE; j++) acc = acc + c->k_float[i][j] * s[j];

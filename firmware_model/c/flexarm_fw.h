@@ -105,6 +105,12 @@ typedef struct {
     double z_f64[2], vf_f64[FA_N_ENC];
     int32_t prev_counts[FA_N_ENC];
     int32_t primed;
+    uint32_t state_raw[FA_N_STATE]; /* the last tick's state as it was multiplied: q31, or float32 bits (XCP) */
+    /* a gain table to switch to at the next tick (fa_fw_set_gains) */
+    int32_t pending;
+    q31_t next_k_fixed[FA_N_OUT][FA_N_STATE];
+    double next_k_float[FA_N_OUT][FA_N_STATE];
+    int32_t next_out_shift, next_shift_change;
     uint32_t n_output_sat;       /* commands clipped at +/- I_max, since reset */
     uint32_t n_integrator_clamp; /* integrator states held by the anti-windup clamp, since reset */
     fa_fw_stats_t stats;         /* with FA_FW_STATS, else zero */
@@ -124,6 +130,21 @@ void fa_fw_rearm(fa_fw_t *fw);
 /* One control tick. rates may be NULL when velocity_from_counts is 1. */
 void fa_fw_tick(fa_fw_t *fw, const int32_t counts[FA_N_ENC], const int32_t rates[FA_N_ENC],
                 int32_t codes[FA_N_OUT]);
+
+/* Another gain table from the next tick on (its integers for q31/q15, its applied gains for float32/float64,
+ * the output shift that goes with its shift, and the old table's shift minus the new one's). That tick, its
+ * state formed, sets the integrators so that the new gains command what the old ones would: Cramer's rule on
+ * the integrator block in double, clamped to the anti-windup limit, rounded half up in fixed point (the
+ * integrators are kept where that block is singular); docs/XCP.md, firmware_model/firmware.py
+ * carried_integrators. fa_fw_reset drops a pending table. */
+void fa_fw_set_gains(fa_fw_t *fw, const q31_t k_fixed[FA_N_OUT][FA_N_STATE],
+                     const double k_float[FA_N_OUT][FA_N_STATE], int32_t out_shift, int32_t shift_change);
+
+/* 2^e exactly, for the small e of a table's shift (loops of exact doubling: no libm on the MCU) */
+double fa_power_of_two(int32_t e);
+
+/* the last tick's state vector as 32-bit words: q31 fractions, or float32 bits */
+void fa_fw_state_words(const fa_fw_t *fw, uint32_t words[FA_N_STATE]);
 
 /* events[0]: commands clipped at +/- I_max, events[1]: integrator clamps, since reset */
 void fa_fw_events(const fa_fw_t *fw, uint32_t events[2]);

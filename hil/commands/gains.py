@@ -4,6 +4,14 @@
   hil gains export --format q15 --out gains.bin    # binary blob as flashed
   hil gains export --from design.json --out g.json # from `hil design --out`
   hil gains show gains.bin [--json]                # decode any of the three
+  hil gains flash gains.bin --interface ... --channel ...   # into a running controller over XCP
+
+`flash` runs `hil validate-gains` on the table first and refuses a FAIL
+(exit 1; --force writes it all the same and says so); then it downloads the
+table to the controller's spare calibration page, proves it (BUILD_CHECKSUM
+against the table's CRC-32, then the page read back), switches the loop to
+it at a tick boundary (bumpless) and prints the tick of the switch
+(docs/XCP.md).
 
 The suffix of --out picks the encoding (.h, .json, .bin). The gains are the
 paper's appendix K_LQR and K_I unless --from names a design file.
@@ -30,6 +38,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     s = sub.add_parser("show", help="decode a gain table")
     s.add_argument("file")
     s.add_argument("--json", action="store_true", help="print JSON")
+    f = sub.add_parser("flash", help="validate a table, then write it into a running controller over XCP")
+    f.add_argument("file", help="the gain table (.bin, .json or .h)")
+    f.add_argument("--force", action="store_true", help="flash a table that failed validate-gains (said in the output)")
+    f.add_argument("--no-validate", action="store_true",
+                   help="skip validate-gains (a table checked before; said in the output)")
+    f.add_argument("--json", action="store_true", help="print JSON")
+    from hil.commands.xcp import add_xcp_options
+
+    add_xcp_options(f)
 
 
 def run(args) -> int:
@@ -40,6 +57,8 @@ def run(args) -> int:
     from hil import paper
     from hil.errors import InputError
 
+    if args.action == "flash":
+        return _flash(args)
     try:
         if args.action == "export":
             k = design_mod.load_gains(args.source) if args.source else np.hstack([paper.K_LQR, paper.K_I])
@@ -61,3 +80,59 @@ def run(args) -> int:
     for i, row in enumerate(t.gains):
         print(f"u{i + 1}   " + " ".join(f"{v:>11.6g}" for v in row))
     return 0
+
+
+def _flash(args) -> int:
+    import sys
+
+    from firmware_model import gains as G
+    from hil.commands.xcp import open_session
+    from hil.errors import InputError
+    from hil.xcp import XcpMasterError
+
+    path = pathlib.Path(args.file)
+    try:
+        table = G.read(path)
+    except G.GainTableError as e:
+        raise InputError(str(e)) from None
+    report = {"file": str(path), "format": table.fmt, "crc32": f"0x{table.crc32:08X}"}
+    say = (lambda *a: None) if args.json else print
+    if args.no_validate:
+        report["validation"] = "skipped (--no-validate)"
+        say(f"{path}: validate-gains skipped (--no-validate)")
+    else:
+        from hil.validate import validate
+
+        rep = validate(path)
+        report["validation"] = rep.verdict
+        if not rep.passed:
+            failed = ", ".join(f"{c.number} ({c.name})" for c in rep.failed) or "unreadable"
+            if not args.force:
+                print(f"hil gains flash: {path} FAILS validate-gains (check {failed}): not flashed; --force writes it "
+                      f"all the same", file=sys.stderr)
+                if args.json:
+                    print(json.dumps(report | {"flashed": False}, indent=2))
+                return 1
+            report["forced"] = True
+            say(f"{path} FAILS validate-gains (check {failed}); flashing it because of --force")
+        else:
+            say(f"{path}: validate-gains PASS")
+    bus, ctx = open_session(args)
+    try:
+        with ctx as s:
+            r = s.flash(table)
+    except XcpMasterError as e:
+        print(f"hil gains flash: {e}", file=sys.stderr)
+        return 1
+    finally:
+        bus.shutdown()
+    report |= {"flashed": True, **r}
+    if args.json:
+        print(json.dumps(report, indent=2))
+    elif r["switched"]:
+        print(f"flashed page {r['page']} ({r['bytes']} bytes, BUILD_CHECKSUM 0x{r['crc32']:08X} = the table's CRC, "
+              f"read back equal); the loop runs it from tick {r['switch_tick']} (page {r['previous_page']} before)")
+    else:
+        print(f"flashed page {r['page']} and asked the loop to switch; it has not ticked since (no plant running?): "
+              f"it switches at its next tick")
+    return 0 if r["switched"] else 1

@@ -58,6 +58,7 @@ def serve(bus, node, period_s: float, latency_ticks: float, stop: Stop, trigger:
     contract = getattr(node, "contract", None) or Contract()
     counted = host.counters()
     sync_id, hb_plant_id = contract.frame_id(F.SYNC), contract.frame_id(F.HB_PLANT)
+    xcp_rx_id = contract.xcp_ids.get("XCP_CMD", 0x7F0)
     plant_tick = -1
     worst_lag_s = 0.0
     last_plant_hb, plant_lost = None, None
@@ -125,6 +126,10 @@ def serve(bus, node, period_s: float, latency_ticks: float, stop: Stop, trigger:
                 last_plant_hb = msg.timestamp
             out = node.on_frame(fid, bytes(msg.data))
             if not out:
+                continue
+            if fid == xcp_rx_id:  # an XCP answer: at once, outside the tick's latency and the faults
+                for f, d in out:
+                    put(f, d)
                 continue
             lag_s = time.time() - msg.timestamp
             if lag_s > period_s:

@@ -274,6 +274,10 @@ def text(s: dict) -> str:
     lines.append(f"command age: median {age.get('median')} ticks, max {age.get('max')}; "
                  f"{s.get('ticks_without_new_command')} ticks without a new command, "
                  f"{s.get('commands_late')} late, {s.get('commands_rejected')} rejected")
+    ctl = s.get("controller") or {}
+    if ctl.get("switch_tick"):
+        lines.append(f"calibration: the loop ran page {ctl.get('ecu_page')} from tick {ctl['switch_tick']} on (an XCP "
+                     f"page switch, bumpless; the lock-step figures are the starting table's)")
     load = s.get("bus_load_percent")
     lines.append(f"bus load: {'-' if load is None else f'{load:.1f} %'} measured, "
                  f"{s['bus_load_worst_case_percent']:.1f} % worst case at {b['bitrate'] / 1e6:g} Mbit/s"

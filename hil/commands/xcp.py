@@ -1,0 +1,192 @@
+"""Calibration and measurement over XCP on CAN, against the controller
+node's slave (the emulated controller of `hil controller`, the C node, the
+Cortex-M4 image, or a board that links fa_xcp.c): docs/XCP.md.
+
+  hil xcp info [--json]                          # resources, segment, pages, CRC
+  hil xcp record --signals code1,code2,state8 --duration 2 --out rec.mf4
+  hil xcp a2l gains.bin --out flexarm.a2l        # for INCA, CANape, ControlDesk
+
+Write a gain table into a running controller with `hil gains flash TABLE`.
+The bus options are the rig's (--interface, --channel, ...); --xcp-ids
+names the slave's CAN IDs (default 0x7F0 master to slave, 0x7F1 back).
+Exit codes: 0 ok, 1 the slave refused or did not answer, 2 bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+
+HELP = "XCP on CAN: the slave's resources, DAQ recording, the A2L file"
+#: the libraries it loads, imported by hil.cli with the signals held
+IMPORTS = ()
+
+
+def add_xcp_options(p: argparse.ArgumentParser) -> None:
+    from hil.commands import _bus_options
+
+    _bus_options.add(p)
+    g = p.add_argument_group("XCP")
+    g.add_argument("--xcp-ids", type=_ids, default=(0x7F0, 0x7F1), metavar="CMD,RES",
+                   help="the slave's CAN IDs: master to slave, slave to master (default 0x7F0,0x7F1)")
+    g.add_argument("--timeout", type=_timeout, default=0.5, metavar="S",
+                   help="seconds to wait for each answer (default 0.5)")
+
+
+def _ids(text: str) -> tuple[int, int]:
+    try:
+        a, b = (int(x, 0) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected two CAN IDs such as 0x7F0,0x7F1, got {text!r}") from None
+    if not (0 <= a <= 0x7FF and 0 <= b <= 0x7FF) or a == b:
+        raise argparse.ArgumentTypeError(f"two different 11-bit IDs (0..0x7FF), got {text!r}")
+    return a, b
+
+
+def _timeout(text: str) -> float:
+    from hil.commands import _values
+
+    return _values.number(0.01, 60.0, "s")(text)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from hil.commands import _values
+
+    sub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
+    i = sub.add_parser("info", help="connect and print the slave's resources, pages and the running page's CRC")
+    add_xcp_options(i)
+    i.add_argument("--json", action="store_true", help="print JSON")
+    r = sub.add_parser("record", help="DAQ of firmware variables at the tick event into MF4 and CSV")
+    add_xcp_options(r)
+    r.add_argument("--signals", default="code1,code2,mode,state0,state2,state8,state9",
+                   help="comma-separated variables of the measurement block (`hil xcp record --list`); "
+                        "fw_tick is always recorded")
+    r.add_argument("--duration", type=_values.number(0.01, 3600.0, "s"), default=2.0, metavar="S")
+    r.add_argument("--prescaler", type=_values.number(1, 255, whole=True), default=1, metavar="N",
+                   help="every Nth tick (default 1)")
+    r.add_argument("--period", type=_values.number(1e-6, 1.0, "s"), default=0.001, metavar="S",
+                   help="the tick period, for the time axis (default 0.001)")
+    r.add_argument("--out", metavar="FILE.mf4", help="the recording (and FILE.csv beside it)")
+    r.add_argument("--list", action="store_true", help="list the variables and exit")
+    a = sub.add_parser("a2l", help="write the A2L of the calibration segment and the measurements")
+    a.add_argument("table", help="the gain table the controller runs (.bin, .json or .h)")
+    a.add_argument("--out", required=True, metavar="FILE.a2l")
+    a.add_argument("--xcp-ids", type=_ids, default=(0x7F0, 0x7F1), metavar="CMD,RES")
+    a.add_argument("--bitrate", type=_values.number(10_000, 1_000_000, "bit/s", whole=True), default=1_000_000)
+
+
+def open_session(args):
+    """(bus, session context) for the options; errors as InputError / XcpMasterError."""
+    from bus.transports import TransportError, open_bus
+    from hil.commands import _bus_options
+    from hil.xcp import session
+
+    try:
+        bus = open_bus(_bus_options.spec(args))
+    except TransportError as e:
+        from hil.errors import InputError
+
+        raise InputError(f"--interface {args.interface or 'default'}: {e}") from None
+    return bus, session(bus, *args.xcp_ids, timeout_s=args.timeout)
+
+
+def run(args) -> int:
+    from firmware_model import xcp as X
+    from hil.xcp import XcpMasterError
+
+    if args.action == "a2l":
+        return _a2l(args)
+    if args.action == "record" and args.list:
+        for name, code, offset, what in X.MEAS_FIELDS:
+            print(f"{name:<13} 0x{X.MEAS_ADDR + offset:08X} {code}  {what}")
+        return 0
+    bus, ctx = open_session(args)
+    try:
+        with ctx as s:
+            if args.action == "info":
+                info = s.info()
+                if args.json:
+                    print(json.dumps(info, indent=2))
+                else:
+                    seg = info["segment"]
+                    print(f"XCP slave at 0x{args.xcp_ids[0]:03X}/0x{args.xcp_ids[1]:03X}: "
+                          f"{', '.join(k for k, v in info['resources'].items() if v)}; MAX_CTO 8, MAX_DTO 8")
+                    print(f"  calibration segment 0x{seg['address']:08X}, {seg['size']} bytes, {seg['pages']} pages "
+                          f"(0 reference, read-only): a {seg['format']} table, shift {seg['shift']}, "
+                          f"{seg['period_us']} us")
+                    print(f"  the loop runs page {info['ecu_page']} (CRC-32 0x{info['ecu_page_crc32']:08X}); "
+                          f"XCP access page {info['xcp_page']}; tick {info['fw_tick']}")
+                    d = info["daq"]
+                    print(f"  DAQ: {d['max_daq']} lists, {d['max_odt']} ODTs, {d['max_entries']} entries, "
+                          f"{d['events']} event (the control tick); measurement block 0x"
+                          f"{info['measurement']['address']:08X}, {info['measurement']['size']} bytes")
+                return 0
+            return _record(args, s)
+    except XcpMasterError as e:
+        print(f"hil xcp {args.action}: {e}", file=sys.stderr)
+        return 1
+    finally:
+        bus.shutdown()
+
+
+def _record(args, s) -> int:
+    from hil.errors import InputError
+    from hil.xcp import XcpMasterError
+
+    signals = [x.strip() for x in args.signals.split(",") if x.strip()]
+    out = pathlib.Path(args.out) if args.out else None
+    if out is not None and out.suffix.lower() != ".mf4":
+        raise InputError(f"--out {args.out}: an .mf4 file (a .csv is written beside it)")
+    try:
+        names, rows = s.record(signals, args.duration, args.prescaler)
+    except XcpMasterError as e:
+        if str(e).startswith("--signals"):
+            raise InputError(str(e)) from None
+        raise
+    print(f"recorded {len(rows)} samples of {', '.join(names)} over {args.duration:g} s")
+    if out is not None and rows:
+        write_recording(out, names, rows, args.period)
+        print(f"wrote {out} and {out.with_suffix('.csv')}")
+    return 0 if rows else 1
+
+
+def write_recording(out: pathlib.Path, names: list[str], rows: list[tuple], period_s: float) -> None:
+    """MF4 (asammdf) and CSV, written atomically; time = fw_tick x period."""
+    import numpy as np
+    from asammdf import MDF, Signal
+
+    from bus.files import atomic_write
+
+    data = np.array(rows, dtype=np.float64)
+    t = data[:, 0] * period_s
+    mdf = MDF(version="4.10")
+    mdf.append([Signal(np.array([r[i] for r in rows]), t, name=n, unit="tick" if n == "fw_tick" else "")
+                for i, n in enumerate(names)], comment="hil xcp record: DAQ at the tick event")
+    tmp = out.with_name(f".{out.stem}.tmp.mf4")  # asammdf keeps an .mf4 suffix
+    try:
+        pathlib.Path(mdf.save(tmp, overwrite=True)).replace(out)
+    finally:
+        mdf.close()
+        tmp.unlink(missing_ok=True)
+    lines = ["t_s," + ",".join(names)] + [f"{ts:.6f}," + ",".join(str(v) for v in r) for ts, r in zip(t, rows)]
+    with atomic_write(out.with_suffix(".csv")) as f:
+        f.write("\n".join(lines) + "\n")
+
+
+def _a2l(args) -> int:
+    from firmware_model import gains as G
+    from hil.a2l import a2l_text
+    from hil.errors import InputError
+
+    try:
+        table = G.read(pathlib.Path(args.table))
+    except G.GainTableError as e:
+        raise InputError(str(e)) from None
+    from bus.files import atomic_write
+
+    with atomic_write(pathlib.Path(args.out)) as f:
+        f.write(a2l_text(table, args.xcp_ids, args.bitrate))
+    print(f"wrote {args.out}: segment for a {table.fmt} table (CRC-32 0x{table.crc32:08X}), measurements, the tick event")
+    return 0

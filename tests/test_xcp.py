@@ -1,0 +1,382 @@
+"""XCP on CAN (docs/XCP.md): the slave in the Python node, the C node and the
+Cortex-M4 image bit for bit, hostile command streams that leave the loop
+alone, pyxcp (a master nobody here wrote) over python-can's virtual bus and
+the rig's udp_multicast, the switch across a tick, the A2L read back by
+pya2ldb, the DAQ recording read back by asammdf."""
+
+import json
+import random
+import struct
+import subprocess
+import sys
+import threading
+import time
+import zlib
+
+import can
+import numpy as np
+import pytest
+
+from bus import frames as F
+from firmware_model import gains as G
+from firmware_model import xcp as X
+from firmware_model.backends import create
+from firmware_model.cref import CNode
+from firmware_model.firmware import FirmwareConfig
+from firmware_model.node import ControllerNode
+from firmware_model.pil import PilNode
+from hil import paper
+from hil import scenario as S
+from hil.cli import main
+from hil.lockstep import FramedController, run_firmware_loop
+from plant_fmu.fmu import PlantFMU
+
+C = F.Contract()
+K = np.hstack([paper.K_LQR, paper.K_I])
+FORMATS = ("q31", "q15", "float32", "float64")
+
+
+def table(fmt, scale=1.0):
+    return G.quantize(K * scale, "q31" if fmt == "float64" else fmt)
+
+
+def cmd(*b):
+    return bytes(b)
+
+
+def set_mta(address):
+    return cmd(0xF6, 0, 0, 0) + struct.pack("<I", address)
+
+
+def flash_commands(blob, page=1):
+    out = [cmd(0xFF, 0), cmd(0xEB, 0x02, 0, page), set_mta(X.CAL_ADDR)]
+    out += [cmd(0xF0, len(blob[i:i + 6])) + blob[i:i + 6] for i in range(0, len(blob), 6)]
+    return out + [set_mta(X.CAL_ADDR), cmd(0xF3, 0, 0, 0) + struct.pack("<I", len(blob) - 4), cmd(0xEB, 0x01, 0, page)]
+
+
+DAQ = [cmd(0xD6), cmd(0xD5, 0, 1, 0), cmd(0xD4, 0, 0, 0, 2), cmd(0xD3, 0, 0, 0, 0, 2), cmd(0xD3, 0, 0, 0, 1, 2),
+       cmd(0xE2, 0, 0, 0, 0, 0), cmd(0xE1, 0xFF, 4, 0) + struct.pack("<I", X.MEAS_ADDR),
+       cmd(0xE1, 0xFF, 1, 0) + struct.pack("<I", X.MEAS_ADDR + 4), cmd(0xE2, 0, 0, 0, 1, 0),
+       cmd(0xE1, 0xFF, 4, 0) + struct.pack("<I", X.MEAS_ADDR + 8),
+       cmd(0xE1, 0xFF, 3, 0) + struct.pack("<I", X.MEAS_ADDR + 32), cmd(0xE0, 0, 0, 0, 0, 0, 3, 0), cmd(0xDE, 1, 0, 0)]
+
+
+def hostile(rng, n):
+    """Commands a confused or hostile master sends: every PID of the set and
+    unknown ones, every length 0..8, random bytes, addresses around the map's
+    edges; never a SET_CAL_PAGE of the ECU page (that is a switch, tested apart)."""
+    pids = list(X.CMD.values()) + [0x00, 0x42, 0xC0, 0xF1, 0xFA, 0xD0]
+    edges = [X.CAL_ADDR - 1, X.CAL_ADDR, X.CAL_ADDR + 100, X.CAL_ADDR + 104, X.MEAS_ADDR - 3, X.MEAS_ADDR + 80,
+             X.MEAS_ADDR + 84, 0, 0xFFFFFFFF, 0xFFFFFFFA]
+    out = []
+    for _ in range(n):
+        pid = rng.choice(pids)
+        body = bytearray(rng.randbytes(7))
+        if rng.random() < 0.5:
+            struct.pack_into("<I", body, 3, rng.choice(edges))
+        if rng.random() < 0.3:
+            body[0] = rng.randrange(0, 9)
+        frame = (bytes([pid]) + bytes(body))[:rng.randrange(0, 9)]
+        if frame[:1] == b"\xEB" and len(frame) > 1 and frame[1] & 0x01:
+            frame = frame[:1] + bytes([frame[1] & ~0x01 & 0xFF]) + frame[2:]
+        out.append(frame)
+    return out
+
+
+def nodes(fmt, tab):
+    cfg = FirmwareConfig(fmt=fmt)
+    return [ControllerNode(C, create("python", cfg, tab, 1.0, 0.5)),
+            ControllerNode(C, create("c", cfg, tab, 1.0, 0.5)), CNode(cfg, tab, 1.0, 0.5), PilNode(cfg, tab, 1.0, 0.5)]
+
+
+def sensor_stream(n_ticks, xcp_at):
+    """Plant frames of n_ticks ticks with counts that move, and at tick k the
+    XCP frames xcp_at[k] first."""
+    out = []
+    for k in range(n_ticks):
+        out += [(X.RX_ID, c) for c in xcp_at.get(k, [])]
+        out += F.tick_frames(C, k, [1000 + 3 * k, 500 + 2 * k, 1012 + 3 * k, 507 + 2 * k])
+    return out
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_the_slave_is_the_same_in_python_c_and_on_the_cortex_m4(fmt):
+    """A flash to page 1, the switch, a DAQ list of two ODTs at prescaler 3,
+    then 600 hostile commands between ticks: every frame out of the Python
+    node, the Python node over the C tick, the C node and the PIL image equal."""
+    rng = random.Random(fmt)
+    blob = G.to_binary(table(fmt, 1.3))
+    stream = sensor_stream(120, {10: flash_commands(blob), 30: DAQ,
+                                 **{k: hostile(rng, 15) for k in range(60, 100)}})
+    ns = nodes(fmt, table(fmt))
+    answers = [[n.on_frame(fid, d) for fid, d in stream] for n in ns]
+    for other in answers[1:]:
+        assert other == answers[0]
+    flat = [f for a in answers[0] for f in a]
+    dtos = [d for fid, d in flat if fid == X.TX_ID and d[0] in (0, 1)]
+    assert len(dtos) >= 18  # the DAQ list ran from tick 30 (prescaler 3, two ODTs) until the hostile master
+    status = [ns[0].to_json()] + [n.to_json() for n in ns[1:]]
+    assert all(s | {"node": "x"} == status[0] | {"node": "x"} for s in status)
+    assert status[0]["ecu_page"] == 1 and status[0]["switch_tick"] == 11
+
+
+@pytest.mark.parametrize("fmt", ("q31", "float32"))
+def test_hostile_commands_never_disturb_the_loop(fmt):
+    """The same sensor frames to a node with no XCP traffic and to one fed
+    3000 hostile commands (each answered or ignored as the standard says):
+    the same commands and status frames, tick for tick, in Python and C."""
+    rng = random.Random(7)
+    quiet_stream = sensor_stream(200, {})
+    loud_stream = sensor_stream(200, {k: hostile(rng, 15) for k in range(200)})
+    for make in (lambda: nodes(fmt, table(fmt))[0], lambda: CNode(FirmwareConfig(fmt=fmt), table(fmt), 1.0, 0.5)):
+        quiet, loud = make(), make()
+        q = [f for fid, d in quiet_stream for f in quiet.on_frame(fid, d)]
+        answers = [(fid, loud.on_frame(fid, d)) for fid, d in loud_stream]
+        ctrl = [f for fid, out in answers if fid != X.RX_ID for f in out if f[0] != X.TX_ID]
+        assert ctrl == q
+        replies = [out for fid, out in answers if fid == X.RX_ID]
+        assert sum(1 for r in replies if r) > 200  # connected part of the time (DISCONNECT is in the mix)
+        for r in replies:  # one frame at most, a positive response or an error with a known code
+            assert len(r) <= 1
+            if r and r[0][1][0] == 0xFE:
+                assert r[0][1][1] in X.ERR_NAMES, r
+
+
+def test_page_rules():
+    """Page 0 and the running page are write-protected, a page whose table
+    fails its CRC is refused as the ECU page, BUILD_CHECKSUM is zlib's CRC-32."""
+    n = ControllerNode(C, create("python", FirmwareConfig(fmt="q31"), table("q31"), 1.0, 0.5))
+    ref = G.to_binary(table("q31"))
+
+    def ask(frame):
+        return n.on_frame(X.RX_ID, frame)[0][1]
+
+    assert n.on_frame(X.RX_ID, set_mta(X.CAL_ADDR)) == []  # not connected: silent
+    assert ask(cmd(0xFF, 0))[0] == 0xFF
+    ask(set_mta(X.CAL_ADDR))
+    assert ask(cmd(0xF0, 2, 1, 2)) == bytes((0xFE, X.ERR["WRITE_PROTECTED"]))  # page 0
+    ask(set_mta(X.CAL_ADDR))
+    assert ask(cmd(0xF3, 0, 0, 0) + struct.pack("<I", len(ref)))[4:] == struct.pack("<I", zlib.crc32(ref))
+    ask(set_mta(X.CAL_ADDR))
+    assert ask(cmd(0xF3, 0, 0, 0) + struct.pack("<I", len(ref) - 4))[4:] == struct.pack("<I", table("q31").crc32)
+    assert ask(cmd(0xEB, 0x02, 0, 2)) == b"\xFF"
+    ask(set_mta(X.CAL_ADDR + 30))
+    assert ask(cmd(0xF0, 1, 0x55)) == b"\xFF"  # page 2 changed: its CRC no longer holds
+    assert ask(cmd(0xEB, 0x01, 0, 2)) == bytes((0xFE, X.ERR["VERIFY"]))
+    assert ask(cmd(0xE4, 0, 0, 0, 2)) == b"\xFF"  # COPY_CAL_PAGE 0 -> 2 mends it
+    assert ask(cmd(0xEB, 0x01, 0, 2)) == b"\xFF"
+    ask(set_mta(X.CAL_ADDR))
+    assert ask(cmd(0xF0, 1, 0)) == bytes((0xFE, X.ERR["WRITE_PROTECTED"]))  # page 2 is about to run
+    assert ask(cmd(0xE4, 0, 0, 0, 0)) == bytes((0xFE, X.ERR["WRITE_PROTECTED"]))
+    assert ask(cmd(0xEB, 0x01, 0, 3)) == bytes((0xFE, X.ERR["PAGE_NOT_VALID"]))
+    assert ask(cmd(0x42)) == bytes((0xFE, X.ERR["CMD_UNKNOWN"]))
+    assert ask(cmd(0xFC)) == bytes((0xFE, X.ERR["CMD_SYNCH"]))
+
+
+def test_the_switch_is_bumpless():
+    """Scenario 4.2 closed loop to tick 3000, then the node gets a table with
+    every gain 1.3 times as large: across the switch the command moves as it
+    does from tick to tick, while a switch that keeps the integrators (the
+    rule this replaces) jumps."""
+    sc = S.load("vibration")
+    cfg = FirmwareConfig(fmt="q31")
+    node = ControllerNode(C, create("python", cfg, table("q31"), sc.theta1_rad, sc.theta2_rad))
+    with PlantFMU(fmi_version=3) as plant:
+        lr = run_firmware_loop(plant, sc, FramedController(node, C), cfg, n_steps=3000)
+    counts = [[int(c) for c in row] for row in lr.counts]
+    new = table("q31", 1.3)
+
+    def codes_from(switch):
+        n = ControllerNode(C, create("python", cfg, table("q31"), sc.theta1_rad, sc.theta2_rad))
+        out = []
+        for k, cnt in enumerate(counts):
+            if k == 2500:
+                switch(n)
+            for fid, d in F.tick_frames(C, k, cnt):
+                for f, data in n.on_frame(fid, d):
+                    if f == C.frame_id(F.CMD):
+                        out.append(C.decode(f, data)[1]["code1"])
+        return np.array(out)
+
+    def by_xcp(n):
+        for c in flash_commands(G.to_binary(new)):
+            n.on_frame(X.RX_ID, c)
+
+    def keeping_integrators(n):
+        n.backend._k_rows, _, n.backend._shift = n.backend._gain_constants(new)
+        n.backend._out_scale = n.backend._gain_constants(new)[1]
+
+    smooth, naive, before = codes_from(by_xcp), codes_from(keeping_integrators), codes_from(lambda n: None)
+    assert np.array_equal(smooth[:2500], before[:2500]) and np.array_equal(naive[:2500], before[:2500])
+    # at the switch tick the new gains command what the old ones do, within the rounding of the carried integrators
+    assert abs(int(smooth[2500]) - int(before[2500])) <= 1
+    assert abs(int(naive[2500]) - int(before[2500])) > 20
+    assert not np.array_equal(smooth[2500:], before[2500:])  # the new gains act from then on
+
+
+class _Slave:
+    """A node answering on a python-can virtual bus, and a plant thread
+    sending its tick frames every 2 ms."""
+
+    def __init__(self, node, channel):
+        self.node, self.stop = node, threading.Event()
+        self.bus = can.Bus(interface="virtual", channel=channel)
+        self.plant = can.Bus(interface="virtual", channel=channel)
+        self.commands: dict[int, tuple] = {}
+        self.threads = [threading.Thread(target=self._serve, daemon=True),
+                        threading.Thread(target=self._tick, daemon=True)]
+        for t in self.threads:
+            t.start()
+
+    def _serve(self):
+        while not self.stop.is_set():
+            m = self.bus.recv(0.01)
+            if m is None:
+                continue
+            for fid, d in self.node.on_frame(m.arbitration_id, bytes(m.data)):
+                if fid == C.frame_id(F.CMD):
+                    v = C.decode(fid, d)[1]
+                    self.commands[self.node.fw_tick] = (v["code1"], v["code2"])
+                self.bus.send(can.Message(arbitration_id=fid, data=d, is_extended_id=False))
+
+    def _tick(self):
+        k = 0
+        while not self.stop.is_set():
+            for fid, d in F.tick_frames(C, k, [1000 + 3 * k, 500 + k, 1010 + 3 * k, 504 + k]):
+                self.plant.send(can.Message(arbitration_id=fid, data=d, is_extended_id=False))
+            k += 1
+            time.sleep(0.002)
+
+    def close(self):
+        self.stop.set()
+        for t in self.threads:
+            t.join()
+        self.bus.shutdown()
+        self.plant.shutdown()
+
+
+@pytest.mark.parametrize("kind", ["python", "c"])
+def test_pyxcp_flashes_and_records_over_the_virtual_bus(kind, tmp_path):
+    from asammdf import MDF
+
+    from hil.commands.xcp import write_recording
+    from hil.xcp import XcpMasterError, session
+
+    cfg = FirmwareConfig(fmt="q31")
+    node = ControllerNode(C, create("python", cfg, table("q31"), 1.0, 0.5)) if kind == "python" else \
+        CNode(cfg, table("q31"), 1.0, 0.5)
+    channel = f"xcp-{kind}-{id(node)}"
+    slave = _Slave(node, channel)
+    master = can.Bus(interface="virtual", channel=channel)
+    try:
+        with session(master) as s:
+            info = s.info()
+            assert info["segment"] == {"address": X.CAL_ADDR, "size": 104, "format": "q31", "shift": 10,
+                                       "period_us": 1000, "pages": 3}
+            assert info["ecu_page"] == 0 and info["ecu_page_crc32"] == table("q31").crc32
+            with pytest.raises(XcpMasterError, match="ERR_WRITE_PROTECTED"):
+                s.set_page(0, ecu=False)
+                s.write(X.CAL_ADDR, b"\0")
+            r = s.flash(table("q31", 1.2))
+            assert r["switched"] and r["page"] == 1 and r["crc32"] == table("q31", 1.2).crc32
+            assert r["switch_tick"] > r["fw_tick_before"]
+            assert s.info()["ecu_page_crc32"] == table("q31", 1.2).crc32
+            names, rows = s.record(["code1", "code2", "mode", "state8"], 0.4)
+            again = s.flash(table("q31"))  # and back, to the other working page
+            assert again["switched"] and again["page"] == 2
+    finally:
+        master.shutdown()
+        slave.close()
+    assert names == ["fw_tick", "code1", "code2", "mode", "state8"] and len(rows) > 50
+    ticks = [r[0] for r in rows]
+    assert ticks == sorted(set(ticks))
+    for r in rows:  # what DAQ sampled after a tick is the command that tick sent
+        if r[0] in slave.commands:
+            assert (r[1], r[2]) == slave.commands[r[0]]
+    out = tmp_path / "rec.mf4"
+    write_recording(out, names, rows, 0.001)
+    with MDF(out) as mdf:
+        code1 = mdf.get("code1")
+        assert code1.samples.tolist() == [r[1] for r in rows]
+        assert np.allclose(code1.timestamps, [r[0] * 1e-3 for r in rows])
+    assert (tmp_path / "rec.csv").read_text().splitlines()[0] == "t_s,fw_tick,code1,code2,mode,state8"
+
+
+def test_the_a2l_reads_back_in_pya2ldb(tmp_path):
+    import pya2l
+    import pya2l.model as m
+
+    assert main(["gains", "export", "--format", "q15", "--out", str(tmp_path / "g.bin")]) == 0
+    assert main(["xcp", "a2l", str(tmp_path / "g.bin"), "--out", str(tmp_path / "f.a2l")]) == 0
+    db = pya2l.import_a2l(str(tmp_path / "f.a2l"), in_memory=True, remove_existing=True)
+    meas = {x.name: x.ecu_address.address for x in db.query(m.Measurement).all()}
+    assert meas == {name: X.MEAS_ADDR + offset for name, _, offset, _ in X.MEAS_FIELDS}
+    chars = sorted(x.address for x in db.query(m.Characteristic).all())
+    assert chars == [X.CAL_ADDR + G.HEADER.size + 2 * k for k in range(20)]  # q15: 2 bytes a gain
+    seg = {x.name: (x.address, x.size) for x in db.query(m.MemorySegment).all()}
+    assert seg["gain_table"] == (X.CAL_ADDR, 64) and seg["measurement"] == (X.MEAS_ADDR, X.MEAS.size)
+    lsb = [x for x in db.query(m.CompuMethod).all() if x.name == "CM_gain"][0]
+    assert lsb.coeffs_linear.a == pytest.approx(2.0 ** (G.read(tmp_path / "g.bin").shift - 15))
+
+
+def test_the_c_measurement_block_has_the_python_layout():
+    """fa_xcp_meas_t as the host compiler lays it out: the offsets MEAS_FIELDS
+    gives, read back through a C node's UPLOADs of known values."""
+    n = CNode(FirmwareConfig(fmt="q31"), table("q31"), 1.0, 0.5)
+    for k in range(3):
+        for fid, d in F.tick_frames(C, k, [1000 + 3 * k, 500, 1010, 505]):
+            n.on_frame(fid, d)
+    n.on_frame(X.RX_ID, cmd(0xFF, 0))
+    raw = b""
+    for at in range(0, X.MEAS.size, 7):
+        k = min(7, X.MEAS.size - at)
+        raw += n.on_frame(X.RX_ID, cmd(0xF4, k, 0, 0) + struct.pack("<I", X.MEAS_ADDR + at))[0][1][1:]
+    v = dict(zip([f[0] for f in X.MEAS_FIELDS], X.MEAS.unpack(raw)))
+    assert v["fw_tick"] == 3 and v["count1"] == 1006 and v["count2"] == 500 and v["format"] == 2
+    assert v["mode"] == 1 and v["xcp_page"] == 0 and v["switch_tick"] == 0
+
+
+def test_cli_errors(tmp_path, capsys):
+    assert main(["xcp", "info", "--interface", "virtual", "--channel", "nobody-here", "--timeout", "0.1"]) == 1
+    assert "no answer from the XCP slave" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        main(["xcp", "info", "--xcp-ids", "0x7F0"])
+    assert e.value.code == 2
+    assert main(["gains", "flash", str(tmp_path / "missing.bin"), "--interface", "virtual"]) == 2
+    assert main(["xcp", "record", "--list"]) == 0
+    assert "switch_tick" in capsys.readouterr().out
+
+
+def test_flash_into_the_running_rig(tmp_path):
+    """hil run over udp_multicast, and 3 s in `hil gains flash` from another
+    process: the loop switches at a tick boundary with no fault and no lost
+    tick, the capture holds the XCP frames, the summary says where."""
+    g = tmp_path / "new.bin"
+    G.write(table("q31", 1.1), g)
+    port = 43000 + random.randrange(1000)
+    out = tmp_path / "run"
+    rig = subprocess.Popen([sys.executable, "-m", "hil", "run", "--duration", "6", "--out", str(out), "--port",
+                            str(port)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not (out / "capture.log").exists() or (out / "capture.log").stat().st_size < 10_000:
+            assert time.monotonic() < deadline and rig.poll() is None, "the rig did not start"
+            time.sleep(0.1)
+        flash = subprocess.run([sys.executable, "-m", "hil", "gains", "flash", str(g), "--no-validate", "--json",
+                                "--interface", "udp_multicast", "--port", str(port), "--timeout", "2"],
+                               capture_output=True, text=True, timeout=60)
+        report = rig.communicate(timeout=120)[0]
+    finally:
+        if rig.poll() is None:
+            rig.kill()
+    assert flash.returncode == 0, flash.stderr
+    r = json.loads(flash.stdout)
+    assert r["switched"] and r["validation"] == "skipped (--no-validate)"
+    summary = json.loads((out / "summary.json").read_text())
+    ctl = summary["controller"]
+    assert ctl["switch_tick"] == r["switch_tick"] and ctl["ecu_page"] == 1
+    assert ctl["safe_entries"] == 0 and ctl["joint_faults"] == 0 and ctl["missed_ticks"] == 0
+    assert f"calibration: the loop ran page 1 from tick {r['switch_tick']} on" in (out / "summary.txt").read_text()
+    ids = [int(line.split()[2].split("#")[0], 16) for line in (out / "capture.log").read_text().splitlines()]
+    assert ids.count(X.RX_ID) >= r["commands"] and ids.count(X.TX_ID) >= r["commands"]
+    assert "PASS" in report.splitlines()[0] or "NOT A CLEAN PASS" in report.splitlines()[0]
