@@ -41,6 +41,7 @@ MEAS_ADDR = 0x00020000
 N_PAGES = 3
 MAX_DAQ, MAX_ODT, MAX_ENTRIES = 4, 8, 32  # fa_xcp.h FA_XCP_MAX_*
 ODT_BYTES = 7  # data bytes of a DTO after its PID (classic CAN)
+BUS_BUDGET = 0.20  # what XCP may take of the bitrate, at worst-case stuffing (docs/XCP.md)
 # the measurement block: (name, struct code, offset, what it is)
 MEAS_FIELDS = (
     ("fw_tick", "I", 0, "ticks the node answered since power-on or its session's start"),

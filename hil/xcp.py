@@ -21,6 +21,7 @@ import time
 from firmware_model import xcp as X
 
 DEFAULT_TIMEOUT_S = 0.5
+XCP_BUDGET = X.BUS_BUDGET
 SWITCH_WAIT_S = 2.0
 
 
@@ -231,21 +232,7 @@ class Session:
     def record(self, signals: list[str], duration_s: float, prescaler: int = 1) -> tuple[list[str], list[tuple]]:
         """DAQ of measurement-block fields at the tick event: (names, rows of
         values), fw_tick first in every row."""
-        fields = {f[0]: f for f in X.MEAS_FIELDS}
-        names = ["fw_tick"] + [s for s in signals if s != "fw_tick"]
-        for s in names:
-            if s not in fields:
-                raise XcpMasterError(f"--signals: no firmware variable {s!r} (there are: {', '.join(fields)})")
-        odts, cur = [], []
-        for s in names:
-            size = struct.calcsize(fields[s][1])
-            if sum(struct.calcsize(fields[c][1]) for c in cur) + size > X.ODT_BYTES:
-                odts.append(cur)
-                cur = []
-            cur.append(s)
-        odts.append(cur)
-        if len(odts) > X.MAX_ODT:
-            raise XcpMasterError(f"--signals: {len(names)} variables need {len(odts)} ODTs, the slave has {X.MAX_ODT}")
+        names, odts = daq_plan(signals)
         m = self.m
         self._do("FREE_DAQ", m.freeDaq)
         self._do("ALLOC_DAQ", m.allocDaq, 1)
@@ -254,9 +241,8 @@ class Session:
             self._do("ALLOC_ODT_ENTRY", m.allocOdtEntry, 0, k, len(odt))
         for k, odt in enumerate(odts):
             self._do("SET_DAQ_PTR", m.setDaqPtr, 0, k, 0)
-            for s in odt:
-                _, code, offset, _ = fields[s]
-                self._do(f"WRITE_DAQ {s}", m.writeDaq, 0xFF, struct.calcsize(code), 0, X.MEAS_ADDR + offset)
+            for address, size in odt:
+                self._do(f"WRITE_DAQ 0x{address:08X}", m.writeDaq, 0xFF, size, 0, address)
         self._do("SET_DAQ_LIST_MODE", m.setDaqListMode, 0, 0, 0, prescaler, 0)
         self.policy.frames.clear()
         self._do("START_STOP_DAQ_LIST", m.startStopDaqList, 1, 0)
@@ -265,24 +251,53 @@ class Session:
         time.sleep(0.05)
         frames = list(self.policy.frames)
         self._do("FREE_DAQ", m.freeDaq)
-        codes = ["<" + "".join(fields[s][1] for s in odt) for odt in odts]
-        rows, part = [], None
-        for f in frames:
-            pid = f[0]
-            if pid >= len(odts):
-                continue
-            if pid == 0:
-                part = []
-            if part is None or len(part) != sum(len(o) for o in odts[:pid]):
-                part = None
-                continue
-            n = struct.calcsize(codes[pid])
-            if len(f) < 1 + n:
-                part = None
-                continue
-            part.extend(struct.unpack(codes[pid], f[1:1 + n]))
-            if pid == len(odts) - 1:
-                rows.append(tuple(part))
-                part = None
-        order = [s for odt in odts for s in odt]
-        return order, rows
+        return names, daq_rows(frames, names, odts)
+
+
+_FIELDS = {f[0]: f for f in X.MEAS_FIELDS}
+
+
+def daq_plan(signals: list[str]) -> tuple[list[str], list[list[tuple[int, int]]]]:
+    """(the variables recorded, fw_tick first; the ODTs: entries (address,
+    size)): their bytes packed into ODTs of 7, a variable spanning two where it
+    must (byte granularity)."""
+    names = ["fw_tick"] + [s for s in signals if s != "fw_tick"]
+    for s in names:
+        if s not in _FIELDS:
+            raise XcpMasterError(f"--signals: no firmware variable {s!r} (there are: {', '.join(_FIELDS)})")
+    odts, cur, room = [], [], X.ODT_BYTES
+    for s in names:
+        _, code, offset, _ = _FIELDS[s]
+        address, size = X.MEAS_ADDR + offset, struct.calcsize(code)
+        while size:
+            k = min(size, room)
+            cur.append((address, k))
+            address, size, room = address + k, size - k, room - k
+            if room == 0:
+                odts.append(cur)
+                cur, room = [], X.ODT_BYTES
+    if cur:
+        odts.append(cur)
+    if len(odts) > X.MAX_ODT:
+        raise XcpMasterError(f"--signals: {len(names)} variables need {len(odts)} ODTs, the slave has {X.MAX_ODT}")
+    return names, odts
+
+
+def daq_rows(frames, names: list[str], odts) -> list[tuple]:
+    """The samples in DTOs (PID first): ODT 0, 1, ... in order, each whole; a
+    sample with one missing is dropped."""
+    record = struct.Struct("<" + "".join(_FIELDS[s][1] for s in names))
+    sizes = [sum(k for _, k in odt) for odt in odts]
+    rows, part = [], None
+    for f in frames:
+        pid = f[0]
+        if pid == 0:
+            part = bytearray()
+        if part is None or pid >= len(odts) or len(f) < 1 + sizes[pid] or len(part) != sum(sizes[:pid]):
+            part = None
+            continue
+        part += f[1:1 + sizes[pid]]
+        if pid == len(odts) - 1:
+            rows.append(record.unpack(part))
+            part = None
+    return rows

@@ -255,7 +255,7 @@ class _Slave:
         self.plant.shutdown()
 
 
-@pytest.mark.parametrize("kind", ["python", "c"])
+@pytest.mark.parametrize("kind", ["python", "c", "pil"])
 def test_pyxcp_flashes_and_records_over_the_virtual_bus(kind, tmp_path):
     from asammdf import MDF
 
@@ -263,8 +263,8 @@ def test_pyxcp_flashes_and_records_over_the_virtual_bus(kind, tmp_path):
     from hil.xcp import XcpMasterError, session
 
     cfg = FirmwareConfig(fmt="q31")
-    node = ControllerNode(C, create("python", cfg, table("q31"), 1.0, 0.5)) if kind == "python" else \
-        CNode(cfg, table("q31"), 1.0, 0.5)
+    node = {"python": lambda: ControllerNode(C, create("python", cfg, table("q31"), 1.0, 0.5)),
+            "c": lambda: CNode(cfg, table("q31"), 1.0, 0.5), "pil": lambda: PilNode(cfg, table("q31"), 1.0, 0.5)}[kind]()
     channel = f"xcp-{kind}-{id(node)}"
     slave = _Slave(node, channel)
     master = can.Bus(interface="virtual", channel=channel)
@@ -300,6 +300,75 @@ def test_pyxcp_flashes_and_records_over_the_virtual_bus(kind, tmp_path):
         assert code1.samples.tolist() == [r[1] for r in rows]
         assert np.allclose(code1.timestamps, [r[0] * 1e-3 for r in rows])
     assert (tmp_path / "rec.csv").read_text().splitlines()[0] == "t_s,fw_tick,code1,code2,mode,state8"
+
+
+def test_the_commands_against_a_slave(tmp_path, capsys):
+    """hil xcp info, record (with the budget warning) and gains flash, as a user runs them."""
+    from asammdf import MDF
+
+    slave = _Slave(ControllerNode(C, create("python", FirmwareConfig(fmt="q31"), table("q31"), 1.0, 0.5)),
+                   "xcp-cli")
+    bus = ["--interface", "virtual", "--channel", "xcp-cli"]
+    try:
+        assert main(["xcp", "info", "--json", *bus]) == 0
+        info = json.loads(capsys.readouterr().out)
+        assert info["ecu_page"] == 0 and info["ecu_page_crc32"] == table("q31").crc32
+        out = tmp_path / "rec.mf4"
+        assert main(["xcp", "record", *bus, "--duration", "0.3", "--out", str(out)]) == 0
+        cap = capsys.readouterr()
+        assert "above the XCP budget of 20% of 1 Mbit/s" in cap.err and "--prescaler 4" in cap.err
+        with MDF(out) as mdf:
+            assert len(mdf.get("state8").samples) > 30
+        G.write(table("q31", 1.2), tmp_path / "g.bin")
+        assert main(["gains", "flash", str(tmp_path / "g.bin"), *bus]) == 1  # 1.2 K fails validate-gains
+        assert "FAILS validate-gains" in capsys.readouterr().err
+        assert main(["gains", "flash", str(tmp_path / "g.bin"), "--force", *bus]) == 0
+        assert "flashing it because of --force" in capsys.readouterr().out
+        assert main(["xcp", "info", "--json", *bus]) == 0
+        assert json.loads(capsys.readouterr().out)["ecu_page_crc32"] == table("q31", 1.2).crc32
+    finally:
+        slave.close()
+
+
+def test_daq_in_the_lockstep_loop_gives_its_codes(tmp_path):
+    """Scenario 4.2 in lock-step with a DAQ list set up on the node before the
+    run (the plan of `hil xcp record`): the MF4 of its DTOs, read by
+    asammdf, holds every tick's commanded codes and the integrator state."""
+    from asammdf import MDF
+
+    from hil.commands.xcp import write_recording
+    from hil.xcp import daq_plan, daq_rows
+
+    sc = S.load("vibration")
+    cfg = FirmwareConfig(fmt="q31")
+    node = CNode(cfg, table("q31"), sc.theta1_rad, sc.theta2_rad)
+    names, odts = daq_plan(["code1", "code2", "mode", "state8"])
+    setup = [cmd(0xFF, 0), cmd(0xD6), cmd(0xD5, 0, 1, 0), cmd(0xD4, 0, 0, 0, len(odts))]
+    setup += [cmd(0xD3, 0, 0, 0, k, len(o)) for k, o in enumerate(odts)]
+    for k, o in enumerate(odts):
+        setup.append(cmd(0xE2, 0, 0, 0, k, 0))
+        setup += [cmd(0xE1, 0xFF, size, 0) + struct.pack("<I", a) for a, size in o]
+    setup += [cmd(0xE0, 0, 0, 0, 0, 0, 1, 0), cmd(0xDE, 1, 0, 0)]
+
+    class Configured(FramedController):  # the DAQ list set up before the first tick (the loop re-initialises the node)
+        def tick(self, *a, **kw):
+            if self.k == 0:
+                assert all(self.node.on_frame(X.RX_ID, c)[0][1][0] == 0xFF for c in setup)
+            return super().tick(*a, **kw)
+
+    framed = Configured(node, C)
+    with PlantFMU(fmi_version=3) as plant:
+        lr = run_firmware_loop(plant, sc, framed, cfg, n_steps=2000)
+    rows = daq_rows([d for fid, d in framed.frames if fid == X.TX_ID], names, odts)
+    assert [r[0] for r in rows] == list(range(1, 2001))
+    out = tmp_path / "lockstep.mf4"
+    write_recording(out, names, rows, cfg.period_s)
+    with MDF(out) as mdf:
+        assert np.array_equal(mdf.get("code1").samples, lr.codes[:, 0])
+        assert np.array_equal(mdf.get("code2").samples, lr.codes[:, 1])
+        assert set(mdf.get("mode").samples.tolist()) == {1}
+        z1 = mdf.get("state8").samples.astype(np.uint32).view(np.int32) * 2.0 ** (8 - 31)
+    assert abs(z1[-1]) > 1e-4  # the integrator moved, in rad s
 
 
 def test_the_a2l_reads_back_in_pya2ldb(tmp_path):

@@ -79,6 +79,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "emulation)")
     p.add_argument("--json", action="store_true", help="print summary.json instead of the table")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    v = p.add_argument_group("live view (docs/VIEW.md)")
+    v.add_argument("--view", action="store_true",
+                   help="serve the live view of the run on 127.0.0.1 (a process of its own; the address is printed)")
+    v.add_argument("--view-port", type=_values.number(0, 65535, whole=True), default=0, metavar="N",
+                   help="its TCP port (default 0: a free one)")
+    v.add_argument("--view-layout", metavar="FILE", help="its layout file (default bus/flexarm.view.toml)")
     _bus_options.add(p)
     _bus_options.add_scheduling(p, cpu=False)
     _firmware_options.add(p)
@@ -122,7 +128,9 @@ def run(args) -> int:
         for stale in ("summary.json", "summary.txt", "plant.json", "controller.json", "ticks.csv"):
             (out / stale).unlink(missing_ok=True)  # a folder holds one run, never parts of two
         outcome = run_rig(out, launch.plant_args, launch.controller_args, launch.capture_args, args.duration,
-                          progress, launch.server, launch.node_faults, launch.idle_cpus, args.ready_timeout)
+                          progress, launch.server, launch.node_faults, launch.idle_cpus, args.ready_timeout,
+                          view_args=launch.view_args, on_view=lambda url: print(f"hil run: live view at {url}",
+                                                                               file=sys.stderr, flush=True))
         outcome["cpu_layout"] = launch.cpu_layout
         outcome["idle"] = {"mode": launch.idle_mode, "keepers": outcome.get("idle", [])}
         if show:
@@ -149,6 +157,7 @@ class Launch:
     node_faults: tuple
     idle_cpus: list[int]
     idle_mode: str
+    view_args: list[str] | None = None  # hil view's, with --view
 
 
 def _launch(args, bus, plan) -> Launch:
@@ -181,9 +190,14 @@ def _launch(args, bus, plan) -> Launch:
         if f.kind in ("kill", "pause") and f.node == "controller" and args.backend == "external":
             raise InputError(f"--fault {f.describe()}: the controller is a board on the bus, not a process of ours")
     idle_cpus, idle_mode = idle_layout(args.idle)
+    view_args = None
+    if args.view:
+        view_args = [*common, "--http-port", str(args.view_port), "--period", repr(_firmware_options.config(args).period_s)]
+        if args.view_layout:
+            view_args += ["--layout", str(pathlib.Path(args.view_layout).resolve())]
     return Launch(plant_args, None if args.backend == "external" else ctrl_args, [*bus_args, *cap_cpu],
                   {"plant": plant_cpu, "controller": ctrl_cpu, "capture": cap_cpu}, server, node_faults,
-                  idle_cpus, idle_mode)
+                  idle_cpus, idle_mode, view_args)
 
 
 def _mf4_beside(out: pathlib.Path):

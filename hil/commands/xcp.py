@@ -139,6 +139,19 @@ def _record(args, s) -> int:
     out = pathlib.Path(args.out) if args.out else None
     if out is not None and out.suffix.lower() != ".mf4":
         raise InputError(f"--out {args.out}: an .mf4 file (a .csv is written beside it)")
+    from bus import frames as F
+    from hil.xcp import XCP_BUDGET, daq_plan
+
+    try:
+        _, odts = daq_plan(signals)
+    except XcpMasterError as e:
+        raise InputError(str(e)) from None
+    load = len(odts) * F.worst_case_bits(8) / args.period / args.prescaler
+    if load > XCP_BUDGET * args.bitrate:
+        need = -(-int(len(odts) * F.worst_case_bits(8) / args.period) // int(XCP_BUDGET * args.bitrate))
+        print(f"hil xcp record: {len(odts)} ODTs a sample add {load / 1e3:.0f} kbit/s at worst, above the XCP budget "
+              f"of {XCP_BUDGET:.0%} of {args.bitrate / 1e6:g} Mbit/s (docs/XCP.md); --prescaler {need} keeps within it",
+              file=sys.stderr)
     try:
         names, rows = s.record(signals, args.duration, args.prescaler)
     except XcpMasterError as e:

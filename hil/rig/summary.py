@@ -24,6 +24,7 @@ import numpy as np
 
 from bus import capture as C
 from bus import frames as F
+from firmware_model.xcp import BUS_BUDGET as XCP_BUDGET
 from plant_fmu.solver import ACCURATE
 
 ELEMENTS = ("link1", "link2", "motor1", "motor2")
@@ -97,6 +98,7 @@ def build(out: pathlib.Path, outcome: dict, bus_json: dict, config, scenario, lo
         "frames_foreign": cap["foreign"] if cap else {}, "capture_read_error": cap["read_error"] if cap else None,
         "bus_load_percent": cap["bus_load_percent"] if cap else None,
         "bus_load_worst_case_percent": worst["load_percent"], "bus_fits": worst["fits"],
+        "bus_load_with_xcp_budget_percent": round(worst["load_percent"] + 100 * XCP_BUDGET, 2),
         "controller": ctrl, "lockstep": lockstep, "solver": ACCURATE.to_json(),  # the plant node's, the FMU's default
         "faults": {"plant": plant.get("faults", []), "controller": ctrl.get("faults", []),
                    "nodes": outcome.get("node_faults", [])},
@@ -281,7 +283,9 @@ def text(s: dict) -> str:
     load = s.get("bus_load_percent")
     lines.append(f"bus load: {'-' if load is None else f'{load:.1f} %'} measured, "
                  f"{s['bus_load_worst_case_percent']:.1f} % worst case at {b['bitrate'] / 1e6:g} Mbit/s"
-                 + ("" if s["bus_fits"] else " (DOES NOT FIT)"))
+                 + ("" if s["bus_fits"] else " (DOES NOT FIT)")
+                 + (f"; {s['bus_load_with_xcp_budget_percent']:.1f} % with the XCP budget"
+                    if s.get("bus_load_with_xcp_budget_percent") is not None else ""))
     lines.append(f"{'frame':<14} {'sent':>7} {'captured':>9} {'lost':>5} {'bad CRC':>8} {'received':>9} "
                  f"{'late':>5}")
     for name, e in sorted(s["frames"].items()):

@@ -62,6 +62,7 @@ class Child:
     proc: subprocess.Popen | None = None
     ready: threading.Event = dataclasses.field(default_factory=threading.Event)
     stderr: list[str] = dataclasses.field(default_factory=list)
+    stdout: list[str] = dataclasses.field(default_factory=list)  # what it printed before READY, and a little after
     log: bool = True  # its stderr also goes to <name>.stderr in the run folder
     supervised: bool = False  # --supervised: it waits for GO on stdin, and stops when stdin ends
     env: dict | None = None
@@ -79,6 +80,8 @@ class Child:
         for line in self.proc.stdout:
             if line.strip() == "READY":
                 self.ready.set()
+            elif len(self.stdout) < 100:
+                self.stdout.append(line.rstrip())
 
     def _read_stderr(self, path: pathlib.Path | None) -> None:
         with open(fresh_output(path), "w") if path is not None else contextlib.nullcontext() as f:
@@ -138,7 +141,8 @@ def child_argv(command: str, *args: str) -> list[str]:
 
 def run_rig(out: pathlib.Path, plant_args: list[str], controller_args: list[str] | None, capture_args: list[str],
             duration_s: float, progress=None, remote_server: tuple[str, int] | None = None,
-            node_faults=(), idle_cpus=(), ready_timeout: float | None = None) -> dict:
+            node_faults=(), idle_cpus=(), ready_timeout: float | None = None, view_args: list[str] | None = None,
+            on_view=None) -> dict:
     """Run the three nodes (and, for the ``remote`` interface, the
     python-can-remote server they meet at, first; no controller where
     ``controller_args`` is None: a board on the bus is the controller);
@@ -167,7 +171,10 @@ def run_rig(out: pathlib.Path, plant_args: list[str], controller_args: list[str]
     env = {**os.environ, "TMPDIR": scratch}
 
     keepers = [Child(f"idle{cpu}", idle.argv(cpu, os.getpid(), out), log=False) for cpu in idle_cpus]
-    children = list(keepers)
+    # the live view (hil view): one more listener, started first; its end (the page or the server closed)
+    # never ends the run
+    bystanders = list(keepers) + ([Child("view", child_argv("view", "--ready", *view_args))] if view_args else [])
+    children = list(bystanders)
     children += [] if remote_server is None else [
         Child("remote", [sys.executable, "-m", "bus.remote", "--host", remote_server[0], "--port",
                          str(remote_server[1]), "--ready"])]
@@ -201,9 +208,12 @@ def run_rig(out: pathlib.Path, plant_args: list[str], controller_args: list[str]
     own_before = _system_s()
     try:
         for c in children:
-            if c not in nodes:  # the keepers and the transport's server come first, one by one
+            if c not in nodes:  # the keepers, the view and the transport's server come first, one by one
                 c.start(out)
                 c.wait_ready(ready_s)
+                if c.name == "view" and on_view is not None:
+                    on_view(next((line.split(": ", 1)[1].split(" ")[0] for line in c.stdout
+                                  if line.startswith("hil view: ")), "?"))
         for c in nodes:  # then the nodes at once: their set-up overlaps
             c.start(out)
         for c in nodes:  # the capture first: it listens before anything is sent
@@ -231,7 +241,7 @@ def run_rig(out: pathlib.Path, plant_args: list[str], controller_args: list[str]
                 plant.stop()
                 break
             for c in children:
-                if c is not plant and c not in keepers and not c.alive:
+                if c is not plant and c not in bystanders and not c.alive:
                     reason = f"{c.name} died (status {c.proc.returncode}) {time.time() - t0:.2f} s into the run" \
                              + c.said()
                     break

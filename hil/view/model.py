@@ -1,0 +1,309 @@
+"""What the view shows, from frames: every frame decoded through the DBC
+(:class:`bus.frames.Contract`) into signals with units, counters and a
+timeline of the controller's mode and faults. One code path for a live bus
+and a recorded capture: :meth:`Model.on_frame` takes both.
+
+Memory is bounded by design: each signal keeps a ring of its last
+``capacity`` samples (live) or, for a recording, arrays of the file's
+length; the timeline keeps at most ``MAX_EVENTS`` events. The page gets
+min/max per pixel bucket (:func:`buckets`): a one-sample spike at 1 kHz
+survives any decimation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import threading
+
+import numpy as np
+
+from bus import frames as F
+from bus.board import IoSpec
+
+MAX_EVENTS = 2000
+LOAD_BIN_S = 0.1  # bus load per ID over bins of this length
+HEARTBEAT_LOST_S = 0.35  # as the nodes' own watchdogs (docs/BUS.md)
+FAULT_FLAGS = ("joint", "held", "implausible", "rx_error", "sat_output")
+
+# name: (unit, what), in the order the page lists them
+SIGNALS = {
+    "theta1": ("rad", "link 1 angle (FA_ENC_LINK count1)"),
+    "theta2": ("rad", "link 2 angle (FA_ENC_LINK count2)"),
+    "theta1_ref": ("rad", "link 1 set point (the scenario's)"),
+    "theta2_ref": ("rad", "link 2 set point (the scenario's)"),
+    "theta3": ("rad", "motor 1 angle (FA_ENC_MOTOR count3)"),
+    "theta4": ("rad", "motor 2 angle (FA_ENC_MOTOR count4)"),
+    "code1": ("code", "motor 1 DAC code (FA_CMD)"),
+    "code2": ("code", "motor 2 DAC code (FA_CMD)"),
+    "i1": ("A", "motor 1 current commanded"),
+    "i2": ("A", "motor 2 current commanded"),
+    "lateness_ms": ("ms", "FA_SYNC arrival after its tick's slot (the earliest seen sets the slots)"),
+    "cmd_age": ("ticks", "FA_SYNC cmd_age: ticks since the command the drivers output (none: zero output)"),
+    "load_percent": ("%", "bus load, all frames, worst-case stuffing"),
+    "mode": ("", "FA_STATUS mode: 0 init, 1 run, 2 safe, 3 fault"),
+}
+
+
+@dataclasses.dataclass
+class Ring:
+    """The last ``capacity`` samples (t, value), or all of them (capacity 0)."""
+
+    capacity: int
+    t: np.ndarray = None
+    v: np.ndarray = None
+    n: int = 0  # samples written, ever
+
+    def __post_init__(self):
+        size = self.capacity or 4096
+        self.t, self.v = np.full(size, np.nan), np.full(size, np.nan)
+
+    def add(self, t: float, v: float) -> None:
+        size = len(self.t)
+        if self.capacity == 0 and self.n == size:  # a recording: grow
+            self.t = np.concatenate([self.t, np.full(size, np.nan)])
+            self.v = np.concatenate([self.v, np.full(size, np.nan)])
+            size *= 2
+        i = self.n % size if self.capacity else self.n
+        self.t[i], self.v[i] = t, v
+        self.n += 1
+
+    def ordered(self) -> tuple[np.ndarray, np.ndarray]:
+        size = len(self.t)
+        if self.capacity == 0 or self.n <= size:
+            k = min(self.n, size)
+            return self.t[:k], self.v[:k]
+        i = self.n % size
+        return np.concatenate([self.t[i:], self.t[:i]]), np.concatenate([self.v[i:], self.v[:i]])
+
+
+def buckets(t: np.ndarray, v: np.ndarray, t0: float, t1: float, n: int):
+    """(bucket start times, min, max, last) of the samples in [t0, t1] in n
+    equal buckets; NaN where a bucket has none. ``t`` ascending."""
+    edges = np.linspace(t0, t1, n + 1)
+    lo, hi = np.searchsorted(t, t0, "left"), np.searchsorted(t, t1, "right")
+    t, v = t[lo:hi], v[lo:hi]
+    mn, mx, last = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
+    if len(t):
+        k = np.clip(np.searchsorted(edges, t, "right") - 1, 0, n - 1)
+        ok = ~np.isnan(v)
+        if ok.any():
+            k, vv = k[ok], v[ok]
+            starts = np.flatnonzero(np.r_[True, k[1:] != k[:-1]])
+            which = k[starts]
+            mn[which] = np.minimum.reduceat(vv, starts)
+            mx[which] = np.maximum.reduceat(vv, starts)
+            ends = np.r_[starts[1:], len(vv)] - 1
+            last[which] = vv[ends]
+    return edges[:-1], mn, mx, last
+
+
+class Model:
+    """Frames in (``on_frame(t_s, id, data)``, t_s from the bus's clock);
+    signals, counters and the timeline out (:meth:`snapshot`). Thread-safe:
+    one writer, any number of readers."""
+
+    def __init__(self, contract: F.Contract | None = None, io: IoSpec | None = None, period_s: float = 0.001,
+                 set_points_rad: tuple[float, float] = (0.0, 0.0), window_s: float = 10.0, max_rate_hz: float = 2000.0,
+                 recorded: bool = False):
+        self.contract = contract or F.default_contract()
+        self.io = io or IoSpec()
+        self.period_s = period_s
+        self.set_points = set_points_rad
+        self.window_s = window_s
+        cap = 0 if recorded else int(window_s * max_rate_hz) + 1
+        self.rings = {name: Ring(cap) for name in SIGNALS}
+        self.lock = threading.Lock()
+        self.t0: float | None = None
+        self.t_last = 0.0
+        self.frames = 0
+        self.per_id: dict[str, dict] = {}
+        self.foreign = self.xcp = self.bad_crc = self.late_commands = self.zero_output_ticks = 0
+        self.events: list[dict] = []
+        self.events_dropped = 0
+        self.first_fault: dict | None = None
+        self.mode: int | None = None
+        self.flags: dict[str, int] = {}
+        self.heartbeat = {F.HB_PLANT: None, F.HB_CTRL: None}  # (t, state)
+        self.hb_lost = {F.HB_PLANT: False, F.HB_CTRL: False}
+        self.latest: dict[str, float] = {}
+        self._alive = {}
+        self._counts = [None] * 4
+        self._slot0: float | None = None  # t - tick * period, the earliest
+        self._sync_tick: int | None = None
+        self._load_bin, self._load_bits = None, 0
+        self._id_bits: dict[str, int] = {}
+        self.id_load: dict[str, float] = {}  # per ID, over the last whole bin
+        self._ids = {s.frame_id: s.name for s in self.contract.specs.values()}
+        self._xcp_ids = set(self.contract.xcp_ids.values())
+        self._ran = False
+        self._zero = False  # the drivers output zero (FA_SYNC cmd_age 255)
+        self.t_sync0: float | None = None  # the first FA_SYNC: the plant's first tick
+
+    # -- in ---------------------------------------------------------------------------------------------
+    def on_frame(self, t_abs: float, frame_id: int, data: bytes, extended: bool = False) -> None:
+        with self.lock:
+            self._on_frame(t_abs, frame_id, bytes(data), extended)
+
+    def _on_frame(self, t_abs, frame_id, data, extended) -> None:
+        if self.t0 is None:
+            self.t0 = t_abs
+        t = t_abs - self.t0
+        self.t_last = max(self.t_last, t)
+        self.frames += 1
+        self._load(t, frame_id, data, extended)
+        name = None if extended else self._ids.get(frame_id)
+        if name is None:
+            if not extended and frame_id in self._xcp_ids:
+                self.xcp += 1
+            else:
+                self.foreign += 1
+            return
+        c = self.per_id.setdefault(name, {"frames": 0, "lost": 0, "bad_crc": 0})
+        c["frames"] += 1
+        try:
+            _, v = self.contract.decode(frame_id, data)
+        except F.FrameError:
+            c["bad_crc"] += 1
+            self.bad_crc += 1
+            return
+        check = self._alive.setdefault(name, F.AliveCheck())
+        lost = check.step(v["alive"])
+        if lost:
+            c["lost"] += lost
+        getattr(self, "_" + name.lower(), lambda t, v: None)(t, v)
+        self._heartbeats(t)
+
+    def _add(self, name: str, t: float, value: float) -> None:
+        self.rings[name].add(t, value)
+        self.latest[name] = value
+
+    def _angles(self, t, v, j, a, b, names):
+        for k, key in ((j, a), (j + 1, b)):
+            self._counts[k] = F.extend_count(v[key], self._counts[k])
+        for k, name in zip((j, j + 1), names):
+            self._add(name, t, self._counts[k] * 2 * math.pi / self.io.counts_per_rev[k])
+
+    def _fa_enc_link(self, t, v):
+        self._angles(t, v, 0, "count1", "count2", ("theta1", "theta2"))
+        self._add("theta1_ref", t, self.set_points[0])
+        self._add("theta2_ref", t, self.set_points[1])
+
+    def _fa_enc_motor(self, t, v):
+        self._angles(t, v, 2, "count3", "count4", ("theta3", "theta4"))
+
+    def _fa_cmd(self, t, v):
+        scale = self.io.i_max_a / (1 << (self.io.dac_bits - 1))
+        for k in (1, 2):
+            self._add(f"code{k}", t, v[f"code{k}"])
+            self._add(f"i{k}", t, v[f"code{k}"] * scale)
+        if self._sync_tick is not None and ((self._sync_tick - v["tick"]) & 0xFFFF) > 1:
+            self.late_commands += 1  # it answers a tick older than the one before the newest FA_SYNC
+
+    def _fa_sync(self, t, v):
+        tick = v["tick"]
+        if self._sync_tick is not None:
+            tick = self._sync_tick + ((tick - self._sync_tick) & 0xFFFF)
+        self._sync_tick = tick
+        if self.t_sync0 is None:
+            self.t_sync0 = t
+        slot = t - tick * self.period_s
+        self._slot0 = slot if self._slot0 is None else min(self._slot0, slot)
+        self._add("lateness_ms", t, (slot - self._slot0) * 1e3)
+        age = v["cmd_age"]
+        zero = age == F.CMD_AGE_ZERO
+        if zero:
+            self.zero_output_ticks += 1
+            if self._ran and not self._zero:
+                self._event(t, "watchdog", "the drivers output zero (the plant's command timeout)", fault=True)
+        elif self._zero and self._ran:
+            self._event(t, "watchdog", "the drivers follow the commands again")
+        self._zero = zero
+        self._add("cmd_age", t, float("nan") if age >= F.CMD_AGE_UNKNOWN else age)
+
+    def _fa_status(self, t, v):
+        mode = v["mode"]
+        self._add("mode", t, mode)
+        if mode != self.mode:
+            self._event(t, "mode", F.MODE_NAMES.get(mode, str(mode)), fault=self._ran and mode != F.MODES["run"])
+            self.mode = mode
+        if mode == F.MODES["run"]:
+            self._ran = True
+        for flag in FAULT_FLAGS:
+            if v.get(flag) and not self.flags.get(flag):
+                self._event(t, "flag", flag, fault=flag != "sat_output")
+            self.flags[flag] = v.get(flag, 0)
+
+    def _fa_hb_plant(self, t, v):
+        self.heartbeat[F.HB_PLANT] = (t, v["state"])
+        self.hb_lost[F.HB_PLANT] = False
+
+    def _fa_hb_ctrl(self, t, v):
+        self.heartbeat[F.HB_CTRL] = (t, v["state"])
+        self.hb_lost[F.HB_CTRL] = False
+
+    def _heartbeats(self, t) -> None:
+        for name, hb in self.heartbeat.items():
+            if hb is not None and not self.hb_lost[name] and t - hb[0] > HEARTBEAT_LOST_S:
+                self.hb_lost[name] = True
+                self._event(t, "heartbeat", f"{name} lost ({t - hb[0]:.2f} s since the last)", fault=True)
+
+    def _event(self, t: float, kind: str, text: str, fault: bool = False) -> None:
+        e = {"t": round(t, 6), "kind": kind, "text": text, "fault": fault}
+        if fault and self.first_fault is None:
+            self.first_fault = e
+            e["first"] = True
+        if len(self.events) >= MAX_EVENTS:
+            self.events_dropped += 1
+            return
+        self.events.append(e)
+
+    def _load(self, t, frame_id, data, extended) -> None:
+        b = int(t // LOAD_BIN_S)
+        if self._load_bin is None:
+            self._load_bin = b
+        if b != self._load_bin:
+            self._add("load_percent", (self._load_bin + 1) * LOAD_BIN_S,
+                      100.0 * self._load_bits / (LOAD_BIN_S * self.bitrate))
+            self.id_load = {k: round(100.0 * bits / (LOAD_BIN_S * self.bitrate), 3) for k, bits in self._id_bits.items()}
+            self._load_bin, self._load_bits, self._id_bits = b, 0, {}
+        bits = F.frame_bits(frame_id, data, extended=extended)
+        self._load_bits += bits
+        key = self._ids.get(frame_id, "XCP" if frame_id in self._xcp_ids else "other") if not extended else "other"
+        self._id_bits[key] = self._id_bits.get(key, 0) + bits
+
+    bitrate = 1_000_000
+
+    # -- out ----------------------------------------------------------------------------------------------
+    def snapshot(self, t_end: float | None = None, n_buckets: int = 300, since_event: int = 0) -> dict:
+        """The window ending at ``t_end`` (default: the newest frame), as the
+        page draws it: per signal min/max per bucket, the values at t_end,
+        counters, the timeline events from index ``since_event``."""
+        with self.lock:
+            t1 = self.t_last if t_end is None else float(t_end)
+            t0 = t1 - self.window_s
+            out, latest = {}, {}
+            for name, ring in self.rings.items():
+                t, v = ring.ordered()
+                start, mn, mx, last = buckets(t, v, t0, t1, n_buckets)
+                out[name] = {"min": _clean(mn), "max": _clean(mx)}
+                k = np.searchsorted(t, t1, "right") - 1
+                latest[name] = None if k < 0 or math.isnan(v[k]) else float(v[k])
+            hb = {n: None if h is None else {"age_s": round(t1 - h[0], 3), "state": h[1]}
+                  for n, h in self.heartbeat.items()}
+            return {"t0": t0, "t1": t1, "t_first": 0.0, "t_last": self.t_last, "t_first_tick": self.t_sync0, "bucket_s": self.window_s / n_buckets,
+                    "signals": out, "latest": latest, "frames": self.frames,
+                    "per_id": {k: dict(v) for k, v in self.per_id.items()}, "load_per_id": dict(self.id_load),
+                    "foreign": self.foreign, "xcp": self.xcp, "bad_crc": self.bad_crc,
+                    "lost": sum(c["lost"] for c in self.per_id.values()), "late_commands": self.late_commands,
+                    "zero_output_ticks": self.zero_output_ticks, "mode": self.mode,
+                    "mode_name": F.MODE_NAMES.get(self.mode, "-") if self.mode is not None else "-",
+                    "heartbeats": hb, "first_fault": self.first_fault,
+                    "events": self.events[since_event:], "n_events": len(self.events),
+                    "events_dropped": self.events_dropped,
+                    "samples": sum(r.n for r in self.rings.values())}
+
+
+def _clean(a: np.ndarray) -> list:
+    """JSON-ready: 6 decimals, NaN as null (one pass of numpy, one of Python)."""
+    return [None if x != x else x for x in np.round(a, 6).tolist()]

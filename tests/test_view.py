@@ -1,0 +1,211 @@
+"""The live view (docs/VIEW.md): decimation that keeps a one-sample spike,
+memory bounded by design, loopback only unless asked, and the page in a real
+browser (Debian's chromium through playwright, in a network namespace of its
+own with the server: nothing it does can leave the machine) on a live rig
+and on a recording, read from the DOM."""
+
+import csv
+import math
+import os
+import shutil
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from bus import frames as F
+from hil.cli import main
+from hil.view.model import Model, buckets
+
+C = F.Contract()
+
+
+def test_min_max_buckets_keep_a_spike_and_equal_a_brute_force():
+    rng = np.random.default_rng(1)
+    t = np.arange(0, 10, 1e-3)
+    v = np.sin(t) + 0.01 * rng.standard_normal(len(t))
+    v[4321] = 9.0  # one sample at 1 kHz
+    v[100:130] = np.nan
+    start, mn, mx, last = buckets(t, v, 0.0, 10.0, 300)
+    assert np.nanmax(mx) == 9.0
+    edges = np.linspace(0, 10, 301)
+    for i in range(300):
+        sel = (t >= edges[i]) & (t < edges[i + 1]) if i < 299 else (t >= edges[i]) & (t <= edges[i + 1])
+        vals = v[sel][~np.isnan(v[sel])]
+        if len(vals):
+            assert mn[i] == vals.min() and mx[i] == vals.max() and last[i] == vals[-1]
+        else:
+            assert math.isnan(mn[i]) and math.isnan(mx[i])
+
+
+def test_memory_is_bounded_and_the_frames_decode():
+    """A live model with a 1 s window fed 60 s of 1 kHz ticks: each ring keeps
+    its capacity, the counters count every frame, a lost frame is counted."""
+    m = Model(window_s=1.0, max_rate_hz=1000.0)
+    sizes = {k: len(r.t) for k, r in m.rings.items()}
+    t = 1000.0
+    for k in range(60_000):
+        frames = F.tick_frames(C, k, [100 * k, 50, 100 * k, 50])
+        if k == 500:
+            frames = frames[1:]  # the link encoder frame of tick 500 lost
+        for fid, d in frames:
+            m.on_frame(t, fid, d)
+        m.on_frame(t + 2e-4, *C.encode(F.CMD, {"code1": k % 100, "code2": -5, "tick": k & 0xFFFF}, k))
+        t += 1e-3
+    assert {k: len(r.t) for k, r in m.rings.items()} == sizes
+    s = m.snapshot()
+    assert s["per_id"]["FA_SYNC"]["frames"] == 60_000 and s["per_id"]["FA_ENC_LINK"]["lost"] == 1
+    assert s["latest"]["code1"] == 59_999 % 100 and s["latest"]["i1"] == pytest.approx(99 * 1500 / 2048)
+    assert s["latest"]["theta1"] == pytest.approx(100 * 59_999 * 2 * math.pi / 16384)
+    assert s["latest"]["lateness_ms"] == pytest.approx(0.0, abs=1e-6)
+    assert 30 < s["latest"]["load_percent"] < 60
+
+
+def test_the_server_binds_loopback_unless_asked(capsys, tmp_path):
+    for host in ("0.0.0.0", "10.1.2.3", "::"):
+        assert main(["view", "--host", host, "--duration", "0.1"]) == 2
+        assert "not a loopback address" in capsys.readouterr().err
+    assert main(["view", "--host", "nonsense", "--duration", "0.1"]) == 2
+    assert "not an IP address" in capsys.readouterr().err
+    (tmp_path / "empty.toml").write_text("")
+    assert main(["view", "--layout", str(tmp_path / "empty.toml"), "--duration", "0.1"]) == 2
+    assert "needs [[plot]]" in capsys.readouterr().err
+    (tmp_path / "bad.toml").write_text('[[plot]]\ntitle = "x"\nsignals = ["theta9"]\n')
+    assert main(["view", "--layout", str(tmp_path / "bad.toml"), "--duration", "0.1"]) == 2
+    assert "no signal 'theta9'" in capsys.readouterr().err
+    assert main(["view", str(tmp_path / "missing.log")]) == 2
+    assert main(["view", "--signals"]) == 0
+    assert "lateness_ms" in capsys.readouterr().out
+
+
+# -- in a real browser ------------------------------------------------------------------------------------
+def _netns():
+    netns = ["unshare", "--net"] if os.geteuid() == 0 else ["unshare", "--user", "--map-root-user", "--net"]
+    if shutil.which("chromium") is None:
+        pytest.skip("chromium is not installed (make test installs it as root: make chromium)")
+    if subprocess.run([*netns, "true"], capture_output=True).returncode != 0:
+        pytest.skip("cannot make a network namespace (unshare --net)")
+    return netns
+
+
+def _in_netns(netns, argv, **kw):
+    """argv in a network namespace of its own with loopback up (its PID is the command's)."""
+    ip = shutil.which("ip") or "/usr/sbin/ip"
+    return subprocess.Popen([*netns, "sh", "-c", f'{ip} link set lo up && exec "$@"', "sh", *argv], **kw)
+
+
+def _browser(sync_api, p, pid, tmp_path):
+    """chromium in the network namespace of process pid: it reaches that
+    namespace's loopback and nothing else."""
+    nsenter = shutil.which("nsenter")
+    wrapper = tmp_path / "chromium-in-ns"
+    wrapper.write_text(f"#!/bin/sh\nexec {nsenter} --net=/proc/{pid}/ns/net -- {shutil.which('chromium')} \"$@\"\n")
+    wrapper.chmod(0o755)
+    return p.chromium.launch(executable_path=str(wrapper), args=[
+        "--no-sandbox", "--disable-background-networking", "--disable-component-update", "--no-first-run",
+        "--disable-sync", "--metrics-recording-only", "--disable-default-apps"])
+
+
+def _wait_url(proc, port, timeout_s=90):
+    import urllib.request
+
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        assert proc.poll() is None, proc.communicate()[0]
+        # the server is in the namespace: ask from inside it
+        r = subprocess.run([shutil.which("nsenter"), f"--net=/proc/{proc.pid}/ns/net", "--", sys.executable, "-c",
+                            f"import urllib.request; urllib.request.urlopen('http://127.0.0.1:{port}/state', "
+                            f"timeout=1)"], capture_output=True)
+        if r.returncode == 0:
+            return
+        time.sleep(0.3)
+    raise AssertionError("the view did not come up")
+
+
+def test_a_live_rig_in_the_browser(tmp_path):
+    """hil run --view with a 150 ms controller pause at 2 s: the page's frame
+    counter rises while it runs, the fault is on the timeline within half a
+    second of its time, the page gets about its rate, and after the run it
+    keeps its final state."""
+    netns = _netns()
+    sync_api = pytest.importorskip("playwright.sync_api")
+    out = tmp_path / "run"
+    rig = _in_netns(netns, [sys.executable, "-m", "hil", "run", "--view", "--view-port", "8770", "--duration", "6",
+                            "--out", str(out), "--fault", "pause:node=controller,at_s=2,for_ms=150", "--quiet"],
+                    stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    errors, asked = [], []
+    try:
+        _wait_url(rig, 8770)
+        with sync_api.sync_playwright() as p:
+            browser = _browser(sync_api, p, rig.pid, tmp_path)
+            try:
+                page = browser.new_page()
+                page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+                page.on("request", lambda r: asked.append(r.url))
+                page.goto("http://127.0.0.1:8770/")
+                page.wait_for_function("Number(document.body.dataset.frames) > 0", timeout=30_000)
+                first = int(page.get_attribute("body", "data-frames"))
+                page.wait_for_timeout(1000)
+                second = int(page.get_attribute("body", "data-frames"))
+                rate = int(page.get_attribute("body", "data-rate") or 0)
+                page.wait_for_selector("#timeline .event[data-first-fault]", state="attached", timeout=30_000)
+                fault_t = float(page.get_attribute("#timeline .event[data-first-fault]", "data-t"))
+                fault_text = page.get_attribute("#timeline .event[data-first-fault]", "data-text")
+                t_tick0 = float(page.evaluate("fetch('/state').then(r => r.json()).then(s => s.t_first_tick)"))
+                page.wait_for_function("document.body.dataset.ended === '1'", timeout=60_000)
+                final = int(page.get_attribute("body", "data-frames"))
+                plots = page.eval_on_selector_all("canvas", "els => els.length")
+            finally:
+                browser.close()
+        report = rig.communicate(timeout=120)[0]
+    finally:
+        if rig.poll() is None:
+            rig.kill()
+    assert "live view at http://127.0.0.1:8770/" in report
+    assert second > first > 0 and final >= second
+    assert rate >= 10, rate  # about the 30 a second it serves, on a busy 2-core machine
+    # the supervisor pauses it about 2 s after the plant started (it polls), the plant times out a few ticks on
+    assert 1.8 <= fault_t - t_tick0 <= 2.5 and "zero" in fault_text, (fault_t, t_tick0, fault_text)
+    assert plots == 6 and errors == []
+    assert all(u.startswith("http://127.0.0.1:8770/") for u in asked), asked
+
+
+def test_a_recording_in_the_browser(tmp_path):
+    """hil view of a rig's capture.log: at a chosen time the page's values are
+    the capture.csv's (written by the capture, read here with csv)."""
+    netns = _netns()
+    sync_api = pytest.importorskip("playwright.sync_api")
+    out = tmp_path / "run"
+    assert subprocess.run([sys.executable, "-m", "hil", "run", "--duration", "2", "--out", str(out), "--quiet",
+                           "--no-lockstep"], capture_output=True).returncode in (0, 3)
+    rows = list(csv.DictReader(open(out / "capture.csv")))
+    t_first = float(rows[0]["timestamp_s"])
+    at = 1.2345
+    cmd = [r for r in rows if r["frame"] == "FA_CMD" and float(r["timestamp_s"]) - t_first <= at][-1]
+    enc = [r for r in rows if r["frame"] == "FA_ENC_LINK" and float(r["timestamp_s"]) - t_first <= at][-1]
+    view = _in_netns(netns, [sys.executable, "-m", "hil", "view", str(out / "capture.log"), "--http-port", "8771"],
+                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        _wait_url(view, 8771)
+        with sync_api.sync_playwright() as p:
+            browser = _browser(sync_api, p, view.pid, tmp_path)
+            try:
+                page = browser.new_page()
+                page.goto("http://127.0.0.1:8771/")
+                page.wait_for_function("typeof window.showAt === 'function' && document.body.dataset.t !== ''")
+                page.evaluate(f"window.showAt({at})")
+                page.wait_for_function(f"Math.abs(Number(document.body.dataset.t) - {at}) < 1e-6")
+                values = {name: page.get_attribute(f"td[data-signal={name}]", "data-value")
+                          for name in ("code1", "code2", "theta1", "mode")}
+                slider_max = float(page.get_attribute("#slider", "max"))
+            finally:
+                browser.close()
+    finally:
+        view.terminate()
+        view.wait(10)
+    assert float(values["code1"]) == int(cmd["FA_CMD.code1"]) and float(values["code2"]) == int(cmd["FA_CMD.code2"])
+    assert float(values["theta1"]) == pytest.approx(int(enc["FA_ENC_LINK.count1"]) * 2 * math.pi / 16384)
+    assert float(values["mode"]) == 1.0
+    assert slider_max == pytest.approx(float(rows[-1]["timestamp_s"]) - t_first, abs=1e-6)
