@@ -164,6 +164,9 @@ def iter_frames(path: pathlib.Path):
     import sys
 
     path = pathlib.Path(path)
+    if path.suffix.lower() == ".csv" and _is_decoded_csv(path):
+        yield from _decoded_csv_frames(path)
+        return
     n = 0
     why = None
     try:
@@ -198,6 +201,37 @@ def iter_frames(path: pathlib.Path):
     finally:
         with contextlib.suppress(Exception):
             reader.stop()
+
+
+DECODED_CSV_HEAD = "timestamp_s,frame_id,frame,dlc,data,crc_ok"
+
+
+def _is_decoded_csv(path: pathlib.Path) -> bool:
+    """The capture's own capture.csv (DecodedCsvWriter), not python-can's CSV."""
+    try:
+        with open(path, "rb") as f:
+            return f.read(len(DECODED_CSV_HEAD)) == DECODED_CSV_HEAD.encode()
+    except OSError:
+        return False
+
+
+def _decoded_csv_frames(path: pathlib.Path):
+    """The frames of a capture.csv: time, ID and data bytes of each row (the
+    decoded columns are not needed: the frames are decoded again)."""
+    import can
+
+    with open(path, newline="", encoding="ascii", errors="replace") as f:
+        rows = csv.reader(f)
+        next(rows)
+        for line, row in enumerate(rows, start=2):
+            try:
+                t, fid, data = float(row[0]), int(row[1], 16), bytes.fromhex(row[4])
+                if not (t == t and 0 <= fid < 1 << 29 and len(data) <= 64):
+                    raise ValueError("out of range")
+            except (ValueError, IndexError) as e:
+                raise CaptureError(f"{path}: line {line}: not a capture.csv row ({e})") from None
+            yield can.Message(timestamp=t, arbitration_id=fid, data=data, is_extended_id=fid > 0x7FF,
+                              is_fd=len(data) > 8)
 
 
 def _check_complete(path: pathlib.Path, reader, frames: int) -> None:

@@ -71,6 +71,7 @@ MODEL_MAX = 1 << 36  # the modelled deflection's bound, Q8 counts
 ROUND = 1 << (JOINT_K_Q - 1)
 SAFE_MODES = (F.MODES["safe"], F.MODES["fault"])  # fault: safe because a driver did not follow
 JOINT_CATCH_UP = 16  # lost FA_SYNCs the model steps through (fa_node.h FA_JOINT_CATCH_UP)
+JOINT_SETTLE = 64  # ticks a (re)started model tracks before it is held against the words (fa_node.h FA_JOINT_SETTLE)
 DRIVE_WINDOW = 8  # a read-back may match the commands up to this many older than the latency's (fa_node.h)
 
 
@@ -148,6 +149,7 @@ class ControllerNode:
         self.drive_bad_run = 0  # consecutive ticks whose read-back codes matched no recent command
         self.model = [0, 0]  # the modelled deflections, Q8 counts
         self.model_seeded = False
+        self.model_age = 0  # ticks since the model (re)started from the words
         self.history = [(0, 0)] * JOINT_HISTORY  # the commands sent, a ring: history[pos] the newest
         self.history_pos = 0
         self.mode = F.MODES["init"]
@@ -313,8 +315,11 @@ class ControllerNode:
         return False
 
     def _joint_ok(self, deflection: list[int]) -> bool:
-        """The measured deflections (counts) within their limits of the model."""
-        if not self.model_seeded:
+        """The measured deflections (counts) within their limits of the model:
+        once it has tracked JOINT_SETTLE ticks since it (re)started (started
+        again mid-transient, after commands too late for the history, it takes
+        that long for its pull toward the words to hold it)."""
+        if not self.model_seeded or self.model_age < JOINT_SETTLE:
             return True
         for j in (0, 1):
             lim = self.joint.limit_counts[j]
@@ -342,6 +347,8 @@ class ControllerNode:
                 return
             self.model = [d << JOINT_Q for d in deflection]  # then stepped over this tick like any other
             self.model_seeded = True
+            self.model_age = 0
+        self.model_age = min(self.model_age + 1, JOINT_SETTLE)
         if cmd_age == F.CMD_AGE_UNKNOWN:
             new, old = self.history[pos - jc.delay_ticks], self.history[pos - jc.delay_ticks - 1]
             f = jc.delay_frac_q8

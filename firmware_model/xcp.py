@@ -59,6 +59,21 @@ MEAS_FIELDS = (
     ("switch_tick", "I", 80, "fw_tick of the first tick that ran the ECU page (0: the page it started with)"),
 )
 MEAS = struct.Struct("<IBBBBii4i10IIII")
+LAYOUT_MAGIC = 0x4C504358  # fa_xcp.h FA_XCP_LAYOUT_MAGIC: the fa_xcp_layout table of a build
+
+
+def layout_words() -> list[int]:
+    """What fa_xcp_layout holds when a build lays the block out as MEAS_FIELDS says."""
+    return [LAYOUT_MAGIC, CAL_ADDR, MEAS_ADDR, MEAS.size, *(f[2] for f in MEAS_FIELDS)]
+
+
+def read_layout(words: list[int]) -> dict[str, int]:
+    """The measurement addresses (name -> address) of a build's fa_xcp_layout; ValueError if it is not one."""
+    if len(words) != 4 + len(MEAS_FIELDS) or words[0] != LAYOUT_MAGIC:
+        raise ValueError("not an fa_xcp_layout table")
+    if words[1] != CAL_ADDR or words[3] != MEAS.size:
+        raise ValueError(f"a map this tool does not know (calibration at 0x{words[1]:08X}, a {words[3]}-byte block)")
+    return {f[0]: words[2] + off for f, off in zip(MEAS_FIELDS, words[4:])}
 assert MEAS.size == 84 and [f[2] for f in MEAS_FIELDS] == sorted(f[2] for f in MEAS_FIELDS)
 
 # commands (PIDs) and error codes of the standard

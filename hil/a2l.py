@@ -22,8 +22,33 @@ def _ident(text: str) -> str:
     return "".join(c if c.isalnum() or c == "_" else "_" for c in text)
 
 
+def elf_addresses(path) -> tuple[dict[str, int], str]:
+    """The measurement addresses a Cortex-M4 image serves: its fa_xcp_layout
+    table, found through the ELF's symbol table and read from its flash
+    (``fa_xcp.c``); and where it was. ValueError names what is wrong."""
+    import struct
+
+    from firmware_model.pil import ArmImage, PilError
+
+    try:
+        image = ArmImage.load(path, check_fresh=False)
+        at = image.symbols["fa_xcp_layout"]
+        words = list(struct.unpack(f"<{4 + len(X.MEAS_FIELDS)}I", image.code_at(at, 4 * (4 + len(X.MEAS_FIELDS)))))
+    except PilError as e:
+        raise ValueError(str(e)) from None
+    except KeyError:
+        raise ValueError(f"{path}: no symbol fa_xcp_layout (an image without fa_xcp.c?)") from None
+    try:
+        return X.read_layout(words), f"{path}: fa_xcp_layout at 0x{at:08X}"
+    except ValueError as e:
+        raise ValueError(f"{path}: fa_xcp_layout at 0x{at:08X}: {e}") from None
+
+
 def a2l_text(table: G.GainTable, xcp_ids: tuple[int, int] = (X.RX_ID, X.TX_ID), bitrate: int = 1_000_000,
-             state_full_scale_log2: int = 8) -> str:
+             state_full_scale_log2: int = 8, addresses: dict[str, int] | None = None, source: str = "") -> str:
+    """``addresses``: the measurements' (from :func:`elf_addresses`), else
+    firmware_model/xcp.py's map."""
+    addresses = addresses or {f[0]: X.MEAS_ADDR + f[2] for f in X.MEAS_FIELDS}
     size = len(G.to_binary(table))
     value = {"q31": ("SLONG", 4), "q15": ("SWORD", 2), "float32": ("FLOAT32_IEEE", 4)}[table.fmt]
     lines = [
@@ -31,6 +56,7 @@ def a2l_text(table: G.GainTable, xcp_ids: tuple[int, int] = (X.RX_ID, X.TX_ID), 
         '/begin PROJECT flexarm "flexarm-hil: the LQR-KI controller of the 2-DOF flexible-joint arm"',
         '  /begin HEADER "written by hil xcp a2l"',
         f'    VERSION "{table.fmt} table, CRC-32 0x{table.crc32:08X}"',
+        *([f"    /* measurement addresses from {source} */"] if source else []),
         "  /end HEADER",
         '  /begin MODULE controller "the controller node: fa_node.c with fa_xcp.c"',
         '    /begin MOD_COMMON ""',
@@ -89,7 +115,7 @@ def a2l_text(table: G.GainTable, xcp_ids: tuple[int, int] = (X.RX_ID, X.TX_ID), 
             compu = "CM_mode"
         lines += [f'    /begin MEASUREMENT {_ident(name)} "{what}"',
                   f"      {dtype} {compu} 0 0 {lo_m!r} {hi_m!r}",
-                  f"      ECU_ADDRESS 0x{X.MEAS_ADDR + offset:08X}",
+                  f"      ECU_ADDRESS 0x{addresses[name]:08X}",
                   "    /end MEASUREMENT"]
     lines += [
         '    /begin IF_DATA XCP',

@@ -374,8 +374,10 @@ def test_the_joint_check_with_encoders_of_two_resolutions(plant):
 
     cfg = FirmwareConfig(io=io)
     nodes = ControllerNode(C, create("c", cfg, TABLE, 1.0, 0.5)), CNode(cfg, TABLE, 1.0, 0.5)
-    for t in range(60):  # falling counts, a joint fault and safe state on the way (the counts follow no command)
-        counts = [-5 - 3 * t, -7 - 2 * t, -2 - t, -3 - (t if t < 30 else 40 + t)]
+    # falling counts, a joint fault and safe state on the way (the counts follow no command; the check holds the
+    # model against them from its 64th tick, FA_JOINT_SETTLE)
+    for t in range(120):
+        counts = [-5 - 3 * t, -7 - 2 * t, -2 - t, -3 - (t if t < 90 else 40 + t)]
         for fid, data in F.tick_frames(C, t, counts):
             a, b = (n.on_frame(fid, data) for n in nodes)
             assert a == b, (t, a, b)

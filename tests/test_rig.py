@@ -469,9 +469,10 @@ def test_faults_on_the_rig_are_survived_and_reported(tmp_path):
     plant says in each FA_SYNC which command its drivers output (zero, then
     the late ones), and the joint check steps on those: the lateness is no
     joint fault. (It was 3 in 3 of 3 runs when the check assumed the
-    latency; now 0 in most runs, and 1 where the answers came back more than
-    126 ticks late, beyond the check's history, and the model, started again
-    in the recovery transient, strayed.)"""
+    latency, then 1 in 3 of 4 where the answers came back more than 126
+    ticks late, beyond the check's history, and the model, started again in
+    the recovery transient, was held against the words at once; held only
+    after 64 ticks of tracking, 0 in 5 of 5 with answers 135-147 ticks late.)"""
     out = tmp_path / "rig"
     r = subprocess.run([*hil_run_argv(), "--duration", "3", "--out", str(out), "--json",
                         "--no-lockstep", "--fault", "pause:node=controller,at_s=1,for_ms=150",
@@ -485,7 +486,7 @@ def test_faults_on_the_rig_are_survived_and_reported(tmp_path):
     w = s["watchdogs"]
     assert w["command_timeouts"] >= 1 and 60 <= w["ticks_at_zero_current"] <= 400  # 150 ms less 20 ticks, wall clock
     assert w["controller_held_ticks"] >= dropped * 0.8
-    assert w["controller_safe_entries"] == w["controller_joint_faults"] <= 1
+    assert w["controller_safe_entries"] == w["controller_joint_faults"] == 0
     assert 140 <= s["controller"]["worst_answer_lag_ms"] < 1000  # the 150 ms pause, seen from the frames' arrival
     assert s["frames"]["FA_ENC_LINK"]["captured"] == s["ticks"] - dropped  # the capture sees the bus as it was
     assert s["final_abs_error"]["link1"] < 0.05

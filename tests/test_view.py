@@ -209,3 +209,42 @@ def test_a_recording_in_the_browser(tmp_path):
     assert float(values["theta1"]) == pytest.approx(int(enc["FA_ENC_LINK.count1"]) * 2 * math.pi / 16384)
     assert float(values["mode"]) == 1.0
     assert slider_max == pytest.approx(float(rows[-1]["timestamp_s"]) - t_first, abs=1e-6)
+
+
+def test_killing_the_view_never_disturbs_the_run(tmp_path):
+    """hil run --view, and the view process SIGKILLed 2 s in: the run goes on
+    to its end and passes; the view's end is not a node's death."""
+    import json
+    import signal
+
+    out = tmp_path / "run"
+    rig = subprocess.Popen([sys.executable, "-m", "hil", "run", "--view", "--duration", "5", "--out", str(out),
+                            "--quiet", "--no-lockstep"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline, pid = time.monotonic() + 90, None
+        while pid is None and time.monotonic() < deadline:
+            for d in os.listdir("/proc"):
+                if d.isdigit():
+                    try:
+                        with open(f"/proc/{d}/stat") as f:
+                            ppid = int(f.read().rsplit(")", 1)[1].split()[1])
+                        with open(f"/proc/{d}/cmdline", "rb") as f:
+                            cmd = f.read().split(b"\0")
+                    except OSError:
+                        continue
+                    if ppid == rig.pid and b"view" in cmd and b"--ready" in cmd:
+                        pid = int(d)
+            time.sleep(0.1)
+        assert pid is not None, "no view process under the rig"
+        while not (out / "capture.log").exists() or (out / "capture.log").stat().st_size < 50_000:
+            assert rig.poll() is None and time.monotonic() < deadline
+            time.sleep(0.1)
+        os.kill(pid, signal.SIGKILL)
+        stdout, stderr = rig.communicate(timeout=120)
+    finally:
+        if rig.poll() is None:
+            rig.kill()
+    assert "live view at http://127.0.0.1:" in stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert rig.returncode in (0, 3) and summary["completed"], (rig.returncode, stdout, stderr)
+    assert summary["verdict"]["exit_code"] == rig.returncode

@@ -388,6 +388,29 @@ def test_the_a2l_reads_back_in_pya2ldb(tmp_path):
     assert lsb.coeffs_linear.a == pytest.approx(2.0 ** (G.read(tmp_path / "g.bin").shift - 15))
 
 
+def test_the_a2l_takes_its_addresses_from_the_cortex_m4_image(tmp_path, capsys):
+    """fa_xcp_layout, found by its ELF symbol and read from the image's flash,
+    is the map firmware_model/xcp.py serves, and so is the host library's; the
+    A2L says where its addresses came from; an image without it is refused."""
+    import ctypes
+
+    from firmware_model.cref import LIBRARY
+    from firmware_model.pil import IMAGE
+    from hil.a2l import elf_addresses
+
+    addresses, where = elf_addresses(IMAGE)
+    assert addresses == {f[0]: X.MEAS_ADDR + f[2] for f in X.MEAS_FIELDS} and "fa_xcp_layout at 0x08" in where
+    host = ctypes.CDLL(str(LIBRARY))
+    assert list((ctypes.c_uint32 * len(X.layout_words())).in_dll(host, "fa_xcp_layout")) == X.layout_words()
+    assert main(["gains", "export", "--out", str(tmp_path / "g.bin")]) == 0
+    assert main(["xcp", "a2l", str(tmp_path / "g.bin"), "--out", str(tmp_path / "f.a2l"), "--elf", str(IMAGE)]) == 0
+    assert f"measurement addresses from {IMAGE}: fa_xcp_layout" in (tmp_path / "f.a2l").read_text()
+    capsys.readouterr()
+    assert main(["xcp", "a2l", str(tmp_path / "g.bin"), "--out", str(tmp_path / "x.a2l"), "--elf",
+                 str(tmp_path / "g.bin")]) == 2
+    assert "not a readable ELF" in capsys.readouterr().err and not (tmp_path / "x.a2l").exists()
+
+
 def test_the_c_measurement_block_has_the_python_layout():
     """fa_xcp_meas_t as the host compiler lays it out: the offsets MEAS_FIELDS
     gives, read back through a C node's UPLOADs of known values."""

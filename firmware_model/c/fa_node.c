@@ -84,6 +84,7 @@ void fa_node_reset(fa_node_t *n) {
     n->joint_faults = n->drive_faults = 0;
     n->model[0] = n->model[1] = 0;
     n->model_seeded = 0;
+    n->model_age = 0;
     n->history_pos = 0;
     for (int i = 0; i < FA_JOINT_HISTORY; i++) n->history[i][0] = n->history[i][1] = 0;
 }
@@ -143,9 +144,9 @@ void fa_node_heartbeat(fa_node_t *n, uint8_t state, fa_frame_t *out) {
 
 static int64_t clamp64(int64_t v, int64_t lim) { return v > lim ? lim : (v < -lim ? -lim : v); }
 
-/* the measured deflections (counts) within their limits of the model */
+/* the measured deflections (counts) within their limits of the model, once it has tracked FA_JOINT_SETTLE ticks */
 static int joint_ok(const fa_node_t *n, const int64_t deflection[2]) {
-    if (!n->model_seeded) return 1;
+    if (!n->model_seeded || n->model_age < FA_JOINT_SETTLE) return 1;
     for (int j = 0; j < 2; j++) {
         const int64_t lim = n->fw.cfg.joint_limit[j];
         const int64_t e = deflection[j] * ((int64_t)1 << JOINT_Q) - n->model[j];
@@ -197,7 +198,9 @@ static void joint_step(fa_node_t *n, int fresh, const int64_t deflection[2], con
         if (!fresh) return;
         for (int j = 0; j < 2; j++) n->model[j] = deflection[j] * ((int64_t)1 << JOINT_Q); /* then stepped */
         n->model_seeded = 1;
+        n->model_age = 0;
     }
+    if (n->model_age < FA_JOINT_SETTLE) n->model_age++;
     const int16_t *now, *before;
     int64_t f = 0;
     if (cmd_age == FA_CMD_AGE_UNKNOWN) {

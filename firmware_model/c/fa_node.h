@@ -65,6 +65,9 @@
 #define FA_CMD_AGE_UNKNOWN 254u
 #define FA_CMD_AGE_ZERO 255u
 #define FA_JOINT_CATCH_UP 16 /* lost FA_SYNCs the joint model steps through; after more it starts again */
+/* ticks a (re)started joint model tracks the words before the check holds it against them: started again in a
+ * transient (after commands too late for the history) it needs that long for its pull to hold it */
+#define FA_JOINT_SETTLE 64
 #define FA_DRIVE_WINDOW 8 /* a driver's read-back may match commands up to this many older than the latency's */
 
 typedef struct {
@@ -101,6 +104,7 @@ typedef struct {
     uint32_t joint_faults, drive_faults;
     int64_t model[2];                 /* the modelled deflections, Q8 counts */
     int32_t model_seeded;
+    uint32_t model_age;               /* ticks since the model (re)started, up to FA_JOINT_SETTLE */
     int32_t history_pos;
     int16_t history[FA_JOINT_HISTORY][2]; /* the commands sent, a ring: history[history_pos] the newest */
     /* XCP (fa_xcp.h): the slave, its measurement block, the shift of the table the loop runs */

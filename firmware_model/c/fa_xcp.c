@@ -1,6 +1,21 @@
 /* fa_xcp.c: the controller node's XCP slave (see fa_xcp.h, firmware_model/xcp.py, docs/XCP.md). */
 #include "fa_node.h"
 
+#include <stddef.h>
+
+#define OFF(field) ((uint32_t)offsetof(fa_xcp_meas_t, field))
+/* The address map and the measurement block as this build lays them out: `hil xcp a2l` reads this table from
+ * the image's symbol table and data (the A2L's addresses are the ones the flashed image serves), and the host
+ * tests hold it against firmware_model/xcp.py. The order is MEAS_FIELDS'. */
+const uint32_t fa_xcp_layout[FA_XCP_LAYOUT_WORDS] = {
+    FA_XCP_LAYOUT_MAGIC, FA_XCP_CAL_ADDR, FA_XCP_MEAS_ADDR, (uint32_t)sizeof(fa_xcp_meas_t),
+    OFF(fw_tick), OFF(mode), OFF(ecu_page), OFF(xcp_page), OFF(format), OFF(code), OFF(code) + 4u,
+    OFF(counts), OFF(counts) + 4u, OFF(counts) + 8u, OFF(counts) + 12u,
+    OFF(state), OFF(state) + 4u, OFF(state) + 8u, OFF(state) + 12u, OFF(state) + 16u, OFF(state) + 20u,
+    OFF(state) + 24u, OFF(state) + 28u, OFF(state) + 32u, OFF(state) + 36u,
+    OFF(rx_errors), OFF(safe_entries), OFF(switch_tick),
+};
+
 /* commands */
 #define CMD_CONNECT 0xFFu
 #define CMD_DISCONNECT 0xFEu

@@ -70,4 +70,10 @@ typedef struct {
     fa_xcp_entry_t entry[FA_XCP_MAX_ENTRIES];
 } fa_xcp_t;
 
+/* fa_xcp_layout: magic, the calibration and measurement addresses, the block's size, then each field's offset
+ * (firmware_model/xcp.py MEAS_FIELDS order) */
+#define FA_XCP_LAYOUT_MAGIC 0x4C504358u /* "XCPL" */
+#define FA_XCP_LAYOUT_WORDS 28
+extern const uint32_t fa_xcp_layout[FA_XCP_LAYOUT_WORDS];
+
 #endif

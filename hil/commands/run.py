@@ -201,26 +201,39 @@ def _launch(args, bus, plan) -> Launch:
 
 
 def _mf4_beside(out: pathlib.Path):
-    """A thread writing out/capture.mf4 from out/capture.blf (bus.capture.write_mf4); its part file goes with
-    the process on any exit."""
+    """A process writing out/capture.mf4 from out/capture.blf (bus.capture.write_mf4) on the other core while
+    this one makes the summary (a thread of this process held it up: 5.9 s after the run on these 2 cores, the
+    longest part of `make run`); ``join()`` waits for it and says why where it failed. It and its part file go
+    with this process on any exit."""
     import atexit
-    import threading
-
-    from bus import capture as C
+    import subprocess
 
     part = out / ".capture.mf4.part"
     atexit.register(lambda: part.unlink(missing_ok=True))
+    blf = out / "capture.blf"
 
-    def work():
-        try:
-            if (out / "capture.blf").exists():
-                C.write_mf4(out / "capture.blf", out / "capture.mf4")
-        except Exception as e:  # noqa: BLE001 - the run's other files stand; say why this one is missing
-            print(f"hil run: capture.mf4 not written: {type(e).__name__}: {e}", file=sys.stderr)
+    class Writer:
+        proc = None if not blf.exists() else subprocess.Popen(
+            [sys.executable, "-c", "import sys; from bus.capture import write_mf4; write_mf4(sys.argv[1], sys.argv[2])",
+             str(blf), str(out / "capture.mf4")], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
 
-    t = threading.Thread(target=work, name="mf4")
-    t.start()
-    return t
+        def join(self):
+            if self.proc is None:
+                return
+            try:
+                _, err = self.proc.communicate()
+            except BaseException:
+                self.proc.kill()
+                self.proc.wait()
+                part.unlink(missing_ok=True)
+                raise
+            if self.proc.returncode:
+                why = (err.strip().splitlines() or [f"exit {self.proc.returncode}"])[-1]
+                print(f"hil run: capture.mf4 not written: {why}", file=sys.stderr)
+
+    w = Writer()
+    atexit.register(lambda: w.proc is not None and w.proc.poll() is None and w.proc.kill())
+    return w
 
 
 def _summarise(args, out: pathlib.Path, sc, config, table, bus, outcome: dict) -> dict:

@@ -75,6 +75,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     a.add_argument("--out", required=True, metavar="FILE.a2l")
     a.add_argument("--xcp-ids", type=_ids, default=(0x7F0, 0x7F1), metavar="CMD,RES")
     a.add_argument("--bitrate", type=_values.number(10_000, 1_000_000, "bit/s", whole=True), default=1_000_000)
+    a.add_argument("--elf", metavar="IMAGE", help="the firmware image whose fa_xcp_layout gives the measurement "
+                                                  "addresses (default build/arm/flexarm_fw.elf where it exists)")
 
 
 def open_session(args):
@@ -199,7 +201,18 @@ def _a2l(args) -> int:
         raise InputError(str(e)) from None
     from bus.files import atomic_write
 
+    from hil.a2l import elf_addresses
+    from firmware_model.pil import IMAGE
+
+    elf = pathlib.Path(args.elf) if args.elf else (IMAGE if IMAGE.exists() else None)
+    addresses, source = None, "firmware_model/xcp.py (no image given or built)"
+    if elf is not None:
+        try:
+            addresses, source = elf_addresses(elf)
+        except ValueError as e:
+            raise InputError(f"--elf {elf}: {e}") from None
     with atomic_write(pathlib.Path(args.out)) as f:
-        f.write(a2l_text(table, args.xcp_ids, args.bitrate))
-    print(f"wrote {args.out}: segment for a {table.fmt} table (CRC-32 0x{table.crc32:08X}), measurements, the tick event")
+        f.write(a2l_text(table, args.xcp_ids, args.bitrate, addresses=addresses, source=source if elf else ""))
+    print(f"wrote {args.out}: segment for a {table.fmt} table (CRC-32 0x{table.crc32:08X}), measurements "
+          f"(addresses from {source}), the tick event")
     return 0
