@@ -559,8 +559,14 @@ def test_a_restarted_transport_server_is_survived(tmp_path):
     s = json.loads((out / "summary.json").read_text())
     assert s["faults"]["nodes"][0]["result"] == "restarted", s["faults"]
     plant, ctrl = (json.loads((out / f"{n}.json").read_text()) for n in ("plant", "controller"))
-    for who in (plant, ctrl):  # each saw the outage; whether it got back before the run stopped is timing
-        assert who["transport"]["outages"] >= 1 and who["transport"]["frames_dropped"] >= 1, who["transport"]
+    # the controller saw the outage (its heartbeats did not get through); the plant did too, unless it stopped the
+    # run for the lost heartbeat first: its sends went into the socket's buffer until then (with two busy processes
+    # beside it, 3 of 3 runs: the plant stopped 0.37 s after the restart having seen no failed send)
+    assert ctrl["transport"]["outages"] >= 1 and ctrl["transport"]["frames_dropped"] >= 1, ctrl["transport"]
+    if plant["transport"]["outages"] == 0:
+        assert "heartbeat lost" in s["reason"] and plant["ticks"] < 2000, (plant, s["reason"])
+    else:
+        assert plant["transport"]["frames_dropped"] >= 1, plant["transport"]
     assert s["exit_codes"]["controller"] == 0 and s["exit_codes"]["capture"] == 0, s["exit_codes"]
     for name in ("plant", "controller", "capture"):
         assert "Traceback" not in (out / f"{name}.stderr").read_text(), name
