@@ -269,6 +269,8 @@ class Analysis:
         self.contract, self.bitrate = contract, bitrate
         self.per: dict[str, dict] = {}
         self.foreign: dict[str, int] = {}
+        self.xcp: dict[str, int] = {}  # XCP_CMD, XCP_RES (docs/XCP.md): in the DBC, outside the contract's framing
+        self._xcp_names = {v: k for k, v in contract.xcp_ids.items()}
         self.alive: dict[str, int] = {}
         self.sync_s: dict[int, float] = {}
         self.latency_s = array.array("d")
@@ -314,7 +316,11 @@ class Analysis:
     def _decode(self, msg, fid: int, data: bytes, extended: bool) -> tuple[str, dict] | None:
         name = None if extended else self.contract.name_of(fid)
         if name is None:
-            self._foreign(msg, "extended" if extended else "")
+            xcp = None if extended else self._xcp_names.get(fid)
+            if xcp is not None:
+                self.xcp[xcp] = self.xcp.get(xcp, 0) + 1
+            else:
+                self._foreign(msg, "extended" if extended else "")
             return None
         e = self.per.setdefault(name, {"frames": 0, "bad_crc": 0, "lost": 0})
         e["frames"] += 1
@@ -373,8 +379,9 @@ class Analysis:
         span = hi - lo
         lat = np.frombuffer(self.latency_s, dtype=float) * 1e6 if len(self.latency_s) else np.zeros(0)
         foreign = sum(self.foreign.values())
-        return {"frames": self.per, "frames_total": sum(e["frames"] for e in self.per.values()) + foreign,
-                "foreign": dict(sorted(self.foreign.items())), "foreign_total": foreign,
+        return {"frames": self.per,
+                "frames_total": sum(e["frames"] for e in self.per.values()) + foreign + sum(self.xcp.values()),
+                "foreign": dict(sorted(self.foreign.items())), "foreign_total": foreign, "xcp": dict(self.xcp),
                 "error_frames": self.error_frames, "remote_frames": self.remote_frames,
                 "fd_frames_not_in_load": self.fd_frames,
                 "bits": self._bits_total, "span_s": span if span > 0 else None,

@@ -153,7 +153,7 @@ def test_a_live_rig_in_the_browser(tmp_path):
                 page.wait_for_selector("#timeline .event[data-first-fault]", state="attached", timeout=30_000)
                 fault_t = float(page.get_attribute("#timeline .event[data-first-fault]", "data-t"))
                 fault_text = page.get_attribute("#timeline .event[data-first-fault]", "data-text")
-                t_tick0 = float(page.evaluate("fetch('/state').then(r => r.json()).then(s => s.t_first_tick)"))
+                t_tick0 = float(page.get_attribute("body", "data-first-tick-s"))  # kept after the run ends
                 page.wait_for_function("document.body.dataset.ended === '1'", timeout=60_000)
                 final = int(page.get_attribute("body", "data-frames"))
                 plots = page.eval_on_selector_all("canvas", "els => els.length")

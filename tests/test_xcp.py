@@ -471,4 +471,6 @@ def test_flash_into_the_running_rig(tmp_path):
     assert f"calibration: the loop ran page 1 from tick {r['switch_tick']} on" in (out / "summary.txt").read_text()
     ids = [int(line.split()[2].split("#")[0], 16) for line in (out / "capture.log").read_text().splitlines()]
     assert ids.count(X.RX_ID) >= r["commands"] and ids.count(X.TX_ID) >= r["commands"]
+    assert summary["frames_xcp"] == {"XCP_CMD": ids.count(X.RX_ID), "XCP_RES": ids.count(X.TX_ID)}
+    assert summary["frames_foreign"] == {}
     assert "PASS" in report.splitlines()[0] or "NOT A CLEAN PASS" in report.splitlines()[0]

@@ -23,7 +23,7 @@ import argparse
 import json
 import pathlib
 
-HELP = "export gain tables (C header, JSON, binary) and decode them"
+HELP = "export gain tables (C header, JSON, binary), decode them, flash one into a running controller over XCP"
 #: the libraries it loads, imported by hil.cli with the signals held
 IMPORTS = ("numpy",)
 

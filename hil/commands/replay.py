@@ -21,7 +21,7 @@ from array import array
 
 from hil.commands import _values
 
-HELP = "decode a capture (.log/.asc/.blf) and plot angles, codes and counters against time"
+HELP = "decode a capture (.log/.asc/.blf/.mf4/capture.csv) and plot angles, codes and counters against time"
 #: the libraries it loads, imported by hil.cli with the signals held
 IMPORTS = ("numpy", "can", "cantools")
 
@@ -153,6 +153,8 @@ def run(args) -> int:
         print(f"{'frame':<14} {'frames':>8} {'lost':>6} {'bad CRC':>8}")
         for name, e in sorted(figures["frames"].items()):
             print(f"{name:<14} {e['frames']:>8} {e['lost']:>6} {e['bad_crc']:>8}")
+        if figures.get("xcp"):
+            print("XCP (docs/XCP.md): " + ", ".join(f"{k} x{n}" for k, n in sorted(figures["xcp"].items())))
         if figures["foreign"]:
             shown = ", ".join(f"{k} x{n}" for k, n in list(figures["foreign"].items())[:8])
             more = len(figures["foreign"]) - 8

@@ -95,7 +95,8 @@ def build(out: pathlib.Path, outcome: dict, bus_json: dict, config, scenario, lo
         "commands_rejected": plant.get("commands_rejected"), "commands_late": plant.get("commands_late"),
         "latency_us": cap["latency_us"] if cap else None,
         "frames": frames, "frames_total": cap["frames_total"] if cap else 0,
-        "frames_foreign": cap["foreign"] if cap else {}, "capture_read_error": cap["read_error"] if cap else None,
+        "frames_foreign": cap["foreign"] if cap else {}, "frames_xcp": cap.get("xcp", {}) if cap else {},
+        "capture_read_error": cap["read_error"] if cap else None,
         "bus_load_percent": cap["bus_load_percent"] if cap else None,
         "bus_load_worst_case_percent": worst["load_percent"], "bus_fits": worst["fits"],
         "bus_load_with_xcp_budget_percent": round(worst["load_percent"] + 100 * XCP_BUDGET, 2),
@@ -277,6 +278,9 @@ def text(s: dict) -> str:
                  f"{s.get('ticks_without_new_command')} ticks without a new command, "
                  f"{s.get('commands_late')} late, {s.get('commands_rejected')} rejected")
     ctl = s.get("controller") or {}
+    xcp = s.get("frames_xcp") or {}
+    if xcp:
+        lines.append("XCP on the bus: " + ", ".join(f"{k} {v}" for k, v in sorted(xcp.items())) + " frames")
     if ctl.get("switch_tick"):
         lines.append(f"calibration: the loop ran page {ctl.get('ecu_page')} from tick {ctl['switch_tick']} on (an XCP "
                      f"page switch, bumpless; the lock-step figures are the starting table's)")

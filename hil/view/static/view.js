@@ -49,6 +49,7 @@ function render(s) {
   setData("decimated", s.view.decimated);
   setData("dropped", s.view.dropped);
   setData("firstFaultS", s.first_fault ? s.first_fault.t : "");
+  setData("firstTickS", s.t_first_tick);  // the first FA_SYNC: the plant's first tick
   // latest values
   const lt = $("latest");
   lt.replaceChildren();
