@@ -116,8 +116,11 @@ def test_dask_local_cluster_gives_the_local_results(tmp_path):
     path = write(tmp_path, TINY)
     local, remote = tmp_path / "local", tmp_path / "dask"
     assert _run([str(path), "--out", str(local), "--workers", "1"]).returncode == 0
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, host="127.0.0.1", dashboard_address=None,
-                                  processes=True) as cluster:
+    import dask
+
+    # dask's scratch space in the test's folder, not $TMPDIR/dask-scratch-space (it was left behind)
+    with dask.config.set({"temporary-directory": str(tmp_path / "dask-scratch")}), distributed.LocalCluster(
+            n_workers=2, threads_per_worker=1, host="127.0.0.1", dashboard_address=None, processes=True) as cluster:
         assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
         r = _run([str(path), "--out", str(remote), "--dask", cluster.scheduler_address])
     assert r.returncode == 0, r.stderr

@@ -361,8 +361,11 @@ def test_dask_cluster_gives_the_local_margins(gate, tmp_path):
     """The cases sent to a LocalCluster on 127.0.0.1: the same margins, case for case."""
     distributed = pytest.importorskip("distributed")
     d, _ = gate
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, host="127.0.0.1", dashboard_address=None,
-                                  processes=True) as cluster:
+    import dask
+
+    # dask's scratch space in the test's folder, not $TMPDIR/dask-scratch-space (it was left behind)
+    with dask.config.set({"temporary-directory": str(tmp_path / "dask-scratch")}), distributed.LocalCluster(
+            n_workers=2, threads_per_worker=1, host="127.0.0.1", dashboard_address=None, processes=True) as cluster:
         r = hil("test", str(d / "gains.hil.toml"), "--out", str(tmp_path / "dask"), "--dask",
                 cluster.scheduler_address, "-k", "LAT or BUS", "--no-plots")
     assert r.returncode == 1, r.stdout + r.stderr
