@@ -89,7 +89,8 @@ def _why(e: Exception) -> str:
     name = type(e).__name__
     text = str(e) or name
     if "Timeout" in name or "timeout" in text.lower():
-        return f"no answer from the XCP slave ({text}): is a controller on this bus with XCP at these IDs?"
+        return ("no answer from the XCP slave within --timeout: is a controller on this bus, with XCP at these IDs "
+                "(--xcp-ids)?")
     return f"{name}: {text}"
 
 

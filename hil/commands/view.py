@@ -120,8 +120,10 @@ def _load(model, path: pathlib.Path) -> None:
     from bus.capture import CaptureError, iter_frames
     from hil.errors import InputError
 
-    if not path.is_file():
+    if not path.exists():
         raise InputError(f"{path}: no such capture")
+    if not path.is_file():
+        raise InputError(f"{path}: not a regular file (a FIFO, socket, device or folder); a capture is a file")
     try:
         for msg in iter_frames(path):
             if not msg.is_error_frame:

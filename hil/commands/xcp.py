@@ -104,6 +104,14 @@ def run(args) -> int:
         for name, code, offset, what in X.MEAS_FIELDS:
             print(f"{name:<13} 0x{X.MEAS_ADDR + offset:08X} {code}  {what}")
         return 0
+    if args.action == "record":  # the variables before the bus: a typo is bad input, not a failed connection
+        from hil.errors import InputError
+        from hil.xcp import daq_plan
+
+        try:
+            daq_plan([x.strip() for x in args.signals.split(",") if x.strip()])
+        except XcpMasterError as e:
+            raise InputError(str(e)) from None
     bus, ctx = open_session(args)
     try:
         with ctx as s:
