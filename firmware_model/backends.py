@@ -81,6 +81,19 @@ class Backend(abc.ABC):
         return None
 
 
+class EmulatorConstants:
+    """For a back-end whose constants the emulator computes (``self._py``, a
+    :class:`firmware_model.firmware.Firmware`): its gain table and what it can
+    switch to are the emulator's."""
+
+    @property
+    def table(self):
+        return self._py.table
+
+    def check_gains(self, table) -> str | None:
+        return self._py.check_gains(table)
+
+
 def create(name: str, config, gains, theta1_rad: float = 0.0, theta2_rad: float = 0.0) -> Backend:
     """A controller back-end by name (see ``BACKENDS``)."""
     try:

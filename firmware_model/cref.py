@@ -14,7 +14,7 @@ import pathlib
 
 from bus import formats as number_formats
 from bus.frames import MODE_NAMES
-from firmware_model.backends import Backend
+from firmware_model.backends import Backend, EmulatorConstants
 from firmware_model.firmware import Firmware, FirmwareConfig, TickStats
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -255,7 +255,7 @@ def tick_stats(lib, state, fmt: str, events) -> TickStats:
                      integrator_clamps=events[1], output_saturations=events[0])
 
 
-class CFirmware(Backend):
+class CFirmware(EmulatorConstants, Backend):
     """The C reference tick, same interface as the emulator, with its
     statistics (``stats``, from the host build's FA_FW_STATS counters)."""
 
@@ -297,13 +297,6 @@ class CFirmware(Backend):
             r[0], r[1], r[2], r[3] = rates
         self._tick_c(*self._args)
         return self._codes[0], self._codes[1]
-
-    @property
-    def table(self):
-        return self._py.table
-
-    def check_gains(self, table) -> str | None:
-        return self._py.check_gains(table)
 
     def set_gains(self, table) -> None:
         kq, kf, out_shift, change = gain_switch(self._py, table)

@@ -323,9 +323,9 @@ class Firmware(Backend):
         """Another gain table, from the next tick on; that tick carries the
         integrators over so that the command does not jump
         (:func:`carried_integrators`, docs/XCP.md)."""
-        if self.config.fmt not in (table.fmt, "float64") or (self.table is not None and table.fmt != self.table.fmt):
-            raise FirmwareConfigError(f"format: the firmware runs {self.table.fmt if self.table else 'float64'} "
-                                      f"tables, not {table.fmt}")
+        problem = self.check_gains(table)
+        if problem is not None:
+            raise FirmwareConfigError(problem)
         self._pending = self._gain_constants(table)
 
     def check_gains(self, table: GainTable) -> str | None:

@@ -105,8 +105,7 @@ class ControllerNode:
         x = self.xcp
         c1, c2 = self.history[self.history_pos]
         return X.MEAS.pack(self.fw_tick & 0xFFFFFFFF, self.mode, x.ecu_page, x.xcp_page, self._format_code, c1, c2,
-                           *(c if -(1 << 31) <= c < (1 << 31) else ((c + (1 << 31)) % (1 << 32)) - (1 << 31)
-                             for c in self.counts),
+                           *(((c + (1 << 31)) & 0xFFFFFFFF) - (1 << 31) for c in self.counts),
                            *self.backend.state_words(), self.rx_errors & 0xFFFFFFFF, self.safe_entries & 0xFFFFFFFF,
                            x.switch_tick & 0xFFFFFFFF)
 

@@ -31,7 +31,7 @@ import statistics
 import struct
 
 from bus.frames import MODE_NAMES
-from firmware_model.backends import Backend
+from firmware_model.backends import Backend, EmulatorConstants
 from firmware_model.firmware import Firmware, FirmwareConfig
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -361,7 +361,7 @@ class _OnTarget:
             raise PilError(f"{function} rejected format {self.config.fmt}")
 
 
-class PilFirmware(_OnTarget, Backend):
+class PilFirmware(EmulatorConstants, _OnTarget, Backend):
     """The ``pil`` back-end: the Cortex-M4 build's tick on the emulated core.
     ``measure=True`` keeps a :class:`TickBudget` in ``.budget``."""
 
@@ -376,6 +376,7 @@ class PilFirmware(_OnTarget, Backend):
         self._io = self.core.alloc(40)  # counts[4], rates[4], codes[2]
         self._events = self.core.alloc(8, 4)
         self._scratch_words = self.core.alloc(40, 4)
+        self._gains_at = self.core.alloc(2 * 10 * (4 + 8))  # fa_fw_set_gains' K in int32, then in double
         self._pack = struct.Struct("<8i").pack
         self._unpack = struct.Struct("<2i").unpack
         self._last_rates = (0, 0, 0, 0)
@@ -407,19 +408,10 @@ class PilFirmware(_OnTarget, Backend):
         a, b = struct.unpack("<2I", self.core.read(self._events, 8))
         return a, b, 0, 0
 
-    @property
-    def table(self):
-        return self._py.table
-
-    def check_gains(self, table) -> str | None:
-        return self._py.check_gains(table)
-
     def set_gains(self, table) -> None:
         from firmware_model.cref import gain_switch
 
         kq, kf, out_shift, change = gain_switch(self._py, table)
-        if not hasattr(self, "_gains_at"):
-            self._gains_at = self.core.alloc(len(kq) + len(kf))
         self.core.write(self._gains_at, kq + kf)
         self.core.call("fa_fw_set_gains", self._state, self._gains_at, self._gains_at + len(kq), out_shift, change)
 

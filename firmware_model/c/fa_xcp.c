@@ -89,7 +89,7 @@ uint32_t fa_crc32(const uint8_t *data, uint32_t n) {
     return crc ^ 0xFFFFFFFFu;
 }
 
-/* the table format byte of each firmware format (float64 runs tables of any format: its reference's) */
+/* the bytes of one value in a table of this format byte (q15: 2; q31, float32: 4) */
 static int table_values(uint8_t table_format) { return table_format == 2u ? 2 : 4; } /* bytes a value */
 
 static int32_t value_at(const uint8_t *page, uint8_t table_format, int k) {

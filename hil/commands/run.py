@@ -119,7 +119,7 @@ def run(args) -> int:
         except TransportError as e:
             raise InputError(str(e)) from None
     plan = _firmware_options.fault_plan(args, sc)
-    launch = _launch(args, bus, plan)
+    launch = _launch(args, bus, plan, config.period_s)
     from bus.files import run_folder
     from hil.rig.supervisor import run_rig
 
@@ -160,7 +160,7 @@ class Launch:
     view_args: list[str] | None = None  # hil view's, with --view
 
 
-def _launch(args, bus, plan) -> Launch:
+def _launch(args, bus, plan, period_s: float) -> Launch:
     """The nodes' command lines from the options, and the node faults, checked."""
     from hil.errors import InputError
 
@@ -192,7 +192,7 @@ def _launch(args, bus, plan) -> Launch:
     idle_cpus, idle_mode = idle_layout(args.idle)
     view_args = None
     if args.view:
-        view_args = [*common, "--http-port", str(args.view_port), "--period", repr(_firmware_options.config(args).period_s)]
+        view_args = [*common, "--http-port", str(args.view_port), "--period", repr(period_s)]
         if args.view_layout:
             view_args += ["--layout", str(pathlib.Path(args.view_layout).resolve())]
     return Launch(plant_args, None if args.backend == "external" else ctrl_args, [*bus_args, *cap_cpu],

@@ -104,14 +104,7 @@ def run(args) -> int:
         for name, code, offset, what in X.MEAS_FIELDS:
             print(f"{name:<13} 0x{X.MEAS_ADDR + offset:08X} {code}  {what}")
         return 0
-    if args.action == "record":  # the variables before the bus: a typo is bad input, not a failed connection
-        from hil.errors import InputError
-        from hil.xcp import daq_plan
-
-        try:
-            daq_plan([x.strip() for x in args.signals.split(",") if x.strip()])
-        except XcpMasterError as e:
-            raise InputError(str(e)) from None
+    signals = _record_plan(args) if args.action == "record" else None  # bad input before the bus
     bus, ctx = open_session(args)
     try:
         with ctx as s:
@@ -133,7 +126,7 @@ def run(args) -> int:
                           f"{d['events']} event (the control tick); measurement block 0x"
                           f"{info['measurement']['address']:08X}, {info['measurement']['size']} bytes")
                 return 0
-            return _record(args, s)
+            return _record(args, s, signals)
     except XcpMasterError as e:
         print(f"hil xcp {args.action}: {e}", file=sys.stderr)
         return 1
@@ -141,17 +134,16 @@ def run(args) -> int:
         bus.shutdown()
 
 
-def _record(args, s) -> int:
+def _record_plan(args) -> list[str]:
+    """The --signals of `record`, checked (names, the ODTs they need, --out),
+    with a word where the DAQ they need is above the XCP budget."""
+    from bus import frames as F
     from hil.errors import InputError
-    from hil.xcp import XcpMasterError
+    from hil.xcp import XCP_BUDGET, XcpMasterError, daq_plan
 
     signals = [x.strip() for x in args.signals.split(",") if x.strip()]
-    out = pathlib.Path(args.out) if args.out else None
-    if out is not None and out.suffix.lower() != ".mf4":
+    if args.out and pathlib.Path(args.out).suffix.lower() != ".mf4":
         raise InputError(f"--out {args.out}: an .mf4 file (a .csv is written beside it)")
-    from bus import frames as F
-    from hil.xcp import XCP_BUDGET, daq_plan
-
     try:
         _, odts = daq_plan(signals)
     except XcpMasterError as e:
@@ -162,12 +154,12 @@ def _record(args, s) -> int:
         print(f"hil xcp record: {len(odts)} ODTs a sample add {load / 1e3:.0f} kbit/s at worst, above the XCP budget "
               f"of {XCP_BUDGET:.0%} of {args.bitrate / 1e6:g} Mbit/s (docs/XCP.md); --prescaler {need} keeps within it",
               file=sys.stderr)
-    try:
-        names, rows = s.record(signals, args.duration, args.prescaler)
-    except XcpMasterError as e:
-        if str(e).startswith("--signals"):
-            raise InputError(str(e)) from None
-        raise
+    return signals
+
+
+def _record(args, s, signals: list[str]) -> int:
+    out = pathlib.Path(args.out) if args.out else None
+    names, rows = s.record(signals, args.duration, args.prescaler)
     print(f"recorded {len(rows)} samples of {', '.join(names)} over {args.duration:g} s")
     if out is not None and rows:
         write_recording(out, names, rows, args.period)
