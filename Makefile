@@ -19,7 +19,7 @@ ARM_CC ?= arm-none-eabi-gcc
 ARM_CFLAGS := -std=c99 -mcpu=cortex-m4 -mthumb -mfloat-abi=hard -mfpu=fpv4-sp-d16 -O2 -ffreestanding \
 	-ffp-contract=off -Wall -Wextra -Werror
 
-.PHONY: chromium guest-tools test-socketcan lock setup fmu bus-c firmware engine firmware-arm arm-toolchain can-utils run run-rig run-design run-scenarios run-gains test \
+.PHONY: cli-reference chromium guest-tools test-socketcan lock setup fmu bus-c firmware engine firmware-arm arm-toolchain can-utils run run-rig run-design run-scenarios run-gains test \
 	bench validate clean
 
 # the versions are pinned by constraints.txt (the ones the tests and figures were measured with); `make lock`
@@ -62,15 +62,15 @@ $(FW_LIB): $(FW_SRC) $(BUS_C)
 
 firmware: $(FW_LIB)
 
-# the native lock-step engine (hil/c/fa_engine.c): one compiled loop a point, the FMU called through its C API;
+# the native lock-step engine (hil/engine/c/fa_engine.c): one compiled loop a point, the FMU called through its C API;
 # -ffp-contract=off so that its time arithmetic rounds as the Python loop's does. It takes the frames' CRC and
 # their generated pack/unpack code from the C reference's library (found next to it: rpath $ORIGIN)
 ENGINE_LIB := build/libflexarm_engine.so
-$(ENGINE_LIB): hil/c/fa_engine.c hil/c/fa_engine.h $(FW_LIB) $(STAMP)
+$(ENGINE_LIB): hil/engine/c/fa_engine.c hil/engine/c/fa_engine.h $(FW_LIB) $(STAMP)
 	mkdir -p build
-	gcc $(FW_CFLAGS) -fPIC -shared -I hil/c -I build/bus_c -I firmware_model/c \
+	gcc $(FW_CFLAGS) -fPIC -shared -I hil/engine/c -I build/bus_c -I firmware_model/c \
 	  -I "$$($(BIN)/python -c 'from plant_fmu.build import fmi_header_dir; print(fmi_header_dir())')" \
-	  -o $@ hil/c/fa_engine.c -L build -lflexarm_fw -Wl,-rpath,'$$ORIGIN' -lm
+	  -o $@ hil/engine/c/fa_engine.c -L build -lflexarm_fw -Wl,-rpath,'$$ORIGIN' -lm
 
 engine: $(ENGINE_LIB)
 
@@ -162,6 +162,12 @@ bench: fmu firmware engine firmware-arm
 	$(BIN)/python bench/hostile_inputs.py
 	$(BIN)/python bench/bench_solver_codes.py
 	$(BIN)/python bench/bench_defaults.py
+
+# docs/reference/cli.md: every `hil COMMAND --help`, generated from the parser (tests/test_reference.py fails when
+# it is stale)
+cli-reference: $(STAMP)
+	mkdir -p docs/reference
+	$(BIN)/python -c 'from hil.cli import reference; print(reference())' > docs/reference/cli.md
 
 clean:
 	rm -rf build runs .pytest_cache

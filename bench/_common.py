@@ -22,7 +22,7 @@ def best_per_call(fn, items, repeat: int = 5) -> float:
 def vibration_states(ticks: int):
     """Scenario 4.2 and the plant states of ``ticks`` closed-loop ticks of it
     (float64 law, FMI 3 plant)."""
-    from hil import scenario as S
+    from hil.engine import scenario as S
     from plant_fmu.fmu import PlantFMU
 
     sc = S.load("vibration")

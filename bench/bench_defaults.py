@@ -37,7 +37,7 @@ import time
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from hil import sweep as W  # noqa: E402
+from hil.campaigns import sweep as W  # noqa: E402
 
 HIL = [sys.executable, "-m", "hil"]
 OLD = ["--backend", "python", "--solver", "accurate"]  # the defaults before they became c and fast

@@ -4,7 +4,7 @@ measured in the same run): a whole firmware-in-the-loop tick of scenarios
 disturbance), with the plant's accurate adaptive solver and with its graded
 fixed steps (solver_substeps 2 or 3, first step 10 us); the cost split of the
 native tick (solver, firmware, sensors, loop); the same tick behind the
-timed CAN bus (hil/bustime.py: the C node acting on each frame as it ends,
+timed CAN bus (hil/engine/bustime.py: the C node acting on each frame as it ends,
 the plant's step split at each command's end); and a sweep of 20 s points
 on two workers.
 
@@ -13,7 +13,7 @@ on two workers.
 Per-tick figures: best of 3 whole runs (4.1: 10 s, 4.2: 20 s of simulated
 time; behind the bus 10 s of 4.2). The sweep: about --points points of 20 s of 4.2 (a quantization map:
 encoder bits by DAC bits by velocity cut-off, 1 tick of latency, and its
-float references), solver 2@10us, through `hil.sweep.execute` with 2
+float references), solver 2@10us, through `hil.campaigns.sweep.execute` with 2
 workers, wall time including the workers' start. A fractional latency splits
 every plant step at the command's arrival and doubles the solver's work.
 """
@@ -35,19 +35,18 @@ MODES = {"adaptive": (0, 0.0), "graded 2@10us": (2, 1e-5), "graded 3@10us": (3, 
 
 
 def per_tick(runs: int = 3) -> list[dict]:
-    import numpy as np
 
     from firmware_model import gains as G
     from firmware_model.backends import create
     from firmware_model.firmware import FirmwareConfig
-    from hil import paper
-    from hil import scenario as S
-    from hil.lockstep import run_firmware_loop
-    from hil.native import run_native
-    from hil.spec import RunSpec, plant_params
+    from hil.design import paper
+    from hil.engine import scenario as S
+    from hil.engine.lockstep import run_firmware_loop
+    from hil.engine.native import run_native
+    from hil.engine.spec import RunSpec, plant_params
     from plant_fmu.fmu import PlantFMU
 
-    table = G.quantize(np.hstack([paper.K_LQR, paper.K_I]), "q31")
+    table = G.quantize(paper.K_AUG, "q31")
     cfg = FirmwareConfig(fmt="q31", latency_ticks=1.0)
     rows = []
     with PlantFMU(fmi_version=3) as plant:
@@ -92,14 +91,15 @@ def bus_per_tick(runs: int = 3, horizon_s: float = 10.0) -> list[dict]:
 
     from firmware_model import gains as G
     from firmware_model.firmware import FirmwareConfig
-    from hil import paper
-    from hil import scenario as S
-    from hil.lockstep import run_firmware_loop
-    from hil.native import run_native
-    from hil.spec import RunSpec, native_node, plant_params
+    from hil.design import paper
+    from hil.engine import scenario as S
+    from hil.engine.lockstep import run_firmware_loop
+    from hil.engine.native import run_native
+    from firmware_model.backends import create_node
+    from hil.engine.spec import RunSpec, plant_params
     from plant_fmu.fmu import PlantFMU
 
-    table = G.quantize(np.hstack([paper.K_LQR, paper.K_I]), "q31")
+    table = G.quantize(paper.K_AUG, "q31")
     cfg = FirmwareConfig(fmt="q31", latency_ticks=0.0)
     sc = dataclasses.replace(S.load("vibration"), horizon_s=horizon_s)
     rows = []
@@ -111,7 +111,7 @@ def bus_per_tick(runs: int = 3, horizon_s: float = 10.0) -> list[dict]:
                 best = {}
                 for engine, run in (("python", run_firmware_loop), ("native", run_native)):
                     for _ in range(runs):
-                        node = native_node("c", cfg, G.convert(table, "q31"), sc.theta1_rad, sc.theta2_rad)
+                        node = create_node("c", cfg, G.convert(table, "q31"), sc.theta1_rad, sc.theta2_rad)
                         t = time.perf_counter()
                         lr = run(plant, sc, node, cfg, values, bitrate=bitrate)
                         wall = time.perf_counter() - t
@@ -128,7 +128,7 @@ def bus_per_tick(runs: int = 3, horizon_s: float = 10.0) -> list[dict]:
 def sweep(points: int, workers: int = 2) -> dict:
     """A quantization map of ``points`` points (plus its float references):
     encoder bits by DAC bits by velocity cut-off, 1 tick of latency."""
-    from hil import sweep as W
+    from hil.campaigns import sweep as W
 
     side = max(1, round(points ** (1 / 3)))
     enc = ", ".join(str(10 + i) for i in range(side))

@@ -1,4 +1,4 @@
-"""Each fault of hil/faults.py injected in lock-step on scenario 4.1 (2 s,
+"""Each fault of hil/engine/faults.py injected in lock-step on scenario 4.1 (2 s,
 q31, the C node, estimated velocities (rate sensors for rate-saturated);
 seeded, so every run gives the same table): how often it
 acted, how the nodes detected it, whether the loop survived, how soon the
@@ -19,10 +19,10 @@ import numpy as np
 from bus.board import IoSpec
 from firmware_model import gains as G
 from firmware_model.firmware import FirmwareConfig
-from hil import faults as X
-from hil import paper
-from hil import scenario as S
-from hil.spec import RunSpec, run_spec
+from hil.engine import faults as X
+from hil.design import paper
+from hil.engine import scenario as S
+from hil.engine.spec import RunSpec, run_spec
 from plant_fmu.fmu import PlantFMU
 
 SENSE = " (current sense)"
@@ -44,7 +44,7 @@ CASES = [
 
 def run_case(plant, text: str, backend: str) -> dict:
     sc = dataclasses.replace(S.load("fixed-point"), horizon_s=2.0)
-    table = G.quantize(np.hstack([paper.K_LQR, paper.K_I]), "q31")
+    table = G.quantize(paper.K_AUG, "q31")
     spec_text = text.removesuffix(SENSE)
     fault = X.parse(spec_text) if spec_text != "none" else None
     config = FirmwareConfig(velocity_source="sensor" if fault and fault.kind == "rate-saturated" else "estimate",

@@ -18,7 +18,6 @@ import json
 import platform
 import time
 
-import numpy as np
 from _common import best_per_call, vibration_states
 
 
@@ -32,13 +31,13 @@ def main() -> None:
     from firmware_model.backends import create
     from firmware_model.firmware import FirmwareConfig
     from firmware_model.law import LqrKiLaw, desired_state
-    from hil import paper
-    from hil import scenario as S
-    from hil.lockstep import run_firmware_loop
+    from hil.design import paper
+    from hil.engine import scenario as S
+    from hil.engine.lockstep import run_firmware_loop
     from plant_fmu.fmu import PlantFMU
     from plant_fmu.sensors import Sensors
 
-    k_aug = np.hstack([paper.K_LQR, paper.K_I])
+    k_aug = paper.K_AUG
     sc, xs = vibration_states(args.ticks)
     th1, th2 = sc.theta1_rad, sc.theta2_rad
     sensors = Sensors(FirmwareConfig().io)

@@ -19,7 +19,6 @@ import json
 import platform
 import time
 
-import numpy as np
 from _common import best_per_call, vibration_states
 
 
@@ -33,12 +32,12 @@ def main() -> None:
     from firmware_model.backends import create
     from firmware_model.firmware import FirmwareConfig
     from firmware_model.pil import PilFirmware
-    from hil import paper
-    from hil.lockstep import run_firmware_loop
+    from hil.design import paper
+    from hil.engine.lockstep import run_firmware_loop
     from plant_fmu.fmu import PlantFMU
     from plant_fmu.sensors import Sensors
 
-    k_aug = np.hstack([paper.K_LQR, paper.K_I])
+    k_aug = paper.K_AUG
     sc, xs = vibration_states(args.ticks)
     sensors = Sensors(FirmwareConfig().io)
     words = [tuple(sensors.read(x)) for x in xs]

@@ -63,7 +63,7 @@ def bench_step(version: int, n: int) -> dict:
 
 
 def bench_scenario(name: str, horizon_s: float) -> dict:
-    from hil import scenario as S
+    from hil.engine import scenario as S
     from plant_fmu.fmu import PlantFMU
     from plant_fmu.reference import Params
 

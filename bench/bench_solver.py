@@ -21,7 +21,7 @@ against the FMU's next state. With --replay they also give the replay
 error: Radau from the initial state with the currents the FMU run held,
 tick by tick (the closed loop with its commands held to the run's), against
 the run's states over the whole horizon. The FMU runs in the native engine
-(hil/native.py); the baseline of the cost columns is the adaptive mode,
+(hil/engine/native.py); the baseline of the cost columns is the adaptive mode,
 measured in the same run.
 """
 
@@ -128,10 +128,10 @@ def main() -> None:
     from firmware_model import gains as G
     from firmware_model.backends import create
     from firmware_model.firmware import FirmwareConfig
-    from hil import paper
-    from hil import scenario as S
-    from hil.native import run_native
-    from hil.spec import RunSpec, plant_params
+    from hil.design import paper
+    from hil.engine import scenario as S
+    from hil.engine.native import run_native
+    from hil.engine.spec import RunSpec, plant_params
     from plant_fmu.fmu import PlantFMU
     from plant_fmu.reference import Params
 
@@ -139,7 +139,7 @@ def main() -> None:
     for v in args.modes.split(","):
         n_sub, _, first_us = v.partition("@")
         modes.append((v, int(n_sub), float(first_us or 0) * 1e-6))
-    k_aug = np.hstack([paper.K_LQR, paper.K_I])
+    k_aug = paper.K_AUG
     table = G.quantize(k_aug, "q31")
     cfg = FirmwareConfig(fmt="q31", latency_ticks=1.0, velocity_source="estimate")
     rows = []

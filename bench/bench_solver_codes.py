@@ -30,9 +30,9 @@ sys.path.insert(0, str(ROOT))
 
 from firmware_model import gains as G  # noqa: E402
 from firmware_model.firmware import FirmwareConfig  # noqa: E402
-from hil import paper  # noqa: E402
-from hil import scenario as S  # noqa: E402
-from hil.spec import RunSpec, run_spec  # noqa: E402
+from hil.design import paper  # noqa: E402
+from hil.engine import scenario as S  # noqa: E402
+from hil.engine.spec import RunSpec, run_spec  # noqa: E402
 from plant_fmu import solver as P  # noqa: E402
 from plant_fmu.fmu import PlantFMU  # noqa: E402
 
@@ -41,7 +41,7 @@ FORMATS = ("q31", "q15", "float32", "float64")
 
 
 def pair(plant, sc, fmt: str) -> dict:
-    k = np.hstack([paper.K_LQR, paper.K_I])
+    k = paper.K_AUG
     table = None if fmt == "float64" else G.quantize(k, fmt, sc.period_s)
     cfg = FirmwareConfig(fmt=fmt, period_s=sc.period_s)
     runs, walls = {}, {}

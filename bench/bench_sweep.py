@@ -28,7 +28,7 @@ import time
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from hil import sweep as W  # noqa: E402
+from hil.campaigns import sweep as W  # noqa: E402
 
 
 def sweep_file(folder: pathlib.Path, scenario: str, horizon_s: float, n: int) -> pathlib.Path:

@@ -56,8 +56,8 @@ def wall(argv: list[str]) -> tuple[float, int]:
 
 def report_cost(folder: pathlib.Path, suite_path: pathlib.Path) -> dict:
     """Per case: the run, then its reports, timed apart (one worker, in this process)."""
-    from hil.testing import report, runner
-    from hil.testing import suite as T
+    from hil.campaigns.testing import report, runner
+    from hil.campaigns.testing import suite as T
 
     cases = T.load(suite_path).cases[:10]
     runner.run_lockstep(cases[0])  # warm-up: the FMU, the engine, the imports
@@ -94,7 +94,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="bench-testing-") as tmp:
         tmp = pathlib.Path(tmp)
         suite, sweep = files(tmp, args.cases)
-        n = len(__import__("hil.testing.suite", fromlist=["load"]).load(suite).cases)
+        n = len(__import__("hil.campaigns.testing.suite", fromlist=["load"]).load(suite).cases)
         test_s, test_np_s, sweep_s, codes = [], [], [], set()
         for i in range(args.repeat):
             s, code = wall(["test", str(suite), "--workers", "2", "--quiet", "--out", str(tmp / f"t{i}"),

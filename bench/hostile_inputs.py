@@ -23,14 +23,14 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from firmware_model import gains as G  # noqa: E402
-from hil import paper  # noqa: E402
-from hil import scenario as S  # noqa: E402
+from hil.design import paper  # noqa: E402
+from hil.engine import scenario as S  # noqa: E402
 
 HIL = [sys.executable, "-m", "hil"]
 
 
 def _tables(d: pathlib.Path) -> list[tuple[str, pathlib.Path, str]]:
-    t = G.quantize(np.hstack([paper.K_LQR, paper.K_I]), "q31")
+    t = G.quantize(paper.K_AUG, "q31")
     G.write(t, d / "ok.h")
     G.write(t, d / "ok.json")
     G.write(t, d / "ok.bin")

@@ -19,13 +19,17 @@ from __future__ import annotations
 import dataclasses
 import math
 
+from bus.errors import BusError
+
 #: the state indices of the four angles and four velocities, in encoder order
 ANGLE_INDEX = (0, 2, 4, 6)
 VELOCITY_INDEX = (1, 3, 5, 7)
 
 
-class IoSpecError(ValueError):
+class IoSpecError(BusError, ValueError):
     """An impossible sensor or actuator setting (names the field)."""
+
+    exit_code = 2
 
 
 @dataclasses.dataclass(frozen=True)

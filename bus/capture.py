@@ -20,12 +20,33 @@ import pathlib
 import numpy as np
 
 from bus import frames as F
+from bus.errors import BusError
 from bus.files import fresh_output
 
 FORMATS = ("log", "asc", "blf", "csv", "mf4")  # mf4: written from the blf at the end
 
+class Listener:
+    """python-can's listener protocol (``can.Listener``): ``on_message_received(msg)``
+    for each frame, the listener itself callable as ``listener(msg)`` (what
+    ``can.Notifier`` calls), ``stop()`` at the end. Every consumer of frames
+    here (the capture's writers and analysis, the live view's model) is one,
+    so a ``can.Notifier`` or any receive loop feeds them alike; python-can is
+    not imported for it (0.85 s)."""
 
-class DecodedCsvWriter:
+    def on_message_received(self, msg) -> None:
+        raise NotImplementedError
+
+    def __call__(self, msg) -> None:
+        self.on_message_received(msg)
+
+    def on_error(self, exc: Exception) -> None:
+        raise NotImplementedError
+
+    def stop(self) -> None:
+        pass
+
+
+class DecodedCsvWriter(Listener):
     """A python-can listener that writes one row per frame: time, ID, name,
     DLC, data, whether its CRC holds, and every signal of the DBC as a column
     ``FRAME.signal`` (empty where the row is another frame)."""
@@ -59,8 +80,8 @@ class DecodedCsvWriter:
         self.file.close()
 
 
-class Capture:
-    """Every frame into ``folder/capture.{log,asc,blf,csv}``."""
+class Capture(Listener):
+    """Every frame into ``folder/capture.{log,asc,blf,csv}``: a listener that feeds each writer."""
 
     def __init__(self, folder: pathlib.Path, contract: F.Contract, formats=FORMATS, stem: str = "capture",
                  mf4_at_close: bool = True):
@@ -79,7 +100,7 @@ class Capture:
             self.writers.append(DecodedCsvWriter(path, contract) if fmt == "csv" else can.Logger(str(path)))
         self.frames = 0
 
-    def on_message(self, msg) -> None:
+    def on_message_received(self, msg) -> None:
         self.frames += 1
         for w in self.writers:
             w.on_message_received(msg)
@@ -102,6 +123,9 @@ class Capture:
                 f.seek(end)
             f.flush()
 
+    def stop(self) -> None:
+        self.close()
+
     def close(self) -> None:
         for w in self.writers:
             w.stop()
@@ -109,8 +133,10 @@ class Capture:
             write_mf4(self.paths["blf"] if "blf" in self.paths else self.paths["log"], self.mf4)
 
 
-class CaptureError(ValueError):
+class CaptureError(BusError, ValueError):
     """A capture file its reader cannot parse: names the file and how far it was read."""
+
+    exit_code = 2
 
 
 def write_mf4(source: pathlib.Path, target: pathlib.Path) -> int:
@@ -254,7 +280,85 @@ def read(path: pathlib.Path) -> list:
     return list(iter_frames(path))
 
 
-class Analysis:
+
+#: distinct foreign keys (ID and kind) that FrameCounts names; any further ones are counted under OTHER_FOREIGN
+MAX_FOREIGN_KEYS = 256
+OTHER_FOREIGN = "other"
+
+
+class FrameCounts:
+    """The per-ID accounting every frame consumer shares, in memory bounded
+    by the contract whatever the run's length: for each frame of the
+    contract its count, CRC failures (``bad_crc``), frames lost by the gap
+    in its alive counter (``lost``) and frames whose counter repeats the last
+    one (``stale``: a replayed or duplicated frame, which the receiver
+    refuses, :class:`bus.frames.AliveCheck`); XCP_CMD and XCP_RES apart
+    (in the DBC, outside the contract's framing); any other frame as
+    foreign, by ID and kind (at most :data:`MAX_FOREIGN_KEYS` keys)."""
+
+    def __init__(self, contract: F.Contract):
+        self.contract = contract
+        self.per: dict[str, dict] = {}
+        self.foreign: dict[str, int] = {}
+        self.xcp: dict[str, int] = {}
+        self._alive: dict[str, F.AliveCheck] = {}
+        self._xcp_names = {v: k for k, v in contract.xcp_ids.items()}
+
+    def count(self, frame_id: int, data: bytes, extended: bool = False, kind: str = "") -> tuple[str, dict] | None:
+        """Count one frame; returns its (name, values) where it is a contract
+        frame whose CRC holds, else None. ``kind``: "FD" for a CAN FD frame
+        (always foreign)."""
+        name = None if extended or kind else self.contract.name_of(frame_id)
+        if name is None:
+            xcp = None if extended or kind else self._xcp_names.get(frame_id)
+            if xcp is not None:
+                self.xcp[xcp] = self.xcp.get(xcp, 0) + 1
+            else:
+                self._foreign(frame_id, extended, kind or ("extended" if extended else ""))
+            return None
+        e = self.per.get(name)
+        if e is None:
+            e = self.per[name] = {"frames": 0, "bad_crc": 0, "lost": 0, "stale": 0}
+        e["frames"] += 1
+        try:
+            _, v = self.contract.decode(frame_id, data)
+        except F.FrameError:
+            e["bad_crc"] += 1
+            return None
+        check = self._alive.get(name)
+        if check is None:
+            check = self._alive[name] = F.AliveCheck()
+        lost = check.step(v["alive"])
+        if lost is None:
+            e["stale"] += 1
+        else:
+            e["lost"] += lost
+        return name, v
+
+    def _foreign(self, frame_id: int, extended: bool, kind: str) -> None:
+        key = f"0x{frame_id:0{8 if extended else 3}X}" + (f" ({kind})" if kind else "")
+        if key not in self.foreign and len(self.foreign) >= MAX_FOREIGN_KEYS:
+            key = OTHER_FOREIGN
+        self.foreign[key] = self.foreign.get(key, 0) + 1
+
+    @property
+    def foreign_total(self) -> int:
+        return sum(self.foreign.values())
+
+    @property
+    def xcp_total(self) -> int:
+        return sum(self.xcp.values())
+
+    @property
+    def bad_crc(self) -> int:
+        return sum(e["bad_crc"] for e in self.per.values())
+
+    @property
+    def lost(self) -> int:
+        return sum(e["lost"] for e in self.per.values())
+
+
+class Analysis(Listener):
     """What the bus carried, taken one frame at a time (:meth:`add`):
     frames per ID, alive-counter gaps (lost) and CRC failures (rejected) of
     the contract's frames; frames the contract does not know (another ID, an
@@ -267,11 +371,7 @@ class Analysis:
 
     def __init__(self, contract: F.Contract, bitrate: int):
         self.contract, self.bitrate = contract, bitrate
-        self.per: dict[str, dict] = {}
-        self.foreign: dict[str, int] = {}
-        self.xcp: dict[str, int] = {}  # XCP_CMD, XCP_RES (docs/XCP.md): in the DBC, outside the contract's framing
-        self._xcp_names = {v: k for k, v in contract.xcp_ids.items()}
-        self.alive: dict[str, int] = {}
+        self.counts = FrameCounts(contract)
         self.sync_s: dict[int, float] = {}
         self.latency_s = array.array("d")
         # the bus load counts the bits inside the ticking span, known only at the end: the frames before the
@@ -287,6 +387,9 @@ class Analysis:
         self.error_frames = self.remote_frames = self.fd_frames = 0
         self.matched_latency_s: float | None = None
 
+    def on_message_received(self, msg) -> None:
+        self.add(msg)
+
     def add(self, msg) -> tuple[str, dict] | None:
         """Take one frame; returns its (name, values) where it is a contract
         frame whose CRC holds, else None. ``matched_latency_s``: the
@@ -301,7 +404,7 @@ class Analysis:
         fid, data = msg.arbitration_id, bytes(msg.data)
         if getattr(msg, "is_fd", False):
             self.fd_frames += 1
-            self._foreign(msg, "FD")
+            self.counts.count(fid, data, bool(msg.is_extended_id), "FD")
             return None
         extended = bool(msg.is_extended_id)
         try:
@@ -314,25 +417,10 @@ class Analysis:
         return decoded
 
     def _decode(self, msg, fid: int, data: bytes, extended: bool) -> tuple[str, dict] | None:
-        name = None if extended else self.contract.name_of(fid)
-        if name is None:
-            xcp = None if extended else self._xcp_names.get(fid)
-            if xcp is not None:
-                self.xcp[xcp] = self.xcp.get(xcp, 0) + 1
-            else:
-                self._foreign(msg, "extended" if extended else "")
+        decoded = self.counts.count(fid, data, extended)
+        if decoded is None:
             return None
-        e = self.per.setdefault(name, {"frames": 0, "bad_crc": 0, "lost": 0})
-        e["frames"] += 1
-        try:
-            _, v = self.contract.decode(fid, data)
-        except F.FrameError:
-            e["bad_crc"] += 1
-            return None
-        last = self.alive.get(name)
-        if last is not None:
-            e["lost"] += (v["alive"] - last - 1) & 0xF
-        self.alive[name] = v["alive"]
+        name, v = decoded
         if name == F.SYNC:
             self.sync_s[v["tick"]] = msg.timestamp
             if len(self.sync_s) > 1024:
@@ -359,11 +447,6 @@ class Analysis:
         else:
             self._since_sync.append((t_s, bits))
 
-    def _foreign(self, msg, kind: str) -> None:
-        width = 8 if msg.is_extended_id else 3
-        key = f"0x{msg.arbitration_id:0{width}X}" + (f" ({kind})" if kind else "")
-        self.foreign[key] = self.foreign.get(key, 0) + 1
-
     def result(self) -> dict:
         if self.syncs >= 2:
             tick_s = (self.sync_last_s - self.sync_first_s) / (self.syncs - 1)
@@ -378,10 +461,11 @@ class Analysis:
             in_span = 0
         span = hi - lo
         lat = np.frombuffer(self.latency_s, dtype=float) * 1e6 if len(self.latency_s) else np.zeros(0)
-        foreign = sum(self.foreign.values())
-        return {"frames": self.per,
-                "frames_total": sum(e["frames"] for e in self.per.values()) + foreign + sum(self.xcp.values()),
-                "foreign": dict(sorted(self.foreign.items())), "foreign_total": foreign, "xcp": dict(self.xcp),
+        c = self.counts
+        foreign = c.foreign_total
+        return {"frames": c.per,
+                "frames_total": sum(e["frames"] for e in c.per.values()) + foreign + c.xcp_total,
+                "foreign": dict(sorted(c.foreign.items())), "foreign_total": foreign, "xcp": dict(c.xcp),
                 "error_frames": self.error_frames, "remote_frames": self.remote_frames,
                 "fd_frames_not_in_load": self.fd_frames,
                 "bits": self._bits_total, "span_s": span if span > 0 else None,

@@ -9,13 +9,17 @@ import os
 import pathlib
 import tempfile
 
+from bus.errors import BusError
+
 
 #: the largest input text file the tools read (a design, a weight matrix, a sweep file is a few KB)
 MAX_INPUT_BYTES = 1 << 20
 
 
-class UnreadableFile(ValueError):
+class UnreadableFile(BusError, ValueError):
     """An input file that is not a small regular text file: names it and why."""
+
+    exit_code = 2
 
 
 def read_input_bytes(path, what: str, max_bytes: int = MAX_INPUT_BYTES) -> bytes:
@@ -91,8 +95,10 @@ def atomic_write(path: pathlib.Path, mode: str = "w"):
         raise
 
 
-class FolderBusy(ValueError):
+class FolderBusy(BusError, ValueError):
     """Another run is writing the folder (names it and the process)."""
+
+    exit_code = 2
 
 
 class RunState:

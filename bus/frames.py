@@ -25,6 +25,8 @@ import functools
 import pathlib
 import re
 
+from bus.errors import BusError
+
 DBC_PATH = pathlib.Path(__file__).resolve().parent / "flexarm.dbc"
 
 CMD, ENC_LINK, ENC_MOTOR, RATE_LINK, RATE_MOTOR, DRIVE, SYNC, STATUS, HB_PLANT, HB_CTRL = (
@@ -40,13 +42,18 @@ RATE_BITS = 16  # the widest rate word the frames carry
 #: the controller's status goes out every this many ticks; heartbeats at a fixed period
 STATUS_EVERY_TICKS = 10
 HEARTBEAT_PERIOD_S = 0.1
+#: no heartbeat from a peer for this long is a lost peer (three missed heartbeats): the plant ends the run, the
+#: controller and the live view record the loss
+HEARTBEAT_TIMEOUT_S = 0.35
 MODES = {"init": 0, "run": 1, "safe": 2, "fault": 3}
 MODE_NAMES = {v: k for k, v in MODES.items()}
 HEARTBEAT_STATES = {"boot": 0, "waiting": 1, "ready": 1, "running": 2, "stopping": 3}
 
 
-class FrameError(ValueError):
+class FrameError(BusError, ValueError):
     """A frame that cannot be taken: unknown ID, wrong length, bad CRC (names the frame)."""
+
+    exit_code = 2
 
 
 # -- CRC-8/SAE-J1850 --------------------------------------------------------------------------------------

@@ -27,15 +27,49 @@ import socket
 import sys
 import subprocess
 
+from bus.errors import BusError
+
 DEFAULT_GROUP = "239.74.163.2"  # python-can's IPv4 default group (administratively scoped)
 DEFAULT_PORT = 43113
 DEFAULT_BITRATE = 1_000_000
 RECEIVE_BUFFER_BYTES = 8 << 20  # the kernel doubles it and caps it at rmem_max unless the process may force it
-INTERFACES = ("socketcan", "udp_multicast", "remote", "slcan", "virtual")
 
 
-class TransportError(RuntimeError):
+@dataclasses.dataclass(frozen=True)
+class Transport:
+    """A registered transport: how a :class:`BusSpec` of its name opens a
+    python-can bus (``open(spec, channel, **kwargs)``), its channel where
+    none is given, one line for ``--help``."""
+
+    name: str
+    open: object
+    default_channel: str = ""
+    help: str = ""
+
+
+#: every transport ``--interface`` takes, by name (:func:`register_transport`): the one list the options'
+#: choices and help, the bus spec's check and :func:`open_bus` read
+TRANSPORTS: dict[str, Transport] = {}
+
+
+def register_transport(name: str, opener, default_channel: str = "", help: str = "") -> Transport:
+    """Register a transport under ``name``; a name registered twice is refused."""
+    if name in TRANSPORTS:
+        raise ValueError(f"transport {name!r} is registered already")
+    TRANSPORTS[name] = Transport(name, opener, default_channel, help)
+    return TRANSPORTS[name]
+
+
+def interfaces() -> tuple[str, ...]:
+    """The names of the registered transports."""
+    return tuple(TRANSPORTS)
+
+
+class TransportError(BusError, RuntimeError):
     """The bus cannot be opened here (says why, and what else to use)."""
+
+    exit_code = 2
+    label = "bus"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,8 +84,8 @@ class BusSpec:
     port: int = DEFAULT_PORT
 
     def __post_init__(self):
-        if self.interface not in INTERFACES:
-            raise TransportError(f"--interface: expected one of {', '.join(INTERFACES)}, got {self.interface!r}")
+        if self.interface not in TRANSPORTS:
+            raise TransportError(f"--interface: expected one of {', '.join(TRANSPORTS)}, got {self.interface!r}")
         if not 10_000 <= self.bitrate <= 1_000_000:
             raise TransportError(f"--bitrate: classic CAN runs 10 kbit/s to 1 Mbit/s, got {self.bitrate}")
         if not 0 <= self.hop_limit <= 255:
@@ -63,8 +97,7 @@ class BusSpec:
     def resolved_channel(self) -> str:
         if self.channel:
             return self.channel
-        return {"socketcan": "vcan0", "udp_multicast": DEFAULT_GROUP, "remote": "ws://127.0.0.1:54701/",
-                "virtual": "flexarm"}.get(self.interface, "")
+        return TRANSPORTS[self.interface].default_channel
 
     def to_args(self) -> list[str]:
         """The command-line options that name this bus (for child processes)."""
@@ -149,35 +182,65 @@ def _deep_receive_queue(sock) -> None:
             continue
 
 
+def _open_udp_multicast(spec: BusSpec, channel: str, **kwargs):
+    import can
+
+    if spec.hop_limit == 0:
+        return LoopbackMulticastBus(channel, port=spec.port, **kwargs)
+    return can.Bus(interface="udp_multicast", channel=channel, port=spec.port, hop_limit=spec.hop_limit, **kwargs)
+
+
+def _open_socketcan(spec: BusSpec, channel: str, **kwargs):
+    import can
+
+    ok, why = socketcan_available()
+    if not ok:
+        raise TransportError(f"socketcan: {why}; use --interface udp_multicast (multi-process, this host "
+                             f"only) or slcan (a USB adapter)")
+    # fd: CAN FD frames are received too (CAN_RAW_FD_FRAMES): a capture logs all that is on the bus, and the
+    # nodes count what is not theirs; the rig itself sends classic frames
+    bus = can.Bus(interface="socketcan", channel=channel, **{"fd": True, **kwargs})
+    _deep_receive_queue(bus.socket)
+    return bus
+
+
+def _open_slcan(spec: BusSpec, channel: str, **kwargs):
+    import can
+
+    if not channel:
+        raise TransportError("slcan: --channel names the serial port (for example /dev/ttyACM0)")
+    return can.Bus(interface="slcan", channel=channel, bitrate=spec.bitrate, **kwargs)
+
+
+def _open_remote(spec: BusSpec, channel: str, **kwargs):
+    import can
+
+    return ReconnectingBus(lambda: can.Bus(interface="remote", channel=channel, bitrate=spec.bitrate, **kwargs))
+
+
+def _open_virtual(spec: BusSpec, channel: str, **kwargs):
+    import can
+
+    return can.Bus(interface="virtual", channel=channel, **kwargs)
+
+
+register_transport("socketcan", _open_socketcan, "vcan0",
+                   "Linux SocketCAN (vcan0, can0); CAN FD frames are received and counted too")
+register_transport("udp_multicast", _open_udp_multicast, DEFAULT_GROUP,
+                   "python-can's UDP multicast, kept on this host with --hop-limit 0")
+register_transport("remote", _open_remote, "ws://127.0.0.1:54701/",
+                   "python-can-remote over a websocket, reconnecting after an outage")
+register_transport("slcan", _open_slcan, "", "a serial-line CAN adapter (--channel names the port)")
+register_transport("virtual", _open_virtual, "flexarm", "python-can's in-process virtual bus (one process only)")
+
+
 def open_bus(spec: BusSpec, **kwargs):
-    """A python-can bus for ``spec``; :class:`TransportError` says why not."""
+    """A python-can bus for ``spec`` through its registered transport; :class:`TransportError` says why not."""
     import can
 
     channel = spec.resolved_channel
     try:
-        if spec.interface == "udp_multicast":
-            if spec.hop_limit == 0:
-                return LoopbackMulticastBus(channel, port=spec.port, **kwargs)
-            return can.Bus(interface="udp_multicast", channel=channel, port=spec.port, hop_limit=spec.hop_limit,
-                           **kwargs)
-        if spec.interface == "socketcan":
-            ok, why = socketcan_available()
-            if not ok:
-                raise TransportError(f"socketcan: {why}; use --interface udp_multicast (multi-process, this host "
-                                     f"only) or slcan (a USB adapter)")
-            # fd: CAN FD frames are received too (CAN_RAW_FD_FRAMES): a capture logs all that is on the bus, and the
-            # nodes count what is not theirs; the rig itself sends classic frames
-            bus = can.Bus(interface="socketcan", channel=channel, **{"fd": True, **kwargs})
-            _deep_receive_queue(bus.socket)
-            return bus
-        if spec.interface == "slcan":
-            if not channel:
-                raise TransportError("slcan: --channel names the serial port (for example /dev/ttyACM0)")
-            return can.Bus(interface="slcan", channel=channel, bitrate=spec.bitrate, **kwargs)
-        if spec.interface == "remote":
-            return ReconnectingBus(lambda: can.Bus(interface="remote", channel=channel, bitrate=spec.bitrate,
-                                                   **kwargs))
-        return can.Bus(interface="virtual", channel=channel, **kwargs)
+        return TRANSPORTS[spec.interface].open(spec, channel, **kwargs)
     except TransportError:
         raise
     except (can.CanError, OSError, ImportError, ValueError) as e:

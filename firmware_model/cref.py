@@ -13,8 +13,8 @@ import ctypes
 import pathlib
 
 from bus import formats as number_formats
-from bus.frames import MODE_NAMES
-from firmware_model.backends import Backend, EmulatorConstants
+from firmware_model.backends import Backend, EmulatorConstants, FaNodeCounters
+from firmware_model.errors import FirmwareError
 from firmware_model.firmware import Firmware, FirmwareConfig, TickStats
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -29,8 +29,11 @@ _I32_4 = ctypes.c_int32 * 4
 _D4 = ctypes.c_double * 4
 
 
-class CReferenceError(RuntimeError):
+class CReferenceError(FirmwareError, RuntimeError):
     """The shared library is missing, stale or does not match this binding."""
+
+    exit_code = 1
+    label = "C reference"
 
 
 class FwConfig(ctypes.Structure):
@@ -338,10 +341,12 @@ def table_bytes(table) -> bytes:
     return to_binary(table) if table is not None else b""
 
 
-class CNode:
+class CNode(FaNodeCounters):
     """The C controller node (``fa_node.c``): ``on_frame(id, data)`` returns the
     frames to send, as :class:`firmware_model.node.ControllerNode` does, with
     the same counters (``fw_tick``, ``rx_errors``, ...) and ``to_json``."""
+
+    node_kind = "c"
 
     name = "c"
     has_stats = True
@@ -398,14 +403,6 @@ class CNode:
     def mode(self) -> int:
         """The node's mode (bus.frames.MODES), as FA_STATUS says it."""
         return int(self._lib.fa_node_mode(self._node))
-
-    def to_json(self) -> dict:
-        ticks, rx_errors, lost, missed, overruns, held, safe, entries, implausible, joint, drive = self._counters()
-        mode = self.mode
-        return {"ticks": ticks, "rx_errors": rx_errors, "lost_frames": lost, "missed_ticks": missed,
-                "overruns": overruns, "held_ticks": held, "safe_ticks": safe, "safe_entries": entries,
-                "implausible": implausible, "joint_faults": joint, "drive_faults": drive,
-                "mode": MODE_NAMES.get(mode, str(mode)), **self.xcp_state(), "node": "c"}
 
     def xcp_state(self) -> dict:
         s = (ctypes.c_uint32 * 2)()

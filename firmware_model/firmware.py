@@ -26,7 +26,7 @@ of period_s * e would lose every error below 2^-15 / period_s full scales);
 the q15 build truncates them to q15 (``arm_q31_to_q15``) for the product.
 
 The latency from sample to actuation is not the tick's business: the loop
-that calls it (``hil.lockstep``) holds the codes for ``latency_ticks``.
+that calls it (``hil.engine.lockstep``) holds the codes for ``latency_ticks``.
 """
 
 from __future__ import annotations
@@ -41,6 +41,7 @@ from bus import formats as number_formats
 from bus.board import IoSpec
 from firmware_model import fixedpoint as fx
 from firmware_model.backends import Backend
+from firmware_model.errors import FirmwareError
 from firmware_model.gains import GainTable
 
 FORMATS = number_formats.NAMES
@@ -124,8 +125,10 @@ class JointCheck:
                    frac, tuple(divisor), tuple(unchecked))
 
 
-class FirmwareConfigError(ValueError):
+class FirmwareConfigError(FirmwareError, ValueError):
     """An impossible firmware setting (names the field)."""
+
+    exit_code = 2
 
 
 @dataclasses.dataclass(frozen=True)
@@ -226,6 +229,13 @@ class FirmwareConfig:
         d = dataclasses.asdict(self)
         d["format"] = d.pop("fmt")
         return d
+
+    @classmethod
+    def from_json(cls, d: dict) -> "FirmwareConfig":
+        """The config of :meth:`to_json`'s output, checked as any other."""
+        d = dict(d)
+        d["fmt"] = d.pop("format")
+        return cls(**{**d, "io": IoSpec(**d.get("io", {}))})
 
 
 @dataclasses.dataclass

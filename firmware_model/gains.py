@@ -27,6 +27,7 @@ import numpy as np
 
 from bus import formats as number_formats
 from bus.files import atomic_write
+from firmware_model.errors import FirmwareError
 
 MAGIC = b"FXGT"
 LAYOUT_VERSION = 1
@@ -39,8 +40,10 @@ C_TYPE = {"float32": "float32_t", "q31": "q31_t", "q15": "q15_t"}
 VALUE_CODE = {"float32": "f", "q31": "i", "q15": "h"}
 
 
-class GainTableError(ValueError):
+class GainTableError(FirmwareError, ValueError):
     """A gain table that cannot be read or is inconsistent (names the file and field)."""
+
+    exit_code = 2
 
 
 @dataclasses.dataclass(frozen=True)
@@ -121,6 +124,11 @@ def to_json(t: GainTable) -> dict:
     return {"format": "flexarm-gain-table", "layout_version": LAYOUT_VERSION, "numeric_format": t.fmt,
             "rows": ROWS, "cols": COLS, "shift": t.shift, "period_us": t.period_us,
             "values": t.raw.tolist(), "gains": t.gains.tolist(), "crc32": f"0x{t.crc32:08X}"}
+
+
+def from_json(d: dict, name: str) -> GainTable:
+    """The table of :func:`to_json`'s output (``name`` for messages), its CRC checked."""
+    return _from_json(json.dumps(d).encode(), name)
 
 
 def to_binary(t: GainTable) -> bytes:

@@ -30,8 +30,8 @@ import pathlib
 import statistics
 import struct
 
-from bus.frames import MODE_NAMES
-from firmware_model.backends import Backend, EmulatorConstants
+from firmware_model.backends import Backend, EmulatorConstants, FaNodeCounters
+from firmware_model.errors import FirmwareError
 from firmware_model.firmware import Firmware, FirmwareConfig
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -48,8 +48,11 @@ STACK_PAINT = 0xA5
 MAX_CALL_S = 5.0  # a call that runs longer is a hung firmware
 
 
-class PilError(RuntimeError):
+class PilError(FirmwareError, RuntimeError):
     """The image is missing, stale or does not fit the binding, or the emulated core faulted."""
+
+    exit_code = 1
+    label = "processor in the loop"
 
 
 @dataclasses.dataclass
@@ -420,9 +423,11 @@ class PilFirmware(EmulatorConstants, _OnTarget, Backend):
         return list(struct.unpack("<10I", self.core.read(self._scratch_words, 40)))
 
 
-class PilNode(_OnTarget):
+class PilNode(FaNodeCounters, _OnTarget):
     """The controller node (``fa_node_rx``) on the emulated core, the interface
     of :class:`firmware_model.cref.CNode`."""
+
+    node_kind = "pil"
 
     name = "pil"
     _FRAME = struct.Struct("<IB8s3x")  # fa_frame_t: id, len, data[8], padded to 16 bytes
@@ -501,15 +506,6 @@ class PilNode(_OnTarget):
     def mode(self) -> int:
         """The node's mode (bus.frames.MODES), as FA_STATUS says it."""
         return self.core.call("fa_node_mode", self._node) & 0xFF
-
-    def to_json(self) -> dict:
-        ticks, rx_errors, lost, missed, overruns, held, safe, entries, implausible, joint, drive = self._counters()
-        mode = self.mode
-        return {"ticks": ticks, "rx_errors": rx_errors, "lost_frames": lost, "missed_ticks": missed,
-                "overruns": overruns, "held_ticks": held, "safe_ticks": safe, "safe_entries": entries,
-                "implausible": implausible, "joint_faults": joint, "drive_faults": drive,
-                "mode": MODE_NAMES.get(mode, str(mode)), **self.xcp_state(),
-                "node": "pil"}
 
     def xcp_state(self) -> dict:
         self.core.call("fa_node_xcp_state", self._node, self._scratch)

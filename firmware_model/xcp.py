@@ -34,6 +34,8 @@ from __future__ import annotations
 import struct
 import zlib
 
+from firmware_model.errors import FirmwareError
+
 RX_ID = 0x7F0  # master -> slave (CMD)
 TX_ID = 0x7F1  # slave -> master (RES, ERR, DAQ)
 CAL_ADDR = 0x00010000
@@ -98,7 +100,9 @@ _FREED, _DAQ, _ODT, _ENTRY = 0, 1, 2, 3
 _MODE_OK = 0x00  # SET_DAQ_LIST_MODE bits this slave takes: none (DAQ direction, no timestamp, PID on)
 
 
-class XcpError(Exception):
+class XcpError(FirmwareError):
+    exit_code = 1
+    label = "XCP slave"
     def __init__(self, code: int):
         self.code = code
 

@@ -8,24 +8,60 @@ from __future__ import annotations
 import argparse
 import sys
 
-from hil import __version__
 from hil.commands import discover
+
+
+def version() -> str:
+    """The installed distribution's version (its metadata, not a constant kept beside it)."""
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as dist_version
+
+    try:
+        return dist_version("flexarm-hil")
+    except PackageNotFoundError:  # run from a checkout that was never installed
+        return "unknown (not installed)"
+
+
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """The command's text as written; each option's default shown from its
+    value (as cantools' ``ArgumentDefaultsHelpFormatter``), never typed into
+    its help: an option whose default is derived from others has the default
+    None and its help says how it is derived."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        d = action.default
+        if "%(default)" in text or not action.option_strings or d is None or d is False or d is argparse.SUPPRESS \
+                or (isinstance(d, (list, tuple)) and not d) or isinstance(action, argparse._VersionAction):
+            return text
+        shown = f"{d:g}" if isinstance(d, float) else str(d)
+        return f"{text} (default: {shown.replace('%', '%%')})"
 
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="hil",
         description="Hardware-in-the-loop emulation for the firmware of a 2-DOF flexible-joint arm.",
-        epilog="Run 'hil COMMAND --help' for the options of a command. Exit codes: 0 ok, 1 failed, 2 bad input.",
+        epilog="Run 'hil COMMAND --help' for the options of a command. Exit codes: 0 ok, 1 failed, 2 bad input, "
+               "3 a rig run that completed but is not a clean pass, 128 + N stopped by signal N.",
     )
-    ap.add_argument("--version", action="version", version=f"flexarm-hil {__version__}")
+    ap.add_argument("--version", action="version", version=f"flexarm-hil {version()}")
     sub = ap.add_subparsers(dest="command", metavar="COMMAND")
     for name, mod in discover():
-        p = sub.add_parser(name, help=mod.HELP, description=mod.__doc__,
-                           formatter_class=argparse.RawDescriptionHelpFormatter)
+        p = sub.add_parser(name, help=mod.HELP, description=mod.__doc__, formatter_class=HelpFormatter)
         mod.add_arguments(p)
         p.set_defaults(_run=mod.run)
+    _every_parser_formats(ap)
     return ap
+
+
+def _every_parser_formats(parser: argparse.ArgumentParser) -> None:
+    """A command's own sub-commands (``hil firmware run``, ``hil gains flash``) show their defaults too."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in action.choices.values():
+                sub.formatter_class = HelpFormatter
+                _every_parser_formats(sub)
 
 
 def _terminate(signum, frame):
@@ -112,28 +148,16 @@ def _main(argv: list[str] | None) -> int:
         return code
 
 
-#: (module, class, exit code, what the message starts with); a class is looked up only in a module the command
-#: already imported (an error of a module never imported cannot have been raised), so that a short command does
-#: not import the numerical stack to be ready for errors it cannot meet
-KNOWN_ERRORS = (
-    ("hil.errors", "InputError", 2, "error"),
-    ("hil.scenario", "ScenarioError", 2, "error"),
-    ("plant_fmu.fmu", "PlantError", 1, "plant error"),
-    ("firmware_model.cref", "CReferenceError", 1, "C reference"),
-    ("firmware_model.pil", "PilError", 1, "processor in the loop"),
-    ("hil.native", "EngineError", 1, "native engine"),
-    ("bus.transports", "TransportError", 2, "bus"),  # the bus of --interface / --channel cannot be opened here
-    ("builtins", "ValueError", 2, "error"),
-    ("builtins", "OSError", 2, "error"),
-)
-
-
 def _known_error(e: Exception) -> tuple[int, str] | None:
-    """(exit code, label) of an error the CLI reports in a line, or None."""
-    for module, name, code, label in KNOWN_ERRORS:
-        m = sys.modules.get(module)
-        if m is not None and isinstance(e, getattr(m, name)):
-            return code, label
+    """(exit code, label) of an error the CLI reports in a line, or None: an
+    error of the project's tree (:mod:`bus.errors`) by its class; any other
+    ValueError or OSError is bad input."""
+    from bus.errors import FlexarmError
+
+    if isinstance(e, FlexarmError):
+        return e.exit_code, e.label
+    if isinstance(e, (ValueError, OSError)):
+        return 2, "error"
     return None
 
 
@@ -147,6 +171,42 @@ def _quiet_stdout() -> None:
         os.dup2(devnull, sys.stdout.fileno())
     except (OSError, ValueError):
         pass
+
+
+#: the width the generated reference is laid out at (argparse otherwise follows the terminal)
+REFERENCE_COLUMNS = 100
+
+
+def reference() -> str:
+    """docs/reference/cli.md: ``hil --help`` and every ``hil COMMAND [SUBCOMMAND] --help``,
+    as the parser prints them at :data:`REFERENCE_COLUMNS` columns (``make cli-reference``
+    writes it; a test fails when the file is stale)."""
+    import os
+
+    old = os.environ.get("COLUMNS")
+    os.environ["COLUMNS"] = str(REFERENCE_COLUMNS)
+    try:
+        ap = build_parser()
+        parts = ["# Command-line reference", "",
+                 "Generated from the parser (`make cli-reference`): each command's `--help`, with every option's "
+                 "true default. Exit codes, the same for every command: 0 ok, 1 failed, 2 bad input (named: file, "
+                 "line, field or option), 3 a `hil run` that completed but is not a clean pass, 128 + N stopped by "
+                 "signal N (130 Ctrl-C, 143 SIGTERM).", ""]
+
+        def walk(parser, words):
+            parts.extend([f"## {' '.join(words)}", "", "```text", parser.format_help().rstrip(), "```", ""])
+            for action in parser._actions:
+                if isinstance(action, argparse._SubParsersAction):
+                    for name, sub in action.choices.items():
+                        walk(sub, [*words, name])
+
+        walk(ap, ["hil"])
+        return "\n".join(parts)
+    finally:
+        if old is None:
+            os.environ.pop("COLUMNS", None)
+        else:
+            os.environ["COLUMNS"] = old
 
 
 if __name__ == "__main__":

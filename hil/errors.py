@@ -1,9 +1,19 @@
-"""Exceptions of the hil tools. Bad user input (a file, field or value) is
+"""The root of the hil package's errors, :class:`HilError` (the tree is
+drawn in :mod:`bus.errors`), and the checks of output paths every command
+makes before any work. Bad user input (a file, field, option or value) is
 :class:`InputError` and exits with code 2."""
 
+from bus.errors import FlexarmError
 
-class InputError(ValueError):
-    """Bad input from the user: names the file, field or value."""
+
+class HilError(FlexarmError):
+    """The root of the hil package's errors."""
+
+
+class InputError(HilError, ValueError):
+    """Bad input from the user: names the file, field, option or value."""
+
+    exit_code = 2
 
 
 def check_output_file(path, option: str) -> None:

@@ -6,7 +6,7 @@ there when the block ends. Two places need it:
   interrupt raised inside a C extension's import can leave it half imported,
   and a library that tries an optional import inside ``try: ... except:``
   swallows it (the command then ran on and exited 0);
-* the native engine (``hil.native``) while it runs: raised inside a ctypes
+* the native engine (``hil.engine.native``) while it runs: raised inside a ctypes
   tick callback, the exception is printed and dropped by ctypes, the signal
   lost.
 

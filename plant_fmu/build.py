@@ -22,6 +22,7 @@ import zipfile
 from xml.sax.saxutils import quoteattr
 
 from plant_fmu import variables as V
+from plant_fmu.errors import PlantFmuError
 
 HERE = pathlib.Path(__file__).resolve().parent
 C_DIR = HERE / "c"
@@ -34,7 +35,9 @@ DEFAULT_STOP_S = 20.0
 DEFAULT_STEP_S = 0.001
 
 
-class BuildError(RuntimeError):
+class BuildError(PlantFmuError, RuntimeError):
+    exit_code = 1
+    label = "FMU build"
     pass
 
 

@@ -20,14 +20,18 @@ from typing import Iterable, Mapping, NamedTuple, Sequence
 import numpy as np
 
 from plant_fmu import variables as V
+from plant_fmu.errors import PlantFmuError
 from plant_fmu.reference import Params
 
 REPO_ROOT = pathlib.Path(__file__).resolve().parent.parent
 DEFAULT_BUILD_DIR = REPO_ROOT / "build"
 
 
-class PlantError(RuntimeError):
+class PlantError(PlantFmuError, RuntimeError):
     """The FMU refused a call or could not be loaded."""
+
+    exit_code = 1
+    label = "plant error"
 
 
 def fmu_path(fmi_version: int = 3, build_dir: pathlib.Path | None = None) -> pathlib.Path:
@@ -42,7 +46,7 @@ def fmu_path(fmi_version: int = 3, build_dir: pathlib.Path | None = None) -> pat
 
 class CApi(NamedTuple):
     """The FMU instance's hot C functions, for a compiled loop that calls them
-    itself (:mod:`hil.native`): addresses, the instance, the value references
+    itself (:mod:`hil.engine.native`): addresses, the instance, the value references
     of the 4 inputs and of the outputs read each step."""
 
     fmi_version: int

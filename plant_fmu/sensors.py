@@ -2,7 +2,7 @@
 the raw words a controller board reads and writes (:class:`bus.board.IoSpec`
 is the data sheet both nodes share).
 
-The same code serves the lock-step runs (``hil.loop``) and the rig, where the
+The same code serves the lock-step runs (``hil.engine.loop``) and the rig, where the
 plant node puts these words into CAN frames.
 """
 

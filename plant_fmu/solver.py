@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import dataclasses
 
+from plant_fmu.errors import PlantFmuError
+
 #: the largest angle difference against scipy Radau (rtol 1e-9) measured for each mode, in rad:
 #: over 10 s of scenarios 4.1 and 4.2 in closed loop with the float law, and over one tick under the
 #: q31 firmware's codes (the worse of the two scenarios); bench/bench_solver.py, docs/PLANT.md
@@ -33,9 +35,11 @@ KNOWN_ERRORS = {
 CONTRACT_RAD = 1e-6
 
 
-class SolverError(ValueError):
+class SolverError(PlantFmuError, ValueError):
     """Solver parameters a user gave that make no mode; ``field`` names the one at fault
     (``solver_substeps`` or ``solver_first_step_us``), for a message in the user's own terms."""
+
+    exit_code = 2
 
     def __init__(self, field: str, message: str):
         super().__init__(f"{field}: {message}")

@@ -16,11 +16,11 @@ import pytest
 
 from bus.files import FolderBusy, run_folder
 from firmware_model import gains as G
-from hil import paper
-from hil import scenario as S
+from hil.design import paper
+from hil.engine import scenario as S
 
 HIL = [sys.executable, "-m", "hil"]
-TABLE = G.quantize(np.hstack([paper.K_LQR, paper.K_I]), "q31")
+TABLE = G.quantize(paper.K_AUG, "q31")
 
 
 def hil(*args, timeout=120):

@@ -1,4 +1,4 @@
-"""The CAN bus in virtual time (hil/bustime.py): arbitration with a known
+"""The CAN bus in virtual time (hil/engine/bustime.py): arbitration with a known
 answer, each tick's latency from its own frames' bits, the closed loop
 against Radau switching at the commands' arrival instants, and a bus too slow
 for its load."""
@@ -12,15 +12,15 @@ from bus import frames as F
 from firmware_model import gains as G
 from firmware_model.backends import create
 from firmware_model.firmware import FirmwareConfig
-from hil import paper
-from hil import scenario as S
-from hil.bustime import BusTimeline
-from hil.lockstep import run_firmware_loop
+from hil.design import paper
+from hil.engine import scenario as S
+from hil.engine.bustime import BusTimeline
+from hil.engine.lockstep import run_firmware_loop
 from plant_fmu.fmu import PlantFMU
 from plant_fmu.reference import Params, derivatives
 
 CONTRACT = F.Contract()
-TABLE = G.quantize(np.hstack([paper.K_LQR, paper.K_I]), "q31")
+TABLE = G.quantize(paper.K_AUG, "q31")
 
 
 def test_arbitration_lowest_id_wins_and_nothing_is_interrupted():

@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from hil import paper
+from hil.design import paper
 from hil.cli import main
 
 
@@ -32,7 +32,7 @@ def test_design_out_file_and_custom_r(tmp_path, capsys):
     from the default design's."""
     from scipy.linalg import solve_continuous_are
 
-    from hil import design
+    from hil.design import lqr as design
 
     out = tmp_path / "g.json"
     assert main(["design", "--r", "0.04,0.2", "--out", str(out)]) == 0
@@ -87,14 +87,21 @@ def test_scenario_json(tmp_path):
 
 
 def test_an_impossible_option_at_the_tables_period_names_the_option(tmp_path):
-    """A 10 ms table with the default 200 Hz velocity filter (above the 50 Hz
-    Nyquist limit): refused at once, exit 2, naming --cutoff and the file."""
+    """A 10 ms table with a 200 Hz velocity filter (above the 50 Hz Nyquist
+    limit): refused at once, exit 2, naming --cutoff and the file. Without
+    --cutoff the filter's default follows the period (a fifth of the sample
+    rate, 20 Hz here) and the table is taken."""
     table = tmp_path / "g10.bin"
     assert main(["gains", "export", "--format", "q31", "--period", "0.01", "--out", str(table)]) == 0
     for cmd in (["validate-gains", str(table), "--quiet"], ["firmware", "run", str(table), "--quiet"]):
-        r = subprocess.run([sys.executable, "-m", "hil", *cmd], capture_output=True, text=True, timeout=60)
+        r = subprocess.run([sys.executable, "-m", "hil", *cmd, "--cutoff", "200"], capture_output=True, text=True,
+                           timeout=60)
         assert r.returncode == 2 and "--cutoff" in r.stderr and "50 Hz" in r.stderr, r.stderr
         assert "Traceback" not in r.stderr
+    r = subprocess.run([sys.executable, "-m", "hil", "firmware", "run", str(table), "--quiet", "--json"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode in (0, 1) and "--cutoff" not in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert json.loads(r.stdout)["firmware"]["velocity_cutoff_hz"] == 20.0
 
 
 def test_help_loads_no_numerical_stack():
@@ -104,7 +111,7 @@ def test_help_loads_no_numerical_stack():
     the signals are held: inside its import, Python 3.11 wraps the
     KeyboardInterrupt in a RuntimeError from a class's __set_name__.)"""
     r = subprocess.run([sys.executable, "-c", "import sys; from hil.cli import build_parser; build_parser(); "
-                        "print([m for m in ('numpy', 'scipy', 'control', 'matplotlib', 'cantools', 'hil.validate') "
+                        "print([m for m in ('numpy', 'scipy', 'control', 'matplotlib', 'cantools', 'hil.analysis.validate') "
                         "if m in sys.modules])"], capture_output=True, text=True, check=True)
     assert r.stdout.strip() == "[]"
 
@@ -142,7 +149,7 @@ def test_each_command_loads_only_what_it_uses(tmp_path, argv, needs):
     from firmware_model import gains as G
 
     table = tmp_path / "t.bin"
-    G.write(G.quantize(np.hstack([paper.K_LQR, paper.K_I]), "q31"), table)
+    G.write(G.quantize(paper.K_AUG, "q31"), table)
     argv = [a.format(table=table, tmp=tmp_path) for a in argv]
     trace = tmp_path / "modules.json"
     r = subprocess.run([sys.executable, "-c", _TRACE, str(trace), *argv], capture_output=True, text=True, timeout=120)
@@ -170,13 +177,12 @@ def test_firmware_run_behind_a_timed_bus(tmp_path):
     bus, between their unstuffed and worst-case lengths by the standard
     formulas; every tick's command arrives; a bitrate classic CAN does not
     have is refused with exit 2."""
-    import numpy as np
 
     from bus import frames as F
     from firmware_model import gains as G
 
     table = tmp_path / "t.h"
-    G.write(G.quantize(np.hstack([paper.K_LQR, paper.K_I]), "q31"), table)
+    G.write(G.quantize(paper.K_AUG, "q31"), table)
     r = hil("firmware", "run", str(table), "--backend", "c", "--bitrate", "500000", "--latency", "0", "--json",
             "--quiet")
     assert r.returncode == 0, r.stderr
@@ -195,14 +201,13 @@ def test_firmware_run_shows_the_joint_check_on_a_sensor_fault(tmp_path):
     """A sensor fault alone runs through the node too: `hil firmware run
     --fault encoder-jump` (50 counts, within the speed allowance) reports
     the joint check's safe entry in its JSON; `--joint-check 0` none."""
-    import numpy as np
 
     from firmware_model import gains as G
 
-    from hil import scenario as S
+    from hil.engine import scenario as S
 
     table = tmp_path / "t.h"
-    G.write(G.quantize(np.hstack([paper.K_LQR, paper.K_I]), "q31"), table)
+    G.write(G.quantize(paper.K_AUG, "q31"), table)
     scenario = tmp_path / "short.toml"
     text = (S.SCENARIO_DIR / "fixed-point.toml").read_text()
     scenario.write_text(text.replace("horizon_s = 20.0", "horizon_s = 2.0"))

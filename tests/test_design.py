@@ -5,7 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from hil import design, paper
+from hil.design import lqr as design
+
+from hil.design import paper
 
 
 def test_linearisation_reproduces_appendix_a_and_b_within_0_1_percent():
@@ -35,7 +37,7 @@ def test_appendix_gains_give_table5_poles_within_0_5_percent():
 
 def test_default_q_design_reproduces_appendix_gains():
     d = design.design_lqr_ki()
-    k_paper = np.hstack([paper.K_LQR, paper.K_I])
+    k_paper = paper.K_AUG
     rel = np.abs(d.k_aug - k_paper) / np.abs(k_paper)
     rel[0, 8 + paper.K_I_TYPO_INDEX[1]] = 0.0  # the printed typo, checked below
     assert rel.max() <= 5e-3, rel.max()

@@ -1,5 +1,5 @@
-"""The native lock-step engine (hil/native.py, hil/c/fa_engine.c) against
-the Python loop (hil/lockstep.py), the reference: the same DAC codes, words,
+"""The native lock-step engine (hil/engine/native.py, hil/engine/c/fa_engine.c) against
+the Python loop (hil/engine/lockstep.py), the reference: the same DAC codes, words,
 currents and plant states bit for bit, the same tick where a run diverges,
 the same errors; and the plant's fixed-step solver mode against scipy Radau."""
 
@@ -12,14 +12,14 @@ from bus.board import IoSpec, IoSpecError
 from firmware_model import gains as G
 from firmware_model.backends import Backend, create
 from firmware_model.firmware import FirmwareConfig
-from hil import paper
-from hil import scenario as S
-from hil.lockstep import run_firmware_loop
-from hil.native import run_native
-from hil.spec import RunSpec, plant_params, run_spec
+from hil.design import paper
+from hil.engine import scenario as S
+from hil.engine.lockstep import run_firmware_loop
+from hil.engine.native import run_native
+from hil.engine.spec import RunSpec, plant_params, run_spec
 from plant_fmu.fmu import PlantFMU
 
-K_AUG = np.hstack([paper.K_LQR, paper.K_I])
+K_AUG = paper.K_AUG
 FORMATS = ["q31", "q15", "float32", "float64"]
 # latency (integer and fractional) and velocity source, cycled over the formats of each scenario
 SETTINGS = [(1.0, "estimate"), (0.35, "sensor"), (2.6, "estimate"), (0.0, "sensor")]
@@ -150,7 +150,7 @@ def test_run_spec_takes_the_engine_where_it_can():
     sc = dataclasses.replace(S.load("fixed-point"), horizon_s=0.5)
     cfg = FirmwareConfig(fmt="q31")
     table = table_for("q31")
-    from hil import faults as X
+    from hil.engine import faults as X
 
     with PlantFMU(fmi_version=3) as plant:
         native, _ = run_spec(RunSpec(sc, table, cfg, framed=True), plant)
@@ -167,11 +167,11 @@ def test_run_spec_takes_the_engine_where_it_can():
 def _node(backend, cfg, table, sc):
     from bus.frames import Contract
     from firmware_model.node import ControllerNode
-    from hil.spec import native_node
+    from firmware_model.backends import create_node
 
     gains = G.convert(table, cfg.fmt) if cfg.fmt != "float64" else table
     if backend in ("c", "pil"):
-        return native_node(backend, cfg, gains, sc.theta1_rad, sc.theta2_rad)
+        return create_node(backend, cfg, gains, sc.theta1_rad, sc.theta2_rad)
     return ControllerNode(Contract(), create(backend, cfg, gains, sc.theta1_rad, sc.theta2_rad))
 
 
@@ -190,7 +190,7 @@ BUS_CASES = [
 
 @pytest.mark.parametrize("case", BUS_CASES, ids=lambda c: f"{c[0]}-{c[1]}-{c[2]}-L{c[3]}-{c[4]}-{c[5] // 1000}k-fmi{c[6]}")
 def test_native_timed_bus_equals_the_python_bus_bit_for_bit(case):
-    """The timed bus of hil/bustime.py in the engine: codes, words, currents
+    """The timed bus of hil/engine/bustime.py in the engine: codes, words, currents
     and states bit for bit, and what the bus and both ends kept (latency per
     command, arrivals, load, the node's and the plant end's counters), over
     bitrates that fit, one that is overloaded and one that starves the plant
@@ -225,7 +225,7 @@ def test_a_switch_a_rounding_error_after_another_makes_no_empty_plant_step():
     """4.2 behind 500 kbit/s, modelled latency 0: at tick 4190 a command
     ended 1e-12 periods after the one before it, and both loops asked the FMU
     for a step of 0 s (refused: a run that "diverged"). Switches that close
-    are one (hil/bustime.py SWITCH_EPS): both loops run on, equal."""
+    are one (hil/engine/bustime.py SWITCH_EPS): both loops run on, equal."""
     sc = S.load("vibration")
     cfg = FirmwareConfig(fmt="q31", latency_ticks=0.0)
     runs = []
@@ -241,7 +241,7 @@ def test_frame_bits_in_c_equal_the_python_count():
     against bus/frames.py's, over random IDs, lengths and payloads, and the
     runs of equal bits that stuff the most."""
     from bus import frames as F
-    from hil.native import load_library
+    from hil.engine.native import load_library
 
     lib = load_library()
     rng = np.random.default_rng(7)

@@ -1,4 +1,4 @@
-"""Faults injected in lock-step (hil/faults.py) and what the nodes do under
+"""Faults injected in lock-step (hil/engine/faults.py) and what the nodes do under
 them: the controller's hold, safe state and re-arm (both nodes), the plant's
 command watchdog, the CRC catching every corrupted frame, the refusals of bad
 fault specs, and a sweep over the loss rate."""
@@ -15,13 +15,13 @@ import pytest
 from bus import frames as F
 from firmware_model import gains as G
 from firmware_model.firmware import FirmwareConfig
-from hil import faults as X
-from hil import paper
-from hil import scenario as S
-from hil.spec import RunSpec, run_spec
+from hil.engine import faults as X
+from hil.design import paper
+from hil.engine import scenario as S
+from hil.engine.spec import RunSpec, run_spec
 from plant_fmu.fmu import PlantFMU
 
-TABLE = G.quantize(np.hstack([paper.K_LQR, paper.K_I]), "q31")
+TABLE = G.quantize(paper.K_AUG, "q31")
 C = F.Contract()
 
 
@@ -297,7 +297,7 @@ def test_the_joint_model_follows_the_plant_within_a_count(plant):
     quantization) at latencies 0, 0.35, 1 and 2.5 ticks."""
     from firmware_model.backends import create
     from firmware_model.node import ControllerNode
-    from hil.lockstep import FramedController, run_firmware_loop
+    from hil.engine.lockstep import FramedController, run_firmware_loop
 
     class Recording(ControllerNode):
         worst = 0.0
@@ -328,7 +328,7 @@ def test_commands_the_plant_names_are_no_joint_fault(plant):
     from firmware_model.backends import create
     from firmware_model.cref import CNode
     from firmware_model.node import ControllerNode
-    from hil.lockstep import FramedController, run_firmware_loop
+    from hil.engine.lockstep import FramedController, run_firmware_loop
 
     sc = S.load("vibration")
     cfg = FirmwareConfig(latency_ticks=1.0)

@@ -12,15 +12,15 @@ from scipy.integrate import solve_ivp
 from firmware_model import gains as G
 from firmware_model.backends import create
 from firmware_model.firmware import Firmware, FirmwareConfig, FirmwareConfigError
-from hil import paper
-from hil import scenario as S
-from hil.lockstep import run_firmware_loop
+from hil.design import paper
+from hil.engine import scenario as S
+from hil.engine.lockstep import run_firmware_loop
 from plant_fmu.fmu import PlantFMU
 from plant_fmu.reference import Params, derivatives
 from bus.board import IoSpec, IoSpecError
 from plant_fmu.sensors import CurrentDriver, Sensors
 
-K_AUG = np.hstack([paper.K_LQR, paper.K_I])
+K_AUG = paper.K_AUG
 FORMATS = ["q31", "q15", "float32", "float64"]
 
 

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from firmware_model import gains as G
-from hil import paper
+from hil.design import paper
 
-K = np.hstack([paper.K_LQR, paper.K_I])
+K = paper.K_AUG
 
 
 @pytest.mark.parametrize("fmt", ["q31", "q15", "float32"])

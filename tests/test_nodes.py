@@ -13,14 +13,14 @@ from firmware_model.backends import create
 from firmware_model.cref import CNode
 from firmware_model.firmware import FirmwareConfig
 from firmware_model.node import ControllerNode
-from hil import paper
-from hil import scenario as S
-from hil.lockstep import FramedController, run_firmware_loop
-from hil.spec import native_node
+from hil.design import paper
+from hil.engine import scenario as S
+from hil.engine.lockstep import FramedController, run_firmware_loop
+from firmware_model.backends import create_node
 from plant_fmu.fmu import PlantFMU
 
 CONTRACT = F.Contract()
-K_AUG = np.hstack([paper.K_LQR, paper.K_I])
+K_AUG = paper.K_AUG
 
 
 def table(fmt):
@@ -102,7 +102,7 @@ def test_c_node_sends_the_python_nodes_frames_bit_for_bit(fmt, velocity, native)
         sent += F.tick_frames(CONTRACT, k, [int(c) for c in counts], None if rates is None else [int(r) for r in rates])
     stream = _hostile(sent, random.Random(fmt))
     py = ControllerNode(CONTRACT, create("c", cfg, table(fmt), sc.theta1_rad, sc.theta2_rad))
-    c = native_node(native, cfg, table(fmt), sc.theta1_rad, sc.theta2_rad)
+    c = create_node(native, cfg, table(fmt), sc.theta1_rad, sc.theta2_rad)
     n_cmd = 0
     for i, (fid, data) in enumerate(stream):
         a, b = py.on_frame(fid, data), c.on_frame(fid, data)
@@ -138,7 +138,7 @@ def test_a_waiting_plant_starts_a_new_session(native):
 
     def nodes():
         return (ControllerNode(CONTRACT, create("c", cfg, table("q31"), sc.theta1_rad, sc.theta2_rad)),
-                native_node(native, cfg, table("q31"), sc.theta1_rad, sc.theta2_rad))
+                create_node(native, cfg, table("q31"), sc.theta1_rad, sc.theta2_rad))
 
     ref = nodes()[0]
     fresh = [ref.on_frame(*f) for f in run]
@@ -171,7 +171,7 @@ def test_both_nodes_answer_a_current_sense_stream_alike(native):
         sent += F.tick_frames(CONTRACT, k, [int(c) for c in counts], None, drive)
     stream = _hostile(sent, random.Random(7))
     py = ControllerNode(CONTRACT, create("c", cfg, table("q31"), sc.theta1_rad, sc.theta2_rad))
-    c = native_node(native, cfg, table("q31"), sc.theta1_rad, sc.theta2_rad)
+    c = create_node(native, cfg, table("q31"), sc.theta1_rad, sc.theta2_rad)
     modes = set()
     for i, (fid, data) in enumerate(stream):
         a, b = py.on_frame(fid, data), c.on_frame(fid, data)

@@ -19,14 +19,14 @@ from firmware_model import gains as G
 from firmware_model import pil
 from firmware_model.backends import create
 from firmware_model.firmware import Firmware, FirmwareConfig
-from hil import paper
-from hil import scenario as S
+from hil.design import paper
+from hil.engine import scenario as S
 from hil.cli import main
-from hil.lockstep import run_firmware_loop
+from hil.engine.lockstep import run_firmware_loop
 from plant_fmu.fmu import PlantFMU
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-K_AUG = np.hstack([paper.K_LQR, paper.K_I])
+K_AUG = paper.K_AUG
 FORMATS = ["q31", "q15", "float32", "float64"]
 
 
@@ -292,7 +292,7 @@ def test_a_missing_or_broken_image_is_a_clear_error(tmp_path, monkeypatch, capsy
 def test_framed_pil_node_in_lockstep_equals_the_c_node():
     """The rig's frames through fa_node_rx on the emulated core: the codes
     of the host C node, tick for tick."""
-    from hil.spec import RunSpec, run_spec
+    from hil.engine.spec import RunSpec, run_spec
 
     sc = dataclasses.replace(S.load("fixed-point"), horizon_s=3.0)
     cfg = FirmwareConfig(fmt="q31", latency_ticks=1.0)
@@ -313,7 +313,7 @@ def test_hil_run_with_the_cortex_m4_build_as_the_controller(tmp_path):
     rig's median command age (another build of the same source, another
     instruction set, run here in process)."""
     from conftest import hil_run_argv
-    from hil.native import run_native
+    from hil.engine.native import run_native
 
     out = tmp_path / "rig"
     r = subprocess.run([*hil_run_argv(), "--backend", "pil", "--duration", "2", "--out", str(out), "--no-lockstep",

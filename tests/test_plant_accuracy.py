@@ -11,7 +11,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from firmware_model.law import LqrKiLaw
-from hil import scenario as S
+from hil.engine import scenario as S
 from plant_fmu.fmu import PlantFMU
 from plant_fmu.reference import Params, derivatives
 

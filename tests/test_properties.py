@@ -18,14 +18,14 @@ from firmware_model.backends import create
 from firmware_model.cref import CNode
 from firmware_model.firmware import FirmwareConfig
 from firmware_model.node import ControllerNode
-from hil import faults as X
-from hil import paper
-from hil import scenario as S
-from hil import sweep as W
-from hil.receiver import CommandReceiver
+from hil.engine import faults as X
+from hil.design import paper
+from hil.engine import scenario as S
+from hil.campaigns import sweep as W
+from hil.engine.receiver import CommandReceiver
 from plant_fmu.sensors import CurrentDriver
 
-K = np.hstack([paper.K_LQR, paper.K_I])
+K = paper.K_AUG
 TABLE = G.quantize(K, "q31")
 C = F.Contract()
 SETTINGS = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])

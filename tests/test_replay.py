@@ -80,7 +80,7 @@ def test_the_streamed_measurement_equals_one_over_the_whole_capture():
     assert a["latency_us"]["p50"] == pytest.approx(137.0 + 200.0, abs=1.0)  # one frame gap after FA_SYNC, then 200 us
     assert a["commands_matched"] == TICKS
     for name in (F.SYNC, F.CMD, F.ENC_LINK, F.ENC_MOTOR):
-        assert a["frames"][name] == {"frames": TICKS, "bad_crc": 0, "lost": 0}
+        assert a["frames"][name] == {"frames": TICKS, "bad_crc": 0, "lost": 0, "stale": 0}
     assert a["foreign"] == {"0x18FF1234 (extended)": 6, "0x700": 25, "0x7AB": 6, "0x7AC (FD)": 6}
     assert a["error_frames"] == 6 and a["fd_frames_not_in_load"] == 6
 
@@ -105,7 +105,7 @@ def test_replay_counts_foreign_frames_apart(tmp_path, suffix):
     back = list(can.LogReader(str(path)))
     ids = [m.arbitration_id for m in back if not m.is_error_frame]
     for name, e in j["frames"].items():
-        assert e == {"frames": ids.count(CONTRACT.specs[name].frame_id), "bad_crc": 0, "lost": 0}, name
+        assert e == {"frames": ids.count(CONTRACT.specs[name].frame_id), "bad_crc": 0, "lost": 0, "stale": 0}, name
     assert j["foreign_total"] == sum(1 for m in back if not m.is_error_frame) - sum(
         e["frames"] for e in j["frames"].values())
     assert set(j["foreign"]) == {"0x18FF1234 (extended)", "0x700", "0x7AB", "0x7AC (FD)"}
@@ -121,7 +121,7 @@ def test_a_bad_crc_is_counted_as_one(tmp_path):
                             is_extended_id=False)
     r = _hil(_write(tmp_path / "c.log", msgs), "--json", "--no-plot")
     j = json.loads(r.stdout)
-    assert j["frames"][F.CMD] == {"frames": TICKS, "bad_crc": 1, "lost": 0}
+    assert j["frames"][F.CMD] == {"frames": TICKS, "bad_crc": 1, "lost": 0, "stale": 0}
     assert j["commands_matched"] == TICKS - 1
 
 
@@ -215,3 +215,40 @@ def test_capture_decode_prints_what_cantools_decodes(tmp_path):
         assert dict(kv.split("=") for kv in pairs) == {k: str(v) for k, v in want.items() if k != "crc"}
     assert "CRC" in lines[-2] and "! frame FA_ENC_LINK" in lines[-2]
     assert "! frame 0x555: not in" in lines[-1]
+
+
+def test_the_capture_and_the_view_count_frames_alike():
+    """One per-ID accounting (bus.capture.FrameCounts) for the capture's
+    analysis and the live view: a repeated alive counter is a stale frame
+    (the receiver refuses it: bus.frames.AliveCheck), not 15 lost ones, and a
+    gap of one counter value is one lost frame. Both are python-can
+    listeners, fed here by python-can's own Notifier."""
+    from hil.view.model import Model
+
+    alive = [0, 1, 1, 2, 4, 5]  # a duplicate of 1, then 3 missing
+    msgs = []
+    for i, a in enumerate(alive):
+        fid, data = CONTRACT.encode(F.SYNC, {"rates": 0, "drive": 0, "tick": i, "cmd_age": 1}, a)
+        msgs.append(can.Message(timestamp=1.0 + i * 1e-3, arbitration_id=fid, data=data, is_extended_id=False))
+    msgs.append(can.Message(timestamp=1.01, arbitration_id=0x123, data=b"\x00", is_extended_id=True))
+    analysis, view = C.Analysis(CONTRACT, 1_000_000), Model(CONTRACT)
+    bus = can.Bus(interface="virtual", channel="counts-alike", receive_own_messages=False)
+    sender = can.Bus(interface="virtual", channel="counts-alike")
+    notifier = can.Notifier(bus, [analysis, view])
+    try:
+        for m in msgs:
+            sender.send(m)
+        import time
+
+        deadline = time.time() + 10
+        while view.frames < len(msgs) and time.time() < deadline:
+            time.sleep(0.01)
+    finally:
+        notifier.stop()
+        bus.shutdown()
+        sender.shutdown()
+    want = {"frames": 6, "bad_crc": 0, "lost": 1, "stale": 1}
+    assert analysis.result()["frames"][F.SYNC] == want
+    snap = view.snapshot()
+    assert snap["per_id"][F.SYNC] == want and snap["lost"] == 1 and snap["foreign"] == 1
+    assert analysis.result()["foreign"] == {"0x00000123 (extended)": 1}

@@ -40,7 +40,7 @@ def test_capture_files_are_read_back_by_python_can(tmp_path):
     msgs = _frames()
     cap = C.Capture(tmp_path, CONTRACT)
     for m in msgs:
-        cap.on_message(m)
+        cap.on_message_received(m)
     cap.close()
     for fmt in ("log", "asc", "blf"):
         back = C.read(tmp_path / f"capture.{fmt}")
@@ -57,7 +57,7 @@ def test_capture_files_are_read_back_by_python_can(tmp_path):
     enc = [r for r in rows if r["frame"] == F.ENC_MOTOR]
     assert [int(r["FA_ENC_MOTOR.count4"]) for r in enc] == [40000 + k for k in range(50)]
     a = C.analyse(C.read(tmp_path / "capture.log"), CONTRACT, 1_000_000)
-    assert a["frames"][F.SYNC] == {"frames": 50, "bad_crc": 0, "lost": 0}
+    assert a["frames"][F.SYNC] == {"frames": 50, "bad_crc": 0, "lost": 0, "stale": 0}
     assert a["commands_matched"] == 50
     assert a["latency_us"]["p50"] == pytest.approx(137.0 + 200.0, abs=1.0)  # one frame gap, then 200 us
     assert a["bits"] == sum(F.frame_bits(m.arbitration_id, bytes(m.data)) for m in msgs)
@@ -72,7 +72,7 @@ def test_a_flushed_capture_reads_back_without_its_close(tmp_path):
     msgs = _frames()
     cap = C.Capture(tmp_path / "live", CONTRACT)
     for m in msgs:
-        cap.on_message(m)
+        cap.on_message_received(m)
     cap.flush()
     dead = tmp_path / "dead"  # the files as a SIGKILL would leave them: copied before any close
     sh.copytree(tmp_path / "live", dead)
@@ -89,7 +89,7 @@ def test_capture_files_are_read_by_can_utils(tmp_path):
     msgs = _frames()
     cap = C.Capture(tmp_path, CONTRACT, formats=("log", "asc"))
     for m in msgs:
-        cap.on_message(m)
+        cap.on_message_received(m)
     cap.close()
     out = tmp_path / "from_log.asc"
     subprocess.run(["log2asc", "-I", str(tmp_path / "capture.log"), "-O", str(out), "vcan0"], check=True)
@@ -307,7 +307,7 @@ def test_sigterm_stops_the_rig_cleanly(tmp_path):
 
 def test_no_node_outlives_a_killed_supervisor(tmp_path):
     """SIGKILL to `hil run` 1 s into its ticks, which no handler can see: each
-    node's stdin (hil/rig/startup.py) ends with it, and the capture, the
+    node's stdin (hil/rig/process.py) ends with it, and the capture, the
     controller and the plant stop by themselves within 5 s, the capture
     closing its files (the BLF reads back whole). Before, the capture ran on
     for ever. Nothing is left in the temporary folder either: the last node

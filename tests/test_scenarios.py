@@ -4,8 +4,8 @@ import json
 
 import pytest
 
-from hil import paper
-from hil import scenario as S
+from hil.design import paper
+from hil.engine import scenario as S
 
 
 @pytest.fixture(scope="module")
@@ -51,7 +51,8 @@ def test_rmse_is_that_of_the_stiff_solver_s_trajectory(fixed_point):
 
 
 def test_vibration_and_energy_run_and_report(tmp_path):
-    from hil import report
+    from hil import outputs
+    from hil.engine import report
 
     res = S.run(S.load("energy"))
     e = res.energy_table()
@@ -64,7 +65,7 @@ def test_vibration_and_energy_run_and_report(tmp_path):
     rows = list(csv.DictReader(open(tmp_path / "lqr_ki.csv")))
     assert len(rows) == 20001 and float(rows[-1]["t_s"]) == pytest.approx(20.0)
     assert "Table 4" in report.format_tables(res)
-    json.dumps(report.json_safe(res.to_json()))
+    json.dumps(outputs.json_safe(res.to_json()))
 
 
 @pytest.mark.parametrize("text,field", [

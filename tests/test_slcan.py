@@ -19,9 +19,9 @@ from firmware_model import gains as G
 from firmware_model.backends import create
 from conftest import free_port
 from firmware_model.firmware import FirmwareConfig
-from hil import paper
-from hil import scenario as S
-from hil.lockstep import run_firmware_loop
+from hil.design import paper
+from hil.engine import scenario as S
+from hil.engine.lockstep import run_firmware_loop
 from hil.rig.external import BusBackend
 from plant_fmu.fmu import PlantFMU
 
@@ -45,7 +45,7 @@ def test_adapter_answers_the_slcan_commands():
 def test_controller_over_slcan_through_an_emulated_adapter(tmp_path):
     sc = S.load("vibration")
     cfg = FirmwareConfig(fmt="q31")
-    table = G.quantize(np.hstack([paper.K_LQR, paper.K_I]), "q31", cfg.period_s)
+    table = G.quantize(paper.K_AUG, "q31", cfg.period_s)
     with PlantFMU(fmi_version=3) as plant:
         lr = run_firmware_loop(plant, sc, create("c", cfg, table), cfg, n_steps=300)
     expect = create("c", cfg, table, sc.theta1_rad, sc.theta2_rad)

@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from hil import sweep as W
+from hil.campaigns import sweep as W
 
 TINY = """
 name = "tiny"
@@ -170,14 +170,13 @@ def test_gain_tables_beside_the_sweep_file(tmp_path):
     said failed.)"""
     import json
 
-    import numpy as np
 
     from firmware_model import gains as G
-    from hil import paper
+    from hil.design import paper
 
     (tmp_path / "sweeps").mkdir()
     (tmp_path / "outside").mkdir()
-    k = np.hstack([paper.K_LQR, paper.K_I])
+    k = paper.K_AUG
     G.write(G.quantize(k, "q31"), tmp_path / "sweeps" / "g.bin")
     G.write(G.quantize(k, "q15"), tmp_path / "outside" / "g.bin")
     path = write(tmp_path / "sweeps", TINY.replace("[axes]", '[axes]\ngains = ["g.bin", "../outside/g.bin"]')

@@ -6,16 +6,15 @@ import pathlib
 import shutil
 import subprocess
 
-import numpy as np
 import pytest
 
 from firmware_model import gains as G
-from hil import paper
+from hil.design import paper
 from hil.cli import main
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 C_DIR = ROOT / "firmware_model" / "c"
-K_AUG = np.hstack([paper.K_LQR, paper.K_I])
+K_AUG = paper.K_AUG
 HOST = ["gcc", "-std=c99", "-O2", "-ffp-contract=off", "-Wall", "-Wextra", "-Werror"]
 
 

@@ -21,9 +21,9 @@ import numpy as np
 import pytest
 
 from conftest import free_port
-from hil.testing import asserts as A
-from hil.testing import signals as S
-from hil.testing import suite as T
+from hil.campaigns.testing import asserts as A
+from hil.campaigns.testing import signals as S
+from hil.campaigns.testing import suite as T
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 EXAMPLE = ROOT / "examples" / "firmware-ci"
@@ -226,10 +226,9 @@ def test_gate_verdicts_agree_with_the_run_and_the_eigenvalues(gate):
 
 def test_settle_margin_matches_the_sweeps_settling_time(gate):
     """The settle assertion with hold to the end and the set point's 2 % band
-    is the sweep's settling time, by another implementation (hil.spec)."""
-    from hil import sweep as W
-    from hil.spec import run_point
-    from hil.testing import runner
+    is the sweep's settling time, by another implementation (hil.engine.spec)."""
+    from hil.engine.spec import run_point
+    from hil.campaigns.testing import runner
 
     d, _ = gate
     case = T.make_case({"scenario": "fixed-point", "horizon_s": 10, "latency_ms": 2, "gains": "gains.bin"},
@@ -237,7 +236,7 @@ def test_settle_margin_matches_the_sweeps_settling_time(gate):
                          "within_s": 5}], base_dir=d)
     _, s, _ = runner.run_lockstep(case)
     o = A.evaluate(case.asserts[0], s)
-    m = run_point(case.spec(), W._worker_plant(3))
+    m = run_point(case.spec(), __import__("hil.campaigns.pool", fromlist=["x"]).worker_plant(3))
     assert o.measured["settled_at_s"] == pytest.approx(m["settling_time_link1_s"], abs=1e-12)
 
 

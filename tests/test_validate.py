@@ -11,12 +11,13 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from firmware_model import gains as G
-from hil import design as design_mod
-from hil import discrete, paper
+from hil.design import lqr as design_mod
+from hil.design import discrete
+from hil.design import paper
 from hil.cli import main
 from plant_fmu.reference import Params
 
-K_AUG = np.hstack([paper.K_LQR, paper.K_I])
+K_AUG = paper.K_AUG
 
 
 def run_cli(capsys, *argv):
@@ -55,7 +56,7 @@ def _continuous_delay_margin_s() -> float:
     """The smallest delay in both inputs of the continuous LQR-KI loop (the
     paper's gains) that makes it unstable: a 6th-order Pade delay per
     channel, bisected on the closed loop's eigenvalues. Independent of the
-    sampled loop hil.discrete builds."""
+    sampled loop hil.design.discrete builds."""
     d = design_mod.paper_design()
     a, b = design_mod.augment(d.a, d.b)
     k = d.k_aug

@@ -25,14 +25,14 @@ from firmware_model.cref import CNode
 from firmware_model.firmware import FirmwareConfig
 from firmware_model.node import ControllerNode
 from firmware_model.pil import PilNode
-from hil import paper
-from hil import scenario as S
+from hil.design import paper
+from hil.engine import scenario as S
 from hil.cli import main
-from hil.lockstep import FramedController, run_firmware_loop
+from hil.engine.lockstep import FramedController, run_firmware_loop
 from plant_fmu.fmu import PlantFMU
 
 C = F.Contract()
-K = np.hstack([paper.K_LQR, paper.K_I])
+K = paper.K_AUG
 FORMATS = ("q31", "q15", "float32", "float64")
 
 
@@ -260,7 +260,7 @@ def test_pyxcp_flashes_and_records_over_the_virtual_bus(kind, tmp_path):
     from asammdf import MDF
 
     from hil.commands.xcp import write_recording
-    from hil.xcp import XcpMasterError, session
+    from hil.calibration.xcp import XcpMasterError, session
 
     cfg = FirmwareConfig(fmt="q31")
     node = {"python": lambda: ControllerNode(C, create("python", cfg, table("q31"), 1.0, 0.5)),
@@ -337,7 +337,7 @@ def test_daq_in_the_lockstep_loop_gives_its_codes(tmp_path):
     from asammdf import MDF
 
     from hil.commands.xcp import write_recording
-    from hil.xcp import daq_plan, daq_rows
+    from hil.calibration.xcp import daq_plan, daq_rows
 
     sc = S.load("vibration")
     cfg = FirmwareConfig(fmt="q31")
@@ -396,7 +396,7 @@ def test_the_a2l_takes_its_addresses_from_the_cortex_m4_image(tmp_path, capsys):
 
     from firmware_model.cref import LIBRARY
     from firmware_model.pil import IMAGE
-    from hil.a2l import elf_addresses
+    from hil.calibration.a2l import elf_addresses
 
     addresses, where = elf_addresses(IMAGE)
     assert addresses == {f[0]: X.MEAS_ADDR + f[2] for f in X.MEAS_FIELDS} and "fa_xcp_layout at 0x08" in where

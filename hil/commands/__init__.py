@@ -1,5 +1,10 @@
 """One module per ``hil`` sub-command. Each defines ``HELP`` (one line),
-``add_arguments(parser)`` and ``run(args) -> int``; :func:`discover` finds them."""
+``add_arguments(parser)`` and ``run(args) -> int``; :func:`discover` finds them.
+A command turns its options into settings and calls the packages below;
+the modules whose names start with ``_`` hold the options several commands
+share.
+
+May import: every package of ``hil`` but :mod:`hil.cli`."""
 
 from __future__ import annotations
 

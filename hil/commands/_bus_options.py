@@ -9,21 +9,23 @@ from hil.commands import _values
 
 
 def add(p: argparse.ArgumentParser) -> None:
-    from bus.transports import DEFAULT_BITRATE, DEFAULT_PORT, INTERFACES
+    from bus.transports import DEFAULT_BITRATE, DEFAULT_PORT, TRANSPORTS
 
     b = p.add_argument_group("bus (python-can)")
-    b.add_argument("--interface", choices=INTERFACES, default=None,
-                   help="python-can interface (default: socketcan where vcan0 exists, else udp_multicast on "
-                        "this host)")
-    b.add_argument("--channel", help="vcan0 / can0 (socketcan), a multicast group (udp_multicast, default "
-                                     "239.74.163.2), a serial port (slcan), ws://127.0.0.1:54701/ (remote)")
+    b.add_argument("--interface", choices=tuple(TRANSPORTS), default=None,
+                   help="python-can interface: " + "; ".join(f"{t.name}: {t.help}" for t in TRANSPORTS.values())
+                        + " (default: socketcan where vcan0 exists, else udp_multicast on this host)")
+    b.add_argument("--channel", help="the interface's channel: vcan0 / can0 (socketcan), a multicast group "
+                                     "(udp_multicast), a serial port (slcan), a websocket address (remote) "
+                                     "(default: " + ", ".join(f"{t.default_channel} for {t.name}" for t in
+                                                              TRANSPORTS.values() if t.default_channel) + ")")
     b.add_argument("--bitrate", type=_values.number(10_000, 1_000_000, "bit/s", whole=True), default=DEFAULT_BITRATE,
                    metavar="BIT_S",
-                   help="bus bitrate for adapters and the load figures (default 1000000)")
+                   help="bus bitrate in bit/s, for adapters and the load figures")
     b.add_argument("--hop-limit", type=_values.number(0, 255, whole=True), default=0, metavar="N",
-                   help="udp_multicast only: 0 (default) keeps every frame on this host; N > 0 lets frames "
+                   help="udp_multicast only: 0 keeps every frame on this host; N > 0 lets frames "
                         "onto the network, N hops far")
-    b.add_argument("--port", type=_values.number(1, 65535, whole=True), default=DEFAULT_PORT, help="udp_multicast UDP port (default 43113)")
+    b.add_argument("--port", type=_values.number(1, 65535, whole=True), default=DEFAULT_PORT, help="udp_multicast UDP port")
 
 
 def add_scheduling(p: argparse.ArgumentParser, cpu: bool = True) -> None:
@@ -31,7 +33,7 @@ def add_scheduling(p: argparse.ArgumentParser, cpu: bool = True) -> None:
     g = p.add_argument_group("scheduling")
     g.add_argument("--rt-priority", type=_values.number(0, 99, whole=True), default=20, metavar="N",
                    help="SCHED_FIFO priority (1..99) where the OS permits it, normal scheduling where not or "
-                        "with 0 (default 20); the run folder says which it got")
+                        "with 0 ; the run folder says which it got")
     if cpu:
         g.add_argument("--cpu", type=_values.cpu, metavar="N", help="pin the process to CPU N")
 

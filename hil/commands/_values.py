@@ -58,8 +58,16 @@ def text(what: str):
 
 
 def add_pool(p, what: str) -> None:
-    """``--workers N`` and ``--dask ADDRESS``: where the independent runs of a command go (hil.sweep.run_all)."""
-    p.add_argument("--workers", type=number(1, 256, whole=True), default=os.cpu_count() or 1, metavar="N",
-                   help=f"{what} in parallel on N worker processes (default: all cores, {os.cpu_count()})")
+    """``--workers N`` and ``--dask ADDRESS``: where the independent runs of a command go
+    (:func:`hil.campaigns.pool.run_all`); :func:`workers` resolves the default."""
+    p.add_argument("--workers", type=number(1, 256, whole=True), metavar="N",
+                   help=f"{what} in parallel on N worker processes (default: one per core)")
     p.add_argument("--dask", type=text("a scheduler address"), metavar="ADDRESS",
                    help=f"run the {what} on a dask.distributed scheduler, e.g. tcp://127.0.0.1:8786")
+
+
+def workers(args) -> int:
+    """--workers, or one per core this process may use."""
+    if args.workers is not None:
+        return args.workers
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)

@@ -12,7 +12,6 @@ It joins a bus it did not start: run it beside a real plant and board.
 from __future__ import annotations
 
 import argparse
-import time
 
 from hil.commands import _bus_options, _values
 
@@ -21,15 +20,11 @@ HELP = "capture the bus to .log/.asc/.blf/.csv, or print decoded frames live"
 IMPORTS = ("numpy", "can", "cantools")
 
 
-#: at the stop, how long the capture may take to write what is still queued for it (a socket's queue: seconds of
-#: frames on a slow host)
-DRAIN_MAX_S = 30.0
-
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", metavar="DIR", help="folder for the capture files (default: none, with --decode)")
     p.add_argument("--formats", default="log,asc,blf,csv,mf4",
-                   help="which files (default log,asc,blf,csv,mf4; mf4, ASAM MDF4, is written from the blf at the end)")
+                   help="which files, comma-separated (mf4, ASAM MDF4, is written from the blf at the end)")
     p.add_argument("--decode", action="store_true", help="print each frame decoded through the DBC")
     p.add_argument("--duration", type=_values.seconds(), metavar="S", help="stop after S seconds (default: at SIGTERM)")
     p.add_argument("--cpu", type=_values.cpu, metavar="N", help="pin the process to CPU N")
@@ -38,7 +33,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ready", action="store_true", help="print READY on stdout once on the bus")
     p.add_argument("--supervised", action="store_true",
                    help="started by hil run: print READY once set up, listen at once, "
-                        "and stop when stdin ends (the supervisor is gone; hil/rig/startup.py)")
+                        "and stop when stdin ends (the supervisor is gone; hil/rig/process.py)")
+    p.add_argument("--spec", metavar="FILE",
+                   help="the run's settings from FILE (rig.json, written by hil run): its bus; the bus options are then "
+                        "not read")
     _bus_options.add(p)
 
 
@@ -47,7 +45,8 @@ def run(args) -> int:
     from bus import frames as F
     from bus.transports import open_bus
     from hil.errors import InputError
-    from hil.rig.controller import Stop, set_realtime
+    from hil.rig.capture import describe, run_node
+    from hil.rig.process import Stop, on_ready, set_realtime
 
     formats = [f for f in args.formats.split(",") if f]
     bad = [f for f in formats if f not in C.FORMATS]
@@ -58,53 +57,22 @@ def run(args) -> int:
     contract = F.Contract()
     set_realtime(0, args.cpu, args.nice)
     stop = Stop().install()
-    bus = open_bus(_bus_options.spec(args))
+    if args.spec:  # started by hil run
+        from hil.rig import runfile
+
+        bus = open_bus(runfile.read(args.spec).bus)
+    else:
+        bus = open_bus(_bus_options.spec(args))
     # under hil run the supervisor writes capture.mf4 while it makes the summary (and from the blf of a capture
     # that was killed): the capture stops at once
     cap = C.Capture(args.out, contract, formats, mf4_at_close=not args.supervised) if args.out else None
+    listeners = ([cap] if cap else []) + ([lambda msg: print(describe(contract, msg), flush=True)] if args.decode
+                                          else [])
     try:
-        from hil.rig.startup import on_ready
-
-        ready = on_ready(args, stop, wait_for_go=False)  # a listener: nothing to wait for
-        if ready:
-            ready()
-        end = time.time() + args.duration if args.duration else None
-        next_flush = time.time() + 0.1
-        while not stop.requested and (end is None or time.time() < end):
-            msg = bus.recv(0.05)
-            if msg is not None:
-                if cap:
-                    cap.on_message(msg)
-                if args.decode:
-                    print(describe(contract, msg), flush=True)
-            if cap and time.time() >= next_flush:
-                cap.flush()
-                next_flush = time.time() + 0.1
-        # stopped: take what is still queued in the socket (the last frames of the run: a capture on a slow host
-        # runs seconds behind the bus) before closing; frames that reached the bus after the stop are not the run's
-        stopped_at = time.time()
-        drain_end = stopped_at + DRAIN_MAX_S
-        while time.time() < drain_end and (msg := bus.recv(0.0)) is not None:
-            if msg.timestamp > stopped_at:
-                break
-            if cap:
-                cap.on_message(msg)
-            if args.decode:
-                print(describe(contract, msg), flush=True)
+        run_node(bus, listeners, stop, args.duration, on_ready(args, stop, wait_for_go=False),  # a listener: no GO
+                 cap.flush if cap else None)
     finally:
         if cap:
             cap.close()
         bus.shutdown()
     return 0
-
-
-def describe(contract, msg) -> str:
-    from bus import frames as F
-
-    head = f"{msg.timestamp:.6f} {msg.arbitration_id:03X} [{msg.dlc}] {bytes(msg.data).hex(' ')}"
-    try:
-        name, values = contract.decode(msg.arbitration_id, bytes(msg.data))
-    except F.FrameError as e:
-        return f"{head}  ! {e}"
-    sig = " ".join(f"{k}={v}" for k, v in values.items() if k != "crc")
-    return f"{head}  {name} {sig}"

@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 
+from firmware_model import backends
 from hil.commands import _bus_options, _firmware_options, _values
 
 HELP = "the rig's controller node: a firmware back-end on the bus"
@@ -27,58 +28,60 @@ IMPORTS = ("numpy", "can", "cantools")
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gains", metavar="FILE", help="gain table (.h, .json, .bin); default the paper's gains")
-    p.add_argument("--backend", choices=("python", "c", "pil"), default="c",
-                   help="python: the emulator behind the Python node; c (default): the C node and tick "
-                        "(fa_node.c, flexarm_fw.c), what the MCU runs; pil: the same node's Cortex-M4 build on "
-                        "an emulated Cortex-M4 (make firmware-arm)")
-    p.add_argument("--scenario", default="vibration", help="scenario whose set points it holds (default vibration)")
+    p.add_argument("--backend", choices=backends.names(in_process=True), default="c",
+                   help="the controller back-end: " + backends.describe(in_process=True))
+    p.add_argument("--scenario", default="vibration", help="scenario whose set points it holds")
     p.add_argument("--trigger", choices=("sync", "timer"), default="sync",
-                   help="tick on FA_SYNC (default) or on its own timer at the period")
+                   help="sync: tick on FA_SYNC; timer: on its own timer at the period")
     p.add_argument("--duration", type=_values.seconds(), metavar="S", help="stop after S seconds (default: at SIGTERM)")
     p.add_argument("--out", metavar="FILE", help="write the node's statistics as JSON")
     p.add_argument("--ready", action="store_true", help="print READY on stdout once on the bus")
     p.add_argument("--supervised", action="store_true",
                    help="started by hil run: print READY once set up, wait for GO on stdin before sending, "
-                        "and stop when stdin ends (the supervisor is gone; hil/rig/startup.py)")
+                        "and stop when stdin ends (the supervisor is gone; hil/rig/process.py)")
+    p.add_argument("--spec", metavar="FILE",
+                   help="the run's settings from FILE (rig.json, written by hil run: firmware, gains, scenario, bus, "
+                        "faults); the firmware, board, bus and fault options are then not read")
     _bus_options.add(p)
     _bus_options.add_scheduling(p)
-    _firmware_options.add(p)
-    p.set_defaults(latency=0.0, format="q31")
+    _firmware_options.add(p, from_table=False, latency_ticks=0.0)
 
 
 def run(args) -> int:
     from bus import frames as F
     from bus.files import atomic_write
     from bus.transports import open_bus
-    from firmware_model.backends import create
-    from firmware_model.node import ControllerNode
-    from hil import scenario as S
-    from hil.rig.controller import Stop, serve, set_realtime
-    from hil.rig.startup import on_ready
+    from firmware_model.backends import create_node
+    from hil.engine import scenario as S
+    from hil.rig.controller import serve
+    from hil.rig.process import Stop, on_ready, set_realtime
 
-    config = _firmware_options.config(args)
-    sc = S.load(args.scenario)
-    table = _firmware_options.gain_table(args.gains, config.fmt, config.period_s)
-    if args.backend in ("c", "pil"):  # the C node on the C tick: fa_node.c, what the MCU runs
-        from hil.spec import native_node
+    if args.spec:  # started by hil run: the run as it built it, its gains read and checked there once
+        from hil.rig import runfile
 
-        node = native_node(args.backend, config, table, sc.theta1_rad, sc.theta2_rad)
+        run = runfile.read(args.spec)
+        config, sc, table, bus_spec, plan = run.config, S.load(run.scenario), run.gains, run.bus, run.plan
+        backend, trigger = run.backend, run.trigger
     else:
-        node = ControllerNode(F.Contract(), create(args.backend, config, table, sc.theta1_rad, sc.theta2_rad))
+        config = _firmware_options.config(args)
+        sc = S.load(args.scenario)
+        table = _firmware_options.gain_table(args.gains, config.fmt, config.period_s)
+        bus_spec, plan = _bus_options.spec(args), _firmware_options.fault_plan(args, sc)
+        backend, trigger = args.backend, args.trigger
+    node = create_node(backend, config, table, sc.theta1_rad, sc.theta2_rad, F.Contract())
     sched = set_realtime(args.rt_priority, args.cpu)
     stop = Stop().install()
-    plan = _firmware_options.fault_plan(args, sc)
     injector = plan.injector() if plan.has_frame_faults else None
     hb_stop = [f.at_s for f in plan.of(("heartbeat-stop",))]
-    bus = open_bus(_bus_options.spec(args))
+    bus = open_bus(bus_spec)
     try:
-        stats = serve(bus, node, config.period_s, config.latency_ticks, stop, args.trigger, args.duration,
+        stats = serve(bus, node, config.period_s, config.latency_ticks, stop, trigger, args.duration,
                       on_ready=on_ready(args, stop), injector=injector,
                       heartbeat_stop_s=min(hb_stop) if hb_stop else None)
     finally:
         bus.shutdown()
     stats["transport"] = bus.to_json() if hasattr(bus, "to_json") else None
-    stats.update(backend=args.backend, format=config.fmt, trigger=args.trigger, latency_ticks=config.latency_ticks,
+    stats.update(backend=backend, format=config.fmt, trigger=trigger, latency_ticks=config.latency_ticks,
                  scheduling=sched)
     if args.out:
         with atomic_write(args.out) as f:

@@ -35,7 +35,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     src.add_argument("--q", metavar="Q", help="Q: file or comma-separated diagonal (10 values; 8 with --lqr-only)")
     p.add_argument("--r", metavar="R", help="R: file or comma-separated diagonal (default 0.01,0.05)")
     p.add_argument("--lqr-only", action="store_true", help="design plain LQR on the 8-state model (no integral)")
-    p.add_argument("--g", type=float, default=9.81, metavar="M_S2", help="gravity for the linearisation (default 9.81)")
+    p.add_argument("--g", type=float, default=9.81, metavar="M_S2", help="gravity for the linearisation, m/s^2")
     p.add_argument("--margins", action="store_true", help="also print Table 1 (open-loop margins, 5 points)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.add_argument("--out", metavar="FILE", help="write the gains as JSON (atomically)")
@@ -84,8 +84,9 @@ def read_weight(text: str, key: str, n: int):
 
 
 def run(args) -> int:
-    from hil import design, paper
-    from hil.report import json_safe, write_json
+    from hil.design import lqr as design
+    from hil.design import paper
+    from hil.outputs import json_safe, write_json
     from plant_fmu.reference import Params
 
     params = Params(g=args.g)
@@ -125,7 +126,7 @@ def _matrix(m) -> str:
 
 
 def text_report(d, report: dict) -> str:
-    from hil import paper
+    from hil.design import paper
 
     lines = [f"Design: {d.source}, linearised at [pi/2, 0] with g = {report['g_mps2']} m/s^2", "", "K_LQR (2x8):",
              _matrix(d.k_lqr)]

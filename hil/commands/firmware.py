@@ -6,7 +6,7 @@
       beside the float design's, the firmware's statistics and the speed.
       pil: the Cortex-M4 build (make firmware-arm) on an emulated Cortex-M4.
       --bitrate: the controller node behind the rig's frames on a CAN bus
-      at that bitrate, in virtual time (docs/SWEEPS.md, hil/bustime.py):
+      at that bitrate, in virtual time (docs/SWEEPS.md, hil/engine/bustime.py):
       each frame takes its exact bit length, the latency is the bus's plus
       --latency; prints the sensor-to-actuation latency and the bus load.
 
@@ -49,13 +49,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     sub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
     r = sub.add_parser("run", help="a scenario with the firmware in the loop")
     r.add_argument("table", help="gain table: .h, .json or .bin")
-    r.add_argument("--scenario", default="fixed-point", help="scenario name or TOML path (default fixed-point)")
+    r.add_argument("--scenario", default="fixed-point", help="scenario name or TOML path")
     r.add_argument("--backend", choices=("c", "python", "pil"), default="c",
-                   help="c (default): the C reference, what the MCU runs, in the native engine, with the "
+                   help="c: the C reference, what the MCU runs, in the native engine, with the "
                         "emulator's statistics; python: the emulator, the reference of the bit-identity tests "
                         "(the same codes, about 20 times slower); pil: the Cortex-M4 build on an emulated "
                         "Cortex-M4 (no peaks, saturations or overflows: the image does not count them)")
-    r.add_argument("--fmi", type=int, choices=(2, 3), default=3, help="plant FMU version (default 3)")
+    r.add_argument("--fmi", type=int, choices=(2, 3), default=3, help="plant FMU version")
     r.add_argument("--bitrate", type=int, metavar="BIT_S",
                    help="the words and the command cross a timed CAN bus at this bitrate (10000 to 1000000): "
                         "the latency is the bus's plus --latency (default: no bus)")
@@ -65,22 +65,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     _firmware_options.add_engine(r)
     b = sub.add_parser("pil", help="the cycle budget per tick of the Cortex-M4 build, for each format")
     b.add_argument("table", help="gain table: .h, .json or .bin")
-    b.add_argument("--scenario", default="vibration", help="scenario of the closed-loop run (default vibration)")
-    b.add_argument("--ticks", type=int, default=2000, metavar="N", help="ticks to measure (default 2000)")
+    b.add_argument("--scenario", default="vibration", help="scenario of the closed-loop run")
+    b.add_argument("--ticks", type=int, default=2000, metavar="N", help="ticks to measure")
     b.add_argument("--formats", default="q31,q15,float32,float64", metavar="LIST",
-                   help="formats to measure, comma-separated (default all four)")
+                   help="formats to measure, comma-separated")
     b.add_argument("--no-art", action="store_true",
                    help="flash without the ART accelerator: every 128-bit line fetched pays the wait states")
     b.add_argument("--refill", type=int, default=3, metavar="P",
-                   help="pipeline refill cycles of a taken branch, the manual's 1 to 3 (default 3, the worst)")
+                   help="pipeline refill cycles of a taken branch, the manual's 1 to 3 (3: the worst)")
     b.add_argument("--json", action="store_true", help="print the budgets as JSON")
     b.add_argument("--quiet", action="store_true", help="no progress on stderr")
     _firmware_options.add(b)
     e = sub.add_parser("export", help="fa_fw_config.h and fa_vectors.h for fa_selftest.c")
     e.add_argument("table", help="gain table: .h, .json or .bin")
     e.add_argument("--out-dir", required=True, metavar="DIR", help="where to write the two headers")
-    e.add_argument("--scenario", default="vibration", help="scenario the words come from (default vibration)")
-    e.add_argument("--ticks", type=int, default=1000, metavar="N", help="ticks to record (default 1000)")
+    e.add_argument("--scenario", default="vibration", help="scenario the words come from")
+    e.add_argument("--ticks", type=int, default=1000, metavar="N", help="ticks to record")
     _firmware_options.add(e)
 
 
@@ -104,7 +104,7 @@ def run(args) -> int:
     config = _firmware_options.config(args, table)
     table = G.convert(table, config.fmt)
     if args.action == "export":
-        from hil import target
+        from hil.analysis import target
 
         from hil.errors import check_output_folder
 
@@ -120,8 +120,9 @@ def run(args) -> int:
 
 def _budget(args, table) -> int:
     from firmware_model import cortex_m4 as M
-    from hil import budget, report
-    from hil import scenario as S
+    from hil.analysis import budget
+    from hil import outputs
+    from hil.engine import scenario as S
     from hil.errors import InputError
     from plant_fmu.fmu import PlantFMU
 
@@ -157,7 +158,7 @@ def _budget(args, table) -> int:
         print("\r" + " " * 60 + "\r", end="", file=sys.stderr)
     out = {"table": str(args.table), "scenario": sc.name, "model": model.to_json(), "budgets": budgets}
     if args.json:
-        print(json.dumps(report.json_safe(out), indent=2))
+        print(json.dumps(outputs.json_safe(out), indent=2))
     else:
         print(f"Cortex-M4 at {model.clock_hz / 1e6:g} MHz, {model.ws} flash wait states, ART "
               f"{'on' if model.art else 'off'}, refill {model.refill_cycles}; {sc.title}, "
@@ -172,11 +173,11 @@ def _budget(args, table) -> int:
 def _run_scenario(args, table, config) -> int:
     import numpy as np
 
-    from hil import design as design_mod
-    from hil import report
-    from hil import scenario as S
+    from hil.design import lqr as design_mod
+    from hil import outputs
+    from hil.engine import scenario as S
     from hil.errors import InputError
-    from hil.spec import RunSpec, run_spec, stats_of
+    from hil.engine.spec import RunSpec, run_spec, stats_of
     from plant_fmu.fmu import PlantFMU
     from plant_fmu.reference import Params
 
@@ -233,7 +234,7 @@ def _run_scenario(args, table, config) -> int:
                          "controller": node.to_json() if node is not None else None,
                          "plant": receiver.to_json() if receiver is not None else None}
     if args.json:
-        print(json.dumps(report.json_safe(out), indent=2))
+        print(json.dumps(outputs.json_safe(out), indent=2))
         return 0 if lr.completed else 1
     print(f"{sc.title}: firmware {config.fmt} ({args.backend}), latency {config.latency_ticks:g} tick{'' if config.latency_ticks == 1 else 's'}, "
           f"{config.io.dac_bits}-bit DAC over +/-{config.io.i_max_a:g} A")

@@ -31,10 +31,10 @@ IMPORTS = ("numpy",)
 def add_arguments(p: argparse.ArgumentParser) -> None:
     sub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
     e = sub.add_parser("export", help="write a gain table")
-    e.add_argument("--format", choices=("q31", "q15", "float32"), default="q31", help="numeric format (default q31)")
+    e.add_argument("--format", choices=("q31", "q15", "float32"), default="q31", help="numeric format")
     e.add_argument("--out", required=True, metavar="FILE", help="gains.h | gains.json | gains.bin")
     e.add_argument("--from", dest="source", metavar="DESIGN", help="design JSON from `hil design --out`")
-    e.add_argument("--period", type=float, default=0.001, metavar="S", help="sample period in s (default 0.001)")
+    e.add_argument("--period", type=float, default=0.001, metavar="S", help="sample period in s")
     s = sub.add_parser("show", help="decode a gain table")
     s.add_argument("file")
     s.add_argument("--json", action="store_true", help="print JSON")
@@ -53,15 +53,15 @@ def run(args) -> int:
     import numpy as np
 
     from firmware_model import gains as G
-    from hil import design as design_mod
-    from hil import paper
+    from hil.design import lqr as design_mod
+    from hil.design import paper
     from hil.errors import InputError
 
     if args.action == "flash":
         return _flash(args)
     try:
         if args.action == "export":
-            k = design_mod.load_gains(args.source) if args.source else np.hstack([paper.K_LQR, paper.K_I])
+            k = design_mod.load_gains(args.source) if args.source else paper.K_AUG
             t = G.quantize(k, args.format, args.period)
             G.write(t, pathlib.Path(args.out))
             err = np.abs(t.gains - k).max()
@@ -88,7 +88,7 @@ def _flash(args) -> int:
     from firmware_model import gains as G
     from hil.commands.xcp import open_session
     from hil.errors import InputError
-    from hil.xcp import XcpMasterError
+    from hil.calibration.xcp import XcpMasterError
 
     path = pathlib.Path(args.file)
     try:
@@ -101,7 +101,7 @@ def _flash(args) -> int:
         report["validation"] = "skipped (--no-validate)"
         say(f"{path}: validate-gains skipped (--no-validate)")
     else:
-        from hil.validate import validate
+        from hil.analysis.validate import validate
 
         rep = validate(path)
         report["validation"] = rep.verdict

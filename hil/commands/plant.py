@@ -30,42 +30,49 @@ IMPORTS = ("numpy", "can", "cantools", *FMU_LIBRARIES)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--scenario", default="vibration", help="scenario name or TOML path (default vibration)")
-    p.add_argument("--duration", type=float, default=10.0, metavar="S", help="seconds to run (default 10)")
+    p.add_argument("--scenario", default="vibration", help="scenario name or TOML path")
+    p.add_argument("--duration", type=float, default=10.0, metavar="S", help="seconds to run")
     p.add_argument("--out", default="runs/plant", metavar="DIR", help="where plant.json and ticks.csv go")
-    p.add_argument("--fmi", type=int, choices=(2, 3), default=3, help="plant FMU version (default 3)")
+    p.add_argument("--fmi", type=int, choices=(2, 3), default=3, help="plant FMU version")
     p.add_argument("--wait", type=_values.seconds(3600), default=10.0, metavar="S",
-                   help="how long to wait for the controller's heartbeat (default 10)")
+                   help="how long to wait for the controller's heartbeat, s")
     p.add_argument("--ready", action="store_true", help="print READY on stdout once the bus is open")
     p.add_argument("--supervised", action="store_true",
                    help="started by hil run: print READY once set up, wait for GO on stdin before its first frame, "
-                        "and stop when stdin ends (the supervisor is gone; hil/rig/startup.py)")
+                        "and stop when stdin ends (the supervisor is gone; hil/rig/process.py)")
+    p.add_argument("--spec", metavar="FILE",
+                   help="the run's settings from FILE (rig.json, written by hil run: firmware, gains, scenario, bus, "
+                        "faults); the firmware, board, bus and fault options are then not read")
     _bus_options.add(p)
     _bus_options.add_scheduling(p)
-    _firmware_options.add(p)
+    _firmware_options.add(p, from_table=False)
 
 
 def run(args) -> int:
-    from hil import scenario as S
+    from hil.engine import scenario as S
     from hil.errors import InputError
     from hil.rig import plant
-    from hil.rig.controller import Stop
+    from hil.rig.process import Stop, on_ready, set_realtime
 
-    config = _firmware_options.config(args)
-    sc = S.load(args.scenario)
-    if not 0 < args.duration <= 3600:
-        raise InputError(f"--duration must be in (0, 3600] s, got {args.duration}")
-    n = int(args.duration / config.period_s + 1e-9)
-    from hil.rig.controller import set_realtime
+    if args.spec:  # started by hil run: the run as it built it, once
+        from hil.rig import runfile
 
+        run = runfile.read(args.spec)
+        config, sc, bus, fmi, duration_s, plan = (run.config, S.load(run.scenario), run.bus, run.fmi_version,
+                                                  run.duration_s, run.plan)
+    else:
+        config = _firmware_options.config(args)
+        sc = S.load(args.scenario)
+        bus, fmi, duration_s = _bus_options.spec(args), args.fmi, args.duration
+        plan = _firmware_options.fault_plan(args, sc)
+    if not 0 < duration_s <= 3600:
+        raise InputError(f"--duration must be in (0, 3600] s, got {duration_s}")
+    n = int(duration_s / config.period_s + 1e-9)
     sched = set_realtime(args.rt_priority, args.cpu)
     stop = Stop().install()
-    from hil.rig.startup import on_ready
-
     try:
-        rep = plant.run_node(sc, config, _bus_options.spec(args), n, args.out, args.fmi, args.wait,
-                             stop=stop, on_ready=on_ready(args, stop), scheduling=sched,
-                             faults=_firmware_options.fault_plan(args, sc))
+        rep = plant.run_node(sc, config, bus, n, args.out, fmi, args.wait, stop=stop, on_ready=on_ready(args, stop),
+                             scheduling=sched, faults=plan)
     except plant.RigError as e:
         print(f"hil plant: {e}", file=sys.stderr)
         if stop.requested and isinstance(stop.signal, int):  # stopped before its first tick: 130 / 143

@@ -31,9 +31,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plot", metavar="PNG", help="where the plot goes (default: FILE with .png)")
     p.add_argument("--no-plot", action="store_true", help="only print the figures")
     p.add_argument("--encoder-bits", type=int, default=14, metavar="N",
-                   help="encoder resolution for the angles (default 14)")
+                   help="encoder resolution for the angles, bits")
     p.add_argument("--bitrate", type=_values.number(10_000, 1_000_000, "bit/s", whole=True), default=1_000_000,
-                   help="bitrate for the load figure (default 1000000)")
+                   help="bitrate for the load figure, bit/s")
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
 
 
@@ -172,7 +172,7 @@ def run(args) -> int:
 
 
 def plot(series: Series, encoder_bits: int, png: pathlib.Path, title: str) -> None:
-    from hil.report import _save, pyplot
+    from hil.outputs import pyplot, save_png
 
     plt = pyplot()
 
@@ -203,4 +203,4 @@ def plot(series: Series, encoder_bits: int, png: pathlib.Path, title: str) -> No
     for ax in axes:
         ax.grid(alpha=0.3)
     fig.suptitle(f"replay of {title}")
-    _save(fig, png)
+    save_png(fig, png)

@@ -46,7 +46,9 @@ import json
 import pathlib
 import sys
 
+from firmware_model import backends
 from hil.commands import _bus_options, _firmware_options, _values
+from hil.rig import runfile
 
 HELP = "run the CAN rig: plant, controller and capture as separate processes (the main job)"
 #: the libraries it loads, imported by hil.cli with the signals held
@@ -54,21 +56,20 @@ IMPORTS = ("numpy",)  # the nodes import their own; the summary's lock-step run 
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--scenario", default="vibration", help="scenario name or TOML path (default vibration)")
-    p.add_argument("--duration", type=float, default=10.0, metavar="S", help="seconds to run (default 10)")
-    p.add_argument("--out", default="runs/rig", metavar="DIR", help="run folder (default runs/rig)")
+    p.add_argument("--scenario", default="vibration", help="scenario name or TOML path")
+    p.add_argument("--duration", type=float, default=10.0, metavar="S", help="seconds to run")
+    p.add_argument("--out", default="runs/rig", metavar="DIR", help="run folder")
     p.add_argument("--gains", metavar="FILE", help="gain table (.h, .json, .bin); default the paper's gains")
-    p.add_argument("--backend", choices=("python", "c", "pil", "external"), default="c",
-                   help="controller back-end (default c); external: start no controller, a board on the bus is "
-                        "the controller (docs/REAL_MCU.md)")
-    p.add_argument("--trigger", choices=("sync", "timer"), default="sync", help="controller trigger (default sync)")
-    p.add_argument("--fmi", type=int, choices=(2, 3), default=3, help="plant FMU version (default 3)")
+    p.add_argument("--backend", choices=backends.names(), default="c",
+                   help="the controller back-end: " + backends.describe())
+    p.add_argument("--trigger", choices=("sync", "timer"), default="sync", help="controller trigger: sync, on FA_SYNC; timer, on its own timer at the period")
+    p.add_argument("--fmi", type=int, choices=(2, 3), default=3, help="plant FMU version")
     p.add_argument("--cpu-layout", choices=("none", "pinned"), default="none",
-                   help="none (default): the OS places the processes; pinned (2 CPUs or more): the plant alone on "
+                   help="none: the OS places the processes; pinned (2 CPUs or more): the plant alone on "
                         "the last CPU, the controller and the capture (niced) on the one before. On a dedicated "
                         "host pinning helps; on a VM it can hurt (a pinned process cannot leave a stolen vCPU)")
     p.add_argument("--idle", choices=("poll", "halt"), default="poll",
-                   help="poll (default): for the run, a process per CPU at SCHED_IDLE (it yields to any other) keeps "
+                   help="poll: for the run, a process per CPU at SCHED_IDLE (it yields to any other) keeps "
                         "the CPUs from halting, as the kernel's idle=poll would: a halted CPU, above all a virtual "
                         "one, takes 100s of us to wake for a tick or a frame (docs/PERFORMANCE.md); halt: the CPUs "
                         "idle as usual, which saves their power")
@@ -83,22 +84,24 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     v.add_argument("--view", action="store_true",
                    help="serve the live view of the run on 127.0.0.1 (a process of its own; the address is printed)")
     v.add_argument("--view-port", type=_values.number(0, 65535, whole=True), default=0, metavar="N",
-                   help="its TCP port (default 0: a free one)")
+                   help="its TCP port (0: a free one)")
     v.add_argument("--view-layout", metavar="FILE", help="its layout file (default bus/flexarm.view.toml)")
     _bus_options.add(p)
     _bus_options.add_scheduling(p, cpu=False)
-    _firmware_options.add(p)
-    p.set_defaults(latency=0.0, format="q31")
+    _firmware_options.add(p, from_table=False, latency_ticks=0.0)
 
 
 def run(args) -> int:
-    from hil import scenario as S
+    from hil.engine import scenario as S
     from hil.errors import InputError
 
-    config = _firmware_options.config(args)
+    from hil.design.paper import firmware_gains
+
     sc = S.load(args.scenario)
+    given = _firmware_options.read_table(args.gains)  # read and checked once; the nodes get it from rig.json
+    config = _firmware_options.config(args, given, sc)
     bus = _bus_options.spec(args)
-    table = _firmware_options.gain_table(args.gains, config.fmt, config.period_s)
+    table = firmware_gains(given, config.fmt, config.period_s)
     if not 0 < args.duration <= 3600:
         raise InputError(f"--duration must be in (0, 3600] s, got {args.duration}")
     out = pathlib.Path(args.out)
@@ -119,7 +122,7 @@ def run(args) -> int:
         except TransportError as e:
             raise InputError(str(e)) from None
     plan = _firmware_options.fault_plan(args, sc)
-    launch = _launch(args, bus, plan, config.period_s)
+    launch = _launch(args, bus, plan, config.period_s, out / runfile.FILE)
     from bus.files import run_folder
     from hil.rig.supervisor import run_rig
 
@@ -127,6 +130,9 @@ def run(args) -> int:
                                      "faults": plan.describe()}) as state:
         for stale in ("summary.json", "summary.txt", "plant.json", "controller.json", "ticks.csv"):
             (out / stale).unlink(missing_ok=True)  # a folder holds one run, never parts of two
+        scenario_ref = str(pathlib.Path(args.scenario).resolve()) if args.scenario.endswith(".toml") else args.scenario
+        runfile.write(out / runfile.FILE, runfile.RigRun(scenario_ref, config, table, bus, plan, args.backend,
+                                                         args.trigger, args.fmi, args.duration))
         outcome = run_rig(out, launch.plant_args, launch.controller_args, launch.capture_args, args.duration,
                           progress, launch.server, launch.node_faults, launch.idle_cpus, args.ready_timeout,
                           view_args=launch.view_args, on_view=lambda url: print(f"hil run: live view at {url}",
@@ -160,19 +166,18 @@ class Launch:
     view_args: list[str] | None = None  # hil view's, with --view
 
 
-def _launch(args, bus, plan, period_s: float) -> Launch:
-    """The nodes' command lines from the options, and the node faults, checked."""
+def _launch(args, bus, plan, period_s: float, spec: pathlib.Path) -> Launch:
+    """The nodes' command lines (each reads the run from ``spec``, :mod:`hil.rig.runfile`,
+    and gets its own scheduling), and the node faults, checked."""
     from hil.errors import InputError
 
-    fw = _firmware_options.to_args(args)
     bus_args = bus.to_args()
     common = ["--scenario", args.scenario, *bus_args]
     rt = ["--rt-priority", str(args.rt_priority)]
     plant_cpu, ctrl_cpu, cap_cpu = cpu_layout(args.cpu_layout)
-    plant_args = [*common, "--fmi", str(args.fmi), *rt, *plant_cpu, *fw]
-    ctrl_args = [*common, "--backend", args.backend, "--trigger", args.trigger, *rt, *ctrl_cpu, *fw]
-    if args.gains:
-        ctrl_args += ["--gains", str(pathlib.Path(args.gains).resolve())]
+    run = ["--spec", str(spec.resolve())]
+    plant_args = [*run, *rt, *plant_cpu]
+    ctrl_args = [*run, *rt, *ctrl_cpu]
     server = None
     if bus.interface == "remote":
         from bus.remote import address
@@ -195,7 +200,7 @@ def _launch(args, bus, plan, period_s: float) -> Launch:
         view_args = [*common, "--http-port", str(args.view_port), "--period", repr(period_s)]
         if args.view_layout:
             view_args += ["--layout", str(pathlib.Path(args.view_layout).resolve())]
-    return Launch(plant_args, None if args.backend == "external" else ctrl_args, [*bus_args, *cap_cpu],
+    return Launch(plant_args, None if args.backend == "external" else ctrl_args, [*run, *cap_cpu],
                   {"plant": plant_cpu, "controller": ctrl_cpu, "capture": cap_cpu}, server, node_faults,
                   idle_cpus, idle_mode, view_args)
 
@@ -240,7 +245,7 @@ def _summarise(args, out: pathlib.Path, sc, config, table, bus, outcome: dict) -
     """summary.json, summary.txt and rig.png from the nodes' files; prints the summary; returns it."""
     from bus.files import atomic_write
     from hil.rig import summary as R
-    from hil.rig.supervisor import write_json
+    from hil.outputs import write_json
 
     plant = R.load_json(out / "plant.json") or {}
     lockstep = None

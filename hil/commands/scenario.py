@@ -36,11 +36,11 @@ def IMPORTS(args) -> tuple[str, ...]:  # noqa: N802 - the name hil.cli looks for
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("name", nargs="?", help="fixed-point | vibration | energy | all | path/to/scenario.toml")
     p.add_argument("--list", action="store_true", help="list the built-in scenarios and exit")
-    p.add_argument("--fmi", type=int, choices=(2, 3), default=3, help="FMI version of the plant FMU (default 3)")
+    p.add_argument("--fmi", type=int, choices=(2, 3), default=3, help="FMI version of the plant FMU")
     p.add_argument("--disturbance", choices=("none", "measurement", "base"),
                    help="override the scenario's disturbance reading")
     p.add_argument("--gains", choices=("paper", "design"), help="override the scenario's gains")
-    p.add_argument("--out", metavar="DIR", default="runs", help="run folder root (default: runs/)")
+    p.add_argument("--out", metavar="DIR", default="runs", help="run folder root")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--json", action="store_true", help="print the numbers as JSON on stdout")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
@@ -49,8 +49,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args) -> int:
     import dataclasses
 
-    from hil import report
-    from hil import scenario as S
+    from hil import outputs
+    from hil.engine import scenario as S
     from hil.errors import InputError
     from plant_fmu.fmu import PlantFMU
 
@@ -84,15 +84,16 @@ def run(args) -> int:
                                                      "solver": "accurate"}):
                 out_json[sc.name] = _run_one(sc, plant, folder, args, show)
     if args.json:
-        print(json.dumps(report.json_safe(out_json if len(out_json) > 1 else next(iter(out_json.values()))),
+        print(json.dumps(outputs.json_safe(out_json if len(out_json) > 1 else next(iter(out_json.values()))),
                          indent=2))
     return 0
 
 
 def _run_one(sc, plant, folder: pathlib.Path, args, show: bool) -> dict:
     """One scenario into its folder: CSVs, plots, results.json; returns its numbers."""
-    from hil import report
-    from hil import scenario as S
+    from hil import outputs
+    from hil.engine import report
+    from hil.engine import scenario as S
     from plant_fmu.solver import ACCURATE
 
     t0 = time.perf_counter()
@@ -112,7 +113,7 @@ def _run_one(sc, plant, folder: pathlib.Path, args, show: bool) -> dict:
     files = report.write_csv(result, folder)
     if not args.no_plots:
         files += report.write_plots(result, folder)
-    report.write_json(folder / "results.json", report.json_safe(data))
+    outputs.write_json(folder / "results.json", outputs.json_safe(data))
     if not args.json:
         print(report.format_tables(result))
         print(f"{sc.name}: {wall_s:.2f} s wall, {data['real_time_factor']:.0f}x real time; "

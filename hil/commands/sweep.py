@@ -50,7 +50,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plot", metavar="DIR", help="redraw a map from DIR/results.csv without running")
     p.add_argument("--x", help="--plot: the axis across")
     p.add_argument("--y", help="--plot: the axis up")
-    p.add_argument("--metric", default="rmse_link1", help="--plot: the metric (default rmse_link1)")
+    p.add_argument("--metric", default="rmse_link1", help="--plot: the metric")
     p.add_argument("--latency", choices=("auto",),
                    help="auto: every point's latency is the worst tick's execution time of the Cortex-M4 build "
                         "at the file's clock_mhz (default 168; docs/PIL.md), in place of the file's latency; "
@@ -61,8 +61,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    from hil import sweep as W
-    from hil import sweep_report as R
+    from hil.campaigns import sweep as W
+    from hil.campaigns import maps as R
     from hil.errors import InputError
 
     if args.plot:
@@ -83,8 +83,7 @@ def run(args) -> int:
     from bus.files import run_folder
     from hil.errors import check_output_folder
 
-    if args.workers < 1:
-        raise InputError(f"--workers must be >= 1, got {args.workers}")
+    args.workers = _values.workers(args)
     if args.resume:
         folder = pathlib.Path(args.resume)
         source = folder / "sweep.toml"
@@ -130,8 +129,8 @@ def _manifest_settings(folder: pathlib.Path) -> dict:
 def _execute(args, sweep, folder, state) -> int:
     import dataclasses
 
-    from hil import sweep as W
-    from hil import sweep_report as R
+    from hil.campaigns import sweep as W
+    from hil.campaigns import maps as R
 
     if args.engine:
         sweep = dataclasses.replace(sweep, engine=args.engine)

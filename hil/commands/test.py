@@ -51,7 +51,7 @@ def IMPORTS(args) -> tuple[str, ...]:  # noqa: N802 - the name hil.cli looks for
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("file", nargs="?", help="suite file (TOML; *.hil.toml is what the pytest plugin collects)")
     p.add_argument("--target", choices=("lockstep", "rig"), default="lockstep",
-                   help="lockstep (default): virtual time, deterministic, in parallel; rig: the CAN rig, one case "
+                   help="lockstep: virtual time, deterministic, in parallel; rig: the CAN rig, one case "
                         "at a time (hil run), the capture kept in the case's folder")
     p.add_argument("--out", metavar="DIR", help="output folder (default runs/test-NAME); a new run replaces the "
                                                 "cases of an earlier hil test there")
@@ -84,7 +84,7 @@ def run(args) -> int:
         return _replay(args)
     if not args.file:
         raise InputError("give a suite file (hil test SUITE.toml), --replay CASE_DIR or --signals")
-    from hil.testing import suite as T
+    from hil.campaigns.testing import suite as T
 
     T.check_expression(args.expr)
     suite = T.load(args.file)
@@ -122,7 +122,7 @@ def run(args) -> int:
 
 
 def _print_signals(args) -> int:
-    from hil.testing import signals as S
+    from hil.campaigns.testing import signals as S
 
     if args.json:
         print(json.dumps({n: {"unit": u, "description": d, "targets": list(t)} for n, (u, d, t) in
@@ -173,7 +173,7 @@ def _clear_previous(folder: pathlib.Path) -> None:
 
 
 def _execute(args, suite, cases, folder, state, rig_args, before) -> int:
-    from hil.testing import report, runner
+    from hil.campaigns.testing import report, runner
 
     t0 = time.time()
     results: list[dict] = []
@@ -197,7 +197,7 @@ def _execute(args, suite, cases, folder, state, rig_args, before) -> int:
                                        c.skip or f"not a {args.target} case (targets = {list(c.targets)})"))
     try:
         if args.target == "lockstep":
-            runner.execute_lockstep(todo, folder, workers=args.workers, dask_address=args.dask,
+            runner.execute_lockstep(todo, folder, workers=_values.workers(args), dask_address=args.dask,
                                     plots=not args.no_plots, take=take)
         else:
             for c in todo:
@@ -285,11 +285,11 @@ def _replay(args) -> int:
     import numpy as np
 
     from hil.errors import InputError
-    from hil.testing import runner
-    from hil.testing import signals as S
+    from hil.campaigns.testing import runner
+    from hil.campaigns.testing import signals as S
 
     case_dir = pathlib.Path(args.replay)
-    from hil.testing import suite as T
+    from hil.campaigns.testing import suite as T
 
     if not (case_dir / "case.toml").is_file() or not (case_dir / "replay.json").is_file():
         raise InputError(f"--replay {case_dir}: no replay bundle (case.toml, replay.json) there")

@@ -51,18 +51,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     _firmware_options.add_engine(p)
     v = p.add_argument_group("validation")
     v.add_argument("--backend", choices=("c", "python"), default="c",
-                   help="check 5's firmware: c (default), the C reference with the emulator's statistics; "
+                   help="check 5's firmware: c, the C reference with the emulator's statistics; "
                         "python, the emulator itself (the same codes and statistics, about 20 times slower)")
     v.add_argument("--design", metavar="FILE", help="float design JSON (default: the paper's appendix gains)")
     v.add_argument("--scenarios", default="fixed-point,vibration", metavar="LIST",
-                   help="scenarios for check 5, comma-separated (default fixed-point,vibration)")
+                   help="scenarios for check 5, comma-separated")
     v.add_argument("--rmse-tol", type=float, default=0.05, metavar="FRAC",
-                   help="check 5 limit as a fraction of the reference's tracking RMSE (default 0.05)")
+                   help="check 5 limit as a fraction of the reference's tracking RMSE")
     v.add_argument("--envelope-angle", type=float, default=1.5707963267948966, metavar="RAD",
-                   help="check 3: largest angle error (default pi/2)")
+                   help="check 3: largest angle error, rad (pi/2)")
     v.add_argument("--envelope-velocity", type=float, default=6.0, metavar="RAD_S",
-                   help="check 3: largest velocity (default 6)")
-    v.add_argument("--fmi", type=int, choices=(2, 3), default=3, help="plant FMU version (default 3)")
+                   help="check 3: largest velocity, rad/s")
+    v.add_argument("--fmi", type=int, choices=(2, 3), default=3, help="plant FMU version")
     o = p.add_argument_group("output")
     o.add_argument("--json", action="store_true", help="print the full report as JSON on stdout")
     o.add_argument("--out", metavar="FILE", help="also write the JSON report to FILE")
@@ -71,10 +71,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    from hil import design as design_mod
-    from hil import report
-    from hil import scenario as S
-    from hil import validate as V
+    from hil.design import lqr as design_mod
+    from hil import outputs
+    from hil.engine import scenario as S
+    from hil.analysis import validate as V
     from hil.errors import InputError, check_output_file
 
     table = None
@@ -123,9 +123,9 @@ def run(args) -> int:
         raise InputError(f"{args.file}: {_firmware_options.explain(e, 'at the period of this table')}") from None
     if show:
         print("\r" + " " * 60 + "\r", end="", file=sys.stderr)
-    data = report.json_safe(rep.to_json())
+    data = outputs.json_safe(rep.to_json())
     if args.out:
-        report.write_json(pathlib.Path(args.out), data)
+        outputs.write_json(pathlib.Path(args.out), data)
     if args.plot and not rep.unreadable:
         V.write_plot(rep, runs, config, pathlib.Path(args.plot))
     if args.json:

@@ -18,7 +18,7 @@ IMPORTS = ()
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("action", choices=("up", "status"), help="up: create and raise it; status: say what is there")
-    p.add_argument("--name", default="vcan0", help="interface name (default vcan0)")
+    p.add_argument("--name", default="vcan0", help="interface name")
 
 
 def run(args) -> int:

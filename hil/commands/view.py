@@ -35,23 +35,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("capture", nargs="?", help="a recording to show (default: join the bus, live)")
     _bus_options.add(p)
     w = p.add_argument_group("view")
-    w.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1)")
+    w.add_argument("--host", default="127.0.0.1", help="address to serve on")
     w.add_argument("--public", action="store_true", help="allow a --host that is not a loopback address")
     w.add_argument("--http-port", dest="http_port", type=_values.number(0, 65535, whole=True), default=0, metavar="N",
-                   help="TCP port (default 0: a free one, printed)")
+                   help="TCP port (0: a free one, printed)")
     w.add_argument("--layout", metavar="FILE", help="plots and their signals (default bus/flexarm.view.toml)")
     w.add_argument("--signals", action="store_true", help="list the signals and exit")
     w.add_argument("--window", type=_values.number(0.1, 600.0, "s"), default=10.0, metavar="S",
-                   help="seconds shown and kept per signal (default 10)")
+                   help="seconds shown and kept per signal")
     w.add_argument("--rate", type=_values.number(1.0, 60.0, "Hz"), default=30.0, metavar="HZ",
-                   help="page updates a second, at most (default 30, at most 60)")
+                   help="page updates a second, at most (60 at the most)")
     w.add_argument("--buckets", type=_values.number(10, 4000, whole=True), default=300, metavar="N",
-                   help="min/max buckets across the window (default 300)")
-    w.add_argument("--scenario", default="vibration", help="the set points shown (default vibration)")
+                   help="min/max buckets across the window")
+    w.add_argument("--scenario", default="vibration", help="the set points shown")
     w.add_argument("--period", type=_values.number(1e-5, 1.0, "s"), default=0.001, metavar="S",
-                   help="the tick period, for the lateness (default 0.001)")
+                   help="the tick period in s, for the lateness")
     w.add_argument("--duration", type=_values.number(0.0, 1e6, "s"), default=0.0, metavar="S",
-                   help="serve this long, then stop (default 0: until Ctrl-C)")
+                   help="serve this long in s, then stop (0: until Ctrl-C)")
     w.add_argument("--ready", action="store_true", help=argparse.SUPPRESS)
 
 
@@ -106,7 +106,7 @@ def run(args) -> int:
 
 
 def _set_points(scenario: str) -> tuple[float, float]:
-    from hil import scenario as S
+    from hil.engine import scenario as S
     from hil.errors import InputError
 
     try:
@@ -127,7 +127,7 @@ def _load(model, path: pathlib.Path) -> None:
     try:
         for msg in iter_frames(path):
             if not msg.is_error_frame:
-                model.on_frame(msg.timestamp, msg.arbitration_id, msg.data, msg.is_extended_id)
+                model.on_message_received(msg)
     except CaptureError as e:
         raise InputError(str(e)) from None
     if model.frames == 0:
@@ -158,7 +158,7 @@ class _Reader:
             while not self._stop.is_set():
                 msg = self.bus.recv(0.1)
                 if msg is not None and not msg.is_error_frame:
-                    self.model.on_frame(msg.timestamp, msg.arbitration_id, msg.data, msg.is_extended_id)
+                    self.model.on_message_received(msg)
         except Exception as e:  # noqa: BLE001 - a transport's own failure, named
             self.error = f"the bus failed: {type(e).__name__}: {e}"
 

@@ -29,10 +29,10 @@ def add_xcp_options(p: argparse.ArgumentParser) -> None:
 
     _bus_options.add(p)
     g = p.add_argument_group("XCP")
-    g.add_argument("--xcp-ids", type=_ids, default=(0x7F0, 0x7F1), metavar="CMD,RES",
-                   help="the slave's CAN IDs: master to slave, slave to master (default 0x7F0,0x7F1)")
+    g.add_argument("--xcp-ids", type=_ids, default="0x7F0,0x7F1", metavar="CMD,RES",
+                   help="the slave's CAN IDs: master to slave, slave to master")
     g.add_argument("--timeout", type=_timeout, default=0.5, metavar="S",
-                   help="seconds to wait for each answer (default 0.5)")
+                   help="seconds to wait for each answer")
 
 
 def _ids(text: str) -> tuple[int, int]:
@@ -65,15 +65,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "fw_tick is always recorded")
     r.add_argument("--duration", type=_values.number(0.01, 3600.0, "s"), default=2.0, metavar="S")
     r.add_argument("--prescaler", type=_values.number(1, 255, whole=True), default=1, metavar="N",
-                   help="every Nth tick (default 1)")
+                   help="every Nth tick")
     r.add_argument("--period", type=_values.number(1e-6, 1.0, "s"), default=0.001, metavar="S",
-                   help="the tick period, for the time axis (default 0.001)")
+                   help="the tick period in s, for the time axis")
     r.add_argument("--out", metavar="FILE.mf4", help="the recording (and FILE.csv beside it)")
     r.add_argument("--list", action="store_true", help="list the variables and exit")
     a = sub.add_parser("a2l", help="write the A2L of the calibration segment and the measurements")
     a.add_argument("table", help="the gain table the controller runs (.bin, .json or .h)")
     a.add_argument("--out", required=True, metavar="FILE.a2l")
-    a.add_argument("--xcp-ids", type=_ids, default=(0x7F0, 0x7F1), metavar="CMD,RES")
+    a.add_argument("--xcp-ids", type=_ids, default="0x7F0,0x7F1", metavar="CMD,RES")
     a.add_argument("--bitrate", type=_values.number(10_000, 1_000_000, "bit/s", whole=True), default=1_000_000)
     a.add_argument("--elf", metavar="IMAGE", help="the firmware image whose fa_xcp_layout gives the measurement "
                                                   "addresses (default build/arm/flexarm_fw.elf where it exists)")
@@ -83,7 +83,7 @@ def open_session(args):
     """(bus, session context) for the options; errors as InputError / XcpMasterError."""
     from bus.transports import TransportError, open_bus
     from hil.commands import _bus_options
-    from hil.xcp import session
+    from hil.calibration.xcp import session
 
     try:
         bus = open_bus(_bus_options.spec(args))
@@ -96,7 +96,7 @@ def open_session(args):
 
 def run(args) -> int:
     from firmware_model import xcp as X
-    from hil.xcp import XcpMasterError
+    from hil.calibration.xcp import XcpMasterError
 
     if args.action == "a2l":
         return _a2l(args)
@@ -139,7 +139,7 @@ def _record_plan(args) -> list[str]:
     with a word where the DAQ they need is above the XCP budget."""
     from bus import frames as F
     from hil.errors import InputError
-    from hil.xcp import XCP_BUDGET, XcpMasterError, daq_plan
+    from hil.calibration.xcp import XCP_BUDGET, XcpMasterError, daq_plan
 
     signals = [x.strip() for x in args.signals.split(",") if x.strip()]
     if args.out and pathlib.Path(args.out).suffix.lower() != ".mf4":
@@ -192,7 +192,7 @@ def write_recording(out: pathlib.Path, names: list[str], rows: list[tuple], peri
 
 def _a2l(args) -> int:
     from firmware_model import gains as G
-    from hil.a2l import a2l_text
+    from hil.calibration.a2l import a2l_text
     from hil.errors import InputError
 
     try:
@@ -201,7 +201,7 @@ def _a2l(args) -> int:
         raise InputError(str(e)) from None
     from bus.files import atomic_write
 
-    from hil.a2l import elf_addresses
+    from hil.calibration.a2l import elf_addresses
     from firmware_model.pil import IMAGE
 
     elf = pathlib.Path(args.elf) if args.elf else (IMAGE if IMAGE.exists() else None)

@@ -13,46 +13,26 @@ on the bus, as an MCU would sit there.
 
 from __future__ import annotations
 
-import contextlib
-import gc
 import heapq
-import signal
 import time
 
 from bus import frames as F
+from hil.rig.process import Stop, collector_paused
 
 
-class Stop:
-    """Set by SIGTERM / SIGINT: the loops end at their next turn."""
-
-    def __init__(self):
-        self.requested = False
-        self.signal = None
-        self.reason: str | None = None  # why, in words
-
-    def install(self) -> "Stop":
-        for sig in (signal.SIGTERM, signal.SIGINT):
-            signal.signal(sig, self._set)
-        return self
-
-    def _set(self, signum, frame):
-        self.requested = True
-        self.signal = signum
-        self.reason = f"signal {signum}"
 
 
 def serve(bus, node, period_s: float, latency_ticks: float, stop: Stop, trigger: str = "sync",
           duration_s: float | None = None, on_ready=None, injector=None, heartbeat_stop_s: float | None = None) -> dict:
     """Run the node on ``bus`` until ``stop`` (or ``duration_s``); returns its
-    statistics. ``injector`` (:class:`hil.faults.Injector`) puts its frame
+    statistics. ``injector`` (:class:`hil.engine.faults.Injector`) puts its frame
     faults on the frames this node sends, at the plant's time (the newest
     FA_SYNC's tick times the period); ``heartbeat_stop_s``: from that plant
     time on, no more heartbeats (the commands go on)."""
     import can
 
     from bus.frames import Contract
-    from hil.rig.plant import HEARTBEAT_TIMEOUT_S
-
+    
     from hil.rig import host
 
     contract = getattr(node, "contract", None) or Contract()
@@ -112,7 +92,7 @@ def serve(bus, node, period_s: float, latency_ticks: float, stop: Stop, trigger:
                     next_timer = now + period_s
             if now >= next_hb:
                 heartbeat("running" if node.fw_tick else "ready")
-                if last_plant_hb is not None and plant_lost is None and now - last_plant_hb > HEARTBEAT_TIMEOUT_S:
+                if last_plant_hb is not None and plant_lost is None and now - last_plant_hb > F.HEARTBEAT_TIMEOUT_S:
                     plant_lost = {"last_heartbeat_tick": plant_tick, "detected_after_s": round(now - last_plant_hb, 3)}
             wake = min([next_hb] + ([queue[0][0]] if queue else []) + ([next_timer] if trigger == "timer" else []))
             msg = bus.recv(max(0.0, min(wake - time.time(), 0.05)))
@@ -152,68 +132,3 @@ def serve(bus, node, period_s: float, latency_ticks: float, stop: Stop, trigger:
     if injector is not None:
         stats["faults"] = injector.report()
     return stats
-
-
-@contextlib.contextmanager
-def collector_paused():
-    """No garbage collector pauses inside a real-time loop: what was made
-    before it is collected once and frozen (never scanned again), and the
-    collector is off until the block ends."""
-    gc.collect()
-    gc.freeze()
-    gc.disable()
-    try:
-        yield
-    finally:
-        gc.enable()
-        gc.unfreeze()
-
-
-def set_realtime(priority: int, cpu: int | None = None, nice: int = 0) -> str:
-    """Scheduling for a rig process: pinned to ``cpu`` (if given), SCHED_FIFO at
-    ``priority`` (1..99) where permitted, else ``nice``; with a priority, its
-    memory locked (:func:`lock_memory`); returns what was done (the run folder
-    records it)."""
-    import os
-
-    done = []
-    if cpu is not None:
-        try:
-            os.sched_setaffinity(0, {cpu})
-            done.append(f"CPU {cpu}")
-        except (OSError, ValueError) as e:
-            done.append(f"not pinned to CPU {cpu} ({e})")
-    if priority > 0:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-            done.append(f"SCHED_FIFO {priority}")
-        except (PermissionError, OSError, AttributeError) as e:
-            done.append(f"normal scheduling (SCHED_FIFO {priority} refused: {e})")
-    elif nice:
-        os.nice(nice)
-        done.append(f"nice {nice}")
-    if priority > 0:
-        done.append(lock_memory())
-    return ", ".join(done) or "normal scheduling"
-
-
-def lock_memory() -> str:
-    """mlockall(MCL_CURRENT | MCL_FUTURE) where the process may lock all its
-    memory (root, or no RLIMIT_MEMLOCK), so that no page fault lands in a
-    tick: neither a first touch of a page nor a code page the kernel dropped
-    from its cache; returns what was done. Under a finite RLIMIT_MEMLOCK it
-    locks nothing, since with MCL_FUTURE an allocation past the limit would
-    fail."""
-    import ctypes
-    import ctypes.util
-    import os
-    import resource
-
-    soft, _ = resource.getrlimit(resource.RLIMIT_MEMLOCK)
-    if os.geteuid() != 0 and soft != resource.RLIM_INFINITY:
-        return f"memory not locked (RLIMIT_MEMLOCK {soft} bytes)"
-    mcl_current, mcl_future = 1, 2  # <sys/mman.h>
-    libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
-    if libc.mlockall(mcl_current | mcl_future) != 0:
-        return f"memory not locked ({os.strerror(ctypes.get_errno())})"
-    return "memory locked"

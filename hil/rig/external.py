@@ -3,7 +3,7 @@ a `hil controller` process) through real frames, without a clock.
 
 ``BusBackend.tick(counts, rates)`` sends tick k's frames (encoders, rates,
 FA_SYNC) and waits for the FA_CMD that echoes tick k; everything that takes a
-back-end (``hil.lockstep.run_firmware_loop``, the validation, the sweeps)
+back-end (``hil.engine.lockstep.run_firmware_loop``, the validation, the sweeps)
 takes a board this way. The board keeps its own set points and state: it is
 configured, not set up, from here.
 """
@@ -14,10 +14,14 @@ import time
 
 from bus import frames as F
 from firmware_model.backends import Backend
+from hil.errors import HilError
 
 
-class NoAnswer(RuntimeError):
+class NoAnswer(HilError, RuntimeError):
     """The controller on the bus did not answer a tick in time (names the tick)."""
+
+    exit_code = 1
+    label = "board"
 
 
 class BusBackend(Backend):

@@ -1,6 +1,6 @@
 """The plant node: the FMU as the rig's real-time master (``hil plant``).
 
-It runs the loop of :mod:`hil.loop` with two stages swapped in:
+It runs the loop of :mod:`hil.engine.loop` with two stages swapped in:
 
 * :class:`RealTimeClock` as the pace stage: tick k starts at
   ``start + k period`` (sleep, then spin to the deadline), and records how
@@ -25,11 +25,11 @@ import numpy as np
 
 from bus import frames as F
 from bus.files import fresh_output
-from hil.loop import Link, StopRun
+from hil.engine.loop import Link, StopRun
+from hil.errors import HilError
+from hil.outputs import write_json
 
 SPIN_S = 0.0003  # sleep until this long before a deadline, then spin
-#: no controller heartbeat (every 100 ms) for this long ends the run: three missed heartbeats
-HEARTBEAT_TIMEOUT_S = 0.35
 
 
 class RealTimeClock:
@@ -68,19 +68,19 @@ class Received:
 
 class BusLink(Link):
     """The link stage over a python-can bus (see the module doc). The
-    command rules are :class:`hil.receiver.CommandReceiver`'s; an
-    ``injector`` (:class:`hil.faults.Injector`) puts its frame faults on the
+    command rules are :class:`hil.engine.receiver.CommandReceiver`'s; an
+    ``injector`` (:class:`hil.engine.faults.Injector`) puts its frame faults on the
     frames this node sends (a delayed frame goes out at the first tick at or
     after its time); ``actuate`` turns the drivers' codes into currents
     (default ``driver.currents``; with driver faults, their stage). No
-    FA_HB_CTRL for :data:`HEARTBEAT_TIMEOUT_S` ends the run
-    (:class:`hil.loop.StopRun`, the reason names the time)."""
+    FA_HB_CTRL for :data:`bus.frames.HEARTBEAT_TIMEOUT_S` ends the run
+    (:class:`hil.engine.loop.StopRun`, the reason names the time)."""
 
     def __init__(self, bus, contract: F.Contract, driver, clock: RealTimeClock, with_rates: bool, n_ticks: int,
                  command_timeout_ticks: int = 20, injector=None, actuate=None):
         import can
 
-        from hil.receiver import CommandReceiver
+        from hil.engine.receiver import CommandReceiver
 
         self._message = can.Message
         self.bus, self.contract, self.driver, self.clock = bus, contract, driver, clock
@@ -99,7 +99,7 @@ class BusLink(Link):
         self.heartbeat_lost: dict | None = None
         self._wire = None
         if injector is not None:
-            from hil.faults import Wire
+            from hil.engine.faults import Wire
 
             self._wire = Wire(injector)
         self._hb_alive = 0
@@ -142,12 +142,12 @@ class BusLink(Link):
         self.drain()
         deadline = self.clock.deadline(k)
         last_hb = self.last_ctrl_heartbeat_s
-        if last_hb is not None and deadline - last_hb > HEARTBEAT_TIMEOUT_S:
+        if last_hb is not None and deadline - last_hb > F.HEARTBEAT_TIMEOUT_S:
             t0 = self.clock.start_s
             self.heartbeat_lost = {"last_heartbeat_s": round(last_hb - t0, 4), "detected_s": round(deadline - t0, 4),
                                    "tick": k}
             raise StopRun(f"controller heartbeat lost: the last FA_HB_CTRL came {last_hb - t0:.3f} s into the run, "
-                          f"none for {HEARTBEAT_TIMEOUT_S * 1e3:g} ms (detected at tick {k}, "
+                          f"none for {F.HEARTBEAT_TIMEOUT_S * 1e3:g} ms (detected at tick {k}, "
                           f"{deadline - t0:.3f} s)")
         take = [r for r in self.pending if r.timestamp_s <= deadline]
         if take:
@@ -203,17 +203,17 @@ def run_node(scenario, config, bus_spec, n_ticks: int, out_dir, fmi_version: int
     """Open the bus and the FMU, wait for the controller's heartbeat, run
     ``n_ticks`` real-time ticks; write ``plant.json`` and ``ticks.csv`` into
     ``out_dir`` (also when stopped early) and return the plant's report.
-    ``faults`` (a :class:`hil.faults.FaultPlan`, default the scenario's): its
+    ``faults`` (a :class:`hil.engine.faults.FaultPlan`, default the scenario's): its
     frame faults on the frames this node sends, its sensor and driver faults
     on the board."""
     import pathlib
 
     from bus.transports import open_bus
-    from hil import loop
+    from hil.engine import loop
     from hil.rig import host
-    from hil.rig.controller import collector_paused
-    from hil.lockstep import sense_stage
-    from hil.scenario import Run
+    from hil.rig.process import collector_paused
+    from hil.engine.lockstep import sense_stage
+    from hil.engine.scenario import Run
     from plant_fmu.fmu import PlantFMU
     from plant_fmu.reference import Params
     from plant_fmu.sensors import CurrentDriver
@@ -229,7 +229,7 @@ def run_node(scenario, config, bus_spec, n_ticks: int, out_dir, fmi_version: int
     driver = CurrentDriver(config.io)
     actuate = driver.currents
     if injector is not None:
-        from hil.lockstep import FaultStage
+        from hil.engine.lockstep import FaultStage
 
         stage = FaultStage(injector, config.period_s)
         sense, actuate = stage.sense(sense), stage.actuate(actuate)
@@ -245,7 +245,7 @@ def run_node(scenario, config, bus_spec, n_ticks: int, out_dir, fmi_version: int
                 why = f"{stop.reason or stop.signal} before the first tick" if stopped else \
                     (f"no controller heartbeat (FA_HB_CTRL) on {bus_spec.interface} {bus_spec.resolved_channel} "
                      f"within {wait_s:g} s")
-                _write_json(out_dir / "plant.json", {"scenario": scenario.name, "ticks": 0, "completed": False,
+                write_json(out_dir / "plant.json", {"scenario": scenario.name, "ticks": 0, "completed": False,
                                                      "stopped": why, "bus": bus_spec.to_json()})
                 raise RigError(why)
             out_dir.mkdir(parents=True, exist_ok=True)
@@ -270,21 +270,16 @@ def run_node(scenario, config, bus_spec, n_ticks: int, out_dir, fmi_version: int
     report["host"] = host.delta(counted)
     report["faults"] = injector.report() if injector is not None else []
     report["transport"] = bus.to_json() if hasattr(bus, "to_json") else None
-    _write_json(out_dir / "plant.json", report)
+    write_json(out_dir / "plant.json", report)
     return report
 
 
-def _write_json(path, data) -> None:
-    import json
 
-    from bus.files import atomic_write
-
-    with atomic_write(path) as f:
-        json.dump(data, f, indent=2)
-
-
-class RigError(RuntimeError):
+class RigError(HilError, RuntimeError):
     """The rig could not run (a missing peer, a bus that does not open)."""
+
+    exit_code = 1
+    label = "rig"
 
 
 def plant_report(scenario, config, bus_spec, run, r, clock, link, n: int) -> dict:

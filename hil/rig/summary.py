@@ -45,7 +45,7 @@ def _reason(outcome: dict, plant: dict) -> str | None:
     if plant.get("stopped") and (said is None or said.startswith("plant exited")):
         return f"plant stopped: {plant['stopped']}"
     if plant.get("diverged_at_s") is not None and (said is None or said.startswith("plant exited")):
-        from hil.loop import DIVERGED_RAD
+        from hil.engine.loop import DIVERGED_RAD
 
         return (f"the arm diverged {plant['diverged_at_s']:.3f} s into the run (an angle error past "
                 f"{DIVERGED_RAD:g} rad, or the plant failed), and the plant stopped")
@@ -223,7 +223,7 @@ def lockstep_agreement(scenario, config, table, backend_name: str, median_age: f
     if median_age is None or not rig_rmse:
         return None
     from firmware_model.backends import create
-    from hil.native import run_native
+    from hil.engine.native import run_native
     from plant_fmu.fmu import PlantFMU
 
     cfg = config.replace(latency_ticks=float(median_age))
@@ -353,7 +353,7 @@ def plot(out: pathlib.Path, s: dict) -> pathlib.Path | None:
         rows = list(csv.DictReader(f))
     if not rows:
         return None
-    from hil.report import _save, pyplot
+    from hil.outputs import pyplot, save_png
 
     plt = pyplot()
 
@@ -384,4 +384,4 @@ def plot(out: pathlib.Path, s: dict) -> pathlib.Path | None:
     ax.set_xlabel("t [s]")
     ax.grid(alpha=0.3)
     fig.suptitle(f"rig: {s['scenario']}, {fw['format']}, {s['bus']['interface']}")
-    return _save(fig, out / "rig.png")
+    return save_png(fig, out / "rig.png")

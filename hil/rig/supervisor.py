@@ -2,7 +2,7 @@
 
 Start: a keeper per CPU (``idle_cpus``, :mod:`hil.rig.idle`) and the
 transport's server, if any; then the capture, the controller and the plant
-at once (``--supervised``, :mod:`hil.rig.startup`), so that their imports,
+at once (``--supervised``, :mod:`hil.rig.process`), so that their imports,
 FMU and bus set-up overlap. Each prints READY once set up; once the capture
 listens (so that it sees every frame), the controller and then the plant
 get GO on their stdin and start sending (the plant waits for the
@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import json
 import os
 import pathlib
 import signal
@@ -28,7 +27,8 @@ import sys
 import threading
 import time
 
-from bus.files import atomic_write, fresh_output
+from bus.files import fresh_output
+from hil.errors import HilError
 
 STOP_GRACE_S = 5.0
 READY_TIMEOUT_S = 30.0  # for each node to be set up (imports, FMU, bus), at the least
@@ -51,8 +51,11 @@ def ready_timeout_s(given: float | None = None) -> float:
     return max(READY_TIMEOUT_S, READY_SCALE * age_s)
 
 
-class RigFailed(RuntimeError):
+class RigFailed(HilError, RuntimeError):
     """A node failed: names it, and what it said."""
+
+    exit_code = 1
+    label = "rig"
 
 
 @dataclasses.dataclass
@@ -107,8 +110,8 @@ class Child:
                         + self.said())
 
     def go(self) -> None:
-        """The word to start sending (hil.rig.startup)."""
-        from hil.rig.startup import GO
+        """The word to start sending (hil.rig.process)."""
+        from hil.rig.process import GO
 
         try:
             self.proc.stdin.write(GO + "\n")
@@ -145,7 +148,9 @@ def run_rig(out: pathlib.Path, plant_args: list[str], controller_args: list[str]
             on_view=None) -> dict:
     """Run the three nodes (and, for the ``remote`` interface, the
     python-can-remote server they meet at, first; no controller where
-    ``controller_args`` is None: a board on the bus is the controller);
+    ``controller_args`` is None: a board on the bus is the controller), each
+    with its own arguments (``--spec`` of the run's file, :mod:`hil.rig.runfile`,
+    and its scheduling); ``duration_s``: how long the plant's run is;
     returns {"completed", "reason", "exit_codes", "node_faults", "idle"} and
     leaves each node's files in ``out``.
 
@@ -153,7 +158,7 @@ def run_rig(out: pathlib.Path, plant_args: list[str], controller_args: list[str]
     their idle state for the run; "idle" says, per CPU, what it did. A keeper
     that stops early is reported there; the run goes on without it.
 
-    ``node_faults`` (:class:`hil.faults.Fault` of kind kill, pause or
+    ``node_faults`` (:class:`hil.engine.faults.Fault` of kind kill, pause or
     restart-transport) are done to the children at their ``at_s`` after the
     plant's first tick (about: the supervisor polls every 10 ms), each logged
     with the time it was done."""
@@ -165,7 +170,7 @@ def run_rig(out: pathlib.Path, plant_args: list[str], controller_args: list[str]
 
     # the nodes' temporary files (the plant's extracted FMU) go into a folder of the run's own, removed at its
     # end: a node that has to be killed cannot clean up after itself
-    from hil.rig.startup import SCRATCH_PREFIX
+    from hil.rig.process import SCRATCH_PREFIX
 
     scratch = tempfile.mkdtemp(prefix=SCRATCH_PREFIX)
     env = {**os.environ, "TMPDIR": scratch}
@@ -178,7 +183,7 @@ def run_rig(out: pathlib.Path, plant_args: list[str], controller_args: list[str]
     children += [] if remote_server is None else [
         Child("remote", [sys.executable, "-m", "bus.remote", "--host", remote_server[0], "--port",
                          str(remote_server[1]), "--ready"])]
-    from hil.commands.capture import DRAIN_MAX_S
+    from hil.rig.capture import DRAIN_MAX_S
 
     # the capture writes what is still queued for it when it stops (seconds of frames on a slow host): its grace
     nodes = [Child("capture", child_argv("capture", "--out", str(out), "--supervised", *capture_args),
@@ -186,8 +191,7 @@ def run_rig(out: pathlib.Path, plant_args: list[str], controller_args: list[str]
     if controller_args is not None:
         nodes.append(Child("controller", child_argv("controller", "--supervised", "--out",
                                                     str(out / "controller.json"), *controller_args), supervised=True))
-    nodes.append(Child("plant", child_argv("plant", "--supervised", "--out", str(out), "--duration", repr(duration_s),
-                                           *plant_args), supervised=True))
+    nodes.append(Child("plant", child_argv("plant", "--supervised", "--out", str(out), *plant_args), supervised=True))
     children += nodes
     for c in children:
         c.env = env
@@ -336,10 +340,4 @@ def _do_fault(fault, by: dict, now_s: float, resume: list, out: pathlib.Path) ->
         resume.append((now_s + fault.for_s, c))
         entry["result"] = f"SIGSTOP to {fault.node} (pid {c.proc.pid}) for {fault.for_s * 1e3:g} ms"
     return entry
-
-
-def write_json(path: pathlib.Path, data) -> None:
-    with atomic_write(path) as f:
-        json.dump(data, f, indent=2, default=float)
-        f.write("\n")
 

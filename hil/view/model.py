@@ -1,7 +1,8 @@
 """What the view shows, from frames: every frame decoded through the DBC
 (:class:`bus.frames.Contract`) into signals with units, counters and a
 timeline of the controller's mode and faults. One code path for a live bus
-and a recorded capture: :meth:`Model.on_frame` takes both.
+and a recorded capture: :class:`Model` is a listener of both (per-ID counts shared with the capture's
+analysis, :class:`bus.capture.FrameCounts`).
 
 Memory is bounded by design: each signal keeps a ring of its last
 ``capacity`` samples (live) or, for a recording, arrays of the file's
@@ -20,10 +21,10 @@ import numpy as np
 
 from bus import frames as F
 from bus.board import IoSpec
+from bus.capture import FrameCounts, Listener
 
 MAX_EVENTS = 2000
 LOAD_BIN_S = 0.1  # bus load per ID over bins of this length
-HEARTBEAT_LOST_S = 0.35  # as the nodes' own watchdogs (docs/BUS.md)
 FAULT_FLAGS = ("joint", "held", "implausible", "rx_error", "sat_output")
 
 # name: (unit, what), in the order the page lists them
@@ -98,8 +99,8 @@ def buckets(t: np.ndarray, v: np.ndarray, t0: float, t1: float, n: int):
     return edges[:-1], mn, mx, last
 
 
-class Model:
-    """Frames in (``on_frame(t_s, id, data)``, t_s from the bus's clock);
+class Model(Listener):
+    """Frames in (a python-can listener; ``on_frame(t_s, id, data)``, t_s from the bus's clock);
     signals, counters and the timeline out (:meth:`snapshot`). Thread-safe:
     one writer, any number of readers."""
 
@@ -117,8 +118,8 @@ class Model:
         self.t0: float | None = None
         self.t_last = 0.0
         self.frames = 0
-        self.per_id: dict[str, dict] = {}
-        self.foreign = self.xcp = self.bad_crc = self.late_commands = self.zero_output_ticks = 0
+        self.counts = FrameCounts(self.contract)  # per ID, bounded by the contract (shared with the capture's analysis)
+        self.late_commands = self.zero_output_ticks = 0
         self.events: list[dict] = []
         self.events_dropped = 0
         self.first_fault: dict | None = None
@@ -127,50 +128,39 @@ class Model:
         self.heartbeat = {F.HB_PLANT: None, F.HB_CTRL: None}  # (t, state)
         self.hb_lost = {F.HB_PLANT: False, F.HB_CTRL: False}
         self.latest: dict[str, float] = {}
-        self._alive = {}
         self._counts = [None] * 4
         self._slot0: float | None = None  # t - tick * period, the earliest
         self._sync_tick: int | None = None
         self._load_bin, self._load_bits = None, 0
         self._id_bits: dict[str, int] = {}
         self.id_load: dict[str, float] = {}  # per ID, over the last whole bin
-        self._ids = {s.frame_id: s.name for s in self.contract.specs.values()}
+        self._ids = {s.frame_id: s.name for s in self.contract.specs.values()}  # the load's keys
         self._xcp_ids = set(self.contract.xcp_ids.values())
         self._ran = False
         self._zero = False  # the drivers output zero (FA_SYNC cmd_age 255)
         self.t_sync0: float | None = None  # the first FA_SYNC: the plant's first tick
 
     # -- in ---------------------------------------------------------------------------------------------
-    def on_frame(self, t_abs: float, frame_id: int, data: bytes, extended: bool = False) -> None:
-        with self.lock:
-            self._on_frame(t_abs, frame_id, bytes(data), extended)
+    def on_message_received(self, msg) -> None:
+        """A python-can message (a live bus, or a recording read back)."""
+        self.on_frame(msg.timestamp, msg.arbitration_id, msg.data, bool(msg.is_extended_id),
+                      "FD" if getattr(msg, "is_fd", False) else "")
 
-    def _on_frame(self, t_abs, frame_id, data, extended) -> None:
+    def on_frame(self, t_abs: float, frame_id: int, data: bytes, extended: bool = False, kind: str = "") -> None:
+        with self.lock:
+            self._on_frame(t_abs, frame_id, bytes(data), extended, kind)
+
+    def _on_frame(self, t_abs, frame_id, data, extended, kind="") -> None:
         if self.t0 is None:
             self.t0 = t_abs
         t = t_abs - self.t0
         self.t_last = max(self.t_last, t)
         self.frames += 1
         self._load(t, frame_id, data, extended)
-        name = None if extended else self._ids.get(frame_id)
-        if name is None:
-            if not extended and frame_id in self._xcp_ids:
-                self.xcp += 1
-            else:
-                self.foreign += 1
+        decoded = self.counts.count(frame_id, data, extended, kind)
+        if decoded is None:
             return
-        c = self.per_id.setdefault(name, {"frames": 0, "lost": 0, "bad_crc": 0})
-        c["frames"] += 1
-        try:
-            _, v = self.contract.decode(frame_id, data)
-        except F.FrameError:
-            c["bad_crc"] += 1
-            self.bad_crc += 1
-            return
-        check = self._alive.setdefault(name, F.AliveCheck())
-        lost = check.step(v["alive"])
-        if lost:
-            c["lost"] += lost
+        name, v = decoded
         getattr(self, "_" + name.lower(), lambda t, v: None)(t, v)
         self._heartbeats(t)
 
@@ -244,7 +234,7 @@ class Model:
 
     def _heartbeats(self, t) -> None:
         for name, hb in self.heartbeat.items():
-            if hb is not None and not self.hb_lost[name] and t - hb[0] > HEARTBEAT_LOST_S:
+            if hb is not None and not self.hb_lost[name] and t - hb[0] > F.HEARTBEAT_TIMEOUT_S:
                 self.hb_lost[name] = True
                 self._event(t, "heartbeat", f"{name} lost ({t - hb[0]:.2f} s since the last)", fault=True)
 
@@ -291,11 +281,12 @@ class Model:
                 latest[name] = None if k < 0 or math.isnan(v[k]) else float(v[k])
             hb = {n: None if h is None else {"age_s": round(t1 - h[0], 3), "state": h[1]}
                   for n, h in self.heartbeat.items()}
+            c = self.counts
             return {"t0": t0, "t1": t1, "t_first": 0.0, "t_last": self.t_last, "t_first_tick": self.t_sync0, "bucket_s": self.window_s / n_buckets,
                     "signals": out, "latest": latest, "frames": self.frames,
-                    "per_id": {k: dict(v) for k, v in self.per_id.items()}, "load_per_id": dict(self.id_load),
-                    "foreign": self.foreign, "xcp": self.xcp, "bad_crc": self.bad_crc,
-                    "lost": sum(c["lost"] for c in self.per_id.values()), "late_commands": self.late_commands,
+                    "per_id": {k: dict(v) for k, v in c.per.items()}, "load_per_id": dict(self.id_load),
+                    "foreign": c.foreign_total, "xcp": c.xcp_total, "bad_crc": c.bad_crc, "lost": c.lost,
+                    "late_commands": self.late_commands,
                     "zero_output_ticks": self.zero_output_ticks, "mode": self.mode,
                     "mode_name": F.MODE_NAMES.get(self.mode, "-") if self.mode is not None else "-",
                     "heartbeats": hb, "first_fault": self.first_fault,

@@ -20,14 +20,18 @@ import threading
 import time
 import urllib.parse
 
+from hil.errors import HilError
+
 STATIC = pathlib.Path(__file__).resolve().parent / "static"
 MAX_RATE_HZ = 60.0
 _TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8", ".css": "text/css",
           ".json": "application/json"}
 
 
-class ViewError(ValueError):
+class ViewError(HilError, ValueError):
     """A view that cannot be served as asked (names the option)."""
+
+    exit_code = 2
 
 
 def check_host(host: str, public: bool) -> None:

@@ -1,0 +1,188 @@
+"""What every process of the rig shares: how it stops (:class:`Stop`, set
+by SIGTERM or SIGINT), how it asks the OS for time (:func:`set_realtime`,
+:func:`lock_memory`, :func:`collector_paused`), and how a node that
+``hil run`` starts (``--supervised``) tells it is set up, waits for the
+word to go, and stops when its supervisor is gone.
+
+The supervisor starts the capture, the controller and the plant at once, so
+that their imports, the FMU and the bus are set up side by side instead of
+one after the other. Each prints ``READY`` on stdout once it is set up; the
+controller and the plant then send nothing until the supervisor writes
+``GO`` on their stdin, which it does once the capture listens, so that the
+capture still sees every frame. From then on a thread reads stdin to its
+end: the end comes when the supervisor closes it or dies, even by SIGKILL,
+and the node stops as on SIGTERM, so no node outlives a killed ``hil run``.
+"""
+
+from __future__ import annotations
+
+import atexit
+import contextlib
+import gc
+import os
+import select
+import signal
+import sys
+import threading
+
+
+class Stop:
+    """Set by SIGTERM / SIGINT: the loops end at their next turn."""
+
+    def __init__(self):
+        self.requested = False
+        self.signal = None
+        self.reason: str | None = None  # why, in words
+
+    def install(self) -> "Stop":
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, self._set)
+        return self
+
+    def _set(self, signum, frame):
+        self.requested = True
+        self.signal = signum
+        self.reason = f"signal {signum}"
+
+
+READY = "READY"
+GO = "GO"
+#: what a node says of its stop when stdin ended: the supervisor closed it or is gone
+SUPERVISOR_GONE = "the supervisor closed stdin or is gone"
+
+
+def announce(stop, wait_for_go: bool = True) -> bool:
+    """Print READY; with ``wait_for_go``, block until GO arrives on stdin (False,
+    with ``stop`` requested, where stdin ends first or ``stop`` is requested by
+    a signal). Then watch stdin for its end in a thread."""
+    print(READY, flush=True)
+    fd = sys.stdin.fileno()
+    if wait_for_go:
+        line = b""
+        while not stop.requested:
+            ready, _, _ = select.select([fd], [], [], 0.1)
+            if not ready:
+                continue
+            chunk = os.read(fd, 64)
+            if not chunk:
+                _gone(stop)
+                return False
+            line += chunk
+            if b"\n" in line:
+                break
+        if stop.requested:
+            return False
+        if line.split(b"\n", 1)[0].strip() != GO.encode():
+            _gone(stop)
+            return False
+    threading.Thread(target=_watch, args=(fd, stop), name="supervisor-watch", daemon=True).start()
+    atexit.register(_remove_scratch)
+    return True
+
+
+#: the prefix of the folder hil run gives its nodes as TMPDIR (:mod:`hil.rig.supervisor`)
+SCRATCH_PREFIX = "flexarm-rig-"
+
+
+def _remove_scratch() -> None:
+    """At exit, the run's scratch folder (TMPDIR) if this node leaves it
+    empty: the supervisor removes it at the end of a run, but a supervisor
+    killed with SIGKILL cannot; the last node to stop (each has cleaned its
+    own files by then) does it instead."""
+    folder = os.environ.get("TMPDIR", "")
+    if os.path.basename(folder.rstrip("/")).startswith(SCRATCH_PREFIX):
+        try:
+            os.rmdir(folder)
+        except OSError:  # not empty yet (another node still runs), or already gone
+            pass
+
+
+def on_ready(args, stop, wait_for_go: bool = True):
+    """What a node calls once it is set up, by its options: ``--supervised``,
+    :func:`announce`; ``--ready``, print READY; else nothing (None)."""
+    if args.supervised:
+        return lambda: announce(stop, wait_for_go)
+    if args.ready:
+        return lambda: print(READY, flush=True)
+    return None
+
+
+def _watch(fd: int, stop) -> None:
+    try:
+        while os.read(fd, 64):
+            pass
+    except OSError:
+        pass
+    _gone(stop)
+
+
+def _gone(stop) -> None:
+    if not stop.requested:
+        stop.requested = True
+        stop.signal = signal.SIGTERM
+        stop.reason = SUPERVISOR_GONE
+
+
+@contextlib.contextmanager
+def collector_paused():
+    """No garbage collector pauses inside a real-time loop: what was made
+    before it is collected once and frozen (never scanned again), and the
+    collector is off until the block ends."""
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+    try:
+        yield
+    finally:
+        gc.enable()
+        gc.unfreeze()
+
+
+def set_realtime(priority: int, cpu: int | None = None, nice: int = 0) -> str:
+    """Scheduling for a rig process: pinned to ``cpu`` (if given), SCHED_FIFO at
+    ``priority`` (1..99) where permitted, else ``nice``; with a priority, its
+    memory locked (:func:`lock_memory`); returns what was done (the run folder
+    records it)."""
+    import os
+
+    done = []
+    if cpu is not None:
+        try:
+            os.sched_setaffinity(0, {cpu})
+            done.append(f"CPU {cpu}")
+        except (OSError, ValueError) as e:
+            done.append(f"not pinned to CPU {cpu} ({e})")
+    if priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            done.append(f"SCHED_FIFO {priority}")
+        except (PermissionError, OSError, AttributeError) as e:
+            done.append(f"normal scheduling (SCHED_FIFO {priority} refused: {e})")
+    elif nice:
+        os.nice(nice)
+        done.append(f"nice {nice}")
+    if priority > 0:
+        done.append(lock_memory())
+    return ", ".join(done) or "normal scheduling"
+
+
+def lock_memory() -> str:
+    """mlockall(MCL_CURRENT | MCL_FUTURE) where the process may lock all its
+    memory (root, or no RLIMIT_MEMLOCK), so that no page fault lands in a
+    tick: neither a first touch of a page nor a code page the kernel dropped
+    from its cache; returns what was done. Under a finite RLIMIT_MEMLOCK it
+    locks nothing, since with MCL_FUTURE an allocation past the limit would
+    fail."""
+    import ctypes
+    import ctypes.util
+    import os
+    import resource
+
+    soft, _ = resource.getrlimit(resource.RLIMIT_MEMLOCK)
+    if os.geteuid() != 0 and soft != resource.RLIM_INFINITY:
+        return f"memory not locked (RLIMIT_MEMLOCK {soft} bytes)"
+    mcl_current, mcl_future = 1, 2  # <sys/mman.h>
+    libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
+    if libc.mlockall(mcl_current | mcl_future) != 0:
+        return f"memory not locked ({os.strerror(ctypes.get_errno())})"
+    return "memory locked"

@@ -1,5 +1,0 @@
-"""Test automation (``hil test``, docs/TESTING.md): suite files of cases with
-pass criteria (:mod:`.suite`, :mod:`.asserts`) over a run's signals
-(:mod:`.signals`), run in lock-step or on the rig (:mod:`.runner`), with
-margins, JUnit XML and an HTML report (:mod:`.report`), and a pytest plugin
-(:mod:`.plugin`)."""
