@@ -46,7 +46,8 @@ from hil.engine.faults import FaultPlan
 from hil.engine.spec import ENGINES, METRICS, RunSpec, backend_names
 from hil.errors import HilError
 from hil.settings import builder as B
-from hil.settings.values import MAX_POINTS, SETTINGS, blame, line_of, parse_values, solver_of
+from hil.settings.values import (MAX_POINTS, SETTINGS, blame, choice_of, exclusive, line_of, parse_values, scenario_of,
+                                 solver_of, tables_of)
 from plant_fmu.solver import FAST, SolverMode
 
 #: the axes a float reference is run for
@@ -141,21 +142,10 @@ def load(path: str | pathlib.Path, latency_auto: bool = False, base_dir: str | p
     name = data.get("name", path.stem)
     if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_.-]+", name):
         raise err("name", f"expected a plain name (letters, digits, _ . -), got {name!r}")
-    for key in ("scenario", "gains"):  # the others are checked against their values below
-        if key in data and not isinstance(data[key], str):
-            raise err(key, f"expected text, got {data[key]!r}")
-    try:
-        sc = S.load(data.get("scenario", "fixed-point"))
-    except S.ScenarioError as e:
-        raise err("scenario", str(e)) from None
-    if "horizon_s" in data:
-        h = data["horizon_s"]
-        if isinstance(h, bool) or not isinstance(h, (int, float)) or not 0 < h <= 120:
-            raise err("horizon_s", f"expected a number of seconds in (0, 120], got {h!r}")
-        sc = dataclasses.replace(sc, horizon_s=float(h))
-    backend = data.get("backend", "c")
-    if backend not in backend_names():
-        raise err("backend", f"expected one of {', '.join(map(repr, backend_names()))}, got {backend!r}")
+    if "gains" in data and not isinstance(data["gains"], str):  # the others are checked against their values below
+        raise err("gains", f"expected text, got {data['gains']!r}")
+    sc = scenario_of(data.get("scenario", "fixed-point"), data.get("horizon_s"), err)
+    backend = choice_of(data.get("backend", "c"), "backend", backend_names(), err)
     fixed = data.get("fixed", {})
     axes_raw = data.get("axes", {})
     for tname, t in (("fixed", fixed), ("axes", axes_raw)):
@@ -180,25 +170,12 @@ def load(path: str | pathlib.Path, latency_auto: bool = False, base_dir: str | p
     both = sorted(set(axes) & set(fixed))
     if both:
         raise err(both[0], "set in both [fixed] and [axes]", "axes")
-    for a, b in (("latency_ms", "latency_ticks"), ("encoder_bits", "counts_per_rev")):
-        if a in {**axes, **fixed} and b in {**axes, **fixed}:
-            raise err(b, f"give {a} or {b}, not both", "axes" if b in axes else "fixed")
+    exclusive({**axes, **fixed}, lambda key, msg: err(key, msg, "axes" if key in axes else "fixed"))
     n = math.prod(len(v) for v in axes.values())
     if n > MAX_POINTS:
         raise err(next(iter(axes)), f"{n} points; at most {MAX_POINTS} in one sweep", "axes")
     gains_values = axes.get("gains", [fixed.get("gains", data.get("gains", "paper"))])
-    tables = {}
-    for g in gains_values:
-        if g == "paper":
-            tables[g] = None
-            continue
-        gp = pathlib.Path(g)
-        if not gp.is_absolute():
-            gp = base_dir / gp
-        try:
-            tables[g] = G.read(gp)
-        except G.GainTableError as e:
-            raise err("gains", str(e), "axes" if "gains" in axes else None) from None
+    tables = tables_of(gains_values, base_dir, lambda key, msg: err(key, msg, "axes" if key in axes else None))
     plan = sc.faults
     if "faults" in data:
         line = line_of(text, "seed", "faults")
@@ -218,9 +195,7 @@ def load(path: str | pathlib.Path, latency_auto: bool = False, base_dir: str | p
         if not 0.0 <= v <= 1.0:
             raise err("drop_probability", f"must be in [0, 1], got {v!r}", "axes" if "drop_probability" in axes
                       else "fixed")
-    engine = data.get("engine", "native")
-    if engine not in ENGINES:
-        raise err("engine", f"expected one of {', '.join(map(repr, ENGINES))}, got {engine!r}")
+    engine = choice_of(data.get("engine", "native"), "engine", ENGINES, err)
     sweep = Sweep(name, path, sc, backend, fixed, axes, tables, plan, engine, solver_of(data, err))
     for point in sweep.points():  # every point must be a valid run, before any work starts
         try:

@@ -118,3 +118,66 @@ def blame(message: str, point: dict) -> str:
                 if k.startswith(key.split("_")[0]):
                     return k
     return next(iter(point))
+
+
+def scenario_of(ref: str, horizon, err):
+    """The scenario named (or the TOML file at) ``ref``, cut to ``horizon``
+    seconds (None: the scenario's own), checked: ``err(key, message)`` makes
+    the error that names the file's key."""
+    import dataclasses
+
+    from hil.engine import scenario as S
+
+    if not isinstance(ref, str):
+        raise err("scenario", f"expected text, got {ref!r}")
+    try:
+        sc = S.load(ref)
+    except S.ScenarioError as e:
+        raise err("scenario", str(e)) from None
+    if horizon is not None:
+        if isinstance(horizon, bool) or not isinstance(horizon, (int, float)) or not 0 < horizon <= 120:
+            raise err("horizon_s", f"expected a number of seconds in (0, 120], got {horizon!r}")
+        sc = dataclasses.replace(sc, horizon_s=float(horizon))
+    return sc
+
+
+def choice_of(value, key: str, allowed, err):
+    """``value`` if it is one of ``allowed``, else the error naming ``key``."""
+    if not isinstance(value, str):
+        raise err(key, f"expected text, got {value!r}")
+    if value not in allowed:
+        raise err(key, f"expected one of {', '.join(map(repr, allowed))}, got {value!r}")
+    return value
+
+
+#: settings of which a point may name one, not both
+EXCLUSIVE = (("latency_ms", "latency_ticks"), ("encoder_bits", "counts_per_rev"))
+
+
+def exclusive(named, err) -> None:
+    """Refuse a point that names both settings of a pair of :data:`EXCLUSIVE`."""
+    for a, b in EXCLUSIVE:
+        if a in named and b in named:
+            raise err(b, f"give {a} or {b}, not both")
+
+
+def tables_of(values, base_dir, err) -> dict:
+    """The gain tables of the ``gains`` values (``"paper"``: None; a path, relative to ``base_dir``), each read
+    and checked once."""
+    import pathlib
+
+    from firmware_model import gains as G
+
+    tables = {}
+    for g in values:
+        if g == "paper":
+            tables[g] = None
+            continue
+        gp = pathlib.Path(g)
+        if not gp.is_absolute():
+            gp = pathlib.Path(base_dir) / gp
+        try:
+            tables[g] = G.read(gp)
+        except G.GainTableError as e:
+            raise err("gains", str(e)) from None
+    return tables

@@ -21,7 +21,6 @@ import re
 import tomllib
 
 from hil.engine import faults as X
-from hil.engine import scenario as Sc
 from hil.campaigns import sweep as W
 from hil.settings import values as V
 from hil.campaigns.testing import asserts as A
@@ -335,33 +334,20 @@ def _show(v) -> str:
 
 def _sweep_of(s: dict, matrix: dict, path, text, start, line_in, err):
     """The one-point sweep of a case's merged settings (suite defaults, then its own)."""
-    for key in ("scenario", "gains", "backend", "engine", "solver"):
+    def werr(key, msg, table=None):
+        return err(line_in(start, key), key, msg)
+
+    for key in ("gains", "solver"):
         if key in s and not isinstance(s[key], str):
             raise err(line_in(start, key), key, f"expected text, got {s[key]!r}")
     sc_ref = s.get("scenario", "fixed-point")
-    scen_path = pathlib.Path(sc_ref)
-    if scen_path.suffix == ".toml" and not scen_path.is_absolute():
+    scen_path = pathlib.Path(sc_ref) if isinstance(sc_ref, str) else None
+    if scen_path is not None and scen_path.suffix == ".toml" and not scen_path.is_absolute():
         scen_path = path.parent / scen_path
         sc_ref = str(scen_path.resolve())
-    try:
-        sc = Sc.load(sc_ref)
-    except Sc.ScenarioError as e:
-        raise err(line_in(start, "scenario"), "scenario", str(e)) from None
-    if "horizon_s" in s:
-        h = s["horizon_s"]
-        if isinstance(h, bool) or not isinstance(h, (int, float)) or not 0 < h <= 120:
-            raise err(line_in(start, "horizon_s"), "horizon_s", f"expected seconds in (0, 120], got {h!r}")
-        sc = dataclasses.replace(sc, horizon_s=float(h))
-    backend = s.get("backend", "c")
-    if backend not in W.backend_names():
-        raise err(line_in(start, "backend"), "backend", f"expected one of {', '.join(W.backend_names())}, "
-                  f"got {backend!r}")
-    engine = s.get("engine", "native")
-    if engine not in W.ENGINES:
-        raise err(line_in(start, "engine"), "engine", f"expected one of {', '.join(W.ENGINES)}, got {engine!r}")
-
-    def werr(key, msg, table=None):
-        return err(line_in(start, key), key, msg)
+    sc = V.scenario_of(sc_ref, s.get("horizon_s"), werr)
+    backend = V.choice_of(s.get("backend", "c"), "backend", W.backend_names(), werr)
+    engine = V.choice_of(s.get("engine", "native"), "engine", W.ENGINES, werr)
 
     fixed = {k: V.parse_values([v], k, werr)[0] for k, v in s.items() if k in V.SETTINGS}
     axes = {}
@@ -373,24 +359,11 @@ def _sweep_of(s: dict, matrix: dict, path, text, start, line_in, err):
         axes[k] = V.parse_values(v, k, werr)
     if math.prod(len(v) for v in axes.values()) > MAX_CASES:
         raise err(line_in(start, "matrix"), "case.matrix", f"more than {MAX_CASES} combinations")
-    for a, b in (("latency_ms", "latency_ticks"), ("encoder_bits", "counts_per_rev")):
-        if a in {**axes, **fixed} and b in {**axes, **fixed}:
-            raise err(line_in(start, b), b, f"give {a} or {b}, not both")
+    V.exclusive({**axes, **fixed}, werr)
     gains_values = axes.get("gains", [fixed.get("gains", "paper")])
-    tables, gains_ref = {}, "paper"
-    from firmware_model import gains as G
-
-    for g in gains_values:
-        if g == "paper":
-            tables[g] = None
-            continue
-        gp = pathlib.Path(g)
-        gp = gp if gp.is_absolute() else path.parent / gp
-        try:
-            tables[g] = G.read(gp)
-        except G.GainTableError as e:
-            raise err(line_in(start, "gains"), "gains", str(e)) from None
-        gains_ref = str(gp)
+    tables = V.tables_of(gains_values, path.parent, werr)
+    gains_ref = next((str(g if pathlib.Path(g).is_absolute() else path.parent / g) for g in reversed(gains_values)
+                      if g != "paper"), "paper")
     plan = sc.faults
     own = s.get("faults", [])
     if isinstance(own, str):
