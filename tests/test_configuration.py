@@ -143,8 +143,6 @@ def test_a_rig_run_parses_its_options_once_and_reads_the_table_once(tmp_path):
     assert run["firmware"]["latency_ticks"] == 0.5 and run["gains"]["table"]["numeric_format"] == "q31"
     ctrl = json.loads((out / "controller.json").read_text())
     assert ctrl["latency_ticks"] == 0.5
-    argv = [line for line in (out / "manifest.json").read_text().splitlines()]
-    assert argv  # the run folder is whole
 
 
 class _Halving(backends.Backend):

@@ -25,7 +25,16 @@ def add(p: argparse.ArgumentParser) -> None:
     b.add_argument("--hop-limit", type=_values.number(0, 255, whole=True), default=0, metavar="N",
                    help="udp_multicast only: 0 keeps every frame on this host; N > 0 lets frames "
                         "onto the network, N hops far")
-    b.add_argument("--port", type=_values.number(1, 65535, whole=True), default=DEFAULT_PORT, help="udp_multicast UDP port")
+    b.add_argument("--port", type=_values.number(1, 65535, whole=True), default=DEFAULT_PORT,
+                   help="udp_multicast UDP port")
+
+
+def add_spec(p: argparse.ArgumentParser, what: str) -> None:
+    """--spec FILE: a node that ``hil run`` starts takes the run from its rig.json (:mod:`hil.rig.runfile`);
+    ``what`` it reads from there, whose options it then does not read."""
+    p.add_argument("--spec", metavar="FILE",
+                   help=f"the run's settings from FILE (rig.json, written by hil run): {what}; their options are "
+                        f"then not read")
 
 
 def add_scheduling(p: argparse.ArgumentParser, cpu: bool = True) -> None:
@@ -33,7 +42,7 @@ def add_scheduling(p: argparse.ArgumentParser, cpu: bool = True) -> None:
     g = p.add_argument_group("scheduling")
     g.add_argument("--rt-priority", type=_values.number(0, 99, whole=True), default=20, metavar="N",
                    help="SCHED_FIFO priority (1..99) where the OS permits it, normal scheduling where not or "
-                        "with 0 ; the run folder says which it got")
+                        "with 0; the run folder says which it got")
     if cpu:
         g.add_argument("--cpu", type=_values.cpu, metavar="N", help="pin the process to CPU N")
 

@@ -34,9 +34,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--supervised", action="store_true",
                    help="started by hil run: print READY once set up, listen at once, "
                         "and stop when stdin ends (the supervisor is gone; hil/rig/process.py)")
-    p.add_argument("--spec", metavar="FILE",
-                   help="the run's settings from FILE (rig.json, written by hil run): its bus; the bus options are then "
-                        "not read")
+    _bus_options.add_spec(p, "the bus")
     _bus_options.add(p)
 
 

@@ -39,9 +39,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--supervised", action="store_true",
                    help="started by hil run: print READY once set up, wait for GO on stdin before sending, "
                         "and stop when stdin ends (the supervisor is gone; hil/rig/process.py)")
-    p.add_argument("--spec", metavar="FILE",
-                   help="the run's settings from FILE (rig.json, written by hil run: firmware, gains, scenario, bus, "
-                        "faults); the firmware, board, bus and fault options are then not read")
+    _bus_options.add_spec(p, "the firmware, gains, scenario, bus, faults, back-end and trigger")
     _bus_options.add(p)
     _bus_options.add_scheduling(p)
     _firmware_options.add(p, from_table=False, latency_ticks=0.0)

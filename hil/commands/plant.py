@@ -40,9 +40,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--supervised", action="store_true",
                    help="started by hil run: print READY once set up, wait for GO on stdin before its first frame, "
                         "and stop when stdin ends (the supervisor is gone; hil/rig/process.py)")
-    p.add_argument("--spec", metavar="FILE",
-                   help="the run's settings from FILE (rig.json, written by hil run: firmware, gains, scenario, bus, "
-                        "faults); the firmware, board, bus and fault options are then not read")
+    _bus_options.add_spec(p, "the firmware, scenario, bus, faults, FMI version and duration")
     _bus_options.add(p)
     _bus_options.add_scheduling(p)
     _firmware_options.add(p, from_table=False)

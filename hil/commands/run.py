@@ -62,7 +62,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gains", metavar="FILE", help="gain table (.h, .json, .bin); default the paper's gains")
     p.add_argument("--backend", choices=backends.names(), default="c",
                    help="the controller back-end: " + backends.describe())
-    p.add_argument("--trigger", choices=("sync", "timer"), default="sync", help="controller trigger: sync, on FA_SYNC; timer, on its own timer at the period")
+    p.add_argument("--trigger", choices=("sync", "timer"), default="sync",
+                   help="controller trigger: sync, on FA_SYNC; timer, on its own timer at the period")
     p.add_argument("--fmi", type=int, choices=(2, 3), default=3, help="plant FMU version")
     p.add_argument("--cpu-layout", choices=("none", "pinned"), default="none",
                    help="none: the OS places the processes; pinned (2 CPUs or more): the plant alone on "
@@ -92,10 +93,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
+    from hil.design.paper import firmware_gains
     from hil.engine import scenario as S
     from hil.errors import InputError
-
-    from hil.design.paper import firmware_gains
 
     sc = S.load(args.scenario)
     given = _firmware_options.read_table(args.gains)  # read and checked once; the nodes get it from rig.json

@@ -93,14 +93,6 @@ def auto_latency_ticks(s: Mapping, cfg: FirmwareConfig, table, scenario) -> floa
                                      s.get("wait_states"))
 
 
-def gains(table, cfg: FirmwareConfig):
-    """What the back-end of ``cfg`` takes: the table in the config's format,
-    or the paper's gains (:func:`hil.design.paper.firmware_gains`)."""
-    from hil.design import paper
-
-    return paper.firmware_gains(table, cfg.fmt, cfg.period_s)
-
-
 def run_table(table, cfg: FirmwareConfig):
     """The table a run spec holds: the given one at the config's period, or
     the paper's quantized to the format (None for the float64 paper gains)."""
