@@ -16,6 +16,14 @@ defaults (docs/BUS.md):
   its server is started bound to 127.0.0.1 unless another address is named.
 * ``slcan``: a USB-CAN adapter of the CANable class on a serial port (pyserial).
 * ``virtual``: python-can's in-process bus (one process only; tests).
+
+A team adds its own (an adapter python-can does not know, a test bench's
+gateway) with :func:`register_transport` or through the entry-point group
+``flexarm_hil.transports`` (docs/REAL_MCU.md): the entry's name is the
+``--interface`` name, its object the opener, ``opener(spec, channel,
+**kwargs)`` returning a python-can bus, whose ``default_channel`` attribute
+(if any) is the channel where none is given and whose docstring's first line
+is its help.
 """
 
 from __future__ import annotations
@@ -47,9 +55,13 @@ class Transport:
     help: str = ""
 
 
-#: every transport ``--interface`` takes, by name (:func:`register_transport`): the one list the options'
-#: choices and help, the bus spec's check and :func:`open_bus` read
+#: every transport ``--interface`` takes, by name (:func:`register_transport`, and the entry points once
+#: :func:`transports` is asked): the one list the options' choices and help, the bus spec's check and
+#: :func:`open_bus` read
 TRANSPORTS: dict[str, Transport] = {}
+#: the entry-point group where other packages register transports (name = "module:opener")
+ENTRY_POINT_GROUP = "flexarm_hil.transports"
+_loaded_entry_points = False
 
 
 def register_transport(name: str, opener, default_channel: str = "", help: str = "") -> Transport:
@@ -60,9 +72,25 @@ def register_transport(name: str, opener, default_channel: str = "", help: str =
     return TRANSPORTS[name]
 
 
+def transports() -> dict[str, Transport]:
+    """Every registered transport, those of other packages' entry points
+    (:data:`ENTRY_POINT_GROUP`) included, by name."""
+    global _loaded_entry_points
+    if not _loaded_entry_points:
+        _loaded_entry_points = True
+        from bus.plugins import entry_points
+
+        for ep in entry_points(ENTRY_POINT_GROUP):
+            if ep.name not in TRANSPORTS:
+                opener = ep.load()
+                register_transport(ep.name, opener, getattr(opener, "default_channel", ""),
+                                   (opener.__doc__ or "").strip().split("\n")[0])
+    return TRANSPORTS
+
+
 def interfaces() -> tuple[str, ...]:
     """The names of the registered transports."""
-    return tuple(TRANSPORTS)
+    return tuple(transports())
 
 
 class TransportError(BusError, RuntimeError):
@@ -84,7 +112,7 @@ class BusSpec:
     port: int = DEFAULT_PORT
 
     def __post_init__(self):
-        if self.interface not in TRANSPORTS:
+        if self.interface not in TRANSPORTS and self.interface not in transports():
             raise TransportError(f"--interface: expected one of {', '.join(TRANSPORTS)}, got {self.interface!r}")
         if not 10_000 <= self.bitrate <= 1_000_000:
             raise TransportError(f"--bitrate: classic CAN runs 10 kbit/s to 1 Mbit/s, got {self.bitrate}")

@@ -84,9 +84,9 @@ def _load_entry_points() -> None:
     if _loaded_entry_points:
         return
     _loaded_entry_points = True
-    from importlib.metadata import entry_points
+    from bus.plugins import entry_points
 
-    for ep in entry_points(group=ENTRY_POINT_GROUP):
+    for ep in entry_points(ENTRY_POINT_GROUP):
         if ep.name not in REGISTRY:
             cls = ep.load()
             register(ep.name, cls, getattr(cls, "node_class", None), getattr(cls, "in_process", True),

@@ -22,6 +22,16 @@ def version() -> str:
         return "unknown (not installed)"
 
 
+class _Version(argparse.Action):
+    """``--version``: the version read when asked (reading the metadata costs every other command 20 ms)."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None):
+        super().__init__(option_strings, dest, nargs=0, default=default, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        parser.exit(message=f"flexarm-hil {version()}\n")
+
+
 class HelpFormatter(argparse.RawDescriptionHelpFormatter):
     """The command's text as written; each option's default shown from its
     value (as cantools' ``ArgumentDefaultsHelpFormatter``), never typed into
@@ -32,25 +42,30 @@ class HelpFormatter(argparse.RawDescriptionHelpFormatter):
         text = action.help or ""
         d = action.default
         if "%(default)" in text or not action.option_strings or d is None or d is False or d is argparse.SUPPRESS \
-                or (isinstance(d, (list, tuple)) and not d) or isinstance(action, argparse._VersionAction):
+                or (isinstance(d, (list, tuple)) and not d) or isinstance(action, (argparse._VersionAction, _Version)):
             return text
         shown = f"{d:g}" if isinstance(d, float) else str(d)
         return f"{text} (default: {shown.replace('%', '%%')})"
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The ``hil`` parser with every command's options; with ``only`` (a
+    command's name), that command's alone, the others listed by name and
+    help (what one ``hil COMMAND`` and ``hil --help`` need: the rest is not
+    built)."""
     ap = argparse.ArgumentParser(
         prog="hil",
         description="Hardware-in-the-loop emulation for the firmware of a 2-DOF flexible-joint arm.",
         epilog="Run 'hil COMMAND --help' for the options of a command. Exit codes: 0 ok, 1 failed, 2 bad input, "
                "3 a rig run that completed but is not a clean pass, 128 + N stopped by signal N.",
     )
-    ap.add_argument("--version", action="version", version=f"flexarm-hil {version()}")
+    ap.add_argument("--version", action=_Version, help="show the installed version and exit")
     sub = ap.add_subparsers(dest="command", metavar="COMMAND")
     for name, mod in discover():
         p = sub.add_parser(name, help=mod.HELP, description=mod.__doc__, formatter_class=HelpFormatter)
-        mod.add_arguments(p)
-        p.set_defaults(_run=mod.run)
+        if only is None or name == only:
+            mod.add_arguments(p)
+            p.set_defaults(_run=mod.run)
     _every_parser_formats(ap)
     return ap
 
@@ -113,7 +128,8 @@ def _exit_interrupted(code: int) -> None:
 
 
 def _main(argv: list[str] | None) -> int:
-    ap = build_parser()
+    words = sys.argv[1:] if argv is None else argv
+    ap = build_parser(only=next((w for w in words if not w.startswith("-")), ""))
     args = ap.parse_args(argv)
     if not getattr(args, "_run", None):
         ap.print_help()

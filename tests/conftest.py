@@ -41,3 +41,44 @@ def hil_run_argv() -> list[str]:
     import sys
 
     return [sys.executable, "-m", "hil", "run", "--port", str(free_port(udp=True))]
+
+
+#: a network namespace with loopback and one uplink (a veth pair, IPv6 off so that the kernel itself sends
+#: nothing), a default route through it: whatever a command sends off this host goes out on up0, and its
+#: bytes are counted there, for this command alone (the machine's other traffic is in other namespaces)
+_UPLINKED = r"""set -e
+sysctl -qw net.ipv6.conf.all.disable_ipv6=1 net.ipv6.conf.default.disable_ipv6=1
+ip link set lo up
+ip link add up0 type veth peer name up1
+ip addr add 10.77.0.1/24 dev up0
+ip link set up1 up
+ip link set up0 up
+ip route add default via 10.77.0.2
+tx() { awk -F'[: ]+' '$2 == "up0" {print $11}' /proc/net/dev; }
+before=$(tx)
+set +e
+"$@"
+rc=$?
+echo "off-host bytes: $(( $(tx) - before ))" >&2
+exit $rc
+"""
+
+
+def uplinked(argv: list[str]) -> list[str]:
+    """``argv`` in a network namespace of its own with an uplink (:data:`_UPLINKED`); its stderr's last line
+    says how many bytes it sent off the host (:func:`off_host_bytes`). Skips where no namespace can be made."""
+    import os
+    import shutil
+    import subprocess
+
+    netns = ["unshare", "--net"] if os.geteuid() == 0 else ["unshare", "--user", "--map-root-user", "--net"]
+    probe = subprocess.run([*netns, "sh", "-c", _UPLINKED, "sh", "true"], capture_output=True, text=True)
+    if probe.returncode != 0 or shutil.which("ip") is None:
+        pytest.skip(f"cannot make a network namespace with a veth uplink here: {probe.stderr.strip()[-200:]}")
+    return [*netns, "sh", "-c", _UPLINKED, "sh", *argv]
+
+
+def off_host_bytes(stderr: str) -> int:
+    """The bytes an :func:`uplinked` command sent off the host, from its stderr."""
+    line = [ln for ln in stderr.splitlines() if ln.startswith("off-host bytes: ")][-1]
+    return int(line.split(": ")[1])

@@ -291,21 +291,26 @@ def test_an_i_max_the_output_scale_cannot_hold_is_refused(backend):
     (["controller", "--interface", "remote", "--channel", "ws://127.0.0.1:9/", "--duration", "2"], "remote"),
     (["firmware", "run", "{table}", "--fault", "kill:node=plant,at_s=1"], "hil run"),
     (["firmware", "run", "{table}", "--fault", "drop:id=FA_CMD,p=0.1,p=0.2"], "twice"),
+    (["firmware", "run", "{table}", "--fault", "drop:"], "write 'drop' alone for the kind's defaults"),
+    (["design", "--g", "nan"], "argument --g"),
+    (["design", "--g", "inf"], "argument --g"),
+    (["design", "--g", "1e308"], "argument --g"),
 ])
 def test_values_that_cannot_be_meant_are_refused(tmp_path, argv, words):
     """A duration of 0, -1 or nan, an impossible priority or CPU, a zero
     bitrate, 1000 workers, an empty scheduler address, a bus that cannot be
-    opened here, a node fault in lock-step, a fault key given twice: each
-    refused at once (a bus within its connect timeout) with exit 2, the
-    option or the interface named, no traceback. Before: `--duration 0` ran
-    for ever, `-1` exited 0, `--bitrate 0` divided by zero, a bus that could
-    not open was a traceback with exit 1."""
+    opened here, a node fault in lock-step, a fault key given twice or a
+    colon with no keys, a gravity of nan, inf or 1e308: each refused before
+    any work (nothing on stdout; a bus within its connect timeout) with exit
+    2, the option or the interface named, no traceback. Before: `--duration
+    0` ran for ever, `-1` exited 0, `--bitrate 0` divided by zero, a bus that
+    could not open was a traceback with exit 1, `--g nan` named no option and
+    `drop:` ran as `drop`."""
     table = tmp_path / "t.h"
     G.write(TABLE, table)
-    t0 = time.time()
     r = subprocess.run([*HIL, *[a.format(table=table) for a in argv]], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and words in r.stderr and "Traceback" not in r.stderr, (r.returncode, r.stderr[-800:])
-    assert time.time() - t0 < 30
+    assert r.stdout == ""
 
 
 @pytest.mark.parametrize("kind", ["gains number", "scenario number", "huge range", "deep nesting", "dev zero",

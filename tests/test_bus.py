@@ -6,13 +6,14 @@ bounds; the bus load of the frame set; the loopback transport."""
 import pathlib
 import random
 import socket
+import subprocess
+import sys
 
 import can
 import numpy as np
 import pytest
 
 from bus import frames as F
-from conftest import free_port
 from bus import transports as T
 from firmware_model import cref
 
@@ -195,36 +196,39 @@ def test_tick_frames_carry_the_words():
 
 
 # -- transports -------------------------------------------------------------------------------------------
-def _tx_packets():
-    out = {}
-    with open("/proc/net/dev") as f:
-        for line in f.readlines()[2:]:
-            name, rest = line.split(":", 1)
-            out[name.strip()] = int(rest.split()[9])
-    return out
+_EXCHANGE = """
+import sys, can
+from bus import transports as T
+hop = int(sys.argv[1])
+if hop:  # python-can's own set-up, as anyone would open it: joins on every interface, sends with a TTL of hop
+    open_ = lambda: can.Bus(interface="udp_multicast", channel=T.DEFAULT_GROUP, port=43113, hop_limit=hop)
+else:  # the rig's
+    open_ = lambda: T.open_bus(T.BusSpec(port=43113))
+a, b = open_(), open_()
+got = 0
+for i in range(500):
+    a.send(can.Message(arbitration_id=0x10, data=bytes([i & 0xFF] * 8), is_extended_id=False))
+    m = b.recv(1.0)
+    got += m is not None and m.arbitration_id == 0x10 and m.data[0] == i & 0xFF
+a.shutdown(); b.shutdown()
+print(got)
+"""
 
 
-def test_udp_multicast_stays_on_this_host():
-    """Two buses on the default transport exchange 500 frames; no packet leaves
-    on any interface but lo (the join's membership reports included)."""
-    for attempt in range(2):  # a packet of the host's own on eth0 can fall in the window once
-        before = _tx_packets()
-        port = free_port(udp=True)
-        a, b = T.open_bus(T.BusSpec(port=port)), T.open_bus(T.BusSpec(port=port))
-        try:
-            for i in range(500):
-                a.send(can.Message(arbitration_id=0x10, data=bytes([i & 0xFF] * 8), is_extended_id=False))
-                m = b.recv(1.0)
-                assert m is not None and m.arbitration_id == 0x10 and m.data[0] == i & 0xFF
-        finally:
-            a.shutdown()
-            b.shutdown()
-        after = _tx_packets()
-        off_host = {k: after[k] - before.get(k, 0) for k in after if k != "lo" and after[k] != before.get(k, 0)}
-        if not off_host:
-            break
-    assert not off_host, f"packets left the host: {off_host}"
-    assert after["lo"] - before["lo"] >= 500
+@pytest.mark.parametrize("hop_limit, leaves", [(0, False), (1, True)], ids=["the-rig", "python-can-hop-1"])
+def test_udp_multicast_stays_on_this_host(hop_limit, leaves):
+    """Two buses on the default transport exchange 500 frames, in a network
+    namespace with an uplink of its own (tests/conftest.py: uplinked): not one
+    byte goes out on it, the join's membership reports included. The negative
+    control: python-can's own udp_multicast with a hop limit of 1, in the
+    same kind of namespace, puts its frames on the uplink."""
+    from conftest import off_host_bytes, uplinked
+
+    r = subprocess.run(uplinked([sys.executable, "-c", _EXCHANGE, str(hop_limit)]), capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0 and r.stdout.strip() == "500", (r.stdout, r.stderr[-1500:])
+    sent = off_host_bytes(r.stderr)
+    assert (sent >= 500 * 8) if leaves else (sent == 0), sent
 
 
 def test_a_host_without_the_multicast_group_is_told_the_other_transports():

@@ -167,6 +167,19 @@ class _Halving(backends.Backend):
         return int(c1) // 2, int(c2) // 2
 
 
+def _installed_package(tmp_path, name: str, code: str, entry_points: str) -> dict:
+    """A package ``name`` (its ``__init__`` is ``code``) with its distribution's metadata and entry points,
+    as pip installs one, in a folder of its own; returns the environment that puts it on the path."""
+    pkg = tmp_path / "site"
+    (pkg / name).mkdir(parents=True)
+    (pkg / name / "__init__.py").write_text(code)
+    dist = pkg / f"{name}-1.0.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {name}\nVersion: 1.0\n")
+    (dist / "entry_points.txt").write_text(entry_points)
+    return {**__import__("os").environ, "PYTHONPATH": str(pkg)}
+
+
 def test_a_back_end_registered_from_outside_runs_and_is_offered(tmp_path):
     """Registered in code, it runs through the same loop as the built-in ones; registered through the
     entry-point group in a package of its own, `hil run --help` and `hil controller --help` list it."""
@@ -195,16 +208,9 @@ def test_a_back_end_registered_from_outside_runs_and_is_offered(tmp_path):
     finally:
         backends.REGISTRY.pop("halving-test")
     # a package of its own, found through its entry point
-    pkg = tmp_path / "site"
-    (pkg / "myboard").mkdir(parents=True)
-    (pkg / "myboard" / "__init__.py").write_text(
-        "from firmware_model.backends import Backend\n"
-        "class MyBoard(Backend):\n    '''the team's own board adapter'''\n    in_process = False\n")
-    dist = pkg / "myboard-1.0.dist-info"
-    dist.mkdir()
-    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: myboard\nVersion: 1.0\n")
-    (dist / "entry_points.txt").write_text("[flexarm_hil.backends]\nmyboard = myboard:MyBoard\n")
-    env = {**__import__("os").environ, "PYTHONPATH": str(pkg)}
+    env = _installed_package(tmp_path, "myboard", "from firmware_model.backends import Backend\n"
+                             "class MyBoard(Backend):\n    '''the team's own board adapter'''\n    in_process = False\n",
+                             "[flexarm_hil.backends]\nmyboard = myboard:MyBoard\n")
     run_help = subprocess.run([sys.executable, "-m", "hil", "run", "--help"], capture_output=True, text=True,
                               env=env, timeout=60).stdout
     ctrl_help = subprocess.run([sys.executable, "-m", "hil", "controller", "--help"], capture_output=True, text=True,
@@ -214,6 +220,27 @@ def test_a_back_end_registered_from_outside_runs_and_is_offered(tmp_path):
     plain = subprocess.run([sys.executable, "-m", "hil", "run", "--help"], capture_output=True, text=True,
                            timeout=60).stdout
     assert "myboard" not in plain  # the negative control: without the package, no such back-end
+
+
+def test_a_transport_registered_from_outside_opens_and_is_offered(tmp_path):
+    """A package's opener in the entry-point group ``flexarm_hil.transports``:
+    a bus spec of its name opens through it on its default channel, the rig's
+    commands offer it with its help; without the package the name is refused."""
+    env = _installed_package(tmp_path, "mygw", "import can\n"
+                             "def open_gw(spec, channel, **kwargs):\n    '''the bench's own gateway'''\n"
+                             "    return can.Bus(interface='virtual', channel=channel)\n"
+                             "open_gw.default_channel = 'gw0'\n",
+                             "[flexarm_hil.transports]\nbench-gw = mygw:open_gw\n")
+    probe = ("from bus.transports import BusSpec, TransportError, open_bus\n"
+             "try:\n    b = open_bus(BusSpec('bench-gw'))\nexcept TransportError as e:\n    print('refused:', e)\n"
+             "else:\n    print(type(b).__name__, b.channel_info)\n    b.shutdown()\n")
+    opened = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, env=env, timeout=60)
+    assert opened.stdout.split() == ["VirtualBus", "Virtual", "bus", "channel", "gw0"], opened
+    cap_help = subprocess.run([sys.executable, "-m", "hil", "capture", "--help"], capture_output=True, text=True,
+                              env=env, timeout=60).stdout
+    assert "bench-gw: the bench's own gateway" in " ".join(cap_help.split()) and "gw0 for bench-gw" in cap_help
+    plain = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60)
+    assert plain.stdout.startswith("refused: --interface: expected one of") and "bench-gw" in plain.stdout, plain
 
 
 @pytest.mark.parametrize("command, latency, fmt", [("run", "0", "q31"), ("controller", "0", "q31"),

@@ -9,13 +9,12 @@ import json
 import os
 import pathlib
 import shutil
-import socket
 import subprocess
 import sys
 
 import can
 import pytest
-from conftest import free_port, hil_run_argv
+from conftest import free_port, hil_run_argv, off_host_bytes, uplinked
 
 from bus import capture as C
 from bus import frames as F
@@ -103,11 +102,6 @@ def test_capture_files_are_read_by_can_utils(tmp_path):
            [(m.arbitration_id, bytes(m.data)) for m in msgs]
 
 
-def _tx_off_host():
-    with open("/proc/net/dev") as f:
-        return sum(int(ln.split(":", 1)[1].split()[9]) for ln in f.readlines()[2:] if ln.split(":")[0].strip() != "lo")
-
-
 def _children_with(marker: str) -> list[int]:
     pids = []
     for d in pathlib.Path("/proc").iterdir():
@@ -137,8 +131,8 @@ def test_hil_run_three_processes_agree_with_lockstep(tmp_path):
     for name in names:
         (outside / name).write_text("keep me\n")
         (out / name).symlink_to(outside / name)
-    before = _tx_off_host()
-    r = subprocess.run([*hil_run_argv(), "--duration", "3", "--out", str(out), "--json"],
+    # in a network namespace with an uplink of its own: what the run sends off the host is counted there
+    r = subprocess.run(uplinked([*hil_run_argv(), "--duration", "3", "--out", str(out), "--json"]),
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr[-2000:]
     s = json.loads((out / "summary.json").read_text())
@@ -161,7 +155,7 @@ def test_hil_run_three_processes_agree_with_lockstep(tmp_path):
     assert idle["mode"] == "poll"
     assert [(k["cpu"], k["exit_code"]) for k in idle["keepers"]] == [(c, 0) for c in sorted(os.sched_getaffinity(0))]
     assert _children_with(str(out)) == []
-    assert _tx_off_host() - before == 0
+    assert off_host_bytes(r.stderr) == 0
     assert not any(p.name.startswith(".") for p in out.iterdir())  # no temporary files left
     for name in names:
         assert (outside / name).read_text() == "keep me\n", name
@@ -303,6 +297,34 @@ def test_sigterm_stops_the_rig_cleanly(tmp_path):
     assert 0 < s["ticks"] < 30000 and s["frames"][F.SYNC]["captured"] == s["ticks"]
     assert len(C.read(out / "capture.blf")) == s["frames_total"] > 0  # the BLF writer was closed properly
     assert _children_with(str(out)) == []
+
+
+def test_ctrl_c_after_the_summary_leaves_nothing_behind(tmp_path):
+    """Ctrl-C (SIGINT to the process group, as a terminal sends it) the
+    moment the summary is written, while capture.mf4 is still being made
+    from the BLF: exit 130, the summary kept, no capture.mf4 (it was not
+    finished) and nothing in $TMPDIR (the MF4 writer's temporary files once
+    stayed there)."""
+    import signal
+    import time
+
+    out = tmp_path / "run"
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    p = subprocess.Popen([*hil_run_argv(), "--duration", "3", "--out", str(out), "--no-lockstep"],
+                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                         env={**os.environ, "TMPDIR": str(tmp)}, start_new_session=True)
+    end = time.time() + 120
+    while not (out / "summary.txt").exists():
+        assert time.time() < end and p.poll() is None, "no summary"
+        time.sleep(0.002)
+    os.killpg(p.pid, signal.SIGINT)
+    _, stderr = p.communicate(timeout=60)
+    assert p.returncode == 130 and "Traceback" not in stderr, (p.returncode, stderr[-2000:])
+    assert json.loads((out / "summary.json").read_text())["ticks"] == 3000
+    assert not (out / "capture.mf4").exists()  # the interrupt came while it was made: what this test is about
+    assert not any(n.startswith(".") for n in os.listdir(out))
+    assert list(tmp.iterdir()) == []
 
 
 def test_no_node_outlives_a_killed_supervisor(tmp_path):
@@ -563,8 +585,10 @@ def test_a_restarted_transport_server_is_survived(tmp_path):
     # run for the lost heartbeat first: its sends went into the socket's buffer until then (with two busy processes
     # beside it, 3 of 3 runs: the plant stopped 0.37 s after the restart having seen no failed send)
     assert ctrl["transport"]["outages"] >= 1 and ctrl["transport"]["frames_dropped"] >= 1, ctrl["transport"]
+    said = {k: plant.get(k) for k in ("ticks", "stopped", "diverged_at_s", "transport", "command_timeouts")}
+    said["stderr"] = (out / "plant.stderr").read_text()[-1500:]
     if plant["transport"]["outages"] == 0:
-        assert "heartbeat lost" in s["reason"] and plant["ticks"] < 2000, (plant, s["reason"])
+        assert "heartbeat lost" in s["reason"] and plant["ticks"] < 2000, (said, s["reason"])
     else:
         assert plant["transport"]["frames_dropped"] >= 1, plant["transport"]
     assert s["exit_codes"]["controller"] == 0 and s["exit_codes"]["capture"] == 0, s["exit_codes"]

@@ -107,7 +107,9 @@ def test_rig_over_vcan_beside_candump_a_joining_capture_and_foreign_traffic(tmp_
         candump.wait(timeout=30)
     assert rig.returncode in (0, 1, 3), stderr[-2000:]
     s = json.loads((out / "summary.json").read_text())
-    assert s["completed"] or s["reason"], s
+    # the exit code is the summary's verdict; a run that did not complete says why, one that did has no reason
+    assert rig.returncode == s["verdict"]["exit_code"], (rig.returncode, s["verdict"])
+    assert s["completed"] == (rig.returncode in (0, 3)) and bool(s["reason"]) != s["completed"], s
     # frames flowed (with two busy processes beside the guest the loop, that late, diverged after 1.3 s once: the
     # summary says so, and the frames are checked all the same)
     assert s["frames"][F.SYNC]["captured"] >= 20, (s["reason"], s["frames"])

@@ -439,9 +439,26 @@ def test_pytest_plugin_collects_cases_and_fixtures(tmp_path):
     code = code[:code.index("```")]
     assert '"tolerance_ms": 0.5' in code  # the rig's timing on a shared host is not what this checks: 50 ms
     (tmp_path / "test_doc.py").write_text(code.replace('"tolerance_ms": 0.5', '"tolerance_ms": 50'))
-    r = subprocess.run([*base, "-q", "--hil-rig-args", f"--port {free_port(udp=True)}", str(tmp_path / "test_doc.py")],
-                       capture_output=True, text=True, cwd=tmp_path, timeout=600)
-    assert r.returncode == 0 and "3 passed" in r.stdout, r.stdout[-3000:]
+    inner = tmp_path / "inner"
+    r = subprocess.run([*base, "-q", "--basetemp", str(inner), "--hil-rig-args", f"--port {free_port(udp=True)}",
+                        str(tmp_path / "test_doc.py")], capture_output=True, text=True, cwd=tmp_path, timeout=600)
+    assert r.returncode == 0 and "3 passed" in r.stdout, r.stdout[-3000:] + _rig_folders_said(inner)
+
+
+def _rig_folders_said(root: pathlib.Path) -> str:
+    """What the rig runs under ``root`` say of themselves (a failure's evidence: the summary's first lines and
+    the FA_SYNC intervals of the capture, by python-can's reader)."""
+    import can
+
+    said = []
+    for summary in sorted(root.rglob("summary.txt")):
+        said.append(f"\n{summary.parent}:\n" + "\n".join(summary.read_text().splitlines()[:12]))
+        log = summary.parent / "capture.log"
+        if log.exists():
+            ends = [m.timestamp for m in can.CanutilsLogReader(str(log)) if m.arbitration_id == 0x28]
+            gaps = sorted(((b - a, i) for i, (a, b) in enumerate(zip(ends, ends[1:]))), reverse=True)[:3]
+            said.append(f"FA_SYNC: {len(ends)} frames, the widest gaps (s, after frame #): {gaps}")
+    return "\n".join(said)
 
 
 # -- the rig ---------------------------------------------------------------------------------------------------

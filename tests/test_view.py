@@ -5,8 +5,10 @@ own with the server: nothing it does can leave the machine) on a live rig
 and on a recording, read from the DOM."""
 
 import csv
+import json
 import math
 import os
+import pathlib
 import shutil
 import subprocess
 import sys
@@ -20,6 +22,7 @@ from hil.cli import main
 from hil.view.model import Model, buckets
 
 C = F.Contract()
+ROOT = pathlib.Path(__file__).resolve().parent.parent
 
 
 def test_min_max_buckets_keep_a_spike_and_equal_a_brute_force():
@@ -166,10 +169,42 @@ def test_a_live_rig_in_the_browser(tmp_path):
     assert "live view at http://127.0.0.1:8770/" in report
     assert second > first > 0 and final >= second
     assert rate >= 10, rate  # about the 30 a second it serves, on a busy 2-core machine
-    # the supervisor pauses it about 2 s after the plant started (it polls), the plant times out a few ticks on
-    assert 1.8 <= fault_t - t_tick0 <= 2.5 and "zero" in fault_text, (fault_t, t_tick0, fault_text)
+    # the oracle: the capture as python-can's reader gives it, decoded by cantools; the run's own record of when
+    # the supervisor paused the controller (from the plant's first tick)
+    ts0, ts_zero = _first_sync_and_first_zero_output(out / "capture.log")
+    paused = json.loads((out / "summary.json").read_text())["faults"]["nodes"]
+    assert len(paused) == 1 and paused[0]["result"].startswith("SIGSTOP"), paused
+    done_s = paused[0]["done_at_s"]
+    assert 2.0 <= done_s <= 2.2, paused  # the supervisor polls every 10 ms, a busy host may hold it a little
+    # the plant's command timeout after the pause began and before it ended (150 ms, 5 ms of timeout)
+    assert done_s <= ts_zero - ts0 <= done_s + 0.15 + 0.05, (ts_zero - ts0, done_s)
+    # the page's first fault is that moment, on the view's own socket (a few ms from the capture's)
+    assert fault_t - t_tick0 == pytest.approx(ts_zero - ts0, abs=0.005) and "zero" in fault_text, \
+        (fault_t, t_tick0, ts_zero, ts0, fault_text)
     assert plots == 6 and errors == []
     assert all(u.startswith("http://127.0.0.1:8770/") for u in asked), asked
+
+
+def _first_sync_and_first_zero_output(log):
+    """The first FA_SYNC's time and that of the first FA_SYNC that says the
+    drivers output zero (cmd_age 255) after a command arrived, from a
+    capture, by python-can's reader and cantools."""
+    import can
+    import cantools
+
+    db = cantools.database.load_file(str(ROOT / "bus" / "flexarm.dbc"))
+    sync = db.get_message_by_name("FA_SYNC")
+    t0, commanded = None, False
+    for m in can.CanutilsLogReader(str(log)):
+        if m.arbitration_id != sync.frame_id:
+            continue
+        t0 = m.timestamp if t0 is None else t0
+        age = sync.decode(bytes(m.data))["cmd_age"]
+        if age != 255:
+            commanded = True
+        elif commanded:
+            return t0, m.timestamp
+    raise AssertionError(f"{log}: no FA_SYNC with the drivers at zero after a command")
 
 
 def test_a_recording_in_the_browser(tmp_path):
@@ -214,7 +249,6 @@ def test_a_recording_in_the_browser(tmp_path):
 def test_killing_the_view_never_disturbs_the_run(tmp_path):
     """hil run --view, and the view process SIGKILLed 2 s in: the run goes on
     to its end and passes; the view's end is not a node's death."""
-    import json
     import signal
 
     out = tmp_path / "run"

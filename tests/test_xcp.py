@@ -5,6 +5,7 @@ the rig's udp_multicast, the switch across a tick, the A2L read back by
 pya2ldb, the DAQ recording read back by asammdf."""
 
 import json
+import math
 import random
 import struct
 import subprocess
@@ -16,6 +17,8 @@ import zlib
 import can
 import numpy as np
 import pytest
+
+from conftest import free_port
 
 from bus import frames as F
 from firmware_model import gains as G
@@ -274,8 +277,8 @@ def test_pyxcp_flashes_and_records_over_the_virtual_bus(kind, tmp_path):
             assert info["segment"] == {"address": X.CAL_ADDR, "size": 104, "format": "q31", "shift": 10,
                                        "period_us": 1000, "pages": 3}
             assert info["ecu_page"] == 0 and info["ecu_page_crc32"] == table("q31").crc32
+            s.set_page(0, ecu=False)  # selecting the reference page is allowed; writing into it is not
             with pytest.raises(XcpMasterError, match="ERR_WRITE_PROTECTED"):
-                s.set_page(0, ecu=False)
                 s.write(X.CAL_ADDR, b"\0")
             r = s.flash(table("q31", 1.2))
             assert r["switched"] and r["page"] == 1 and r["crc32"] == table("q31", 1.2).crc32
@@ -290,9 +293,12 @@ def test_pyxcp_flashes_and_records_over_the_virtual_bus(kind, tmp_path):
     assert names == ["fw_tick", "code1", "code2", "mode", "state8"] and len(rows) > 50
     ticks = [r[0] for r in rows]
     assert ticks == sorted(set(ticks))
+    matched = 0
     for r in rows:  # what DAQ sampled after a tick is the command that tick sent
         if r[0] in slave.commands:
             assert (r[1], r[2]) == slave.commands[r[0]]
+            matched += 1
+    assert matched >= 0.9 * len(rows), (matched, len(rows))  # the check above was reached for nearly every row
     out = tmp_path / "rec.mf4"
     write_recording(out, names, rows, 0.001)
     with MDF(out) as mdf:
@@ -388,6 +394,49 @@ def test_the_a2l_reads_back_in_pya2ldb(tmp_path):
     assert lsb.coeffs_linear.a == pytest.approx(2.0 ** (G.read(tmp_path / "g.bin").shift - 15))
 
 
+#: the raw range of each A2L data type (ASAM MCD-2 MC)
+A2L_RAW = {"UBYTE": (0, 255), "SBYTE": (-128, 127), "UWORD": (0, 65535), "SWORD": (-32768, 32767),
+           "ULONG": (0, 2 ** 32 - 1), "SLONG": (-2 ** 31, 2 ** 31 - 1)}
+
+
+@pytest.mark.parametrize("fmt", ["q31", "q15", "float32"])
+def test_every_a2l_passes_pya2ls_validator_and_states_physical_limits(tmp_path, fmt):
+    """The A2L of each format, read back by pya2ldb: its own validator finds
+    nothing, and every MEASUREMENT's limits are physical values (the
+    standard's definition): for a LINEAR conversion, inside the raw type's
+    range converted, for none the raw range itself; a float's limits are
+    finite. (The q31 and q15 A2Ls once gave the raw word's range as the
+    limits of state0..state9, 2^23 times their physical span.)"""
+    import pya2l
+    import pya2l.model as m
+    from pya2l.api.validate import Validator
+
+    assert main(["gains", "export", "--format", fmt, "--out", str(tmp_path / "g.bin")]) == 0
+    assert main(["xcp", "a2l", str(tmp_path / "g.bin"), "--out", str(tmp_path / "f.a2l")]) == 0
+    db = pya2l.import_a2l(str(tmp_path / "f.a2l"), in_memory=True, remove_existing=True)
+    assert Validator(db)() == ()
+    compu = {c.name: c for c in db.query(m.CompuMethod).all()}
+    checked = linear = 0
+    for x in db.query(m.Measurement).all():
+        lo, hi = x.lowerLimit, x.upperLimit
+        assert lo < hi, x.name
+        if x.datatype.startswith("FLOAT"):
+            assert math.isfinite(lo) and math.isfinite(hi), x.name
+        else:
+            raw_lo, raw_hi = A2L_RAW[x.datatype]
+            c = compu.get(x.conversion)
+            if c is not None and c.conversionType == "LINEAR":
+                a, b = c.coeffs_linear.a, c.coeffs_linear.b
+                phys = sorted((a * raw_lo + b, a * raw_hi + b))
+                assert phys[0] - 1e-9 <= lo and hi <= phys[1] + 1e-9, (x.name, lo, hi, phys)
+                assert hi - lo >= 0.5 * (phys[1] - phys[0]), (x.name, lo, hi, phys)  # not a span of raw words
+                linear += 1
+            else:
+                assert raw_lo <= lo and hi <= raw_hi, (x.name, lo, hi)
+        checked += 1
+    assert checked == len(X.MEAS_FIELDS) and linear == (10 if fmt != "float32" else 0)
+
+
 def test_the_a2l_takes_its_addresses_from_the_cortex_m4_image(tmp_path, capsys):
     """fa_xcp_layout, found by its ELF symbol and read from the image's flash,
     is the map firmware_model/xcp.py serves, and so is the host library's; the
@@ -440,14 +489,16 @@ def test_cli_errors(tmp_path, capsys):
 
 
 def test_flash_into_the_running_rig(tmp_path):
-    """hil run over udp_multicast, and 3 s in `hil gains flash` from another
-    process: the loop switches at a tick boundary with no fault and no lost
-    tick, the capture holds the XCP frames, the summary says where."""
+    """hil run over udp_multicast, and once it sends `hil gains flash` from
+    another process: the loop switches at a tick boundary with no fault and
+    no lost tick, the capture holds the XCP frames, the summary says where.
+    The run is long enough for the flash tool's start on a busy host (its
+    imports take seconds there); the switch tick says it came in the run."""
     g = tmp_path / "new.bin"
     G.write(table("q31", 1.1), g)
-    port = 43000 + random.randrange(1000)
+    port = free_port(udp=True)
     out = tmp_path / "run"
-    rig = subprocess.Popen([sys.executable, "-m", "hil", "run", "--duration", "6", "--out", str(out), "--port",
+    rig = subprocess.Popen([sys.executable, "-m", "hil", "run", "--duration", "15", "--out", str(out), "--port",
                             str(port)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         deadline = time.monotonic() + 60
@@ -470,7 +521,13 @@ def test_flash_into_the_running_rig(tmp_path):
     assert ctl["safe_entries"] == 0 and ctl["joint_faults"] == 0 and ctl["missed_ticks"] == 0
     assert f"calibration: the loop ran page 1 from tick {r['switch_tick']} on" in (out / "summary.txt").read_text()
     ids = [int(line.split()[2].split("#")[0], 16) for line in (out / "capture.log").read_text().splitlines()]
-    assert ids.count(X.RX_ID) >= r["commands"] and ids.count(X.TX_ID) >= r["commands"]
+    # every command of the session (the flash's among them) and an answer to each on the bus: none lost
+    n_cmd, n_res = ids.count(X.RX_ID), ids.count(X.TX_ID)
+    assert n_cmd == n_res >= r["commands"] > 2 * 104 // 6, (n_cmd, n_res, r["commands"])
     assert summary["frames_xcp"] == {"XCP_CMD": ids.count(X.RX_ID), "XCP_RES": ids.count(X.TX_ID)}
     assert summary["frames_foreign"] == {}
-    assert "PASS" in report.splitlines()[0] or "NOT A CLEAN PASS" in report.splitlines()[0]
+    assert 0 < r["switch_tick"] < summary["ticks"] and summary["completed"], (r["switch_tick"], summary["ticks"])
+    # the run's verdict: a clean pass, or (this host's timing) not a clean one; its exit code says which
+    first = report.splitlines()[0]
+    assert (rig.returncode, "NOT A CLEAN PASS" in first or "PASS" not in first) in ((0, False), (3, True)), \
+        (rig.returncode, first)

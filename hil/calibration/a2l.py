@@ -65,8 +65,13 @@ def a2l_text(table: G.GainTable, xcp_ids: tuple[int, int] = (X.RX_ID, X.TX_ID), 
         "      ALIGNMENT_WORD 1",
         "      ALIGNMENT_LONG 1",
         "      ALIGNMENT_FLOAT32_IEEE 1",
+        "      ALIGNMENT_FLOAT64_IEEE 1",
+        "      ALIGNMENT_INT64 1",
         "    /end MOD_COMMON",
         '    /begin MOD_PAR "flexarm controller"',
+        # the identifier an MC tool checks in the ECU's memory: the gain table's magic, at its start
+        f'      ADDR_EPK 0x{X.CAL_ADDR:08X}',
+        f'      EPK "{G.MAGIC.decode()}"',
         f'      /begin MEMORY_SEGMENT gain_table "segment 0: the gain table as flashed (.bin layout); pages 0 '
         f'(reference, read-only), 1, 2" DATA FLASH INTERN 0x{X.CAL_ADDR:08X} {size} -1 -1 -1 -1 -1',
         "      /end MEMORY_SEGMENT",
@@ -108,7 +113,9 @@ def a2l_text(table: G.GainTable, xcp_ids: tuple[int, int] = (X.RX_ID, X.TX_ID), 
             k = int(name[5:])
             what = f"{STATE_NAMES[k]} ({STATE_UNITS[k]}) of the last tick"
             if fixed:
-                dtype, lo_m, hi_m, compu = "SLONG", -2147483648, 2147483647, "CM_state_q31"
+                # the limits are physical values (ASAM MCD-2 MC): the raw word's range after CM_state_q31
+                scale = 2.0 ** (state_full_scale_log2 - 31)
+                dtype, lo_m, hi_m, compu = "SLONG", -2147483648 * scale, 2147483647 * scale, "CM_state_q31"
             else:
                 dtype, lo_m, hi_m = "FLOAT32_IEEE", -3.4e38, 3.4e38
         elif name == "mode":

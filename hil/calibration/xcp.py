@@ -111,8 +111,10 @@ class Session:
     def __init__(self, master, policy):
         self.m = master
         self.policy = policy
+        self.sent = 0  # the commands this session sent (each answered, or the session raised)
 
     def _do(self, what: str, fn, *args):
+        self.sent += 1
         try:
             return fn(*args)
         except Exception as e:
@@ -202,6 +204,7 @@ class Session:
         from firmware_model import gains as G
 
         blob = G.to_binary(table)
+        sent_before = self.sent
         seg = self.segment()
         if seg.size != len(blob) or seg.fmt != table.fmt or seg.period_us != table.period_us:
             raise XcpMasterError(f"the controller runs {seg.fmt} tables of {seg.period_us} us ({seg.size} bytes); "
@@ -211,7 +214,7 @@ class Session:
         self.set_page(spare, ecu=False)
         if self.page(False) != spare:
             raise XcpMasterError(f"SET_CAL_PAGE XCP {spare}: GET_CAL_PAGE says page {self.page(False)}")
-        sent = self.write(seg.address, blob)
+        self.write(seg.address, blob)
         if progress:
             progress("written")
         crc = self.checksum(seg.address, len(blob) - 4)
@@ -230,7 +233,7 @@ class Session:
             time.sleep(0.01)
             meas = self.measure()
         done = meas["ecu_page"] == spare
-        return {"page": spare, "previous_page": ecu, "crc32": crc, "bytes": len(blob), "commands": sent + 8,
+        return {"page": spare, "previous_page": ecu, "crc32": crc, "bytes": len(blob), "commands": self.sent - sent_before,
                 "switched": done, "switch_tick": meas["switch_tick"] if done else None,
                 "fw_tick_before": before["fw_tick"]}
 

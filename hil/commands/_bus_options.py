@@ -9,16 +9,17 @@ from hil.commands import _values
 
 
 def add(p: argparse.ArgumentParser) -> None:
-    from bus.transports import DEFAULT_BITRATE, DEFAULT_PORT, TRANSPORTS
+    from bus.transports import DEFAULT_BITRATE, DEFAULT_PORT, transports
 
     b = p.add_argument_group("bus (python-can)")
-    b.add_argument("--interface", choices=tuple(TRANSPORTS), default=None,
-                   help="python-can interface: " + "; ".join(f"{t.name}: {t.help}" for t in TRANSPORTS.values())
+    known = transports()
+    b.add_argument("--interface", choices=tuple(known), default=None,
+                   help="python-can interface: " + "; ".join(f"{t.name}: {t.help}" for t in known.values())
                         + " (default: socketcan where vcan0 exists, else udp_multicast on this host)")
     b.add_argument("--channel", help="the interface's channel: vcan0 / can0 (socketcan), a multicast group "
                                      "(udp_multicast), a serial port (slcan), a websocket address (remote) "
                                      "(default: " + ", ".join(f"{t.default_channel} for {t.name}" for t in
-                                                              TRANSPORTS.values() if t.default_channel) + ")")
+                                                              known.values() if t.default_channel) + ")")
     b.add_argument("--bitrate", type=_values.number(10_000, 1_000_000, "bit/s", whole=True), default=DEFAULT_BITRATE,
                    metavar="BIT_S",
                    help="bus bitrate in bit/s, for adapters and the load figures")

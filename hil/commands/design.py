@@ -23,6 +23,8 @@ import math
 import pathlib
 import tomllib
 
+from hil.commands import _values
+
 HELP = "linearise, design LQR/LQR-KI, print gains, poles and margins"
 #: the libraries it loads, imported by hil.cli with the signals held
 IMPORTS = ("numpy", "control")  # python-control: the design and its margins
@@ -35,7 +37,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     src.add_argument("--q", metavar="Q", help="Q: file or comma-separated diagonal (10 values; 8 with --lqr-only)")
     p.add_argument("--r", metavar="R", help="R: file or comma-separated diagonal (default 0.01,0.05)")
     p.add_argument("--lqr-only", action="store_true", help="design plain LQR on the 8-state model (no integral)")
-    p.add_argument("--g", type=float, default=9.81, metavar="M_S2", help="gravity for the linearisation, m/s^2")
+    p.add_argument("--g", type=_values.number(0.0, 100.0, "m/s^2"), default=9.81, metavar="M_S2",
+                   help="gravity for the linearisation, m/s^2 (0: a horizontal arm)")
     p.add_argument("--margins", action="store_true", help="also print Table 1 (open-loop margins, 5 points)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.add_argument("--out", metavar="FILE", help="write the gains as JSON (atomically)")

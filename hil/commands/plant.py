@@ -50,7 +50,7 @@ def run(args) -> int:
     from hil.engine import scenario as S
     from hil.errors import InputError
     from hil.rig import plant
-    from hil.rig.process import Stop, on_ready, set_realtime
+    from hil.rig.process import Stop, on_first_tick, on_ready, set_realtime
 
     if args.spec:  # started by hil run: the run as it built it, once
         from hil.rig import runfile
@@ -70,7 +70,7 @@ def run(args) -> int:
     stop = Stop().install()
     try:
         rep = plant.run_node(sc, config, bus, n, args.out, fmi, args.wait, stop=stop, on_ready=on_ready(args, stop),
-                             scheduling=sched, faults=plan)
+                             scheduling=sched, faults=plan, on_start=on_first_tick(args))
     except plant.RigError as e:
         print(f"hil plant: {e}", file=sys.stderr)
         if stop.requested and isinstance(stop.signal, int):  # stopped before its first tick: 130 / 143

@@ -211,19 +211,28 @@ def _mf4_beside(out: pathlib.Path):
     longest part of `make run`); ``join()`` waits for it and says why where it failed. It and its part file go
     with this process on any exit."""
     import atexit
+    import os
+    import shutil
     import subprocess
+    import tempfile
 
     part = out / ".capture.mf4.part"
     atexit.register(lambda: part.unlink(missing_ok=True))
     blf = out / "capture.blf"
+    # its temporary files (asammdf's) in a folder of its own, removed here: a writer stopped by Ctrl-C or killed
+    # cannot remove them itself
+    scratch = tempfile.mkdtemp(prefix="flexarm-mf4-")
+    atexit.register(lambda: shutil.rmtree(scratch, ignore_errors=True))
 
     class Writer:
         proc = None if not blf.exists() else subprocess.Popen(
             [sys.executable, "-c", "import sys; from bus.capture import write_mf4; write_mf4(sys.argv[1], sys.argv[2])",
-             str(blf), str(out / "capture.mf4")], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+             str(blf), str(out / "capture.mf4")], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+            env={**os.environ, "TMPDIR": scratch})
 
         def join(self):
             if self.proc is None:
+                shutil.rmtree(scratch, ignore_errors=True)
                 return
             try:
                 _, err = self.proc.communicate()
@@ -232,6 +241,8 @@ def _mf4_beside(out: pathlib.Path):
                 self.proc.wait()
                 part.unlink(missing_ok=True)
                 raise
+            finally:
+                shutil.rmtree(scratch, ignore_errors=True)
             if self.proc.returncode:
                 why = (err.strip().splitlines() or [f"exit {self.proc.returncode}"])[-1]
                 print(f"hil run: capture.mf4 not written: {why}", file=sys.stderr)

@@ -204,8 +204,12 @@ def make(kind: str, values: dict, where: str = "fault") -> Fault:
 
 
 def parse(text: str) -> Fault:
-    """``KIND`` or ``KIND:key=value,key=value`` (the ``--fault`` syntax)."""
-    kind, _, rest = text.strip().partition(":")
+    """``KIND`` (the kind's defaults) or ``KIND:key=value,key=value`` (the
+    ``--fault`` syntax); a colon with no keys after it is refused."""
+    kind, colon, rest = text.strip().partition(":")
+    if colon and not rest.strip(" ,"):
+        raise FaultError(f"fault {text!r}: no key=value after the ':' (write {kind.strip()!r} alone for the "
+                         f"kind's defaults)")
     values = {}
     for item in filter(None, (s.strip() for s in rest.split(","))):
         key, eq, value = item.partition("=")

@@ -199,13 +199,14 @@ class BusLink(Link):
 # -- the node's run ---------------------------------------------------------------------------------------
 def run_node(scenario, config, bus_spec, n_ticks: int, out_dir, fmi_version: int = 3, wait_s: float = 10.0,
              command_timeout_ticks: int | None = None, stop=None, on_ready=None, scheduling: str = "",
-             faults=None) -> dict:
+             faults=None, on_start=None) -> dict:
     """Open the bus and the FMU, wait for the controller's heartbeat, run
     ``n_ticks`` real-time ticks; write ``plant.json`` and ``ticks.csv`` into
     ``out_dir`` (also when stopped early) and return the plant's report.
     ``faults`` (a :class:`hil.engine.faults.FaultPlan`, default the scenario's): its
     frame faults on the frames this node sends, its sensor and driver faults
-    on the board."""
+    on the board. ``on_start`` is called with the first tick's time
+    (time.time(), s) before it."""
     import pathlib
 
     from bus.transports import open_bus
@@ -254,6 +255,8 @@ def run_node(scenario, config, bus_spec, n_ticks: int, out_dir, fmi_version: int
             try:
                 with collector_paused():
                     clock.start_s = time.time() + 0.02
+                    if on_start:
+                        on_start(clock.start_s)
                     r = loop.run(plant, scenario, sense, link, params, period_s=config.period_s,
                                  n_steps=n_ticks, pace=clock, observe=log,
                                  readback=driver.read_back if config.io.current_sense else None)

@@ -47,6 +47,9 @@ class Stop:
 
 READY = "READY"
 GO = "GO"
+#: what the plant prints on stdout when supervised, with its first tick's time (time.time(), s): the supervisor
+#: times the node faults (kill, pause) from it, not from GO (the plant waits for the controller's heartbeat first)
+FIRST_TICK = "FIRST-TICK"
 #: what a node says of its stop when stdin ended: the supervisor closed it or is gone
 SUPERVISOR_GONE = "the supervisor closed stdin or is gone"
 
@@ -95,6 +98,14 @@ def _remove_scratch() -> None:
             os.rmdir(folder)
         except OSError:  # not empty yet (another node still runs), or already gone
             pass
+
+
+def on_first_tick(args):
+    """What the plant calls with its first tick's time: ``--supervised``, print :data:`FIRST_TICK` and the time
+    for the supervisor; else nothing (None)."""
+    if args.supervised:
+        return lambda start_s: print(f"{FIRST_TICK} {start_s!r}", flush=True)
+    return None
 
 
 def on_ready(args, stop, wait_for_go: bool = True):

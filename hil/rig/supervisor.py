@@ -70,6 +70,7 @@ class Child:
     supervised: bool = False  # --supervised: it waits for GO on stdin, and stops when stdin ends
     env: dict | None = None
     grace_s: float = STOP_GRACE_S  # from SIGTERM to SIGKILL
+    first_tick_s: float | None = None  # the plant's first tick (time.time()), as it printed it (FIRST_TICK)
 
     def start(self, log_dir: pathlib.Path) -> None:
         self.proc = subprocess.Popen(self.argv, stdin=subprocess.PIPE if self.supervised else subprocess.DEVNULL,
@@ -80,9 +81,14 @@ class Child:
                          daemon=True).start()
 
     def _read_stdout(self) -> None:
+        from hil.rig.process import FIRST_TICK
+
         for line in self.proc.stdout:
             if line.strip() == "READY":
                 self.ready.set()
+            elif line.startswith(FIRST_TICK + " "):
+                with contextlib.suppress(ValueError):
+                    self.first_tick_s = float(line.split()[1])
             elif len(self.stdout) < 100:
                 self.stdout.append(line.rstrip())
 
@@ -227,12 +233,14 @@ def run_rig(out: pathlib.Path, plant_args: list[str], controller_args: list[str]
         rss = {c.name: {"start_kb": _rss_kb(c.proc.pid), "end_kb": None} for c in nodes}
         next_rss = time.time() + 1.0
         plant = by["plant"]
-        t0, end = time.time(), time.time() + duration_s + 30.0
+        t_go, end = time.time(), time.time() + duration_s + 30.0
         todo = sorted(((f.at_s, i, f) for i, f in enumerate(node_faults)), key=lambda e: e[:2])
         resume: list = []  # (time, child) to SIGCONT
         while plant.alive and time.time() < end:
-            now = time.time() - t0
-            while todo and todo[0][0] <= now:
+            # the run's time: from the plant's first tick (it waits for the controller's heartbeat after GO)
+            t0 = plant.first_tick_s
+            now = time.time() - (t0 if t0 is not None else t_go)
+            while t0 is not None and todo and todo[0][0] <= now:
                 _, _, f = todo.pop(0)
                 done.append(_do_fault(f, by, now, resume, out))
             for when, c in list(resume):
@@ -246,7 +254,7 @@ def run_rig(out: pathlib.Path, plant_args: list[str], controller_args: list[str]
                 break
             for c in children:
                 if c is not plant and c not in bystanders and not c.alive:
-                    reason = f"{c.name} died (status {c.proc.returncode}) {time.time() - t0:.2f} s into the run" \
+                    reason = f"{c.name} died (status {c.proc.returncode}) {now:.2f} s into the run" \
                              + c.said()
                     break
             if reason:
@@ -259,7 +267,7 @@ def run_rig(out: pathlib.Path, plant_args: list[str], controller_args: list[str]
                         rss[c.name]["end_kb"] = kb
                 next_rss = time.time() + 1.0
             if progress:
-                progress(min(1.0, (time.time() - t0) / max(duration_s, 1e-9)))
+                progress(min(1.0, max(0.0, now) / max(duration_s, 1e-9)))
             time.sleep(0.01 if todo or resume else 0.05)
         if plant.alive:
             reason = reason or "the plant did not finish in time"
