@@ -299,6 +299,43 @@ def test_sigterm_stops_the_rig_cleanly(tmp_path):
     assert _children_with(str(out)) == []
 
 
+def test_a_write_the_kernel_holds_up_never_holds_up_a_tick(tmp_path):
+    """The plant's tick log into a pipe nobody reads yet (a write that blocks,
+    as one throttled on a busy disk does for seconds): 2000 ticks of rows,
+    more than the pipe holds, are logged and flushed without the tick loop
+    waiting; once read, the pipe holds every row in order."""
+    import threading
+    import types
+
+    import numpy as np
+
+    from hil.rig.plant import RealTimeClock, TickLog
+
+    clock = RealTimeClock(0.001, 2000)
+    link = types.SimpleNamespace(command_age=np.zeros(2000, dtype=int))
+    log = TickLog(tmp_path / "ticks.csv", clock, link, 100)
+    r, w = os.pipe()
+    log.file.close()
+    log.file = os.fdopen(w, "w")
+    ticked = threading.Event()
+
+    def loop():
+        for k in range(2000):
+            log(k, np.zeros(8), (0.0, 0.0))  # with the write in the loop, this blocked at the 64 kB the pipe holds
+        ticked.set()
+
+    threading.Thread(target=loop, daemon=True).start()
+    done = ticked.wait(60)  # a guard against a deadlock, not a time limit: the loop finishes or blocks for ever
+    got = []
+    reader = threading.Thread(target=lambda: got.append(os.fdopen(r).read()))
+    reader.start()  # only now is the pipe read
+    assert done, "the tick loop waited for the write"
+    log.close()
+    reader.join(30)
+    rows = got[0].splitlines()
+    assert len(got[0]) > 65536 and [int(x.split(",")[0]) for x in rows] == list(range(2000))
+
+
 def test_ctrl_c_after_the_summary_leaves_nothing_behind(tmp_path):
     """Ctrl-C (SIGINT to the process group, as a terminal sends it) the
     moment the summary is written, while capture.mf4 is still being made

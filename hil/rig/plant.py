@@ -333,19 +333,33 @@ def stalls(clock: RealTimeClock, n: int) -> dict:
 
 
 class TickLog:
-    """``ticks.csv``, written as the run goes: one row a tick, flushed every
-    100 ms of run time, so a plant process that dies keeps its log up to its
-    last flush (the run's manifest.json says whether it completed)."""
+    """``ticks.csv``, written as the run goes: one row a tick, handed every
+    100 ms of run time to a thread of its own that writes and flushes it, so
+    a plant process that dies keeps its log up to its last flush (the run's
+    manifest.json says whether it completed), and a write the kernel holds
+    up (dirty pages throttled while a disk is busy: seconds) never holds up
+    a tick: the thread waits in the write without the interpreter's lock."""
 
     COLUMNS = ["tick", "t_s", "lateness_us", "overrun", "command_age_ticks", "i1_a", "i2_a",
                "theta1_rad", "theta2_rad", "theta3_rad", "theta4_rad"]
 
     def __init__(self, path, clock: RealTimeClock, link: BusLink, flush_every: int):
+        import queue
+        import threading
+
         self.file = open(fresh_output(path), "w", newline="")
         self.file.write(",".join(self.COLUMNS) + "\n")
         self.clock, self.link, self.every = clock, link, max(1, flush_every)
         self.period_s = clock.period_s
         self._rows: list[str] = []
+        self._batches: queue.SimpleQueue = queue.SimpleQueue()
+        self._writer = threading.Thread(target=self._write, name="ticks.csv", daemon=True)
+        self._writer.start()
+
+    def _write(self) -> None:
+        while (batch := self._batches.get()) is not None:
+            self.file.write(batch)
+            self.file.flush()
 
     def __call__(self, k: int, x, u) -> None:
         self._rows.append(f"{k},{k * self.period_s:.6f},{self.clock.lateness_s[k] * 1e6:.1f},"
@@ -356,11 +370,12 @@ class TickLog:
 
     def flush(self) -> None:
         if self._rows:
-            self.file.write("".join(self._rows))
+            self._batches.put("".join(self._rows))
             self._rows.clear()
-        self.file.flush()
 
     def close(self) -> None:
         if not self.file.closed:
             self.flush()
+            self._batches.put(None)
+            self._writer.join()
             self.file.close()
