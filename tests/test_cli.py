@@ -12,7 +12,7 @@ from hil.cli import main
 
 
 def hil(*args):
-    return subprocess.run([sys.executable, "-m", "hil.cli", *args], capture_output=True, text=True)
+    return subprocess.run([sys.executable, "-m", "hil.cli", *args], capture_output=True, text=True, timeout=600)
 
 
 def test_design_json_shape():
@@ -112,7 +112,7 @@ def test_help_loads_no_numerical_stack():
     KeyboardInterrupt in a RuntimeError from a class's __set_name__.)"""
     r = subprocess.run([sys.executable, "-c", "import sys; from hil.cli import build_parser; build_parser(); "
                         "print([m for m in ('numpy', 'scipy', 'control', 'matplotlib', 'cantools', 'hil.analysis.validate') "
-                        "if m in sys.modules])"], capture_output=True, text=True, check=True)
+                        "if m in sys.modules])"], capture_output=True, text=True, check=True, timeout=60)
     assert r.stdout.strip() == "[]"
 
 

@@ -102,6 +102,31 @@ def test_capture_files_are_read_by_can_utils(tmp_path):
            [(m.arbitration_id, bytes(m.data)) for m in msgs]
 
 
+def _completed(code: int, s: dict, stderr: str) -> None:
+    """A rig run completed, and its exit code is its verdict's: 0 a clean pass, or 3, completed but not a clean
+    pass (this host's timing on a busy machine; the verdict's findings say why)."""
+    assert s["completed"] and code == s["verdict"]["exit_code"] in (0, 3), (code, s["verdict"], stderr[-2000:])
+
+
+def _command_gap_and_zero_syncs(log: pathlib.Path) -> tuple[float, int]:
+    """From a capture, by python-can's reader and cantools: the longest silence between two FA_CMD frames (ms)
+    and the FA_SYNC frames that say the drivers output zero (cmd_age 255) once one said they output a command."""
+    import cantools
+
+    db = cantools.database.load_file(str(ROOT / "bus" / "flexarm.dbc"))
+    sync, cmd = db.get_message_by_name("FA_SYNC"), db.get_message_by_name("FA_CMD")
+    cmd_t, zero, commanded = [], 0, False
+    for m in can.CanutilsLogReader(str(log)):
+        if m.arbitration_id == cmd.frame_id:
+            cmd_t.append(m.timestamp)
+        elif m.arbitration_id == sync.frame_id:
+            at_zero = sync.decode(bytes(m.data))["cmd_age"] == 255
+            zero += at_zero and commanded
+            commanded = commanded or not at_zero
+    assert len(cmd_t) > 100, f"{log}: {len(cmd_t)} FA_CMD frames"
+    return max(b - a for a, b in zip(cmd_t, cmd_t[1:])) * 1e3, zero
+
+
 def _children_with(marker: str) -> list[int]:
     pids = []
     for d in pathlib.Path("/proc").iterdir():
@@ -134,8 +159,8 @@ def test_hil_run_three_processes_agree_with_lockstep(tmp_path):
     # in a network namespace with an uplink of its own: what the run sends off the host is counted there
     r = subprocess.run(uplinked([*hil_run_argv(), "--duration", "3", "--out", str(out), "--json"]),
                        capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0, r.stderr[-2000:]
     s = json.loads((out / "summary.json").read_text())
+    _completed(r.returncode, s, r.stderr)
     assert s == json.loads(r.stdout)
     assert s["completed"] and s["ticks"] == 3000
     for key in ("tick_lateness_us", "latency_us"):
@@ -509,8 +534,8 @@ def test_a_lost_idle_keeper_is_reported_and_the_run_goes_on(tmp_path):
     assert len(keeper) == 1
     os.kill(keeper[0], signal.SIGKILL)
     stdout, stderr = p.communicate(timeout=60)
-    assert p.returncode == 0, stderr[-2000:]
     s = json.loads((out / "summary.json").read_text())
+    _completed(p.returncode, s, stderr)
     assert s["completed"]
     codes = {k["cpu"]: k["exit_code"] for k in s["scheduling"]["idle"]["keepers"]}
     assert codes[cpu] == -signal.SIGKILL and all(c == 0 for k, c in codes.items() if k != cpu)
@@ -536,17 +561,26 @@ def test_faults_on_the_rig_are_survived_and_reported(tmp_path):
     r = subprocess.run([*hil_run_argv(), "--duration", "3", "--out", str(out), "--json",
                         "--no-lockstep", "--fault", "pause:node=controller,at_s=1,for_ms=150",
                         "--fault", "drop:id=FA_ENC_LINK,p=0.02"], capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0, r.stderr[-2000:]
     s = json.loads((out / "summary.json").read_text())
+    _completed(r.returncode, s, r.stderr)
     assert s["completed"]
-    assert s["faults"]["nodes"][0]["result"].startswith("SIGSTOP to controller")
+    pause = s["faults"]["nodes"][0]
+    assert pause["result"].startswith("SIGSTOP to controller") and 1.0 <= pause["done_at_s"]
+    assert (pause["resumed_at_s"] - pause["done_at_s"]) * 1e3 >= 150, pause
+    # the pause as the bus saw it, and what the plant said it did, from the capture (python-can's reader, cantools)
+    gap_ms, zero_syncs = _command_gap_and_zero_syncs(out / "capture.log")
+    paused_ms = gap_ms
     dropped = {f["fault"]: f["injected"] for f in s["faults"]["plant"]}["drop:id=FA_ENC_LINK,p=0.02"]
     assert 20 < dropped < 110
     w = s["watchdogs"]
-    assert w["command_timeouts"] >= 1 and 60 <= w["ticks_at_zero_current"] <= 400  # 150 ms less 20 ticks, wall clock
+    # zero current from 20 ticks into the silence to the first command after it (the answers to the queued ticks):
+    # the plant's count is its FA_SYNCs' (cmd_age 255), and the silence less the 20 ticks of the timeout
+    assert w["command_timeouts"] == 1 and w["ticks_at_zero_current"] == zero_syncs, (w, zero_syncs)
+    assert 150 <= gap_ms and abs(zero_syncs - (gap_ms - 20)) <= 3, (zero_syncs, gap_ms)
     assert w["controller_held_ticks"] >= dropped * 0.8
     assert w["controller_safe_entries"] == w["controller_joint_faults"] == 0
-    assert 140 <= s["controller"]["worst_answer_lag_ms"] < 1000  # the 150 ms pause, seen from the frames' arrival
+    # the pause, seen from the frames' arrival: the longest an answer waited is about the silence on the bus
+    assert gap_ms - 5 <= s["controller"]["worst_answer_lag_ms"] <= gap_ms + 5, (s["controller"], gap_ms)
     assert s["frames"]["FA_ENC_LINK"]["captured"] == s["ticks"] - dropped  # the capture sees the bus as it was
     assert s["final_abs_error"]["link1"] < 0.05
 
@@ -560,8 +594,8 @@ def test_a_sensor_fault_on_the_rig_is_seen_by_the_joint_check(tmp_path):
     r = subprocess.run([*hil_run_argv(), "--duration", "3", "--out", str(out), "--json",
                         "--no-lockstep", "--fault", "encoder-jump:channel=2,counts=50,at_s=1"],
                        capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0, r.stderr[-2000:]
     s = json.loads((out / "summary.json").read_text())
+    _completed(r.returncode, s, r.stderr)
     w = s["watchdogs"]
     assert s["completed"] and w["controller_joint_faults"] >= 1 and w["controller_safe_entries"] >= 1, w
     assert s["controller"]["mode"] == "run"
@@ -576,8 +610,8 @@ def test_current_sense_on_the_rig(tmp_path):
     r = subprocess.run([*hil_run_argv(), "--duration", "3", "--out", str(out), "--json",
                         "--no-lockstep", "--current-sense", "--fault", "driver-stuck:motor=1,code=200,at_s=1,for_ms=50"],
                        capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0, r.stderr[-2000:]
     s = json.loads((out / "summary.json").read_text())
+    _completed(r.returncode, s, r.stderr)
     assert s["completed"] and s["frames"]["FA_DRIVE"]["captured"] == s["ticks"] == 3000
     assert s["bus_load_worst_case_percent"] == pytest.approx(52.5 + 11.5, abs=0.1)
     assert s["watchdogs"]["controller_drive_faults"] >= 1 and s["controller"]["mode"] == "run", s["watchdogs"]

@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from bus import frames as F
+from conftest import free_port, hil_run_argv
 from hil.cli import main
 from hil.view.model import Model, buckets
 
@@ -213,8 +214,8 @@ def test_a_recording_in_the_browser(tmp_path):
     netns = _netns()
     sync_api = pytest.importorskip("playwright.sync_api")
     out = tmp_path / "run"
-    assert subprocess.run([sys.executable, "-m", "hil", "run", "--duration", "2", "--out", str(out), "--quiet",
-                           "--no-lockstep"], capture_output=True).returncode in (0, 3)
+    assert subprocess.run([*hil_run_argv(), "--duration", "2", "--out", str(out), "--quiet", "--no-lockstep"],
+                          capture_output=True, timeout=120).returncode in (0, 3)
     rows = list(csv.DictReader(open(out / "capture.csv")))
     t_first = float(rows[0]["timestamp_s"])
     at = 1.2345
@@ -252,8 +253,9 @@ def test_killing_the_view_never_disturbs_the_run(tmp_path):
     import signal
 
     out = tmp_path / "run"
-    rig = subprocess.Popen([sys.executable, "-m", "hil", "run", "--view", "--duration", "5", "--out", str(out),
-                            "--quiet", "--no-lockstep"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    rig = subprocess.Popen([*hil_run_argv(), "--view", "--view-port", str(free_port()), "--duration", "5", "--out",
+                            str(out), "--quiet", "--no-lockstep"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                           text=True)
     try:
         deadline, pid = time.monotonic() + 90, None
         while pid is None and time.monotonic() < deadline:

@@ -302,7 +302,9 @@ def text(s: dict) -> str:
     if injected or fl.get("nodes"):
         lines.append("faults injected:")
         lines += [f"  {who}: {f['fault']} x{f['injected']}" for who, f in injected]
-        lines += [f"  at {n['done_at_s']:.3f} s: {n['fault']}: {n['result']}" for n in fl.get("nodes", [])]
+        lines += [f"  at {n['done_at_s']:.3f} s: {n['fault']}: {n['result']}"
+                  + (f" (resumed at {n['resumed_at_s']:.3f} s)" if "resumed_at_s" in n else "")
+                  for n in fl.get("nodes", [])]
     w = s.get("watchdogs") or {}
     if any(w.get(k) for k in w):
         lines.append(f"watchdogs: plant {w.get('ticks_at_zero_current')} ticks at zero current "

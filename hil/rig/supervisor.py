@@ -235,7 +235,7 @@ def run_rig(out: pathlib.Path, plant_args: list[str], controller_args: list[str]
         plant = by["plant"]
         t_go, end = time.time(), time.time() + duration_s + 30.0
         todo = sorted(((f.at_s, i, f) for i, f in enumerate(node_faults)), key=lambda e: e[:2])
-        resume: list = []  # (time, child) to SIGCONT
+        resume: list = []  # (time, child, its fault's log entry) to SIGCONT
         while plant.alive and time.time() < end:
             # the run's time: from the plant's first tick (it waits for the controller's heartbeat after GO)
             t0 = plant.first_tick_s
@@ -243,11 +243,13 @@ def run_rig(out: pathlib.Path, plant_args: list[str], controller_args: list[str]
             while t0 is not None and todo and todo[0][0] <= now:
                 _, _, f = todo.pop(0)
                 done.append(_do_fault(f, by, now, resume, out))
-            for when, c in list(resume):
+            for item in list(resume):
+                when, c, entry = item
                 if when <= now:
                     if c.alive:
                         c.proc.send_signal(signal.SIGCONT)
-                    resume.remove((when, c))
+                        entry["resumed_at_s"] = round(time.time() - t0, 3)  # what the pause really lasted
+                    resume.remove(item)
             if interrupted:
                 reason = f"interrupted (signal {interrupted[0]})"
                 plant.stop()
@@ -345,7 +347,7 @@ def _do_fault(fault, by: dict, now_s: float, resume: list, out: pathlib.Path) ->
         entry["result"] = f"SIGKILL to {fault.node} (pid {c.proc.pid})"
     else:  # pause
         c.proc.send_signal(signal.SIGSTOP)
-        resume.append((now_s + fault.for_s, c))
+        resume.append((now_s + fault.for_s, c, entry))
         entry["result"] = f"SIGSTOP to {fault.node} (pid {c.proc.pid}) for {fault.for_s * 1e3:g} ms"
     return entry
 
