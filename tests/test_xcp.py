@@ -531,3 +531,131 @@ def test_flash_into_the_running_rig(tmp_path):
     first = report.splitlines()[0]
     assert (rig.returncode, "NOT A CLEAN PASS" in first or "PASS" not in first) in ((0, False), (3, True)), \
         (rig.returncode, first)
+
+
+# -- the error semantics, from the standard -------------------------------------------------------------------
+def _std_codes():
+    """The command PIDs and error codes by name, as pyxcp (a master nobody here wrote) defines them."""
+    from pyxcp.types import Command, XcpError
+
+    return ({c.name: int(c) for c in Command}, {str(k): v for k, v in XcpError.encmapping.items()})
+
+
+def _std_table():
+    """(what, set-up commands, command, what the slave must answer) from the ASAM MCD-1 XCP standard's
+    definitions of the commands and their negative responses: "ok" a positive response (0xFF first), an error
+    name the ERR packet (0xFE, the code), a set of names where the standard lets the slave choose, None no
+    answer at all. Byte order Intel, address extension 0, as the slave's CONNECT says."""
+    pid, _ = _std_codes()
+    p = lambda name, *rest: bytes([pid[name], *rest])  # noqa: E731
+    addr = lambda a: struct.pack("<I", a)  # noqa: E731
+    connect = p("CONNECT", 0)
+    mta = lambda a: p("SET_MTA", 0, 0, 0) + addr(a)  # noqa: E731
+    free, alloc1 = p("FREE_DAQ"), p("ALLOC_DAQ", 0, 1, 0)
+    running = [connect, free, alloc1, p("ALLOC_ODT", 0, 0, 0, 1), p("ALLOC_ODT_ENTRY", 0, 0, 0, 0, 1),
+               p("SET_DAQ_PTR", 0, 0, 0, 0, 0), p("WRITE_DAQ", 0xFF, 4, 0) + addr(X.MEAS_ADDR),
+               p("SET_DAQ_LIST_MODE", 0, 0, 0, 0, 0, 1, 0), p("START_STOP_DAQ_LIST", 1, 0, 0)]
+    return [
+        ("a command before CONNECT is not answered", [], p("SHORT_UPLOAD", 1, 0, 0) + addr(X.MEAS_ADDR), None),
+        ("CONNECT in normal mode", [], connect, "ok"),
+        ("an optional command the slave does not have (GET_ID)", [connect], p("GET_ID", 0), "ERR_CMD_UNKNOWN"),
+        ("a command shorter than its parameters (SET_MTA)", [connect], p("SET_MTA", 0, 0), "ERR_CMD_SYNTAX"),
+        ("SYNCH is answered with ERR_CMD_SYNCH by definition", [connect], p("SYNCH"), "ERR_CMD_SYNCH"),
+        ("SHORT_UPLOAD of more than MAX_CTO - 1 bytes", [connect], p("SHORT_UPLOAD", 8, 0, 0) + addr(X.MEAS_ADDR),
+         "ERR_OUT_OF_RANGE"),
+        ("SHORT_UPLOAD outside the memory map", [connect], p("SHORT_UPLOAD", 1, 0, 0) + addr(0),
+         {"ERR_OUT_OF_RANGE", "ERR_ACCESS_DENIED"}),
+        ("SHORT_UPLOAD of the measurement block", [connect], p("SHORT_UPLOAD", 4, 0, 0) + addr(X.MEAS_ADDR), "ok"),
+        ("DOWNLOAD into the reference page", [connect, p("SET_CAL_PAGE", 0x02, 0, 0), mta(X.CAL_ADDR + 20)],
+         p("DOWNLOAD", 1, 0), "ERR_WRITE_PROTECTED"),
+        ("DOWNLOAD into the measurement block", [connect, mta(X.MEAS_ADDR)], p("DOWNLOAD", 1, 0),
+         "ERR_WRITE_PROTECTED"),
+        ("DOWNLOAD into a working page", [connect, p("SET_CAL_PAGE", 0x02, 0, 1), mta(X.CAL_ADDR + 20)],
+         p("DOWNLOAD", 1, 0), "ok"),
+        ("SET_CAL_PAGE for neither the ECU nor the XCP", [connect], p("SET_CAL_PAGE", 0x00, 0, 1),
+         "ERR_MODE_NOT_VALID"),
+        ("SET_CAL_PAGE of a segment that does not exist", [connect], p("SET_CAL_PAGE", 0x02, 1, 1),
+         "ERR_SEGMENT_NOT_VALID"),
+        ("SET_CAL_PAGE of a page that does not exist", [connect], p("SET_CAL_PAGE", 0x02, 0, X.N_PAGES),
+         "ERR_PAGE_NOT_VALID"),
+        ("GET_CAL_PAGE for the ECU and the XCP at once", [connect], p("GET_CAL_PAGE", 0x03, 0),
+         "ERR_MODE_NOT_VALID"),
+        ("COPY_CAL_PAGE onto the reference page", [connect], p("COPY_CAL_PAGE", 0, 1, 0, 0), "ERR_WRITE_PROTECTED"),
+        ("SET_CAL_PAGE for the ECU of a page that is no table to run (its CRC-32 zeroed)",
+         [connect, p("SET_CAL_PAGE", 0x02, 0, 1), mta(X.CAL_ADDR + 100), p("DOWNLOAD", 4, 0, 0, 0, 0)],
+         p("SET_CAL_PAGE", 0x01, 0, 1), "ERR_VERIFY"),
+        ("ALLOC_ODT after FREE_DAQ with no ALLOC_DAQ", [connect, free], p("ALLOC_ODT", 0, 0, 0, 1), "ERR_SEQUENCE"),
+        ("ALLOC_DAQ of more lists than the slave has", [connect, free], p("ALLOC_DAQ", 0, X.MAX_DAQ + 1, 0),
+         "ERR_MEMORY_OVERFLOW"),
+        ("ALLOC_ODT of more ODTs than the slave has", [connect, free, alloc1],
+         p("ALLOC_ODT", 0, 0, 0, X.MAX_ODT + 1), "ERR_MEMORY_OVERFLOW"),
+        ("START_STOP_DAQ_LIST of a list whose entries were never written",
+         [connect, free, alloc1, p("ALLOC_ODT", 0, 0, 0, 1), p("ALLOC_ODT_ENTRY", 0, 0, 0, 0, 1)],
+         p("START_STOP_DAQ_LIST", 1, 0, 0), "ERR_DAQ_CONFIG"),
+        ("SET_DAQ_PTR into a running list", running, p("SET_DAQ_PTR", 0, 0, 0, 0, 0), "ERR_DAQ_ACTIVE"),
+        ("SET_DAQ_LIST_MODE of a running list", running, p("SET_DAQ_LIST_MODE", 0, 0, 0, 0, 0, 1, 0),
+         "ERR_DAQ_ACTIVE"),
+        ("a command after DISCONNECT is not answered", [connect, p("DISCONNECT")],
+         p("SHORT_UPLOAD", 1, 0, 0) + addr(X.MEAS_ADDR), None),
+    ]
+
+
+def _answer(node, command: bytes):
+    frames = [d for fid, d in node.on_frame(X.RX_ID, command) if fid == X.TX_ID]
+    assert len(frames) <= 1, frames
+    return frames[0] if frames else None
+
+
+@pytest.mark.parametrize("kind", ["python", "c", "pil"])
+def test_each_slave_answers_as_the_standard_says(kind):
+    """Every row of a table written from the standard's command and error
+    definitions (not from what the slaves do), on each slave alone: the
+    Python node, the C node, the Cortex-M4 image. Each error code the slave
+    may send is provoked at least once; the codes are pyxcp's."""
+    _, err = _std_codes()
+    wrong, provoked = _against_the_standard(_slave_of(kind))
+    assert wrong == [], "\n".join(wrong)
+    # every error code the slave sends was provoked by the table (the standard's names, pyxcp's numbers); it
+    # answers memory outside its map with ERR_OUT_OF_RANGE, which the standard allows, so never ERR_ACCESS_DENIED
+    known = {n for n, v in err.items() if v in set(X.ERR.values())}
+    assert known - provoked == {"ERR_ACCESS_DENIED"} and len(provoked) == len(X.ERR) - 1, (known - provoked)
+
+
+def test_a_slave_that_misreads_the_standard_fails_the_table(monkeypatch):
+    """The negative control: the Python slave made to answer a short command
+    with ERR_CMD_UNKNOWN instead of ERR_CMD_SYNTAX (a misreading all three
+    slaves could share) fails the table's row for it, and only that row."""
+    monkeypatch.setitem(X.ERR, "CMD_SYNTAX", X.ERR["CMD_UNKNOWN"])
+    wrong, _ = _against_the_standard(_slave_of("python"))
+    assert len(wrong) == 1 and wrong[0].startswith("a command shorter than its parameters"), wrong
+
+
+def _slave_of(kind: str):
+    cfg = FirmwareConfig(fmt="q31")
+    return {"python": lambda: ControllerNode(C, create("python", cfg, table("q31"), 1.0, 0.5)),
+            "c": lambda: CNode(cfg, table("q31"), 1.0, 0.5), "pil": lambda: PilNode(cfg, table("q31"), 1.0, 0.5)}[kind]
+
+
+def _against_the_standard(make) -> tuple[list[str], set[str]]:
+    """The rows of the table a new slave from ``make()`` answers otherwise than the standard says, and the
+    error names it sent as it should."""
+    _, err = _std_codes()
+    wrong, provoked = [], set()
+    for what, setup, command, want in _std_table():
+        node = make()
+        for c in setup:
+            got = _answer(node, c)
+            assert got is not None and got[0] == 0xFF, (what, c.hex(), got)
+        got = _answer(node, command)
+        if want is None:
+            ok = got is None
+        elif want == "ok":
+            ok = got is not None and got[0] == 0xFF
+        else:
+            names = {want} if isinstance(want, str) else want
+            ok = got is not None and len(got) >= 2 and got[0] == 0xFE and got[1] in {err[n] for n in names}
+            if ok:
+                provoked.add(next(n for n in names if err[n] == got[1]))
+        if not ok:
+            wrong.append(f"{what}: {command.hex(' ')} -> {got.hex(' ') if got else 'nothing'} (wants {want})")
+    return wrong, provoked
