@@ -175,7 +175,7 @@ def test_hil_run_three_processes_agree_with_lockstep(tmp_path):
     for name in ("capture.log", "capture.asc", "capture.blf", "capture.csv", "ticks.csv", "rig.png", "summary.txt"):
         assert (out / name).stat().st_size > 0, name
     assert len(C.read(out / "capture.blf")) == s["frames_total"]
-    _mf4_matches_the_csv(out)
+    assert _mf4_matches_the_csv(out) == s["frames_total"] == _mf4_matches_the_blf_in_a_second_reader(out)
     idle = s["scheduling"]["idle"]  # the default --idle poll: every CPU kept awake for the run, then let go
     assert idle["mode"] == "poll"
     assert [(k["cpu"], k["exit_code"]) for k in idle["keepers"]] == [(c, 0) for c in sorted(os.sched_getaffinity(0))]
@@ -674,10 +674,34 @@ def test_a_restarted_transport_server_is_survived(tmp_path):
     assert _children_with(str(out)) == [] and _tcp_listeners(port) == []
 
 
-def _mf4_matches_the_csv(out: pathlib.Path) -> int:
+def _mf4_matches_the_blf_in_a_second_reader(out: pathlib.Path) -> int:
+    """capture.mf4 read by mdfreader (an MDF 4 implementation other than
+    asammdf, which wrote it): frame for frame the BLF as python-can reads it,
+    the same IDs, lengths and bytes, the times to the microsecond; returns
+    the frames."""
+    import mdfreader
+    import numpy as np
+
+    m = mdfreader.Mdf(str(out / "capture.mf4"))
+    ids = np.asarray(m.get_channel_data("CAN_DataFrame.ID"))
+    dlc = np.asarray(m.get_channel_data("CAN_DataFrame.DLC"))
+    data = m.get_channel_data("CAN_DataFrame.DataBytes")
+    t = np.asarray(m.get_channel_data("time"), dtype=float)
+    blf = [f for f in can.BLFReader(str(out / "capture.blf")) if not f.is_error_frame]
+    assert len(ids) == len(blf) > 0, (len(ids), len(blf))
+    assert ids.tolist() == [f.arbitration_id for f in blf] and dlc.tolist() == [f.dlc for f in blf]
+    assert [bytes(d)[:n] for d, n in zip(data, dlc)] == [bytes(f.data) for f in blf]
+    blf_t = np.array([f.timestamp for f in blf])
+    assert np.abs((t - t[0]) - (blf_t - blf_t[0])).max() < 2e-6
+    return len(ids)
+
+
+def _mf4_matches_the_csv(out: pathlib.Path, killed: bool = False) -> int:
     """capture.mf4 read by asammdf, decoded by its bus-logging extraction with
     the DBC: the FA_CMD codes and the FA_ENC_LINK counts, with their times,
-    are capture.csv's (decoded here); returns the frames in the MF4."""
+    are capture.csv's (decoded here), all of them, or where the capture was
+    ``killed`` all those up to the BLF's last flush; returns the frames in
+    the MF4."""
     import csv
 
     from asammdf import MDF
@@ -693,7 +717,8 @@ def _mf4_matches_the_csv(out: pathlib.Path) -> int:
                     if r["frame"] == frame and r["crc_ok"] == "1" and (r.get(f"{frame}.{sig}") or "").lstrip("-").isdigit()]
             got = dec.get(sig)
             # the CSV of a killed capture may hold up to 100 ms of frames (one flush) more than its BLF, or a cut row
-            assert len(want) - 150 <= len(got.samples) <= len(want), (frame, sig, len(got.samples), len(want))
+            slack = 150 if killed else 0
+            assert len(want) - slack <= len(got.samples) <= len(want), (frame, sig, len(got.samples), len(want))
             want = want[:len(got.samples)]
             assert [int(v) for v in got.samples] == [v for _, v in want], (frame, sig)
             assert max(abs(t + start - w) for t, (w, _) in zip(got.timestamps, want)) < 2e-6, (frame, sig)
@@ -715,7 +740,7 @@ def test_a_killed_capture_leaves_a_readable_mf4(tmp_path):
     assert not s["completed"] and "capture" in s["reason"], s["reason"]
     blf = sum(1 for _ in C.iter_frames(out / "capture.blf"))
     assert 4000 < blf < 12000  # about 1.5 s of frames (5 to 6 a tick)
-    assert _mf4_matches_the_csv(out) == blf
+    assert _mf4_matches_the_csv(out, killed=True) == blf == _mf4_matches_the_blf_in_a_second_reader(out)
     assert not any(p.name.startswith(".") for p in out.iterdir() if p.name != ".lock")
     assert _children_with(str(out)) == []
 
