@@ -45,26 +45,43 @@ def test_min_max_buckets_keep_a_spike_and_equal_a_brute_force():
 
 
 def test_memory_is_bounded_and_the_frames_decode():
-    """A live model with a 1 s window fed 60 s of 1 kHz ticks: each ring keeps
-    its capacity, the counters count every frame, a lost frame is counted."""
+    """A live model with a 1 s window fed 60 s of 1 kHz ticks: the memory it
+    holds (tracemalloc, over 5 s after the first 20) does not grow with the
+    run, the counters count every frame, a lost frame is counted, and the bus load is
+    the frames' exact bits over the last 100 ms bin."""
+    import tracemalloc
+
     m = Model(window_s=1.0, max_rate_hz=1000.0)
-    sizes = {k: len(r.t) for k, r in m.rings.items()}
     t = 1000.0
+    bits: dict[int, int] = {}  # per 100 ms bin, as the frames were fed
+    held = []
     for k in range(60_000):
+        if k == 20_000:  # the first 20 s fill the rings and the caches; then it must hold still
+            tracemalloc.start()
+            held.append(tracemalloc.get_traced_memory()[0])
+        elif k == 25_000:
+            held.append(tracemalloc.get_traced_memory()[0])
+            tracemalloc.stop()  # (it slows every allocation tenfold)
         frames = F.tick_frames(C, k, [100 * k, 50, 100 * k, 50])
         if k == 500:
             frames = frames[1:]  # the link encoder frame of tick 500 lost
-        for fid, d in frames:
-            m.on_frame(t, fid, d)
-        m.on_frame(t + 2e-4, *C.encode(F.CMD, {"code1": k % 100, "code2": -5, "tick": k & 0xFFFF}, k))
+        frames.append(C.encode(F.CMD, {"code1": k % 100, "code2": -5, "tick": k & 0xFFFF}, k))
+        for i, (fid, d) in enumerate(frames):
+            at = t + 2e-4 if i == len(frames) - 1 else t
+            m.on_frame(at, fid, d)
+            if k >= 59_700:  # the last bins: the load the snapshot shows
+                bits[int(at // 0.1)] = bits.get(int(at // 0.1), 0) + F.frame_bits(fid, d)
         t += 1e-3
-    assert {k: len(r.t) for k, r in m.rings.items()} == sizes
+    # 5 s more of frames (25,000): a store that kept one pointer a frame would have grown by 200 kB
+    assert held[1] - held[0] < 16 * 1024, held
+    last_closed = max(bits) - 1
+    assert last_closed - 1 in bits  # a whole bin before it was counted here
+    assert m.snapshot()["latest"]["load_percent"] == pytest.approx(100 * bits[last_closed] / (0.1 * 1e6), rel=1e-12)
     s = m.snapshot()
     assert s["per_id"]["FA_SYNC"]["frames"] == 60_000 and s["per_id"]["FA_ENC_LINK"]["lost"] == 1
     assert s["latest"]["code1"] == 59_999 % 100 and s["latest"]["i1"] == pytest.approx(99 * 1500 / 2048)
     assert s["latest"]["theta1"] == pytest.approx(100 * 59_999 * 2 * math.pi / 16384)
     assert s["latest"]["lateness_ms"] == pytest.approx(0.0, abs=1e-6)
-    assert 30 < s["latest"]["load_percent"] < 60
 
 
 def test_the_server_binds_loopback_unless_asked(capsys, tmp_path):

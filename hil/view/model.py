@@ -41,7 +41,7 @@ SIGNALS = {
     "i2": ("A", "motor 2 current commanded"),
     "lateness_ms": ("ms", "FA_SYNC arrival after its tick's slot (the earliest seen sets the slots)"),
     "cmd_age": ("ticks", "FA_SYNC cmd_age: ticks since the command the drivers output (none: zero output)"),
-    "load_percent": ("%", "bus load, all frames, worst-case stuffing"),
+    "load_percent": ("%", "bus load, all frames, their exact bit lengths over 100 ms"),
     "mode": ("", "FA_STATUS mode: 0 init, 1 run, 2 safe, 3 fault"),
 }
 
