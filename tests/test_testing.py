@@ -354,6 +354,11 @@ def test_deterministic_across_workers_and_replayable(gate, tmp_path):
     assert len(bundle["firmware_sha256"]) == 64
     r = hil("test", "--replay", str(case_dir), "--out", str(tmp_path / "again"))
     assert r.returncode == 0 and "signals identical to the recorded run" in r.stdout, r.stdout + r.stderr
+    # what the tool says, checked here: the replay's series.csv is the recorded one, value for value
+    again = sorted((tmp_path / "again").rglob("series.csv"))
+    assert len(again) == 1, again
+    recorded, replayed = ((f.read_text().splitlines()) for f in (case_dir / "series.csv", again[0]))
+    assert len(recorded) > 1000 and recorded == replayed
 
 
 def test_dask_cluster_gives_the_local_margins(gate, tmp_path):
@@ -483,8 +488,20 @@ def test_a_case_on_the_rig_against_its_capture(tmp_path):
     log = tmp_path / "o" / "cases" / "RIG" / "rig" / "capture.log"
     ends = [m.timestamp for m in can.CanutilsLogReader(str(log)) if m.arbitration_id == 0x28]
     worst_ms = max(abs((b - a) * 1e3 - 1.0) for a, b in zip(ends, ends[1:]))
-    fc = res["assertions"][0]
+    fc, never_safe, late = res["assertions"]
     assert fc["margin"] == pytest.approx(0.5 - worst_ms, abs=1e-6) and fc["measured"]["frames"] == len(ends)
+    # the other two against the run's own files, read here: FA_STATUS's mode by cantools (safe or fault while the
+    # run ticks, from the first FA_SYNC on), the plant's lateness from ticks.csv
+    import cantools
+
+    db = cantools.database.load_file(str(ROOT / "bus" / "flexarm.dbc"))
+    status = db.get_message_by_name("FA_STATUS")
+    modes = [status.decode(bytes(m.data), decode_choices=False)["mode"] for m in can.CanutilsLogReader(str(log))
+             if m.arbitration_id == status.frame_id and m.timestamp >= ends[0]]
+    assert modes and never_safe["passed"] == (not any(x in (2, 3) for x in modes)), (never_safe, set(modes))
+    ticks_csv = (tmp_path / "o" / "cases" / "RIG" / "rig" / "ticks.csv").read_text().splitlines()
+    lateness = [float(row.split(",")[2]) for row in ticks_csv[1:]]
+    assert late["kind"] == "bound" and late["margin"] == pytest.approx(100000 - max(lateness), abs=0.05), late
     ticks = json.loads((tmp_path / "o" / "cases" / "RIG" / "rig" / "summary.json").read_text())["ticks"]
     assert (tmp_path / "o" / "cases" / "RIG" / "series.csv").read_text().count("\n") == ticks + 1
     assert "rig pass" in r.stdout or "rig not clean" in r.stdout
