@@ -373,8 +373,12 @@ def test_daq_in_the_lockstep_loop_gives_its_codes(tmp_path):
         assert np.array_equal(mdf.get("code1").samples, lr.codes[:, 0])
         assert np.array_equal(mdf.get("code2").samples, lr.codes[:, 1])
         assert set(mdf.get("mode").samples.tolist()) == {1}
-        z1 = mdf.get("state8").samples.astype(np.uint32).view(np.int32) * 2.0 ** (8 - 31)
-    assert abs(z1[-1]) > 1e-4  # the integrator moved, in rad s
+        z1 = mdf.get("state8").samples.astype(np.uint32).view(np.int32) * 2.0 ** (cfg.state_full_scale_log2 - 31)
+    # the integrator is the link-1 error's sum over the ticks, from the plant's own angles (the firmware's come from
+    # the encoder counts: within their rounding, 2000 ticks of 1.9e-4 rad at most)
+    e1 = np.cumsum(lr.run.x[:2000, 0] - sc.theta1_rad) * cfg.period_s
+    assert np.abs(z1[1:] - e1[:-1]).max() < 2000 * 1.92e-4 * cfg.period_s, np.abs(z1[1:] - e1[:-1]).max()
+    assert abs(z1[-1]) > 0.1  # and it moved: rad s
 
 
 def test_the_a2l_reads_back_in_pya2ldb(tmp_path):

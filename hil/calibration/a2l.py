@@ -45,9 +45,16 @@ def elf_addresses(path) -> tuple[dict[str, int], str]:
 
 
 def a2l_text(table: G.GainTable, xcp_ids: tuple[int, int] = (X.RX_ID, X.TX_ID), bitrate: int = 1_000_000,
-             state_full_scale_log2: int = 8, addresses: dict[str, int] | None = None, source: str = "") -> str:
+             state_full_scale_log2: int | None = None, addresses: dict[str, int] | None = None,
+             source: str = "") -> str:
     """``addresses``: the measurements' (from :func:`elf_addresses`), else
-    firmware_model/xcp.py's map."""
+    firmware_model/xcp.py's map; ``state_full_scale_log2``: the firmware's
+    state full scale (2^N rad, rad/s, rad s of a q31 state word), default the
+    firmware's own default."""
+    from firmware_model.firmware import FirmwareConfig
+
+    if state_full_scale_log2 is None:
+        state_full_scale_log2 = FirmwareConfig.state_full_scale_log2
     addresses = addresses or {f[0]: X.MEAS_ADDR + f[2] for f in X.MEAS_FIELDS}
     size = len(G.to_binary(table))
     value = {"q31": ("SLONG", 4), "q15": ("SWORD", 2), "float32": ("FLOAT32_IEEE", 4)}[table.fmt]

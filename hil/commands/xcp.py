@@ -75,6 +75,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     a.add_argument("--out", required=True, metavar="FILE.a2l")
     a.add_argument("--xcp-ids", type=_ids, default="0x7F0,0x7F1", metavar="CMD,RES")
     a.add_argument("--bitrate", type=_values.number(10_000, 1_000_000, "bit/s", whole=True), default=1_000_000)
+    from hil.settings.defaults import DEFAULTS
+
+    a.add_argument("--full-scale-log2", type=_values.number(0, 12, whole=True),
+                   default=DEFAULTS["state_full_scale_log2"], metavar="N",
+                   help="the firmware's q31 state full scale 2^N (hil controller --full-scale-log2): the scaling of "
+                        "the state measurements")
     a.add_argument("--elf", metavar="IMAGE", help="the firmware image whose fa_xcp_layout gives the measurement "
                                                   "addresses (default build/arm/flexarm_fw.elf where it exists)")
 
@@ -212,7 +218,8 @@ def _a2l(args) -> int:
         except ValueError as e:
             raise InputError(f"--elf {elf}: {e}") from None
     with atomic_write(pathlib.Path(args.out)) as f:
-        f.write(a2l_text(table, args.xcp_ids, args.bitrate, addresses=addresses, source=source if elf else ""))
+        f.write(a2l_text(table, args.xcp_ids, args.bitrate, args.full_scale_log2, addresses=addresses,
+                         source=source if elf else ""))
     print(f"wrote {args.out}: segment for a {table.fmt} table (CRC-32 0x{table.crc32:08X}), measurements "
           f"(addresses from {source}), the tick event")
     return 0
