@@ -85,10 +85,10 @@ def test_rig_over_vcan_beside_candump_a_joining_capture_and_foreign_traffic(tmp_
     # longer than the rig's set-up), stopped by SIGTERM after the rig
     joiner = subprocess.Popen([*HIL, "capture", "--interface", "socketcan", "--channel", "vcan0", "--out",
                                str(joined)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    # foreign traffic from the start, for as long as the rig runs (stopped after it): whatever the rig's length
-    # under emulation, the frames of its capture's span are counted
-    others = [subprocess.Popen(["cangen", "vcan0", "-I", f"{FOREIGN_ID:X}", "-L", "8", "-g", "40", "-n", "3000"]),
-              subprocess.Popen(["cangen", "vcan0", "-f", "-I", f"{FD_ID:X}", "-L", "16", "-g", "80", "-n", "1500"])]
+    # foreign traffic from the start, for as long as the rig runs (no count: stopped after it, however long the
+    # rig takes to start under emulation; a count of 120 s ran out before a rig that took longer on a busy host)
+    others = [subprocess.Popen(["cangen", "vcan0", "-I", f"{FOREIGN_ID:X}", "-L", "8", "-g", "40"]),
+              subprocess.Popen(["cangen", "vcan0", "-f", "-I", f"{FD_ID:X}", "-L", "16", "-g", "80"])]
     rig = subprocess.Popen([*HIL, "run", "--interface", "socketcan", "--channel", "vcan0", "--duration", "10",
                             "--period", "0.02", "--cutoff", "10", "--scenario", "fixed-point", "--no-lockstep",
                             "--out", str(out), "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
