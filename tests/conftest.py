@@ -82,3 +82,15 @@ def off_host_bytes(stderr: str) -> int:
     """The bytes an :func:`uplinked` command sent off the host, from its stderr."""
     line = [ln for ln in stderr.splitlines() if ln.startswith("off-host bytes: ")][-1]
     return int(line.split(": ")[1])
+
+
+#: the modules whose every test runs the rig in real time, a browser, or a guest under emulation: these run one at
+#: a time after the rest (make test), so that no other test takes their CPUs; tests elsewhere that do the same
+#: carry @pytest.mark.serial
+SERIAL_MODULES = {"test_rig", "test_guest", "test_socketcan", "test_view", "test_host", "test_slcan"}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if item.module.__name__.rsplit(".", 1)[-1] in SERIAL_MODULES:
+            item.add_marker(pytest.mark.serial)

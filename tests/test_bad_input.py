@@ -187,6 +187,7 @@ def test_sigterm_leaves_an_incomplete_manifest_and_no_temporary_files(tmp_path):
 SLOW = ("--backend", "python", "--solver", "accurate")
 
 
+@pytest.mark.serial  # the rig in real time, or a wall-clock promise
 def test_a_long_run_answers_ctrl_c_within_a_second(tmp_path):
     """validate-gains runs two 20 s scenarios with the firmware in the loop
     (several seconds with the emulator and the accurate solver): SIGINT 2 s
@@ -221,6 +222,7 @@ def _wait_for_handlers(pid: int, timeout_s: float = 30.0) -> None:
     raise AssertionError(f"process {pid} did not install its SIGTERM handler within {timeout_s:g} s")
 
 
+@pytest.mark.serial  # the rig in real time, or a wall-clock promise
 def test_an_interrupt_while_the_libraries_import_ends_the_command(tmp_path):
     """SIGINT in the first 0.55 s after the CLI has its handlers, while numpy, scipy and fmpy are importing:
     every time exit 130 with the one-line message, never a traceback, never

@@ -79,6 +79,7 @@ def test_the_cli_and_a_sweep_point_build_the_same_config(tmp_path):
     assert from_cli.velocity_cutoff_hz == 100.0  # derived from the 2 ms period, in both
 
 
+@pytest.mark.serial  # the rig in real time, or a wall-clock promise
 def test_hil_run_with_a_long_period_runs_on_the_derived_cutoff():
     """`hil run --period 0.02` stopped with "option --cutoff: must be in (0, Nyquist = 25 Hz), got 200.0"."""
     from hil.cli import build_parser
@@ -116,6 +117,7 @@ def test_the_run_file_round_trips_exactly(tmp_path):
         runfile.read(tmp_path / "bad.json")
 
 
+@pytest.mark.serial  # the rig in real time, or a wall-clock promise
 def test_a_rig_run_parses_its_options_once_and_reads_the_table_once(tmp_path):
     """`hil run --latency 0.5 --gains T`: the nodes are started with the run file and no firmware option,
     and only the supervisor opens the table (an audit hook counts the opens in every process)."""

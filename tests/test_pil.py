@@ -305,6 +305,7 @@ def test_framed_pil_node_in_lockstep_equals_the_c_node():
     assert np.array_equal(codes["c"], codes["pil"])
 
 
+@pytest.mark.serial  # the rig in real time, or a wall-clock promise
 def test_hil_run_with_the_cortex_m4_build_as_the_controller(tmp_path):
     """2 s of 4.2 on the rig with the controller process running the
     flashed machine code on the emulated Cortex-M4 (--backend pil): it

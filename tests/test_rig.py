@@ -373,7 +373,8 @@ def test_ctrl_c_after_the_summary_leaves_nothing_behind(tmp_path):
     out = tmp_path / "run"
     tmp = tmp_path / "tmp"
     tmp.mkdir()
-    p = subprocess.Popen([*hil_run_argv(), "--duration", "3", "--out", str(out), "--no-lockstep"],
+    # 6 s of frames: their MF4 takes longer to write (about 1.5 s) than the summary beside it, here or on a busy host
+    p = subprocess.Popen([*hil_run_argv(), "--duration", "6", "--out", str(out), "--no-lockstep"],
                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                          env={**os.environ, "TMPDIR": str(tmp)}, start_new_session=True)
     end = time.time() + 120
@@ -383,7 +384,7 @@ def test_ctrl_c_after_the_summary_leaves_nothing_behind(tmp_path):
     os.killpg(p.pid, signal.SIGINT)
     _, stderr = p.communicate(timeout=60)
     assert p.returncode == 130 and "Traceback" not in stderr, (p.returncode, stderr[-2000:])
-    assert json.loads((out / "summary.json").read_text())["ticks"] == 3000
+    assert json.loads((out / "summary.json").read_text())["ticks"] == 6000
     assert not (out / "capture.mf4").exists()  # the interrupt came while it was made: what this test is about
     assert not any(n.startswith(".") for n in os.listdir(out))
     assert list(tmp.iterdir()) == []
@@ -524,7 +525,8 @@ def test_a_lost_idle_keeper_is_reported_and_the_run_goes_on(tmp_path):
     import signal
 
     out = tmp_path / "rig"
-    p = subprocess.Popen([*hil_run_argv(), "--duration", "3", "--out", str(out), "--no-lockstep"],
+    # 6 s of frames: their MF4 takes longer to write (about 1.5 s) than the summary beside it, here or on a busy host
+    p = subprocess.Popen([*hil_run_argv(), "--duration", "6", "--out", str(out), "--no-lockstep"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     _wait_for(out / "plant.stderr")
     _wait_for_ticks(out)

@@ -415,6 +415,7 @@ def test_cli_errors_and_listings(tmp_path):
 
 
 # -- pytest ------------------------------------------------------------------------------------------------
+@pytest.mark.serial  # the rig in real time, or a wall-clock promise
 def test_pytest_plugin_collects_cases_and_fixtures(tmp_path):
     """A firmware repository's suite: pytest collects *.hil.toml (one item a
     case) beside tests using the fixtures; -k, -x, xdist and pytest's own
@@ -467,6 +468,7 @@ def _rig_folders_said(root: pathlib.Path) -> str:
 
 
 # -- the rig ---------------------------------------------------------------------------------------------------
+@pytest.mark.serial  # the rig in real time, or a wall-clock promise
 def test_a_case_on_the_rig_against_its_capture(tmp_path):
     """The same kind of case on the rig: the series come from the plant's tick
     log and the capture; the frame-cycle margin equals what python-can's

@@ -492,6 +492,7 @@ def test_cli_errors(tmp_path, capsys):
     assert "switch_tick" in capsys.readouterr().out
 
 
+@pytest.mark.serial  # the rig in real time, or a wall-clock promise
 def test_flash_into_the_running_rig(tmp_path):
     """hil run over udp_multicast, and once it sends `hil gains flash` from
     another process: the loop switches at a tick boundary with no fault and
