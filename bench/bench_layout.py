@@ -2,7 +2,7 @@
 another commit's (the baseline, by default the commit before the packages
 by concern, a9b6092), alternating, in one run.
 
-    .venv/bin/python bench/bench_layout.py [--base a9b6092] [--repeat 5] [--rig-s 10] [--json]
+    .venv/bin/python bench/bench_layout.py [--base a9b6092] [--repeat 5] [--rig-s 10] [--only WORDS] [--json]
 
 The baseline is checked out into a temporary worktree with this checkout's
 build/ (the same C sources: the FMUs, the C reference, the engine) and run
@@ -60,6 +60,7 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=5, help="alternating pairs per command")
     ap.add_argument("--rig-s", type=float, default=10.0, help="seconds of each hil run")
     ap.add_argument("--json", action="store_true", help="print the figures as JSON")
+    ap.add_argument("--only", metavar="WORDS", help="only the commands whose name holds these words (e.g. help)")
     args = ap.parse_args()
     scratch = pathlib.Path(tempfile.mkdtemp(prefix="bench-layout-"))
     base = _worktree(args.base, scratch)
@@ -83,6 +84,8 @@ def main() -> int:
         }
         rows = []
         for name, argv in commands.items():
+            if args.only and args.only not in name:
+                continue
             times = {"this": [], "base": []}
             extra = {"this": [], "base": []}
             for i in range(args.repeat):
