@@ -1,0 +1,119 @@
+"""How many of the mistakes one could make in a module the suite catches:
+mutation testing with mutmut (3.x) of the modules whose mistakes a user
+would not see (a frame packed one bit off, a margin with its sign turned,
+an XCP answer of the wrong kind, a saturation one LSB short).
+
+    .venv/bin/python bench/bench_mutation.py [--module NAME ...] [--max-children 2] [--json]
+
+For each module, in a scratch copy of this checkout (a git worktree of HEAD
+with its working changes and this build/), mutmut mutates that one file and
+runs, against each mutant, the tests of its own that cover the mutated
+function (from the test files named in MODULES). A mutant is killed where a
+test fails, survives where every test passes; "no tests" means no test runs
+that function at all. The score is killed / (killed + survived + no tests +
+timeouts); the survivors are listed, for a person to read: equivalent
+mutants (the same behaviour written another way) or a test to write.
+mutmut is installed into the scratch venv's site (pip), not into the
+project's dependencies: it is a tool of this benchmark only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import os
+import pathlib
+import shutil
+import subprocess
+import sys
+import tempfile
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+MUTMUT = "mutmut==3.10.0"
+
+#: the modules and the test files that check them
+MODULES = {
+    "bus/frames.py": ["tests/test_bus.py", "tests/test_properties.py"],
+    "hil/campaigns/testing/asserts.py": ["tests/test_testing.py"],
+    "firmware_model/xcp.py": ["tests/test_xcp.py"],
+    "firmware_model/fixedpoint.py": ["tests/test_fixedpoint.py", "tests/test_firmware.py"],
+    "bus/capture.py": ["tests/test_replay.py", "tests/test_bus.py"],
+    "hil/view/model.py": ["tests/test_view.py"],
+}
+
+
+def _scratch_copy(into: pathlib.Path) -> pathlib.Path:
+    tree = into / "tree"
+    subprocess.run(["git", "worktree", "add", "--detach", str(tree), "HEAD"], cwd=ROOT, check=True,
+                   capture_output=True)
+    diff = subprocess.run(["git", "diff", "HEAD"], cwd=ROOT, capture_output=True, check=True).stdout
+    if diff:
+        subprocess.run(["git", "apply"], cwd=tree, input=diff, check=True)
+    shutil.copytree(ROOT / "build", tree / "build", symlinks=True)
+    return tree
+
+
+def _run_module(tree: pathlib.Path, module: str, tests: list[str], max_children: int) -> dict:
+    """mutmut over one module in ``tree``; returns its counts and survivors."""
+    shutil.rmtree(tree / "mutants", ignore_errors=True)
+    lines = "\n    ".join
+    (tree / "setup.cfg").write_text(
+        "[mutmut]\n"
+        f"source_paths=\n    {lines(['bus', 'firmware_model', 'hil', 'plant_fmu'])}\n"
+        f"only_mutate=\n    {module}\n"
+        f"pytest_add_cli_args_test_selection=\n    {lines(tests)}\n"
+        "pytest_add_cli_args=\n    -p no:cacheprovider\n    -m\n    not serial\n"
+        f"also_copy=\n    {lines(['build', 'sweeps', 'examples', 'docs', 'bench'])}\n")
+    env = {**os.environ, "PYTHONPATH": ""}
+    run = subprocess.run([sys.executable, "-m", "mutmut", "run", "--max-children", str(max_children)], cwd=tree,
+                         capture_output=True, text=True, env=env)
+    res = subprocess.run([sys.executable, "-m", "mutmut", "results", "--all", "true"], cwd=tree,
+                         capture_output=True, text=True, env=env)
+    statuses = collections.Counter()
+    survivors = []
+    for line in res.stdout.splitlines():
+        name, _, status = line.strip().rpartition(": ")
+        if not name:
+            continue
+        statuses[status] += 1
+        if status != "killed":
+            survivors.append(f"{name}: {status}")
+    total = sum(statuses.values())
+    return {"module": module, "tests": tests, "mutants": total, "statuses": dict(statuses),
+            "score_percent": round(100.0 * statuses["killed"] / total, 1) if total else None,
+            "survivors": survivors, "mutmut_exit": run.returncode,
+            "mutmut_said": run.stdout.strip().splitlines()[-3:] + run.stderr.strip().splitlines()[-3:]}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--module", action="append", choices=list(MODULES), help="only these (default: all six)")
+    ap.add_argument("--max-children", type=int, default=2, help="mutants tested at once")
+    ap.add_argument("--json", action="store_true", help="print the results as JSON")
+    args = ap.parse_args()
+    have = subprocess.run([sys.executable, "-m", "mutmut", "--version"], capture_output=True, text=True)
+    if have.returncode != 0:
+        subprocess.run([sys.executable, "-m", "pip", "install", "-q", MUTMUT], check=True)
+    scratch = pathlib.Path(tempfile.mkdtemp(prefix="bench-mutation-"))
+    rows = []
+    try:
+        tree = _scratch_copy(scratch)
+        for module in args.module or list(MODULES):
+            row = _run_module(tree, module, MODULES[module], args.max_children)
+            rows.append(row)
+            if not args.json:
+                print(f"{module:<36} {row['mutants']:5d} mutants  {row['score_percent']} % killed  "
+                      f"{row['statuses']}", flush=True)
+                for s in row["survivors"]:
+                    print(f"    {s}")
+    finally:
+        subprocess.run(["git", "worktree", "remove", "--force", str(scratch / "tree")], cwd=ROOT, capture_output=True)
+        shutil.rmtree(scratch, ignore_errors=True)
+    if args.json:
+        print(json.dumps(rows, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
