@@ -94,3 +94,62 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if item.module.__name__.rsplit(".", 1)[-1] in SERIAL_MODULES:
             item.add_marker(pytest.mark.serial)
+
+
+#: a rig run during which the hypervisor took at least this share of the CPUs in one 100 ms window (the run's
+#: summary.json, host.steal, measured from /proc/stat) says nothing of the code's timing
+STOLEN_WINDOW_PERCENT = 50.0
+_RERUNS: list[str] = []
+_TMP_PATH = pytest.StashKey[pathlib.Path]()
+
+
+@pytest.fixture(autouse=True)
+def _serial_tmp_path(request):
+    """A `serial` test's tmp_path, kept on its item, where its rig runs leave their summaries."""
+    if request.node.get_closest_marker("serial") is not None and "tmp_path" in request.fixturenames:
+        request.node.stash[_TMP_PATH] = request.getfixturevalue("tmp_path")
+
+
+def _stolen(item) -> str | None:
+    """What the runs of a test recorded of the hypervisor's steal, where it took a CPU window from them."""
+    import json
+
+    tmp = item.stash.get(_TMP_PATH, None)
+    worst = []
+    for summary in (sorted(pathlib.Path(tmp).rglob("summary.json")) if tmp else []):
+        try:
+            steal = (json.loads(summary.read_text()).get("host") or {}).get("steal") or {}
+        except (OSError, ValueError):
+            continue
+        if (steal.get("worst_window_percent") or 0) >= STOLEN_WINDOW_PERCENT:
+            worst.append(f"{steal['worst_window_percent']:.0f} % of a 100 ms window, {steal['steal_percent']:.0f} % "
+                         f"of the run")
+    return "; ".join(worst) or None
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_protocol(item, nextitem):
+    """A `serial` test that fails where its rig run recorded the hypervisor taking its CPUs (STOLEN_WINDOW_PERCENT)
+    runs once more, and the terminal summary lists it with the steal; a second failure is the verdict. Any other
+    failure is the verdict at once."""
+    if item.get_closest_marker("serial") is None:
+        return None
+    from _pytest.runner import runtestprotocol
+
+    item.ihook.pytest_runtest_logstart(nodeid=item.nodeid, location=item.location)
+    reports = runtestprotocol(item, nextitem=nextitem, log=False)
+    why = _stolen(item) if any(r.failed for r in reports) else None
+    if why:
+        _RERUNS.append(f"{item.nodeid}: failed while the hypervisor took {why}; run again")
+        reports = runtestprotocol(item, nextitem=nextitem, log=False)
+    for report in reports:
+        item.ihook.pytest_runtest_logreport(report=report)
+    item.ihook.pytest_runtest_logfinish(nodeid=item.nodeid, location=item.location)
+    return True
+
+
+def pytest_terminal_summary(terminalreporter):
+    if _RERUNS:
+        terminalreporter.section("run again: the hypervisor took the CPUs")
+        for line in _RERUNS:
+            terminalreporter.write_line(line)
