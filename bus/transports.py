@@ -112,7 +112,7 @@ class BusSpec:
     port: int = DEFAULT_PORT
 
     def __post_init__(self):
-        if self.interface not in TRANSPORTS and self.interface not in transports():
+        if self.interface not in TRANSPORTS and self.interface not in transports():  # built-ins: no entry points read
             raise TransportError(f"--interface: expected one of {', '.join(TRANSPORTS)}, got {self.interface!r}")
         if not 10_000 <= self.bitrate <= 1_000_000:
             raise TransportError(f"--bitrate: classic CAN runs 10 kbit/s to 1 Mbit/s, got {self.bitrate}")

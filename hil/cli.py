@@ -42,7 +42,7 @@ class HelpFormatter(argparse.RawDescriptionHelpFormatter):
         text = action.help or ""
         d = action.default
         if "%(default)" in text or not action.option_strings or d is None or d is False or d is argparse.SUPPRESS \
-                or (isinstance(d, (list, tuple)) and not d) or isinstance(action, (argparse._VersionAction, _Version)):
+                or (isinstance(d, (list, tuple)) and not d) or isinstance(action, argparse._VersionAction):
             return text
         shown = f"{d:g}" if isinstance(d, float) else str(d)
         return f"{text} (default: {shown.replace('%', '%%')})"

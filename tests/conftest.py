@@ -64,14 +64,38 @@ exit $rc
 """
 
 
+def netns_argv() -> list[str]:
+    """The command that runs another in a network namespace of its own (unshare; as a user, in a user namespace)."""
+    import os
+
+    return ["unshare", "--net"] if os.geteuid() == 0 else ["unshare", "--user", "--map-root-user", "--net"]
+
+
+def capture_frames(log, *names: str) -> dict[str, list[tuple[float, dict]]]:
+    """The frames ``names`` of a candump-format capture, read by python-can and decoded by cantools with the DBC
+    (raw values): name -> [(timestamp, signals)], in the capture's order."""
+    import can
+    import cantools
+
+    from bus import frames as F
+
+    db = cantools.database.load_file(str(F.DBC_PATH))
+    by_id = {db.get_message_by_name(n).frame_id: db.get_message_by_name(n) for n in names}
+    out: dict[str, list[tuple[float, dict]]] = {n: [] for n in names}
+    for m in can.CanutilsLogReader(str(log)):
+        msg = by_id.get(m.arbitration_id)
+        if msg is not None:
+            out[msg.name].append((m.timestamp, msg.decode(bytes(m.data), decode_choices=False)))
+    return out
+
+
 def uplinked(argv: list[str]) -> list[str]:
     """``argv`` in a network namespace of its own with an uplink (:data:`_UPLINKED`); its stderr's last line
     says how many bytes it sent off the host (:func:`off_host_bytes`). Skips where no namespace can be made."""
-    import os
     import shutil
     import subprocess
 
-    netns = ["unshare", "--net"] if os.geteuid() == 0 else ["unshare", "--user", "--map-root-user", "--net"]
+    netns = netns_argv()
     probe = subprocess.run([*netns, "sh", "-c", _UPLINKED, "sh", "true"], capture_output=True, text=True)
     if probe.returncode != 0 or shutil.which("ip") is None:
         pytest.skip(f"cannot make a network namespace with a veth uplink here: {probe.stderr.strip()[-200:]}")

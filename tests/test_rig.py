@@ -14,7 +14,7 @@ import sys
 
 import can
 import pytest
-from conftest import free_port, hil_run_argv, off_host_bytes, uplinked
+from conftest import capture_frames, free_port, hil_run_argv, off_host_bytes, uplinked
 
 from bus import capture as C
 from bus import frames as F
@@ -111,18 +111,13 @@ def _completed(code: int, s: dict, stderr: str) -> None:
 def _command_gap_and_zero_syncs(log: pathlib.Path) -> tuple[float, int]:
     """From a capture, by python-can's reader and cantools: the longest silence between two FA_CMD frames (ms)
     and the FA_SYNC frames that say the drivers output zero (cmd_age 255) once one said they output a command."""
-    import cantools
-
-    db = cantools.database.load_file(str(ROOT / "bus" / "flexarm.dbc"))
-    sync, cmd = db.get_message_by_name("FA_SYNC"), db.get_message_by_name("FA_CMD")
-    cmd_t, zero, commanded = [], 0, False
-    for m in can.CanutilsLogReader(str(log)):
-        if m.arbitration_id == cmd.frame_id:
-            cmd_t.append(m.timestamp)
-        elif m.arbitration_id == sync.frame_id:
-            at_zero = sync.decode(bytes(m.data))["cmd_age"] == 255
-            zero += at_zero and commanded
-            commanded = commanded or not at_zero
+    f = capture_frames(log, "FA_SYNC", "FA_CMD")
+    cmd_t = [t for t, _ in f["FA_CMD"]]
+    zero, commanded = 0, False
+    for _, sig in f["FA_SYNC"]:
+        at_zero = sig["cmd_age"] == 255
+        zero += at_zero and commanded
+        commanded = commanded or not at_zero
     assert len(cmd_t) > 100, f"{log}: {len(cmd_t)} FA_CMD frames"
     return max(b - a for a, b in zip(cmd_t, cmd_t[1:])) * 1e3, zero
 
@@ -571,7 +566,6 @@ def test_faults_on_the_rig_are_survived_and_reported(tmp_path):
     assert (pause["resumed_at_s"] - pause["done_at_s"]) * 1e3 >= 150, pause
     # the pause as the bus saw it, and what the plant said it did, from the capture (python-can's reader, cantools)
     gap_ms, zero_syncs = _command_gap_and_zero_syncs(out / "capture.log")
-    paused_ms = gap_ms
     dropped = {f["fault"]: f["injected"] for f in s["faults"]["plant"]}["drop:id=FA_ENC_LINK,p=0.02"]
     assert 20 < dropped < 110
     w = s["watchdogs"]

@@ -11,7 +11,6 @@ from __future__ import annotations
 import html.parser
 import json
 import math
-import os
 import pathlib
 import shutil
 import subprocess
@@ -20,7 +19,7 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import free_port
+from conftest import capture_frames, free_port, netns_argv
 from hil.campaigns.testing import asserts as A
 from hil.campaigns.testing import signals as S
 from hil.campaigns.testing import suite as T
@@ -302,7 +301,7 @@ def test_html_report_in_a_real_browser(gate, tmp_path):
     sync_api = pytest.importorskip("playwright.sync_api")
     # in a network namespace of its own, with no device but loopback: whatever chromium would send (it sent 25
     # packets on eth0 with background networking off) cannot leave the machine
-    netns = ["unshare", "--net"] if os.geteuid() == 0 else ["unshare", "--user", "--map-root-user", "--net"]
+    netns = netns_argv()
     if subprocess.run([*netns, "true"], capture_output=True).returncode != 0:
         pytest.skip("cannot give the browser a network namespace of its own (unshare --net)")
     wrapper = tmp_path / "chromium"
@@ -494,12 +493,7 @@ def test_a_case_on_the_rig_against_its_capture(tmp_path):
     assert fc["margin"] == pytest.approx(0.5 - worst_ms, abs=1e-6) and fc["measured"]["frames"] == len(ends)
     # the other two against the run's own files, read here: FA_STATUS's mode by cantools (safe or fault while the
     # run ticks, from the first FA_SYNC on), the plant's lateness from ticks.csv
-    import cantools
-
-    db = cantools.database.load_file(str(ROOT / "bus" / "flexarm.dbc"))
-    status = db.get_message_by_name("FA_STATUS")
-    modes = [status.decode(bytes(m.data), decode_choices=False)["mode"] for m in can.CanutilsLogReader(str(log))
-             if m.arbitration_id == status.frame_id and m.timestamp >= ends[0]]
+    modes = [sig["mode"] for t, sig in capture_frames(log, "FA_STATUS")["FA_STATUS"] if t >= ends[0]]
     assert modes and never_safe["passed"] == (not any(x in (2, 3) for x in modes)), (never_safe, set(modes))
     ticks_csv = (tmp_path / "o" / "cases" / "RIG" / "rig" / "ticks.csv").read_text().splitlines()
     lateness = [float(row.split(",")[2]) for row in ticks_csv[1:]]

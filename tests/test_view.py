@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from bus import frames as F
-from conftest import free_port, hil_run_argv
+from conftest import capture_frames, free_port, hil_run_argv, netns_argv
 from hil.cli import main
 from hil.view.model import Model, buckets
 
@@ -76,8 +76,8 @@ def test_memory_is_bounded_and_the_frames_decode():
     assert held[1] - held[0] < 16 * 1024, held
     last_closed = max(bits) - 1
     assert last_closed - 1 in bits  # a whole bin before it was counted here
-    assert m.snapshot()["latest"]["load_percent"] == pytest.approx(100 * bits[last_closed] / (0.1 * 1e6), rel=1e-12)
     s = m.snapshot()
+    assert s["latest"]["load_percent"] == pytest.approx(100 * bits[last_closed] / (0.1 * 1e6), rel=1e-12)
     assert s["per_id"]["FA_SYNC"]["frames"] == 60_000 and s["per_id"]["FA_ENC_LINK"]["lost"] == 1
     assert s["latest"]["code1"] == 59_999 % 100 and s["latest"]["i1"] == pytest.approx(99 * 1500 / 2048)
     assert s["latest"]["theta1"] == pytest.approx(100 * 59_999 * 2 * math.pi / 16384)
@@ -103,7 +103,7 @@ def test_the_server_binds_loopback_unless_asked(capsys, tmp_path):
 
 # -- in a real browser ------------------------------------------------------------------------------------
 def _netns():
-    netns = ["unshare", "--net"] if os.geteuid() == 0 else ["unshare", "--user", "--map-root-user", "--net"]
+    netns = netns_argv()
     if shutil.which("chromium") is None:
         pytest.skip("chromium is not installed (make test installs it as root: make chromium)")
     if subprocess.run([*netns, "true"], capture_output=True).returncode != 0:
@@ -207,21 +207,13 @@ def _first_sync_and_first_zero_output(log):
     """The first FA_SYNC's time and that of the first FA_SYNC that says the
     drivers output zero (cmd_age 255) after a command arrived, from a
     capture, by python-can's reader and cantools."""
-    import can
-    import cantools
-
-    db = cantools.database.load_file(str(ROOT / "bus" / "flexarm.dbc"))
-    sync = db.get_message_by_name("FA_SYNC")
-    t0, commanded = None, False
-    for m in can.CanutilsLogReader(str(log)):
-        if m.arbitration_id != sync.frame_id:
-            continue
-        t0 = m.timestamp if t0 is None else t0
-        age = sync.decode(bytes(m.data))["cmd_age"]
-        if age != 255:
+    syncs = capture_frames(log, "FA_SYNC")["FA_SYNC"]
+    commanded = False
+    for t, sig in syncs:
+        if sig["cmd_age"] != 255:
             commanded = True
         elif commanded:
-            return t0, m.timestamp
+            return syncs[0][0], t
     raise AssertionError(f"{log}: no FA_SYNC with the drivers at zero after a command")
 
 

@@ -233,9 +233,9 @@ class Session:
             time.sleep(0.01)
             meas = self.measure()
         done = meas["ecu_page"] == spare
-        return {"page": spare, "previous_page": ecu, "crc32": crc, "bytes": len(blob), "commands": self.sent - sent_before,
-                "switched": done, "switch_tick": meas["switch_tick"] if done else None,
-                "fw_tick_before": before["fw_tick"]}
+        return {"page": spare, "previous_page": ecu, "crc32": crc, "bytes": len(blob),
+                "commands": self.sent - sent_before, "switched": done,
+                "switch_tick": meas["switch_tick"] if done else None, "fw_tick_before": before["fw_tick"]}
 
     def record(self, signals: list[str], duration_s: float, prescaler: int = 1) -> tuple[list[str], list[tuple]]:
         """DAQ of measurement-block fields at the tick event: (names, rows of

@@ -53,6 +53,7 @@ def _timeout(text: str) -> float:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from hil.commands import _values
+    from hil.settings.defaults import DEFAULTS
 
     sub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
     i = sub.add_parser("info", help="connect and print the slave's resources, pages and the running page's CRC")
@@ -75,8 +76,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     a.add_argument("--out", required=True, metavar="FILE.a2l")
     a.add_argument("--xcp-ids", type=_ids, default="0x7F0,0x7F1", metavar="CMD,RES")
     a.add_argument("--bitrate", type=_values.number(10_000, 1_000_000, "bit/s", whole=True), default=1_000_000)
-    from hil.settings.defaults import DEFAULTS
-
     a.add_argument("--full-scale-log2", type=_values.number(0, 12, whole=True),
                    default=DEFAULTS["state_full_scale_log2"], metavar="N",
                    help="the firmware's q31 state full scale 2^N (hil controller --full-scale-log2): the scaling of "
