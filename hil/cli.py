@@ -142,7 +142,15 @@ def _main(argv: list[str] | None) -> int:
     # import can leave it half imported, and a library that tries an optional import in a bare `except:` swallows
     # it (the command then ran on to exit 0). Each command module names its own (IMPORTS: names, or a function of
     # the options that gives them), so that a short command loads only what it uses
-    names = getattr(sys.modules[args._run.__module__], "IMPORTS", ("numpy",))
+    module = sys.modules[args._run.__module__]
+    names = getattr(module, "IMPORTS", ("numpy",))
+    # a command that writes and reads no MF4 (MDF = False, or a function of the options) starts without asammdf,
+    # which python-can would import with itself (bus.transports.without_mdf)
+    mdf = getattr(module, "MDF", True)
+    if not (mdf(args) if callable(mdf) else mdf):
+        from bus.transports import without_mdf
+
+        without_mdf()
     with held_signals():
         for name in names(args) if callable(names) else names:
             importlib.import_module(name)

@@ -49,7 +49,7 @@ $B mount -t tmpfs run /newroot/run
 $B mkdir -p /newroot/run/tmp
 $B mkdir -p /newroot/dev/shm && $B mount -t tmpfs shm /newroot/dev/shm
 $B chroot /newroot /bin/sh -c 'ip link set lo up; modprobe can && modprobe can_raw && modprobe vcan; \
-  cd /mnt && HOME=/run/tmp TMPDIR=/run/tmp MPLCONFIGDIR=/run/tmp PYTHONDONTWRITEBYTECODE=1 sh /mnt/script.sh > /mnt/output.txt 2>&1; echo $? > /mnt/rc'
+  cd /mnt && HOME=/run/tmp TMPDIR=/run/tmp MPLCONFIGDIR=/mnt/mpl PYTHONDONTWRITEBYTECODE=1 sh /mnt/script.sh > /mnt/output.txt 2>&1; echo $? > /mnt/rc'
 $B sync
 $B poweroff -f
 """
@@ -115,6 +115,19 @@ def initramfs() -> pathlib.Path:
     return out
 
 
+def font_cache() -> pathlib.Path:
+    """matplotlib's font list, made once on the host (build/guest/mpl) for the
+    guest's matplotlib (MPLCONFIGDIR=/mnt/mpl, a copy in the share): the
+    fonts are the host's own files, under the same paths there, and the guest
+    would otherwise scan them anew in every boot (tens of seconds under TCG)."""
+    cache = BUILD / "mpl"
+    if not any(cache.glob("fontlist-*.json")):
+        cache.mkdir(parents=True, exist_ok=True)
+        subprocess.run([sys.executable, "-c", "import matplotlib.font_manager"], check=True,
+                       env={**os.environ, "MPLCONFIGDIR": str(cache)}, capture_output=True, timeout=300)
+    return cache
+
+
 def run(script: str, timeout_s: float = 900.0, memory_mb: int = 3072, cpus: int = 2,
         work: pathlib.Path | None = None, files: dict[str, str] | None = None) -> tuple[int, str, float]:
     """Run ``script`` (sh) as root in a fresh guest; (its exit code, its
@@ -128,6 +141,7 @@ def run(script: str, timeout_s: float = 900.0, memory_mb: int = 3072, cpus: int 
     shutil.rmtree(work, ignore_errors=True)
     work.mkdir(parents=True)
     (work / "script.sh").write_text(script)
+    shutil.copytree(font_cache(), work / "mpl")
     for name, text in (files or {}).items():
         (work / name).write_text(text)
     argv = [QEMU, "-accel", "tcg", "-cpu", "max", "-m", str(memory_mb), "-smp", str(cpus), "-nographic",

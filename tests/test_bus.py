@@ -9,7 +9,6 @@ import socket
 import subprocess
 import sys
 
-import can
 import numpy as np
 import pytest
 
@@ -246,21 +245,6 @@ def test_bus_spec_refuses_bad_options():
 
 
 SOCKETCAN, WHY = T.socketcan_available()
-
-
-@pytest.mark.skipif(not SOCKETCAN, reason=f"SocketCAN: {WHY}")
-def test_socketcan_vcan_round_trip():
-    T.vcan_up("vcan0")
-    a = T.open_bus(T.BusSpec(interface="socketcan", channel="vcan0"))
-    b = T.open_bus(T.BusSpec(interface="socketcan", channel="vcan0"))
-    try:
-        fid, data = CONTRACT.encode(F.CMD, dict(code1=-7, code2=9, tick=1), 3)
-        a.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
-        m = b.recv(1.0)
-        assert CONTRACT.decode(m.arbitration_id, bytes(m.data))[1]["code1"] == -7
-    finally:
-        a.shutdown()
-        b.shutdown()
 
 
 def test_socketcan_refusal_names_the_alternatives():

@@ -117,12 +117,16 @@ def test_help_loads_no_numerical_stack():
 
 
 #: the libraries worth not loading: python-control pulls scipy.signal and matplotlib (about 1 s), matplotlib alone
-#: about 0.3 s, the CAN stack, the FMU's loader, the cluster client, the emulated core
-HEAVY = ("scipy", "control", "matplotlib", "can", "cantools", "fmpy", "distributed", "unicorn", "capstone")
+#: about 0.3 s, the CAN stack, the FMU's loader, the cluster client,
+#: the emulated core; asammdf (with pandas and canmatrix, 3.7 s here), which python-can imports with itself unless
+#: the command marks it absent (MDF = False: bus.transports.without_mdf)
+HEAVY = ("scipy", "control", "matplotlib", "can", "cantools", "fmpy", "distributed", "unicorn", "capstone",
+         "asammdf")
 #: a command line run as the program, with what it imported written to a file at its exit
 _TRACE = ("import atexit, json, sys\n"
           "out, sys.argv = sys.argv[1], ['hil'] + sys.argv[2:]\n"
-          "atexit.register(lambda: json.dump(sorted(m for m in sys.modules if '.' not in m), open(out, 'w')))\n"
+          "atexit.register(lambda: json.dump(sorted(m for m, v in sys.modules.items() if v is not None and '.' not in m), "
+          "open(out, 'w')))\n"  # None: a module marked absent
           "from hil.cli import main\n"
           "sys.exit(main())\n")
 
@@ -135,6 +139,9 @@ _TRACE = ("import atexit, json, sys\n"
     (["scenario", "--list"], set()),
     (["design", "--paper-gains", "--json"], {"control", "scipy", "matplotlib"}),
     (["capture", "--decode", "--duration", "0.2"], {"can", "cantools"}),
+    (["capture", "--out", "{tmp}/cap", "--formats", "log,blf", "--duration", "0.2"], {"can", "cantools"}),
+    (["capture", "--out", "{tmp}/cap", "--duration", "0.2"], {"can", "cantools", "asammdf"}),  # it writes MF4
+    (["plant", "--interface", "virtual", "--wait", "0.2", "--out", "{tmp}/p"], {"can", "cantools", "fmpy"}),
     (["scenario", "fixed-point", "--no-plots", "--out", "{tmp}/sc", "--quiet"], {"fmpy"}),
     (["sweep", "--plot", "{tmp}/none"], {"matplotlib"}),
     (["vcan", "up", "--help"], set()),

@@ -1,5 +1,4 @@
-"""The SocketCAN tests (tests/test_socketcan.py, and the vcan round trip of
-tests/test_bus.py) in a Linux guest whose kernel has CAN (tests/guest.py):
+"""The SocketCAN tests (tests/test_socketcan.py) in a Linux guest whose kernel has CAN (tests/guest.py):
 booted with no network device, they run against vcan0 there, and their
 JUnit comes back through the guest's shared folder, read by junitparser.
 Where no guest can start (no QEMU, no kernel with vcan, not root) this
@@ -23,9 +22,10 @@ def test_socketcan_suite_in_a_guest(tmp_path):
     except guest.GuestUnavailable as e:
         pytest.skip(f"no guest here: {e}")
     work = tmp_path / "guest"
-    script = (f"cd {ROOT} && .venv/bin/python -m pytest -q -p no:cacheprovider -p no:randomly "
-              f"tests/test_socketcan.py 'tests/test_bus.py::test_socketcan_vcan_round_trip' "
-              f"--junitxml /mnt/junit.xml -o junit_family=xunit2\n")
+    # pytest's plugins not loaded (hypothesis alone is 1.9 s of imports on the host, minutes over 9p under TCG):
+    # these tests use none of them
+    script = (f"cd {ROOT} && PYTEST_DISABLE_PLUGIN_AUTOLOAD=1 .venv/bin/python -m pytest -q -p no:cacheprovider "
+              f"tests/test_socketcan.py --durations=0 --junitxml /mnt/junit.xml -o junit_family=xunit2\n")
     code, output, wall_s = guest.run(script, work=work, timeout_s=720)
     from junitparser import JUnitXml
 

@@ -639,12 +639,17 @@ def test_a_restarted_transport_server_is_survived(tmp_path):
     run. No node crashes: each reconnects (its transport counts the outage
     and the frames it could not send). The outage outlasts the heartbeat
     timeout, so the plant stops the run and says why; the run folder is
-    complete up to there and says it did not complete."""
+    complete up to there and says it did not complete. The rig runs at
+    200 Hz, a rate websockets carry here (commands 1 tick old): at 1 kHz
+    they came back up to 180 ticks late and the arm, so late, diverged
+    before the restart in 1 of 6 runs, which is test_hil_run_over_python_can_remote's
+    case, not this one's."""
     out = tmp_path / "remote"
     port = free_port()
     r = subprocess.run([*hil_run_argv(), "--interface", "remote", "--channel",
-                        f"ws://127.0.0.1:{port}/", "--duration", "3", "--out", str(out), "--no-lockstep",
-                        "--fault", "restart-transport:at_s=1"], capture_output=True, text=True, timeout=120)
+                        f"ws://127.0.0.1:{port}/", "--duration", "3", "--period", "0.005", "--out", str(out),
+                        "--no-lockstep", "--fault", "restart-transport:at_s=1"],
+                       capture_output=True, text=True, timeout=120)
     s = json.loads((out / "summary.json").read_text())
     assert s["faults"]["nodes"][0]["result"] == "restarted", s["faults"]
     plant, ctrl = (json.loads((out / f"{n}.json").read_text()) for n in ("plant", "controller"))
@@ -654,8 +659,9 @@ def test_a_restarted_transport_server_is_survived(tmp_path):
     assert ctrl["transport"]["outages"] >= 1 and ctrl["transport"]["frames_dropped"] >= 1, ctrl["transport"]
     said = {k: plant.get(k) for k in ("ticks", "stopped", "diverged_at_s", "transport", "command_timeouts")}
     said["stderr"] = (out / "plant.stderr").read_text()[-1500:]
+    assert plant["diverged_at_s"] is None, said  # the outage stops the run, not the arm
     if plant["transport"]["outages"] == 0:
-        assert "heartbeat lost" in s["reason"] and plant["ticks"] < 2000, (said, s["reason"])
+        assert "heartbeat lost" in s["reason"] and plant["ticks"] < 600, (said, s["reason"])
     else:
         assert plant["transport"]["frames_dropped"] >= 1, plant["transport"]
     assert s["exit_codes"]["controller"] == 0 and s["exit_codes"]["capture"] == 0, s["exit_codes"]

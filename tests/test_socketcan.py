@@ -45,6 +45,20 @@ def test_hil_vcan_up_creates_an_fd_capable_vcan0():
     assert status.returncode == 0 and "SocketCAN available" in status.stdout
 
 
+def test_socketcan_vcan_round_trip():
+    T.vcan_up("vcan0")
+    a = T.open_bus(T.BusSpec(interface="socketcan", channel="vcan0"))
+    b = T.open_bus(T.BusSpec(interface="socketcan", channel="vcan0"))
+    try:
+        fid, data = CONTRACT.encode(F.CMD, dict(code1=-7, code2=9, tick=1), 3)
+        a.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+        m = b.recv(1.0)
+        assert CONTRACT.decode(m.arbitration_id, bytes(m.data))[1]["code1"] == -7
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
 def _frames(path):
     """(kernel timestamp in us, id, data) of every frame python-can's candump reader finds, in file order."""
     return [(round(m.timestamp * 1e6), m.arbitration_id, bytes(m.data)) for m in can.CanutilsLogReader(str(path))]
@@ -82,15 +96,15 @@ def test_rig_over_vcan_beside_candump_a_joining_capture_and_foreign_traffic(tmp_
     out = tmp_path / "rig"
     joined = tmp_path / "joined"
     # a capture of its own on the same bus, not one hil run starts (started first: in the guest its imports take
-    # longer than the rig's set-up), stopped by SIGTERM after the rig
+    # longer than the rig's set-up), stopped by SIGTERM after the rig; its candump-format log is what is compared
     joiner = subprocess.Popen([*HIL, "capture", "--interface", "socketcan", "--channel", "vcan0", "--out",
-                               str(joined)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+                               str(joined), "--formats", "log"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     # foreign traffic from the start, for as long as the rig runs (no count: stopped after it, however long the
     # rig takes to start under emulation; a count of 120 s ran out before a rig that took longer on a busy host)
     others = [subprocess.Popen(["cangen", "vcan0", "-I", f"{FOREIGN_ID:X}", "-L", "8", "-g", "40"]),
               subprocess.Popen(["cangen", "vcan0", "-f", "-I", f"{FD_ID:X}", "-L", "16", "-g", "80"])]
     rig = subprocess.Popen([*HIL, "run", "--interface", "socketcan", "--channel", "vcan0", "--duration", "10",
-                            "--period", "0.02", "--cutoff", "10", "--scenario", "fixed-point", "--no-lockstep",
+                            "--period", "0.02", "--cutoff", "10", "--scenario", "fixed-point", "--no-lockstep", "--no-plot",
                             "--out", str(out), "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         _wait_for_syncs(out / "capture.log", 20, 400, rig)

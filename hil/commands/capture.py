@@ -20,6 +20,10 @@ HELP = "capture the bus to .log/.asc/.blf/.csv, or print decoded frames live"
 IMPORTS = ("numpy", "can", "cantools")
 
 
+def MDF(args) -> bool:
+    """Whether this capture writes MF4 itself: not under hil run (whose own process writes it), nor without mf4."""
+    return bool(args.out) and not args.supervised and "mf4" in args.formats.split(",")
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", metavar="DIR", help="folder for the capture files (default: none, with --decode)")

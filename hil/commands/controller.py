@@ -24,6 +24,7 @@ from hil.commands import _bus_options, _firmware_options, _values
 HELP = "the rig's controller node: a firmware back-end on the bus"
 #: the libraries it loads, imported by hil.cli with the signals held
 IMPORTS = ("numpy", "can", "cantools")
+MDF = False  # no MF4 in this process (hil.cli, bus.transports.without_mdf)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -27,6 +27,7 @@ from hil.commands import FMU_LIBRARIES, _bus_options, _firmware_options, _values
 HELP = "the rig's plant node: the FMU at real-time pace on the bus"
 #: the libraries it loads, imported by hil.cli with the signals held
 IMPORTS = ("numpy", "can", "cantools", *FMU_LIBRARIES)
+MDF = False  # no MF4 in this process (hil.cli, bus.transports.without_mdf)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -14,8 +14,10 @@ The run folder (--out) gets:
   summary.txt    the same as a table (also printed)
   capture.log    candump format    capture.asc  Vector ASCII
   capture.blf    Vector binary     capture.csv  decoded through the DBC
+  capture.mf4    ASAM MDF4 (CAN bus logging), written from the blf at the end
   ticks.csv      the plant's per-tick log     plant.json, controller.json
   rig.png        link errors, tick lateness and command age against time
+                 (not with --no-plot)
 
 examples:
   hil run
@@ -53,6 +55,7 @@ from hil.rig import runfile
 HELP = "run the CAN rig: plant, controller and capture as separate processes (the main job)"
 #: the libraries it loads, imported by hil.cli with the signals held
 IMPORTS = ("numpy",)  # the nodes import their own; the summary's lock-step run and plot come after the run
+MDF = False  # no MF4 in this process (hil.cli, bus.transports.without_mdf)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -75,6 +78,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "one, takes 100s of us to wake for a tick or a frame (docs/PERFORMANCE.md); halt: the CPUs "
                         "idle as usual, which saves their power")
     p.add_argument("--no-lockstep", action="store_true", help="skip the lock-step comparison in the summary")
+    p.add_argument("--no-plot", action="store_true",
+                   help="no rig.png (matplotlib's import and the drawing: the larger part of the summary's time)")
     p.add_argument("--ready-timeout", type=_values.seconds(3600.0), metavar="S",
                    help="how long each node may take to set up before the run is called failed (default: 30 s, "
                         "or 60 times what this command's own start took, if longer: a slow host, a guest under "
@@ -226,7 +231,10 @@ def _mf4_beside(out: pathlib.Path):
 
     class Writer:
         proc = None if not blf.exists() else subprocess.Popen(
-            [sys.executable, "-c", "import sys; from bus.capture import write_mf4; write_mf4(sys.argv[1], sys.argv[2])",
+            # sympy, where installed, is what asammdf would import for algebraic conversions, which a writer never
+            # evaluates: 1.2 s of this process's start here (marked absent, asammdf goes on without it)
+            [sys.executable, "-c", "import sys; sys.modules.setdefault('sympy', None); "
+             "from bus.capture import write_mf4; write_mf4(sys.argv[1], sys.argv[2])",
              str(blf), str(out / "capture.mf4")], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
             env={**os.environ, "TMPDIR": scratch})
 
@@ -265,8 +273,9 @@ def _summarise(args, out: pathlib.Path, sc, config, table, bus, outcome: dict) -
                                         (plant.get("command_age_ticks") or {}).get("median"), plant["ticks"],
                                         plant.get("rmse"), args.fmi)
     s = R.build(out, outcome, bus.to_json(), config, sc, lockstep)
-    s["files"] = sorted(set(s["files"]) | {"summary.json", "summary.txt", "rig.png"})
-    R.plot(out, s)
+    s["files"] = sorted(set(s["files"]) | {"summary.json", "summary.txt"} | (set() if args.no_plot else {"rig.png"}))
+    if not args.no_plot:
+        R.plot(out, s)
     write_json(out / "summary.json", s)
     txt = R.text(s)
     with atomic_write(out / "summary.txt") as f:

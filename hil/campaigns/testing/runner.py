@@ -266,7 +266,7 @@ def run_rig(case, folder: pathlib.Path, rig_args: list[str] | None = None, plots
     t0 = time.perf_counter()
     spec = case.spec()
     try:
-        argv = rig_argv(case, spec, folder, rig_args)
+        argv = rig_argv(case, spec, folder, rig_args) + ([] if plots else ["--no-plot"])
     except ValueError as e:
         r = _error_result(case, folder, str(e))
         r["target"] = "rig"
