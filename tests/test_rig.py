@@ -442,31 +442,43 @@ def _keeper(cpu: int):
     return p
 
 
-def _count_for(seconds: float, cpu: int, q) -> None:
+def _cpu_s(pid: int) -> float:
+    """The CPU time (user + system) the kernel has charged to ``pid``, s."""
+    fields = pathlib.Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _count_for(seconds: float, cpu: int, keeper: int, q) -> None:
+    """Spin on ``cpu`` for ``seconds``; put (this process's CPU time, the keeper's over the same span)."""
     import time
 
     os.sched_setaffinity(0, {cpu})
-    n, end = 0, time.perf_counter() + seconds
+    time.sleep(0.05)  # on the CPU now
+    mine, theirs = time.process_time(), _cpu_s(keeper)
+    end = time.perf_counter() + seconds
     while time.perf_counter() < end:
-        n += 1
-    q.put(n)
+        pass
+    q.put((time.process_time() - mine, _cpu_s(keeper) - theirs))
 
 
-def _busy_count(cpu: int) -> int:
+def _share_beside(cpu: int, keeper: int) -> tuple[float, float]:
+    """(CPU s of a busy process on ``cpu``, CPU s the keeper took meanwhile), as the kernel charged them."""
     import multiprocessing as mp
 
     q = mp.get_context("spawn").Queue()
-    w = mp.get_context("spawn").Process(target=_count_for, args=(0.5, cpu, q))
+    w = mp.get_context("spawn").Process(target=_count_for, args=(1.0, cpu, keeper, q))
     w.start()
-    n = q.get(timeout=30)
+    got = q.get(timeout=60)
     w.join()
-    return n
+    return got
 
 
 def test_an_idle_keeper_yields_its_cpu_and_never_outlives_its_parent():
     """``hil.rig.idle`` (``hil run --idle poll``): pinned to its CPU at
-    SCHED_IDLE, as the kernel reports; a busy process on that CPU runs nearly
-    as fast as without it (at normal priority it would get half the CPU);
+    SCHED_IDLE, as the kernel reports; beside a busy process on that CPU it
+    takes next to none of it (the CPU time the kernel charged each, not a
+    wall-clock rate: other load on the host changes both alike), where the
+    same keeper at normal priority takes its share (the negative control);
     SIGTERM ends it with status 0 (3 for a CPU it could not keep, which it
     names), and orphaned it exits by itself."""
     import signal
@@ -474,19 +486,18 @@ def test_an_idle_keeper_yields_its_cpu_and_never_outlives_its_parent():
 
     cpu = max(os.sched_getaffinity(0))
     p = _keeper(cpu)
-    alone, shared = [], []
     try:
         assert os.sched_getscheduler(p.pid) == os.SCHED_IDLE and os.sched_getaffinity(p.pid) == {cpu}
-        for _ in range(3):  # alternately, the best of each: the host's noise is one-sided
-            p.send_signal(signal.SIGSTOP)
-            alone.append(_busy_count(cpu))
-            p.send_signal(signal.SIGCONT)
-            shared.append(_busy_count(cpu))
+        busy_s, keeper_s = _share_beside(cpu, p.pid)
+        assert busy_s >= 0.1, busy_s  # the busy process ran: the comparison below is not empty
+        assert keeper_s <= 0.05 * busy_s + 0.02, (busy_s, keeper_s)  # 0.02: one clock tick of the kernel's count
+        os.sched_setscheduler(p.pid, os.SCHED_OTHER, os.sched_param(0))
+        busy_s, keeper_s = _share_beside(cpu, p.pid)
+        assert keeper_s >= 0.25 * busy_s, (busy_s, keeper_s)  # at normal priority it would take about half
     finally:
         p.send_signal(signal.SIGCONT)
         p.send_signal(signal.SIGTERM)
         assert p.wait(10) == 0
-    assert max(shared) > 0.8 * max(alone), (shared, alone)
     bad = max(os.sched_getaffinity(0)) + 1000  # a CPU the OS refuses: it says so, waits, and ends with status 3
     p = _keeper(bad)
     p.send_signal(signal.SIGTERM)
@@ -740,8 +751,17 @@ def test_a_killed_capture_leaves_a_readable_mf4(tmp_path):
     assert r.returncode == 1, r.stderr[-2000:]
     s = json.loads((out / "summary.json").read_text())
     assert not s["completed"] and "capture" in s["reason"], s["reason"]
-    blf = sum(1 for _ in C.iter_frames(out / "capture.blf"))
-    assert 4000 < blf < 12000  # about 1.5 s of frames (5 to 6 a tick)
+    frames = list(C.iter_frames(out / "capture.blf"))
+    blf = len(frames)
+    # what the capture held when it was killed, from what the run recorded: FA_SYNC's tick numbers against the
+    # kill's time after the first tick (a capture behind a busy host holds less: with two busy processes beside
+    # it, 0.7 s of frames), at least one 100 ms flush of them, and none after the kill
+    sync_id = CONTRACT.frame_id(F.SYNC)
+    ticks = [CONTRACT.decode(m.arbitration_id, bytes(m.data))[1]["tick"] for m in frames if m.arbitration_id == sync_id]
+    killed_at_s = s["faults"]["nodes"][0]["done_at_s"]
+    assert 1.4 <= killed_at_s <= 2.0, s["faults"]
+    assert len(ticks) >= 100 and max(ticks) <= killed_at_s / s["period_s"] + 20, (len(ticks), max(ticks), killed_at_s)
+    assert blf < 12000
     assert _mf4_matches_the_csv(out, killed=True) == blf == _mf4_matches_the_blf_in_a_second_reader(out)
     assert not any(p.name.startswith(".") for p in out.iterdir() if p.name != ".lock")
     assert _children_with(str(out)) == []
