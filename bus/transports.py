@@ -38,6 +38,9 @@ import subprocess
 from bus.errors import BusError
 
 DEFAULT_GROUP = "239.74.163.2"  # python-can's IPv4 default group (administratively scoped)
+DEFAULT_PORT = 43113
+DEFAULT_BITRATE = 1_000_000
+RECEIVE_BUFFER_BYTES = 8 << 20  # the kernel doubles it and caps it at rmem_max unless the process may force it
 
 
 def without_mdf() -> None:
@@ -45,15 +48,14 @@ def without_mdf() -> None:
     imported, for a process that writes and reads no MF4. ``import can``
     imports its MF4 reader and writer, and they import asammdf where it is
     installed, and asammdf pandas, canmatrix and (where mdfreader brought
-    it) sympy: 3.7 s of every rig node's start on this host, a minute and
-    more in the TCG guest, for a writer only the MF4 process uses. python-can
-    takes the missing module as it takes an uninstalled one (its MF4 classes
-    then raise where used). Once ``can`` is imported this changes nothing."""
+    it) sympy: the controller node alone ready in 0.70 s instead of 0.24 on
+    a quiet host (docs/PERFORMANCE.md), 3.7 s of imports with the CPUs
+    shared, a minute and more in the TCG guest, for a writer only the MF4
+    process uses. python-can takes the missing module as it takes an
+    uninstalled one (its MF4 classes then raise where used). Once ``can``
+    is imported this changes nothing."""
     if "can" not in sys.modules:
         sys.modules.setdefault("asammdf", None)  # the import system's own mark for "not importable"
-DEFAULT_PORT = 43113
-DEFAULT_BITRATE = 1_000_000
-RECEIVE_BUFFER_BYTES = 8 << 20  # the kernel doubles it and caps it at rmem_max unless the process may force it
 
 
 @dataclasses.dataclass(frozen=True)

@@ -118,7 +118,7 @@ def test_help_loads_no_numerical_stack():
 
 #: the libraries worth not loading: python-control pulls scipy.signal and matplotlib (about 1 s), matplotlib alone
 #: about 0.3 s, the CAN stack, the FMU's loader, the cluster client,
-#: the emulated core; asammdf (with pandas and canmatrix, 3.7 s here), which python-can imports with itself unless
+#: the emulated core; asammdf (with pandas and canmatrix, 0.46 s of a node's start), which python-can imports with itself unless
 #: the command marks it absent (MDF = False: bus.transports.without_mdf)
 HEAVY = ("scipy", "control", "matplotlib", "can", "cantools", "fmpy", "distributed", "unicorn", "capstone",
          "asammdf")
