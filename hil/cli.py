@@ -143,16 +143,19 @@ def _main(argv: list[str] | None) -> int:
     # it (the command then ran on to exit 0). Each command module names its own (IMPORTS: names, or a function of
     # the options that gives them), so that a short command loads only what it uses
     module = sys.modules[args._run.__module__]
-    names = getattr(module, "IMPORTS", ("numpy",))
-    # a command that writes and reads no MF4 (MDF = False, or a function of the options) starts without asammdf,
-    # which python-can would import with itself (bus.transports.without_mdf)
-    mdf = getattr(module, "MDF", True)
-    if not (mdf(args) if callable(mdf) else mdf):
+
+    def declared(name: str, default):  # a module attribute, or a function of the options that gives it
+        value = getattr(module, name, default)
+        return value(args) if callable(value) else value
+
+    # a command that writes and reads no MF4 (MDF = False) starts without asammdf, which python-can would import
+    # with itself (bus.transports.without_mdf)
+    if not declared("MDF", True):
         from bus.transports import without_mdf
 
         without_mdf()
     with held_signals():
-        for name in names(args) if callable(names) else names:
+        for name in declared("IMPORTS", ("numpy",)):
             importlib.import_module(name)
 
     try:

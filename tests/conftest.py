@@ -72,8 +72,8 @@ def netns_argv() -> list[str]:
 
 
 def capture_frames(log, *names: str) -> dict[str, list[tuple[float, dict]]]:
-    """The frames ``names`` of a candump-format capture, read by python-can and decoded by cantools with the DBC
-    (raw values): name -> [(timestamp, signals)], in the capture's order."""
+    """The frames ``names`` of a capture (.log, .blf, .asc: python-can's reader for its suffix), decoded by
+    cantools with the DBC (raw values): name -> [(timestamp, signals)], in the capture's order."""
     import can
     import cantools
 
@@ -82,7 +82,7 @@ def capture_frames(log, *names: str) -> dict[str, list[tuple[float, dict]]]:
     db = cantools.database.load_file(str(F.DBC_PATH))
     by_id = {db.get_message_by_name(n).frame_id: db.get_message_by_name(n) for n in names}
     out: dict[str, list[tuple[float, dict]]] = {n: [] for n in names}
-    for m in can.CanutilsLogReader(str(log)):
+    for m in can.LogReader(str(log)):
         msg = by_id.get(m.arbitration_id)
         if msg is not None:
             out[msg.name].append((m.timestamp, msg.decode(bytes(m.data), decode_choices=False)))

@@ -117,9 +117,9 @@ def test_help_loads_no_numerical_stack():
 
 
 #: the libraries worth not loading: python-control pulls scipy.signal and matplotlib (about 1 s), matplotlib alone
-#: about 0.3 s, the CAN stack, the FMU's loader, the cluster client,
-#: the emulated core; asammdf (with pandas and canmatrix, 0.46 s of a node's start), which python-can imports with itself unless
-#: the command marks it absent (MDF = False: bus.transports.without_mdf)
+#: about 0.3 s, the CAN stack, the FMU's loader, the cluster client, the emulated core; asammdf (with pandas and
+#: canmatrix, 0.46 s of a node's start), which python-can imports with itself unless the command marks it absent
+#: (MDF = False: bus.transports.without_mdf)
 HEAVY = ("scipy", "control", "matplotlib", "can", "cantools", "fmpy", "distributed", "unicorn", "capstone",
          "asammdf")
 #: a command line run as the program, with what it imported written to a file at its exit

@@ -1,8 +1,9 @@
-"""The SocketCAN tests (tests/test_socketcan.py) in a Linux guest whose kernel has CAN (tests/guest.py):
-booted with no network device, they run against vcan0 there, and their
-JUnit comes back through the guest's shared folder, read by junitparser.
-Where no guest can start (no QEMU, no kernel with vcan, not root) this
-skips with the reason; the guest never outlives the test."""
+"""The SocketCAN tests (tests/test_socketcan.py) in a Linux guest whose
+kernel has CAN (tests/guest.py): booted with no network device, they run
+against vcan0 there, and their JUnit comes back through the guest's shared
+folder, read by junitparser. Where no guest can start (no QEMU, no kernel
+with vcan, not root) this skips with the reason; the guest never outlives
+the test."""
 
 from __future__ import annotations
 

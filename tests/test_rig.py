@@ -659,7 +659,7 @@ def test_a_restarted_transport_server_is_survived(tmp_path):
     port = free_port()
     r = subprocess.run([*hil_run_argv(), "--interface", "remote", "--channel",
                         f"ws://127.0.0.1:{port}/", "--duration", "3", "--period", "0.005", "--out", str(out),
-                        "--no-lockstep", "--fault", "restart-transport:at_s=1"],
+                        "--no-lockstep", "--no-plot", "--fault", "restart-transport:at_s=1"],
                        capture_output=True, text=True, timeout=120)
     s = json.loads((out / "summary.json").read_text())
     assert s["faults"]["nodes"][0]["result"] == "restarted", s["faults"]
@@ -684,6 +684,8 @@ def test_a_restarted_transport_server_is_survived(tmp_path):
         assert r.returncode == 0 and s["completed"]
     m = json.loads((out / "manifest.json").read_text())
     assert m["completed"] is (r.returncode == 0) and "capture.log" in m["files"]
+    # --no-plot: the summary is whole, without rig.png
+    assert (out / "summary.txt").exists() and not (out / "rig.png").exists() and "rig.png" not in s["files"]
     assert _children_with(str(out)) == [] and _tcp_listeners(port) == []
 
 
@@ -751,13 +753,11 @@ def test_a_killed_capture_leaves_a_readable_mf4(tmp_path):
     assert r.returncode == 1, r.stderr[-2000:]
     s = json.loads((out / "summary.json").read_text())
     assert not s["completed"] and "capture" in s["reason"], s["reason"]
-    frames = list(C.iter_frames(out / "capture.blf"))
-    blf = len(frames)
+    blf = sum(1 for _ in C.iter_frames(out / "capture.blf"))
     # what the capture held when it was killed, from what the run recorded: FA_SYNC's tick numbers against the
     # kill's time after the first tick (a capture behind a busy host holds less: with two busy processes beside
     # it, 0.7 s of frames), at least one 100 ms flush of them, and none after the kill
-    sync_id = CONTRACT.frame_id(F.SYNC)
-    ticks = [CONTRACT.decode(m.arbitration_id, bytes(m.data))[1]["tick"] for m in frames if m.arbitration_id == sync_id]
+    ticks = [sig["tick"] for _, sig in capture_frames(out / "capture.blf", F.SYNC)[F.SYNC]]
     killed_at_s = s["faults"]["nodes"][0]["done_at_s"]
     assert 1.4 <= killed_at_s <= 2.0, s["faults"]
     assert len(ticks) >= 100 and max(ticks) <= killed_at_s / s["period_s"] + 20, (len(ticks), max(ticks), killed_at_s)

@@ -104,8 +104,8 @@ def test_rig_over_vcan_beside_candump_a_joining_capture_and_foreign_traffic(tmp_
     others = [subprocess.Popen(["cangen", "vcan0", "-I", f"{FOREIGN_ID:X}", "-L", "8", "-g", "40"]),
               subprocess.Popen(["cangen", "vcan0", "-f", "-I", f"{FD_ID:X}", "-L", "16", "-g", "80"])]
     rig = subprocess.Popen([*HIL, "run", "--interface", "socketcan", "--channel", "vcan0", "--duration", "10",
-                            "--period", "0.02", "--cutoff", "10", "--scenario", "fixed-point", "--no-lockstep", "--no-plot",
-                            "--out", str(out), "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            "--period", "0.02", "--cutoff", "10", "--scenario", "fixed-point", "--no-lockstep",
+                            "--no-plot", "--out", str(out), "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         _wait_for_syncs(out / "capture.log", 20, 400, rig)
         stdout, stderr = rig.communicate(timeout=900)

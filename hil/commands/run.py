@@ -273,9 +273,11 @@ def _summarise(args, out: pathlib.Path, sc, config, table, bus, outcome: dict) -
                                         (plant.get("command_age_ticks") or {}).get("median"), plant["ticks"],
                                         plant.get("rmse"), args.fmi)
     s = R.build(out, outcome, bus.to_json(), config, sc, lockstep)
-    s["files"] = sorted(set(s["files"]) | {"summary.json", "summary.txt"} | (set() if args.no_plot else {"rig.png"}))
+    made = {"summary.json", "summary.txt"}
     if not args.no_plot:
         R.plot(out, s)
+        made.add("rig.png")
+    s["files"] = sorted(set(s["files"]) | made)
     write_json(out / "summary.json", s)
     txt = R.text(s)
     with atomic_write(out / "summary.txt") as f:
