@@ -19,7 +19,7 @@ ARM_CC ?= arm-none-eabi-gcc
 ARM_CFLAGS := -std=c99 -mcpu=cortex-m4 -mthumb -mfloat-abi=hard -mfpu=fpv4-sp-d16 -O2 -ffreestanding \
 	-ffp-contract=off -Wall -Wextra -Werror
 
-.PHONY: cli-reference chromium guest-tools test-socketcan lock setup fmu bus-c firmware engine firmware-arm arm-toolchain can-utils run run-rig run-design run-scenarios run-gains test \
+.PHONY: docs pictures cli-reference chromium guest-tools test-socketcan lock setup fmu bus-c firmware engine firmware-arm arm-toolchain can-utils run run-rig run-design run-scenarios run-gains test \
 	bench validate clean
 
 # the versions are pinned by constraints.txt (the ones the tests and figures were measured with); `make lock`
@@ -169,6 +169,17 @@ bench: fmu firmware engine firmware-arm
 
 # docs/reference/cli.md: every `hil COMMAND --help`, generated from the parser (tests/test_reference.py fails when
 # it is stale)
+# the documentation site (mkdocs.yml) into build/docs/, offline, every warning an error: a dead link or anchor
+docs: $(STAMP)
+	$(BIN)/mkdocs build --quiet
+
+# the pictures docs/ shows, drawn by the tests that check what they show: the tutorial's plots (from its own
+# commands) and the live view's screenshot (from the browser test of a live rig)
+pictures: fmu firmware engine chromium
+	mkdir -p docs/pictures
+	FLEXARM_DOC_PICTURES=$(CURDIR)/docs/pictures $(BIN)/python -m pytest -q -p no:randomly tests/test_tutorial.py \
+	  tests/test_view.py::test_a_live_rig_in_the_browser
+
 cli-reference: $(STAMP)
 	mkdir -p docs/reference
 	$(BIN)/python -c 'from hil.cli import reference; print(reference())' > docs/reference/cli.md

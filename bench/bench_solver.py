@@ -1,5 +1,5 @@
 """The plant's solver under quantized commands: steps per tick, cost and
-accuracy of each mode (the FMU parameter solver_substeps, docs/PLANT.md)
+accuracy of each mode (the FMU parameter solver_substeps, docs/explanation/solver.md)
 against scipy Radau (rtol 1e-9, atol 1e-12) on the numpy equations, in
 closed loop, over scenarios 4.1 and 4.2, with the float law and with the q31
 firmware (the C reference: sensors, 1 tick of latency, 12-bit DACs).

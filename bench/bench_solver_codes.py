@@ -1,6 +1,6 @@
 """The fast solver mode against the accurate one, in closed loop with the
 firmware: how far the DAC codes and the errors part over the paper's
-scenarios, for each number format (docs/PLANT.md, "What the fast mode
+scenarios, for each number format (docs/explanation/solver.md, "What the fast mode
 changes").
 
     .venv/bin/python bench/bench_solver_codes.py [--scenarios fixed-point,vibration,energy] [--json]

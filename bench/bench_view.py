@@ -3,10 +3,11 @@ with `--view` and a real browser on the page (Debian's chromium through
 playwright): the update rate the page reached, the view process's CPU, its
 memory at start and end, and the rig's on-time figure with and without it.
 Everything runs in a network namespace of its own (the browser and the server
-meet on its loopback; nothing leaves the machine). It also writes the page's
-screenshot for docs/VIEW.md.
+meet on its loopback; nothing leaves the machine). --screenshot FILE keeps
+the page as it was halfway through (the docs' picture is drawn by the
+browser test instead: make pictures).
 
-    .venv/bin/python bench/bench_view.py [--duration 60] [--screenshot docs/view.png] [--json]   # as root
+    .venv/bin/python bench/bench_view.py [--duration 60] [--screenshot FILE] [--json]   # as root
 """
 
 from __future__ import annotations

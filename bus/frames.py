@@ -2,7 +2,7 @@
 message's codec built once), with the end-to-end protection every frame
 carries, and the frames' exact length on the wire.
 
-End-to-end protection (docs/BUS.md):
+End-to-end protection (docs/reference/bus.md):
 
 * byte 0: CRC-8/SAE-J1850 (polynomial 0x1D, initial value 0xFF, final XOR
   0xFF, not reflected; check value 0x4B for "123456789") over the 11-bit

@@ -1,6 +1,6 @@
 """Opening the rig's bus: any python-can interface, chosen as python-can
 chooses it (``interface``, ``channel``, ``bitrate``), with the rig's safe
-defaults (docs/BUS.md):
+defaults (docs/reference/transports.md):
 
 * ``socketcan``: a real Linux host, on ``vcan0`` (``ip link add dev vcan0 type
   vcan && ip link set up vcan0``, or ``hil vcan up``) or a real adapter's
@@ -19,7 +19,7 @@ defaults (docs/BUS.md):
 
 A team adds its own (an adapter python-can does not know, a test bench's
 gateway) with :func:`register_transport` or through the entry-point group
-``flexarm_hil.transports`` (docs/REAL_MCU.md): the entry's name is the
+``flexarm_hil.transports`` (docs/how-to/real-board.md): the entry's name is the
 ``--interface`` name, its object the opener, ``opener(spec, channel,
 **kwargs)`` returning a python-can bus, whose ``default_channel`` attribute
 (if any) is the channel where none is given and whose docstring's first line

@@ -24,7 +24,7 @@ help, the run spec's check, the sweep and suite files. Built in:
   (:mod:`firmware_model.pil`, ``make firmware-arm``): the machine code that
   would be flashed, with a cycle budget per tick; its node is that image's;
 * ``external``: no back-end of ours: a board on the bus is the controller (the
-  rig only, docs/REAL_MCU.md).
+  rig only, docs/how-to/real-board.md).
 
 A team registers its own (a board adapter, another build) with :func:`register`
 or, as python-can's ``can.interface`` group, through the entry-point group
@@ -127,7 +127,7 @@ register("c", "firmware_model.cref:CFirmware", "firmware_model.cref:CNode",
 register("pil", "firmware_model.pil:PilFirmware", "firmware_model.pil:PilNode",
          help="the same node's Cortex-M4 build on an emulated Cortex-M4 (make firmware-arm)")
 register("external", None, in_process=False,
-         help="no controller of ours: a board on the bus is the controller (docs/REAL_MCU.md)")
+         help="no controller of ours: a board on the bus is the controller (docs/how-to/real-board.md)")
 
 
 class Backend(abc.ABC):

@@ -1,7 +1,7 @@
 """What the Cortex-M4 build costs: a cycle model of executed code and the
 worst-case stack depth of the image, both from the machine code (capstone).
 
-Cycle model (:class:`CycleModel`, docs/PIL.md). Each executed instruction
+Cycle model (:class:`CycleModel`, docs/explanation/pil.md). Each executed instruction
 costs its cycles from the Cortex-M4 technical reference manual's instruction
 summary (zero wait states), by class; a few rules of the manual are kept,
 the rest is stated as not modelled:

@@ -1,5 +1,5 @@
 """The firmware's controller tick, emulated: raw sensor words in, raw DAC
-codes out, in the numeric format the MCU uses (``docs/FIRMWARE.md``).
+codes out, in the numeric format the MCU uses (``docs/explanation/fixed-point.md``).
 
 ``Firmware(config, gains).tick(counts, rates) -> (code1, code2)`` is one
 sample of the STM32 control loop:
@@ -64,7 +64,7 @@ JOINT_K_Q = 24  # fraction bits of the joint check's coefficients
 
 @dataclasses.dataclass(frozen=True)
 class JointCheck:
-    """The joint check as the node runs it, in integers (docs/REAL_MCU.md).
+    """The joint check as the node runs it, in integers (docs/reference/faults.md).
 
     The motor side of each joint is ``J thm'' = kt i - bv thm' - kb d - bs d'``
     with the deflection d = thm - theta; with the rotor's inertia and damping
@@ -140,12 +140,12 @@ class FirmwareConfig:
     velocity_cutoff_hz: float = 200.0
     integrator_limit_rad_s: float = 1.5
     state_full_scale_log2: int = 3
-    # fault rules of the controller node and the plant's drivers (docs/REAL_MCU.md)
+    # fault rules of the controller node and the plant's drivers (docs/reference/faults.md)
     hold_ticks: int = 5  # a missing sensor frame's last good words are used for at most this many ticks
     rearm_ticks: int = 10  # the safe state ends after this many consecutive ticks of fresh words
     command_timeout_ticks: int = 20  # the plant sets the currents to zero after this many ticks without a command
     max_speed_rad_s: float = 50.0  # an encoder moving faster is implausible (the paper's runs stay below 5 rad/s)
-    # the joint check (docs/REAL_MCU.md): each joint's deflection, motor count - link count, against a model of
+    # the joint check (docs/reference/faults.md): each joint's deflection, motor count - link count, against a model of
     # the currents commanded; 0 turns it off. The joint data are the firmware's copy of MODEL.md's.
     joint_check_rad: float = 0.015
     joint_check_tau_s: float = 0.1  # the model is pulled toward the measured deflection with this time constant
@@ -332,7 +332,7 @@ class Firmware(Backend):
     def set_gains(self, table: GainTable) -> None:
         """Another gain table, from the next tick on; that tick carries the
         integrators over so that the command does not jump
-        (:func:`carried_integrators`, docs/XCP.md)."""
+        (:func:`carried_integrators`, docs/explanation/xcp-pages.md)."""
         problem = self.check_gains(table)
         if problem is not None:
             raise FirmwareConfigError(problem)
@@ -523,7 +523,7 @@ class Firmware(Backend):
 
 def carried_integrators(k_old, shift_old: int, k_new, shift_new: int, s, limit, fixed: bool):
     """The integrator states that make the new gains command what the old ones
-    do for the state ``s`` of this tick (docs/XCP.md): with K = raw 2^shift,
+    do for the state ``s`` of this tick (docs/explanation/xcp-pages.md): with K = raw 2^shift,
     solve K_new[:, 8:] z = 2^(shift_old - shift_new) K_old s - K_new[:, :8] s[:8]
     by Cramer's rule, every operation in IEEE double in this order (fa_fw.c
     does the same, so that the C tick and the Cortex-M4 give the same bits),

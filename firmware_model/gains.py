@@ -1,6 +1,6 @@
 """Gain tables as the firmware stores them: the LQR-KI gains
 ``K = [K_LQR | K_I]`` (2 x 10) in one numeric format, with the sample
-period, in three encodings that round-trip (``docs/GAIN_TABLE.md``):
+period, in three encodings that round-trip (``docs/reference/gain-table.md``):
 
 * C header ``.h``: ``static const q31_t FLEXARM_K[2][10]`` (or q15_t /
   float32_t), ``FLEXARM_K_SHIFT``, ``FLEXARM_PERIOD_US``, ``FLEXARM_FORMAT``,

@@ -1,7 +1,7 @@
 """The controller node's XCP-on-CAN slave (ASAM MCD-1 XCP 1.x, classic CAN:
 MAX_CTO = MAX_DTO = 8), as ``firmware_model/c/fa_xcp.c`` does it in C: the
 calibration pages of the gain table and the measurement of the tick's
-variables, for a master such as pyxcp, INCA or CANape (``docs/XCP.md``).
+variables, for a master such as pyxcp, INCA or CANape (``docs/reference/xcp.md``).
 
 The address space (address extension 0, byte granularity, Intel order) is
 logical, the same in every node (the Python node, the C node, the
@@ -43,7 +43,7 @@ MEAS_ADDR = 0x00020000
 N_PAGES = 3
 MAX_DAQ, MAX_ODT, MAX_ENTRIES = 4, 8, 32  # fa_xcp.h FA_XCP_MAX_*
 ODT_BYTES = 7  # data bytes of a DTO after its PID (classic CAN)
-BUS_BUDGET = 0.20  # what XCP may take of the bitrate, at worst-case stuffing (docs/XCP.md)
+BUS_BUDGET = 0.20  # what XCP may take of the bitrate, at worst-case stuffing (docs/reference/xcp.md)
 # the measurement block: (name, struct code, offset, what it is)
 MEAS_FIELDS = (
     ("fw_tick", "I", 0, "ticks the node answered since power-on or its session's start"),

@@ -204,6 +204,21 @@ def _quiet_stdout() -> None:
 REFERENCE_COLUMNS = 100
 
 
+def command_words() -> list[list[str]]:
+    """Every command line the reference has a section for: ``["hil"]``, ``["hil", "run"]``, ..."""
+    out: list[list[str]] = []
+
+    def walk(parser, words):
+        out.append(words)
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for name, sub in action.choices.items():
+                    walk(sub, [*words, name])
+
+    walk(build_parser(), ["hil"])
+    return out
+
+
 def reference() -> str:
     """docs/reference/cli.md: ``hil --help`` and every ``hil COMMAND [SUBCOMMAND] --help``,
     as the parser prints them at :data:`REFERENCE_COLUMNS` columns (``make cli-reference``
@@ -216,9 +231,9 @@ def reference() -> str:
         ap = build_parser()
         parts = ["# Command-line reference", "",
                  "Generated from the parser (`make cli-reference`): each command's `--help`, with every option's "
-                 "true default. Exit codes, the same for every command: 0 ok, 1 failed, 2 bad input (named: file, "
-                 "line, field or option), 3 a `hil run` that completed but is not a clean pass, 128 + N stopped by "
-                 "signal N (130 Ctrl-C, 143 SIGTERM).", ""]
+                 "true default. Exit codes, the same for every command ([exit codes](exit-codes.md)): 0 ok, 1 "
+                 "failed, 2 bad input (named: file, line, field or option), 3 a `hil run` that completed but is not "
+                 "a clean pass, 128 + N stopped by signal N (130 Ctrl-C, 143 SIGTERM).", ""]
 
         def walk(parser, words):
             parts.extend([f"## {' '.join(words)}", "", "```text", parser.format_help().rstrip(), "```", ""])

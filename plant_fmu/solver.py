@@ -1,5 +1,5 @@
 """The plant's solver modes by name, and the error each one is known to make
-(docs/PLANT.md, "Solver modes").
+(docs/explanation/solver.md, "Solver modes").
 
 The FMU takes two parameters, ``solver_substeps`` (0: adaptive Rodas4 with
 error control; N: N Rodas4 steps a communication step without it) and
@@ -23,7 +23,7 @@ from plant_fmu.errors import PlantFmuError
 
 #: the largest angle difference against scipy Radau (rtol 1e-9) measured for each mode, in rad:
 #: over 10 s of scenarios 4.1 and 4.2 in closed loop with the float law, and over one tick under the
-#: q31 firmware's codes (the worse of the two scenarios); bench/bench_solver.py, docs/PLANT.md
+#: q31 firmware's codes (the worse of the two scenarios); bench/bench_solver.py, docs/explanation/solver.md
 KNOWN_ERRORS = {
     (0, 0.0): {"float_law_closed_loop_10s_rad": 3.3e-12, "q31_one_tick_rad": 3.2e-13},
     (1, 0.0): {"float_law_closed_loop_10s_rad": 8.5e-7, "q31_one_tick_rad": 3.6e-9},
@@ -111,7 +111,7 @@ class SolverMode:
         err = self.known_error
         tail = (f"within {err['float_law_closed_loop_10s_rad']:.1e} rad of Radau over 10 s (float law), "
                 f"{err['q31_one_tick_rad']:.1e} rad a tick under q31 codes" if err else
-                "error not measured (docs/PLANT.md: bench/bench_solver.py measures it)")
+                "error not measured (docs/explanation/solver.md: bench/bench_solver.py measures it)")
         return f"solver {self.name} ({head}; {tail})"
 
     def to_json(self) -> dict:
@@ -120,7 +120,7 @@ class SolverMode:
                 "first_step_us": self.first_step_s * 1e6 if self.substeps else 0.0,
                 "error_against_radau": err, "contract_rad": CONTRACT_RAD,
                 "within_contract": None if err is None else err["float_law_closed_loop_10s_rad"] <= CONTRACT_RAD,
-                "reference": "docs/PLANT.md, Solver modes"}
+                "reference": "docs/explanation/solver.md, Solver modes"}
 
 
 FAST = SolverMode(2, 1e-5)

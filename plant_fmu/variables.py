@@ -73,7 +73,7 @@ REAL_VARIABLES: tuple[Variable, ...] = (
     Variable("atol", "Real", "parameter", "fixed", "1", 1e-9, "internal solver absolute tolerance"),
     Variable("solver_substeps", "Real", "parameter", "fixed", "1", 0.0,
              "0 (default): adaptive Rodas4 steps under rtol and atol; N (a whole number, 1 to 1000): N equal "
-             "L-stable Rodas4 steps per communication step, without error control (docs/PLANT.md)"),
+             "L-stable Rodas4 steps per communication step, without error control (docs/explanation/solver.md)"),
     Variable("solver_first_step", "Real", "parameter", "fixed", "s", 0.0,
              "with solver_substeps N > 0: 0 (default) for N equal steps; h0 > 0 for steps growing "
              "geometrically from h0, which resolve the motor-link layer after each jump of the currents"),

@@ -1,4 +1,4 @@
-"""A Linux guest with SocketCAN for the tests that need it (docs/BUS.md).
+"""A Linux guest with SocketCAN for the tests that need it (docs/how-to/guest-socketcan.md).
 
 The host kernel here has no CAN; Debian's has (vcan as a module). The guest
 boots that kernel under QEMU (TCG, ``-cpu max``: numpy needs the newer

@@ -257,7 +257,7 @@ def test_the_help_states_the_defaults_the_command_uses(command, latency, fmt):
     text = " ".join(sub.format_help().split())
     assert args.latency == float(latency) and args.format == fmt
     assert "--latency TICKS sample-to-actuation latency in ticks" in text
-    assert f"(docs/PIL.md) (default: {latency})" in text
+    assert f"(docs/explanation/pil.md) (default: {latency})" in text
     if fmt:
         assert f"(default: {fmt})" in text and "the gain table's format" not in text
     else:

@@ -67,7 +67,7 @@ def test_lqr_only_design_is_stable():
 
 @pytest.mark.parametrize("row", range(5))
 def test_table1_open_loop_margins(row):
-    """Table 1 under the loop stated in docs/REPRODUCTION.md: 0.05 dB / 0.05 deg,
+    """Table 1 under the loop stated in docs/explanation/reproduction.md: 0.05 dB / 0.05 deg,
     except link 2 at [pi/2, 0], which no crossover of that loop gives."""
     pt, p1, p2, _ = paper.TABLE1[row]
     m = design.open_loop_margins(*pt)

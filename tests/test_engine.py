@@ -275,7 +275,7 @@ def test_graded_solver_steps_are_the_same_in_both_loops_cheaper_and_accurate_ove
     solver steps a tick where the adaptive mode takes over 10 under the q31
     codes, and each tick within 1e-9 rad of Radau from the same state with the
     same currents (the closed loops themselves part at the first encoder count
-    that a 1e-12 rad difference moves: docs/PLANT.md)."""
+    that a 1e-12 rad difference moves: docs/explanation/solver.md)."""
     from plant_fmu.reference import Params
 
     sc = dataclasses.replace(S.load("vibration"), horizon_s=1.0)

@@ -105,7 +105,7 @@ def test_cli_export_show_and_bad_input(tmp_path):
 @pytest.mark.parametrize("suffix", [".h", ".json"])
 def test_a_changed_value_fails_the_crc_of_h_and_json_tables(tmp_path, suffix):
     """One stored value changed by one code, everything else as written: the
-    reader computes the CRC-32 (zlib's, over the .bin payload, GAIN_TABLE.md)
+    reader computes the CRC-32 (zlib's, over the .bin payload, docs/reference/gain-table.md)
     and refuses the table naming the field and both values; the CRC the
     writer stored is that of the .bin file's own bytes, read here with zlib."""
     import zlib

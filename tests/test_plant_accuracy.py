@@ -40,7 +40,7 @@ def radau_closed_loop(params, scenario, gains):
     return np.array(xs)
 
 
-# the plant's solver modes (docs/PLANT.md): the adaptive default, and 2 fixed steps a tick graded from 10 us
+# the plant's solver modes (docs/explanation/solver.md): the adaptive default, and 2 fixed steps a tick graded from 10 us
 MODES = {"adaptive": {}, "2 graded steps": {"solver_substeps": 2.0, "solver_first_step": 1e-5}}
 
 

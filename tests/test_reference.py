@@ -10,7 +10,7 @@ import sys
 
 import pytest
 
-from hil.cli import REFERENCE_COLUMNS, reference
+from hil.cli import REFERENCE_COLUMNS, command_words, reference
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 PAGE = ROOT / "docs" / "reference" / "cli.md"
@@ -26,8 +26,7 @@ def _section(text: str, title: str) -> str:
     return m.group(1)
 
 
-@pytest.mark.parametrize("words", [["run"], ["controller"], ["firmware", "run"], ["gains", "flash"], ["xcp", "record"],
-                                   ["sweep"], ["test"]])
+@pytest.mark.parametrize("words", [w[1:] for w in command_words()], ids=lambda w: " ".join(w) or "hil")
 def test_the_reference_is_what_the_program_prints(words):
     env = {**os.environ, "COLUMNS": str(REFERENCE_COLUMNS)}
     r = subprocess.run([sys.executable, "-m", "hil", *words, "--help"], capture_output=True, text=True, env=env,
@@ -42,5 +41,6 @@ def test_every_command_has_a_section():
     text = PAGE.read_text()
     names = [name for name, _ in discover()]
     assert len(names) >= 15
+    assert len(command_words()) >= 25  # the parametrization above holds every command line, not a few
     for name in names:
         assert f"\n## hil {name}\n" in text, name

@@ -161,7 +161,7 @@ def test_ctrl_c_keeps_the_finished_points(tmp_path, workers):
 
 
 def test_gain_tables_beside_the_sweep_file(tmp_path):
-    """SWEEPS.md: gain-table paths are relative to the sweep file. A table
+    """docs/reference/sweep-file.md: gain-table paths are relative to the sweep file. A table
     beside it and one in a folder beside its folder (../outside/g.bin) are
     found by the run, by --resume and by --plot, which read the copy in the
     run folder; the manifest records the mode of the plant's solver (fast,

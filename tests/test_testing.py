@@ -1,4 +1,4 @@
-"""hil test (docs/TESTING.md): the assertion kernels against signals whose
+"""hil test (docs/reference/suite-file.md): the assertion kernels against signals whose
 answers are known in closed form, the suite file's errors, the lock-step
 verdicts against two independent views of the same loop (the run in the FMU
 and the sampled loop's eigenvalues), the JUnit read by junitparser and
@@ -438,8 +438,8 @@ def test_pytest_plugin_collects_cases_and_fixtures(tmp_path):
     r = subprocess.run([*base, "-q", "-x", "-k", "LAT", str(tmp_path)], capture_output=True, text=True,
                        cwd=tmp_path, timeout=600)
     assert r.returncode == 1 and "1 failed, 3 passed" in r.stdout, r.stdout[-3000:]
-    # the fixtures of docs/TESTING.md, as written there
-    doc = (ROOT / "docs" / "TESTING.md").read_text()
+    # the fixtures of docs/how-to/gate-ci.md, as written there
+    doc = (ROOT / "docs" / "how-to" / "gate-ci.md").read_text()
     code = doc[doc.index("```python\n") + 10:]
     code = code[:code.index("```")]
     assert '"tolerance_ms": 0.5' in code  # the rig's timing on a shared host is not what this checks: 50 ms

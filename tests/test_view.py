@@ -1,4 +1,4 @@
-"""The live view (docs/VIEW.md): decimation that keeps a one-sample spike,
+"""The live view (docs/how-to/watch-a-run.md): decimation that keeps a one-sample spike,
 memory bounded by design, loopback only unless asked, and the page in a real
 browser (Debian's chromium through playwright, in a network namespace of its
 own with the server: nothing it does can leave the machine) on a live rig
@@ -175,6 +175,9 @@ def test_a_live_rig_in_the_browser(tmp_path):
                 fault_t = float(page.get_attribute("#timeline .event[data-first-fault]", "data-t"))
                 fault_text = page.get_attribute("#timeline .event[data-first-fault]", "data-text")
                 t_tick0 = float(page.get_attribute("body", "data-first-tick-s"))  # kept after the run ends
+                if os.environ.get("FLEXARM_DOC_PICTURES"):  # make pictures: the page as this test sees it
+                    page.screenshot(path=str(pathlib.Path(os.environ["FLEXARM_DOC_PICTURES"]) / "view.png"),
+                                    full_page=True)
                 page.wait_for_function("document.body.dataset.ended === '1'", timeout=60_000)
                 final = int(page.get_attribute("body", "data-frames"))
                 plots = page.eval_on_selector_all("canvas", "els => els.length")

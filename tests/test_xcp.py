@@ -1,4 +1,4 @@
-"""XCP on CAN (docs/XCP.md): the slave in the Python node, the C node and the
+"""XCP on CAN (docs/how-to/xcp.md): the slave in the Python node, the C node and the
 Cortex-M4 image bit for bit, hostile command streams that leave the loop
 alone, pyxcp (a master nobody here wrote) over python-can's virtual bus and
 the rig's udp_multicast, the switch across a tick, the A2L read back by
@@ -479,6 +479,52 @@ def test_the_c_measurement_block_has_the_python_layout():
     v = dict(zip([f[0] for f in X.MEAS_FIELDS], X.MEAS.unpack(raw)))
     assert v["fw_tick"] == 3 and v["count1"] == 1006 and v["count2"] == 500 and v["format"] == 2
     assert v["mode"] == 1 and v["xcp_page"] == 0 and v["switch_tick"] == 0
+
+
+def test_the_master_waits_for_a_slave_that_comes_late(tmp_path, capsys):
+    """--wait: a controller that answers only from the master's second CONNECT on (a rig still starting) is
+    reached by trying again; without --wait the same command gives up after its one CONNECT (the negative
+    control). Counted in CONNECT frames on the bus, not in seconds."""
+    G.write(table("q31", 1.2), tmp_path / "g.bin")
+
+    def late(channel, after):
+        seen, stop, slave = [], threading.Event(), []
+        bus = can.Bus(interface="virtual", channel=channel)
+
+        def watch():
+            while not stop.is_set():
+                m = bus.recv(0.01)
+                if m is not None and m.arbitration_id == X.RX_ID and m.data[0] == 0xFF:  # CONNECT
+                    seen.append(m)
+                    if len(seen) == after and not slave:
+                        slave.append(_Slave(ControllerNode(C, create("python", FirmwareConfig(fmt="q31"),
+                                                                     table("q31"), 1.0, 0.5)), channel))
+        t = threading.Thread(target=watch, daemon=True)
+        t.start()
+
+        def close():
+            stop.set()
+            t.join()
+            bus.shutdown()
+            for sl in slave:
+                sl.close()
+        return seen, slave, close
+
+    flash = ["gains", "flash", str(tmp_path / "g.bin"), "--no-validate", "--interface", "virtual", "--timeout", "0.1"]
+    seen, slave, close = late("xcp-late-0", 2)
+    try:
+        assert main([*flash, "--channel", "xcp-late-0"]) == 1
+        assert "no answer from the XCP slave" in capsys.readouterr().err
+        assert len(seen) == 1 and not slave
+    finally:
+        close()
+    seen, slave, close = late("xcp-late-1", 2)
+    try:
+        assert main([*flash, "--channel", "xcp-late-1", "--wait", "60"]) == 0
+        assert "the loop runs it from tick" in capsys.readouterr().out
+        assert len(seen) == 3 and slave  # two unanswered, then the slave's
+    finally:
+        close()
 
 
 def test_cli_errors(tmp_path, capsys):

@@ -1,7 +1,7 @@
 /* startup.c: the reset handler and the vector table of the firmware image
  * (firmware_model/arm/stm32f4.ld). Reset copies .data from flash, clears
  * .bss, turns the FPU on (CPACR: full access to CP10 and CP11) and idles:
- * the board's main loop (docs/REAL_MCU.md) calls fa_node_rx from its CAN
+ * the board's main loop (docs/how-to/real-board.md) calls fa_node_rx from its CAN
  * interrupt, and the processor-in-the-loop back-end calls fa_fw_init,
  * fa_fw_reset and fa_fw_tick directly (firmware_model/pil.py).
  */

@@ -1,6 +1,6 @@
 /* stm32f4.ld: the memory map of an STM32F407-class part (Cortex-M4F), for
  * the firmware image `make firmware-arm` links and the processor-in-the-loop
- * back-end runs (firmware_model/pil.py, docs/PIL.md).
+ * back-end runs (firmware_model/pil.py, docs/explanation/pil.md).
  *
  * FLASH: 1 MiB at 0x08000000 (code, constants, the initial values of .data).
  * SRAM:  128 KiB at 0x20000000 (SRAM1 + SRAM2: .data, .bss, the heap the PIL

@@ -9,7 +9,7 @@
  * (`make firmware` does it). The node knows no clock: the board's main loop
  * adds its latency and sends FA_HB_CTRL every 100 ms (fa_node_heartbeat).
  *
- * Faults (docs/REAL_MCU.md): a frame with a bad CRC, length or a repeated
+ * Faults (docs/reference/faults.md): a frame with a bad CRC, length or a repeated
  * alive counter is rejected. At each FA_SYNC every sensor frame the tick
  * needs is either fresh (received since the last FA_SYNC, with the SYNC's
  * alive counter) or held: its last good words are used again, for at most
@@ -79,7 +79,7 @@ typedef struct {
 enum { FA_MODE_INIT = 0, FA_MODE_RUN = 1, FA_MODE_SAFE = 2, FA_MODE_FAULT = 3 };
 /* FA_HB_PLANT state "waiting" (for its controller): sent at the start of a plant's run. Received after the node
  * has ticked, it starts a new session: the node resets as at power-on (fa_node_reset), so that a board kept
- * powered between runs starts each one as the first (docs/REAL_MCU.md) */
+ * powered between runs starts each one as the first (docs/how-to/real-board.md) */
 #define FA_HB_WAITING 1u
 
 /* the plant's tick frames, in this order: ENC_LINK, ENC_MOTOR, RATE_LINK, RATE_MOTOR, DRIVE, SYNC */

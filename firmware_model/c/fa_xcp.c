@@ -1,4 +1,4 @@
-/* fa_xcp.c: the controller node's XCP slave (see fa_xcp.h, firmware_model/xcp.py, docs/XCP.md). */
+/* fa_xcp.c: the controller node's XCP slave (see fa_xcp.h, firmware_model/xcp.py, docs/reference/xcp.md). */
 #include "fa_node.h"
 
 #include <stddef.h>
@@ -63,7 +63,7 @@ const uint32_t fa_xcp_layout[FA_XCP_LAYOUT_WORDS] = {
 #define DAQ_ODTS 2u
 #define DAQ_ENTRIES 3u
 
-/* the gain table's .bin layout (firmware_model/gains.py, docs/GAIN_TABLE.md) */
+/* the gain table's .bin layout (firmware_model/gains.py, docs/reference/gain-table.md) */
 #define TABLE_HEADER 20u
 #define TABLE_VERSION 1u
 

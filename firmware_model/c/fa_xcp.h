@@ -1,5 +1,5 @@
 /* fa_xcp.h: the controller node's XCP-on-CAN slave (ASAM MCD-1 XCP, classic CAN: MAX_CTO = MAX_DTO = 8), the
- * twin of firmware_model/xcp.py; docs/XCP.md has the command set, the address map, the page scheme and the
+ * twin of firmware_model/xcp.py; docs/reference/xcp.md has the command set, the address map, the page scheme and the
  * switch rule.
  *
  * Addresses (extension 0, bytes, Intel order) are logical, the same on every node:

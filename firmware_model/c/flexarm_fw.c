@@ -1,4 +1,4 @@
-/* flexarm_fw.c: the controller tick (see flexarm_fw.h and docs/FIRMWARE.md).
+/* flexarm_fw.c: the controller tick (see flexarm_fw.h and docs/explanation/fixed-point.md).
  * Build with -ffp-contract=off: the float paths must round every operation
  * (no fused multiply-add), as the emulator does. */
 #include "flexarm_fw.h"

@@ -5,7 +5,7 @@
  * One tick: four encoder counts (and four rate words, if the board has rate
  * sensors) in, two DAC codes out. Formats: FA_FORMAT_Q31 and FA_FORMAT_Q15
  * use integers only; FA_FORMAT_FLOAT32 uses single precision (Cortex-M4F FPU)
- * and FA_FORMAT_FLOAT64 double (the reference). docs/FIRMWARE.md describes
+ * and FA_FORMAT_FLOAT64 double (the reference). docs/explanation/fixed-point.md describes
  * every step with its scaling.
  *
  * The configuration holds the constants a build tool derives from the gain
@@ -34,7 +34,7 @@ typedef struct {
     int32_t format;               /* fa_format_t */
     int32_t velocity_from_counts; /* 1: backward difference + low-pass; 0: the rate words */
     int32_t dac_bits;             /* DAC width; codes in [-2^(dac_bits-1), 2^(dac_bits-1) - 1] */
-    /* the node's fault rules (fa_node.c, docs/REAL_MCU.md) */
+    /* the node's fault rules (fa_node.c, docs/reference/faults.md) */
     int32_t hold_ticks;           /* a sensor frame's last good words are used for at most this many ticks */
     int32_t rearm_ticks;          /* the safe state ends after this many ticks of complete, fresh words */
     int32_t max_count_step[FA_N_ENC]; /* the largest plausible count change per tick (0: no check) */
@@ -135,7 +135,7 @@ void fa_fw_tick(fa_fw_t *fw, const int32_t counts[FA_N_ENC], const int32_t rates
  * the output shift that goes with its shift, and the old table's shift minus the new one's). That tick, its
  * state formed, sets the integrators so that the new gains command what the old ones would: Cramer's rule on
  * the integrator block in double, clamped to the anti-windup limit, rounded half up in fixed point (the
- * integrators are kept where that block is singular); docs/XCP.md, firmware_model/firmware.py
+ * integrators are kept where that block is singular); docs/explanation/xcp-pages.md, firmware_model/firmware.py
  * carried_integrators. fa_fw_reset drops a pending table. */
 void fa_fw_set_gains(fa_fw_t *fw, const q31_t k_fixed[FA_N_OUT][FA_N_STATE],
                      const double k_float[FA_N_OUT][FA_N_STATE], int32_t out_shift, int32_t shift_change);

@@ -1,6 +1,6 @@
 """Validation of a firmware gain table before it is flashed (``hil validate-gains``).
 
-Five checks, each PASS or FAIL with the reason (``docs/VALIDATION.md``):
+Five checks, each PASS or FAIL with the reason (``docs/reference/validation.md``):
 
 1. table: the file parses, its dimensions and CRC are right, its values
    finite, its period the firmware's;

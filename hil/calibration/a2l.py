@@ -3,7 +3,7 @@ table: the calibration segment with its pages and checksum, the gains as
 CHARACTERISTICs in the table's own layout (Q31, Q15 or float32) with the
 COMPU_METHOD that gives their applied value, the measurement block as
 MEASUREMENTs, the tick as the one DAQ event, and XCP on CAN with the IDs
-(``docs/XCP.md``). The addresses are the slave's logical map
+(``docs/reference/xcp.md``). The addresses are the slave's logical map
 (:mod:`firmware_model.xcp`), the same on every node, so one file serves the
 emulator, the C node, the Cortex-M4 image and a board."""
 

@@ -1,6 +1,6 @@
 """The XCP master side: pyxcp on any python-can bus, against the controller
 node's slave (:mod:`firmware_model.xcp`, ``fa_xcp.c``), with a check of its
-own on every step (``docs/XCP.md``).
+own on every step (``docs/reference/xcp.md``).
 
 pyxcp's own error handling is off: on CAN a late reply carries no counter,
 and pyxcp's retries re-send SET_MTA with the last explicit address, so a
@@ -66,18 +66,32 @@ class _DaqFrames:
 
 
 @contextlib.contextmanager
-def session(bus, rx_id: int = X.RX_ID, tx_id: int = X.TX_ID, timeout_s: float = DEFAULT_TIMEOUT_S):
-    """A connected :class:`Session` on an open python-can bus."""
+def session(bus, rx_id: int = X.RX_ID, tx_id: int = X.TX_ID, timeout_s: float = DEFAULT_TIMEOUT_S,
+            wait_s: float = 0.0):
+    """A connected :class:`Session` on an open python-can bus; where no slave answers CONNECT, tried again
+    (a new master each time) until ``wait_s`` seconds have passed."""
     from pyxcp.master import Master
 
     for name in ("pyxcp", "pyxcp.transport", "pyxcp.master"):
         logging.getLogger(name).setLevel(logging.CRITICAL)  # the errors are ours to report, as XcpMasterError
-    policy = _DaqFrames()
-    m = Master("can", config=_config(rx_id, tx_id, timeout_s), policy=policy, transport_layer_interface=bus)
-    try:
-        with m:
+    deadline = time.monotonic() + wait_s
+    while True:
+        stack = contextlib.ExitStack()
+        policy = _DaqFrames()
+        m = Master("can", config=_config(rx_id, tx_id, timeout_s), policy=policy, transport_layer_interface=bus)
+        try:
+            stack.enter_context(m)
             s = Session(m, policy)
             s.connect()
+            break
+        except Exception as e:
+            with contextlib.suppress(Exception):
+                stack.close()
+            err = e if isinstance(e, XcpMasterError) else XcpMasterError(_why(e))
+            if time.monotonic() >= deadline or "no answer" not in str(err):
+                raise err from None
+    try:
+        with stack:
             try:
                 yield s
             finally:

@@ -2,7 +2,7 @@
 latencies, sample periods, sensor and actuator resolutions, word lengths,
 velocity estimators, current limits, bus bitrates, disturbances and tables.
 
-A sweep file (TOML, docs/SWEEPS.md) names a base scenario and gain table,
+A sweep file (TOML, docs/reference/sweep-file.md) names a base scenario and gain table,
 fixed settings, and the axes to vary, each a list or a range::
 
     name = "latency_period"

@@ -27,7 +27,7 @@ def add(p: argparse.ArgumentParser, from_table: bool = True, latency_ticks: floa
     f.add_argument("--latency", type=latency_value, default=latency_ticks, metavar="TICKS",
                    help="sample-to-actuation latency in ticks, fractions allowed; auto: the worst "
                         "tick's execution time of the Cortex-M4 build on the emulated core at --clock-mhz "
-                        "(docs/PIL.md)")
+                        "(docs/explanation/pil.md)")
     f.add_argument("--clock-mhz", type=float, default=D["clock_mhz"], metavar="MHZ",
                    help="--latency auto: the MCU's core clock in MHz (168: an STM32F407's)")
     f.add_argument("--wait-states", type=int, metavar="N",
@@ -40,7 +40,7 @@ def add(p: argparse.ArgumentParser, from_table: bool = True, latency_ticks: floa
                    help="anti-windup clamp of each integrator state, rad s")
     f.add_argument("--full-scale-log2", type=int, default=D["state_full_scale_log2"],
                    metavar="N", help="q31/q15 state full scale 2^N rad, rad/s, rad s (3: 8)")
-    r = p.add_argument_group("fault rules (docs/REAL_MCU.md) and injected faults (docs/RELIABILITY.md)")
+    r = p.add_argument_group("fault rules (docs/reference/faults.md) and injected faults (docs/RELIABILITY.md)")
     r.add_argument("--hold-ticks", type=int, default=D["hold_ticks"], metavar="M",
                    help="controller: a missing sensor frame's last words are used for at most M ticks, then the "
                         "safe state")
@@ -72,7 +72,7 @@ def add(p: argparse.ArgumentParser, from_table: bool = True, latency_ticks: floa
     h.add_argument("--current-sense", action="store_true",
                    help="the drivers read their output back: the plant sends FA_DRIVE each tick and the controller "
                         "enters its safe state (mode fault) when the read-back follows none of its recent commands "
-                        "for --drive-ticks ticks (docs/REAL_MCU.md; 11.5 %% more bus load at 1 kHz, 1 Mbit/s)")
+                        "for --drive-ticks ticks (docs/reference/faults.md; 11.5 %% more bus load at 1 kHz, 1 Mbit/s)")
     h.add_argument("--drive-ticks", type=int, default=D["drive_check_ticks"], metavar="N",
                    help="with --current-sense: ticks in a row before a driver that does not follow is a fault")
 
@@ -89,7 +89,7 @@ def latency_value(text: str):
 
 def add_engine(p: argparse.ArgumentParser) -> None:
     """--engine, --solver and the solver's parameters: how a lock-step point is computed."""
-    e = p.add_argument_group("lock-step engine and plant solver (docs/PLANT.md, docs/PERFORMANCE.md)")
+    e = p.add_argument_group("lock-step engine and plant solver (docs/explanation/solver.md, docs/PERFORMANCE.md)")
     e.add_argument("--engine", choices=("native", "python"), default="native",
                    help="native: the compiled loop, hil/engine/c/fa_engine.c, the same numbers bit for bit; "
                         "python: the reference loop. Runs with faults always take the Python loop")

@@ -151,7 +151,7 @@ def text_report(d, report: dict) -> str:
         lines.append(f"  {ch}: gain margin {m['gain_margin_db']:.2f} dB, phase margin {m['phase_margin_deg']:.2f} deg"
                      f" at {m['gain_crossover_rad_s'] or float('nan'):.4g} rad/s")
     if "table1" in report:
-        lines += ["", "Table 1: open-loop margins, SISO i_j -> theta_j, unity feedback (docs/REPRODUCTION.md)",
+        lines += ["", "Table 1: open-loop margins, SISO i_j -> theta_j, unity feedback (docs/explanation/reproduction.md)",
                   f"{'point':<18} {'link 1 GM/PM here':>22} {'paper':>18} | {'link 2 GM/PM here':>22} {'paper':>18}"]
         for row, (pt, p1, p2, verdict) in zip(report["table1"], paper.TABLE1):
             def gp(m):

@@ -6,14 +6,14 @@
       beside the float design's, the firmware's statistics and the speed.
       pil: the Cortex-M4 build (make firmware-arm) on an emulated Cortex-M4.
       --bitrate: the controller node behind the rig's frames on a CAN bus
-      at that bitrate, in virtual time (docs/SWEEPS.md, hil/engine/bustime.py):
+      at that bitrate, in virtual time (docs/explanation/lockstep-and-rig.md, hil/engine/bustime.py):
       each frame takes its exact bit length, the latency is the bus's plus
       --latency; prints the sensor-to-actuation latency and the bus load.
 
   hil firmware pil TABLE [--clock-mhz 168] [--scenario vibration] [--ticks 2000]
       the cycle budget of the Cortex-M4 build, for each format: the table
       converted to it, a closed-loop run on the emulated core, and per tick
-      the instructions, the estimated cycles (docs/PIL.md: the instruction
+      the instructions, the estimated cycles (docs/explanation/pil.md: the instruction
       timings of the Cortex-M4 manual, flash wait states, the ART caches),
       the time at the clock, the fraction of the sample period, the stack
       reached and whether it fits. Exit 1 if a format does not fit.
@@ -162,7 +162,7 @@ def _budget(args, table) -> int:
     else:
         print(f"Cortex-M4 at {model.clock_hz / 1e6:g} MHz, {model.ws} flash wait states, ART "
               f"{'on' if model.art else 'off'}, refill {model.refill_cycles}; {sc.title}, "
-              f"{budgets[0]['ticks']} ticks each (docs/PIL.md: what the estimate does and does not count)")
+              f"{budgets[0]['ticks']} ticks each (docs/explanation/pil.md: what the estimate does and does not count)")
         print(budget.format_budget(budgets, model.clock_hz))
         for b in budgets:
             if not b["completed"]:

@@ -1,4 +1,4 @@
-"""Export and inspect firmware gain tables (docs/GAIN_TABLE.md).
+"""Export and inspect firmware gain tables (docs/reference/gain-table.md).
 
   hil gains export --format q31 --out gains.h      # C header
   hil gains export --format q15 --out gains.bin    # binary blob as flashed
@@ -11,7 +11,7 @@
 table to the controller's spare calibration page, proves it (BUILD_CHECKSUM
 against the table's CRC-32, then the page read back), switches the loop to
 it at a tick boundary (bumpless) and prints the tick of the switch
-(docs/XCP.md).
+(docs/how-to/xcp.md).
 
 The suffix of --out picks the encoding (.h, .json, .bin). The gains are the
 paper's appendix K_LQR and K_I unless --from names a design file.
@@ -43,6 +43,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     f.add_argument("--force", action="store_true", help="flash a table that failed validate-gains (said in the output)")
     f.add_argument("--no-validate", action="store_true",
                    help="skip validate-gains (a table checked before; said in the output)")
+    f.add_argument("--design", metavar="FILE",
+                   help="the float design the table was exported from (`hil design --out`), which validate-gains "
+                        "holds it against (default: the paper's appendix gains)")
     f.add_argument("--json", action="store_true", help="print JSON")
     from hil.commands.xcp import add_xcp_options
 
@@ -88,7 +91,7 @@ def _flash(args) -> int:
     from firmware_model import gains as G
     from hil.commands.xcp import open_session
     from hil.errors import InputError
-    from hil.calibration.xcp import XcpMasterError
+    from hil.calibration.xcp import SWITCH_WAIT_S, XcpMasterError
 
     path = pathlib.Path(args.file)
     try:
@@ -103,7 +106,12 @@ def _flash(args) -> int:
     else:
         from hil.analysis.validate import validate
 
-        rep = validate(path)
+        design_k = None
+        if args.design:
+            from hil.design import lqr as design_mod
+
+            design_k = design_mod.load_gains(args.design)
+        rep = validate(path, design_k=design_k, design_source=args.design)
         report["validation"] = rep.verdict
         if not rep.passed:
             failed = ", ".join(f"{c.number} ({c.name})" for c in rep.failed) or "unreadable"
@@ -120,7 +128,7 @@ def _flash(args) -> int:
     bus, ctx = open_session(args)
     try:
         with ctx as s:
-            r = s.flash(table)
+            r = s.flash(table, wait_s=max(SWITCH_WAIT_S, args.wait))
     except XcpMasterError as e:
         print(f"hil gains flash: {e}", file=sys.stderr)
         return 1

@@ -154,7 +154,7 @@ def run(args) -> int:
         for name, e in sorted(figures["frames"].items()):
             print(f"{name:<14} {e['frames']:>8} {e['lost']:>6} {e['bad_crc']:>8}")
         if figures.get("xcp"):
-            print("XCP (docs/XCP.md): " + ", ".join(f"{k} x{n}" for k, n in sorted(figures["xcp"].items())))
+            print("XCP (docs/reference/xcp.md): " + ", ".join(f"{k} x{n}" for k, n in sorted(figures["xcp"].items())))
         if figures["foreign"]:
             shown = ", ".join(f"{k} x{n}" for k, n in list(figures["foreign"].items())[:8])
             more = len(figures["foreign"]) - 8

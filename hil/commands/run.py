@@ -10,7 +10,7 @@ tick, so even --latency 0 gives one tick from sample to actuation.
 The run folder (--out) gets:
   summary.json   rmse, tick_lateness_us, latency_us (p50/p99/p99.9/max),
                  overruns, frames per ID, bus_load_percent, the lock-step
-                 agreement, and more (docs/BUS.md)
+                 agreement, and more (docs/reference/bus.md)
   summary.txt    the same as a table (also printed)
   capture.log    candump format    capture.asc  Vector ASCII
   capture.blf    Vector binary     capture.csv  decoded through the DBC
@@ -86,7 +86,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "emulation)")
     p.add_argument("--json", action="store_true", help="print summary.json instead of the table")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
-    v = p.add_argument_group("live view (docs/VIEW.md)")
+    v = p.add_argument_group("live view (docs/how-to/watch-a-run.md)")
     v.add_argument("--view", action="store_true",
                    help="serve the live view of the run on 127.0.0.1 (a process of its own; the address is printed)")
     v.add_argument("--view-port", type=_values.number(0, 65535, whole=True), default=0, metavar="N",

@@ -8,7 +8,7 @@ disturbance or the tables themselves, and map where it stays stable.
   hil sweep --plot runs/q --x dac_bits --y encoder_bits --metric rmse_link1
   hil sweep sweeps/bus.toml --dask tcp://127.0.0.1:8786  # the points on a Dask cluster
 
-The sweep file (docs/SWEEPS.md) names a base scenario, a gain table and the
+The sweep file (docs/reference/sweep-file.md) names a base scenario, a gain table and the
 axes, each a list or a range {start, stop, step}: latency_ticks or
 latency_ms, period_ms, encoder_bits or counts_per_rev, rate_lsb_rad_s,
 dac_bits, format, velocity_source, velocity_cutoff_hz, i_max_a, bitrate (a
@@ -53,7 +53,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--metric", default="rmse_link1", help="--plot: the metric")
     p.add_argument("--latency", choices=("auto",),
                    help="auto: every point's latency is the worst tick's execution time of the Cortex-M4 build "
-                        "at the file's clock_mhz (default 168; docs/PIL.md), in place of the file's latency; "
+                        "at the file's clock_mhz (default 168; docs/explanation/pil.md), in place of the file's latency; "
                         "kept for --resume")
     p.add_argument("--engine", choices=("native", "python"),
                    help="native: the compiled loop (the file's default); python: the reference loop")

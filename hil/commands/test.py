@@ -9,7 +9,7 @@ with a margin for every assertion, JUnit XML and an HTML report.
   hil test --replay runs/test-gains-v3/cases/FAULT-ENC   # rerun exactly that case
   hil test suite.hil.toml --list                   # the cases, expanded; --signals: what assertions may name
 
-The suite file (TOML, docs/TESTING.md) has a [suite] table of defaults (the
+The suite file (TOML, docs/reference/suite-file.md) has a [suite] table of defaults (the
 gain table, scenario, horizon_s and any setting of a sweep point: latency_ms,
 period_ms, format, encoder_bits, dac_bits, bitrate, fault, ...) and
 [[case]]s, each with an id, optional requirements, its own settings, a

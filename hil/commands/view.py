@@ -1,4 +1,4 @@
-"""A live view of the rig in the browser, or of a recording (docs/VIEW.md):
+"""A live view of the rig in the browser, or of a recording (docs/how-to/watch-a-run.md):
 
   hil view                                  # join the bus (the rig's default) and serve the view
   hil view runs/rig/capture.log             # a recording (.log, .asc, .blf, .csv, .mf4) with a time slider

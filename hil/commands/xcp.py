@@ -1,6 +1,6 @@
 """Calibration and measurement over XCP on CAN, against the controller
 node's slave (the emulated controller of `hil controller`, the C node, the
-Cortex-M4 image, or a board that links fa_xcp.c): docs/XCP.md.
+Cortex-M4 image, or a board that links fa_xcp.c): docs/how-to/xcp.md.
 
   hil xcp info [--json]                          # resources, segment, pages, CRC
   hil xcp record --signals code1,code2,state8 --duration 2 --out rec.mf4
@@ -33,6 +33,10 @@ def add_xcp_options(p: argparse.ArgumentParser) -> None:
                    help="the slave's CAN IDs: master to slave, slave to master")
     g.add_argument("--timeout", type=_timeout, default=0.5, metavar="S",
                    help="seconds to wait for each answer")
+    g.add_argument("--wait", type=_wait, default=0.0, metavar="S",
+                   help="keep trying to connect for up to S seconds while no slave answers (a rig that is still "
+                        "starting); with hil gains flash, also wait that long for the loop's first tick to switch "
+                        "at; 0: one attempt")
 
 
 def _ids(text: str) -> tuple[int, int]:
@@ -49,6 +53,12 @@ def _timeout(text: str) -> float:
     from hil.commands import _values
 
     return _values.number(0.01, 60.0, "s")(text)
+
+
+def _wait(text: str) -> float:
+    from hil.commands import _values
+
+    return _values.number(0.0, 600.0, "s")(text)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -96,7 +106,7 @@ def open_session(args):
         from hil.errors import InputError
 
         raise InputError(f"--interface {args.interface or 'default'}: {e}") from None
-    return bus, session(bus, *args.xcp_ids, timeout_s=args.timeout)
+    return bus, session(bus, *args.xcp_ids, timeout_s=args.timeout, wait_s=args.wait)
 
 
 def run(args) -> int:
@@ -157,7 +167,7 @@ def _record_plan(args) -> list[str]:
     if load > XCP_BUDGET * args.bitrate:
         need = -(-int(len(odts) * F.worst_case_bits(8) / args.period) // int(XCP_BUDGET * args.bitrate))
         print(f"hil xcp record: {len(odts)} ODTs a sample add {load / 1e3:.0f} kbit/s at worst, above the XCP budget "
-              f"of {XCP_BUDGET:.0%} of {args.bitrate / 1e6:g} Mbit/s (docs/XCP.md); --prescaler {need} keeps within it",
+              f"of {XCP_BUDGET:.0%} of {args.bitrate / 1e6:g} Mbit/s (docs/reference/xcp.md); --prescaler {need} keeps within it",
               file=sys.stderr)
     return signals
 

@@ -6,7 +6,7 @@ options parsed again. The file holds the firmware configuration, the gains
 in the firmware's format (a gain table as its JSON encoding, with its CRC),
 the scenario, the bus, the fault plan (every fault's fields, the seed), the
 back-end, trigger, FMI version and duration. A node run alone takes its
-options instead (docs/REAL_MCU.md)."""
+options instead (docs/how-to/real-board.md)."""
 
 from __future__ import annotations
 

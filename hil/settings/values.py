@@ -13,7 +13,7 @@ import re
 #: axis or fixed setting -> (type, unit note)
 SETTINGS = {
     "latency_ticks": (float, "ticks, fractions allowed; 'auto': the worst tick's execution time of the "
-                             "Cortex-M4 build at clock_mhz (docs/PIL.md)"),
+                             "Cortex-M4 build at clock_mhz (docs/explanation/pil.md)"),
     "clock_mhz": (float, "MHz: the MCU clock of latency_ticks = 'auto' (default 168)"),
     "latency_ms": (float, "ms (converted at each point's period)"),
     "period_ms": (float, "ms"),

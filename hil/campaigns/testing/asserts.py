@@ -1,4 +1,4 @@
-"""The pass criteria of ``hil test`` (docs/TESTING.md): each assertion reads
+"""The pass criteria of ``hil test`` (docs/reference/suite-file.md): each assertion reads
 a case's :class:`hil.campaigns.testing.signals.Series` and gives a verdict and a
 **margin**, a signed robustness (how far it was from failing, in the
 signal's unit or in seconds; negative is a failure), as in signal temporal

@@ -1,4 +1,4 @@
-"""Test-suite files of ``hil test`` (TOML, docs/TESTING.md): a ``[suite]``
+"""Test-suite files of ``hil test`` (TOML, docs/reference/suite-file.md): a ``[suite]``
 table of defaults and ``[[case]]`` s, each with its settings, an optional
 ``[case.matrix]`` (one case per combination, named ``ID[key=value,...]``)
 and its ``[[case.assert]]`` s (:mod:`hil.campaigns.testing.asserts`).
