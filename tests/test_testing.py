@@ -501,3 +501,134 @@ def test_a_case_on_the_rig_against_its_capture(tmp_path):
     ticks = json.loads((tmp_path / "o" / "cases" / "RIG" / "rig" / "summary.json").read_text())["ticks"]
     assert (tmp_path / "o" / "cases" / "RIG" / "series.csv").read_text().count("\n") == ticks + 1
     assert "rig pass" in r.stdout or "rig not clean" in r.stdout
+
+
+# -- what a run reports: pass, fail, skip, error; an interrupted run ----------------------------------------------
+_REPORTED = """
+[suite]
+name = "rep"
+scenario = "fixed-point"
+horizon_s = 1
+format = "q31"
+
+[[case]]
+id = "OK"
+requirements = ["REQ-1"]
+[[case.assert]]
+kind = "bound"
+signal = "current1_a"
+limit = 1500
+
+[[case]]
+id = "BAD"
+[[case.assert]]
+kind = "bound"
+signal = "current1_a"
+limit = 1
+
+[[case]]
+id = "SKIP"
+skip = "no such bench here"
+[[case.assert]]
+kind = "stable"
+
+[[case]]
+id = "ERR"
+[[case.assert]]
+kind = "stable"
+"""
+
+
+def test_junit_says_passed_failed_skipped_and_could_not_run(tmp_path, monkeypatch, capsys):
+    """Four cases, one of each outcome, read back by junitparser: the element each outcome must be
+    (none, <failure>, <skipped>, <error>), classname SUITE.ID, a time, system-out naming the folder, the
+    target and requirement properties; the exit code 1 (a failure and an error), and 0 for a selection of
+    the passing and the skipped case only (skipped cases do not count)."""
+    from junitparser import Error, Failure, JUnitXml, Properties, Skipped
+
+    from hil.campaigns.testing import runner
+    from hil.cli import main
+
+    real = runner.run_lockstep
+
+    def run_lockstep(case):
+        if case.id == "ERR":
+            raise RuntimeError("the bench caught fire")
+        return real(case)
+
+    monkeypatch.setattr(runner, "run_lockstep", run_lockstep)
+    suite = tmp_path / "rep.hil.toml"
+    suite.write_text(_REPORTED)
+    junit = tmp_path / "junit.xml"
+    assert main(["test", str(suite), "--workers", "1", "--no-plots", "--junit", str(junit),
+                 "--out", str(tmp_path / "out")]) == 1
+    capsys.readouterr()
+    xml = JUnitXml.fromfile(str(junit))
+    (ts,) = list(xml)
+    assert (ts.tests, ts.failures, ts.errors, ts.skipped) == (4, 1, 1, 1)
+    assert {p.name: p.value for p in ts.properties()} == {"target": "lockstep"}
+    cases = {c.name: c for c in ts}
+    kinds = {name: [type(r) for r in c.result] for name, c in cases.items()}
+    assert kinds == {"OK": [], "BAD": [Failure], "SKIP": [Skipped], "ERR": [Error]}, kinds
+    assert cases["SKIP"].result[0].message == "no such bench here"
+    assert "the bench caught fire" in cases["ERR"].result[0].message
+    assert "current1_a" in cases["BAD"].result[0].message
+    for name, c in cases.items():
+        assert c.classname == f"rep.{name}" and "folder:" in (c.system_out or ""), name
+    assert cases["OK"].time > 0 and cases["BAD"].time > 0
+    props = {p.name: p.value for p in cases["OK"].child(Properties)}
+    assert props["requirement"] == "REQ-1" and props["target"] == "lockstep"
+    assert any(k.startswith("margin[1]") and v.endswith(" A") for k, v in props.items()), props
+    results = json.loads((tmp_path / "out" / "results.json").read_text())
+    assert results["complete"] is True and len(results["cases"]) == 4
+    # skipped cases do not count: the passing one and the skipped one alone exit 0
+    assert main(["test", str(suite), "--workers", "1", "--no-plots", "-k", "OK or SKIP",
+                 "--out", str(tmp_path / "out2")]) == 0
+
+
+@pytest.mark.parametrize("sig, code", [("SIGINT", 130), ("SIGTERM", 143)])
+def test_an_interrupted_run_keeps_its_finished_cases(tmp_path, sig, code):
+    """hil test stopped once its first case has finished (seen by its result.json, not by a clock): the
+    documented exit code, results.json says "complete": false and holds the finished cases, each with its
+    folder, and not the ones that never ran."""
+    import signal
+    import time
+
+    suite = tmp_path / "many.hil.toml"
+    suite.write_text("""
+[suite]
+name = "many"
+scenario = "fixed-point"
+horizon_s = 10
+format = "q31"
+
+[[case]]
+id = "LAT"
+[case.matrix]
+latency_ms = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19]
+[[case.assert]]
+kind = "stable"
+""")
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "hil", "test", str(suite), "--workers", "1", "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 300  # a guard against a hang, not a verdict
+        while not list((out / "cases").glob("*/result.json")):
+            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+            time.sleep(0.01)
+        proc.send_signal(getattr(signal, sig))
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == code, err[-2000:]
+    assert "Traceback" not in err
+    results = json.loads((out / "results.json").read_text())
+    assert results["complete"] is False
+    done = results["cases"]
+    assert 1 <= len(done) < 20, len(done)
+    for r in done:
+        assert (pathlib.Path(r["folder"]) / "result.json").exists(), r["id"]
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["completed"] is False
