@@ -141,6 +141,36 @@ def test_validate_gains_refuses_checks_that_cannot_run(tmp_path):
     refused(hil("firmware", "run", h, "--joint-check", "nan"), "--joint-check")
 
 
+def test_two_hil_processes_into_one_out(tmp_path):
+    """A second `hil sweep` into the folder a first one is writing: refused at once with exit 2, naming the
+    first one's pid, nothing of the first's disturbed (it completes, its manifest whole); the negative
+    control: once the first has finished, the folder is free (`--resume` takes it, with nothing left to run)."""
+    sweep = tmp_path / "s.toml"
+    sweep.write_text('name = "s"\nscenario = "fixed-point"\ngains = "paper"\nhorizon_s = 10\nbackend = "c"\n'
+                     '[axes]\nlatency_ms = {start = 0, stop = 30, step = 1}\n')
+    out = tmp_path / "one"
+    first = subprocess.Popen([sys.executable, "-m", "hil", "sweep", str(sweep), "--workers", "1", "--out", str(out),
+                              "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120  # a guard against a hang, not a verdict
+        while not (out / "manifest.json").exists():
+            assert first.poll() is None and time.monotonic() < deadline, first.communicate()
+            time.sleep(0.01)
+        second = hil("sweep", sweep, "--workers", "1", "--out", out, "--quiet")
+        still_running = first.poll() is None
+        _, err = first.communicate(timeout=300)
+    finally:
+        if first.poll() is None:
+            first.kill()
+    assert still_running  # the refusal came while the first held the folder
+    assert second.returncode == 2 and f"another run (pid {first.pid})" in second.stderr, second.stderr
+    assert first.returncode == 0, err
+    m = json.loads((out / "manifest.json").read_text())
+    assert m["completed"] is True and m["pid"] == first.pid and "results.csv" in m["files"]
+    again = hil("sweep", "--resume", out, "--workers", "1", "--quiet")
+    assert again.returncode == 0, again.stderr
+
+
 def test_run_folders_have_a_manifest_and_one_writer(tmp_path):
     out = tmp_path / "runs"
     r = hil("scenario", "fixed-point", "--out", out, "--no-plots", "--json")

@@ -6,7 +6,6 @@ hand, and the figures of a real short run against its own ticks.csv."""
 import csv
 import json
 import subprocess
-import sys
 
 import pytest
 

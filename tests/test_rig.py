@@ -411,6 +411,11 @@ def test_no_node_outlives_a_killed_supervisor(tmp_path):
     assert _children_with(str(out)) == []
     assert len(C.read(out / "capture.blf")) > 500  # closed properly: every frame flushed
     assert list(tmp.iterdir()) == []
+    # what a supervisor that could not finish leaves (docs/RELIABILITY.md): no MF4 and no summary, the BLF the
+    # record, and a manifest that never says complete
+    assert not (out / "capture.mf4").exists() and not (out / "summary.json").exists()
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["completed"] is False and manifest["reason"] == "running" and manifest["finished"] is None
 
 
 def test_a_dead_controller_is_named(tmp_path):

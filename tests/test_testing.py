@@ -40,6 +40,29 @@ def check(kind, s, **params):
 
 
 # -- the kernels, against closed forms ------------------------------------------------------------------
+def test_a_margin_of_exactly_zero_passes_and_a_radius_of_exactly_one_does_not():
+    """The boundary as docs/reference/suite-file.md states it, with values that are exact in binary: each
+    kind at margin 0 passes, one LSB past it fails; stable at a radius of exactly 1 fails with margin 0."""
+    x = series(link1_error_rad=[3.0, -4.0, 0.0, 0.0])  # |x| <= 4, RMSE exactly 2.5
+    at_zero = {"bound": {"signal": "link1_error_rad", "limit": 4.0}, "rmse": {"signal": "link1_error_rad", "max": 2.5},
+               "never": {"condition": "link1_error_rad > 3"}}
+    past = {"bound": {"signal": "link1_error_rad", "limit": 4.0 - 2 ** -50}, "rmse": {"signal": "link1_error_rad", "max": 2.5 - 2 ** -50},
+            "never": {"condition": "link1_error_rad > 2.9999999999999996"}}
+    for kind, params in at_zero.items():
+        o = check(kind, x, **params)
+        assert o.passed and o.margin == 0.0, (kind, o.margin)
+        o = check(kind, x, **past[kind])
+        assert not o.passed and o.margin < 0, (kind, o.margin)
+    decay = series(link2_error_rad=[0.5, 0.25, 0.125, 0.0625, 0.0625, 0.0625])  # inside 0.0625 from t = 3 ms on
+    o = check("settle", decay, signal="link2_error_rad", band=0.0625, within_s=0.003)
+    assert o.passed and o.margin == 0.0, o.margin
+    assert not check("settle", decay, signal="link2_error_rad", band=0.0625, within_s=0.002).passed
+    for rho, ok in ((1.0, False), (1.0 - 2 ** -52, True)):
+        s = S.Series(dict(x.data), PERIOD_S, spectral_radius=rho)
+        o = check("stable", s)
+        assert o.passed is ok and o.margin == 1.0 - rho, (rho, o.passed, o.margin)
+
+
 def test_settle_of_a_first_order_decay():
     """e^(-t/tau) enters a band b at tau ln(1/b): the margin is within_s minus
     that, to one tick; a 5 ms excursion out of the band later, with hold_s

@@ -84,6 +84,86 @@ def test_memory_is_bounded_and_the_frames_decode():
     assert s["latest"]["lateness_ms"] == pytest.approx(0.0, abs=1e-6)
 
 
+def test_the_counters_and_the_timeline_cap():
+    """Every counter the page shows, against frames made to raise it a known number of times: bad CRC,
+    foreign, XCP, late commands, zero-output ticks; the timeline keeps its first 2,000 events and counts
+    the rest as dropped, the first fault kept."""
+    from hil.view.model import MAX_EVENTS
+
+    status = dict.fromkeys(("sat_output", "clamp_integrator", "sat_state", "overflow", "rx_error", "held",
+                            "implausible", "joint", "overruns", "fw_tick", "rx_errors", "safe_entries"), 0)
+    sync = {"rates": 0, "drive": 0}
+    m = Model()
+    m.on_frame(0.0, *C.encode(F.STATUS, {**status, "mode": 1}, 0))  # run: the mode event
+    t, pairs = 0.001, 1100
+    for k in range(2 * pairs):  # the drivers at zero, then following again: two events a pair
+        m.on_frame(t, *C.encode(F.SYNC, {**sync, "tick": k, "cmd_age": 255 if k % 2 == 0 else 1}, k))
+        t += 0.001
+    last = 2 * pairs - 1
+    for j in range(7):  # commands answering a tick older than the one before the newest FA_SYNC
+        m.on_frame(t, *C.encode(F.CMD, {"code1": 1, "code2": 1, "tick": last - 5}, j))
+    fid, good = C.encode(F.SYNC, {**sync, "tick": last + 1, "cmd_age": 1}, 3)
+    bad = bytearray(good)
+    bad[0] ^= 0xFF
+    for _ in range(4):
+        m.on_frame(t, fid, bytes(bad))
+    for _ in range(3):
+        m.on_frame(t, 0x123, b"\x01\x02")
+    for _ in range(5):
+        m.on_frame(t, 0x7F0, b"\xff\x00")
+    s = m.snapshot()
+    assert (s["bad_crc"], s["foreign"], s["xcp"], s["late_commands"], s["zero_output_ticks"]) == (4, 3, 5, 7, pairs)
+    assert s["n_events"] == MAX_EVENTS == 2000 and s["events_dropped"] == 1 + 2 * pairs - MAX_EVENTS
+    assert s["first_fault"]["text"].startswith("the drivers output zero") and s["first_fault"]["t"] == 0.001
+
+
+def test_an_update_costs_the_same_at_any_sample_rate():
+    """The page gets a fixed number of buckets a signal: a snapshot of 2 s at 4 kHz is no larger than
+    at 1 kHz (each signal's lists 300 long in both, the JSON within 10 %)."""
+    sizes = []
+    for rate_hz in (1000, 4000):
+        m = Model(window_s=2.0, max_rate_hz=rate_hz, period_s=1.0 / rate_hz)
+        for k in range(2 * rate_hz):
+            for fid, d in F.tick_frames(C, k, [3 * k, 50 + k, 3 * k, 50]):
+                m.on_frame(k / rate_hz, fid, d)
+        snap = m.snapshot(n_buckets=300)
+        assert all(len(v["min"]) == len(v["max"]) == 300 for v in snap["signals"].values())
+        snap.pop("samples")
+        sizes.append(len(json.dumps(snap)))
+    assert sizes[1] <= 1.1 * sizes[0], sizes
+
+
+def test_every_recording_format_gives_the_same_view(tmp_path):
+    """The same frames written as .log, .asc and .blf by python-can's writers, and .mf4 made from the BLF
+    as hil run makes it: each recording read into the view gives the .log's frames, counters and latest
+    values."""
+    import can
+
+    from bus.capture import write_mf4
+    from hil.commands.view import _load
+
+    frames = []
+    for k in range(600):
+        frames += F.tick_frames(C, k, [7 * k, 40 + k, 7 * k + 3, 41 + k])
+        frames.append(C.encode(F.CMD, {"code1": k % 50, "code2": -k % 30, "tick": k}, k))
+    frames.append((0x123, b"\x00"))
+    for suffix in (".log", ".asc", ".blf"):
+        with can.Logger(str(tmp_path / f"rec{suffix}")) as w:
+            for i, (fid, d) in enumerate(frames):
+                w(can.Message(timestamp=1000.0 + i * 2.5e-4, arbitration_id=fid, data=d, is_extended_id=False,
+                              channel="vcan0"))
+    write_mf4(tmp_path / "rec.blf", tmp_path / "rec.mf4")
+    views = {}
+    for suffix in (".log", ".asc", ".blf", ".mf4"):
+        m = Model(recorded=True)
+        _load(m, tmp_path / f"rec{suffix}")
+        s = m.snapshot()
+        views[suffix] = (s["frames"], s["foreign"], s["lost"], s["bad_crc"], s["latest"]["code1"],
+                         s["latest"]["code2"], round(s["latest"]["theta1"], 9), round(s["t_last"], 4))
+    assert views[".log"][:2] == (len(frames), 1), views[".log"]
+    assert all(v == views[".log"] for v in views.values()), views
+
+
 def test_the_server_binds_loopback_unless_asked(capsys, tmp_path):
     for host in ("0.0.0.0", "10.1.2.3", "::"):
         assert main(["view", "--host", host, "--duration", "0.1"]) == 2
@@ -130,8 +210,6 @@ def _browser(sync_api, p, pid, tmp_path):
 
 
 def _wait_url(proc, port, timeout_s=90):
-    import urllib.request
-
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
         assert proc.poll() is None, proc.communicate()[0]

@@ -127,11 +127,14 @@ def test_the_slave_is_the_same_in_python_c_and_on_the_cortex_m4(fmt):
 def test_hostile_commands_never_disturb_the_loop(fmt):
     """The same sensor frames to a node with no XCP traffic and to one fed
     3000 hostile commands (each answered or ignored as the standard says):
-    the same commands and status frames, tick for tick, in Python and C."""
+    the same commands and status frames, tick for tick, in Python, C and the Cortex-M4 image."""
     rng = random.Random(7)
     quiet_stream = sensor_stream(200, {})
     loud_stream = sensor_stream(200, {k: hostile(rng, 15) for k in range(200)})
-    for make in (lambda: nodes(fmt, table(fmt))[0], lambda: CNode(FirmwareConfig(fmt=fmt), table(fmt), 1.0, 0.5)):
+    makes = (lambda: nodes(fmt, table(fmt))[0], lambda: CNode(FirmwareConfig(fmt=fmt), table(fmt), 1.0, 0.5),
+             lambda: PilNode(FirmwareConfig(fmt=fmt), table(fmt), 1.0, 0.5))
+    checked = 0
+    for make in makes:
         quiet, loud = make(), make()
         q = [f for fid, d in quiet_stream for f in quiet.on_frame(fid, d)]
         answers = [(fid, loud.on_frame(fid, d)) for fid, d in loud_stream]
@@ -143,6 +146,8 @@ def test_hostile_commands_never_disturb_the_loop(fmt):
             assert len(r) <= 1
             if r and r[0][1][0] == 0xFE:
                 assert r[0][1][1] in X.ERR_NAMES, r
+        checked += 1
+    assert checked == 3
 
 
 def test_page_rules():
@@ -174,6 +179,68 @@ def test_page_rules():
     assert ask(cmd(0xEB, 0x01, 0, 3)) == bytes((0xFE, X.ERR["PAGE_NOT_VALID"]))
     assert ask(cmd(0x42)) == bytes((0xFE, X.ERR["CMD_UNKNOWN"]))
     assert ask(cmd(0xFC)) == bytes((0xFE, X.ERR["CMD_SYNCH"]))
+
+
+@pytest.mark.parametrize("fmt", ("q31", "float32"))
+def test_a_switch_asked_while_the_node_is_safe_waits_for_the_rearm(fmt):
+    """A flash whose SET_CAL_PAGE comes while the node is in its safe state (link-encoder frames missing):
+    the switch waits for the first tick that runs the controller again, on every slave, and that tick is
+    where the commands come back (read from the FA_CMD frames, not from the slave); the negative control,
+    the same flash with no safe period, switches at the next tick."""
+    blob = G.to_binary(table(fmt, 1.3))
+    link = C.frame_id(F.ENC_LINK)
+
+    def stream(lost: range):
+        out = []
+        for k in range(60):
+            out += [(X.RX_ID, c) for c in (flash_commands(blob) if k == 16 else [])]
+            out += [(fid, d) for fid, d in F.tick_frames(C, k, [1000 + 3 * k, 500 + 2 * k, 1012 + 3 * k,
+                                                               507 + 2 * k]) if not (k in lost and fid == link)]
+        return out
+
+    for lost, want in ((range(8, 20), None), (range(0), 17)):
+        switches = []
+        for n in nodes(fmt, table(fmt)):
+            cmds = [(C.decode(fid, d)[1]["tick"], (C.decode(fid, d)[1]["code1"], C.decode(fid, d)[1]["code2"]))
+                    for fid, d in (f for fid_d in stream(lost) for f in n.on_frame(*fid_d))
+                    if fid == C.frame_id(F.CMD)]
+            switches.append(n.to_json()["switch_tick"])
+            assert n.to_json()["ecu_page"] == 1
+            if lost:
+                back = next(t for t, c in cmds if t > 16 and c != (0, 0))
+                assert 16 < back and want is None
+                assert [c for t, c in cmds if 13 <= t < back] and all(c == (0, 0) for t, c in cmds if 13 <= t < back)
+                assert switches[-1] == back + 1, (switches[-1], back)
+        assert len(set(switches)) == 1 and len(switches) == 4, switches
+        if want is not None:
+            assert switches[0] == want
+
+
+def test_the_carried_integrators_solve_the_switch_equation():
+    """carried_integrators against numpy's solver of the same 2 x 2 system (LAPACK, not Cramer's rule):
+    the new gains' command with the carried z equals the old gains' command; the anti-windup clamp where z
+    would pass it; rounding half up in fixed point; None where the integrator block is singular."""
+    from firmware_model.firmware import carried_integrators
+
+    rng = np.random.default_rng(3)
+    solved = 0
+    for _ in range(200):
+        k_old, k_new = rng.normal(size=(2, 10)) * 1e6, rng.normal(size=(2, 10)) * 1e6
+        s, sh_old, sh_new = rng.normal(size=10) * 100, int(rng.integers(0, 12)), int(rng.integers(0, 12))
+        want = np.linalg.solve(k_new[:, 8:], 2.0 ** (sh_old - sh_new) * k_old @ s - k_new[:, :8] @ s[:8])
+        z = carried_integrators(k_old.tolist(), sh_old, k_new.tolist(), sh_new, s.tolist(), 1e300, fixed=False)
+        assert np.allclose(z, want, rtol=1e-9, atol=1e-6 * np.abs(want).max())
+        new_cmd = k_new[:, :8] @ s[:8] + k_new[:, 8:] @ np.array(z)
+        assert np.allclose(new_cmd, 2.0 ** (sh_old - sh_new) * k_old @ s, rtol=1e-9, atol=1e-3)
+        lim = 0.5 * float(np.abs(want).min())
+        clamped = carried_integrators(k_old.tolist(), sh_old, k_new.tolist(), sh_new, s.tolist(), lim, fixed=False)
+        assert clamped == [float(np.clip(v, -lim, lim)) for v in z]
+        rounded = carried_integrators(k_old.tolist(), sh_old, k_new.tolist(), sh_new, s.tolist(), 1e300, fixed=True)
+        assert rounded == [math.floor(v + 0.5) for v in z]
+        solved += 1
+    assert solved == 200
+    singular = np.ones((2, 10))  # the integrator block [[1, 1], [1, 1]]
+    assert carried_integrators(singular.tolist(), 0, singular.tolist(), 0, [1.0] * 10, 1.0, fixed=True) is None
 
 
 def test_the_switch_is_bumpless():
@@ -221,13 +288,14 @@ class _Slave:
     """A node answering on a python-can virtual bus, and a plant thread
     sending its tick frames every 2 ms."""
 
-    def __init__(self, node, channel):
+    def __init__(self, node, channel, tick=True):
         self.node, self.stop = node, threading.Event()
         self.bus = can.Bus(interface="virtual", channel=channel)
         self.plant = can.Bus(interface="virtual", channel=channel)
         self.commands: dict[int, tuple] = {}
-        self.threads = [threading.Thread(target=self._serve, daemon=True),
-                        threading.Thread(target=self._tick, daemon=True)]
+        self.threads = [threading.Thread(target=self._serve, daemon=True)]
+        if tick:
+            self.threads.append(threading.Thread(target=self._tick, daemon=True))
         for t in self.threads:
             t.start()
 
@@ -334,6 +402,33 @@ def test_the_commands_against_a_slave(tmp_path, capsys):
         assert json.loads(capsys.readouterr().out)["ecu_page_crc32"] == table("q31", 1.2).crc32
     finally:
         slave.close()
+
+
+def test_daq_rows_drop_a_sample_whose_dtos_are_lost_or_out_of_order():
+    """What the master makes of the DTOs: the values packed into ODTs come out as they went in, and a
+    sample with one DTO lost, two swapped, one cut short or a PID beyond the list is dropped whole, the
+    next sample kept (the samples counted, not just "some rows")."""
+    from hil.calibration.xcp import daq_plan, daq_rows
+
+    names, odts = daq_plan(["code1", "code2", "mode"])
+    assert len(odts) == 2  # 4 + 4 + 4 + 1 bytes: a sample spans two DTOs
+    codes = {f[0]: f[1] for f in X.MEAS_FIELDS}
+    record = struct.Struct("<" + "".join(codes[n] for n in names))
+    sizes = [sum(k for _, k in odt) for odt in odts]
+    samples = [(100 + k, -5 * k, 7 * k, k % 3) for k in range(6)]
+
+    def dtos(sample):
+        raw = record.pack(*sample)
+        return [bytes([pid]) + raw[sum(sizes[:pid]):sum(sizes[:pid + 1])] for pid in range(len(odts))]
+
+    clean = [d for smp in samples for d in dtos(smp)]
+    assert daq_rows(clean, names, odts) == samples
+    first, mid, last = (dtos(smp) for smp in samples[:3])
+    broken = {"the second DTO lost": mid[:1], "out of order": mid[::-1], "cut short": [mid[0], mid[1][:-1]],
+              "a PID beyond the list between": [mid[0], bytes([len(odts)]) + mid[1][1:], mid[1]]}
+    for what, middle in broken.items():
+        assert daq_rows(first + middle + last, names, odts) == [samples[0], samples[2]], what
+    assert len(broken) == 4
 
 
 def test_daq_in_the_lockstep_loop_gives_its_codes(tmp_path):
@@ -525,6 +620,37 @@ def test_the_master_waits_for_a_slave_that_comes_late(tmp_path, capsys):
         assert len(seen) == 3 and slave  # two unanswered, then the slave's
     finally:
         close()
+
+
+@pytest.mark.parametrize("kind", ["python", "c"])
+def test_other_ids_a_second_session_and_a_loop_that_does_not_tick(kind, tmp_path, capsys):
+    """A slave at IDs other than the default is reached with --xcp-ids and not without; the page a flash
+    switched to is still the running one in the next session (hil xcp info, a new CONNECT); a controller
+    whose loop does not tick takes the table but cannot switch, and hil gains flash says so with exit 1."""
+    cfg, ids = FirmwareConfig(fmt="q31"), (0x6A0, 0x6A1)
+    make = {"python": lambda: ControllerNode(C, create("python", cfg, table("q31"), 1.0, 0.5), xcp_ids=ids),
+            "c": lambda: CNode(cfg, table("q31"), 1.0, 0.5, xcp_ids=ids)}[kind]
+    G.write(table("q31", 1.2), tmp_path / "g.bin")
+    bus = ["--interface", "virtual", "--timeout", "0.1"]
+    slave = _Slave(make(), f"ids-{kind}")
+    try:
+        assert main(["xcp", "info", *bus, "--channel", f"ids-{kind}"]) == 1  # nobody at 0x7F0
+        assert "no answer from the XCP slave" in capsys.readouterr().err
+        other = [*bus, "--channel", f"ids-{kind}", "--xcp-ids", "0x6A0,0x6A1"]
+        assert main(["gains", "flash", str(tmp_path / "g.bin"), "--no-validate", *other]) == 0
+        assert "the loop runs it from tick" in capsys.readouterr().out
+        assert main(["xcp", "info", "--json", *other]) == 0  # a new session
+        info = json.loads(capsys.readouterr().out)
+        assert info["ecu_page"] == 1 and info["ecu_page_crc32"] == table("q31", 1.2).crc32
+    finally:
+        slave.close()
+    still = _Slave(make(), f"still-{kind}", tick=False)
+    try:
+        assert main(["gains", "flash", str(tmp_path / "g.bin"), "--no-validate", *bus, "--channel",
+                     f"still-{kind}", "--xcp-ids", "0x6A0,0x6A1"]) == 1
+        assert "it has not ticked since" in capsys.readouterr().out
+    finally:
+        still.close()
 
 
 def test_cli_errors(tmp_path, capsys):
