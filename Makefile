@@ -7,12 +7,14 @@ STAMP := $(VENV)/.installed
 FMU_SRC := $(wildcard plant_fmu/c/*.c plant_fmu/c/*.h) plant_fmu/variables.py plant_fmu/build.py plant_fmu/reference.py
 FMUS := build/flexarm_fmi2.fmu build/flexarm_fmi3.fmu
 FW_SRC := firmware_model/c/flexarm_fw.c firmware_model/c/flexarm_fw.h firmware_model/c/fa_dsp.h \
-	firmware_model/c/fa_node.c firmware_model/c/fa_node.h firmware_model/c/fa_xcp.c firmware_model/c/fa_xcp.h
+	firmware_model/c/fa_node.c firmware_model/c/fa_node.h firmware_model/c/fa_xcp.c firmware_model/c/fa_xcp.h \
+	firmware_model/c/fa_xcp_key.c
 FW_LIB := build/libflexarm_fw.so
 # the frames' C pack/unpack code, generated from the DBC (the contract) by cantools
 DBC := bus/flexarm.dbc
 BUS_C := build/bus_c/flexarm.c build/bus_c/flexarm.h build/bus_c/fa_frames.c
-FW_C := firmware_model/c/flexarm_fw.c firmware_model/c/fa_node.c firmware_model/c/fa_xcp.c build/bus_c/flexarm.c build/bus_c/fa_frames.c
+FW_C := firmware_model/c/flexarm_fw.c firmware_model/c/fa_node.c firmware_model/c/fa_xcp.c \
+	firmware_model/c/fa_xcp_key.c build/bus_c/flexarm.c build/bus_c/fa_frames.c
 # -ffp-contract=off: no fused multiply-add, so float32 rounds as the emulator does
 FW_CFLAGS := -std=c99 -O2 -ffp-contract=off -Wall -Wextra -Werror -Wconversion
 ARM_CC ?= arm-none-eabi-gcc
@@ -85,8 +87,9 @@ firmware-arm: $(BUS_C) $(STAMP)
 	$(ARM_CC) $(ARM_CFLAGS) -c -o build/arm/flexarm_fw.o firmware_model/c/flexarm_fw.c
 	$(ARM_CC) $(ARM_CFLAGS) -I build/bus_c -c -o build/arm/fa_node.o firmware_model/c/fa_node.c
 	$(ARM_CC) $(ARM_CFLAGS) -I build/bus_c -c -o build/arm/fa_xcp.o firmware_model/c/fa_xcp.c
+	$(ARM_CC) $(ARM_CFLAGS) -I build/bus_c -c -o build/arm/fa_xcp_key.o firmware_model/c/fa_xcp_key.c
 	$(ARM_CC) $(ARM_CFLAGS) -c -o build/arm/flexarm_frames.o build/bus_c/flexarm.c
-	$(ARM_CC:gcc=size) build/arm/flexarm_fw.o build/arm/fa_node.o build/arm/fa_xcp.o build/arm/flexarm_frames.o
+	$(ARM_CC:gcc=size) build/arm/flexarm_fw.o build/arm/fa_node.o build/arm/fa_xcp.o build/arm/fa_xcp_key.o build/arm/flexarm_frames.o
 	cd build/arm && $(ARM_CC) $(ARM_CFLAGS) -fstack-usage -I ../bus_c -I ../../firmware_model/c -nostartfiles \
 	  -specs=nano.specs -T ../../firmware_model/arm/stm32f4.ld -Wl,-Map=flexarm_fw.map -o flexarm_fw.elf \
 	  $(addprefix ../../,$(ARM_SRC)) -lgcc -lc_nano

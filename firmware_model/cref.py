@@ -22,7 +22,7 @@ LIBRARY = ROOT / "build" / "libflexarm_fw.so"
 C_DIR = pathlib.Path(__file__).resolve().parent / "c"
 # what the library is built from (the frame codecs are generated from the DBC)
 SOURCES = [C_DIR / "flexarm_fw.c", C_DIR / "flexarm_fw.h", C_DIR / "fa_dsp.h", C_DIR / "fa_node.c", C_DIR / "fa_node.h",
-           C_DIR / "fa_xcp.c", C_DIR / "fa_xcp.h", ROOT / "bus" / "flexarm.dbc", ROOT / "bus" / "c_glue.py"]
+           C_DIR / "fa_xcp.c", C_DIR / "fa_xcp.h", C_DIR / "fa_xcp_key.c", ROOT / "bus" / "flexarm.dbc", ROOT / "bus" / "c_glue.py"]
 FORMAT_CODE = {name: f.c_code for name, f in number_formats.REGISTRY.items()}  # fa_format_t
 
 _I32_4 = ctypes.c_int32 * 4
@@ -130,6 +130,8 @@ def load_library(path: pathlib.Path = LIBRARY):
     lib.fa_node_xcp_setup.restype = ctypes.c_int
     lib.fa_node_xcp_state.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
     lib.fa_node_xcp_state.restype = None
+    lib.fa_node_xcp_protect.argtypes = [ctypes.c_void_p, ctypes.c_char_p, ctypes.c_char_p]
+    lib.fa_node_xcp_protect.restype = None
     lib.fa_frame_crc.argtypes = [ctypes.c_uint32, ctypes.c_char_p, ctypes.c_uint8]
     lib.fa_frame_crc.restype = ctypes.c_uint8
     lib.fa_frame_unpack_values.argtypes = [ctypes.c_uint32, ctypes.c_char_p, ctypes.c_uint8, ctypes.c_void_p]
@@ -360,7 +362,15 @@ class CNode(FaNodeCounters):
         self._out = (Frame * MAX_OUT)()
         self._rx = self._lib.fa_node_rx
         self._xcp_ids = xcp_ids
+        self._xcp_key: tuple[bytes, bytes] | None = None
         self.set_reference(theta1_rad, theta2_rad)
+
+    def xcp_protect(self, secret: bytes | None, nonce: bytes | None = None) -> None:
+        """Lock CAL/PAG and DAQ at every CONNECT behind seed and key (fa_node_xcp_protect); None: open."""
+        import os
+
+        self._xcp_key = None if secret is None else (bytes(secret), os.urandom(8) if nonce is None else bytes(nonce))
+        self._lib.fa_node_xcp_protect(self._node, *(self._xcp_key or (None, None)))
 
     def set_reference(self, theta1_rad: float, theta2_rad: float) -> None:
         """New set points (also resets the node, as fa_node_init does, and its XCP slave)."""
@@ -371,6 +381,8 @@ class CNode(FaNodeCounters):
         table = table_bytes(self._py.table)
         if self._lib.fa_node_xcp_setup(self._node, *self._xcp_ids, table, len(table)) != 0:
             raise CReferenceError("fa_node_xcp_setup rejected the gain table")
+        if getattr(self, "_xcp_key", None):
+            self._lib.fa_node_xcp_protect(self._node, *self._xcp_key)
 
     def reset(self) -> None:
         self._lib.fa_node_reset(self._node)

@@ -89,6 +89,10 @@ class ControllerNode:
                               *xcp_ids)
         self.reset()
 
+    def xcp_protect(self, secret: bytes | None, nonce: bytes | None = None) -> None:
+        """Lock CAL/PAG and DAQ at every CONNECT behind seed and key (:meth:`firmware_model.xcp.XcpSlave.protect`)."""
+        self.xcp.protect(secret, nonce)
+
     def _page_problem(self, data: bytes) -> str | None:
         """None if the node can run the table a calibration page holds, else why not."""
         try:

@@ -39,7 +39,7 @@ IMAGE = ROOT / "build" / "arm" / "flexarm_fw.elf"
 ARM_DIR = pathlib.Path(__file__).resolve().parent / "arm"
 C_DIR = pathlib.Path(__file__).resolve().parent / "c"
 SOURCES = [C_DIR / "flexarm_fw.c", C_DIR / "flexarm_fw.h", C_DIR / "fa_dsp.h", C_DIR / "fa_node.c", C_DIR / "fa_node.h",
-           C_DIR / "fa_xcp.c", C_DIR / "fa_xcp.h", ARM_DIR / "stm32f4.ld", ARM_DIR / "startup.c", ROOT / "bus" / "flexarm.dbc", ROOT / "bus" / "c_glue.py"]
+           C_DIR / "fa_xcp.c", C_DIR / "fa_xcp.h", C_DIR / "fa_xcp_key.c", ARM_DIR / "stm32f4.ld", ARM_DIR / "startup.c", ROOT / "bus" / "flexarm.dbc", ROOT / "bus" / "c_glue.py"]
 # the entry points whose worst-case stack `make firmware-arm` reports
 ENTRY_POINTS = ("fa_fw_tick", "fa_node_rx", "fa_fw_init")
 # where a call returns to: a halfword of the STM32F4's system memory (boot ROM), never executed
@@ -252,15 +252,15 @@ class EmulatedCore:
         for i, value in enumerate(args[:4]):
             v[i] = value & 0xFFFFFFFF
         sp = self._estack
+        if self.measure:  # painted before the stacked arguments go on it
+            self._trace = []
+            self.write(self._stack_limit, self._paint)
         if len(args) > 4:
             sp = (sp - 4 * (len(args) - 4)) & ~7
             self.write(sp, struct.pack(f"<{len(args) - 4}I", *(a & 0xFFFFFFFF for a in args[4:])))
         v[4], v[5] = sp, RETURN_ADDRESS | 1
         h = self._h
         self._write_regs(h, self._reg_ids, self._reg_ptrs, 6)
-        if self.measure:
-            self._trace = []
-            self.write(self._stack_limit, self._paint)
         err = self._start(h, entry | 1, RETURN_ADDRESS, int(MAX_CALL_S * 1e6) if self.measure else 0, 0)
         if err:
             pc = self._reg(self._pc_id)
@@ -433,10 +433,10 @@ class PilNode(FaNodeCounters, _OnTarget):
     _FRAME = struct.Struct("<IB8s3x")  # fa_frame_t: id, len, data[8], padded to 16 bytes
 
     def __init__(self, config: FirmwareConfig, gains, theta1_rad: float = 0.0, theta2_rad: float = 0.0,
-                 image: ArmImage | None = None, xcp_ids: tuple[int, int] = (0x7F0, 0x7F1)):
+                 image: ArmImage | None = None, xcp_ids: tuple[int, int] = (0x7F0, 0x7F1), measure: bool = False):
         from firmware_model.cref import MAX_OUT, table_bytes
 
-        self._open(config, gains, theta1_rad, theta2_rad, image)
+        self._open(config, gains, theta1_rad, theta2_rad, image, measure=measure)  # measure: core.last, each call
         self._node = self.core.alloc(self.core.call("fa_node_size"))
         self._rx = self.core.alloc(8, 4)
         self._out = self.core.alloc(MAX_OUT * self._FRAME.size, 4)
@@ -446,6 +446,8 @@ class PilNode(FaNodeCounters, _OnTarget):
         self._table_at = self.core.alloc(max(len(table), 4), 4)
         self.core.write(self._table_at, table)
         self._table_len = len(table)
+        self._key_at = self.core.alloc(24, 4)  # the secret, then the nonce
+        self._xcp_key = False
         self.set_reference(theta1_rad, theta2_rad)
         self._warm_up()
         self.set_reference(theta1_rad, theta2_rad)  # power-on state again
@@ -469,6 +471,19 @@ class PilNode(FaNodeCounters, _OnTarget):
         self._initialise(theta1_rad, theta2_rad, "fa_node_init", self._node)
         if self.core.call("fa_node_xcp_setup", self._node, *self._xcp_ids, self._table_at, self._table_len):
             raise PilError("fa_node_xcp_setup rejected the gain table")
+        if self._xcp_key:
+            self.core.call("fa_node_xcp_protect", self._node, self._key_at, self._key_at + 16)
+
+    def xcp_protect(self, secret: bytes | None, nonce: bytes | None = None) -> None:
+        """Lock CAL/PAG and DAQ at every CONNECT behind seed and key (fa_node_xcp_protect); None: open."""
+        import os
+
+        self._xcp_key = secret is not None
+        if secret is None:
+            self.core.call("fa_node_xcp_protect", self._node, 0, 0)
+            return
+        self.core.write(self._key_at, bytes(secret) + (os.urandom(8) if nonce is None else bytes(nonce)))
+        self.core.call("fa_node_xcp_protect", self._node, self._key_at, self._key_at + 16)
 
     def reset(self) -> None:
         self.core.call("fa_node_reset", self._node)

@@ -31,9 +31,12 @@ entries lie in the measurement block.
 
 from __future__ import annotations
 
+import hmac
+import os
 import struct
 import zlib
 
+from firmware_model import xcp_key as KEY
 from firmware_model.errors import FirmwareError
 
 RX_ID = 0x7F0  # master -> slave (CMD)
@@ -83,17 +86,21 @@ CMD = dict(CONNECT=0xFF, DISCONNECT=0xFE, GET_STATUS=0xFD, SYNCH=0xFC, GET_COMM_
            UPLOAD=0xF5, SHORT_UPLOAD=0xF4, BUILD_CHECKSUM=0xF3, DOWNLOAD=0xF0, SET_CAL_PAGE=0xEB,
            GET_CAL_PAGE=0xEA, COPY_CAL_PAGE=0xE4, SET_DAQ_PTR=0xE2, WRITE_DAQ=0xE1, SET_DAQ_LIST_MODE=0xE0,
            START_STOP_DAQ_LIST=0xDE, START_STOP_SYNCH=0xDD, GET_DAQ_PROCESSOR_INFO=0xDA,
-           GET_DAQ_RESOLUTION_INFO=0xD9, FREE_DAQ=0xD6, ALLOC_DAQ=0xD5, ALLOC_ODT=0xD4, ALLOC_ODT_ENTRY=0xD3)
+           GET_DAQ_RESOLUTION_INFO=0xD9, FREE_DAQ=0xD6, ALLOC_DAQ=0xD5, ALLOC_ODT=0xD4, ALLOC_ODT_ENTRY=0xD3,
+           GET_SEED=0xF8, UNLOCK=0xF7)
 ERR = dict(CMD_SYNCH=0x00, DAQ_ACTIVE=0x11, CMD_UNKNOWN=0x20, CMD_SYNTAX=0x21, OUT_OF_RANGE=0x22,
-           WRITE_PROTECTED=0x23, ACCESS_DENIED=0x24, PAGE_NOT_VALID=0x26, MODE_NOT_VALID=0x27,
+           WRITE_PROTECTED=0x23, ACCESS_DENIED=0x24, ACCESS_LOCKED=0x25, PAGE_NOT_VALID=0x26, MODE_NOT_VALID=0x27,
            SEGMENT_NOT_VALID=0x28, SEQUENCE=0x29, DAQ_CONFIG=0x2A, MEMORY_OVERFLOW=0x30, VERIFY=0x32)
 ERR_NAMES = {v: f"ERR_{k}" for k, v in ERR.items()}
-RESOURCE = 0x01 | 0x04  # CAL/PAG and DAQ
+RESOURCE = KEY.CAL_PAG | KEY.DAQ  # the resources the slave has; with a secret, each locked at CONNECT
+# the commands each resource protects (the standard's lists, of the commands this slave has)
+PROTECTED = {KEY.CAL_PAG: {0xF0, 0xEB, 0xEA, 0xE4},
+             KEY.DAQ: {0xE2, 0xE1, 0xE0, 0xDE, 0xDD, 0xDA, 0xD9, 0xD6, 0xD5, 0xD4, 0xD3}}
 COMM_MODE_BASIC = 0x80  # Intel order, byte granularity, no block mode, GET_COMM_MODE_INFO available
 DAQ_PROPERTIES = 0x03  # dynamic DAQ configuration, prescaler supported
 CRC_32 = 0x09  # BUILD_CHECKSUM type XCP_CRC_32: zlib's CRC-32
 # the length a command needs (PID included), where it needs more than its PID
-_NEED = {0xFF: 2, 0xF6: 8, 0xF5: 2, 0xF4: 8, 0xF3: 8, 0xF0: 2, 0xEB: 4, 0xEA: 3, 0xE4: 5, 0xE2: 6, 0xE1: 8,
+_NEED = {0xF8: 3, 0xF7: 2, 0xFF: 2, 0xF6: 8, 0xF5: 2, 0xF4: 8, 0xF3: 8, 0xF0: 2, 0xEB: 4, 0xEA: 3, 0xE4: 5, 0xE2: 6, 0xE1: 8,
          0xE0: 8, 0xDE: 4, 0xDD: 2, 0xD5: 4, 0xD4: 5, 0xD3: 6}
 # DAQ configuration sequence: FREE_DAQ, then ALLOC_DAQ, ALLOC_ODT, ALLOC_ODT_ENTRY, in this order
 _FREED, _DAQ, _ODT, _ENTRY = 0, 1, 2, 3
@@ -122,8 +129,10 @@ class XcpSlave:
     node can run that table, else why not; ``measure()``: the measurement
     block's bytes now."""
 
-    def __init__(self, table: bytes, check_page, measure, rx_id: int = RX_ID, tx_id: int = TX_ID):
+    def __init__(self, table: bytes, check_page, measure, rx_id: int = RX_ID, tx_id: int = TX_ID,
+                 secret: bytes | None = None, nonce: bytes | None = None, key_function=KEY.key):
         self.rx_id, self.tx_id = rx_id, tx_id
+        self.protect(secret, nonce, key_function)
         self.reference = bytes(table)
         self.check_page, self.measure = check_page, measure
         self.pages = [bytearray(self.reference) for _ in range(N_PAGES)]
@@ -132,9 +141,25 @@ class XcpSlave:
         self.switch_tick = 0
         self.power_on()
 
+    def protect(self, secret: bytes | None, nonce: bytes | None = None, key_function=KEY.key) -> None:
+        """Lock CAL/PAG and DAQ at every CONNECT behind seed and key with a 16-byte secret (None: open).
+        ``nonce``: the 8 bytes the seeds start from (None: drawn from the OS); ``key_function(secret,
+        resource, seed)``: the key (:func:`firmware_model.xcp_key.key`)."""
+        if secret is not None and len(secret) != KEY.SECRET_BYTES:
+            raise ValueError(f"an XCP secret is {KEY.SECRET_BYTES} bytes")
+        self.secret = None if secret is None else bytes(secret)
+        self.nonce = os.urandom(KEY.NONCE_BYTES) if nonce is None else bytes(nonce)
+        self.key_function = key_function
+        self.seeds_given = 0  # since power-on: a seed never repeats
+        self.locked = 0
+        self._seed = self._key = None
+
     def power_on(self) -> None:
         """Power-on state of the XCP side (also DISCONNECT's, but pages kept)."""
         self.connected = False
+        self.locked = 0
+        self._seed = None  # (resource, seed, bytes sent) of the last GET_SEED
+        self._key = None  # the UNLOCK bytes so far
         self.xcp_page = 0
         self.mta = 0
         self._free_daq()
@@ -155,6 +180,8 @@ class XcpSlave:
         if not self.connected and pid != CMD["CONNECT"]:
             return []
         try:
+            if self.locked and any(pid in cmds for r, cmds in PROTECTED.items() if self.locked & r):
+                raise XcpError(ERR["ACCESS_LOCKED"])
             if len(data) < _NEED.get(pid, 1):
                 raise XcpError(ERR["CMD_SYNTAX"]) if pid in _HANDLERS else XcpError(ERR["CMD_UNKNOWN"])
             handler = _HANDLERS.get(pid)
@@ -163,12 +190,16 @@ class XcpSlave:
             reply = b"\xFF" + handler(self, data)
         except XcpError as e:
             reply = bytes((0xFE, e.code))
+            if getattr(e, "disconnect", False):  # a wrong key ends the session
+                self.power_on()
         return [(self.tx_id, reply)]
 
     def _connect(self, d):
         if d[1] > 1:
             raise XcpError(ERR["OUT_OF_RANGE"])
         self.connected = True
+        self.locked = RESOURCE if self.secret is not None else 0
+        self._seed = self._key = None
         return bytes((RESOURCE, COMM_MODE_BASIC, 8)) + struct.pack("<H", 8) + bytes((1, 1))
 
     def _disconnect(self, d):
@@ -177,7 +208,58 @@ class XcpSlave:
 
     def _status(self, d):
         running = any(q.running for q in self.daq)
-        return bytes((0x40 if running else 0, 0, 0)) + struct.pack("<H", 0)
+        return bytes((0x40 if running else 0, self.locked, 0)) + struct.pack("<H", 0)
+
+    # -- resource protection ----------------------------------------------------------------------------
+    def _get_seed(self, d):
+        mode, resource = d[1], d[2]
+        if mode == 0:
+            if resource not in (KEY.CAL_PAG, KEY.DAQ):
+                raise XcpError(ERR["OUT_OF_RANGE"])  # exactly one resource this slave has
+            self._key = None
+            if not self.locked & resource:
+                self._seed = None
+                return b"\x00"  # unprotected: a seed of length 0
+            s = KEY.seed(self.secret, self.nonce, self.seeds_given)
+            self.seeds_given += 1
+            self._seed = [resource, s, 0]
+        elif mode == 1:
+            if self._seed is None or self._seed[2] in (0, KEY.SEED_BYTES):
+                raise XcpError(ERR["SEQUENCE"])
+        else:
+            raise XcpError(ERR["OUT_OF_RANGE"])
+        _, s, at = self._seed
+        part = s[at:at + 6]
+        self._seed[2] = at + len(part)
+        return bytes((KEY.SEED_BYTES - at,)) + part
+
+    def _unlock(self, d):
+        n = d[1]
+        if self._seed is None or self._seed[2] != KEY.SEED_BYTES:
+            raise XcpError(ERR["SEQUENCE"])  # no GET_SEED, or its seed not all fetched
+        got = self._key or b""
+        if got and n != KEY.KEY_BYTES - len(got):
+            raise XcpError(ERR["SEQUENCE"])  # the remaining length is what is left to send
+        if not got and n != KEY.KEY_BYTES:
+            raise self._wrong_key()
+        part = d[2:2 + min(n, 6)]
+        if len(part) != min(n, 6):
+            raise XcpError(ERR["CMD_SYNTAX"])
+        got += part
+        if len(got) < KEY.KEY_BYTES:
+            self._key = got
+            return bytes((self.locked,))
+        resource, s, _ = self._seed
+        self._seed = self._key = None
+        if not hmac.compare_digest(got, self.key_function(self.secret, resource, s)):
+            raise self._wrong_key()
+        self.locked &= ~resource
+        return bytes((self.locked,))
+
+    def _wrong_key(self) -> XcpError:
+        e = XcpError(ERR["ACCESS_LOCKED"])
+        e.disconnect = True
+        return e
 
     def _synch(self, d):
         raise XcpError(ERR["CMD_SYNCH"])
@@ -459,4 +541,5 @@ _HANDLERS = {CMD["CONNECT"]: XcpSlave._connect, CMD["DISCONNECT"]: XcpSlave._dis
              CMD["GET_DAQ_PROCESSOR_INFO"]: XcpSlave._processor_info,
              CMD["GET_DAQ_RESOLUTION_INFO"]: XcpSlave._resolution_info, CMD["FREE_DAQ"]: XcpSlave._free,
              CMD["ALLOC_DAQ"]: XcpSlave._alloc_daq, CMD["ALLOC_ODT"]: XcpSlave._alloc_odt,
-             CMD["ALLOC_ODT_ENTRY"]: XcpSlave._alloc_entry}
+             CMD["ALLOC_ODT_ENTRY"]: XcpSlave._alloc_entry, CMD["GET_SEED"]: XcpSlave._get_seed,
+             CMD["UNLOCK"]: XcpSlave._unlock}

@@ -82,8 +82,8 @@ def _link(out: pathlib.Path, *flags: str) -> pathlib.Path:
     cflags = re.search(r"^ARM_CFLAGS := (.*?)(?<!\\)$", (ROOT / "Makefile").read_text().replace("\\\n", " "),
                        re.M | re.S).group(1).split()
     srcs = [ROOT / "firmware_model/arm/startup.c", ROOT / "firmware_model/c/flexarm_fw.c",
-            ROOT / "firmware_model/c/fa_node.c", ROOT / "firmware_model/c/fa_xcp.c", ROOT / "build/bus_c/flexarm.c",
-            ROOT / "build/bus_c/fa_frames.c"]
+            ROOT / "firmware_model/c/fa_node.c", ROOT / "firmware_model/c/fa_xcp.c",
+            ROOT / "firmware_model/c/fa_xcp_key.c", ROOT / "build/bus_c/flexarm.c", ROOT / "build/bus_c/fa_frames.c"]
     elf = out / "fw.elf"
     subprocess.run(["arm-none-eabi-gcc", *cflags, *flags, "-I", str(ROOT / "build/bus_c"),
                     "-I", str(ROOT / "firmware_model/c"), "-nostartfiles", "-specs=nano.specs",

@@ -169,6 +169,8 @@ def test_hil_run_three_processes_agree_with_lockstep(tmp_path):
         assert abs(s["rmse"][el] - ls["rmse"][el]) <= 0.10 * ls["rmse"][el]
     for name in ("capture.log", "capture.asc", "capture.blf", "capture.csv", "ticks.csv", "rig.png", "summary.txt"):
         assert (out / name).stat().st_size > 0, name
+    # a bench rig's XCP slave is open, and its summary says so
+    assert s["controller"]["xcp_protection"] == "open" and "XCP slave: open" in (out / "summary.txt").read_text()
     assert len(C.read(out / "capture.blf")) == s["frames_total"]
     assert _mf4_matches_the_csv(out) == s["frames_total"] == _mf4_matches_the_blf_in_a_second_reader(out)
     idle = s["scheduling"]["idle"]  # the default --idle poll: every CPU kept awake for the run, then let go

@@ -665,7 +665,7 @@ def test_cli_errors(tmp_path, capsys):
 
 
 @pytest.mark.serial  # the rig in real time, or a wall-clock promise
-def test_flash_into_the_running_rig(tmp_path):
+def test_flash_into_the_running_rig(tmp_path, capsys):
     """hil run over udp_multicast, and once it sends `hil gains flash` from
     another process: the loop switches at a tick boundary with no fault and
     no lost tick, the capture holds the XCP frames, the summary says where.
@@ -673,22 +673,29 @@ def test_flash_into_the_running_rig(tmp_path):
     imports take seconds there); the switch tick says it came in the run."""
     g = tmp_path / "new.bin"
     G.write(table("q31", 1.1), g)
+    key = tmp_path / "board.key"
+    assert main(["xcp", "keygen", "--out", str(key)]) == 0
     port = free_port(udp=True)
     out = tmp_path / "run"
     rig = subprocess.Popen([sys.executable, "-m", "hil", "run", "--duration", "15", "--out", str(out), "--port",
-                            str(port)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                            str(port), "--xcp-key", str(key)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                           text=True)
+    flash_argv = [sys.executable, "-m", "hil", "gains", "flash", str(g), "--no-validate", "--json",
+                  "--interface", "udp_multicast", "--port", str(port), "--timeout", "2"]
     try:
         deadline = time.monotonic() + 60
         while not (out / "capture.log").exists() or (out / "capture.log").stat().st_size < 10_000:
             assert time.monotonic() < deadline and rig.poll() is None, "the rig did not start"
             time.sleep(0.1)
-        flash = subprocess.run([sys.executable, "-m", "hil", "gains", "flash", str(g), "--no-validate", "--json",
-                                "--interface", "udp_multicast", "--port", str(port), "--timeout", "2"],
-                               capture_output=True, text=True, timeout=60)
+        capsys.readouterr()
+        refused = main(flash_argv[3:])  # no key: refused (here, where the imports are done)
+        locked = capsys.readouterr().err
+        flash = subprocess.run([*flash_argv, "--key-file", str(key)], capture_output=True, text=True, timeout=60)
         report = rig.communicate(timeout=120)[0]
     finally:
         if rig.poll() is None:
             rig.kill()
+    assert refused == 1 and "is locked (seed and key)" in locked, locked
     assert flash.returncode == 0, flash.stderr
     r = json.loads(flash.stdout)
     assert r["switched"] and r["validation"] == "skipped (--no-validate)"
@@ -696,7 +703,9 @@ def test_flash_into_the_running_rig(tmp_path):
     ctl = summary["controller"]
     assert ctl["switch_tick"] == r["switch_tick"] and ctl["ecu_page"] == 1
     assert ctl["safe_entries"] == 0 and ctl["joint_faults"] == 0 and ctl["missed_ticks"] == 0
-    assert f"calibration: the loop ran page 1 from tick {r['switch_tick']} on" in (out / "summary.txt").read_text()
+    text = (out / "summary.txt").read_text()
+    assert f"calibration: the loop ran page 1 from tick {r['switch_tick']} on" in text
+    assert "XCP slave: calibration and DAQ locked behind seed and key" in text and ctl["xcp_protection"] != "open"
     ids = [int(line.split()[2].split("#")[0], 16) for line in (out / "capture.log").read_text().splitlines()]
     # every command of the session (the flash's among them) and an answer to each on the bus: none lost
     n_cmd, n_res = ids.count(X.RX_ID), ids.count(X.TX_ID)
@@ -716,6 +725,10 @@ def _std_codes():
     from pyxcp.types import Command, XcpError
 
     return ({c.name: int(c) for c in Command}, {str(k): v for k, v in XcpError.encmapping.items()})
+
+
+LOCK = object()  # a row's set-up starts with it: the slave holds SECRET
+SECRET, NONCE = bytes(range(0x40, 0x50)), bytes(range(8))
 
 
 def _std_table():
@@ -774,6 +787,34 @@ def _std_table():
          "ERR_DAQ_ACTIVE"),
         ("a command after DISCONNECT is not answered", [connect, p("DISCONNECT")],
          p("SHORT_UPLOAD", 1, 0, 0) + addr(X.MEAS_ADDR), None),
+        # resource protection: LOCK first, a slave holding a secret (every resource it has locked at CONNECT)
+        ("GET_SEED of a resource the slave does not protect, on an open slave: a seed of length 0",
+         [connect], p("GET_SEED", 0, 0x01), "ok"),
+        ("DOWNLOAD while CAL/PAG is locked", [LOCK, connect, mta(X.CAL_ADDR + 20)], p("DOWNLOAD", 1, 0),
+         "ERR_ACCESS_LOCKED"),
+        ("SET_CAL_PAGE while CAL/PAG is locked", [LOCK, connect], p("SET_CAL_PAGE", 0x02, 0, 1),
+         "ERR_ACCESS_LOCKED"),
+        ("GET_CAL_PAGE while CAL/PAG is locked", [LOCK, connect], p("GET_CAL_PAGE", 0x01, 0), "ERR_ACCESS_LOCKED"),
+        ("COPY_CAL_PAGE while CAL/PAG is locked", [LOCK, connect], p("COPY_CAL_PAGE", 0, 0, 0, 1),
+         "ERR_ACCESS_LOCKED"),
+        ("FREE_DAQ while DAQ is locked", [LOCK, connect], free, "ERR_ACCESS_LOCKED"),
+        ("GET_DAQ_PROCESSOR_INFO while DAQ is locked", [LOCK, connect], p("GET_DAQ_PROCESSOR_INFO"),
+         "ERR_ACCESS_LOCKED"),
+        ("START_STOP_SYNCH while DAQ is locked", [LOCK, connect], p("START_STOP_SYNCH", 0), "ERR_ACCESS_LOCKED"),
+        ("SHORT_UPLOAD is not a protected command", [LOCK, connect], p("SHORT_UPLOAD", 4, 0, 0) + addr(X.MEAS_ADDR),
+         "ok"),
+        ("GET_SEED of the DAQ resource", [LOCK, connect], p("GET_SEED", 0, 0x04), "ok"),
+        ("GET_SEED of a resource the slave does not have (PGM)", [LOCK, connect], p("GET_SEED", 0, 0x10),
+         "ERR_OUT_OF_RANGE"),
+        ("GET_SEED of two resources at once", [LOCK, connect], p("GET_SEED", 0, 0x05), "ERR_OUT_OF_RANGE"),
+        ("GET_SEED of the remaining part with no first part", [LOCK, connect], p("GET_SEED", 1, 0),
+         "ERR_SEQUENCE"),
+        ("UNLOCK with no GET_SEED before", [LOCK, connect], p("UNLOCK", 8, 1, 2, 3, 4, 5, 6), "ERR_SEQUENCE"),
+        ("UNLOCK before the whole seed was fetched", [LOCK, connect, p("GET_SEED", 0, 0x01)],
+         p("UNLOCK", 8, 1, 2, 3, 4, 5, 6), "ERR_SEQUENCE"),
+        ("UNLOCK with a key of the wrong length: a wrong key",
+         [LOCK, connect, p("GET_SEED", 0, 0x01), p("GET_SEED", 1, 0)], p("UNLOCK", 4, 1, 2, 3, 4),
+         "ERR_ACCESS_LOCKED"),
     ]
 
 
@@ -820,6 +861,9 @@ def _against_the_standard(make) -> tuple[list[str], set[str]]:
     wrong, provoked = [], set()
     for what, setup, command, want in _std_table():
         node = make()
+        if setup[:1] == [LOCK]:
+            node.xcp_protect(SECRET, NONCE)
+            setup = setup[1:]
         for c in setup:
             got = _answer(node, c)
             assert got is not None and got[0] == 0xFF, (what, c.hex(), got)
@@ -836,3 +880,245 @@ def _against_the_standard(make) -> tuple[list[str], set[str]]:
         if not ok:
             wrong.append(f"{what}: {command.hex(' ')} -> {got.hex(' ') if got else 'nothing'} (wants {want})")
     return wrong, provoked
+
+
+# -- resource protection: seed and key ----------------------------------------------------------------------
+SIPHASH_VECTORS = {  # SipHash-2-4, key 00..0f, message 00..n-1: the reference's vectors.h and the paper's appendix
+    0: "310e0edd47db6f72", 1: "fd67dc93c539f874", 7: "37d1018bf50002ab", 8: "6224939a79f5f593",
+    15: "e545be4961ca29a1"}
+
+
+def test_siphash_is_the_papers_in_python_c_and_on_the_cortex_m4():
+    """The key algorithm against the published vectors, in each implementation; the Cortex-M4's cost of a
+    seed and of a key on the PIL cycle model, within 2 % of the 168,000 cycles of a 1 kHz tick at 168 MHz."""
+    import ctypes
+
+    from firmware_model import xcp_key as KEY
+    from firmware_model.cref import load_library
+    from firmware_model.pil import EmulatedCore, load_image
+
+    key = bytes(range(16))
+    lib = load_library()
+    core = EmulatedCore(load_image(), measure=True)
+    at_key, at_msg, at_out = core.alloc(16, 4), core.alloc(64, 4), core.alloc(16, 4)
+    core.write(at_key, key)
+    checked = 0
+    for n, want in SIPHASH_VECTORS.items():
+        msg = bytes(range(n))
+        assert KEY.siphash24(key, msg).hex() == want, n
+        out = ctypes.create_string_buffer(8)
+        lib.fa_siphash24(key, msg, n, out)
+        assert out.raw.hex() == want, n
+        core.write(at_msg, msg.ljust(1, b"\0"))
+        core.call("fa_siphash24", at_key, at_msg, n, at_out)
+        assert core.read(at_out, 8).hex() == want, n
+        checked += 1
+    assert checked == len(SIPHASH_VECTORS)
+    secret, nonce = SECRET, NONCE
+    at_nonce, at_seed = core.alloc(8, 4), core.alloc(12, 4)
+    core.write(at_key, secret)
+    core.write(at_nonce, nonce)
+    core.call("fa_xcp_compute_seed", at_key, at_nonce, 41, at_seed)
+    seed_cycles = core.last.cycles
+    assert core.read(at_seed, 12) == KEY.seed(secret, nonce, 41)
+    core.call("fa_xcp_compute_key", at_key, KEY.DAQ, at_seed, at_out)
+    key_cycles = core.last.cycles
+    assert core.read(at_out, 8) == KEY.key(secret, KEY.DAQ, KEY.seed(secret, nonce, 41))
+    assert seed_cycles + key_cycles <= 0.02 * 168_000, (seed_cycles, key_cycles)
+
+
+def _unlock(node, resource, secret=SECRET, key=None):
+    """GET_SEED (both parts) and UNLOCK (two frames) of one resource; (the seed, the answers to the UNLOCKs)."""
+    from firmware_model import xcp_key as KEY
+
+    first, rest = _answer(node, cmd(0xF8, 0, resource)), _answer(node, cmd(0xF8, 1, resource))
+    assert first[:2] == bytes((0xFF, 12)) and len(first) == 8 and rest[:2] == bytes((0xFF, 6)) and len(rest) == 8
+    seed = first[2:] + rest[2:]
+    k = KEY.key(secret, resource, seed) if key is None else key
+    return seed, [_answer(node, cmd(0xF7, 8) + k[:6]), _answer(node, cmd(0xF7, 2) + k[6:])]
+
+
+@pytest.mark.parametrize("kind", ["python", "c", "pil"])
+def test_seed_and_key_unlock_one_resource_and_a_wrong_key_ends_the_session(kind):
+    """The standard's resource protection on each slave: CAL/PAG and DAQ locked at every CONNECT (GET_STATUS
+    byte 2), the seed's 12 bytes in two GET_SEED answers (the remaining length first), the key's 8 bytes in
+    two UNLOCKs, each answered with the protection status; the right key unlocks that resource alone; a wrong
+    one is ERR_ACCESS_LOCKED and ends the session (the next command unanswered); at the next CONNECT all is
+    locked again. The seeds come from the documented algorithm and never repeat: 300 in one power-on, across
+    sessions, all different, and a slave with another nonce gives others."""
+    from firmware_model import xcp_key as KEY
+
+    node = _slave_of(kind)()
+    node.xcp_protect(SECRET, NONCE)
+    status = cmd(0xFD)
+    assert _answer(node, cmd(0xFF, 0))[1] == 0x05  # CONNECT: the resources it has
+    assert _answer(node, status)[2] == 0x05  # both locked
+    seed, acks = _unlock(node, KEY.CAL_PAG)
+    assert seed == KEY.seed(SECRET, NONCE, 0) and acks == [bytes((0xFF, 0x05)), bytes((0xFF, 0x04))]
+    assert _answer(node, status)[2] == 0x04 and _answer(node, cmd(0xEA, 0x01, 0)) == bytes((0xFF, 0, 0, 0))
+    assert _answer(node, cmd(0xD6)) == bytes((0xFE, X.ERR["ACCESS_LOCKED"]))  # DAQ still locked
+    assert _answer(node, cmd(0xF8, 0, KEY.CAL_PAG)) == bytes((0xFF, 0))  # unlocked: a seed of length 0
+    seed, acks = _unlock(node, KEY.DAQ, key=bytes(8))
+    assert seed == KEY.seed(SECRET, NONCE, 1)
+    assert acks == [bytes((0xFF, 0x04)), bytes((0xFE, X.ERR["ACCESS_LOCKED"]))]
+    assert _answer(node, status) is None  # the session is over
+    assert _answer(node, cmd(0xFF, 0)) is not None and _answer(node, status)[2] == 0x05  # locked again
+    _, acks = _unlock(node, KEY.DAQ)
+    assert acks[-1] == bytes((0xFF, 0x01)) and _answer(node, cmd(0xD6)) == bytes((0xFF,))
+    seeds = {KEY.seed(SECRET, NONCE, n) for n in range(3)}
+    for n in range(3, 300):
+        if n % 50 == 0:
+            _answer(node, cmd(0xFE))
+            _answer(node, cmd(0xFF, 0))
+        first, rest = _answer(node, cmd(0xF8, 0, KEY.CAL_PAG)), _answer(node, cmd(0xF8, 1, 0))
+        seeds.add(first[2:] + rest[2:])
+        assert first[2:] + rest[2:] == KEY.seed(SECRET, NONCE, n), n
+    assert len(seeds) == 300
+    other = _slave_of(kind)()
+    other.xcp_protect(SECRET, bytes(7) + b"\x01")
+    _answer(other, cmd(0xFF, 0))
+    first, rest = _answer(other, cmd(0xF8, 0, KEY.CAL_PAG)), _answer(other, cmd(0xF8, 1, 0))
+    assert first[2:] + rest[2:] not in seeds
+
+
+@pytest.mark.parametrize("kind", ["python", "c", "pil"])
+def test_ten_thousand_random_unlocks_never_unlock_or_disturb_the_loop(kind):
+    """The hostile-command differential with seed and key: the same sensor frames to a locked node with no
+    XCP traffic and to one fed 10,000 UNLOCK attempts with random keys (each after CONNECT and both GET_SEEDs,
+    and 500 more UNLOCKs of random lengths and bytes out of sequence): the same commands and status frames,
+    tick for tick, every attempt refused with ERR_ACCESS_LOCKED, and both resources still locked at the end."""
+    rng = random.Random(35)
+    attempts = 10_000
+    n_ticks = 200
+    xcp_at: dict[int, list] = {}
+    for a in range(attempts):
+        res = rng.choice((0x01, 0x04))
+        frames = [cmd(0xFF, 0), cmd(0xF8, 0, res), cmd(0xF8, 1, res), cmd(0xF7, 8) + rng.randbytes(6),
+                  cmd(0xF7, 2) + rng.randbytes(2)]
+        if a % 20 == 0:
+            frames.append(cmd(0xF7, rng.randrange(256)) + rng.randbytes(rng.randrange(7)))
+        xcp_at.setdefault(a * n_ticks // attempts, []).extend(frames)
+    make = _slave_of(kind)
+    quiet, loud = make(), make()
+    for n in (quiet, loud):
+        n.xcp_protect(SECRET, NONCE)
+    q = [f for fid, d in sensor_stream(n_ticks, {}) for f in quiet.on_frame(fid, d)]
+    answers = [(fid, d, loud.on_frame(fid, d)) for fid, d in sensor_stream(n_ticks, xcp_at)]
+    assert [f for fid, _, out in answers if fid != X.RX_ID for f in out if f[0] != X.TX_ID] == q
+    unlock_answers = [out[0][1] if out else None for fid, d, out in answers if fid == X.RX_ID and d[0] == 0xF7]
+    # each attempt's second UNLOCK: refused, the session ended (the out-of-sequence ones: refused or unanswered)
+    refused = sum(1 for a in unlock_answers if a == bytes((0xFE, X.ERR["ACCESS_LOCKED"])))
+    assert refused >= attempts and not any(a and a[0] == 0xFF and a[1] != 0x05 for a in unlock_answers)
+    _answer(loud, cmd(0xFF, 0))
+    assert _answer(loud, cmd(0xFD))[2] == 0x05
+
+
+@pytest.mark.parametrize("with_key", [True, False])
+def test_pyxcp_by_its_own_configuration_file_unlocks_and_flashes(with_key, tmp_path):
+    """pyxcp as its users set it up: a pyxcp_conf.py read by pyxcp's own loader, its transport opened by
+    pyxcp, the key function in ``c.General.seed_n_key_function``. With it, cond_unlock and a flash of a
+    working page that the C node switches to; without it, pyxcp says it cannot unlock and the slave refuses
+    the page switch with ERR_ACCESS_LOCKED, the loop left on page 0."""
+    from pyxcp.config import PyXCP
+    from pyxcp.master import Master
+
+    from firmware_model import xcp_key as KEY
+
+    KEY.write_key_file(tmp_path / "board.key", KEY.new_secret())
+    node = CNode(FirmwareConfig(fmt="q31"), table("q31"), 1.0, 0.5)
+    node.xcp_protect(KEY.read_key_file(tmp_path / "board.key"))
+    channel = f"pyxcp-conf-{with_key}"
+    conf = tmp_path / "pyxcp_conf.py"
+    conf.write_text("\n".join([
+        "from firmware_model.xcp_key import key, read_key_file",
+        f"SECRET = read_key_file({str(tmp_path / 'board.key')!r})",
+        "def flexarm_key(resource, seed):",
+        "    return key(SECRET, resource, seed)",
+        "c = get_config()",
+        "c.Transport.layer = 'CAN'",
+        "c.Transport.timeout = 1.0",
+        "c.Transport.Can.interface = 'virtual'",
+        f"c.Transport.Can.channel = {channel!r}",
+        "c.Transport.Can.can_id_master = 0x7F0",
+        "c.Transport.Can.can_id_slave = 0x7F1",
+        "c.Transport.Can.max_dlc_required = False",
+        "c.General.disable_error_handling = True",
+        *(["c.General.seed_n_key_function = flexarm_key"] if with_key else []), ""]))
+    app = PyXCP()
+    app._read_configuration(str(conf))
+    blob = G.to_binary(table("q31", 1.1))
+    slave = _Slave(node, channel)
+    try:
+        with Master("can", config=app) as m:
+            m.connect()
+            locked = m.getStatus().resourceProtectionStatus
+            assert locked.calpag and locked.daq
+            if with_key:
+                m.cond_unlock()
+                m.setCalPage(0x02, 0, 1)
+                for at in range(0, len(blob), 6):
+                    m.setMta(X.CAL_ADDR + at)
+                    m.download(blob[at:at + 6])
+                m.setMta(X.CAL_ADDR)
+                assert int(m.buildChecksum(len(blob) - 4).checksum) == table("q31", 1.1).crc32
+                m.setCalPage(0x01, 0, 1)
+                deadline = time.monotonic() + 10
+                while node.xcp_state()["ecu_page"] != 1 and time.monotonic() < deadline:
+                    time.sleep(0.01)
+            else:
+                with pytest.raises(RuntimeError, match="Neither seed-and-key"):
+                    m.cond_unlock()
+                with pytest.raises(Exception) as e:
+                    m.setCalPage(0x02, 0, 1)
+                assert "ERR_ACCESS_LOCKED" in str(e.value)
+            m.disconnect()
+    finally:
+        slave.close()
+    assert node.xcp_state()["ecu_page"] == (1 if with_key else 0)
+
+
+def test_the_key_file_commands(tmp_path, capsys):
+    """hil xcp keygen, and the master's --key-file as a user meets it: a locked slave's info says what is
+    locked, a flash without the key exits 1 saying the slave is locked (the loop on page 0), with the key it
+    flashes, with another board's key the slave ends the session; key files that are missing, a folder, not
+    JSON or of the wrong length are exit 2 naming the option and the file; keygen keeps an existing file."""
+    from firmware_model import xcp_key as KEY
+
+    key = tmp_path / "board.key"
+    assert main(["xcp", "keygen", "--out", str(key)]) == 0
+    assert (key.stat().st_mode & 0o777) == 0o600 and len(KEY.read_key_file(key)) == 16
+    capsys.readouterr()
+    assert main(["xcp", "keygen", "--out", str(key)]) == 2
+    assert "exists" in capsys.readouterr().err
+    node = ControllerNode(C, create("python", FirmwareConfig(fmt="q31"), table("q31"), 1.0, 0.5))
+    node.xcp_protect(KEY.read_key_file(key))
+    bus = ["--interface", "virtual", "--channel", "xcp-keys"]
+    G.write(table("q31", 1.05), tmp_path / "g.bin")
+    flash = ["gains", "flash", str(tmp_path / "g.bin"), "--force", *bus]
+    slave = _Slave(node, "xcp-keys")
+    try:
+        assert main(["xcp", "info", *bus]) == 0
+        out = capsys.readouterr().out
+        assert "locked: CAL/PAG" in out and "locked: DAQ" in out
+        assert main(flash) == 1
+        assert "the slave's CAL/PAG (calibration: the pages, DOWNLOAD) is locked" in capsys.readouterr().err
+        assert node.xcp.ecu_page == 0
+        assert main(["xcp", "info", "--json", "--key-file", str(key), *bus]) == 0
+        assert json.loads(capsys.readouterr().out)["locked"] == []
+        assert main([*flash, "--key-file", str(key)]) == 0
+        assert "the loop runs it from tick" in capsys.readouterr().out and node.xcp.ecu_page == 1
+        KEY.write_key_file(tmp_path / "other.key", KEY.new_secret())
+        assert main([*flash, "--key-file", str(tmp_path / "other.key")]) == 1
+        assert "refused the key" in capsys.readouterr().err
+    finally:
+        slave.close()
+    (tmp_path / "notjson.key").write_text("secret\n")
+    (tmp_path / "short.key").write_text('{"flexarm_xcp_key": 1, "algorithm": "siphash-2-4", "secret": "abcd"}')
+    bad = {"missing.key": "no such file", "": "cannot read", "notjson.key": "not JSON",
+           "short.key": "32 hex digits"}
+    for name, says in bad.items():
+        assert main(["xcp", "info", "--key-file", str(tmp_path / name), *bus]) == 2
+        err = capsys.readouterr().err
+        assert "--key-file" in err and str(tmp_path / name) in err and says in err and "Traceback" not in err, err
+    assert main(["controller", "--xcp-key", str(tmp_path / "short.key"), "--duration", "0.1", *bus]) == 2
+    assert "--xcp-key" in capsys.readouterr().err

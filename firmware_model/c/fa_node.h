@@ -123,6 +123,9 @@ void fa_node_reset(fa_node_t *node);
 int fa_node_xcp_setup(fa_node_t *node, uint32_t rx_id, uint32_t tx_id, const uint8_t *table, uint32_t len);
 /* state[0]: the page the loop runs, state[1]: the tick that first ran it (0: the page it started with) */
 void fa_node_xcp_state(const fa_node_t *node, uint32_t state[2]);
+/* lock CAL/PAG and DAQ at every CONNECT behind seed and key (fa_xcp.h) with a 16-byte secret and the 8 bytes of
+ * nonce the seeds start from (a board draws them at power-on, e.g. from its RNG); secret 0: open again */
+void fa_node_xcp_protect(fa_node_t *node, const uint8_t *secret, const uint8_t *nonce);
 
 /* fa_xcp.c, for fa_node.c */
 void fa_xcp_init(fa_node_t *node);

@@ -41,6 +41,8 @@ const uint32_t fa_xcp_layout[FA_XCP_LAYOUT_WORDS] = {
 #define CMD_ALLOC_DAQ 0xD5u
 #define CMD_ALLOC_ODT 0xD4u
 #define CMD_ALLOC_ODT_ENTRY 0xD3u
+#define CMD_GET_SEED 0xF8u
+#define CMD_UNLOCK 0xF7u
 /* error codes */
 #define ERR_CMD_SYNCH 0x00u
 #define ERR_DAQ_ACTIVE 0x11u
@@ -48,6 +50,7 @@ const uint32_t fa_xcp_layout[FA_XCP_LAYOUT_WORDS] = {
 #define ERR_CMD_SYNTAX 0x21u
 #define ERR_OUT_OF_RANGE 0x22u
 #define ERR_WRITE_PROTECTED 0x23u
+#define ERR_ACCESS_LOCKED 0x25u
 #define ERR_PAGE_NOT_VALID 0x26u
 #define ERR_MODE_NOT_VALID 0x27u
 #define ERR_SEGMENT_NOT_VALID 0x28u
@@ -56,6 +59,7 @@ const uint32_t fa_xcp_layout[FA_XCP_LAYOUT_WORDS] = {
 #define ERR_MEMORY_OVERFLOW 0x30u
 #define ERR_VERIFY 0x32u
 #define OK 0x100 /* not an error: a positive response */
+#define WRONG_KEY 0x200 /* ERR_ACCESS_LOCKED, and the session ends */
 
 /* the DAQ configuration sequence */
 #define DAQ_FREED 0u
@@ -152,7 +156,40 @@ void fa_xcp_init(fa_node_t *n) {
     x->ecu_page = 0;
     x->pending = -1;
     x->switch_tick = 0;
+    x->protect = 0;
+    x->seeds_given = 0;
     fa_xcp_power_on(n);
+}
+
+void fa_node_xcp_protect(fa_node_t *n, const uint8_t *secret, const uint8_t *nonce) {
+    fa_xcp_t *x = &n->xcp;
+    x->protect = secret != 0;
+    x->seeds_given = 0;
+    for (int i = 0; i < FA_XCP_SECRET_BYTES; i++) x->secret[i] = secret ? secret[i] : 0u;
+    for (int i = 0; i < FA_XCP_NONCE_BYTES; i++) x->nonce[i] = secret && nonce ? nonce[i] : 0u;
+    fa_xcp_power_on(n);
+}
+
+/* the resources a command needs unlocked (the standard's lists, of the commands this slave has) */
+static uint8_t protected_by(uint8_t pid) {
+    switch (pid) {
+    case CMD_DOWNLOAD:
+    case CMD_SET_CAL_PAGE:
+    case CMD_GET_CAL_PAGE:
+    case CMD_COPY_CAL_PAGE: return FA_XCP_CAL_PAG;
+    case CMD_SET_DAQ_PTR:
+    case CMD_WRITE_DAQ:
+    case CMD_SET_DAQ_LIST_MODE:
+    case CMD_START_STOP_DAQ_LIST:
+    case CMD_START_STOP_SYNCH:
+    case CMD_GET_DAQ_PROCESSOR_INFO:
+    case CMD_GET_DAQ_RESOLUTION_INFO:
+    case CMD_FREE_DAQ:
+    case CMD_ALLOC_DAQ:
+    case CMD_ALLOC_ODT:
+    case CMD_ALLOC_ODT_ENTRY: return FA_XCP_DAQ;
+    default: return 0u;
+    }
 }
 
 static void free_daq(fa_xcp_t *x) {
@@ -167,6 +204,8 @@ void fa_xcp_power_on(fa_node_t *n) {
     x->connected = 0;
     x->xcp_page = 0;
     x->mta = 0;
+    x->locked = 0;
+    x->seed_resource = x->seed_sent = x->key_got = 0;
     free_daq(x);
 }
 
@@ -249,6 +288,8 @@ static int command(fa_node_t *n, const uint8_t *d, uint8_t len, uint8_t *r, int 
         if (len < 2u) return ERR_CMD_SYNTAX;
         if (d[1] > 1u) return ERR_OUT_OF_RANGE;
         x->connected = 1;
+        x->locked = x->protect ? (uint8_t)(FA_XCP_CAL_PAG | FA_XCP_DAQ) : 0u;
+        x->seed_resource = x->seed_sent = x->key_got = 0;
         r[1] = 0x05u; /* CAL/PAG, DAQ */
         r[2] = 0x80u; /* Intel, byte granularity, GET_COMM_MODE_INFO */
         r[3] = 8u;
@@ -262,12 +303,62 @@ static int command(fa_node_t *n, const uint8_t *d, uint8_t len, uint8_t *r, int 
         int running = 0;
         for (int q = 0; q < x->n_daq; q++) running |= x->daq[q].running;
         r[1] = running ? 0x40u : 0u;
-        r[2] = r[3] = 0u;
+        r[2] = x->locked; /* the resource protection status */
+        r[3] = 0u;
         put16(r + 4, 0u);
         *rlen = 6;
         return OK;
     }
     case CMD_SYNCH: return ERR_CMD_SYNCH;
+    case CMD_GET_SEED: {
+        if (len < 3u) return ERR_CMD_SYNTAX;
+        if (d[1] == 0u) {
+            if (d[2] != FA_XCP_CAL_PAG && d[2] != FA_XCP_DAQ) return ERR_OUT_OF_RANGE;
+            x->key_got = 0;
+            if (!(x->locked & d[2])) { /* unprotected: a seed of length 0 */
+                x->seed_resource = x->seed_sent = 0;
+                r[1] = 0u;
+                *rlen = 2;
+                return OK;
+            }
+            fa_xcp_compute_seed(x->secret, x->nonce, x->seeds_given++, x->seed);
+            x->seed_resource = d[2];
+            x->seed_sent = 0;
+        } else if (d[1] == 1u) {
+            if (!x->seed_resource || x->seed_sent == 0u || x->seed_sent == FA_XCP_SEED_BYTES) return ERR_SEQUENCE;
+        } else {
+            return ERR_OUT_OF_RANGE;
+        }
+        const uint8_t left = (uint8_t)(FA_XCP_SEED_BYTES - x->seed_sent), k = left < 6u ? left : 6u;
+        r[1] = left;
+        for (int i = 0; i < k; i++) r[2 + i] = x->seed[x->seed_sent + i];
+        x->seed_sent = (uint8_t)(x->seed_sent + k);
+        *rlen = 2 + k;
+        return OK;
+    }
+    case CMD_UNLOCK: {
+        if (len < 2u) return ERR_CMD_SYNTAX;
+        if (!x->seed_resource || x->seed_sent != FA_XCP_SEED_BYTES) return ERR_SEQUENCE;
+        const uint8_t left = d[1];
+        if (x->key_got && left != FA_XCP_KEY_BYTES - x->key_got) return ERR_SEQUENCE;
+        if (!x->key_got && left != FA_XCP_KEY_BYTES) return WRONG_KEY;
+        const uint8_t k = left < 6u ? left : 6u;
+        if (len < 2u + k) return ERR_CMD_SYNTAX;
+        for (int i = 0; i < k; i++) x->key[x->key_got + i] = d[2 + i];
+        x->key_got = (uint8_t)(x->key_got + k);
+        if (x->key_got == FA_XCP_KEY_BYTES) {
+            uint8_t want[FA_XCP_KEY_BYTES], diff = 0;
+            fa_xcp_compute_key(x->secret, x->seed_resource, x->seed, want);
+            for (int i = 0; i < FA_XCP_KEY_BYTES; i++) diff |= (uint8_t)(want[i] ^ x->key[i]); /* constant time */
+            const uint8_t resource = x->seed_resource;
+            x->seed_resource = x->seed_sent = x->key_got = 0;
+            if (diff) return WRONG_KEY;
+            x->locked = (uint8_t)(x->locked & ~resource);
+        }
+        r[1] = x->locked;
+        *rlen = 2;
+        return OK;
+    }
     case CMD_GET_COMM_MODE_INFO:
         for (int i = 1; i < 7; i++) r[i] = 0u;
         r[7] = 0x10u;
@@ -506,11 +597,12 @@ int fa_xcp_command(fa_node_t *n, const uint8_t *data, uint8_t len, fa_frame_t *o
     if (!n->xcp.connected && data[0] != CMD_CONNECT) return 0;
     int rlen = 1;
     out->data[0] = 0xFFu;
-    const int rc = command(n, data, len, out->data, &rlen);
+    const int rc = n->xcp.locked & protected_by(data[0]) ? (int)ERR_ACCESS_LOCKED : command(n, data, len, out->data, &rlen);
     if (rc != OK) {
         out->data[0] = 0xFEu;
-        out->data[1] = (uint8_t)rc;
+        out->data[1] = rc == WRONG_KEY ? ERR_ACCESS_LOCKED : (uint8_t)rc;
         rlen = 2;
+        if (rc == WRONG_KEY) fa_xcp_power_on(n); /* the standard: a wrong key ends the session */
     }
     out->id = n->xcp.tx_id;
     out->len = (uint8_t)rlen;

@@ -12,6 +12,9 @@
  * One DAQ event, the control tick: after a tick the running DAQ lists send their ODTs (absolute ODT numbers as
  * PIDs), after the command and status frames; ODT entries lie in the measurement block. The slave keeps no
  * clock and sends nothing while disconnected (it answers CONNECT only).
+ * Resource protection (fa_node_xcp_protect): with a secret, CAL/PAG and DAQ are locked at every CONNECT until
+ * GET_SEED (12 bytes, two frames) and UNLOCK (8 bytes, two frames) with the key fa_xcp_compute_key gives
+ * (fa_xcp_key.c); a wrong key ends the session with ERR_ACCESS_LOCKED.
  */
 #ifndef FA_XCP_H
 #define FA_XCP_H
@@ -28,6 +31,12 @@
 #define FA_XCP_MAX_ODT 8
 #define FA_XCP_MAX_ENTRIES 32
 #define FA_XCP_ODT_BYTES 7
+#define FA_XCP_CAL_PAG 0x01u /* the standard's resource bits */
+#define FA_XCP_DAQ 0x04u
+#define FA_XCP_SECRET_BYTES 16
+#define FA_XCP_NONCE_BYTES 8
+#define FA_XCP_SEED_BYTES 12
+#define FA_XCP_KEY_BYTES 8
 
 /* the measurement block (firmware_model/xcp.py MEAS_FIELDS): little-endian, no padding */
 typedef struct {
@@ -68,7 +77,18 @@ typedef struct {
     fa_xcp_daq_t daq[FA_XCP_MAX_DAQ];
     fa_xcp_odt_t odt[FA_XCP_MAX_ODT];
     fa_xcp_entry_t entry[FA_XCP_MAX_ENTRIES];
+    /* resource protection: protect 1 once a secret is set; locked, the session's locked resources */
+    uint8_t protect, locked;
+    uint8_t seed_resource, seed_sent, key_got; /* the last GET_SEED's resource (0: none), its bytes sent, UNLOCK's */
+    uint32_t seeds_given; /* since the secret was set: a seed never repeats */
+    uint8_t secret[FA_XCP_SECRET_BYTES], nonce[FA_XCP_NONCE_BYTES];
+    uint8_t seed[FA_XCP_SEED_BYTES], key[FA_XCP_KEY_BYTES];
 } fa_xcp_t;
+
+/* fa_xcp_key.c: SipHash-2-4, the n-th seed of a slave, and the key of a seed (weak: a board may replace it) */
+void fa_siphash24(const uint8_t key[16], const uint8_t *msg, uint32_t len, uint8_t out[8]);
+void fa_xcp_compute_seed(const uint8_t secret[16], const uint8_t nonce[8], uint32_t n, uint8_t seed[12]);
+void fa_xcp_compute_key(const uint8_t secret[16], uint8_t resource, const uint8_t seed[12], uint8_t key[8]);
 
 /* fa_xcp_layout: magic, the calibration and measurement addresses, the block's size, then each field's offset
  * (firmware_model/xcp.py MEAS_FIELDS order) */

@@ -33,11 +33,27 @@ class XcpMasterError(HilError, RuntimeError):
     label = "XCP"
 
 
-def _config(rx_id: int, tx_id: int, timeout_s: float):
+RESOURCE_NAMES = {"calpag": "CAL/PAG (calibration: the pages, DOWNLOAD)", "daq": "DAQ (recording)"}
+
+
+def key_function(secret: bytes):
+    """pyxcp's ``seed_n_key_function`` for a slave holding ``secret``: (resource, seed) -> key."""
+    from firmware_model import xcp_key as KEY
+
+    def flexarm_key(resource: int, seed: bytes) -> bytes:
+        return KEY.key(secret, resource, seed)
+
+    return flexarm_key
+
+
+def _config(rx_id: int, tx_id: int, timeout_s: float, secret: bytes | None = None):
     from pyxcp.config import create_application_from_config
 
+    general = {"disable_error_handling": True}
+    if secret is not None:
+        general["seed_n_key_function"] = key_function(secret)
     return create_application_from_config({
-        "General": {"disable_error_handling": True},
+        "General": general,
         "Transport": {"timeout": timeout_s,
                       "CAN": {"can_id_master": rx_id, "can_id_slave": tx_id, "max_dlc_required": False}},
     }, log_level=logging.WARNING)
@@ -67,9 +83,10 @@ class _DaqFrames:
 
 @contextlib.contextmanager
 def session(bus, rx_id: int = X.RX_ID, tx_id: int = X.TX_ID, timeout_s: float = DEFAULT_TIMEOUT_S,
-            wait_s: float = 0.0):
+            wait_s: float = 0.0, secret: bytes | None = None):
     """A connected :class:`Session` on an open python-can bus; where no slave answers CONNECT, tried again
-    (a new master each time) until ``wait_s`` seconds have passed."""
+    (a new master each time) until ``wait_s`` seconds have passed. With ``secret`` (a key file's) every
+    locked resource is unlocked through pyxcp's seed and key; what stays locked is in ``Session.locked``."""
     from pyxcp.master import Master
 
     for name in ("pyxcp", "pyxcp.transport", "pyxcp.master"):
@@ -78,11 +95,13 @@ def session(bus, rx_id: int = X.RX_ID, tx_id: int = X.TX_ID, timeout_s: float = 
     while True:
         stack = contextlib.ExitStack()
         policy = _DaqFrames()
-        m = Master("can", config=_config(rx_id, tx_id, timeout_s), policy=policy, transport_layer_interface=bus)
+        m = Master("can", config=_config(rx_id, tx_id, timeout_s, secret), policy=policy,
+                   transport_layer_interface=bus)
         try:
             stack.enter_context(m)
             s = Session(m, policy)
             s.connect()
+            s.unlock(secret is not None)
             break
         except Exception as e:
             with contextlib.suppress(Exception):
@@ -144,6 +163,31 @@ class Session:
         self.resources = {k: bool(getattr(r.resource, k)) for k in ("calpag", "daq", "stim", "pgm", "dbg")}
         return self.resources
 
+    def _status_locked(self) -> list[str]:
+        st = self._do("GET_STATUS", self.m.getStatus).resourceProtectionStatus
+        return [k for k in RESOURCE_NAMES if getattr(st, k)]
+
+    def unlock(self, with_key: bool) -> list[str]:
+        """GET_SEED and UNLOCK of every locked resource (pyxcp's cond_unlock, with the key function its
+        configuration holds); the resources still locked after."""
+        self.locked = self._status_locked()
+        if self.locked and with_key:
+            try:
+                self._do("GET_SEED/UNLOCK", self.m.cond_unlock, ",".join(self.locked))
+            except XcpMasterError as e:
+                if "ACCESS_LOCKED" in str(e):
+                    raise XcpMasterError("UNLOCK: the slave refused the key (ERR_ACCESS_LOCKED, and it ended the "
+                                         "session): the key file is not this board's") from None
+                raise
+            self.locked = self._status_locked()
+        return self.locked
+
+    def need(self, resource: str, what: str) -> None:
+        """Raise, saying so, if ``resource`` ("calpag", "daq") is locked."""
+        if resource in self.locked:
+            raise XcpMasterError(f"{what}: the slave's {RESOURCE_NAMES[resource]} is locked (seed and key): give "
+                                 "its key file with --key-file FILE")
+
     # -- memory ------------------------------------------------------------------------------------------
     def read(self, address: int, n: int) -> bytes:
         out = bytearray()
@@ -197,19 +241,24 @@ class Session:
 
     # -- uses ---------------------------------------------------------------------------------------------
     def info(self) -> dict:
+        """What the slave says of itself; the pages and DAQ only where unlocked (None where locked)."""
         seg = self.segment()
-        ecu, xcp = self.page(True), self.page(False)
-        self.set_page(ecu, ecu=False)
-        crc = self.checksum(seg.address, seg.size - 4)
-        self.set_page(xcp, ecu=False)
-        daq = self._do("GET_DAQ_PROCESSOR_INFO", self.m.getDaqProcessorInfo)
+        ecu = xcp = crc = daq = None
+        if "calpag" not in self.locked:
+            ecu, xcp = self.page(True), self.page(False)
+            self.set_page(ecu, ecu=False)
+            crc = self.checksum(seg.address, seg.size - 4)
+            self.set_page(xcp, ecu=False)
+        if "daq" not in self.locked:
+            d = self._do("GET_DAQ_PROCESSOR_INFO", self.m.getDaqProcessorInfo)
+            daq = {"max_daq": int(d.maxDaq), "events": int(d.maxEventChannel), "max_odt": X.MAX_ODT,
+                   "max_entries": X.MAX_ENTRIES}
         meas = self.measure()
-        return {"resources": self.resources, "max_cto": 8, "max_dto": 8,
+        return {"resources": self.resources, "locked": list(self.locked), "max_cto": 8, "max_dto": 8,
                 "segment": {"address": seg.address, "size": seg.size, "format": seg.fmt, "shift": seg.shift,
                             "period_us": seg.period_us, "pages": X.N_PAGES},
-                "ecu_page": ecu, "xcp_page": xcp, "ecu_page_crc32": crc,
-                "daq": {"max_daq": int(daq.maxDaq), "events": int(daq.maxEventChannel), "max_odt": X.MAX_ODT,
-                        "max_entries": X.MAX_ENTRIES},
+                "ecu_page": ecu if ecu is not None else meas["ecu_page"], "xcp_page": xcp,
+                "ecu_page_crc32": crc, "daq": daq,
                 "measurement": {"address": X.MEAS_ADDR, "size": X.MEAS.size},
                 "fw_tick": meas["fw_tick"], "switch_tick": meas["switch_tick"]}
 
@@ -217,6 +266,7 @@ class Session:
         """The table into the spare working page, proven, then run from the next tick."""
         from firmware_model import gains as G
 
+        self.need("calpag", "flash")
         blob = G.to_binary(table)
         sent_before = self.sent
         seg = self.segment()
@@ -255,6 +305,7 @@ class Session:
         """DAQ of measurement-block fields at the tick event: (names, rows of
         values), fw_tick first in every row."""
         names, odts = daq_plan(signals)
+        self.need("daq", "record")
         m = self.m
         self._do("FREE_DAQ", m.freeDaq)
         self._do("ALLOC_DAQ", m.allocDaq, 1)

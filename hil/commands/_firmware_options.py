@@ -77,6 +77,13 @@ def add(p: argparse.ArgumentParser, from_table: bool = True, latency_ticks: floa
                    help="with --current-sense: ticks in a row before a driver that does not follow is a fault")
 
 
+def add_xcp_key(p: argparse.ArgumentParser) -> None:
+    """The XCP slave's protection (docs/reference/xcp.md#resource-protection)."""
+    p.add_argument("--xcp-key", metavar="FILE",
+                   help="lock the controller's XCP slave (calibration and DAQ) behind seed and key with this key "
+                        "file's secret (hil xcp keygen); default: open, any node on the bus may calibrate it")
+
+
 def latency_value(text: str):
     """--latency: a number of ticks, or auto."""
     if text == "auto":

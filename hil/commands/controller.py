@@ -44,6 +44,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     _bus_options.add(p)
     _bus_options.add_scheduling(p)
     _firmware_options.add(p, from_table=False, latency_ticks=0.0)
+    _firmware_options.add_xcp_key(p)
 
 
 def run(args) -> int:
@@ -60,14 +61,19 @@ def run(args) -> int:
 
         run = runfile.read(args.spec)
         config, sc, table, bus_spec, plan = run.config, S.load(run.scenario), run.gains, run.bus, run.plan
-        backend, trigger = run.backend, run.trigger
+        backend, trigger, key_file = run.backend, run.trigger, run.xcp_key
     else:
         config = _firmware_options.config(args)
         sc = S.load(args.scenario)
         table = _firmware_options.gain_table(args.gains, config.fmt, config.period_s)
         bus_spec, plan = _bus_options.spec(args), _firmware_options.fault_plan(args, sc)
-        backend, trigger = args.backend, args.trigger
+        backend, trigger, key_file = args.backend, args.trigger, args.xcp_key
+    from hil.commands.xcp import read_key
+
+    secret = read_key(key_file, "--xcp-key")
     node = create_node(backend, config, table, sc.theta1_rad, sc.theta2_rad, F.Contract())
+    if secret is not None:
+        node.xcp_protect(secret)
     sched = set_realtime(args.rt_priority, args.cpu)
     stop = Stop().install()
     injector = plan.injector() if plan.has_frame_faults else None
@@ -81,7 +87,7 @@ def run(args) -> int:
         bus.shutdown()
     stats["transport"] = bus.to_json() if hasattr(bus, "to_json") else None
     stats.update(backend=backend, format=config.fmt, trigger=trigger, latency_ticks=config.latency_ticks,
-                 scheduling=sched)
+                 scheduling=sched, xcp_protection="seed and key" if secret is not None else "open")
     if args.out:
         with atomic_write(args.out) as f:
             json.dump(stats, f, indent=2)

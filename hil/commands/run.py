@@ -95,6 +95,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     _bus_options.add(p)
     _bus_options.add_scheduling(p, cpu=False)
     _firmware_options.add(p, from_table=False, latency_ticks=0.0)
+    _firmware_options.add_xcp_key(p)
 
 
 def run(args) -> int:
@@ -109,6 +110,11 @@ def run(args) -> int:
     table = firmware_gains(given, config.fmt, config.period_s)
     if not 0 < args.duration <= 3600:
         raise InputError(f"--duration must be in (0, 3600] s, got {args.duration}")
+    if args.xcp_key is not None:
+        from hil.commands.xcp import read_key
+
+        read_key(args.xcp_key, "--xcp-key")  # a bad key file before any node starts
+    xcp_key = str(pathlib.Path(args.xcp_key).resolve()) if args.xcp_key else None
     out = pathlib.Path(args.out)
     from hil.errors import check_output_folder
 
@@ -137,7 +143,7 @@ def run(args) -> int:
             (out / stale).unlink(missing_ok=True)  # a folder holds one run, never parts of two
         scenario_ref = str(pathlib.Path(args.scenario).resolve()) if args.scenario.endswith(".toml") else args.scenario
         runfile.write(out / runfile.FILE, runfile.RigRun(scenario_ref, config, table, bus, plan, args.backend,
-                                                         args.trigger, args.fmi, args.duration))
+                                                         args.trigger, args.fmi, args.duration, xcp_key))
         outcome = run_rig(out, launch.plant_args, launch.controller_args, launch.capture_args, args.duration,
                           progress, launch.server, launch.node_faults, launch.idle_cpus, args.ready_timeout,
                           view_args=launch.view_args, on_view=lambda url: print(f"hil run: live view at {url}",

@@ -5,11 +5,15 @@ Cortex-M4 image, or a board that links fa_xcp.c): docs/how-to/xcp.md.
   hil xcp info [--json]                          # resources, segment, pages, CRC
   hil xcp record --signals code1,code2,state8 --duration 2 --out rec.mf4
   hil xcp a2l gains.bin --out flexarm.a2l        # for INCA, CANape, ControlDesk
+  hil xcp keygen --out board.key                 # a secret for seed and key (hil run --xcp-key)
 
 Write a gain table into a running controller with `hil gains flash TABLE`.
 The bus options are the rig's (--interface, --channel, ...); --xcp-ids
 names the slave's CAN IDs (default 0x7F0 master to slave, 0x7F1 back).
-Exit codes: 0 ok, 1 the slave refused or did not answer, 2 bad input.
+A slave started with a key (hil run --xcp-key FILE) locks calibration and
+DAQ until the master unlocks them: give the same file as --key-file FILE.
+Exit codes: 0 ok, 1 the slave refused (a locked resource, a wrong key) or
+did not answer, 2 bad input (a key file missing or not a key among it).
 """
 
 from __future__ import annotations
@@ -37,6 +41,9 @@ def add_xcp_options(p: argparse.ArgumentParser) -> None:
                    help="keep trying to connect for up to S seconds while no slave answers (a rig that is still "
                         "starting); with hil gains flash, also wait that long for the loop's first tick to switch "
                         "at; 0: one attempt")
+    g.add_argument("--key-file", metavar="FILE",
+                   help="unlock the slave's locked resources (seed and key) with this key file, the one the slave "
+                        "was started with (hil xcp keygen, hil run --xcp-key); default: unlock nothing")
 
 
 def _ids(text: str) -> tuple[int, int]:
@@ -81,6 +88,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="the tick period in s, for the time axis")
     r.add_argument("--out", metavar="FILE.mf4", help="the recording (and FILE.csv beside it)")
     r.add_argument("--list", action="store_true", help="list the variables and exit")
+    k = sub.add_parser("keygen", help="write a new secret for the slave's seed and key into a key file")
+    k.add_argument("--out", required=True, metavar="FILE",
+                   help="the key file (JSON, readable by its owner alone); an existing file is kept unless --force")
+    k.add_argument("--force", action="store_true", help="replace an existing key file")
     a = sub.add_parser("a2l", help="write the A2L of the calibration segment and the measurements")
     a.add_argument("table", help="the gain table the controller runs (.bin, .json or .h)")
     a.add_argument("--out", required=True, metavar="FILE.a2l")
@@ -100,13 +111,27 @@ def open_session(args):
     from hil.commands import _bus_options
     from hil.calibration.xcp import session
 
+    secret = read_key(args.key_file, "--key-file")
     try:
         bus = open_bus(_bus_options.spec(args))
     except TransportError as e:
         from hil.errors import InputError
 
         raise InputError(f"--interface {args.interface or 'default'}: {e}") from None
-    return bus, session(bus, *args.xcp_ids, timeout_s=args.timeout, wait_s=args.wait)
+    return bus, session(bus, *args.xcp_ids, timeout_s=args.timeout, wait_s=args.wait, secret=secret)
+
+
+def read_key(path, option: str) -> bytes | None:
+    """The secret of a key file given as ``option`` (None: none given); InputError naming both."""
+    from firmware_model.xcp_key import KeyFileError, read_key_file
+    from hil.errors import InputError
+
+    if path is None:
+        return None
+    try:
+        return read_key_file(path)
+    except KeyFileError as e:
+        raise InputError(f"{option}: {e}") from None
 
 
 def run(args) -> int:
@@ -115,6 +140,8 @@ def run(args) -> int:
 
     if args.action == "a2l":
         return _a2l(args)
+    if args.action == "keygen":
+        return _keygen(args)
     if args.action == "record" and args.list:
         for name, code, offset, what in X.MEAS_FIELDS:
             print(f"{name:<13} 0x{X.MEAS_ADDR + offset:08X} {code}  {what}")
@@ -134,12 +161,20 @@ def run(args) -> int:
                     print(f"  calibration segment 0x{seg['address']:08X}, {seg['size']} bytes, {seg['pages']} pages "
                           f"(0 reference, read-only): a {seg['format']} table, shift {seg['shift']}, "
                           f"{seg['period_us']} us")
-                    print(f"  the loop runs page {info['ecu_page']} (CRC-32 0x{info['ecu_page_crc32']:08X}); "
-                          f"XCP access page {info['xcp_page']}; tick {info['fw_tick']}")
+                    if info["ecu_page_crc32"] is not None:
+                        print(f"  the loop runs page {info['ecu_page']} (CRC-32 0x{info['ecu_page_crc32']:08X}); "
+                              f"XCP access page {info['xcp_page']}; tick {info['fw_tick']}")
+                    else:
+                        print(f"  the loop runs page {info['ecu_page']}; tick {info['fw_tick']}")
                     d = info["daq"]
-                    print(f"  DAQ: {d['max_daq']} lists, {d['max_odt']} ODTs, {d['max_entries']} entries, "
-                          f"{d['events']} event (the control tick); measurement block 0x"
-                          f"{info['measurement']['address']:08X}, {info['measurement']['size']} bytes")
+                    if d is not None:
+                        print(f"  DAQ: {d['max_daq']} lists, {d['max_odt']} ODTs, {d['max_entries']} entries, "
+                              f"{d['events']} event (the control tick); measurement block 0x"
+                              f"{info['measurement']['address']:08X}, {info['measurement']['size']} bytes")
+                    from hil.calibration.xcp import RESOURCE_NAMES
+
+                    for r in info["locked"]:
+                        print(f"  locked: {RESOURCE_NAMES[r]}; unlock it with --key-file FILE")
                 return 0
             return _record(args, s, signals)
     except XcpMasterError as e:
@@ -147,6 +182,24 @@ def run(args) -> int:
         return 1
     finally:
         bus.shutdown()
+
+
+def _keygen(args) -> int:
+    from firmware_model import xcp_key as KEY
+    from hil.errors import InputError
+
+    out = pathlib.Path(args.out)
+    if out.exists() and not args.force:
+        raise InputError(f"--out {out}: exists (a board may hold its secret; --force replaces it)")
+    if out.parent and not out.parent.is_dir():
+        raise InputError(f"--out {out}: no folder {out.parent}")
+    try:
+        KEY.write_key_file(out, KEY.new_secret())
+    except KEY.KeyFileError as e:
+        raise InputError(f"--out {e}") from None
+    print(f"{out}: a {KEY.ALGORITHM} secret of {KEY.SECRET_BYTES} bytes; start a slave with it "
+          f"(hil run --xcp-key {out}) and unlock with hil xcp ... --key-file {out}")
+    return 0
 
 
 def _record_plan(args) -> list[str]:

@@ -31,6 +31,7 @@ class RigRun:
     trigger: str = "sync"
     fmi_version: int = 3
     duration_s: float = 10.0
+    xcp_key: str | None = None  # the key file's absolute path (the secret stays in it): the slave locked
 
 
 def write(path: pathlib.Path, run: RigRun) -> pathlib.Path:
@@ -45,7 +46,7 @@ def write(path: pathlib.Path, run: RigRun) -> pathlib.Path:
     write_json(path, {"format": "flexarm-rig-run", "version": VERSION, "scenario": run.scenario,
                       "firmware": run.config.to_json(), "gains": gains, "bus": dataclasses.asdict(run.bus),
                       "faults": run.plan.to_spec(), "backend": run.backend, "trigger": run.trigger,
-                      "fmi_version": run.fmi_version, "duration_s": run.duration_s})
+                      "fmi_version": run.fmi_version, "duration_s": run.duration_s, "xcp_key": run.xcp_key})
     return path
 
 
@@ -73,7 +74,7 @@ def read(path: str | pathlib.Path) -> RigRun:
         gains = (np.array(g["float64"], dtype=float) if "float64" in g else G.from_json(g["table"], f"{path}: gains"))
         return RigRun(d["scenario"], FirmwareConfig.from_json(d["firmware"]), gains, BusSpec(**d["bus"]),
                       FaultPlan.from_spec(d["faults"]), d["backend"], d["trigger"], int(d["fmi_version"]),
-                      float(d["duration_s"]))
+                      float(d["duration_s"]), d.get("xcp_key"))
     except RunFileError:
         raise
     except OSError as e:

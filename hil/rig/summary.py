@@ -281,6 +281,10 @@ def text(s: dict) -> str:
     xcp = s.get("frames_xcp") or {}
     if xcp:
         lines.append("XCP on the bus: " + ", ".join(f"{k} {v}" for k, v in sorted(xcp.items())) + " frames")
+    if ctl.get("xcp_protection") == "open":
+        lines.append("XCP slave: open, as on a bench: any node on the bus may calibrate it (--xcp-key FILE locks it)")
+    elif ctl.get("xcp_protection"):
+        lines.append(f"XCP slave: calibration and DAQ locked behind {ctl['xcp_protection']}")
     if ctl.get("switch_tick"):
         lines.append(f"calibration: the loop ran page {ctl.get('ecu_page')} from tick {ctl['switch_tick']} on (an XCP "
                      f"page switch, bumpless; the lock-step figures are the starting table's)")
