@@ -577,23 +577,37 @@ def test_the_c_measurement_block_has_the_python_layout():
 
 
 def test_the_master_waits_for_a_slave_that_comes_late(tmp_path, capsys):
-    """--wait: a controller that answers only from the master's second CONNECT on (a rig still starting) is
-    reached by trying again; without --wait the same command gives up after its one CONNECT (the negative
-    control). Counted in CONNECT frames on the bus, not in seconds."""
+    """--wait: a controller that answers only from the master's third CONNECT on (a rig still starting: it
+    ignores the first two) is reached by trying again; without --wait the same command gives up after its one
+    CONNECT (the negative control). Counted in CONNECT frames on the bus, not in seconds."""
     G.write(table("q31", 1.2), tmp_path / "g.bin")
 
-    def late(channel, after):
-        seen, stop, slave = [], threading.Event(), []
+    class Late:
+        """A node deaf to the first ``n`` CONNECTs."""
+
+        def __init__(self, n):
+            self.node, self.left = ControllerNode(C, create("python", FirmwareConfig(fmt="q31"), table("q31"),
+                                                            1.0, 0.5)), n
+
+        def on_frame(self, fid, data):
+            if fid == X.RX_ID and data[:1] == b"\xff" and self.left:
+                self.left -= 1
+                return []
+            return self.node.on_frame(fid, data)
+
+        @property
+        def fw_tick(self):
+            return self.node.fw_tick
+
+    def connects(channel):
+        seen, stop = [], threading.Event()
         bus = can.Bus(interface="virtual", channel=channel)
 
         def watch():
             while not stop.is_set():
                 m = bus.recv(0.01)
-                if m is not None and m.arbitration_id == X.RX_ID and m.data[0] == 0xFF:  # CONNECT
+                if m is not None and m.arbitration_id == X.RX_ID and m.data[0] == 0xFF:
                     seen.append(m)
-                    if len(seen) == after and not slave:
-                        slave.append(_Slave(ControllerNode(C, create("python", FirmwareConfig(fmt="q31"),
-                                                                     table("q31"), 1.0, 0.5)), channel))
         t = threading.Thread(target=watch, daemon=True)
         t.start()
 
@@ -601,25 +615,23 @@ def test_the_master_waits_for_a_slave_that_comes_late(tmp_path, capsys):
             stop.set()
             t.join()
             bus.shutdown()
-            for sl in slave:
-                sl.close()
-        return seen, slave, close
+        return seen, close
 
     flash = ["gains", "flash", str(tmp_path / "g.bin"), "--no-validate", "--interface", "virtual", "--timeout", "0.1"]
-    seen, slave, close = late("xcp-late-0", 2)
-    try:
-        assert main([*flash, "--channel", "xcp-late-0"]) == 1
-        assert "no answer from the XCP slave" in capsys.readouterr().err
-        assert len(seen) == 1 and not slave
-    finally:
-        close()
-    seen, slave, close = late("xcp-late-1", 2)
-    try:
-        assert main([*flash, "--channel", "xcp-late-1", "--wait", "60"]) == 0
-        assert "the loop runs it from tick" in capsys.readouterr().out
-        assert len(seen) == 3 and slave  # two unanswered, then the slave's
-    finally:
-        close()
+    for channel, wait, rc in (("xcp-late-0", [], 1), ("xcp-late-1", ["--wait", "60"], 0)):
+        late = Late(2)
+        slave = _Slave(late, channel)
+        seen, close = connects(channel)
+        try:
+            assert main([*flash, "--channel", channel, *wait]) == rc
+            out = capsys.readouterr()
+        finally:
+            close()
+            slave.close()
+        if not wait:  # one CONNECT, unanswered, and the command gives up
+            assert "no answer from the XCP slave" in out.err and len(seen) == 1 and late.left == 1
+        else:  # two unanswered, then the slave's
+            assert "the loop runs it from tick" in out.out and len(seen) == 3 and late.left == 0
 
 
 @pytest.mark.parametrize("kind", ["python", "c"])

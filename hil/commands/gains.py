@@ -125,10 +125,17 @@ def _flash(args) -> int:
             say(f"{path} FAILS validate-gains (check {failed}); flashing it because of --force")
         else:
             say(f"{path}: validate-gains PASS")
+    import importlib
+    import time
+
+    importlib.import_module("pyxcp.master")  # imported here: the import is not the session's time
+
     bus, ctx = open_session(args)
     try:
-        with ctx as s:
+        t0 = time.perf_counter()
+        with ctx as s:  # CONNECT, the unlock where the slave is locked, the flash and its switch
             r = s.flash(table, wait_s=max(SWITCH_WAIT_S, args.wait))
+            r["session_s"] = round(time.perf_counter() - t0, 4)
     except XcpMasterError as e:
         print(f"hil gains flash: {e}", file=sys.stderr)
         return 1
