@@ -21,7 +21,7 @@ ARM_CC ?= arm-none-eabi-gcc
 ARM_CFLAGS := -std=c99 -mcpu=cortex-m4 -mthumb -mfloat-abi=hard -mfpu=fpv4-sp-d16 -O2 -ffreestanding \
 	-ffp-contract=off -Wall -Wextra -Werror
 
-.PHONY: docs pictures cli-reference chromium guest-tools test-socketcan lock setup fmu bus-c firmware engine firmware-arm arm-toolchain can-utils run run-rig run-design run-scenarios run-gains test \
+.PHONY: docs pictures cli-reference chromium guest-tools test-socketcan lock setup fmu bus-c firmware engine firmware-arm firmware-arm-noxcp arm-toolchain can-utils run run-rig run-design run-scenarios run-gains test \
 	bench validate clean
 
 # the versions are pinned by constraints.txt (the ones the tests and figures were measured with); `make lock`
@@ -95,6 +95,15 @@ firmware-arm: $(BUS_C) $(STAMP)
 	  $(addprefix ../../,$(ARM_SRC)) -lgcc -lc_nano
 	$(BIN)/python -m firmware_model.pil $(ARM_IMAGE)
 
+# the production image without the XCP slave (-DFA_XCP=0: XCP frames are foreign to it), beside the full one, for
+# its flash and stack figures (docs/reference/xcp.md#production-builds)
+ARM_NOXCP := build/arm/flexarm_fw_noxcp.elf
+firmware-arm-noxcp: firmware-arm
+	cd build/arm && $(ARM_CC) $(ARM_CFLAGS) -DFA_XCP=0 -I ../bus_c -I ../../firmware_model/c -nostartfiles \
+	  -specs=nano.specs -T ../../firmware_model/arm/stm32f4.ld -o flexarm_fw_noxcp.elf \
+	  $(addprefix ../../,$(ARM_SRC)) -lgcc -lc_nano
+	$(BIN)/python -m firmware_model.pil $(ARM_NOXCP)
+
 arm-toolchain:
 	@if [ "$$(id -u)" != 0 ]; then \
 	  echo "make: $(ARM_CC) with newlib not found; install it (Debian/Ubuntu: sudo apt-get install gcc-arm-none-eabi libnewlib-arm-none-eabi)" >&2; exit 1; fi
@@ -154,7 +163,7 @@ test-socketcan: fmu firmware engine can-utils guest-tools
 # every test: those that keep to lock-step time on both cores at once (pytest-xdist), then those that run the rig
 # in real time, a browser or the guest one at a time (the `serial` mark, tests/conftest.py), so that no other
 # test takes their CPUs; both parts run, the exit status is the first failure's
-test: fmu firmware engine firmware-arm can-utils chromium guest-tools
+test: fmu firmware engine firmware-arm firmware-arm-noxcp can-utils chromium guest-tools
 	@rc=0; $(BIN)/python -m pytest -q -ra -n 2 -m "not serial" || rc=$$?; \
 	$(BIN)/python -m pytest -q -ra -m serial || { s=$$?; [ $$rc != 0 ] || rc=$$s; }; exit $$rc
 

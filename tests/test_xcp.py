@@ -1134,3 +1134,60 @@ def test_the_key_file_commands(tmp_path, capsys):
         assert "--key-file" in err and str(tmp_path / name) in err and says in err and "Traceback" not in err, err
     assert main(["controller", "--xcp-key", str(tmp_path / "short.key"), "--duration", "0.1", *bus]) == 2
     assert "--xcp-key" in capsys.readouterr().err
+
+
+def test_a_production_image_without_the_slave_ignores_xcp_and_runs_the_same_loop():
+    """make firmware-arm-noxcp (-DFA_XCP=0): the image has no slave (no key code, no layout table for the
+    A2L), is smaller, answers no XCP frame, and sends the same commands and status frames as the full image
+    does with no XCP traffic, tick for tick, while 300 XCP commands (a whole flash among them) arrive."""
+    from firmware_model.pil import ArmImage, IMAGE
+
+    full, bare = ArmImage.load(IMAGE), ArmImage.load(IMAGE.with_name("flexarm_fw_noxcp.elf"), check_fresh=False)
+    assert bare.path.stat().st_mtime >= IMAGE.stat().st_mtime, "older than the full image: make firmware-arm-noxcp"
+    for name in ("fa_siphash24", "fa_xcp_compute_key", "fa_xcp_layout"):
+        assert name in full.symbols and name not in bare.symbols, name
+    assert bare.sizes()["flash"] < full.sizes()["flash"] - 4000, (bare.sizes(), full.sizes())
+    rng = random.Random(3)
+    xcp = {k: (flash_commands(G.to_binary(table("q31", 1.1))) if k == 20 else hostile(rng, 2)) for k in range(200)}
+    cfg = FirmwareConfig(fmt="q31")
+    quiet = PilNode(cfg, table("q31"), 1.0, 0.5, image=full)
+    loud = PilNode(cfg, table("q31"), 1.0, 0.5, image=bare)
+    q = [f for fid, d in sensor_stream(200, {}) for f in quiet.on_frame(fid, d)]
+    out = [f for fid, d in sensor_stream(200, xcp) for f in loud.on_frame(fid, d)]
+    assert sum(len(v) for v in xcp.values()) >= 300 and len(q) > 200
+    assert out == q and not any(fid == X.TX_ID for fid, _ in out)
+
+
+def test_firmware_export_writes_the_boards_xcp_configuration(tmp_path, capsys):
+    """hil firmware export --xcp: open (the default) and off say so in fa_xcp_config.h; locked holds the key
+    file's secret (the header compiles, its bytes are the file's, mode 0600) and the A2L of the same table
+    does not; locked without --xcp-key, or a key with open, is exit 2."""
+    import re
+
+    from firmware_model import xcp_key as KEY
+
+    key = tmp_path / "board.key"
+    KEY.write_key_file(key, KEY.new_secret())
+    secret = KEY.read_key_file(key)
+    G.write(table("q31"), tmp_path / "g.bin")
+    base = ["firmware", "export", str(tmp_path / "g.bin"), "--ticks", "20"]
+    headers = {}
+    for mode, extra in (("open", []), ("off", ["--xcp", "off"]), ("locked", ["--xcp", "locked", "--xcp-key", str(key)])):
+        assert main([*base, "--out-dir", str(tmp_path / mode), *extra]) == 0
+        assert f"XCP slave: {'left out' if mode == 'off' else mode}" in capsys.readouterr().out
+        h = tmp_path / mode / "fa_xcp_config.h"
+        headers[mode] = h.read_text()
+        subprocess.run(["gcc", "-std=c99", "-Wall", "-Werror", "-fsyntax-only", "-x", "c", "-"], check=True,
+                       input=f'#include "{h}"\nint main(void) {{ return FA_XCP + FA_XCP_LOCKED; }}\n', text=True)
+    assert "#define FA_XCP 1" in headers["open"] and "#define FA_XCP_LOCKED 0" in headers["open"]
+    assert "#define FA_XCP 0" in headers["off"] and "FA_XCP_SECRET" not in headers["off"] + headers["open"]
+    got = re.search(r"FA_XCP_SECRET\[16\] = \{([^}]*)\}", headers["locked"]).group(1)
+    assert bytes(int(x, 16) for x in got.split(",")) == secret
+    assert ((tmp_path / "locked" / "fa_xcp_config.h").stat().st_mode & 0o777) == 0o600
+    assert main(["xcp", "a2l", str(tmp_path / "g.bin"), "--out", str(tmp_path / "g.a2l")]) == 0
+    a2l = (tmp_path / "g.a2l").read_text().lower()
+    assert secret.hex() not in a2l and ", ".join(f"0x{b:02x}" for b in secret[:4]) not in a2l
+    capsys.readouterr()
+    assert main([*base, "--out-dir", str(tmp_path / "x"), "--xcp", "locked"]) == 2
+    assert main([*base, "--out-dir", str(tmp_path / "y"), "--xcp-key", str(key)]) == 2
+    assert capsys.readouterr().err.count("--xcp-key") == 2

@@ -3,6 +3,17 @@
 
 #include <stddef.h>
 
+/* CRC-32 (zlib: reflected 0xEDB88320, init and final XOR 0xFFFFFFFF) */
+uint32_t fa_crc32(const uint8_t *data, uint32_t n) {
+    uint32_t crc = 0xFFFFFFFFu;
+    for (uint32_t i = 0; i < n; i++) {
+        crc ^= data[i];
+        for (int b = 0; b < 8; b++) crc = (crc & 1u) ? (crc >> 1) ^ 0xEDB88320u : crc >> 1;
+    }
+    return crc ^ 0xFFFFFFFFu;
+}
+
+#if FA_XCP
 #define OFF(field) ((uint32_t)offsetof(fa_xcp_meas_t, field))
 /* The address map and the measurement block as this build lays them out: `hil xcp a2l` reads this table from
  * the image's symbol table and data (the A2L's addresses are the ones the flashed image serves), and the host
@@ -81,16 +92,6 @@ static void put16(uint8_t *p, uint32_t v) {
 }
 static void put32(uint8_t *p, uint32_t v) {
     for (int i = 0; i < 4; i++) p[i] = (uint8_t)(v >> (8 * i));
-}
-
-/* CRC-32 (zlib: reflected 0xEDB88320, init and final XOR 0xFFFFFFFF) */
-uint32_t fa_crc32(const uint8_t *data, uint32_t n) {
-    uint32_t crc = 0xFFFFFFFFu;
-    for (uint32_t i = 0; i < n; i++) {
-        crc ^= data[i];
-        for (int b = 0; b < 8; b++) crc = (crc & 1u) ? (crc >> 1) ^ 0xEDB88320u : crc >> 1;
-    }
-    return crc ^ 0xFFFFFFFFu;
 }
 
 /* the bytes of one value in a table of this format byte (q15: 2; q31, float32: 4) */
@@ -660,3 +661,37 @@ int fa_xcp_daq(fa_node_t *n, fa_frame_t *out, int room) {
     }
     return k;
 }
+
+#else /* FA_XCP == 0: no slave; the node's calls find these */
+
+void fa_xcp_init(fa_node_t *n) {
+    n->xcp.rx_id = 0xFFFFFFFFu; /* no 11-bit ID: every XCP frame is foreign */
+    n->xcp.tx_id = 0xFFFFFFFFu;
+    n->xcp.n_daq = 0;
+}
+void fa_xcp_power_on(fa_node_t *n) { (void)n; }
+int fa_node_xcp_setup(fa_node_t *n, uint32_t rx_id, uint32_t tx_id, const uint8_t *table, uint32_t len) {
+    (void)rx_id, (void)tx_id, (void)table, (void)len;
+    fa_xcp_init(n);
+    return 0;
+}
+void fa_node_xcp_protect(fa_node_t *n, const uint8_t *secret, const uint8_t *nonce) { (void)n, (void)secret, (void)nonce; }
+void fa_xcp_measure(fa_node_t *n) { (void)n; }
+int fa_xcp_command(fa_node_t *n, const uint8_t *data, uint8_t len, fa_frame_t *out) {
+    (void)n, (void)data, (void)len, (void)out;
+    return 0;
+}
+void fa_node_xcp_state(const fa_node_t *n, uint32_t state[2]) {
+    (void)n;
+    state[0] = state[1] = 0u;
+}
+int fa_xcp_take_pending(fa_node_t *n) {
+    (void)n;
+    return 0;
+}
+int fa_xcp_daq(fa_node_t *n, fa_frame_t *out, int room) {
+    (void)n, (void)out, (void)room;
+    return 0;
+}
+
+#endif

@@ -21,6 +21,12 @@
 
 #include <stdint.h>
 
+/* FA_XCP 0 builds the node without its slave (a production image, `make firmware-arm-noxcp`): XCP frames are
+ * foreign frames to it, fa_node_xcp_* are stubs, and fa_xcp_key.c is empty. */
+#ifndef FA_XCP
+#define FA_XCP 1
+#endif
+
 #define FA_XCP_RX_ID 0x7F0u /* master -> slave */
 #define FA_XCP_TX_ID 0x7F1u /* slave -> master */
 #define FA_XCP_CAL_ADDR 0x00010000u

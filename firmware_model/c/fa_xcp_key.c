@@ -3,6 +3,8 @@
  * key = H(resource | seed). A board with an algorithm of its own defines fa_xcp_compute_key (this one is weak). */
 #include "fa_node.h"
 
+#if FA_XCP
+
 #define ROTL(x, b) (uint64_t)(((x) << (b)) | ((x) >> (64 - (b))))
 
 static uint64_t load64(const uint8_t *p) {
@@ -67,3 +69,5 @@ __attribute__((weak)) void fa_xcp_compute_key(const uint8_t secret[16], uint8_t 
     for (int i = 0; i < FA_XCP_SEED_BYTES; i++) msg[1 + i] = seed[i];
     fa_siphash24(secret, msg, sizeof msg, key);
 }
+
+#endif

@@ -27,6 +27,10 @@
         gcc -std=c99 -O2 -ffp-contract=off -DFA_SELFTEST_MAIN -I firmware_model/c -I DIR \\
             firmware_model/c/fa_selftest.c firmware_model/c/flexarm_fw.c -o selftest && ./selftest
 
+      and DIR/fa_xcp_config.h, the board's XCP slave: --xcp open (the
+      default, a bench), locked (--xcp-key FILE: its secret, for
+      fa_node_xcp_protect at start-up) or off (a build with -DFA_XCP=0).
+
 TABLE is a gain table (.h, .json, .bin; `hil gains export`).
 """
 
@@ -76,11 +80,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     b.add_argument("--json", action="store_true", help="print the budgets as JSON")
     b.add_argument("--quiet", action="store_true", help="no progress on stderr")
     _firmware_options.add(b)
-    e = sub.add_parser("export", help="fa_fw_config.h and fa_vectors.h for fa_selftest.c")
+    e = sub.add_parser("export", help="fa_fw_config.h and fa_vectors.h for fa_selftest.c, fa_xcp_config.h for "
+                                      "the board's XCP slave")
     e.add_argument("table", help="gain table: .h, .json or .bin")
     e.add_argument("--out-dir", required=True, metavar="DIR", help="where to write the two headers")
     e.add_argument("--scenario", default="vibration", help="scenario the words come from")
     e.add_argument("--ticks", type=int, default=1000, metavar="N", help="ticks to record")
+    e.add_argument("--xcp", choices=("open", "locked", "off"), default="open",
+                   help="the board's XCP slave (fa_xcp_config.h): open, in and unprotected (a bench); locked, "
+                        "in with every resource locked behind seed and key (needs --xcp-key); off, left out of "
+                        "the image (-DFA_XCP=0)")
+    e.add_argument("--xcp-key", metavar="FILE", help="the key file whose secret a locked slave holds (hil xcp keygen)")
     _firmware_options.add(e)
 
 
@@ -110,10 +120,18 @@ def run(args) -> int:
 
         if not 1 <= args.ticks <= 100_000:
             raise InputError(f"--ticks must be in [1, 100000], got {args.ticks}")
+        if (args.xcp == "locked") != (args.xcp_key is not None):
+            raise InputError("--xcp locked takes the board's key file as --xcp-key FILE, and only it does")
+        from hil.commands.xcp import read_key
+
+        secret = read_key(args.xcp_key, "--xcp-key")
         check_output_folder(args.out_dir, "--out-dir")
-        paths = target.export(table, config, pathlib.Path(args.out_dir), args.scenario, args.ticks)
+        paths = target.export(table, config, pathlib.Path(args.out_dir), args.scenario, args.ticks, args.xcp, secret)
         for p in paths:
             print(f"wrote {p}")
+        print({"open": "XCP slave: open, as on a bench (--xcp locked --xcp-key FILE for a robot's bus)",
+               "locked": "XCP slave: locked; fa_xcp_config.h holds the secret (mode 0600, not for version control)",
+               "off": "XCP slave: left out; build with -DFA_XCP=0"}[args.xcp])
         return 0
     return _run_scenario(args, table, config)
 
