@@ -157,6 +157,7 @@ def config_struct(py: Firmware) -> FwConfig:
     for j in range(4):
         cfg.joint_divisor[j] = jc.divisor[j]
     cfg.drive_tolerance, cfg.drive_ticks = c.drive_tolerance_codes, c.drive_check_ticks
+    cfg.period_s = c.period_s  # every format: the XCP slave's clock (DTO timestamps) counts in it
     if c.fmt in ("q31", "q15"):
         for i in range(2):
             for j in range(10):
@@ -179,7 +180,7 @@ def config_struct(py: Firmware) -> FwConfig:
             cfg.diff_lsb_rad_s[j] = lsb[j] / c.period_s
             cfg.ref_rad[j] = py._ref_rad[j]
         cfg.rate_lsb_rad_s = c.io.rate_lsb_rad_s
-        cfg.alpha, cfg.period_s = c.filter_alpha, c.period_s
+        cfg.alpha = c.filter_alpha
         cfg.z_limit_rad_s, cfg.i_max_a = c.integrator_limit_rad_s, c.io.i_max_a
         cfg.dac_codes_per_a = 2.0 ** (c.io.dac_bits - 1) / c.io.i_max_a
     return cfg

@@ -86,7 +86,7 @@ class ControllerNode:
         self.drive_tolerance, self.drive_ticks = config.drive_tolerance_codes, config.drive_check_ticks
         table = backend.table
         self.xcp = X.XcpSlave(G.to_binary(table) if table is not None else b"", self._page_problem, self._measure,
-                              *xcp_ids)
+                              *xcp_ids, period_us=round(config.period_s * 1e6))
         self.reset()
 
     def xcp_protect(self, secret: bytes | None, nonce: bytes | None = None) -> None:

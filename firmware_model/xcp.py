@@ -97,14 +97,17 @@ RESOURCE = KEY.CAL_PAG | KEY.DAQ  # the resources the slave has; with a secret, 
 PROTECTED = {KEY.CAL_PAG: {0xF0, 0xEB, 0xEA, 0xE4},
              KEY.DAQ: {0xE2, 0xE1, 0xE0, 0xDE, 0xDD, 0xDA, 0xD9, 0xD6, 0xD5, 0xD4, 0xD3}}
 COMM_MODE_BASIC = 0x80  # Intel order, byte granularity, no block mode, GET_COMM_MODE_INFO available
-DAQ_PROPERTIES = 0x03  # dynamic DAQ configuration, prescaler supported
+DAQ_PROPERTIES = 0x13  # dynamic DAQ configuration, prescaler supported, timestamps supported
+TIMESTAMP_BYTES = 4
+TIMESTAMP_MODE = 0x30 | TIMESTAMP_BYTES  # GET_DAQ_RESOLUTION_INFO: unit 1 us (3 << 4), 4 bytes, not fixed
+DAQ_TIMESTAMP = 0x10  # SET_DAQ_LIST_MODE: the list's first DTO of a sample carries the slave's time
 CRC_32 = 0x09  # BUILD_CHECKSUM type XCP_CRC_32: zlib's CRC-32
 # the length a command needs (PID included), where it needs more than its PID
 _NEED = {0xF8: 3, 0xF7: 2, 0xFF: 2, 0xF6: 8, 0xF5: 2, 0xF4: 8, 0xF3: 8, 0xF0: 2, 0xEB: 4, 0xEA: 3, 0xE4: 5, 0xE2: 6, 0xE1: 8,
          0xE0: 8, 0xDE: 4, 0xDD: 2, 0xD5: 4, 0xD4: 5, 0xD3: 6}
 # DAQ configuration sequence: FREE_DAQ, then ALLOC_DAQ, ALLOC_ODT, ALLOC_ODT_ENTRY, in this order
 _FREED, _DAQ, _ODT, _ENTRY = 0, 1, 2, 3
-_MODE_OK = 0x00  # SET_DAQ_LIST_MODE bits this slave takes: none (DAQ direction, no timestamp, PID on)
+_MODE_OK = DAQ_TIMESTAMP  # SET_DAQ_LIST_MODE bits this slave takes: the timestamp (DAQ direction, PID on)
 
 
 class XcpError(FirmwareError):
@@ -115,11 +118,11 @@ class XcpError(FirmwareError):
 
 
 class _DaqList:
-    __slots__ = ("odts", "prescaler", "selected", "running")
+    __slots__ = ("odts", "prescaler", "selected", "running", "timestamp")
 
     def __init__(self):
         self.odts: list[list[list[int]]] = []  # per ODT: entries [address, size]; size 0: not written
-        self.prescaler, self.selected, self.running = 1, False, False
+        self.prescaler, self.selected, self.running, self.timestamp = 1, False, False, False
 
 
 class XcpSlave:
@@ -130,8 +133,10 @@ class XcpSlave:
     block's bytes now."""
 
     def __init__(self, table: bytes, check_page, measure, rx_id: int = RX_ID, tx_id: int = TX_ID,
-                 secret: bytes | None = None, nonce: bytes | None = None, key_function=KEY.key):
+                 secret: bytes | None = None, nonce: bytes | None = None, key_function=KEY.key,
+                 period_us: int = 1000):
         self.rx_id, self.tx_id = rx_id, tx_id
+        self.period_us = period_us  # the DTO timestamp: fw_tick x period_us, in us (the slave's clock at the tick)
         self.protect(secret, nonce, key_function)
         self.reference = bytes(table)
         self.check_page, self.measure = check_page, measure
@@ -373,7 +378,7 @@ class XcpSlave:
         return bytes((DAQ_PROPERTIES,)) + struct.pack("<HH", MAX_DAQ, 1) + bytes((0, 0))
 
     def _resolution_info(self, d):
-        return bytes((1, ODT_BYTES, 1, 0, 0)) + struct.pack("<H", 0)
+        return bytes((1, ODT_BYTES, 1, 0, TIMESTAMP_MODE)) + struct.pack("<H", 1)
 
     def _free(self, d):
         self._free_daq()
@@ -465,6 +470,7 @@ class XcpSlave:
         if self.daq[q].running:
             raise XcpError(ERR["DAQ_ACTIVE"])
         self.daq[q].prescaler = prescaler
+        self.daq[q].timestamp = bool(mode & DAQ_TIMESTAMP)
         return b""
 
     def _first_pid(self, q: int) -> int:
@@ -480,6 +486,8 @@ class XcpSlave:
         lst = self.daq[q]
         if mode and not (lst.odts and all(e[1] for odt in lst.odts for e in odt) and all(lst.odts)):
             raise XcpError(ERR["DAQ_CONFIG"])
+        if mode and lst.timestamp and sum(e[1] for e in lst.odts[0]) > ODT_BYTES - TIMESTAMP_BYTES:
+            raise XcpError(ERR["DAQ_CONFIG"])  # the first DTO has the timestamp's 4 bytes fewer
         if mode == 0:
             lst.running = lst.selected = False
         elif mode == 1:
@@ -510,6 +518,8 @@ class XcpSlave:
             if lst.running and fw_tick % lst.prescaler == 0:
                 for k, odt in enumerate(lst.odts):
                     data = bytearray((pid + k,))
+                    if k == 0 and lst.timestamp:
+                        data += struct.pack("<I", (fw_tick * self.period_us) & 0xFFFFFFFF)
                     if mem is None:
                         mem = self.measure()
                     for address, size in odt:

@@ -358,22 +358,24 @@ def test_pyxcp_flashes_and_records_over_the_virtual_bus(kind, tmp_path):
     finally:
         master.shutdown()
         slave.close()
-    assert names == ["fw_tick", "code1", "code2", "mode", "state8"] and len(rows) > 50
-    ticks = [r[0] for r in rows]
+    assert names == ["slave_time_us", "fw_tick", "code1", "code2", "mode", "state8"] and len(rows) > 50
+    ticks = [r[1] for r in rows]
     assert ticks == sorted(set(ticks))
+    # the DTO's timestamp (the slave's clock at the tick, 1 us) against the tick the measurement block names
+    assert all(r[0] == r[1] * 1000 for r in rows), rows[:3]
     matched = 0
     for r in rows:  # what DAQ sampled after a tick is the command that tick sent
-        if r[0] in slave.commands:
-            assert (r[1], r[2]) == slave.commands[r[0]]
+        if r[1] in slave.commands:
+            assert (r[2], r[3]) == slave.commands[r[1]]
             matched += 1
     assert matched >= 0.9 * len(rows), (matched, len(rows))  # the check above was reached for nearly every row
     out = tmp_path / "rec.mf4"
-    write_recording(out, names, rows, 0.001)
+    write_recording(out, names, rows, 0.5)  # --period is not the time axis of a slave that timestamps
     with MDF(out) as mdf:
         code1 = mdf.get("code1")
-        assert code1.samples.tolist() == [r[1] for r in rows]
-        assert np.allclose(code1.timestamps, [r[0] * 1e-3 for r in rows])
-    assert (tmp_path / "rec.csv").read_text().splitlines()[0] == "t_s,fw_tick,code1,code2,mode,state8"
+        assert code1.samples.tolist() == [r[2] for r in rows]
+        assert np.allclose(code1.timestamps, [r[0] * 1e-6 for r in rows], rtol=0, atol=1e-9)
+    assert (tmp_path / "rec.csv").read_text().splitlines()[0] == "t_s,slave_time_us,fw_tick,code1,code2,mode,state8"
 
 
 def test_the_commands_against_a_slave(tmp_path, capsys):
@@ -703,6 +705,8 @@ def test_flash_into_the_running_rig(tmp_path, capsys):
         refused = main(flash_argv[3:])  # no key: refused (here, where the imports are done)
         locked = capsys.readouterr().err
         flash = subprocess.run([*flash_argv, "--key-file", str(key)], capture_output=True, text=True, timeout=60)
+        recorded = main(["xcp", "record", "--signals", "code1", "--duration", "1", "--prescaler", "10", "--out",
+                         str(tmp_path / "rec.mf4"), "--key-file", str(key), *flash_argv[-6:]])
         report = rig.communicate(timeout=120)[0]
     finally:
         if rig.poll() is None:
@@ -718,10 +722,30 @@ def test_flash_into_the_running_rig(tmp_path, capsys):
     text = (out / "summary.txt").read_text()
     assert f"calibration: the loop ran page 1 from tick {r['switch_tick']} on" in text
     assert "XCP slave: calibration and DAQ locked behind seed and key" in text and ctl["xcp_protection"] != "open"
-    ids = [int(line.split()[2].split("#")[0], 16) for line in (out / "capture.log").read_text().splitlines()]
-    # every command of the session (the flash's among them) and an answer to each on the bus: none lost
-    n_cmd, n_res = ids.count(X.RX_ID), ids.count(X.TX_ID)
+    frames = [(int(fid, 16), bytes.fromhex(d)) for fid, d in
+              (line.split()[2].split("#") for line in (out / "capture.log").read_text().splitlines())]
+    ids = [fid for fid, _ in frames]
+    # every command of the sessions (the flash's among them) and an answer to each on the bus: none lost
+    n_cmd = ids.count(X.RX_ID)
+    n_res = sum(1 for fid, d in frames if fid == X.TX_ID and d[:1] in (b"\xff", b"\xfe"))
     assert n_cmd == n_res >= r["commands"] > 2 * 104 // 6, (n_cmd, n_res, r["commands"])
+    # the DAQ record, timestamped by the slave's clock, lines up with the plant's FA_SYNC in the capture: each
+    # sample's first DTO comes after the tick it sampled (fw_tick = the plant's tick + 1 from tick 0 on)
+    assert recorded == 0
+    sync_id, tick, lined_up, stamps = C.frame_id(F.SYNC), None, 0, []
+    for fid, d in frames:
+        if fid == sync_id:
+            tick = C.decode(fid, d)[1]["tick"]
+        elif fid == X.TX_ID and d[:1] == b"\x00" and len(d) >= 5:
+            stamp_us = struct.unpack_from("<I", d, 1)[0]
+            stamps.append(stamp_us)
+            assert abs(stamp_us / 1000 - (tick + 1)) <= 1, (stamp_us, tick)
+            lined_up += 1
+    with open(tmp_path / "rec.csv") as f:
+        rows = f.read().splitlines()
+    recorded_us = [int(x.split(",")[1]) for x in rows[1:]]  # the record's samples: each one the bus carried
+    assert rows[0].startswith("t_s,slave_time_us,fw_tick") and lined_up >= 50
+    assert set(recorded_us) <= set(stamps) and len(recorded_us) >= 0.9 * lined_up, (len(recorded_us), lined_up)
     assert summary["frames_xcp"] == {"XCP_CMD": ids.count(X.RX_ID), "XCP_RES": ids.count(X.TX_ID)}
     assert summary["frames_foreign"] == {}
     assert 0 < r["switch_tick"] < summary["ticks"] and summary["completed"], (r["switch_tick"], summary["ticks"])
@@ -1191,3 +1215,56 @@ def test_firmware_export_writes_the_boards_xcp_configuration(tmp_path, capsys):
     assert main([*base, "--out-dir", str(tmp_path / "x"), "--xcp", "locked"]) == 2
     assert main([*base, "--out-dir", str(tmp_path / "y"), "--xcp-key", str(key)]) == 2
     assert capsys.readouterr().err.count("--xcp-key") == 2
+
+
+@pytest.mark.parametrize("kind", ["python", "c", "pil"])
+def test_dtos_carry_the_slaves_clock_as_its_resolution_info_says(kind):
+    """DAQ timestamps on each slave, read by pyxcp's own parsers: GET_DAQ_PROCESSOR_INFO says timestamps
+    are supported, GET_DAQ_RESOLUTION_INFO a 4-byte timestamp in 1 us units, 1 unit a tick of it, not fixed;
+    a list in timestamp mode sends its clock after the first DTO's PID: the tick's time, fw_tick x the
+    period (the measurement block's fw_tick in the same DTO), 1000 us apart tick to tick; without the mode
+    the same DTO has no timestamp; a first ODT over the 3 bytes a timestamped DTO leaves is ERR_DAQ_CONFIG."""
+    from pyxcp import types as T
+
+    node = _slave_of(kind)()
+    assert _answer(node, cmd(0xFF, 0))[0] == 0xFF
+    info = T.GetDaqProcessorInfoResponse.parse(_answer(node, cmd(0xDA))[1:], byteOrder=T.ByteOrder.INTEL)
+    res = T.GetDaqResolutionInfoResponse.parse(_answer(node, cmd(0xD9))[1:], byteOrder=T.ByteOrder.INTEL)
+    assert info.daqProperties.timestampSupported and info.daqProperties.prescalerSupported
+    assert (str(res.timestampMode.unit), str(res.timestampMode.size), res.timestampMode.fixed,
+            res.timestampTicks) == ("DAQ_TIMESTAMP_UNIT_1US", "S4", False, 1)
+    fw_tick = struct.pack("<I", X.MEAS_ADDR)
+    setup = [cmd(0xD6), cmd(0xD5, 0, 1, 0), cmd(0xD4, 0, 0, 0, 1), cmd(0xD3, 0, 0, 0, 0, 1),
+             cmd(0xE2, 0, 0, 0, 0, 0), cmd(0xE1, 0xFF, 3, 0) + fw_tick]  # fw_tick's low 3 bytes
+    for mode in (0x10, 0x00):
+        for c in [*setup, cmd(0xE0, mode, 0, 0, 0, 0, 1, 0), cmd(0xDE, 1, 0, 0)]:
+            assert _answer(node, c)[0] == 0xFF, c.hex()
+        dtos = [d for fid, d in sensor_stream(5, {}) for f, d in node.on_frame(fid, d) if f == X.TX_ID]
+        assert len(dtos) == 5
+        for d in dtos:
+            tick = int.from_bytes(d[-3:], "little")
+            if mode:
+                assert len(d) == 8 and struct.unpack_from("<I", d, 1)[0] == tick * 1000, d.hex()
+            else:
+                assert len(d) == 4, d.hex()
+        assert _answer(node, cmd(0xDE, 0, 0, 0))[0] == 0xFF
+    big = [cmd(0xD6), cmd(0xD5, 0, 1, 0), cmd(0xD4, 0, 0, 0, 1), cmd(0xD3, 0, 0, 0, 0, 1),
+           cmd(0xE2, 0, 0, 0, 0, 0), cmd(0xE1, 0xFF, 4, 0) + fw_tick, cmd(0xE0, 0x10, 0, 0, 0, 0, 1, 0)]
+    for c in big:
+        assert _answer(node, c)[0] == 0xFF, c.hex()
+    assert _answer(node, cmd(0xDE, 1, 0, 0)) == bytes((0xFE, X.ERR["DAQ_CONFIG"]))
+
+
+def test_stamped_daq_rows_unwrap_the_slaves_32_bit_clock():
+    """The DTO timestamp is 32 bits of us (71.6 min): the rows continue across its wrap, and each sample's
+    values are the ones its DTOs carried after the timestamp."""
+    from hil.calibration.xcp import daq_plan, daq_rows
+
+    names, odts = daq_plan(["code1"], stamped=True)
+    assert [sum(k for _, k in o) for o in odts] == [3, 5]  # fw_tick's first 3 bytes after the timestamp
+    frames, want = [], []
+    for k, stamp in enumerate((2 ** 32 - 1500, 2 ** 32 - 500, 500, 1500)):
+        body = struct.pack("<Ii", 100 + k, -7 * k)
+        frames += [bytes([0]) + struct.pack("<I", stamp) + body[:3], bytes([1]) + body[3:]]
+        want.append((stamp + (2 ** 32 if k >= 2 else 0), 100 + k, -7 * k))
+    assert daq_rows(frames, names, odts, stamped=True) == want

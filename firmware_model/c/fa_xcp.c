@@ -157,6 +157,7 @@ void fa_xcp_init(fa_node_t *n) {
     x->ecu_page = 0;
     x->pending = -1;
     x->switch_tick = 0;
+    x->period_us = (uint32_t)(n->fw.cfg.period_s * 1e6 + 0.5);
     x->protect = 0;
     x->seeds_given = 0;
     fa_xcp_power_on(n);
@@ -446,7 +447,7 @@ static int command(fa_node_t *n, const uint8_t *d, uint8_t len, uint8_t *r, int 
         for (uint32_t i = 0; i < x->page_size; i++) x->pages[d[4]][i] = x->pages[d[2]][i];
         return OK;
     case CMD_GET_DAQ_PROCESSOR_INFO:
-        r[1] = 0x03u; /* dynamic, prescaler */
+        r[1] = 0x13u; /* dynamic, prescaler, timestamps */
         put16(r + 2, FA_XCP_MAX_DAQ);
         put16(r + 4, 1u);
         r[6] = r[7] = 0u;
@@ -456,8 +457,9 @@ static int command(fa_node_t *n, const uint8_t *d, uint8_t len, uint8_t *r, int 
         r[1] = 1u;
         r[2] = FA_XCP_ODT_BYTES;
         r[3] = 1u;
-        r[4] = r[5] = 0u;
-        put16(r + 6, 0u);
+        r[4] = 0u;
+        r[5] = 0x30u | FA_XCP_TIMESTAMP_BYTES; /* unit 1 us, 4 bytes, not fixed */
+        put16(r + 6, 1u);
         *rlen = 8;
         return OK;
     case CMD_FREE_DAQ: free_daq(x); return OK;
@@ -469,7 +471,7 @@ static int command(fa_node_t *n, const uint8_t *d, uint8_t len, uint8_t *r, int 
         for (int q = 0; q < k; q++) {
             x->daq[q].first_odt = x->daq[q].n_odt = 0;
             x->daq[q].prescaler = 1;
-            x->daq[q].selected = x->daq[q].running = 0;
+            x->daq[q].selected = x->daq[q].running = x->daq[q].timestamp = 0;
         }
         x->n_daq = (uint8_t)k;
         x->daq_state = DAQ_LISTS;
@@ -546,10 +548,11 @@ static int command(fa_node_t *n, const uint8_t *d, uint8_t len, uint8_t *r, int 
         if (len < 8u) return ERR_CMD_SYNTAX;
         const uint16_t q = get16(d + 2), event = get16(d + 4);
         if (q >= x->n_daq) return ERR_OUT_OF_RANGE;
-        if (d[1] != 0u) return ERR_MODE_NOT_VALID;
+        if (d[1] & ~0x10u) return ERR_MODE_NOT_VALID; /* the timestamp bit alone */
         if (event != 0u || d[6] == 0u) return ERR_OUT_OF_RANGE;
         if (x->daq[q].running) return ERR_DAQ_ACTIVE;
         x->daq[q].prescaler = d[6];
+        x->daq[q].timestamp = (d[1] & 0x10u) != 0u;
         return OK;
     }
     case CMD_START_STOP_DAQ_LIST: {
@@ -565,6 +568,12 @@ static int command(fa_node_t *n, const uint8_t *d, uint8_t len, uint8_t *r, int 
                 const fa_xcp_odt_t *odt = &x->odt[lst->first_odt + o];
                 ok = odt->n_entries > 0;
                 for (int e = 0; ok && e < odt->n_entries; e++) ok = x->entry[odt->first_entry + e].size > 0;
+            }
+            if (ok && lst->timestamp) { /* the first DTO has the timestamp's 4 bytes fewer */
+                const fa_xcp_odt_t *first = &x->odt[lst->first_odt];
+                uint32_t used = 0;
+                for (int e = 0; e < first->n_entries; e++) used += x->entry[first->first_entry + e].size;
+                ok = used <= FA_XCP_ODT_BYTES - FA_XCP_TIMESTAMP_BYTES;
             }
             if (!ok) return ERR_DAQ_CONFIG;
         }
@@ -648,6 +657,10 @@ int fa_xcp_daq(fa_node_t *n, fa_frame_t *out, int room) {
                 fa_frame_t *f = &out[k++];
                 uint8_t at = 1;
                 f->data[0] = (uint8_t)(pid + (uint32_t)o);
+                if (o == 0 && lst->timestamp) {
+                    put32(f->data + 1, n->fw_tick * x->period_us);
+                    at = 1u + FA_XCP_TIMESTAMP_BYTES;
+                }
                 for (int e = 0; e < odt->n_entries; e++) {
                     const fa_xcp_entry_t *en = &x->entry[odt->first_entry + e];
                     const uint8_t *p = (const uint8_t *)&n->meas + (en->address - FA_XCP_MEAS_ADDR);

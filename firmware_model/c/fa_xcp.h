@@ -37,6 +37,7 @@
 #define FA_XCP_MAX_ODT 8
 #define FA_XCP_MAX_ENTRIES 32
 #define FA_XCP_ODT_BYTES 7
+#define FA_XCP_TIMESTAMP_BYTES 4 /* unit 1 us (GET_DAQ_RESOLUTION_INFO, the A2L's TIMESTAMP_SUPPORTED) */
 #define FA_XCP_CAL_PAG 0x01u /* the standard's resource bits */
 #define FA_XCP_DAQ 0x04u
 #define FA_XCP_SECRET_BYTES 16
@@ -62,7 +63,7 @@ typedef struct {
 
 typedef struct {
     uint8_t first_odt, n_odt; /* into the ODT pool */
-    uint8_t prescaler, selected, running;
+    uint8_t prescaler, selected, running, timestamp; /* timestamp: the first DTO carries the slave's time */
 } fa_xcp_daq_t;
 
 typedef struct {
@@ -76,6 +77,7 @@ typedef struct {
     uint8_t connected, ecu_page, xcp_page;
     int8_t pending; /* a page to run from the next tick, -1: none */
     uint32_t switch_tick;
+    uint32_t period_us; /* the DTO timestamp is fw_tick x period_us, in us: the slave's clock at the tick */
     uint32_t mta;
     uint8_t daq_state, n_daq, n_odt, n_entries;
     int16_t ptr_daq; /* SET_DAQ_PTR: list, ODT, entry; -1: not set */

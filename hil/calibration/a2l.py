@@ -142,6 +142,8 @@ def a2l_text(table: G.GainTable, xcp_ids: tuple[int, int] = (X.RX_ID, X.TX_ID), 
         "      /end PROTOCOL_LAYER",
         f"      /begin DAQ DYNAMIC {X.MAX_DAQ} 1 0 OPTIMISATION_TYPE_DEFAULT ADDRESS_EXTENSION_FREE "
         f"IDENTIFICATION_FIELD_TYPE_ABSOLUTE GRANULARITY_ODT_ENTRY_SIZE_DAQ_BYTE {X.ODT_BYTES} NO_OVERLOAD_INDICATION",
+        "        /begin TIMESTAMP_SUPPORTED 0x1 SIZE_DWORD UNIT_1US",  # the slave's clock in us (fa_xcp.h)
+        "        /end TIMESTAMP_SUPPORTED",
         '        /begin EVENT "tick" "tick" 0 DAQ 255 1 6 0',
         "        /end EVENT",
         "      /end DAQ",

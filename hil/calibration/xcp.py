@@ -302,11 +302,14 @@ class Session:
                 "switch_tick": meas["switch_tick"] if done else None, "fw_tick_before": before["fw_tick"]}
 
     def record(self, signals: list[str], duration_s: float, prescaler: int = 1) -> tuple[list[str], list[tuple]]:
-        """DAQ of measurement-block fields at the tick event: (names, rows of
-        values), fw_tick first in every row."""
-        names, odts = daq_plan(signals)
+        """DAQ of measurement-block fields at the tick event: (names, rows of values), fw_tick first in every
+        row; where the slave timestamps its DTOs (GET_DAQ_PROCESSOR_INFO), ``TIME`` (the slave's clock at the
+        tick, in us, unwrapped) before it."""
         self.need("daq", "record")
         m = self.m
+        info = self._do("GET_DAQ_PROCESSOR_INFO", m.getDaqProcessorInfo)
+        stamped = bool(int(info.daqProperties.timestampSupported)) if hasattr(info, "daqProperties") else False
+        names, odts = daq_plan(signals, stamped)
         self._do("FREE_DAQ", m.freeDaq)
         self._do("ALLOC_DAQ", m.allocDaq, 1)
         self._do("ALLOC_ODT", m.allocOdt, 0, len(odts))
@@ -316,7 +319,7 @@ class Session:
             self._do("SET_DAQ_PTR", m.setDaqPtr, 0, k, 0)
             for address, size in odt:
                 self._do(f"WRITE_DAQ 0x{address:08X}", m.writeDaq, 0xFF, size, 0, address)
-        self._do("SET_DAQ_LIST_MODE", m.setDaqListMode, 0, 0, 0, prescaler, 0)
+        self._do("SET_DAQ_LIST_MODE", m.setDaqListMode, X.DAQ_TIMESTAMP if stamped else 0, 0, 0, prescaler, 0)
         self.policy.frames.clear()
         self._do("START_STOP_DAQ_LIST", m.startStopDaqList, 1, 0)
         time.sleep(duration_s)
@@ -324,21 +327,26 @@ class Session:
         time.sleep(0.05)
         frames = list(self.policy.frames)
         self._do("FREE_DAQ", m.freeDaq)
-        return names, daq_rows(frames, names, odts)
+        rows = daq_rows(frames, names, odts, stamped)
+        return ([TIME] if stamped else []) + names, rows
 
 
 _FIELDS = {f[0]: f for f in X.MEAS_FIELDS}
 
 
-def daq_plan(signals: list[str]) -> tuple[list[str], list[list[tuple[int, int]]]]:
+TIME = "slave_time_us"  # the column of the DTO timestamps
+
+
+def daq_plan(signals: list[str], stamped: bool = False) -> tuple[list[str], list[list[tuple[int, int]]]]:
     """(the variables recorded, fw_tick first; the ODTs: entries (address,
-    size)): their bytes packed into ODTs of 7, a variable spanning two where it
-    must (byte granularity)."""
+    size)): their bytes packed into ODTs of 7 (the first of 3 where the DTO
+    carries the 4-byte timestamp), a variable spanning two where it must
+    (byte granularity)."""
     names = ["fw_tick"] + [s for s in signals if s != "fw_tick"]
     for s in names:
         if s not in _FIELDS:
             raise XcpMasterError(f"--signals: no firmware variable {s!r} (there are: {', '.join(_FIELDS)})")
-    odts, cur, room = [], [], X.ODT_BYTES
+    odts, cur, room = [], [], X.ODT_BYTES - (X.TIMESTAMP_BYTES if stamped else 0)
     for s in names:
         _, code, offset, _ = _FIELDS[s]
         address, size = X.MEAS_ADDR + offset, struct.calcsize(code)
@@ -356,12 +364,15 @@ def daq_plan(signals: list[str]) -> tuple[list[str], list[list[tuple[int, int]]]
     return names, odts
 
 
-def daq_rows(frames, names: list[str], odts) -> list[tuple]:
-    """The samples in DTOs (PID first): ODT 0, 1, ... in order, each whole; a
-    sample with one missing is dropped."""
-    record = struct.Struct("<" + "".join(_FIELDS[s][1] for s in names))
+def daq_rows(frames, names: list[str], odts, stamped: bool = False) -> list[tuple]:
+    """The samples in DTOs (PID first; ODT 0's timestamp after it where ``stamped``): ODT 0, 1, ... in order,
+    each whole; a sample with one missing is dropped. Stamped rows start with the timestamp, its 32 bits
+    unwrapped."""
+    record = struct.Struct("<" + ("I" if stamped else "") + "".join(_FIELDS[s][1] for s in names))
     sizes = [sum(k for _, k in odt) for odt in odts]
+    sizes[0] += X.TIMESTAMP_BYTES if stamped else 0
     rows, part = [], None
+    wraps, last = 0, None
     for f in frames:
         pid = f[0]
         if pid == 0:
@@ -371,6 +382,12 @@ def daq_rows(frames, names: list[str], odts) -> list[tuple]:
             continue
         part += f[1:1 + sizes[pid]]
         if pid == len(odts) - 1:
-            rows.append(record.unpack(part))
+            row = record.unpack(part)
             part = None
+            if stamped:
+                if last is not None and row[0] < last:
+                    wraps += 1
+                last = row[0]
+                row = (row[0] + (wraps << 32), *row[1:])
+            rows.append(row)
     return rows

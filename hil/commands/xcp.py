@@ -85,7 +85,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     r.add_argument("--prescaler", type=_values.number(1, 255, whole=True), default=1, metavar="N",
                    help="every Nth tick")
     r.add_argument("--period", type=_values.number(1e-6, 1.0, "s"), default=0.001, metavar="S",
-                   help="the tick period in s, for the time axis")
+                   help="the tick period in s, for the time axis of a slave that does not timestamp its DAQ "
+                        "(this one does: its time is the slave's own)")
     r.add_argument("--out", metavar="FILE.mf4", help="the recording (and FILE.csv beside it)")
     r.add_argument("--list", action="store_true", help="list the variables and exit")
     k = sub.add_parser("keygen", help="write a new secret for the slave's seed and key into a key file")
@@ -213,7 +214,7 @@ def _record_plan(args) -> list[str]:
     if args.out and pathlib.Path(args.out).suffix.lower() != ".mf4":
         raise InputError(f"--out {args.out}: an .mf4 file (a .csv is written beside it)")
     try:
-        _, odts = daq_plan(signals)
+        _, odts = daq_plan(signals, stamped=True)  # this slave's DTOs carry its timestamp
     except XcpMasterError as e:
         raise InputError(str(e)) from None
     load = len(odts) * F.worst_case_bits(8) / args.period / args.prescaler
@@ -236,17 +237,21 @@ def _record(args, s, signals: list[str]) -> int:
 
 
 def write_recording(out: pathlib.Path, names: list[str], rows: list[tuple], period_s: float) -> None:
-    """MF4 (asammdf) and CSV, written atomically; time = fw_tick x period."""
+    """MF4 (asammdf) and CSV, written atomically; time = the slave's timestamp where the rows carry it
+    (``slave_time_us`` first), else fw_tick x period."""
     import numpy as np
     from asammdf import MDF, Signal
 
     from bus.files import atomic_write
+    from hil.calibration.xcp import TIME
 
     data = np.array(rows, dtype=np.float64)
-    t = data[:, 0] * period_s
+    t = data[:, 0] * 1e-6 if names[0] == TIME else data[:, names.index("fw_tick")] * period_s
     mdf = MDF(version="4.10")
-    mdf.append([Signal(np.array([r[i] for r in rows]), t, name=n, unit="tick" if n == "fw_tick" else "")
-                for i, n in enumerate(names)], comment="hil xcp record: DAQ at the tick event")
+    units = {"fw_tick": "tick", TIME: "us"}
+    clock = "the slave's timestamps" if names[0] == TIME else "fw_tick x --period"
+    mdf.append([Signal(np.array([r[i] for r in rows]), t, name=n, unit=units.get(n, ""))
+                for i, n in enumerate(names)], comment=f"hil xcp record: DAQ at the tick event, time from {clock}")
     tmp = out.with_name(f".{out.stem}.tmp.mf4")  # asammdf keeps an .mf4 suffix
     try:
         pathlib.Path(mdf.save(tmp, overwrite=True)).replace(out)
