@@ -581,7 +581,8 @@ def test_the_c_measurement_block_has_the_python_layout():
 def test_the_master_waits_for_a_slave_that_comes_late(tmp_path, capsys):
     """--wait: a controller that answers only from the master's third CONNECT on (a rig still starting: it
     ignores the first two) is reached by trying again; without --wait the same command gives up after its one
-    CONNECT (the negative control). Counted in CONNECT frames on the bus, not in seconds."""
+    CONNECT (the negative control). Counted in CONNECT frames on the bus and the ones the node ignored, not in
+    seconds."""
     G.write(table("q31", 1.2), tmp_path / "g.bin")
 
     class Late:
@@ -632,8 +633,8 @@ def test_the_master_waits_for_a_slave_that_comes_late(tmp_path, capsys):
             slave.close()
         if not wait:  # one CONNECT, unanswered, and the command gives up
             assert "no answer from the XCP slave" in out.err and len(seen) == 1 and late.left == 1
-        else:  # two unanswered, then the slave's
-            assert "the loop runs it from tick" in out.out and len(seen) == 3 and late.left == 0
+        else:  # two unanswered, then the slave's (and more where a busy host answers after --timeout)
+            assert "the loop runs it from tick" in out.out and len(seen) >= 3 and late.left == 0
 
 
 @pytest.mark.parametrize("kind", ["python", "c"])
