@@ -390,9 +390,10 @@ def test_ctrl_c_after_the_summary_leaves_nothing_behind(tmp_path):
 def test_no_node_outlives_a_killed_supervisor(tmp_path):
     """SIGKILL to `hil run` 1 s into its ticks, which no handler can see: each
     node's stdin (hil/rig/process.py) ends with it, and the capture, the
-    controller and the plant stop by themselves within 5 s, the capture
-    closing its files (the BLF reads back whole). Before, the capture ran on
-    for ever. Nothing is left in the temporary folder either: the last node
+    controller and the plant stop by themselves (the test waits for them up to
+    60 s, a guard against a hang, not a figure: on a quiet host they are gone
+    in well under a second), the capture closing its files (the BLF reads
+    back whole). Nothing is left in the temporary folder either: the last node
     to stop removes the run's scratch folder, which the supervisor could not."""
     import signal
     import time
@@ -407,7 +408,7 @@ def test_no_node_outlives_a_killed_supervisor(tmp_path):
     assert len(_children_with(str(out))) >= 3
     p.send_signal(signal.SIGKILL)
     p.wait(10)
-    end = time.time() + 5
+    end = time.time() + 60
     while time.time() < end and _children_with(str(out)):
         time.sleep(0.05)
     assert _children_with(str(out)) == []

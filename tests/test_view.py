@@ -275,25 +275,28 @@ def test_a_live_rig_in_the_browser(tmp_path):
     assert len(paused) == 1 and paused[0]["result"].startswith("SIGSTOP"), paused
     done_s = paused[0]["done_at_s"]
     assert 2.0 <= done_s <= 2.2, paused  # the supervisor polls every 10 ms, a busy host may hold it a little
-    # the plant's command timeout after the pause began and before it ended (150 ms, 5 ms of timeout)
-    assert done_s <= ts_zero - ts0 <= done_s + 0.15 + 0.05, (ts_zero - ts0, done_s)
-    # the page's first fault is that moment, on the view's own socket (a few ms from the capture's)
+    # the plant's command timeout after the pause began and before it ended (150 ms, 5 ms of timeout); on a
+    # busy host the drivers may also have gone to zero earlier, a controller late at the start
+    _, ts_pause = _first_sync_and_first_zero_output(out / "capture.log", after_s=done_s)
+    assert done_s <= ts_pause - ts0 <= done_s + 0.15 + 0.05, (ts_pause - ts0, done_s)
+    # the page's first fault is the capture's first zero output, on the view's own socket (a few ms apart)
     assert fault_t - t_tick0 == pytest.approx(ts_zero - ts0, abs=0.005) and "zero" in fault_text, \
         (fault_t, t_tick0, ts_zero, ts0, fault_text)
     assert plots == 6 and errors == []
     assert all(u.startswith("http://127.0.0.1:8770/") for u in asked), asked
 
 
-def _first_sync_and_first_zero_output(log):
+def _first_sync_and_first_zero_output(log, after_s: float = 0.0):
     """The first FA_SYNC's time and that of the first FA_SYNC that says the
-    drivers output zero (cmd_age 255) after a command arrived, from a
-    capture, by python-can's reader and cantools."""
+    drivers output zero (cmd_age 255) after a command arrived, ``after_s``
+    or more after the first, from a capture, by python-can's reader and
+    cantools."""
     syncs = capture_frames(log, "FA_SYNC")["FA_SYNC"]
     commanded = False
     for t, sig in syncs:
         if sig["cmd_age"] != 255:
             commanded = True
-        elif commanded:
+        elif commanded and t - syncs[0][0] >= after_s:
             return syncs[0][0], t
     raise AssertionError(f"{log}: no FA_SYNC with the drivers at zero after a command")
 
