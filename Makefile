@@ -21,7 +21,7 @@ ARM_CC ?= arm-none-eabi-gcc
 ARM_CFLAGS := -std=c99 -mcpu=cortex-m4 -mthumb -mfloat-abi=hard -mfpu=fpv4-sp-d16 -O2 -ffreestanding \
 	-ffp-contract=off -Wall -Wextra -Werror
 
-.PHONY: docs pictures cli-reference chromium guest-tools test-socketcan lock setup fmu bus-c firmware engine firmware-arm firmware-arm-noxcp arm-toolchain can-utils run run-rig run-design run-scenarios run-gains test \
+.PHONY: docs pictures cli-reference chromium guest-tools test-socketcan lock setup fmu bus-c firmware engine firmware-arm firmware-arm-noxcp firmware-coverage arm-toolchain can-utils run run-rig run-design run-scenarios run-gains test \
 	bench validate clean
 
 # the versions are pinned by constraints.txt (the ones the tests and figures were measured with); `make lock`
@@ -103,6 +103,10 @@ firmware-arm-noxcp: firmware-arm
 	  -specs=nano.specs -T ../../firmware_model/arm/stm32f4.ld -o flexarm_fw_noxcp.elf \
 	  $(addprefix ../../,$(ARM_SRC)) -lgcc -lc_nano
 	$(BIN)/python -m firmware_model.pil $(ARM_NOXCP)
+
+# the C back-end instrumented with gcc's coverage (hil test --coverage builds it itself when stale): build/coverage/
+firmware-coverage: $(FW_LIB) $(STAMP)
+	$(BIN)/python -m hil.campaigns.testing.coverage build
 
 arm-toolchain:
 	@if [ "$$(id -u)" != 0 ]; then \

@@ -31,6 +31,7 @@ nav:
       - Validate and flash a gain table: how-to/validate-and-flash.md
       - Sweep latency and quantization: how-to/sweep.md
       - Gate a firmware repository in CI: how-to/gate-ci.md
+      - Trace requirements and measure coverage: how-to/trace-and-coverage.md
       - Replace the emulator with a real board: how-to/real-board.md
       - Inject faults: how-to/inject-faults.md
       - Capture, replay and decode traffic: how-to/capture-replay.md
@@ -45,6 +46,7 @@ nav:
       - Scenario file: reference/scenario-file.md
       - Sweep file: reference/sweep-file.md
       - Suite file and reports: reference/suite-file.md
+      - Requirements file: reference/requirements-file.md
       - Faults and fault rules: reference/faults.md
       - Live view layout: reference/view.md
       - Captures: reference/captures.md
@@ -66,6 +68,7 @@ nav:
       - Processor in the loop: explanation/pil.md
       - XCP pages and the switch: explanation/xcp-pages.md
       - The live view: explanation/live-view.md
+      - What firmware coverage shows: explanation/coverage.md
       - Reliability: RELIABILITY.md
       - Reproducing the paper: explanation/reproduction.md
   - Performance: PERFORMANCE.md

@@ -6,12 +6,14 @@ assertions a case: settle, bound, rmse) on 2 workers, as the command runs it
 the same points as a sweep (`hil sweep`, the same engine and pool, no
 assertions, no case folders) measured in the same run; and the cost of a
 case's reports measured apart (series.csv, one PNG per assertion, the
-replay bundle; then the JUnit and the HTML of the suite).
+replay bundle; then the JUnit and the HTML of the suite); and ``--coverage``
+(the instrumented build, built once before, each case's counts dumped, gcovr
+over every case and every requirement) against the same command without it.
 
     .venv/bin/python bench/bench_testing.py [--cases N] [--repeat R] [--json]
 
-The target (issue: test automation): 100 cases of 10 s in at most 60 s on 2
-workers. Medians of ``--repeat`` alternating runs (the host's speed drifts
+The targets: 100 cases of 10 s in at most 60 s on 2 workers; ``--coverage``
+at most 2x the same command without it. Medians of ``--repeat`` alternating runs (the host's speed drifts
 by 10 % within a minute).
 """
 
@@ -95,7 +97,10 @@ def main() -> None:
         tmp = pathlib.Path(tmp)
         suite, sweep = files(tmp, args.cases)
         n = len(__import__("hil.campaigns.testing.suite", fromlist=["load"]).load(suite).cases)
-        test_s, test_np_s, sweep_s, codes = [], [], [], set()
+        from hil.campaigns.testing import coverage
+
+        coverage.build()  # once, as a CI job's first coverage run would
+        test_s, test_np_s, sweep_s, cov_s, cov_np_s, codes = [], [], [], [], [], set()
         for i in range(args.repeat):
             s, code = wall(["test", str(suite), "--workers", "2", "--quiet", "--out", str(tmp / f"t{i}"),
                             "--junit", str(tmp / f"t{i}.xml"), "--html", str(tmp / f"t{i}.html")])
@@ -105,6 +110,14 @@ def main() -> None:
             test_np_s.append(s)
             s, _ = wall(["sweep", str(sweep), "--workers", "2", "--quiet", "--out", str(tmp / f"s{i}")])
             sweep_s.append(s)
+            s, code = wall(["test", str(suite), "--workers", "2", "--quiet", "--out", str(tmp / f"c{i}"), "--coverage",
+                            "--junit", str(tmp / f"c{i}.xml"), "--html", str(tmp / f"c{i}.html")])
+            cov_s.append(s)
+            codes.add(code)
+            s, _ = wall(["test", str(suite), "--workers", "2", "--quiet", "--no-plots", "--coverage", "--out",
+                         str(tmp / f"d{i}")])
+            cov_np_s.append(s)
+        cov = json.loads((tmp / "c0" / "results.json").read_text())["coverage"]
         cost = report_cost(tmp / "cost", suite)
     med = statistics.median
     out = {"cases": n, "horizon_s": 10, "workers": 2, "exit_codes": sorted(codes),
@@ -112,7 +125,14 @@ def main() -> None:
            "hil_test_no_plots_s": round(med(test_np_s), 2), "hil_sweep_same_points_s": round(med(sweep_s), 2),
            "ratio_test_to_sweep": round(med(test_s) / med(sweep_s), 2),
            "ratio_no_plots_to_sweep": round(med(test_np_s) / med(sweep_s), 2),
-           "target_s": 60, "met": med(test_s) <= 60, **{k: round(v, 4) for k, v in cost.items()}}
+           "target_s": 60, "met": med(test_s) <= 60,
+           "hil_test_coverage_s": round(med(cov_s), 2), "hil_test_coverage_runs_s": [round(x, 2) for x in cov_s],
+           "hil_test_coverage_no_plots_s": round(med(cov_np_s), 2),
+           "ratio_coverage": round(med(cov_s) / med(test_s), 2),
+           "ratio_coverage_no_plots": round(med(cov_np_s) / med(test_np_s), 2),
+           "coverage_target_ratio": 2.0, "coverage_met": med(cov_s) <= 2 * med(test_s),
+           "coverage_line_percent": cov["line_percent"], "coverage_branch_percent": cov["branch_percent"],
+           **{k: round(v, 4) for k, v in cost.items()}}
     if args.json:
         print(json.dumps(out, indent=2))
         return

@@ -213,6 +213,20 @@ def _suites(d: pathlib.Path) -> list[tuple[str, pathlib.Path, str]]:
     (d / "suite_zero.hil.toml").symlink_to("/dev/zero")
     out.append(("/dev/zero", d / "suite_zero.hil.toml", "suite_zero"))
     out.append(("missing", d / "nope.hil.toml", "no such file"))
+    # the requirements file a suite names: the same hostile files, and the formats' own faults
+    reqs = {"req_binary.toml": "\x00\xff" * 100, "req_huge.csv": "id\n" + "A" * (2 << 20) + "\n",
+            "req_badcsv.csv": "id,title\nA,b,c,d\n", "req_badid.toml": '[[requirement]]\nid = "A B"\n',
+            "req_xml.reqif": "<REQ-IF" + "<x>" * 50000, "req_zip.reqifz": "not a zip"}
+    for name, text in reqs.items():
+        (d / name).write_text(text, encoding="latin-1")
+    (d / "req_suffix.txt").write_text("id\nA\n")
+    (d / "req_dir.toml").mkdir()
+    os.mkfifo(d / "req_fifo.csv")
+    (d / "req_zero.csv").symlink_to("/dev/zero")
+    for name in [*reqs, "req_dir.toml", "req_fifo.csv", "req_zero.csv", "req_none.toml", "req_suffix.txt"]:
+        p = d / f"suite_{len(out)}.hil.toml"
+        p.write_text(f'[suite]\nrequirements_file = "{name}"\n' + ok)
+        out.append((f"requirements {name}", p, name))
     return out
 
 

@@ -84,10 +84,11 @@ def open_built_library(path: pathlib.Path, sources, make: str, error=None) -> ct
     return ctypes.CDLL(str(path))
 
 
-def load_library(path: pathlib.Path = LIBRARY):
+def load_library(path: pathlib.Path | None = None):
     global _lib
     if _lib is not None:
         return _lib
+    path = LIBRARY if path is None else path  # looked up at the call: the coverage build may stand in
     lib = open_built_library(path, SOURCES, "make firmware")
     lib.fa_fw_config_size.restype = ctypes.c_uint32
     lib.fa_fw_state_size.restype = ctypes.c_uint32

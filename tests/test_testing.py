@@ -217,7 +217,7 @@ def hil(*args, cwd=None, timeout=600):
 def gate(tmp_path_factory):
     """The example gate (examples/firmware-ci) run once: its folder, JUnit and HTML."""
     d = tmp_path_factory.mktemp("gate")
-    for name in ("gains.hil.toml", "gains.bin"):
+    for name in ("gains.hil.toml", "gains.bin", "requirements.toml"):
         shutil.copy(EXAMPLE / name, d / name)
     r = hil("test", str(d / "gains.hil.toml"), "--out", str(d / "out"), "--junit", str(d / "junit.xml"),
             "--html", str(d / "report.html"), "--workers", "2")
@@ -243,7 +243,8 @@ def test_gate_verdicts_agree_with_the_run_and_the_eigenvalues(gate):
         a = res[f"LAT-MAP[latency_ms={lat}]"]["assertions"][0]
         rho, diverged = a["measured"]["spectral_radius"], a["measured"]["diverged_at_s"]
         assert (rho < 1) == (diverged is None) == (lat <= 45), a
-    assert r.stdout.splitlines()[-3].startswith("gains-v3: 6 passed, 1 failed")
+    assert next(ln for ln in r.stdout.splitlines() if ln.startswith("gains-v3:")).startswith("gains-v3: 7 passed, "
+                                                                                           "1 failed")
 
 
 def test_settle_margin_matches_the_sweeps_settling_time(gate):
@@ -268,7 +269,7 @@ def test_junit_read_by_junitparser(gate):
     d, _ = gate
     xml = JUnitXml.fromfile(str(d / "junit.xml"))
     suites = list(xml)
-    assert len(suites) == 1 and suites[0].tests == 7 and suites[0].failures == 1 and suites[0].errors == 0
+    assert len(suites) == 1 and suites[0].tests == 8 and suites[0].failures == 1 and suites[0].errors == 0
     cases = {c.name: c for c in suites[0]}
     assert not cases["LAT-MAP[latency_ms=55]"].is_passed and cases["POS-001"].is_passed
     assert "stable" in cases["LAT-MAP[latency_ms=55]"].result[0].message
@@ -357,7 +358,7 @@ def test_html_report_in_a_real_browser(gate, tmp_path):
         finally:
             browser.close()
     assert asked == [(d / "report.html").as_uri()] and errors == []
-    assert len(images) == 12 and all(i == [True, 512, 208] for i in images), images
+    assert len(images) == 13 and all(i == [True, 512, 208] for i in images), images
     assert opened == ["LAT-MAP[latency_ms=55]"] and first_row.startswith("PASS\tPOS-001")
 
 
@@ -397,13 +398,14 @@ def test_dask_cluster_gives_the_local_margins(gate, tmp_path):
     assert r.returncode == 1, r.stdout + r.stderr
     remote = {c["id"]: c["assertions"] for c in json.loads((tmp_path / "dask" / "results.json").read_text())["cases"]}
     local = {c["id"]: c["assertions"] for c in json.loads((d / "out" / "results.json").read_text())["cases"]}
-    assert len(remote) == 5 and all(remote[k] == local[k] for k in remote)
+    assert len(remote) == 6 and all(remote[k] == local[k] for k in remote)  # LAT-MAP, BUS-CYCLE and DELAY-MARGIN
 
 
 def test_compare_names_the_margins_that_shrank(gate, tmp_path):
     d, _ = gate
     text = (d / "gains.hil.toml").read_text().replace("latency_ms = 2\n", "latency_ms = 12\n")
-    (tmp_path / "gains.bin").write_bytes((d / "gains.bin").read_bytes())
+    for name in ("gains.bin", "requirements.toml"):
+        (tmp_path / name).write_bytes((d / name).read_bytes())
     (tmp_path / "later.hil.toml").write_text(text)
     r = hil("test", str(tmp_path / "later.hil.toml"), "--out", str(tmp_path / "o"), "-k", "POS", "--no-plots",
             "--compare", str(d / "out"))
@@ -442,16 +444,16 @@ def test_pytest_plugin_collects_cases_and_fixtures(tmp_path):
     """A firmware repository's suite: pytest collects *.hil.toml (one item a
     case) beside tests using the fixtures; -k, -x, xdist and pytest's own
     --junitxml (a second writer: the same verdicts as hil test's) work."""
-    for name in ("gains.hil.toml", "gains.bin", "test_gains.py"):
+    for name in ("gains.hil.toml", "gains.bin", "test_gains.py", "requirements.toml"):
         shutil.copy(EXAMPLE / name, tmp_path / name)
     base = [sys.executable, "-m", "pytest", "-p", "no:cacheprovider", "--hil-out", str(tmp_path / "o"),
             "--rootdir", str(tmp_path), "--hil-no-plots"]
     r = subprocess.run([*base, "--co", "-q", str(tmp_path)], capture_output=True, text=True, cwd=tmp_path)
     items = [ln for ln in r.stdout.splitlines() if "::" in ln]
-    assert len(items) == 9 and "gains.hil.toml::LAT-MAP[latency_ms=55]" in r.stdout, r.stdout
+    assert len(items) == 10 and "gains.hil.toml::LAT-MAP[latency_ms=55]" in r.stdout, r.stdout
     r = subprocess.run([*base, "-q", "-n", "2", "--junitxml", str(tmp_path / "pj.xml"), str(tmp_path)],
                        capture_output=True, text=True, cwd=tmp_path, timeout=600)
-    assert r.returncode == 1 and "1 failed, 8 passed" in r.stdout, r.stdout[-3000:]
+    assert r.returncode == 1 and "1 failed, 9 passed" in r.stdout, r.stdout[-3000:]
     from junitparser import JUnitXml, Properties
 
     cases = {c.name: c for s in JUnitXml.fromfile(str(tmp_path / "pj.xml")) for c in s}

@@ -174,4 +174,4 @@ def test_the_tutorial_runs_as_written(tmp_path):
     from junitparser import JUnitXml
 
     cases = {c.name: c for s in JUnitXml.fromfile(str(tree / "runs" / "tutorial-junit.xml")) for c in s}
-    assert len(cases) == 7 and [n for n, c in cases.items() if not c.is_passed] == ["LAT-MAP[latency_ms=55]"]
+    assert len(cases) == 8 and [n for n, c in cases.items() if not c.is_passed] == ["LAT-MAP[latency_ms=55]"]

@@ -8,15 +8,24 @@ with a margin for every assertion, JUnit XML and an HTML report.
   hil test suite.hil.toml --compare runs/test-gains-v3-before
   hil test --replay runs/test-gains-v3/cases/FAULT-ENC   # rerun exactly that case
   hil test suite.hil.toml --list                   # the cases, expanded; --signals: what assertions may name
+  hil test suite.hil.toml --coverage               # and the firmware C's lines and branches the cases reached
 
 The suite file (TOML, docs/reference/suite-file.md) has a [suite] table of defaults (the
 gain table, scenario, horizon_s and any setting of a sweep point: latency_ms,
 period_ms, format, encoder_bits, dac_bits, bitrate, fault, ...) and
 [[case]]s, each with an id, optional requirements, its own settings, a
 [case.matrix] (one case per combination, named ID[key=value]) and
-[[case.assert]]s: settle, bound, rmse, stable, response, never,
-frame_cycle, baseline. Every assertion reports its margin: how far it was
-from failing, in the signal's unit or in seconds; negative is a failure.
+[[case.assert]]s: settle, bound, rmse, stable, delay_margin, response,
+never, frame_cycle, baseline. Every assertion reports its margin: how far it
+was from failing, in the signal's unit or in seconds; negative is a failure.
+
+The suite may name a requirements file (requirements_file: TOML, CSV or
+ReqIF; docs/reference/requirements-file.md): OUT/trace.csv, trace.json and
+trace.reqif give each requirement its cases, their verdicts and margins,
+and its status (passed, failed, only skipped, not covered). --coverage
+measures the firmware C the cases ran (gcc's coverage, summed by gcovr):
+OUT/coverage.xml (Cobertura), OUT/coverage/index.html, and each
+requirement's lines and branches in trace.json.
 
 Each case gets a folder (OUT/cases/ID/) with its signals (series.csv), a
 plot per assertion with the failure shaded, result.json, and a replay
@@ -63,10 +72,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "as pytest -k; a word with * is a glob on the id")
     p.add_argument("--list", action="store_true", help="list the cases (matrix expanded) and stop")
     p.add_argument("--signals", action="store_true", help="list the signals an assertion may name, with units")
-    p.add_argument("--compare", metavar="OLD_DIR", help="print the margins that shrank against an earlier run's "
-                                                        "results.json")
+    p.add_argument("--compare", metavar="OLD_DIR", help="print the margins that shrank and the requirements whose "
+                                                        "status changed against an earlier run's results.json")
     p.add_argument("--replay", metavar="CASE_DIR", help="rerun exactly the case of a case folder (its replay "
                                                         "bundle) and say whether its signals are the same")
+    p.add_argument("--coverage", action="store_true",
+                   help="measure the firmware C's lines and branches the cases reach: the C back-end built with gcc's "
+                        "coverage into build/coverage/ (the normal build untouched); OUT/coverage.xml (Cobertura), "
+                        "OUT/coverage/index.html, and each requirement's coverage in OUT/trace.json (lock-step only)")
     p.add_argument("--no-plots", action="store_true", help="no PNG per assertion (and none in the HTML)")
     p.add_argument("--json", action="store_true", help="print results.json instead of the table")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -94,6 +107,11 @@ def run(args) -> int:
             reqs = f"  [{', '.join(c.requirements)}]" if c.requirements else ""
             print(f"{c.id}{reqs}  ({'; '.join(a.label for a in c.asserts)})")
         print(f"{len(cases)} of {len(suite.cases)} cases")
+        if suite.requirements is not None:
+            named = {r for c in suite.cases for r in c.requirements}
+            lost = [q.id for q in suite.requirements if q.id not in named]
+            print(f"{len(suite.requirements)} requirements in {suite.requirements_path}"
+                  + (f"; no case names {', '.join(lost)}" if lost else ""))
         return 0
     if not cases:
         raise InputError(f"-k {args.expr!r}: selects none of the {len(suite.cases)} cases (--list shows them)")
@@ -106,6 +124,14 @@ def run(args) -> int:
         raise InputError(f"--rig-args: {e}") from None
     if rig_args and args.target != "rig":
         raise InputError("--rig-args: only with --target rig")
+    if args.coverage:
+        if args.target != "lockstep":
+            raise InputError("--coverage: lock-step only (on the rig the controller runs in a process of its own)")
+        if args.dask:
+            raise InputError("--coverage: the counts are written on this host; drop --dask")
+        from hil.campaigns.testing import coverage
+
+        coverage.check_tools()
     from hil.errors import check_output_file, check_output_folder
 
     for opt, path in (("--junit", args.junit), ("--html", args.html)):
@@ -136,7 +162,8 @@ def _print_signals(args) -> int:
     return 0
 
 
-def _read_compare(path) -> list[dict]:
+def _read_compare(path) -> tuple[list[dict], list[dict]]:
+    """An earlier run's cases and its trace (rebuilt from the cases' requirement IDs where it has none)."""
     from hil.errors import InputError
 
     p = pathlib.Path(path)
@@ -146,7 +173,12 @@ def _read_compare(path) -> list[dict]:
         cases = data["cases"]
         if not isinstance(cases, list):
             raise TypeError
-        return cases
+        trace = (data.get("requirements") or {}).get("trace")
+        if not isinstance(trace, list):
+            from hil.campaigns.testing import trace as R
+
+            trace = R.matrix(None, cases)
+        return cases, trace
     except FileNotFoundError:
         raise InputError(f"--compare {path}: no results.json there (not a hil test folder)") from None
     except (OSError, ValueError, KeyError, TypeError, UnicodeDecodeError) as e:
@@ -168,7 +200,8 @@ def _clear_previous(folder: pathlib.Path) -> None:
     if not str(command).startswith("hil test"):
         raise InputError(f"--out {folder}: holds files of something other than hil test; choose another --out")
     shutil.rmtree(folder / "cases", ignore_errors=True)
-    for name in ("results.json",):
+    shutil.rmtree(folder / "coverage", ignore_errors=True)
+    for name in ("results.json", "trace.json", "trace.csv", "trace.reqif", "coverage.xml"):
         (folder / name).unlink(missing_ok=True)
 
 
@@ -191,6 +224,11 @@ def _execute(args, suite, cases, folder, state, rig_args, before) -> int:
     interrupted = None
     todo = [c for c in cases if args.target in c.targets and not c.skip]
     where = runner.case_folders(folder, cases)
+    if args.coverage:
+        from hil.campaigns.testing import coverage
+
+        coverage.build(quiet=args.quiet)
+        coverage.activate(folder / "coverage" / "counts")
     for c in cases:
         if c.skip or args.target not in c.targets:
             take(runner.skipped_result(c, where[c.id], args.target,
@@ -209,18 +247,42 @@ def _execute(args, suite, cases, folder, state, rig_args, before) -> int:
             bar.close()
     order = {c.id: i for i, c in enumerate(cases)}
     results.sort(key=lambda r: order.get(r["id"], 0))
+    from hil.campaigns.testing import trace as R
+
+    ran = {c.id for c in cases}
+    rows = R.matrix(suite.requirements, results,
+                    {q for c in suite.cases if c.id not in ran for q in c.requirements})
+    cov = None
+    if args.coverage:
+        from hil.campaigns.testing import coverage
+
+        measured = {r["id"] for r in results if (r.get("run") or {}).get("coverage")}
+        by_req = {q["id"]: sum(1 for c in q["cases"] if c["case"] in measured) for q in rows}
+        cov = coverage.report(folder, folder / "coverage" / "counts", suite.name, by_req)
+        cov["cases_measured"] = len(measured)
+        cov["cases_not_measured"] = [r["id"] for r in results if r.get("passed") is not None and r["id"] not in measured]
+        import shutil
+
+        shutil.rmtree(folder / "coverage" / "counts" / "scratch", ignore_errors=True)  # counts no case claimed
+    R.write(folder, rows, str(suite.requirements_path) if suite.requirements_path else None,
+            {k: _cov_brief(v) for k, v in cov["requirements"].items()} if cov else None)
     duration = time.time() - t0
-    shrunk = runner.compare(results, before) if before is not None else None
+    shrunk = runner.compare(results, before[0]) if before is not None else None
+    changed = R.changes(rows, before[1]) if before is not None else None
     from bus.files import atomic_write
 
     doc = {"suite": suite.name, "file": str(suite.path), "target": args.target, "duration_s": duration,
-           "cases": results, "complete": interrupted is None, "shrunk": shrunk}
+           "cases": results, "complete": interrupted is None, "shrunk": shrunk,
+           "requirements": {"file": str(suite.requirements_path) if suite.requirements_path else None,
+                            "totals": R.totals(rows), "trace": rows, "changed": changed},
+           "coverage": {k: v for k, v in cov.items() if k != "requirements"} if cov else None}
     with atomic_write(folder / "results.json") as f:
         json.dump(doc, f, indent=2, default=runner._json_default)
     if args.junit:
-        report.junit(suite.name, results, pathlib.Path(args.junit), args.target, duration)
+        report.junit(suite.name, results, pathlib.Path(args.junit), args.target, duration, cov)
     if args.html:
-        report.html_report(suite.name, suite.title, results, pathlib.Path(args.html), args.target, duration, shrunk)
+        report.html_report(suite.name, suite.title, results, pathlib.Path(args.html), args.target, duration, shrunk,
+                           rows, changed, cov)
     failed = [r for r in results if r.get("passed") is False]
     ran = [r for r in results if r.get("passed") is not None]
     if args.json:
@@ -230,8 +292,12 @@ def _execute(args, suite, cases, folder, state, rig_args, before) -> int:
         print(f"{suite.name}: {len(ran) - len(failed)} passed, {len(failed)} failed, "
               f"{len(results) - len(ran)} skipped of {len(cases)} cases in {duration:.1f} s ({args.target}); "
               f"{folder}" + (" (interrupted: the finished cases are reported)" if interrupted else ""))
+        _print_trace(rows, suite.requirements is not None)
+        if cov:
+            _print_coverage(cov, folder)
         if shrunk is not None:
             _print_shrunk(shrunk)
+            _print_changed(changed)
         for p in (args.junit, args.html):
             if p:
                 print(f"  {p}")
@@ -269,6 +335,52 @@ def _print_table(results) -> None:
             t = rig["timing"]
             print(f"      rig {rig.get('rig_status')}: " + ", ".join(
                 f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in t.items()))
+
+
+def _cov_brief(s):
+    if s is None:
+        return None
+    return {k: s[k] for k in ("line_percent", "branch_percent", "lines", "lines_covered", "branches",
+                              "branches_covered", "cases_measured")}
+
+
+def _print_trace(rows, from_file: bool) -> None:
+    if not rows:
+        return
+    from hil.campaigns.testing import trace as R
+
+    t = R.totals(rows)
+    print(f"requirements: {t['passed']} passed, {t['failed']} failed, {t['skipped']} only skipped"
+          + (f", {t['not covered']} not covered" if from_file else "")
+          + (f", {t['not selected']} not selected (-k)" if t["not selected"] else "") + f" of {t['requirements']}"
+          + ("" if from_file else " (named by the cases; requirements_file lists those no case names)"))
+    for r in rows:
+        if r["status"] in ("failed", "not covered"):
+            cases = ", ".join(f"{c['case']} {c['verdict']}" for c in r["cases"] if c["verdict"] in ("failed", "error"))
+            print(f"  {r['status'].upper()}: {r['id']}" + (f" {r['title']}" if r["title"] else "")
+                  + (f" ({cases})" if cases else ""))
+
+
+def _print_coverage(cov, folder) -> None:
+    def pct(v):
+        return "-" if v is None else f"{v:.1f} %"
+
+    print(f"firmware coverage ({cov['cases_measured']} cases on the C back-end): lines {pct(cov['line_percent'])} "
+          f"({cov['lines_covered']}/{cov['lines']}), branches {pct(cov['branch_percent'])} "
+          f"({cov['branches_covered']}/{cov['branches']}); {folder / 'coverage.xml'}, {folder / 'coverage/index.html'}")
+    for name, f in cov["files"].items():
+        print(f"  {name}: lines {pct(f['line_percent'])}, branches {pct(f['branch_percent'])}")
+    if cov.get("cases_not_measured"):
+        print(f"  not measured (not the C back-end): {', '.join(cov['cases_not_measured'])}")
+
+
+def _print_changed(changed) -> None:
+    if not changed:
+        print("--compare: no requirement changed status")
+        return
+    print(f"--compare: {len(changed)} requirement(s) changed status:")
+    for d in changed:
+        print(f"  {d['id']}: {d['before']} -> {d['now']}")
 
 
 def _print_shrunk(shrunk) -> None:

@@ -121,10 +121,11 @@ class EngineOut(ctypes.Structure):
 _lib = None
 
 
-def load_library(path: pathlib.Path = LIBRARY):
+def load_library(path: pathlib.Path | None = None):
     global _lib
     if _lib is not None:
         return _lib
+    path = LIBRARY if path is None else path  # looked up at the call: the coverage build may stand in
     from firmware_model.cref import open_built_library
 
     lib = open_built_library(path, SOURCES, "make engine", EngineError)

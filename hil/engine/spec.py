@@ -243,3 +243,43 @@ def spectral_radius(k_aug: np.ndarray, cfg: FirmwareConfig, latency_ticks: float
     rho, _ = discrete.spectral_radius(a, b, k_aug, cfg.period_s, latency_ticks, cfg.velocity_source == "estimate",
                                       cfg.filter_alpha)
     return float(rho)
+
+
+def delay_margin_ticks(k_aug: np.ndarray, cfg: FirmwareConfig, latency_ticks: float,
+                       resolution_ticks: float = 1e-3, probes: list | None = None) -> float:
+    """The latency that may be added before the sampled loop is first unstable (spectral radius >= 1), in
+    ticks: scanned a tick at a time from the case's latency, then bisected to ``resolution_ticks``. Negative
+    when the loop is unstable already (the latency to remove); inf when it stays stable up to
+    MAX_RADIUS_TICKS, -inf when no latency down to 0 makes it stable."""
+    def unstable(lat: float) -> bool:
+        rho = spectral_radius(k_aug, cfg, lat)
+        if probes is not None:
+            probes.append((lat, rho))
+        return rho >= 1.0
+
+    lat0 = float(latency_ticks)
+    if not unstable(lat0):
+        lo = lat0
+        hi = lo + 1.0
+        while not unstable(hi):
+            lo = hi
+            hi += 1.0
+            if hi > MAX_RADIUS_TICKS:
+                return math.inf
+    else:
+        hi = lat0
+        lo = hi - 1.0
+        while lo >= 0 and unstable(lo):
+            hi = lo
+            lo -= 1.0
+        if lo < 0:
+            if unstable(0.0):
+                return -math.inf
+            lo = 0.0
+    while hi - lo > resolution_ticks:  # lo stable, hi unstable
+        mid = 0.5 * (lo + hi)
+        if unstable(mid):
+            hi = mid
+        else:
+            lo = mid
+    return hi - lat0

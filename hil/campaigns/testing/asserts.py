@@ -15,6 +15,9 @@ shading.
 ``stable``              the run did not diverge and the spectral radius of the sampled loop at the case's
                         latency is below ``max_radius`` (default 1). Margin: ``max_radius`` - radius (at most 0
                         if it diverged).
+``delay_margin``        the latency that may be added to the case's before the sampled loop is first unstable
+                        (spectral radius >= 1), in ms, at least ``min_ms`` (default 0). Margin, ms: the delay
+                        margin - ``min_ms`` (a loop unstable already has a negative delay margin).
 ``response``            whenever ``when`` becomes true, ``then`` is true within ``within_ms``; at least one
                         trigger unless ``require_trigger = false``. Margin, s: the worst ``within`` - reaction.
 ``never``               ``condition`` is never true over the window. Margin: for a comparison, the smallest
@@ -44,20 +47,22 @@ import numpy as np
 from hil.campaigns.testing import signals as S
 from hil.errors import HilError
 
-KINDS = ("settle", "bound", "rmse", "stable", "response", "never", "frame_cycle", "baseline")
+KINDS = ("settle", "bound", "rmse", "stable", "delay_margin", "response", "never", "frame_cycle", "baseline")
 COMMON = ("kind", "name", "from_s", "to_s")
 KEYS = {
     "settle": ("signal", "band", "within_s", "hold_s", "target"),
     "bound": ("signal", "min", "max", "limit"),
     "rmse": ("signal", "max", "target"),
     "stable": ("max_radius",),
+    "delay_margin": ("min_ms",),
     "response": ("when", "then", "within_ms", "within_s", "require_trigger"),
     "never": ("condition",),
     "frame_cycle": ("frame", "period_ms", "tolerance_ms"),
     "baseline": ("file", "signals", "signal", "abs_tol", "rel_tol", "lag_s"),
 }
 REQUIRED = {"settle": ("signal", "band", "within_s"), "bound": ("signal",), "rmse": ("signal", "max"),
-            "stable": (), "response": ("when", "then"), "never": ("condition",), "frame_cycle": ("frame",),
+            "stable": (), "delay_margin": (), "response": ("when", "then"), "never": ("condition",),
+            "frame_cycle": ("frame",),
             "baseline": ("file",)}
 OPS = {"<": operator.lt, "<=": operator.le, ">": operator.gt, ">=": operator.ge, "==": operator.eq,
        "!=": operator.ne}
@@ -140,7 +145,7 @@ class Assertion:
         k, p = self.kind, self.params
         if k in ("settle", "response"):
             return "s"
-        if k == "frame_cycle":
+        if k in ("frame_cycle", "delay_margin"):
             return "ms"
         if k == "stable":
             return ""
@@ -209,6 +214,8 @@ def parse(table, where: str, base_dir: pathlib.Path) -> Assertion:
         p["max"], p["target"] = number("max", 0.0), number("target", default=0.0)
     elif kind == "stable":
         p["max_radius"] = number("max_radius", positive=True, default=1.0)
+    elif kind == "delay_margin":
+        p["min_ms"] = number("min_ms", default=0.0)
     elif kind == "response":
         p["when"], p["then"] = Condition.parse(table["when"], "when", where), Condition.parse(table["then"], "then", where)
         for key in ("when", "then"):
@@ -291,6 +298,8 @@ def _label(kind: str, p: dict) -> str:
         return f"rmse {p['signal']} <= {p['max']:g}"
     if kind == "stable":
         return "stable"
+    if kind == "delay_margin":
+        return f"delay margin >= {p['min_ms']:g} ms"
     if kind == "response":
         return f"whenever {p['when'].text}, {p['then'].text} within {p['within_s'] * 1e3:g} ms"
     if kind == "never":
@@ -437,6 +446,19 @@ def _stable(a, p, series):
                    (diverged, diverged) if diverged is not None else None,
                    {"spectral_radius": rho if rho is not None else math.nan,
                     "diverged_at_s": diverged if diverged is not None else math.nan})
+
+
+def _delay_margin(a, p, series):
+    dm = getattr(series, "delay_margin_ms", None)
+    if dm is None or math.isnan(dm):
+        return Outcome(a.label, a.kind, False, None, "ms", "delay margin not computed (the loop's latency is beyond "
+                       "the linear model's reach)", None, {"delay_margin_ms": math.nan})
+    margin = dm - p["min_ms"]
+    where = (f"first unstable at {series.delay_margin_from_ms + dm:.4g} ms of latency" if math.isfinite(dm)
+             else "stable at every latency tried" if dm > 0 else "unstable at every latency down to 0")
+    return Outcome(a.label, a.kind, margin >= 0, margin, "ms",
+                   f"delay margin {dm:.4g} ms: {where} (the case's {series.delay_margin_from_ms:.4g} ms + the margin)",
+                   None, {"delay_margin_ms": dm, "latency_ms": series.delay_margin_from_ms})
 
 
 def _response(a, p, series):

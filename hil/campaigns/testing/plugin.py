@@ -14,6 +14,17 @@
         run = hil_lockstep(scenario="fixed-point", horizon_s=5, latency_ms=2)
         run.settle("link1_error_rad", band=0.02, within_s=3, hold_s=1)
         assert run.margin("bound", signal="current1_a", limit=1500) > 100
+
+* Requirements: ``@pytest.mark.requirement("REQ-31", ...)`` on a test names what
+  it checks, as ``requirements = [...]`` does on a case; ``--hil-requirements
+  FILE`` (TOML, CSV or ReqIF) is the list to trace against (an ID no file
+  holds is a usage error naming the test). The trace matrix (requirement ->
+  tests -> verdict and least margin) goes to ``--hil-out``: trace.json,
+  trace.csv, trace.reqif, with the JUnit properties ``requirement``.
+* ``--hil-coverage``: the firmware C's lines and branches the hil cases and
+  the ``hil_lockstep`` runs reached (gcc's coverage, summed by gcovr; under
+  xdist each worker dumps its own counts): ``--hil-out``/coverage.xml and
+  coverage/index.html, and each requirement's coverage in trace.json.
 """
 
 from __future__ import annotations
@@ -33,6 +44,166 @@ def pytest_addoption(parser):
                 help="folder of the case folders (default runs/pytest-hil)")
     g.addoption("--hil-no-plots", action="store_true", help="no PNG per assertion")
     g.addoption("--hil-rig-args", default="", metavar="ARGS", help="more hil run options for rig cases")
+    g.addoption("--hil-requirements", default=None, metavar="FILE",
+                help="requirements file (TOML, CSV, ReqIF) to trace the tests against: the matrix in --hil-out")
+    g.addoption("--hil-coverage", action="store_true",
+                help="firmware coverage of the hil cases and hil_lockstep runs (gcc --coverage, gcovr): "
+                     "coverage.xml and coverage/index.html in --hil-out")
+
+
+_config = None  # the session's config (pytest_runtest_logreport is given only the report)
+
+
+def pytest_configure(config):
+    global _config
+    _config = config
+    config.addinivalue_line("markers", "requirement(*ids): the requirement IDs a test checks (the hil trace matrix)")
+    config._hil_trace = {}  # nodeid -> {requirements, verdict, least_margin, coverage}
+    if config.getoption("--hil-coverage", False):
+        from hil.campaigns.testing import coverage
+
+        out = pathlib.Path(config.getoption("--hil-out"))
+        try:
+            if not hasattr(config, "workerinput"):  # the xdist controller (or the only process) builds it once
+                coverage.build()
+                import shutil
+
+                shutil.rmtree(out / "coverage", ignore_errors=True)
+            coverage.activate(out / "coverage" / "counts")
+        except coverage.CoverageError as e:
+            raise pytest.UsageError(str(e)) from None
+
+
+def _requirements_file(config):
+    path = config.getoption("--hil-requirements")
+    if not path:
+        return None
+    from hil.campaigns.testing import trace as R
+
+    if not hasattr(config, "_hil_requirements"):
+        try:
+            config._hil_requirements = R.load(path)
+        except R.RequirementsError as e:
+            raise pytest.UsageError(f"--hil-requirements: {e}") from None
+    return config._hil_requirements
+
+
+def pytest_collection_modifyitems(config, items):
+    reqs = _requirements_file(config)
+    known = {q.id for q in reqs} if reqs is not None else None
+    for item in items:
+        ids = [i for m in item.iter_markers("requirement") for i in m.args]
+        bad = [i for i in ids if not isinstance(i, str) or not i]
+        if bad:
+            raise pytest.UsageError(f"{item.nodeid}: @pytest.mark.requirement takes requirement IDs as text, got "
+                                    f"{bad[0]!r}")
+        if not isinstance(item, HilCaseItem):
+            item.user_properties.extend(("requirement", i) for i in ids)
+        named = [v for k, v in item.user_properties if k == "requirement"]
+        lost = [i for i in named if known is not None and i not in known]
+        if lost:
+            raise pytest.UsageError(f"{item.nodeid}: requirement {', '.join(map(repr, lost))} is not in "
+                                    f"--hil-requirements {config.getoption('--hil-requirements')}")
+
+
+def pytest_runtest_logreport(report):
+    """The trace: each test's verdict (from its call, or its setup where that failed or skipped)."""
+    config = _config
+    if config is None or not hasattr(config, "_hil_trace"):
+        return
+    reqs = [v for k, v in report.user_properties if k == "requirement"]
+    cov = next((v for k, v in report.user_properties if k == "hil_coverage"), None)
+    entry = config._hil_trace.get(report.nodeid)
+    if report.when == "setup" and (report.failed or report.skipped):
+        verdict = "error" if report.failed else "skipped"
+    elif report.when == "call":
+        verdict = "passed" if report.passed else "skipped" if report.skipped else "failed"
+    elif report.when == "teardown" and report.failed and entry is not None:
+        verdict = "error"
+    else:
+        return
+    margins = []
+    for k, v in report.user_properties:
+        if str(k).startswith("margin[") and isinstance(v, str):
+            num, _, unit = v.partition(" ")
+            try:
+                margins.append({"assertion": k.split("] ", 1)[-1], "margin": float(num), "unit": unit})
+            except ValueError:
+                continue
+    least = min(margins, key=lambda m: m["margin"]) if margins else None
+    config._hil_trace[report.nodeid] = {"requirements": reqs, "verdict": verdict, "least_margin": least,
+                                        "coverage": cov or (entry or {}).get("coverage")}
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_sessionfinish(session, exitstatus):
+    """The trace matrix and the coverage report, in the controller (xdist) or the only process."""
+    config = session.config
+    if hasattr(config, "workerinput"):
+        return
+    entries = dict(sorted(config._hil_trace.items()))  # xdist reports in completion order
+    reqs = _requirements_file(config)
+    coverage_on = config.getoption("--hil-coverage")
+    if not coverage_on and reqs is None and not any(e["requirements"] for e in entries.values()):
+        return
+    from hil.campaigns.testing import trace as R
+
+    out = pathlib.Path(config.getoption("--hil-out"))
+    out.mkdir(parents=True, exist_ok=True)
+    results = [{"id": nid, "requirements": e["requirements"], "skipped": e["verdict"] == "skipped",
+                "error": e["verdict"] == "error", "passed": e["verdict"] == "passed",
+                "assertions": [{"label": e["least_margin"]["assertion"], "margin": e["least_margin"]["margin"],
+                                "unit": e["least_margin"]["unit"]}] if e["least_margin"] else []}
+               for nid, e in entries.items()]
+    rows = R.matrix(reqs, results)
+    cov = None
+    if coverage_on:
+        from hil.campaigns.testing import coverage
+
+        measured = {nid for nid, e in entries.items() if e.get("coverage")}
+        by_req = {q["id"]: sum(1 for c in q["cases"] if c["case"] in measured) for q in rows}
+        try:
+            cov = coverage.report(out, out / "coverage" / "counts", "pytest", by_req)
+            cov["cases_measured"] = len(measured)
+        except coverage.CoverageError as e:
+            config._hil_coverage_error = str(e)
+    R.write(out, rows, config.getoption("--hil-requirements"),
+            {k: v and {x: v[x] for x in ("line_percent", "branch_percent", "lines_covered", "lines",
+                                        "branches_covered", "branches", "cases_measured")}
+             for k, v in cov["requirements"].items()} if cov else None)
+    config._hil_summary = (rows, cov, out)
+    if cov:
+        from _pytest.junitxml import xml_key
+
+        xml = config.stash.get(xml_key, None)
+        if xml is not None:
+            for key in ("line_percent", "branch_percent", "cases_measured"):
+                xml.add_global_property(f"coverage.{key}", "" if cov.get(key) is None else str(cov[key]))
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config):
+    summary = getattr(config, "_hil_summary", None)
+    if getattr(config, "_hil_coverage_error", None):
+        terminalreporter.write_line(f"hil coverage: {config._hil_coverage_error}", red=True)
+    if summary is None:
+        return
+    from hil.campaigns.testing import trace as R
+
+    rows, cov, out = summary
+    t = R.totals(rows)
+    terminalreporter.write_sep("-", "hil requirements")
+    terminalreporter.write_line(f"{t['passed']} passed, {t['failed']} failed, {t['skipped']} only skipped, "
+                                f"{t['not covered']} not covered of {t['requirements']}: {out / 'trace.csv'}")
+    for r in rows:
+        if r["status"] in ("failed", "not covered"):
+            terminalreporter.write_line(f"  {r['status'].upper()}: {r['id']} {r['title']}".rstrip())
+    if cov:
+        def pct(v):
+            return "-" if v is None else f"{v:.1f} %"
+
+        terminalreporter.write_line(f"firmware coverage ({cov['cases_measured']} runs): lines "
+                                    f"{pct(cov['line_percent'])}, branches {pct(cov['branch_percent'])}: "
+                                    f"{out / 'coverage.xml'}")
 
 
 def pytest_collect_file(parent, file_path):
@@ -86,6 +257,8 @@ class HilCaseItem(pytest.Item):
             _, result = runner.run_indexed((0, self.case, folder, plots))
         self.user_properties.append(("target", self.target))
         self.user_properties.append(("folder", str(folder)))
+        if (result.get("run") or {}).get("coverage"):
+            self.user_properties.append(("hil_coverage", result["run"]["coverage"]))
         for i, a in enumerate(result.get("assertions", []), 1):
             self.user_properties.append((f"margin[{i}] {a['label']}", f"{a.get('margin')} {a.get('unit', '')}".strip()))
         _attach_html_extras(self, result)
@@ -148,6 +321,7 @@ class HilRun:
 
     def __init__(self, case, spec, series, folder: pathlib.Path | None = None):
         self.case, self.spec, self.series, self.folder = case, spec, series, folder
+        self.coverage = None  # with --hil-coverage: the folder of this run's counts
 
     def __getitem__(self, name: str):
         return self.series[name]
@@ -196,16 +370,23 @@ class HilRun:
         return self._assert("baseline", file=str(file), **p)
 
 
-def _lockstep_run(settings: dict, framed: bool, folder: pathlib.Path | None, base_dir: pathlib.Path):
-    from hil.campaigns.testing import runner
+def _lockstep_run(settings: dict, framed: bool, folder: pathlib.Path | None, base_dir: pathlib.Path,
+                  requirements: list[str] | None = None):
+    from hil.campaigns.testing import coverage, runner
     from hil.campaigns.testing import suite as T
 
     case = T.make_case(settings, base_dir=base_dir)
+    measured = requirements is not None and coverage.active() and case.sweep.backend == "c"
+    if measured:
+        coverage.begin_case()
     spec, series, info = runner.run_lockstep(case, trace=framed, radius=True)
+    run = HilRun(case, spec, series, folder)
+    if measured:
+        run.coverage = coverage.end_case(requirements)
     if folder is not None:
         folder.mkdir(parents=True, exist_ok=True)
         series.write_csv(folder / "series.csv")
-    return HilRun(case, spec, series, folder)
+    return run
 
 
 @pytest.fixture
@@ -216,12 +397,21 @@ def hil_lockstep(request, tmp_path):
     fault_active, cmd_age_ticks). Paths (gains, scenario files) are relative
     to the test file's folder. Returns a :class:`HilRun`; its series.csv is
     kept in the test's tmp_path."""
+    from hil.campaigns.testing import coverage
+
     n = [0]
+    reqs = None
+    if coverage.active():  # the counts of the test's runs, added to those of the tests with its requirements
+        reqs = [i for m in request.node.iter_markers("requirement") for i in m.args]
 
     def run(framed: bool | None = None, **settings):
         n[0] += 1
         framed = bool(settings.get("faults")) if framed is None else framed
-        return _lockstep_run(settings, framed, tmp_path / f"run{n[0]}", request.path.parent)
+        r = _lockstep_run(settings, framed, tmp_path / f"run{n[0]}", request.path.parent, reqs)
+        props = request.node.user_properties
+        if r.coverage is not None and not any(k == "hil_coverage" for k, _ in props):
+            props.append(("hil_coverage", str(r.coverage)))
+        return r
 
     return run
 

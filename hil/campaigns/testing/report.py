@@ -64,7 +64,21 @@ def plot_assertion(a, outcome, series, path: pathlib.Path) -> None:
     ax = fig.add_subplot(1, 1, 1)
     p = a.params
     t = series.t_s
-    if a.kind == "frame_cycle":
+    if a.kind == "delay_margin":
+        probes = getattr(series, "delay_margin_probes", None) or []
+        if probes:
+            lat, rho = zip(*probes)
+            ax.plot(lat, rho, "o-", ms=2, lw=0.8, label="spectral radius")
+        ax.axhline(1.0, color="k", ls="--", lw=0.8)
+        base = getattr(series, "delay_margin_from_ms", None)
+        if base is not None:
+            ax.axvline(base, color="grey", ls=":", lw=0.8, label="the case's latency")
+            dm = getattr(series, "delay_margin_ms", math.nan)
+            if math.isfinite(dm):
+                ax.axvline(base + dm, color="red", lw=0.8, label="first unstable")
+        ax.set_ylabel("spectral radius")
+        ax.set_xlabel("latency, ms")
+    elif a.kind == "frame_cycle":
         ends = np.array([ts for ts, fid in (series.frames or []) if fid == p["frame_id"]], dtype=float)
         if len(ends) > 1:
             td, iv = _decimate(ends[1:], np.diff(ends) * 1e3)
@@ -108,7 +122,8 @@ def plot_assertion(a, outcome, series, path: pathlib.Path) -> None:
         ax.axvspan(lo, hi, color="red", alpha=0.25, lw=0)
     margin = "-" if outcome.margin is None else f"{outcome.margin:.4g} {outcome.unit}".strip()
     ax.set_title(f"{'PASS' if outcome.passed else 'FAIL'}  {a.label}  (margin {margin})", fontsize=9)
-    ax.set_xlabel("s")
+    if a.kind != "delay_margin":
+        ax.set_xlabel("s")
     ax.grid(True, lw=0.3)
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=7, loc="best")
@@ -123,7 +138,8 @@ def _fmt_margin(m) -> str:
     return str(m)
 
 
-def junit(suite_name: str, results: list[dict], path: pathlib.Path, target: str, duration_s: float) -> None:
+def junit(suite_name: str, results: list[dict], path: pathlib.Path, target: str, duration_s: float,
+          coverage: dict | None = None) -> None:
     """JUnit XML: one testsuite, one testcase a case (classname SUITE.BASE_ID,
     name the case id), requirement IDs and every margin as properties, a
     failure per failed assertion in the message, an error where a case did
@@ -141,6 +157,11 @@ def junit(suite_name: str, results: list[dict], path: pathlib.Path, target: str,
                        timestamp=datetime.datetime.now().isoformat(timespec="seconds"), hostname=socket.gethostname())
     props = ET.SubElement(ts, "properties")
     ET.SubElement(props, "property", name="target", value=target)
+    if coverage:
+        for key in ("line_percent", "branch_percent", "lines", "lines_covered", "branches", "branches_covered",
+                    "cases_measured"):
+            v = coverage.get(key)
+            ET.SubElement(props, "property", name=f"coverage.{key}", value="" if v is None else str(v))
     for r in results:
         tc = ET.SubElement(ts, "testcase", classname=f"{suite_name}.{r['base_id']}", name=r["id"],
                            time=f"{r.get('wall_s', 0.0):.3f}")
@@ -185,7 +206,8 @@ summary{cursor:pointer}.num{text-align:right;font-variant-numeric:tabular-nums}"
 
 
 def html_report(suite_name: str, title: str, results: list[dict], path: pathlib.Path, target: str,
-                duration_s: float, shrunk: list[dict] | None = None) -> None:
+                duration_s: float, shrunk: list[dict] | None = None, trace: list[dict] | None = None,
+                changed: list[dict] | None = None, coverage: dict | None = None) -> None:
     """One HTML file, every plot inlined as data (no external link, no script)."""
     from bus.files import atomic_write
 
@@ -244,15 +266,58 @@ def html_report(suite_name: str, title: str, results: list[dict], path: pathlib.
                   "</tr>" + "".join(f"<tr><td>{esc(d['case'])}</td><td>{esc(d['assertion'])}</td><td class=num>"
                                     f"{d['before']:.4g}</td><td class=num>{d['now']:.4g}</td></tr>" for d in shrunk)
                   + "</table>")
+    trace_html = _trace_html(trace, changed, coverage, esc)
     doc = (f"<!DOCTYPE html><html lang=en><head><meta charset=utf-8><title>{esc(suite_name)}: hil test</title>"
            f"<style>{_CSS}</style></head><body><h1>{esc(suite_name)}</h1>"
            f"{f'<p>{esc(title)}</p>' if title else ''}"
            f"<p>{passed} passed, {failed} failed, {skipped} skipped of {n} cases; target {esc(target)}; "
            f"{duration_s:.1f} s; {esc(datetime.datetime.now().isoformat(timespec='seconds'))}</p>"
            f"<table><tr><th></th><th>case</th><th>requirements</th><th>least margin</th><th>of</th></tr>"
-           f"{''.join(rows)}</table>{shrink}<h2>Cases</h2>{''.join(details)}</body></html>\n")
+           f"{''.join(rows)}</table>{shrink}{trace_html}<h2>Cases</h2>{''.join(details)}</body></html>\n")
     with atomic_write(path) as fh:
         fh.write(doc)
+
+
+def _pct(v) -> str:
+    return "-" if v is None else f"{v:.1f} %"
+
+
+def _trace_html(trace, changed, coverage, esc) -> str:
+    """The trace matrix (requirement, status, its cases with verdict and least margin, its coverage), the
+    requirements whose status changed, and the firmware coverage per file."""
+    out = []
+    if trace:
+        cls = {"passed": "pass", "failed": "fail", "skipped": "skip", "not covered": "fail", "not selected": "skip"}
+        out.append("<h2 id=trace>Requirements</h2><table><tr><th>requirement</th><th>status</th><th>title</th>"
+                   "<th>cases (verdict, least margin)</th>" + ("<th>lines</th><th>branches</th>" if coverage else "")
+                   + "</tr>")
+        for r in trace:
+            cases = "<br>".join(
+                f"<a href='#{esc(c['case'])}'>{esc(c['case'])}</a> {esc(c['verdict'])}"
+                + (f" ({esc(format(c['least_margin']['margin'], '.4g'))} {esc(c['least_margin']['unit'])})"
+                   if c.get("least_margin") else "") for c in r["cases"]) or "-"
+            cov = ""
+            if coverage:
+                q = (coverage.get("requirements") or {}).get(r["id"]) or {}
+                cov = (f"<td class=num>{_pct(q.get('line_percent'))}</td>"
+                       f"<td class=num>{_pct(q.get('branch_percent'))}</td>")
+            out.append(f"<tr><td>{esc(r['id'])}</td><td class={cls[r['status']]}>{esc(r['status'])}</td>"
+                       f"<td>{esc(r['title'])}</td><td>{cases}</td>{cov}</tr>")
+        out.append("</table>")
+    if changed:
+        out.append("<h2>Requirements whose status changed</h2><table><tr><th>requirement</th><th>before</th>"
+                   "<th>now</th></tr>" + "".join(f"<tr><td>{esc(d['id'])}</td><td>{esc(d['before'])}</td>"
+                                                 f"<td>{esc(d['now'])}</td></tr>" for d in changed) + "</table>")
+    if coverage:
+        out.append(f"<h2 id=coverage>Firmware coverage</h2><p>{coverage['cases_measured']} cases on the C back-end "
+                   f"(gcc --coverage, summed by gcovr): lines {_pct(coverage['line_percent'])} "
+                   f"({coverage['lines_covered']}/{coverage['lines']}), branches {_pct(coverage['branch_percent'])} "
+                   f"({coverage['branches_covered']}/{coverage['branches']}); the annotated sources are in "
+                   f"coverage/index.html beside results.json.</p><table><tr><th>file</th><th>lines</th><th>branches"
+                   "</th></tr>" + "".join(f"<tr><td>{esc(n)}</td><td class=num>{_pct(f['line_percent'])}</td>"
+                                         f"<td class=num>{_pct(f['branch_percent'])}</td></tr>"
+                                         for n, f in coverage["files"].items()) + "</table>")
+    return "".join(out)
 
 
 def is_finite(v) -> bool:

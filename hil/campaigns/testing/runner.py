@@ -119,9 +119,23 @@ def run_lockstep(case, plant=None, trace: bool | None = None, radius: bool | Non
     if any(a.kind == "stable" for a in case.asserts) if radius is None else radius:
         rho = P.spectral_radius(spec.applied_gains, spec.config, _effective_latency(spec, lr))
     series = S.from_loop(lr, spec.config.period_s, trace, rho)
+    if any(a.kind == "delay_margin" for a in case.asserts):
+        add_delay_margin(series, spec, _effective_latency(spec, lr))
     info = {"engine": getattr(lr, "engine", "python"), "run_s": run_s, "ticks": len(series),
             "diverged_at_s": lr.diverged_at_s}
     return spec, series, info
+
+
+def add_delay_margin(series, spec, latency_ticks: float) -> None:
+    """The series' delay margin (ms) from the case's latency, and the radii probed on the way (for the plot)."""
+    from hil.engine import spec as P
+
+    probes: list = []
+    period_ms = spec.config.period_s * 1e3
+    dm = P.delay_margin_ticks(spec.applied_gains, spec.config, latency_ticks, probes=probes)
+    series.delay_margin_ms = dm * period_ms
+    series.delay_margin_from_ms = latency_ticks * period_ms
+    series.delay_margin_probes = sorted((lat * period_ms, rho) for lat, rho in probes)
 
 
 def evaluate(case, series) -> list[A.Outcome]:
@@ -174,10 +188,17 @@ def _json_default(v):
 
 def run_indexed(item):
     """(index, case, folder, plots) -> (index, result): what a worker runs."""
+    from hil.campaigns.testing import coverage
+
     index, case, folder, plots = item
     t0 = time.perf_counter()
+    measured = coverage.active() and case.sweep.backend == "c"
     try:
+        if measured:
+            coverage.begin_case()
         spec, series, info = run_lockstep(case)
+        if measured:
+            info["coverage"] = str(coverage.end_case(case.requirements))
         info["target"] = "lockstep"
         outcomes = evaluate(case, series)
         result = write_case(case, spec, series, outcomes, info, folder, plots)
@@ -315,6 +336,8 @@ def run_rig(case, folder: pathlib.Path, rig_args: list[str] | None = None, plots
         bad = np.flatnonzero(~np.all(np.isfinite(errs) & (errs < DIVERGED_RAD), axis=1))
         series.diverged_at_s = float(series.t_s[bad[0]]) if bad.size else (
             None if summary.get("completed") else float(series.t_s[-1]) if len(series) else 0.0)
+    if any(a.kind == "delay_margin" for a in case.asserts):
+        add_delay_margin(series, spec, spec.config.latency_ticks)
     info["ticks"] = len(series)
     outcomes = evaluate(case, series)
     result = write_case(case, spec, series, outcomes, info, folder, plots)

@@ -28,7 +28,7 @@ from hil.campaigns.testing import signals as S
 from hil.errors import HilError
 
 SUITE_KEYS = {"name", "title", "scenario", "gains", "horizon_s", "backend", "engine", "solver", "solver_substeps",
-              "solver_first_step_us", "faults", "seed", "targets"}
+              "solver_first_step_us", "faults", "seed", "targets", "requirements_file"}
 CASE_KEYS = {"id", "title", "requirements", "scenario", "gains", "horizon_s", "faults", "seed", "matrix", "assert",
              "targets", "skip"}
 TARGETS = ("lockstep", "rig")
@@ -83,6 +83,8 @@ class Suite:
     title: str
     path: pathlib.Path
     cases: list[Case]
+    requirements: list | None = None  # the requirements file's (hil.campaigns.testing.trace.Requirement), if named
+    requirements_path: pathlib.Path | None = None
 
     def select(self, expr: str | None) -> list[Case]:
         return [c for c in self.cases if matches(expr, c)]
@@ -176,6 +178,21 @@ def loads(text: str, path: pathlib.Path) -> Suite:
     title = top.get("title", "")
     if not isinstance(title, str):
         raise err(line_in(suite_line, "title"), "suite.title", f"expected text, got {title!r}")
+    requirements, req_path = None, None
+    if "requirements_file" in top:
+        from hil.campaigns.testing import trace as R
+
+        rf = top["requirements_file"]
+        if not isinstance(rf, str) or not rf:
+            raise err(line_in(suite_line, "requirements_file"), "suite.requirements_file",
+                      f"expected a file name, got {rf!r}")
+        req_path = pathlib.Path(rf) if pathlib.Path(rf).is_absolute() else base / rf
+        try:
+            requirements = R.load(req_path)
+        except R.RequirementsError as e:
+            raise SuiteError(f"{path}:{line_in(suite_line, 'requirements_file')}: key 'suite.requirements_file': "
+                             f"{e}") from None
+    known = {r.id for r in requirements} if requirements is not None else None
     cases_raw = data.get("case", [])
     if not isinstance(cases_raw, list) or not cases_raw:
         raise err(None, "case", "no cases: a suite has at least one [[case]]")
@@ -198,11 +215,16 @@ def loads(text: str, path: pathlib.Path) -> Suite:
         if cid in seen:
             raise err(line_in(start, "id"), "case.id", f"{cid!r} appears twice")
         seen.add(cid)
-        merged = {**{k: v for k, v in top.items() if k not in ("name", "title")},
+        merged = {**{k: v for k, v in top.items() if k not in ("name", "title", "requirements_file")},
                   **{k: v for k, v in raw.items() if k not in ("id", "title", "matrix", "assert")}}
         reqs = raw.get("requirements", [])
         if not isinstance(reqs, list) or not all(isinstance(r, str) and r for r in reqs):
             raise err(line_in(start, "requirements"), "case.requirements", "expected a list of requirement IDs")
+        unknown = [r for r in reqs if known is not None and r not in known]
+        if unknown:
+            raise err(line_in(start, "requirements"), "case.requirements",
+                      f"case {cid}: {', '.join(map(repr, unknown))} {'is' if len(unknown) == 1 else 'are'} not in "
+                      f"the requirements file {req_path}")
         ctitle = raw.get("title", "")
         if not isinstance(ctitle, str):
             raise err(line_in(start, "title"), "case.title", f"expected text, got {ctitle!r}")
@@ -248,7 +270,7 @@ def loads(text: str, path: pathlib.Path) -> Suite:
                 case.targets = tuple(t for t in TARGETS if _fits(case, spec, t)) or case.targets
             _check_signals(case, spec, err, start, line_in)
             cases.append(case)
-    return Suite(name, title, path, cases)
+    return Suite(name, title, path, cases, requirements, req_path)
 
 
 def _line_after(lines: list[str], start: int, key: str) -> int | None:

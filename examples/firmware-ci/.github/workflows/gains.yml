@@ -2,7 +2,7 @@
 name: gains
 on:
   push:
-    paths: ["gains.bin", "gains.hil.toml", "test_gains.py"]
+    paths: ["gains.bin", "gains.hil.toml", "requirements.toml", "test_gains.py"]
 jobs:
   hil:
     runs-on: ubuntu-22.04
@@ -15,8 +15,9 @@ jobs:
       - run: make -C flexarm-hil setup fmu firmware engine   # .venv, the FMUs, the C reference and node, the engine
       - run: echo "$PWD/flexarm-hil/.venv/bin" >> "$GITHUB_PATH"
       - run: hil validate-gains gains.bin --json > validate.json
-      - run: hil test gains.hil.toml --junit junit.xml --html report.html --out runs/gate
-      - run: python -m pytest test_gains.py --junitxml=pytest-junit.xml
+      # the verdicts, the requirements' trace (runs/gate/trace.csv) and the firmware's coverage (Cobertura)
+      - run: hil test gains.hil.toml --coverage --junit junit.xml --html report.html --out runs/gate
+      - run: python -m pytest test_gains.py --junitxml=pytest-junit.xml --hil-requirements requirements.toml
       - if: always()
         uses: actions/upload-artifact@v4
         with:
