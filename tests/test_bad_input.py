@@ -389,3 +389,46 @@ def test_hostile_sweep_and_design_inputs_are_named(tmp_path, kind):
         argv, name = ["sweep", "--resume", str(out), "--quiet"], "results.csv"
     r = subprocess.run([*HIL, *argv], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and name in r.stderr and "Traceback" not in r.stderr, (r.returncode, r.stderr[-800:])
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_xcp_view_and_capture_stopped_by_a_signal(tmp_path, sig, code):
+    """docs/reference/exit-codes.md: hil xcp waiting for a slave (--wait) and hil view serving a live bus end at
+    SIGINT or SIGTERM with 128 + N and the one-line message; hil capture, whose end that signal is, exits 0
+    with every file it writes complete (the BLF read back by python-can, the MF4 by asammdf). Each in a
+    network namespace of its own (its bus cannot leave the machine)."""
+    import shlex
+
+    from conftest import netns_argv
+
+    def start(argv):
+        return subprocess.Popen([*netns_argv(), "sh", "-c", "ip link set lo up && exec " + shlex.join([*HIL, *argv])],
+                                cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    ran = 0
+    for argv, first_line in ((["xcp", "info", "--wait", "120"], None), (["view", "--http-port", "0"], "hil view: http"),
+                             (["capture", "--out", "cap", "--ready"], "READY")):
+        p = start(argv)
+        if first_line:
+            line = p.stdout.readline()  # it is serving, or on the bus
+            assert line.startswith(first_line), (argv, line, p.stderr.read()[-800:] if p.poll() is not None else "")
+        else:
+            _wait_for_handlers(p.pid)
+        p.send_signal(sig)
+        out, err = p.communicate(timeout=60)
+        assert "Traceback" not in err, (argv, err)
+        if argv[0] == "capture":
+            assert p.returncode == 0, (p.returncode, err)
+            import can
+
+            with can.BLFReader(str(tmp_path / "cap" / "capture.blf")) as r:
+                assert list(r) == []  # a whole file with no frame: nobody was on the bus
+            from asammdf import MDF
+
+            with MDF(str(tmp_path / "cap" / "capture.mf4")) as m:
+                assert m.version.startswith("4")
+        else:
+            assert p.returncode == code and f"interrupted ({signal.Signals(sig).name})" in err, (argv, p.returncode,
+                                                                                               err[-800:])
+        ran += 1
+    assert ran == 3

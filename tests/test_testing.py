@@ -657,3 +657,66 @@ kind = "stable"
         assert (pathlib.Path(r["folder"]) / "result.json").exists(), r["id"]
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["completed"] is False
+
+
+def test_compare_lists_new_failures_first():
+    """--compare's order: a margin that now fails comes before one that shrank further but still passes (sorted
+    by the change alone, the passing one would lead); a margin that grew is not listed."""
+    from hil.campaigns.testing import runner
+
+    def res(cid, label, margin, passed):
+        return {"id": cid, "assertions": [{"label": label, "margin": margin, "passed": passed, "unit": "s"}]}
+
+    before = [res("A", "x", 1.0, True), res("B", "y", 0.5, True), res("C", "z", 2.0, True)]
+    now = [res("A", "x", 0.1, True), res("B", "y", -0.01, False), res("C", "z", 3.0, True)]
+    out = runner.compare(now, before)
+    assert [d["case"] for d in out] == ["B", "A"]
+    assert out[0]["passed_before"] and not out[0]["passed"] and out[1]["change"] == pytest.approx(-0.9)
+    assert out[1]["change"] < out[0]["change"]  # the order is not the change's
+
+
+def test_the_suite_seed_reaches_a_probabilistic_fault():
+    """[suite] seed is the seed of a case's random faults: a 5 % drop of FA_ENC_LINK acts at exactly the ticks
+    where Python's own random.Random(seed) draws below 0.05, one draw a frame; a case's seed overrides it."""
+    import random
+
+    text = ('[suite]\nseed = 11\nscenario = "fixed-point"\nhorizon_s = 2\nlatency_ms = 2\n'
+            '[[case]]\nid = "S11"\nfaults = ["drop:id=FA_ENC_LINK,p=0.05"]\n'
+            '[[case.assert]]\nkind = "never"\ncondition = "fault_count > 1e9"\n'
+            '[[case]]\nid = "S12"\nseed = 12\nfaults = ["drop:id=FA_ENC_LINK,p=0.05"]\n'
+            '[[case.assert]]\nkind = "never"\ncondition = "fault_count > 1e9"\n')
+    from hil.campaigns.testing import runner
+
+    suite = T.loads(text, ROOT / "seed.hil.toml")
+    got = {}
+    for case in suite.cases:
+        _, s, _ = runner.run_lockstep(case)
+        got[case.id] = list(np.flatnonzero(np.asarray(s["fault_active"]) > 0))
+        rng = random.Random(case.spec().plan.seed)
+        assert got[case.id] == [i for i in range(len(s)) if rng.random() < 0.05], case.id
+    assert suite.cases[0].spec().plan.seed == 11 and suite.cases[1].spec().plan.seed == 12
+    assert 40 < len(got["S11"]) < 160 and got["S11"] != got["S12"]
+
+
+def test_hil_rig_refuses_a_case_that_changes_a_controller_setting(tmp_path):
+    """The module's controller is started once: a case that changes one of its settings is refused before
+    anything runs; a case that changes only the run's own settings gets past that check (to the controller's
+    liveness check, here a controller that has exited)."""
+    from hil.campaigns.testing import plugin
+
+    class Exited:
+        returncode = 1
+
+        def poll(self):
+            return 1
+
+    rig = plugin.HilRig.__new__(plugin.HilRig)
+    rig.folder, rig.rig_args, rig.base_dir, rig.n = tmp_path, [], tmp_path, 0
+    rig.settings = {"latency_ms": 2, "format": "q31"}
+    rig.proc = Exited()
+    for key, value in (("latency_ms", 5), ("format", "q15"), ("gains", "other.bin"), ("backend", "python")):
+        with pytest.raises(ValueError, match=f"hil_rig: {key} configure"):
+            rig.run([{"kind": "stable"}], **{key: value})
+    with pytest.raises(RuntimeError, match="the controller exited"):
+        rig.run([{"kind": "stable"}], horizon_s=2, faults=["burst:id=FA_ENC_LINK,n=3,at_s=1"], latency_ms=2)
+    assert rig.n == 0
