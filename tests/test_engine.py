@@ -337,3 +337,44 @@ def test_a_node_that_fails_behind_the_bus_fails_the_native_run_alike():
                 run(plant, sc, Failing(), cfg, n_steps=500, bitrate=1_000_000)
             messages.append(str(info.value))
     assert messages == ["the node failed at frame 300"] * 2
+
+
+@pytest.mark.parametrize("fmi", [3, 2])
+def test_the_float_reference_in_the_engine_equals_the_python_loop_bit_for_bit(fmi):
+    """hil.engine.scenario.run_closed_loop's float law on the true state, in the engine: every scenario of the
+    paper (the vibration one with its measurement offsets and base excitation), the LQR-KI, the plain LQR and
+    the rigid variant give the Python loop's states, currents and energy outputs bit for bit. The negative
+    control: summed in plain order, K_I z is not numpy's for many z; in the engine's fused order it always is."""
+    from plant_fmu.reference import Params
+
+    ran = 0
+    with PlantFMU(fmi_version=fmi) as plant:
+        for name in ("fixed-point", "vibration", "energy"):
+            sc = dataclasses.replace(S.load(name), horizon_s=3.0)
+            base = Params(g=sc.g_mps2)
+            jobs = [(c, "flexible", base) for c in sc.controllers]
+            if sc.rigid_stiffness_factor:
+                f = sc.rigid_stiffness_factor
+                jobs.append(("lqr_ki", "rigid", base.replace(kb=base.kb * f, bs=base.bs * f)))
+            for controller, variant, params in jobs:
+                a = S.run_closed_loop(plant, sc, controller, params, variant, engine="python")
+                b = S.run_closed_loop(plant, sc, controller, params, variant, engine="native")
+                assert (a.label, a.controller, a.variant) == (b.label, b.controller, b.variant)
+                assert np.array_equal(a.x, b.x) and np.array_equal(a.u_a, b.u_a), (name, controller, variant)
+                assert np.array_equal(a.t_s, b.t_s) and a.energy == b.energy
+                ran += 1
+    assert ran >= 6
+    # the negative control: numpy's grouping matters (the plain sum of K_I z differs from numpy's for about a
+    # quarter of random z), so the bit-for-bit check above can fail; the fused form the engine uses (exact
+    # rational arithmetic for the fused multiply-add) is numpy's every time
+    from fractions import Fraction
+
+    g = S.gains_for(S.load("fixed-point"), "lqr_ki", Params(g=9.8))
+    rng = np.random.default_rng(0)
+    plain_differs = 0
+    for z in rng.normal(size=(200, 2)) * 0.03:
+        ref = g.k_i @ z
+        for j in range(2):
+            plain_differs += (g.k_i[j, 0] * z[0] + g.k_i[j, 1] * z[1]) != ref[j]
+            assert float(Fraction(g.k_i[j, 0]) * Fraction(z[0]) + Fraction(g.k_i[j, 1] * z[1])) == ref[j]
+    assert plain_differs > 20

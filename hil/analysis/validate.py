@@ -285,7 +285,8 @@ def run_scenarios(applied: G.GainTable, design_k: np.ndarray, config: FirmwareCo
             sc = S.load(name)
             params = Params(g=sc.g_mps2)
             cb = (lambda f, n=name: progress(f"{n} float reference", f)) if progress else None
-            ref = S.run_closed_loop(plant, sc, "lqr_ki", params, gains=design, progress=cb, solver=solver)
+            ref = S.run_closed_loop(plant, sc, "lqr_ki", params, gains=design, progress=cb, solver=solver,
+                                    engine=engine)
             cb = (lambda f, n=name: progress(f"{n} firmware {config.fmt}", f)) if progress else None
             lr, fw = run_spec(RunSpec(sc, applied, config, backend=backend, engine=engine,
                                       solver_substeps=solver.substeps, solver_first_step_s=solver.first_step_s),

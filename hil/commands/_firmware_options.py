@@ -98,8 +98,9 @@ def add_engine(p: argparse.ArgumentParser) -> None:
     """--engine, --solver and the solver's parameters: how a lock-step point is computed."""
     e = p.add_argument_group("lock-step engine and plant solver (docs/explanation/solver.md, docs/PERFORMANCE.md)")
     e.add_argument("--engine", choices=("native", "python"), default="native",
-                   help="native: the compiled loop, hil/engine/c/fa_engine.c, the same numbers bit for bit; "
-                        "python: the reference loop. Runs with faults always take the Python loop")
+                   help="native: the compiled loop, hil/engine/c/fa_engine.c, for the firmware and the float "
+                        "reference alike, the same numbers bit for bit; python: the reference loop. Runs with "
+                        "faults always take the Python loop")
     e.add_argument("--solver", choices=("fast", "accurate"), default="fast",
                    help="plant solver: fast: 2 Rodas4 steps a tick from 10 us, within 5e-8 rad of Radau "
                         "over 10 s with the float law (the FMU's contract is 1e-6); accurate: adaptive Rodas4, "

@@ -216,7 +216,8 @@ def _run_scenario(args, table, config) -> int:
     spec = RunSpec(sc, table, config, args.backend, args.bitrate, fmi_version=args.fmi, faults=plan,
                    engine=args.engine, solver_substeps=solver.substeps, solver_first_step_s=solver.first_step_s)
     with PlantFMU(fmi_version=args.fmi) as plant:
-        ref = S.run_closed_loop(plant, sc, "lqr_ki", params, gains=design_mod.paper_design(params), solver=solver)
+        ref = S.run_closed_loop(plant, sc, "lqr_ki", params, gains=design_mod.paper_design(params), solver=solver,
+                                engine=args.engine)
         t0 = time.perf_counter()
         lr, fw = run_spec(spec, plant, params, progress=progress)
         wall_s = time.perf_counter() - t0

@@ -70,6 +70,7 @@ class Engine(ctypes.Structure):
         ("offset", ctypes.c_void_p), ("base", ctypes.c_void_p), ("x_d", _D8), ("diverged_rad", ctypes.c_double),
         ("tick", ctypes.c_void_p), ("tick_ctx", ctypes.c_void_p), ("abort_flag", ctypes.c_void_p),
         ("profile", ctypes.c_int32), ("bus", ctypes.c_void_p),
+        ("law", ctypes.c_void_p), ("law_integral", ctypes.c_int32), ("law_period_s", ctypes.c_double),
     ]
 
 
@@ -114,7 +115,7 @@ class EngineOut(ctypes.Structure):
         ("k", ctypes.c_int32), ("k_end", ctypes.c_int32), ("status", ctypes.c_int32),
         ("fmi_status", ctypes.c_int32), ("n_plant_steps", ctypes.c_int32), ("rate_buffer", _I32_4),
         ("fmu_calls", ctypes.c_uint64), ("ns_sense", ctypes.c_uint64), ("ns_tick", ctypes.c_uint64),
-        ("ns_plant", ctypes.c_uint64),
+        ("ns_plant", ctypes.c_uint64), ("law_z", ctypes.c_double * 2),
     ]
 
 
@@ -223,6 +224,86 @@ def _bus(config, node, bitrate: int, n: int, fail, keep: list):
     return b, arrays, receiver
 
 
+def _plant_engine(plant, scenario, h: float, n: int, params):
+    """An :class:`Engine` with the plant (reset to the scenario's start, its step ``h``) and the scenario's
+    signals set: (engine, x0, the arrays it points at)."""
+    plant.step_s = h
+    x0 = plant.reset(params=params, x0=np.asarray(scenario.x0))
+    offset, base = scenario.disturbance_signals(n, h)
+    offset = None if offset is None else np.ascontiguousarray(offset, dtype=np.float64)
+    base = np.ascontiguousarray(base, dtype=np.float64)
+    e = Engine()
+    api = plant.c_api()
+    e.fmi_version, e.instance = api.fmi_version, api.instance
+    e.set_real, e.get_real, e.do_step = api.set_real, api.get_real, api.do_step
+    if len(api.output_vrs) != 8:
+        raise EngineError("the engine reads the 8 states: open the PlantFMU with its default outputs")
+    e.in_vr[:] = list(api.input_vrs)
+    e.out_vr[:] = list(api.output_vrs)
+    e.start_time_s, e.step_s = plant.start_time_s, h
+    e.offset = _ptr(offset) if offset is not None else None
+    e.base = _ptr(base)
+    e.x_d[:] = list(scenario.desired_state)
+    e.diverged_rad = loop.DIVERGED_RAD
+    return e, x0, (offset, base)
+
+
+def _drive(lib, e, out, n: int, progress, abort) -> float:
+    """Run the engine to the end in chunks (progress between them; a signal stops it after the tick it
+    interrupted); its wall time."""
+    from hil.signals import held_signals
+
+    t_start = time.perf_counter()
+    step = min(CHUNK_TICKS, max(1, n // CHUNKS)) if progress is not None else CHUNK_TICKS
+    run_chunk, e_ref, out_ref = lib.fa_engine_run, ctypes.byref(e), ctypes.byref(out)
+
+    def stop(_signum):  # checked by the engine after every tick
+        abort.value = 1
+
+    with held_signals(stop):
+        while out.status == RUNNING:
+            run_chunk(e_ref, out_ref, min(n, out.k + step))
+            if progress is not None and out.status in (RUNNING, DONE):
+                progress(out.k / n)
+    # a signal was raised again on leaving: its handler (KeyboardInterrupt) has ended the run by now
+    return time.perf_counter() - t_start
+
+
+def run_reference(plant, scenario, law, params, label: str, controller: str = "lqr_ki", variant: str = "flexible",
+                  progress=None):
+    """:func:`hil.engine.scenario.run_closed_loop`'s loop in the engine: the float law
+    (:class:`firmware_model.law.LqrKiLaw`) on the true state, no sensors, no latency, the currents
+    commanded directly; the same :class:`hil.engine.scenario.Run`. The law's products are summed in
+    index order where numpy's BLAS may group them otherwise: the two agree to a few units in the last
+    place a tick (tests/test_engine.py states the bound)."""
+    lib = load_library()
+    h = law.period_s
+    n = int(scenario.horizon_s / h + 1e-9)
+    e, x0, signals = _plant_engine(plant, scenario, h, n, params)
+    if not np.isinf(law.i_max_a):
+        raise EngineError("the engine's float reference has no current limit (LqrKiLaw's i_max_a)")
+    gains = np.ascontiguousarray(np.concatenate([law.k_lqr.ravel(),
+                                                 (law.k_i if law.k_i is not None else np.zeros((2, 2))).ravel()]))
+    e.law, e.law_integral, e.law_period_s = _ptr(gains), int(law.k_i is not None), h
+    e.latency_m, e.latency_f = 0, 0.0
+    abort = ctypes.c_int32(0)
+    e.abort_flag = ctypes.addressof(abort)
+    xs = np.empty((n + 1, 8))
+    xs[0] = x0
+    us = np.empty((n, 2))
+    out = EngineOut(n_ticks=n, x=_ptr(xs), u=_ptr(us))
+    _drive(lib, e, out, n, progress, abort)
+    plant.n_steps = out.n_plant_steps
+    if out.status == ABORTED:
+        raise KeyboardInterrupt
+    k_end = out.k_end
+    done = out.status == DONE
+    energy = plant.get(loop.ENERGY_OUTPUTS) if done else {name: math.nan for name in loop.ENERGY_OUTPUTS}
+    del signals, gains  # alive until here: the engine points at them
+    return Run(label, controller, variant, np.arange(k_end + 1) * h, xs[:k_end + 1], us[:k_end],
+               scenario.desired_state, energy, plant.params["kt"])
+
+
 def run_native(plant, scenario, firmware, config, params=None, label: str | None = None, progress=None,
                n_steps: int | None = None, profile: bool = False, bitrate: int | None = None):
     """:func:`hil.engine.lockstep.run_firmware_loop` without faults, in the engine:
@@ -242,22 +323,7 @@ def run_native(plant, scenario, firmware, config, params=None, label: str | None
     firmware.reset()
     h = config.period_s
     n = n_steps or int(scenario.horizon_s / h + 1e-9)
-    plant.step_s = h
-    x0 = plant.reset(params=params, x0=np.asarray(scenario.x0))
-    x_d = np.array(scenario.desired_state)
-    offset, base = scenario.disturbance_signals(n, h)
-    offset = None if offset is None else np.ascontiguousarray(offset, dtype=np.float64)
-    base = np.ascontiguousarray(base, dtype=np.float64)
-
-    e = Engine()
-    api = plant.c_api()
-    e.fmi_version, e.instance = api.fmi_version, api.instance
-    e.set_real, e.get_real, e.do_step = api.set_real, api.get_real, api.do_step
-    if len(api.output_vrs) != 8:
-        raise EngineError("the engine reads the 8 states: open the PlantFMU with its default outputs")
-    e.in_vr[:] = list(api.input_vrs)
-    e.out_vr[:] = list(api.output_vrs)
-    e.start_time_s, e.step_s = plant.start_time_s, h
+    e, x0, signals = _plant_engine(plant, scenario, h, n, params)
     sensors, driver = Sensors(config.io), CurrentDriver(config.io)
     e.counts_per_rad[:] = sensors.counts_per_rad
     e.rate_per_lsb, e.rate_min, e.rate_max = sensors.words_per_rad_s, sensors.rate_word_min, sensors.rate_word_max
@@ -265,10 +331,6 @@ def run_native(plant, scenario, firmware, config, params=None, label: str | None
     e.read_rates = int(read_rates)
     e.amps_per_code, e.dac_min, e.dac_max = driver.amps_per_code, driver.code_min, driver.code_max
     e.latency_m, e.latency_f = split_latency(config.latency_ticks)
-    e.offset = _ptr(offset) if offset is not None else None
-    e.base = _ptr(base)
-    e.x_d[:] = list(x_d)
-    e.diverged_rad = loop.DIVERGED_RAD
     abort = ctypes.c_int32(0)
     e.abort_flag = ctypes.addressof(abort)
     failure: list = []
@@ -311,21 +373,7 @@ def run_native(plant, scenario, firmware, config, params=None, label: str | None
     rates = np.zeros((n, 4), dtype=np.int32)
     out = EngineOut(n_ticks=n, x=_ptr(xs), u=_ptr(us), codes=_ptr(codes), counts=_ptr(counts), rates=_ptr(rates))
     e.profile = int(profile)
-    t_start = time.perf_counter()
-    step = min(CHUNK_TICKS, max(1, n // CHUNKS)) if progress is not None else CHUNK_TICKS
-    run_chunk, e_ref, out_ref = lib.fa_engine_run, ctypes.byref(e), ctypes.byref(out)
-    from hil.signals import held_signals
-
-    def stop(_signum):  # checked by the engine after every tick
-        abort.value = 1
-
-    with held_signals(stop):
-        while out.status == RUNNING:
-            run_chunk(e_ref, out_ref, min(n, out.k + step))
-            if progress is not None and out.status in (RUNNING, DONE):
-                progress(out.k / n)
-    # a signal was raised again on leaving: its handler (KeyboardInterrupt) has ended the run by now
-    wall_s = time.perf_counter() - t_start
+    wall_s = _drive(lib, e, out, n, progress, abort)
     plant.n_steps = out.n_plant_steps
     if out.status == ABORTED:
         if failure:

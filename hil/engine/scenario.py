@@ -302,19 +302,25 @@ def gains_for(scenario: Scenario, controller: str, params: Params) -> design_mod
 
 def run_closed_loop(plant, scenario: Scenario, controller: str, params: Params, variant: str = "flexible",
                     gains: design_mod.Design | None = None, progress: Callable[[float], None] | None = None,
-                    solver=None) -> Run:
+                    solver=None, engine: str = "python") -> Run:
     """The float law on the true state, in lock-step on an open
     :class:`plant_fmu.fmu.PlantFMU` (reset here, its step set to the
     scenario's period): the loop of :mod:`hil.engine.loop` with no sensors, no
     latency and currents commanded directly. ``solver``: a
-    :class:`plant_fmu.solver.SolverMode` (None: the FMU's default, adaptive)."""
+    :class:`plant_fmu.solver.SolverMode` (None: the FMU's default, adaptive).
+    ``engine``: ``python`` (that loop) or ``native`` (the same loop in the
+    native engine, :func:`hil.engine.native.run_reference`)."""
     gains = gains or gains_for(scenario, controller, Params(g=scenario.g_mps2))
     law = LqrKiLaw(gains.k_lqr, gains.k_i, scenario.desired_state, scenario.period_s)
-    link = loop.LockstepLink(law, 0.0, tuple)
     if solver is not None:
         params = solver.plant_values(params)
-    r = loop.run(plant, scenario, lambda y: (y,), link, params, progress=progress)
     label = controller if variant == "flexible" else f"{controller}_{variant}"
+    if engine == "native":
+        from hil.engine import native
+
+        return native.run_reference(plant, scenario, law, params, label, controller, variant, progress)
+    link = loop.LockstepLink(law, 0.0, tuple)
+    r = loop.run(plant, scenario, lambda y: (y,), link, params, progress=progress)
     return Run(label, controller, variant, r.t_s, r.x, r.u_a, scenario.desired_state, r.energy, plant.params["kt"])
 
 
@@ -363,8 +369,9 @@ class ScenarioResult:
 
 
 def run(scenario: Scenario, fmi_version: int = 3, progress: Callable[[str, float], None] | None = None,
-        plant=None) -> ScenarioResult:
-    """Run every controller (and the rigid variant, if the scenario has one)."""
+        plant=None, engine: str = "native") -> ScenarioResult:
+    """Run every controller (and the rigid variant, if the scenario has one); ``engine`` as for
+    :func:`run_closed_loop` (the two give the same numbers bit for bit)."""
     from plant_fmu.fmu import PlantFMU
 
     own = plant is None
@@ -378,7 +385,7 @@ def run(scenario: Scenario, fmi_version: int = 3, progress: Callable[[str, float
         runs = {}
         for controller, variant, params in jobs:
             cb = (lambda frac, c=controller, v=variant: progress(f"{c} {v}", frac)) if progress else None
-            r = run_closed_loop(plant, scenario, controller, params, variant, progress=cb)
+            r = run_closed_loop(plant, scenario, controller, params, variant, progress=cb, engine=engine)
             runs[r.label] = r
         return ScenarioResult(scenario, runs, plant.fmi_version)
     finally:

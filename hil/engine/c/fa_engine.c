@@ -380,6 +380,39 @@ int32_t fa_engine_run(const fa_engine_t *e, fa_engine_out_t *out, int32_t k_stop
         } else {
             for (int i = 0; i < 8; i++) y[i] = x[i];
         }
+        double *u = out->u + 2 * (size_t)k;
+        int n_seg = 1;
+        double frac[MAX_SEGMENTS], cur[MAX_SEGMENTS][2];
+        if (e->law != NULL) {
+            /* firmware_model/law.py LqrKiLaw.tick, in its order: u = K e (+ K_I z), z += T (e0, e2), u = -u.
+             * K e as numpy's matrix-vector product groups it here (two partial sums, the even and the odd terms,
+             * added at the end), so that the two agree bit for bit with the pinned numpy (tests/test_engine.py) */
+            const double *K = e->law, *Ki = e->law + 16;
+            double err[8];
+            for (int i = 0; i < 8; i++) err[i] = y[i] - e->x_d[i];
+            for (int j = 0; j < 2; j++) {
+                double even = 0.0, odd = 0.0;
+                for (int i = 0; i < 8; i += 2) {
+                    even += K[8 * j + i] * err[i];
+                    odd += K[8 * j + i + 1] * err[i + 1];
+                }
+                u[j] = even + odd;
+            }
+            if (e->law_integral) {
+                const double z0 = out->law_z[0], z1 = out->law_z[1];
+                /* K_I z as numpy's BLAS forms it: the second product, then the first fused onto it */
+                for (int j = 0; j < 2; j++) u[j] += fma(Ki[2 * j], z0, Ki[2 * j + 1] * z1);
+                out->law_z[0] += e->law_period_s * err[0];
+                out->law_z[1] += e->law_period_s * err[2];
+            }
+            u[0] = -u[0];
+            u[1] = -u[1];
+            frac[0] = 0.0;
+            cur[0][0] = u[0];
+            cur[0][1] = u[1];
+            if (profile) { t1 = now_ns(); out->ns_tick += t1 - t0; t0 = t1; }
+            goto plant;
+        }
         /* sense: plant_fmu/sensors.py; a value read that is not finite has no word: diverged */
         for (int i = 0; i < 8; i++) {
             if (!isfinite(y[i]) && (i % 2 == 0 || e->read_rates)) {
@@ -402,9 +435,6 @@ int32_t fa_engine_run(const fa_engine_t *e, fa_engine_out_t *out, int32_t k_stop
         }
         /* the link: tick and latency (hil/loop.py LockstepLink), or the timed bus */
         if (profile) { t1 = now_ns(); out->ns_sense += t1 - t0; t0 = t1; }
-        double *u = out->u + 2 * (size_t)k;
-        int n_seg = 1;
-        double frac[MAX_SEGMENTS], cur[MAX_SEGMENTS][2];
         int32_t status = FA_ENGINE_RUNNING;
         if (e->bus != NULL) {
             double now[2] = {0.0, 0.0};
@@ -440,6 +470,7 @@ int32_t fa_engine_run(const fa_engine_t *e, fa_engine_out_t *out, int32_t k_stop
             out->k = out->k_end = k;
             return out->status;
         }
+    plant:;
         /* the plant */
         double *x_next = out->x + 8 * (size_t)(k + 1);
         int s = plant_step(e, out, n_seg, frac, (const double(*)[2])cur, e->base[2 * (size_t)k],

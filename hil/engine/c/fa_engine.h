@@ -115,6 +115,12 @@ typedef struct {
     volatile int32_t *abort_flag; /* set by a callback that failed; NULL: none */
     int32_t profile;              /* 1: time the stages (fa_engine_out_t.ns_*) */
     fa_engine_bus_t *bus;         /* NULL: the latency of latency_m and latency_f; else the timed bus (tick unused) */
+    /* the float reference in place of the firmware (firmware_model/law.py LqrKiLaw): NULL, or K_LQR (2 x 8) then
+     * K_I (2 x 2), row-major; the currents from the true state (plus the scenario's offset), no sensor, no
+     * driver, no latency. Its integrator is out->law_z. */
+    const double *law;
+    int32_t law_integral;         /* 1: K_I acts (the LQR-KI law); 0: the plain LQR */
+    double law_period_s;          /* the integrator's step */
 } fa_engine_t;
 
 enum {
@@ -144,6 +150,7 @@ typedef struct {
     uint64_t fmu_calls;           /* DoStep calls */
     /* with profile: nanoseconds spent in each stage (the loop's own is the rest of the wall time) */
     uint64_t ns_sense, ns_tick, ns_plant;
+    double law_z[2];              /* the float reference's integrator (zero before the first tick) */
 } fa_engine_out_t;
 
 /* Run ticks out->k .. min(k_stop, n_ticks) - 1. Returns out->status. */
