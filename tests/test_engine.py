@@ -378,3 +378,48 @@ def test_the_float_reference_in_the_engine_equals_the_python_loop_bit_for_bit(fm
             plain_differs += (g.k_i[j, 0] * z[0] + g.k_i[j, 1] * z[1]) != ref[j]
             assert float(Fraction(g.k_i[j, 0]) * Fraction(z[0]) + Fraction(g.k_i[j, 1] * z[1])) == ref[j]
     assert plain_differs > 20
+
+
+def test_a_streamed_run_keeps_the_metrics_in_constant_memory():
+    """Without keep_rows the engine's rows go through rings: the final errors, the energy, the peak currents,
+    the ticks and the tick a run diverges at are the stored run's; the RMSE within 1e-12 relative (summed a
+    chunk at a time). The memory numpy allocates (tracemalloc's peak) is the same for 4 s and for 40 s,
+    while the stored run's grows tenfold: the negative control."""
+    import tracemalloc
+
+    from firmware_model.firmware import FirmwareConfig
+
+    table = G.quantize(K_AUG, "q31")
+    with PlantFMU(fmi_version=3) as plant:
+        for name, latency, diverges in (("vibration", 2.6, False), ("fixed-point", 31.0, False),
+                                        ("fixed-point", 55.0, True)):
+            sc = dataclasses.replace(S.load(name), horizon_s=6.0)
+            spec = RunSpec(sc, table, FirmwareConfig(fmt="q31", latency_ticks=latency), "c")
+            kept, _ = run_spec(spec, plant)
+            streamed, _ = run_spec(spec, plant, keep_rows=False)
+            assert (kept.diverged_at_s is not None) == diverges and kept.diverged_at_s == streamed.diverged_at_s
+            assert streamed.codes is None and streamed.run.ticks == len(kept.codes)
+            ma, mb = kept.run.metrics(), streamed.run.metrics()
+            assert ma["final_abs_error"] == mb["final_abs_error"]
+            assert all(abs(ma["rmse"][k] - mb["rmse"][k]) <= 1e-12 * ma["rmse"][k] for k in ma["rmse"])
+            assert np.array_equal(np.max(np.abs(kept.run.u_a), axis=0), streamed.run.peak_current_a)
+            ea, eb = kept.run.energy, streamed.run.energy
+            assert all(ea[k] == eb[k] or (np.isnan(ea[k]) and np.isnan(eb[k])) for k in ea)
+            ref = S.run_closed_loop(plant, sc, "lqr_ki", plant_params(spec, None), engine="native")
+            ref_s = S.run_closed_loop(plant, sc, "lqr_ki", plant_params(spec, None), engine="native", keep_rows=False)
+            assert ref.metrics()["final_abs_error"] == ref_s.metrics()["final_abs_error"] and ref.energy == ref_s.energy
+
+        def peak(horizon_s, keep):
+            sc = dataclasses.replace(S.load("fixed-point"), horizon_s=horizon_s)
+            spec = RunSpec(sc, table, FirmwareConfig(fmt="q31"), "c")
+            tracemalloc.start()
+            run_spec(spec, plant, keep_rows=keep)
+            S.run_closed_loop(plant, sc, "lqr_ki", plant_params(spec, None), engine="native", keep_rows=keep)
+            _, top = tracemalloc.get_traced_memory()
+            tracemalloc.stop()
+            return top
+
+        short, long = peak(4.0, False), peak(40.0, False)
+        assert long < 1.1 * short + 100_000, (short, long)
+        kept_short, kept_long = peak(4.0, True), peak(40.0, True)
+        assert kept_long > 5 * kept_short and kept_long > 5 * long, (kept_short, kept_long, long)

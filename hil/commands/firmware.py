@@ -188,6 +188,19 @@ def _budget(args, table) -> int:
     return 0 if all(b["fits"] for b in budgets) else 1
 
 
+def _peak_current(run) -> list[float]:
+    """The largest |current| of each driver: from a streamed run's tally or the kept rows."""
+    import numpy as np
+
+    if hasattr(run, "peak_current_a"):
+        return [float(v) for v in run.peak_current_a] if run.ticks else []
+    return [float(v) for v in np.max(np.abs(run.u_a), axis=0)] if len(run.u_a) else []
+
+
+def _ticks(lr) -> int:
+    return lr.run.ticks if lr.codes is None else len(lr.codes)
+
+
 def _run_scenario(args, table, config) -> int:
     import numpy as np
 
@@ -216,10 +229,11 @@ def _run_scenario(args, table, config) -> int:
     spec = RunSpec(sc, table, config, args.backend, args.bitrate, fmi_version=args.fmi, faults=plan,
                    engine=args.engine, solver_substeps=solver.substeps, solver_first_step_s=solver.first_step_s)
     with PlantFMU(fmi_version=args.fmi) as plant:
+        # the report is metrics: neither run keeps its rows (constant memory whatever the horizon)
         ref = S.run_closed_loop(plant, sc, "lqr_ki", params, gains=design_mod.paper_design(params), solver=solver,
-                                engine=args.engine)
+                                engine=args.engine, keep_rows=False)
         t0 = time.perf_counter()
-        lr, fw = run_spec(spec, plant, params, progress=progress)
+        lr, fw = run_spec(spec, plant, params, progress=progress, keep_rows=False)
         wall_s = time.perf_counter() - t0
     if show:
         print("\r" + " " * 50 + "\r", end="", file=sys.stderr)
@@ -229,8 +243,8 @@ def _run_scenario(args, table, config) -> int:
            "completed": lr.completed, "diverged_at_s": lr.diverged_at_s,
            "final_abs_error": m["final_abs_error"], "rmse": m["rmse"],
            "reference_final_abs_error": mref["final_abs_error"], "reference_rmse": mref["rmse"],
-           "peak_current_a": [float(v) for v in np.max(np.abs(lr.run.u_a), axis=0)] if len(lr.run.u_a) else [],
-           "wall_time_s": wall_s, "real_time_factor": len(lr.codes) * config.period_s / wall_s}
+           "peak_current_a": _peak_current(lr.run),
+           "wall_time_s": wall_s, "real_time_factor": _ticks(lr) * config.period_s / wall_s}
     stats = stats_of(fw)
     if stats is not None:
         out["firmware_stats"] = stats.to_json()

@@ -115,7 +115,7 @@ class EngineOut(ctypes.Structure):
         ("k", ctypes.c_int32), ("k_end", ctypes.c_int32), ("status", ctypes.c_int32),
         ("fmi_status", ctypes.c_int32), ("n_plant_steps", ctypes.c_int32), ("rate_buffer", _I32_4),
         ("fmu_calls", ctypes.c_uint64), ("ns_sense", ctypes.c_uint64), ("ns_tick", ctypes.c_uint64),
-        ("ns_plant", ctypes.c_uint64), ("law_z", ctypes.c_double * 2),
+        ("ns_plant", ctypes.c_uint64), ("law_z", ctypes.c_double * 2), ("ring", ctypes.c_int32),
     ]
 
 
@@ -224,14 +224,52 @@ def _bus(config, node, bitrate: int, n: int, fail, keep: list):
     return b, arrays, receiver
 
 
-def _plant_engine(plant, scenario, h: float, n: int, params):
+#: a run streamed through rings (its rows not kept) takes its chunks this long; a multiple of 10, so that
+#: the engine's divergence check (every 10 ticks, 10 rows back) never reaches into a chunk already read
+RING_CHUNK_TICKS = 2000
+
+
+class Streamed:
+    """A run whose rows were not kept: the :class:`hil.engine.scenario.Run` fields a report reads, with the
+    metrics of a :class:`hil.engine.scenario.Tally` (constant memory whatever the horizon)."""
+
+    def __init__(self, label, controller, variant, tally, ticks: int, energy, kt, x_d):
+        self.label, self.controller, self.variant, self.tally = label, controller, variant, tally
+        self.ticks, self.energy, self.kt_nm_per_a, self.x_d = ticks, energy, kt, x_d
+
+    def metrics(self):
+        return self.tally.metrics()
+
+    @property
+    def peak_current_a(self) -> np.ndarray:
+        return self.tally.peak_a
+
+
+def _plant_engine(plant, scenario, h: float, n: int, params, ring: int = 0):
     """An :class:`Engine` with the plant (reset to the scenario's start, its step ``h``) and the scenario's
-    signals set: (engine, x0, the arrays it points at)."""
+    signals set: (engine, x0, fill): with ``ring`` rows the signals are a ring that ``fill(k0, k1)``
+    loads before the chunk k0 <= k < k1 runs (else all of them, and ``fill`` does nothing)."""
     plant.step_s = h
     x0 = plant.reset(params=params, x0=np.asarray(scenario.x0))
-    offset, base = scenario.disturbance_signals(n, h)
-    offset = None if offset is None else np.ascontiguousarray(offset, dtype=np.float64)
-    base = np.ascontiguousarray(base, dtype=np.float64)
+    if ring:
+        measured = scenario.disturbance_rows(0, 1, h)[0] is not None
+        offset = np.zeros((ring, 8)) if measured else None
+        base = np.zeros((ring, 2))
+
+        def fill(k0: int, k1: int) -> None:
+            rows = np.arange(k0, k1) % ring
+            o, b = scenario.disturbance_rows(k0, k1, h)
+            if offset is not None:
+                offset[rows] = o
+            base[rows] = b
+    else:
+        offset, base = scenario.disturbance_signals(n, h)
+        offset = None if offset is None else np.ascontiguousarray(offset, dtype=np.float64)
+        base = np.ascontiguousarray(base, dtype=np.float64)
+
+        def fill(k0: int, k1: int) -> None:
+            return None
+    fill.arrays = (offset, base)  # alive while the engine points at them
     e = Engine()
     api = plant.c_api()
     e.fmi_version, e.instance = api.fmi_version, api.instance
@@ -245,16 +283,20 @@ def _plant_engine(plant, scenario, h: float, n: int, params):
     e.base = _ptr(base)
     e.x_d[:] = list(scenario.desired_state)
     e.diverged_rad = loop.DIVERGED_RAD
-    return e, x0, (offset, base)
+    return e, x0, fill
 
 
-def _drive(lib, e, out, n: int, progress, abort) -> float:
+def _drive(lib, e, out, n: int, progress, abort, fill=None, read=None) -> float:
     """Run the engine to the end in chunks (progress between them; a signal stops it after the tick it
-    interrupted); its wall time."""
+    interrupted); its wall time. Streamed (``out.ring``): ``fill(k0, k1)`` before and ``read(k0, k1)``
+    after each chunk of RING_CHUNK_TICKS."""
     from hil.signals import held_signals
 
     t_start = time.perf_counter()
-    step = min(CHUNK_TICKS, max(1, n // CHUNKS)) if progress is not None else CHUNK_TICKS
+    if out.ring:
+        step = RING_CHUNK_TICKS
+    else:
+        step = min(CHUNK_TICKS, max(1, n // CHUNKS)) if progress is not None else CHUNK_TICKS
     run_chunk, e_ref, out_ref = lib.fa_engine_run, ctypes.byref(e), ctypes.byref(out)
 
     def stop(_signum):  # checked by the engine after every tick
@@ -262,24 +304,47 @@ def _drive(lib, e, out, n: int, progress, abort) -> float:
 
     with held_signals(stop):
         while out.status == RUNNING:
-            run_chunk(e_ref, out_ref, min(n, out.k + step))
+            k0, k1 = out.k, min(n, out.k + step)
+            if fill is not None:
+                fill(k0, k1)
+            run_chunk(e_ref, out_ref, k1)
+            if read is not None:
+                read(k0, min(k1, out.k_end))
             if progress is not None and out.status in (RUNNING, DONE):
                 progress(out.k / n)
     # a signal was raised again on leaving: its handler (KeyboardInterrupt) has ended the run by now
     return time.perf_counter() - t_start
 
 
+def _rings(n: int, m: int, keep_rows: bool):
+    """The rows of the output arrays: all n ticks, or a ring that holds a chunk, the latency and the
+    divergence check's look-back."""
+    return 0 if keep_rows else min(n + 1, RING_CHUNK_TICKS + m + 32)
+
+
+def _tally_reader(tally, xs, us, ring: int):
+    """``read(k0, k1)`` of a streamed run: the states after ticks k0 .. k1 - 1 and their currents into ``tally``."""
+    def read(k0: int, k1: int) -> None:
+        if k1 > k0:
+            tally.add(xs[np.arange(k0 + 1, k1 + 1) % ring], us[np.arange(k0, k1) % ring])
+    return read
+
+
 def run_reference(plant, scenario, law, params, label: str, controller: str = "lqr_ki", variant: str = "flexible",
-                  progress=None):
+                  progress=None, keep_rows: bool = True):
     """:func:`hil.engine.scenario.run_closed_loop`'s loop in the engine: the float law
     (:class:`firmware_model.law.LqrKiLaw`) on the true state, no sensors, no latency, the currents
     commanded directly; the same :class:`hil.engine.scenario.Run`. The law's products are summed in
     index order where numpy's BLAS may group them otherwise: the two agree to a few units in the last
-    place a tick (tests/test_engine.py states the bound)."""
+    place a tick (tests/test_engine.py states the bound). Without ``keep_rows`` the rows go through rings
+    into a :class:`Streamed` run: constant memory whatever the horizon."""
+    from hil.engine.scenario import Tally
+
     lib = load_library()
     h = law.period_s
     n = int(scenario.horizon_s / h + 1e-9)
-    e, x0, signals = _plant_engine(plant, scenario, h, n, params)
+    ring = _rings(n, 0, keep_rows)
+    e, x0, fill = _plant_engine(plant, scenario, h, n, params, ring)
     if not np.isinf(law.i_max_a):
         raise EngineError("the engine's float reference has no current limit (LqrKiLaw's i_max_a)")
     gains = np.ascontiguousarray(np.concatenate([law.k_lqr.ravel(),
@@ -288,24 +353,30 @@ def run_reference(plant, scenario, law, params, label: str, controller: str = "l
     e.latency_m, e.latency_f = 0, 0.0
     abort = ctypes.c_int32(0)
     e.abort_flag = ctypes.addressof(abort)
-    xs = np.empty((n + 1, 8))
+    xs = np.empty((ring or n + 1, 8))
     xs[0] = x0
-    us = np.empty((n, 2))
-    out = EngineOut(n_ticks=n, x=_ptr(xs), u=_ptr(us))
-    _drive(lib, e, out, n, progress, abort)
+    us = np.empty((ring or n, 2))
+    out = EngineOut(n_ticks=n, x=_ptr(xs), u=_ptr(us), ring=ring)
+    tally = Tally(scenario.desired_state) if ring else None
+    if tally is not None:
+        tally.add(xs[:1])
+    _drive(lib, e, out, n, progress, abort, fill, _tally_reader(tally, xs, us, ring) if ring else None)
     plant.n_steps = out.n_plant_steps
     if out.status == ABORTED:
         raise KeyboardInterrupt
     k_end = out.k_end
     done = out.status == DONE
     energy = plant.get(loop.ENERGY_OUTPUTS) if done else {name: math.nan for name in loop.ENERGY_OUTPUTS}
-    del signals, gains  # alive until here: the engine points at them
+    del fill, gains  # alive until here: the engine points at them
+    if tally is not None:
+        return Streamed(label, controller, variant, tally, k_end, energy, plant.params["kt"], scenario.desired_state)
     return Run(label, controller, variant, np.arange(k_end + 1) * h, xs[:k_end + 1], us[:k_end],
                scenario.desired_state, energy, plant.params["kt"])
 
 
 def run_native(plant, scenario, firmware, config, params=None, label: str | None = None, progress=None,
-               n_steps: int | None = None, profile: bool = False, bitrate: int | None = None):
+               n_steps: int | None = None, profile: bool = False, bitrate: int | None = None,
+               keep_rows: bool = True):
     """:func:`hil.engine.lockstep.run_firmware_loop` without faults, in the engine:
     the same :class:`hil.engine.lockstep.LoopRun`, bit for bit. With ``bitrate``
     ``firmware`` is a controller node behind the timed bus (``LoopRun.link``
@@ -323,7 +394,9 @@ def run_native(plant, scenario, firmware, config, params=None, label: str | None
     firmware.reset()
     h = config.period_s
     n = n_steps or int(scenario.horizon_s / h + 1e-9)
-    e, x0, signals = _plant_engine(plant, scenario, h, n, params)
+    m, _ = split_latency(config.latency_ticks)
+    ring = 0 if bitrate else _rings(n, m, keep_rows)
+    e, x0, fill = _plant_engine(plant, scenario, h, n, params, ring)
     sensors, driver = Sensors(config.io), CurrentDriver(config.io)
     e.counts_per_rad[:] = sensors.counts_per_rad
     e.rate_per_lsb, e.rate_min, e.rate_max = sensors.words_per_rad_s, sensors.rate_word_min, sensors.rate_word_max
@@ -365,22 +438,29 @@ def run_native(plant, scenario, firmware, config, params=None, label: str | None
         e.tick = _address(keep[-1])
         e.tick_ctx = None
 
-    xs = np.empty((n + 1, 8))
+    rows = ring or n
+    xs = np.empty((ring or n + 1, 8))
     xs[0] = x0
-    us = np.empty((n, 2))
-    codes = np.zeros((n, 2), dtype=np.int32)
-    counts = np.zeros((n, 4), dtype=np.int32)
-    rates = np.zeros((n, 4), dtype=np.int32)
-    out = EngineOut(n_ticks=n, x=_ptr(xs), u=_ptr(us), codes=_ptr(codes), counts=_ptr(counts), rates=_ptr(rates))
+    us = np.empty((rows, 2))
+    codes = np.zeros((rows, 2), dtype=np.int32)
+    counts = np.zeros((rows, 4), dtype=np.int32)
+    rates = np.zeros((rows, 4), dtype=np.int32)
+    out = EngineOut(n_ticks=n, x=_ptr(xs), u=_ptr(us), codes=_ptr(codes), counts=_ptr(counts), rates=_ptr(rates),
+                    ring=ring)
     e.profile = int(profile)
-    wall_s = _drive(lib, e, out, n, progress, abort)
+    from hil.engine.scenario import Tally
+
+    tally = Tally(scenario.desired_state) if ring else None
+    if tally is not None:
+        tally.add(xs[:1])
+    wall_s = _drive(lib, e, out, n, progress, abort, fill, _tally_reader(tally, xs, us, ring) if ring else None)
     plant.n_steps = out.n_plant_steps
     if out.status == ABORTED:
         if failure:
             raise failure[0]
         raise KeyboardInterrupt  # a signal whose handler did not raise: stop all the same
     if out.status == DAC_RANGE:  # the driver's own check raises the error the Python loop raises
-        bad = arrays["commands"][out.k_end] if bus is not None else codes[out.k_end]
+        bad = arrays["commands"][out.k_end] if bus is not None else codes[out.k_end % rows]
         driver.currents(tuple(int(c) for c in bad))
         raise EngineError(f"the engine saw DAC codes {tuple(bad)} out of range at tick {out.k_end}, the driver not")
     if out.status == BUS_FULL:
@@ -394,10 +474,16 @@ def run_native(plant, scenario, firmware, config, params=None, label: str | None
     diverged = k_end * h if out.status in (DIVERGED, PLANT_FAILED) else None
     done = out.status == DONE
     energy = plant.get(loop.ENERGY_OUTPUTS) if done else {name: math.nan for name in loop.ENERGY_OUTPUTS}
-    run = Run(label or f"firmware_{config.fmt}", "lqr_ki", "flexible", np.arange(k_end + 1) * h, xs[:k_end + 1],
-              us[:k_end], scenario.desired_state, energy, plant.params["kt"])
-    lr = LoopRun(run, codes[:k_end].astype(np.int64), counts[:k_end].astype(np.int64),
-                 rates[:k_end].astype(np.int64) if read_rates else None, diverged, getattr(firmware, "name", "?"))
+    del fill  # alive until here: the engine points at its arrays
+    if tally is not None:
+        run = Streamed(label or f"firmware_{config.fmt}", "lqr_ki", "flexible", tally, k_end, energy,
+                       plant.params["kt"], scenario.desired_state)
+        lr = LoopRun(run, None, None, None, diverged, getattr(firmware, "name", "?"))
+    else:
+        run = Run(label or f"firmware_{config.fmt}", "lqr_ki", "flexible", np.arange(k_end + 1) * h,
+                  xs[:k_end + 1], us[:k_end], scenario.desired_state, energy, plant.params["kt"])
+        lr = LoopRun(run, codes[:k_end].astype(np.int64), counts[:k_end].astype(np.int64),
+                     rates[:k_end].astype(np.int64) if read_rates else None, diverged, getattr(firmware, "name", "?"))
     lr.link = link
     lr.injector = None
     lr.engine = "native"

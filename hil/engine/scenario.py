@@ -102,6 +102,16 @@ class Scenario:
             return offset, np.zeros((n, 2))
         return None, dz if self.disturbance.mode == "base" else np.zeros((n, 2))
 
+    def disturbance_rows(self, k0: int, k1: int, period_s: float | None = None):
+        """:meth:`disturbance_signals` for the ticks k0 <= k < k1 alone (the same values: each is a function
+        of t_k), for a run that takes its inputs a chunk at a time."""
+        dz = self.disturbance.at(np.arange(k0, k1) * (period_s or self.period_s))
+        if self.disturbance.mode == "measurement":
+            offset = np.zeros((k1 - k0, 8))
+            offset[:, :2] = dz
+            return offset, np.zeros((k1 - k0, 2))
+        return None, dz if self.disturbance.mode == "base" else np.zeros((k1 - k0, 2))
+
     def with_disturbance_mode(self, mode: str) -> "Scenario":
         if mode not in DISTURBANCE_MODES:
             raise ScenarioError(f"disturbance mode must be one of {DISTURBANCE_MODES}, not {mode!r}")
@@ -292,6 +302,37 @@ class Run:
         }
 
 
+class Tally:
+    """A run's metrics without its rows (a run of any length in constant memory): per element the sum of
+    the squared errors and the last error, the peak |current|, the rows seen; :meth:`metrics` as
+    :meth:`Run.metrics` gives it (the RMSE summed chunk by chunk, within 1e-12 relative of the stored run's
+    one-pass mean: tests/test_engine.py)."""
+
+    def __init__(self, x_d):
+        self.x_d = np.asarray(x_d, dtype=float)
+        self.sq = np.zeros(8)
+        self.comp = np.zeros(8)  # Kahan compensation of sq
+        self.last = None
+        self.rows = 0
+        self.peak_a = np.zeros(2)
+
+    def add(self, x_rows: np.ndarray, u_rows: np.ndarray | None = None) -> None:
+        if len(x_rows):
+            e = x_rows - self.x_d
+            y = np.sum(e * e, axis=0) - self.comp
+            t = self.sq + y
+            self.comp = (t - self.sq) - y
+            self.sq = t
+            self.last = e[-1].copy()
+            self.rows += len(x_rows)
+        if u_rows is not None and len(u_rows):
+            self.peak_a = np.maximum(self.peak_a, np.max(np.abs(u_rows), axis=0))
+
+    def metrics(self) -> dict[str, dict[str, float]]:
+        return {"final_abs_error": {k: float(abs(self.last[i])) for k, i in ELEMENT_INDEX.items()},
+                "rmse": {k: float(np.sqrt(self.sq[i] / self.rows)) for k, i in ELEMENT_INDEX.items()}}
+
+
 def gains_for(scenario: Scenario, controller: str, params: Params) -> design_mod.Design:
     integral = controller == "lqr_ki"
     if scenario.gains == "paper":
@@ -302,14 +343,15 @@ def gains_for(scenario: Scenario, controller: str, params: Params) -> design_mod
 
 def run_closed_loop(plant, scenario: Scenario, controller: str, params: Params, variant: str = "flexible",
                     gains: design_mod.Design | None = None, progress: Callable[[float], None] | None = None,
-                    solver=None, engine: str = "python") -> Run:
+                    solver=None, engine: str = "python", keep_rows: bool = True) -> Run:
     """The float law on the true state, in lock-step on an open
     :class:`plant_fmu.fmu.PlantFMU` (reset here, its step set to the
     scenario's period): the loop of :mod:`hil.engine.loop` with no sensors, no
     latency and currents commanded directly. ``solver``: a
     :class:`plant_fmu.solver.SolverMode` (None: the FMU's default, adaptive).
     ``engine``: ``python`` (that loop) or ``native`` (the same loop in the
-    native engine, :func:`hil.engine.native.run_reference`)."""
+    native engine, :func:`hil.engine.native.run_reference`; without ``keep_rows``
+    it keeps the run's metrics, not its rows)."""
     gains = gains or gains_for(scenario, controller, Params(g=scenario.g_mps2))
     law = LqrKiLaw(gains.k_lqr, gains.k_i, scenario.desired_state, scenario.period_s)
     if solver is not None:
@@ -318,7 +360,7 @@ def run_closed_loop(plant, scenario: Scenario, controller: str, params: Params, 
     if engine == "native":
         from hil.engine import native
 
-        return native.run_reference(plant, scenario, law, params, label, controller, variant, progress)
+        return native.run_reference(plant, scenario, law, params, label, controller, variant, progress, keep_rows)
     link = loop.LockstepLink(law, 0.0, tuple)
     r = loop.run(plant, scenario, lambda y: (y,), link, params, progress=progress)
     return Run(label, controller, variant, r.t_s, r.x, r.u_a, scenario.desired_state, r.energy, plant.params["kt"])

@@ -120,7 +120,8 @@ def plant_params(spec: RunSpec, params=None) -> dict:
     return spec.solver.plant_values(params or Params(g=spec.scenario.g_mps2))
 
 
-def run_spec(spec: RunSpec, plant, params=None, progress=None, label: str | None = None, trace=None):
+def run_spec(spec: RunSpec, plant, params=None, progress=None, label: str | None = None, trace=None,
+             keep_rows: bool = True):
     """The spec through the one loop on an open PlantFMU: (LoopRun, the
     back-end, for its statistics). With ``engine = "native"`` the point runs
     in the compiled engine (hil/engine/native.py) unless it has faults;
@@ -128,7 +129,10 @@ def run_spec(spec: RunSpec, plant, params=None, progress=None, label: str | None
     framed point without one runs unframed: without faults the frames give
     the direct loop's codes and states bit for bit (tests/test_nodes.py).
     With ``trace`` (a :class:`hil.engine.lockstep.TickTrace`) the point runs framed
-    in the Python loop, and the trace records the node's side tick by tick."""
+    in the Python loop, and the trace records the node's side tick by tick.
+    Without ``keep_rows`` a point the engine runs without a bus keeps its
+    metrics, not its rows (:class:`hil.engine.native.Streamed`): constant
+    memory whatever the horizon; elsewhere the rows are kept."""
     from firmware_model.backends import create, create_node
     from hil.engine.lockstep import run_firmware_loop
 
@@ -154,7 +158,8 @@ def run_spec(spec: RunSpec, plant, params=None, progress=None, label: str | None
     if native:
         from hil.engine.native import run_native
 
-        return run_native(plant, sc, fw, cfg, values, label=label, progress=progress, bitrate=spec.bitrate), fw
+        return run_native(plant, sc, fw, cfg, values, label=label, progress=progress, bitrate=spec.bitrate,
+                          keep_rows=keep_rows), fw
     lr = run_firmware_loop(plant, sc, fw, cfg, values, label=label, progress=progress, bitrate=spec.bitrate,
                            faults=plan, trace=trace if spec.bitrate else None)
     return lr, fw

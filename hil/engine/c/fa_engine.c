@@ -356,6 +356,11 @@ static int32_t bus_exchange(const fa_engine_t *e, fa_engine_out_t *out, int32_t 
     return FA_ENGINE_RUNNING;
 }
 
+/* the row of tick k in the output arrays (and the scenario's inputs): k, or k mod the ring */
+static size_t row(const fa_engine_out_t *out, int32_t k) {
+    return out->ring > 0 ? (size_t)(k % out->ring) : (size_t)k;
+}
+
 static bool row_ok(const fa_engine_t *e, const double *x) {
     for (int i = 0; i < 8; i++) {
         if (!(fabs(x[i] - e->x_d[i]) <= e->diverged_rad)) return false; /* false for NaN too */
@@ -373,14 +378,15 @@ int32_t fa_engine_run(const fa_engine_t *e, fa_engine_out_t *out, int32_t k_stop
     uint64_t t0 = 0, t1 = 0;
     for (int32_t k = out->k; k < k_stop; k++) {
         if (profile) t0 = now_ns();
-        const double *x = out->x + 8 * (size_t)k;
+        const size_t rk = row(out, k);
+        const double *x = out->x + 8 * rk;
         double y[8];
         if (e->offset != NULL) {
-            for (int i = 0; i < 8; i++) y[i] = x[i] + e->offset[8 * (size_t)k + (size_t)i];
+            for (int i = 0; i < 8; i++) y[i] = x[i] + e->offset[8 * rk + (size_t)i];
         } else {
             for (int i = 0; i < 8; i++) y[i] = x[i];
         }
-        double *u = out->u + 2 * (size_t)k;
+        double *u = out->u + 2 * rk;
         int n_seg = 1;
         double frac[MAX_SEGMENTS], cur[MAX_SEGMENTS][2];
         if (e->law != NULL) {
@@ -421,9 +427,9 @@ int32_t fa_engine_run(const fa_engine_t *e, fa_engine_out_t *out, int32_t k_stop
                 return out->status;
             }
         }
-        int32_t *counts = out->counts + 4 * (size_t)k;
+        int32_t *counts = out->counts + 4 * rk;
         for (int j = 0; j < 4; j++) counts[j] = floor_to_int32(y[2 * j] * e->counts_per_rad[j]);
-        int32_t *rates = out->rates + 4 * (size_t)k;
+        int32_t *rates = out->rates + 4 * rk;
         if (e->read_rates) {
             for (int j = 0; j < 4; j++) {
                 double r = nearbyint(y[2 * j + 1] * e->rate_per_lsb); /* Python's round(): half to even */
@@ -443,7 +449,7 @@ int32_t fa_engine_run(const fa_engine_t *e, fa_engine_out_t *out, int32_t k_stop
             u[0] = has_now ? now[0] : cur[n_seg - 1][0];
             u[1] = has_now ? now[1] : cur[n_seg - 1][1];
         } else {
-            int32_t *codes = out->codes + 2 * (size_t)k;
+            int32_t *codes = out->codes + 2 * rk;
             e->tick(e->tick_ctx, counts, out->rate_buffer, codes);
             if (e->abort_flag != NULL && *e->abort_flag) {
                 status = FA_ENGINE_ABORTED;
@@ -452,8 +458,8 @@ int32_t fa_engine_run(const fa_engine_t *e, fa_engine_out_t *out, int32_t k_stop
             } else {
                 u[0] = (double)codes[0] * e->amps_per_code;
                 u[1] = (double)codes[1] * e->amps_per_code;
-                const double *after = k >= m ? out->u + 2 * (size_t)(k - m) : zero;
-                const double *before = k >= m + 1 ? out->u + 2 * (size_t)(k - m - 1) : zero;
+                const double *after = k >= m ? out->u + 2 * row(out, k - m) : zero;
+                const double *before = k >= m + 1 ? out->u + 2 * row(out, k - m - 1) : zero;
                 n_seg = e->latency_f != 0.0 ? 2 : 1;
                 frac[0] = 0.0;
                 frac[1] = e->latency_f;
@@ -472,9 +478,9 @@ int32_t fa_engine_run(const fa_engine_t *e, fa_engine_out_t *out, int32_t k_stop
         }
     plant:;
         /* the plant */
-        double *x_next = out->x + 8 * (size_t)(k + 1);
-        int s = plant_step(e, out, n_seg, frac, (const double(*)[2])cur, e->base[2 * (size_t)k],
-                           e->base[2 * (size_t)k + 1], x_next);
+        double *x_next = out->x + 8 * row(out, k + 1);
+        int s = plant_step(e, out, n_seg, frac, (const double(*)[2])cur, e->base[2 * rk], e->base[2 * rk + 1],
+                           x_next);
         if (profile) out->ns_plant += now_ns() - t0;
         if (s != 0) {
             out->status = FA_ENGINE_PLANT_FAILED;
@@ -486,7 +492,7 @@ int32_t fa_engine_run(const fa_engine_t *e, fa_engine_out_t *out, int32_t k_stop
         if (k % 10 == 9 || k == n - 1) {
             int32_t lo = k - 9 > 0 ? k - 9 : 0;
             for (int32_t r = lo; r <= k + 1; r++) {
-                if (!row_ok(e, out->x + 8 * (size_t)r)) {
+                if (!row_ok(e, out->x + 8 * row(out, r))) {
                     out->status = FA_ENGINE_DIVERGED;
                     out->k = k + 1;
                     out->k_end = r;

@@ -151,6 +151,11 @@ typedef struct {
     /* with profile: nanoseconds spent in each stage (the loop's own is the rest of the wall time) */
     uint64_t ns_sense, ns_tick, ns_plant;
     double law_z[2];              /* the float reference's integrator (zero before the first tick) */
+    /* 0: x, u, codes, counts, rates and the scenario's offset and base hold every tick; R > 0: they are rings
+     * of R rows, tick k in row k mod R (x: the state at t_k), so that a run of any length takes R rows: the
+     * caller fills the inputs of a chunk before it and reads its rows after it (R > the chunk + the latency
+     * + 11). Not with the timed bus, whose storage is per tick. */
+    int32_t ring;
 } fa_engine_out_t;
 
 /* Run ticks out->k .. min(k_stop, n_ticks) - 1. Returns out->status. */
