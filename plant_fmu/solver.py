@@ -4,9 +4,12 @@
 The FMU takes two parameters, ``solver_substeps`` (0: adaptive Rodas4 with
 error control; N: N Rodas4 steps a communication step without it) and
 ``solver_first_step`` (with N > 0: 0 for equal steps, h0 > 0 for steps that
-grow geometrically from h0). The tools name two settings of them:
+grow geometrically from h0; a communication step whose inputs are those of
+the step before, with no jump for the graded mesh to resolve, takes one
+step). The tools name two settings of them:
 
-* ``fast`` (the tools' default): 2 steps a tick from a 10 us first step;
+* ``fast`` (the tools' default): 2 steps a tick from a 10 us first step (1
+  where the inputs repeat);
 * ``accurate``: the adaptive mode, the FMU's own default.
 
 Any other N and h0 may be given; their error is stated where it was measured
@@ -107,7 +110,8 @@ class SolverMode:
         """One line for a report: the mode and its measured error."""
         head = ("adaptive Rodas4" if self.substeps == 0 else
                 f"{self.substeps} Rodas4 step{'s' if self.substeps > 1 else ''} a tick"
-                + (f" from {self.first_step_s * 1e6:g} us" if self.first_step_s else ""))
+                + (f" from {self.first_step_s * 1e6:g} us" if self.first_step_s else "")
+                + (", 1 where the inputs repeat" if self.first_step_s and self.substeps > 1 else ""))
         err = self.known_error
         tail = (f"within {err['float_law_closed_loop_10s_rad']:.1e} rad of Radau over 10 s (float law), "
                 f"{err['q31_one_tick_rad']:.1e} rad a tick under q31 codes" if err else

@@ -272,10 +272,12 @@ def _one_tick_errors(params, sc, run, ticks):
 
 def test_graded_solver_steps_are_the_same_in_both_loops_cheaper_and_accurate_over_a_tick():
     """solver_substeps 2 from a 10 us first step: both loops bit for bit, 2
-    solver steps a tick where the adaptive mode takes over 10 under the q31
-    codes, and each tick within 1e-9 rad of Radau from the same state with the
-    same currents (the closed loops themselves part at the first encoder count
-    that a 1e-12 rad difference moves: docs/explanation/solver.md)."""
+    solver steps a tick where an input changed at its start and 1 where none
+    did (counted from the run's own currents and base inputs), where the
+    adaptive mode takes over 10 under the q31 codes; and each tick within 1e-9
+    rad of Radau from the same state with the same currents, every one-step
+    tick among them (the closed loops themselves part at the first encoder
+    count that a 1e-12 rad difference moves: docs/explanation/solver.md)."""
     from plant_fmu.reference import Params
 
     sc = dataclasses.replace(S.load("vibration"), horizon_s=1.0)
@@ -283,13 +285,18 @@ def test_graded_solver_steps_are_the_same_in_both_loops_cheaper_and_accurate_ove
     spec = RunSpec(sc, table_for("q31"), cfg, solver_substeps=2, solver_first_step_s=1e-5)
     with PlantFMU(fmi_version=3) as plant:
         ref = run_firmware_loop(plant, sc, create("c", cfg, table_for("q31")), cfg, plant_params(spec))
-        assert plant.get(["solver_steps"])["solver_steps"] == 2 * 1000
+        steps = plant.get(["solver_steps"])["solver_steps"]
         got = run_native(plant, sc, create("c", cfg, table_for("q31")), cfg, plant_params(spec))
         adaptive = run_native(plant, sc, create("c", cfg, table_for("q31")), cfg)
         assert plant.get(["solver_steps"])["solver_steps"] > 10 * 1000
     assert_same(ref, got)
+    held = np.vstack([np.zeros((1, 2)), got.run.u_a[:-1]])  # latency 1: tick k holds the command of tick k - 1
+    _, base = sc.disturbance_signals(len(held), sc.period_s)
+    inputs = np.hstack([held, base])
+    repeats = np.flatnonzero(np.all(inputs[1:] == inputs[:-1], axis=1)) + 1
+    assert 0 < len(repeats) < 1000 and steps == 2 * 1000 - len(repeats), (steps, len(repeats))
     params = Params(g=sc.g_mps2)
-    ticks = range(5, 1000, 50)
+    ticks = sorted(set(range(5, 1000, 50)) | set(repeats[repeats < 999].tolist()))
     fast, accurate = _one_tick_errors(params, sc, got.run, ticks), _one_tick_errors(params, sc, adaptive.run, ticks)
     assert accurate.max() < 1e-11 and fast.max() < 1e-9, (accurate.max(), fast.max())
 

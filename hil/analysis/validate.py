@@ -32,6 +32,7 @@ from hil.design import lqr as design_mod
 from hil.design import discrete
 from hil.engine import scenario as S
 from hil.engine.loop import DIVERGED_RAD
+from hil.engine.run import ELEMENT_INDEX
 from hil.engine.spec import RunSpec, run_spec, settle, stats_of
 from plant_fmu.reference import Params
 from plant_fmu.solver import DEFAULT as DEFAULT_SOLVER, SolverMode
@@ -40,7 +41,7 @@ DEFAULT_SCENARIOS = ("fixed-point", "vibration")
 DEFAULT_RMSE_TOLERANCE = 0.05
 #: the operating envelope of check 3: |angle error| in rad, |velocity| in rad/s
 DEFAULT_ENVELOPE = {"angle_error_rad": math.pi / 2, "velocity_rad_s": 6.0}
-ELEMENTS = S.ELEMENT_INDEX
+ELEMENTS = ELEMENT_INDEX
 G_MPS2 = 9.8  # the paper's runs (MODEL.md)
 
 

@@ -102,9 +102,10 @@ def add_engine(p: argparse.ArgumentParser) -> None:
                         "reference alike, the same numbers bit for bit; python: the reference loop. Runs with "
                         "faults always take the Python loop")
     e.add_argument("--solver", choices=("fast", "accurate"), default="fast",
-                   help="plant solver: fast: 2 Rodas4 steps a tick from 10 us, within 5e-8 rad of Radau "
-                        "over 10 s with the float law (the FMU's contract is 1e-6); accurate: adaptive Rodas4, "
-                        "3e-12 rad, 10 to 20 times slower. Every result names the mode and its error")
+                   help="plant solver: fast: 2 Rodas4 steps a tick from 10 us (1 where the inputs repeat), "
+                        "within 5e-8 rad of Radau over 10 s with the float law (the FMU's contract is 1e-6); "
+                        "accurate: adaptive Rodas4, 3e-12 rad, 10 to 20 times slower. Every result names the mode "
+                        "and its error")
     e.add_argument("--solver-substeps", type=int, metavar="N",
                    help="instead of --solver: N Rodas4 steps a tick without error control (0: adaptive)")
     e.add_argument("--solver-first-step-us", type=float, default=10.0, metavar="US",

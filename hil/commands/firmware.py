@@ -207,6 +207,7 @@ def _run_scenario(args, table, config) -> int:
     from hil.design import lqr as design_mod
     from hil import outputs
     from hil.engine import scenario as S
+    from hil.engine.run import ELEMENT_INDEX
     from hil.errors import InputError
     from hil.engine.spec import RunSpec, run_spec, stats_of
     from plant_fmu.fmu import PlantFMU
@@ -275,7 +276,7 @@ def _run_scenario(args, table, config) -> int:
         print(f"DIVERGED at t = {lr.diverged_at_s:.3f} s")
     print("float: the paper's appendix design at the scenario's period, no latency, no quantization")
     print(f"{'element':<8} | {'final |e| float':>15} {'firmware':>12} | {'RMSE float':>11} {'firmware':>11}")
-    for el in S.ELEMENT_INDEX:
+    for el in ELEMENT_INDEX:
         print(f"{el:<8} | {mref['final_abs_error'][el]:>15.6f} {m['final_abs_error'][el]:>12.6f} | "
               f"{mref['rmse'][el]:>11.6f} {m['rmse'][el]:>11.6f}")
     if "firmware_stats_note" in out:

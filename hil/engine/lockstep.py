@@ -17,7 +17,7 @@ from firmware_model.backends import Backend
 from bus import frames as F
 from firmware_model.firmware import FirmwareConfig, split_latency
 from hil.engine import loop
-from hil.engine.scenario import Run, Scenario
+from hil.engine.run import Run
 from plant_fmu.reference import Params
 from plant_fmu.sensors import CurrentDriver, Sensors
 
@@ -179,11 +179,12 @@ def sense_stage(config: FirmwareConfig) -> Callable:
     return lambda y: (counts(y), None)
 
 
-def run_firmware_loop(plant, scenario: Scenario, firmware, config: FirmwareConfig, params: Params | None = None,
+def run_firmware_loop(plant, scenario, firmware, config: FirmwareConfig, params: Params | None = None,
                       label: str | None = None, progress: Callable[[float], None] | None = None,
                       n_steps: int | None = None, bitrate: int | None = None, faults=None,
                       trace: TickTrace | None = None) -> LoopRun:
-    """Run ``scenario`` with ``firmware`` (a :class:`firmware_model.backends.Backend`,
+    """Run ``scenario`` (a :class:`hil.engine.scenario.Scenario`) with ``firmware`` (a
+    :class:`firmware_model.backends.Backend`,
     or with ``bitrate`` also a controller node) on an open PlantFMU, reset
     here. The loop ticks at the firmware's period (the plant steps at it too)
     for ``n_steps`` ticks, or as many whole ticks as fit in the scenario's

@@ -31,7 +31,7 @@ import time
 import numpy as np
 
 from hil.engine import loop
-from hil.engine.scenario import Run
+from hil.engine.run import Run, Tally
 from hil.errors import HilError
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
@@ -230,8 +230,8 @@ RING_CHUNK_TICKS = 2000
 
 
 class Streamed:
-    """A run whose rows were not kept: the :class:`hil.engine.scenario.Run` fields a report reads, with the
-    metrics of a :class:`hil.engine.scenario.Tally` (constant memory whatever the horizon)."""
+    """A run whose rows were not kept: the :class:`hil.engine.run.Run` fields a report reads, with the
+    metrics of a :class:`hil.engine.run.Tally` (constant memory whatever the horizon)."""
 
     def __init__(self, label, controller, variant, tally, ticks: int, energy, kt, x_d):
         self.label, self.controller, self.variant, self.tally = label, controller, variant, tally
@@ -334,12 +334,10 @@ def run_reference(plant, scenario, law, params, label: str, controller: str = "l
                   progress=None, keep_rows: bool = True):
     """:func:`hil.engine.scenario.run_closed_loop`'s loop in the engine: the float law
     (:class:`firmware_model.law.LqrKiLaw`) on the true state, no sensors, no latency, the currents
-    commanded directly; the same :class:`hil.engine.scenario.Run`. The law's products are summed in
+    commanded directly; the same :class:`hil.engine.run.Run`. The law's products are summed in
     index order where numpy's BLAS may group them otherwise: the two agree to a few units in the last
     place a tick (tests/test_engine.py states the bound). Without ``keep_rows`` the rows go through rings
     into a :class:`Streamed` run: constant memory whatever the horizon."""
-    from hil.engine.scenario import Tally
-
     lib = load_library()
     h = law.period_s
     n = int(scenario.horizon_s / h + 1e-9)
@@ -448,8 +446,6 @@ def run_native(plant, scenario, firmware, config, params=None, label: str | None
     out = EngineOut(n_ticks=n, x=_ptr(xs), u=_ptr(us), codes=_ptr(codes), counts=_ptr(counts), rates=_ptr(rates),
                     ring=ring)
     e.profile = int(profile)
-    from hil.engine.scenario import Tally
-
     tally = Tally(scenario.desired_state) if ring else None
     if tally is not None:
         tally.add(xs[:1])

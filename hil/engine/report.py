@@ -16,7 +16,8 @@ import numpy as np
 from bus.files import atomic_write
 from hil.outputs import pyplot, save_png
 from hil.design import paper
-from hil.engine.scenario import ELEMENT_INDEX, ScenarioResult
+from hil.engine.run import ELEMENT_INDEX
+from hil.engine.scenario import ScenarioResult
 
 LABELS = {"lqr": "K_LQR", "lqr_ki": "K_LQR+KI"}
 

@@ -28,6 +28,7 @@ import numpy as np
 from firmware_model.law import LqrKiLaw, desired_state
 from hil.design import lqr as design_mod
 from hil.engine import loop
+from hil.engine.run import Run
 from hil.design import paper
 from hil.engine.faults import FaultError, FaultPlan, from_table
 from hil.errors import HilError
@@ -35,7 +36,6 @@ from plant_fmu.reference import Params
 
 SCENARIO_DIR = pathlib.Path(__file__).resolve().parent / "scenarios"
 ELEMENTS = paper.ELEMENTS
-ELEMENT_INDEX = {"link1": 0, "link2": 2, "motor1": 4, "motor2": 6}
 CONTROLLERS = ("lqr", "lqr_ki")
 DISTURBANCE_MODES = ("none", "measurement", "base")
 
@@ -277,62 +277,6 @@ def _from_dict(d: dict, path: pathlib.Path) -> Scenario:
 
 
 # ---------------------------------------------------------------------------------------------------------
-@dataclasses.dataclass
-class Run:
-    """One closed-loop run: samples at t_k = k * period_s, k = 0..N."""
-
-    label: str
-    controller: str
-    variant: str  # "flexible" or "rigid"
-    t_s: np.ndarray
-    x: np.ndarray  # (N+1, 8) true plant states
-    u_a: np.ndarray  # (N, 2) currents held over [t_k, t_k+1)
-    x_d: np.ndarray
-    energy: dict[str, float]  # FMU energy outputs at T
-    kt_nm_per_a: float
-
-    def errors(self) -> np.ndarray:
-        return self.x - self.x_d
-
-    def metrics(self) -> dict[str, dict[str, float]]:
-        e = self.errors()
-        return {
-            "final_abs_error": {k: float(abs(e[-1, i])) for k, i in ELEMENT_INDEX.items()},
-            "rmse": {k: float(np.sqrt(np.mean(e[:, i] ** 2))) for k, i in ELEMENT_INDEX.items()},
-        }
-
-
-class Tally:
-    """A run's metrics without its rows (a run of any length in constant memory): per element the sum of
-    the squared errors and the last error, the peak |current|, the rows seen; :meth:`metrics` as
-    :meth:`Run.metrics` gives it (the RMSE summed chunk by chunk, within 1e-12 relative of the stored run's
-    one-pass mean: tests/test_engine.py)."""
-
-    def __init__(self, x_d):
-        self.x_d = np.asarray(x_d, dtype=float)
-        self.sq = np.zeros(8)
-        self.comp = np.zeros(8)  # Kahan compensation of sq
-        self.last = None
-        self.rows = 0
-        self.peak_a = np.zeros(2)
-
-    def add(self, x_rows: np.ndarray, u_rows: np.ndarray | None = None) -> None:
-        if len(x_rows):
-            e = x_rows - self.x_d
-            y = np.sum(e * e, axis=0) - self.comp
-            t = self.sq + y
-            self.comp = (t - self.sq) - y
-            self.sq = t
-            self.last = e[-1].copy()
-            self.rows += len(x_rows)
-        if u_rows is not None and len(u_rows):
-            self.peak_a = np.maximum(self.peak_a, np.max(np.abs(u_rows), axis=0))
-
-    def metrics(self) -> dict[str, dict[str, float]]:
-        return {"final_abs_error": {k: float(abs(self.last[i])) for k, i in ELEMENT_INDEX.items()},
-                "rmse": {k: float(np.sqrt(self.sq[i] / self.rows)) for k, i in ELEMENT_INDEX.items()}}
-
-
 def gains_for(scenario: Scenario, controller: str, params: Params) -> design_mod.Design:
     integral = controller == "lqr_ki"
     if scenario.gains == "paper":

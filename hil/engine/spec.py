@@ -25,7 +25,8 @@ import numpy as np
 from firmware_model import gains as G
 from firmware_model.firmware import FirmwareConfig
 from hil.engine.faults import FaultPlan
-from hil.engine.scenario import ELEMENT_INDEX, Scenario
+from hil.engine.run import ELEMENT_INDEX
+from hil.engine.scenario import Scenario
 
 LINKS = ("link1", "link2")
 ENGINES = ("native", "python")

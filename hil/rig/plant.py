@@ -214,7 +214,7 @@ def run_node(scenario, config, bus_spec, n_ticks: int, out_dir, fmi_version: int
     from hil.rig import host
     from hil.rig.process import collector_paused
     from hil.engine.lockstep import sense_stage
-    from hil.engine.scenario import Run
+    from hil.engine.run import Run
     from plant_fmu.fmu import PlantFMU
     from plant_fmu.reference import Params
     from plant_fmu.sensors import CurrentDriver

@@ -18,6 +18,8 @@ typedef struct {
     int gravity_on;            /* Boolean parameter */
     int32_t ints[N_INTEGER];   /* Integer outputs, index = vr - FIRST_INTEGER */
     Rodas4 solver;
+    double last_inputs[4];     /* i1, i2, d_theta1, d_omega1 of the last step */
+    int has_last;              /* 0 before the first step */
 } ModelData;
 
 #define P(md, name) ((md)->r[vr_##name])

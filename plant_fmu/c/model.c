@@ -16,6 +16,7 @@ void model_set_start_values(ModelData *md) {
     md->gravity_on = 1;
     memset(md->ints, 0, sizeof(md->ints));
     memset(&md->solver, 0, sizeof(md->solver));
+    md->has_last = 0;
 }
 
 /* Quantities shared by the derivatives and the Jacobian. */
@@ -181,6 +182,7 @@ int model_initialize(ModelData *md, char *msg, size_t msg_len) {
     md->solver.h_s = 1e-6;
     md->solver.h_min_s = 1e-14;
     md->solver.n_accepted = md->solver.n_rejected = 0;
+    md->has_last = 0;
     calc_outputs(md);
     return 0;
 }
@@ -196,9 +198,18 @@ int model_do_step(ModelData *md, double h_s, char *msg, size_t msg_len) {
             return -1;
         }
     }
-    const int substeps = (int)P(md, solver_substeps);
-    int rc = substeps > 0 ? rodas4_fixed(&md->solver, rhs, jacobian, on_accept, md, x, h_s, substeps,
-                                         P(md, solver_first_step))
+    int substeps = (int)P(md, solver_substeps);
+    double first_step = P(md, solver_first_step);
+    const double in[4] = {md->r[vr_i1], md->r[vr_i2], md->r[vr_d_theta1], md->r[vr_d_omega1]};
+    if (substeps > 0 && first_step > 0.0 && md->has_last && memcmp(in, md->last_inputs, sizeof in) == 0) {
+        /* the inputs of the step before, unchanged (the first part of a tick whose command switches inside
+         * it, a tick whose command repeats): no layer for a graded mesh to resolve, one step crosses it */
+        substeps = 1;
+        first_step = 0.0;
+    }
+    memcpy(md->last_inputs, in, sizeof in);
+    md->has_last = 1;
+    int rc = substeps > 0 ? rodas4_fixed(&md->solver, rhs, jacobian, on_accept, md, x, h_s, substeps, first_step)
                           : rodas4_integrate(&md->solver, rhs, jacobian, on_accept, md, x, h_s);
     if (rc != 0) {
         snprintf(msg, msg_len, "internal solver failed (%s) after %ld steps",

@@ -19,7 +19,7 @@ import pathlib
 import numpy as np
 
 from bus import frames as F
-from hil.engine.scenario import ELEMENT_INDEX
+from hil.engine.run import ELEMENT_INDEX
 
 ELEMENTS = tuple(ELEMENT_INDEX)  # link1, link2, motor1, motor2
 #: the state vector's velocity index of each element
