@@ -28,6 +28,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import time
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 MUTMUT = "mutmut==3.10.0"
@@ -51,6 +52,12 @@ def _scratch_copy(into: pathlib.Path) -> pathlib.Path:
     if diff:
         subprocess.run(["git", "apply"], cwd=tree, input=diff, check=True)
     shutil.copytree(ROOT / "build", tree / "build", symlinks=True)
+    # the build is refused when older than its sources (firmware_model.cref.open_built_library), and the copies
+    # mutmut makes of the tree give the sources new times: the scratch build is dated after any of them
+    later = time.time() + 365 * 86400
+    for p in (tree / "build").rglob("*"):
+        if p.is_file() and not p.is_symlink():
+            os.utime(p, (later, later))
     return tree
 
 

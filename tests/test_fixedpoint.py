@@ -146,3 +146,62 @@ def test_constants(factor):
     assert abs(c / 2.0 ** s - factor) <= factor * 2.0 ** -29
     f, sh = fx.scale_constant_q31(factor)
     assert abs(f * 2.0 ** (sh - 31) - factor) <= factor * 2.0 ** -30
+
+
+def _scale_constant_holds(factor, fract, shift, bits):
+    """scale_constant's own definition, in exact arithmetic: factor = fract * 2^(shift - bits) to half an LSB,
+    fract normalized to [0.5, 1) of full scale (or the largest code, where rounding would reach 1)."""
+    full = 1 << bits
+    assert full // 2 <= fract <= full - 1, (factor, fract, shift)
+    value = Fraction(fract) * Fraction(2) ** (shift - bits)
+    assert abs(value - Fraction(factor)) <= Fraction(2) ** (shift - bits - 1), (factor, fract, shift)
+
+
+@pytest.mark.parametrize("scale, bits", [(fx.scale_constant_q31, 31), (fx.scale_constant_q15, 15)])
+def test_scale_constants_by_their_definition(scale, bits):
+    """Exact powers of two (0.5, 1, 2, 2^-20) come out exact, with the shift that puts the fraction at one
+    half; random factors over forty decades within half an LSB; bad factors named. A fraction that is
+    exact at 2^-1 and off by an LSB at 2^0 is the negative control of the exactness check."""
+    for k in (-20, -1, 0, 1, 5, 15) if bits == 15 else (-20, -1, 0, 1, 5, 40):
+        if bits == 15 and k >= 15:
+            continue
+        fract, shift = scale(2.0 ** k)
+        assert (fract, shift) == (1 << (bits - 1), k + 1), (k, fract, shift)
+    factors = 10.0 ** RNG.uniform(-20, 4 if bits == 15 else 20, 300)
+    for f in factors:
+        _scale_constant_holds(float(f), *scale(float(f)), bits)
+    with pytest.raises(AssertionError):
+        _scale_constant_holds(1.0, (1 << bits) - 1, 0, bits)  # 1 - 2^-bits is not 1 within half an LSB
+    for bad in (0.0, -1.0, math.nan):
+        with pytest.raises(ValueError, match="must be > 0"):
+            scale(bad)
+    with pytest.raises(ValueError, match="shift"):
+        scale(1e-40)
+    if bits == 15:
+        with pytest.raises(ValueError, match="shift > 15"):
+            scale(2.0 ** 15)
+    else:
+        with pytest.raises(ValueError, match="outside arm_scale's int8 range"):
+            scale(1e40)
+
+
+def test_float_to_q15_by_its_definition():
+    """to_q15: the value times 2^15 rounded to nearest (ties to even), saturated, by exact fractions; not
+    arm_float_to_q15, which truncates in the cmsisdsp build (the negative control: it differs here)."""
+    v = np.concatenate([RNG.uniform(-1.2, 1.2, 3000), (np.arange(-64, 64) + 0.5) / 2.0 ** 15, [0.0, -1.0, 1.0]])
+    for x in v:
+        exact = round(Fraction(float(x)) * 2 ** 15)
+        assert fx.to_q15(float(x)) == max(fx.Q15_MIN, min(fx.Q15_MAX, exact)), x
+    inside = v[(v >= -1.0) & (v < 1.0 - 2.0 ** -15)].astype(np.float32)
+    assert any(fx.to_q15(float(x)) != int(c) for x, c in zip(inside, dsp.arm_float_to_q15(inside)))
+
+
+def test_mat_vec_exact_sums_are_the_exact_products():
+    """The exact sums beside the q31 and q15 outputs (the accumulator statistic) are the integer dot products."""
+    for _ in range(50):
+        m = RNG.integers(fx.Q31_MIN, fx.Q31_MAX, (2, 10), endpoint=True).tolist()
+        x = RNG.integers(fx.Q31_MIN, fx.Q31_MAX, 10, endpoint=True).tolist()
+        assert fx.mat_vec_q31_exact(m, x)[1] == [sum(a * b for a, b in zip(row, x)) for row in m]
+        m = RNG.integers(fx.Q15_MIN, fx.Q15_MAX, (2, 10), endpoint=True).tolist()
+        x = RNG.integers(fx.Q15_MIN, fx.Q15_MAX, 10, endpoint=True).tolist()
+        assert fx.mat_vec_q15_exact(m, x)[1] == [sum(a * b for a, b in zip(row, x)) for row in m]
