@@ -176,11 +176,13 @@ def q15_to_q31(a: int) -> int:
 
 # -- constants --------------------------------------------------------------------------------------------
 def to_q31(value: float) -> int:
-    """round(value * 2^31), saturated (what ``arm_float_to_q31`` does for |value| < 1)."""
+    """round(value * 2^31), ties to even, saturated: how the tick's constants are made (not
+    ``arm_float_to_q31``, which truncates in the cmsisdsp build: tests/test_fixedpoint.py)."""
     return sat_q31(int(round(value * 2.0 ** 31)))
 
 
 def to_q15(value: float) -> int:
+    """round(value * 2^15), ties to even, saturated (as :func:`to_q31`)."""
     return sat_q15(int(round(value * 2.0 ** 15)))
 
 

@@ -416,3 +416,12 @@ def test_the_delay_margin_lies_on_the_sweeps_boundary(tmp_path):
     _, s55, _ = runner.run_lockstep(late)
     o = A.evaluate(late.asserts[0], s55)
     assert not o.passed and 55 + s55.delay_margin_ms == pytest.approx(boundary, abs=2e-3)
+
+
+def test_list_names_the_requirements_no_case_checks(tmp_path):
+    """--list (which runs nothing) says how many requirements the file holds and which no case names."""
+    suite = example(tmp_path)
+    r = hil("test", str(suite), "--list")
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.splitlines()[-1] == f"6 requirements in {tmp_path / 'requirements.toml'}; no case names REQ-52"
+    assert "FAULT-ENC  [REQ-31, SAFE-4]" in r.stdout
