@@ -204,9 +204,17 @@ def end_case(requirements) -> pathlib.Path | None:
 
 # -- the reports ------------------------------------------------------------------------------------------
 def _gcovr(args: list[str], search: list[pathlib.Path]) -> None:
+    """gcovr over ``search``. gcovr runs gcov in the root folder, where gcov writes its .gcov text files
+    under names of their own: two reports at once (two hil test --coverage, a pytest -n 2 beside one) would
+    read each other's half-written files, so the runs take turns under a lock of the coverage build."""
+    import fcntl
+
     argv = [sys.executable, "-m", "gcovr", "--root", str(ROOT), "--filter", str(C_DIR) + "/",
             "--gcov-executable", "gcov", "-j", str(max(1, os.cpu_count() or 1)), *args, *map(str, search)]
-    r = subprocess.run(argv, capture_output=True, text=True, cwd=ROOT)
+    BUILD.mkdir(parents=True, exist_ok=True)
+    with open(BUILD / ".gcovr.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        r = subprocess.run(argv, capture_output=True, text=True, cwd=ROOT)
     if r.returncode:
         raise CoverageError(f"gcovr failed ({r.returncode}): {r.stderr.strip()[-1500:]}")
 
