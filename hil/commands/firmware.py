@@ -188,19 +188,6 @@ def _budget(args, table) -> int:
     return 0 if all(b["fits"] for b in budgets) else 1
 
 
-def _peak_current(run) -> list[float]:
-    """The largest |current| of each driver: from a streamed run's tally or the kept rows."""
-    import numpy as np
-
-    if hasattr(run, "peak_current_a"):
-        return [float(v) for v in run.peak_current_a] if run.ticks else []
-    return [float(v) for v in np.max(np.abs(run.u_a), axis=0)] if len(run.u_a) else []
-
-
-def _ticks(lr) -> int:
-    return lr.run.ticks if lr.codes is None else len(lr.codes)
-
-
 def _run_scenario(args, table, config) -> int:
     import numpy as np
 
@@ -244,8 +231,8 @@ def _run_scenario(args, table, config) -> int:
            "completed": lr.completed, "diverged_at_s": lr.diverged_at_s,
            "final_abs_error": m["final_abs_error"], "rmse": m["rmse"],
            "reference_final_abs_error": mref["final_abs_error"], "reference_rmse": mref["rmse"],
-           "peak_current_a": _peak_current(lr.run),
-           "wall_time_s": wall_s, "real_time_factor": _ticks(lr) * config.period_s / wall_s}
+           "peak_current_a": [float(v) for v in lr.run.peak_current_a] if lr.run.ticks else [],
+           "wall_time_s": wall_s, "real_time_factor": lr.run.ticks * config.period_s / wall_s}
     stats = stats_of(fw)
     if stats is not None:
         out["firmware_stats"] = stats.to_json()

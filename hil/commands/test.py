@@ -206,7 +206,8 @@ def _clear_previous(folder: pathlib.Path) -> None:
 
 
 def _execute(args, suite, cases, folder, state, rig_args, before) -> int:
-    from hil.campaigns.testing import report, runner
+    from hil.campaigns.testing import coverage, report, runner
+    from hil.campaigns.testing import trace as R
 
     t0 = time.time()
     results: list[dict] = []
@@ -225,8 +226,6 @@ def _execute(args, suite, cases, folder, state, rig_args, before) -> int:
     todo = [c for c in cases if args.target in c.targets and not c.skip]
     where = runner.case_folders(folder, cases)
     if args.coverage:
-        from hil.campaigns.testing import coverage
-
         coverage.build(quiet=args.quiet)
         coverage.activate(folder / "coverage" / "counts")
     for c in cases:
@@ -247,15 +246,11 @@ def _execute(args, suite, cases, folder, state, rig_args, before) -> int:
             bar.close()
     order = {c.id: i for i, c in enumerate(cases)}
     results.sort(key=lambda r: order.get(r["id"], 0))
-    from hil.campaigns.testing import trace as R
-
-    ran = {c.id for c in cases}
+    selected = {c.id for c in cases}
     rows = R.matrix(suite.requirements, results,
-                    {q for c in suite.cases if c.id not in ran for q in c.requirements})
+                    {q for c in suite.cases if c.id not in selected for q in c.requirements})
     cov = None
     if args.coverage:
-        from hil.campaigns.testing import coverage
-
         measured = {r["id"] for r in results if (r.get("run") or {}).get("coverage")}
         by_req = {q["id"]: sum(1 for c in q["cases"] if c["case"] in measured) for q in rows}
         cov = coverage.report(folder, folder / "coverage" / "counts", suite.name, by_req)
@@ -265,7 +260,7 @@ def _execute(args, suite, cases, folder, state, rig_args, before) -> int:
 
         shutil.rmtree(folder / "coverage" / "counts" / "scratch", ignore_errors=True)  # counts no case claimed
     R.write(folder, rows, str(suite.requirements_path) if suite.requirements_path else None,
-            {k: _cov_brief(v) for k, v in cov["requirements"].items()} if cov else None)
+            {k: coverage.brief(v) for k, v in cov["requirements"].items()} if cov else None)
     duration = time.time() - t0
     shrunk = runner.compare(results, before[0]) if before is not None else None
     changed = R.changes(rows, before[1]) if before is not None else None
@@ -337,13 +332,6 @@ def _print_table(results) -> None:
                 f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in t.items()))
 
 
-def _cov_brief(s):
-    if s is None:
-        return None
-    return {k: s[k] for k in ("line_percent", "branch_percent", "lines", "lines_covered", "branches",
-                              "branches_covered", "cases_measured")}
-
-
 def _print_trace(rows, from_file: bool) -> None:
     if not rows:
         return
@@ -354,16 +342,12 @@ def _print_trace(rows, from_file: bool) -> None:
           + (f", {t['not covered']} not covered" if from_file else "")
           + (f", {t['not selected']} not selected (-k)" if t["not selected"] else "") + f" of {t['requirements']}"
           + ("" if from_file else " (named by the cases; requirements_file lists those no case names)"))
-    for r in rows:
-        if r["status"] in ("failed", "not covered"):
-            cases = ", ".join(f"{c['case']} {c['verdict']}" for c in r["cases"] if c["verdict"] in ("failed", "error"))
-            print(f"  {r['status'].upper()}: {r['id']}" + (f" {r['title']}" if r["title"] else "")
-                  + (f" ({cases})" if cases else ""))
+    for line in R.problems(rows):
+        print(f"  {line}")
 
 
 def _print_coverage(cov, folder) -> None:
-    def pct(v):
-        return "-" if v is None else f"{v:.1f} %"
+    from hil.campaigns.testing.coverage import percent_text as pct
 
     print(f"firmware coverage ({cov['cases_measured']} cases on the C back-end): lines {pct(cov['line_percent'])} "
           f"({cov['lines_covered']}/{cov['lines']}), branches {pct(cov['branch_percent'])} "

@@ -31,7 +31,7 @@ import time
 import numpy as np
 
 from hil.engine import loop
-from hil.engine.run import Run, Tally
+from hil.engine.run import Run, Streamed, Tally
 from hil.errors import HilError
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
@@ -229,22 +229,6 @@ def _bus(config, node, bitrate: int, n: int, fail, keep: list):
 RING_CHUNK_TICKS = 2000
 
 
-class Streamed:
-    """A run whose rows were not kept: the :class:`hil.engine.run.Run` fields a report reads, with the
-    metrics of a :class:`hil.engine.run.Tally` (constant memory whatever the horizon)."""
-
-    def __init__(self, label, controller, variant, tally, ticks: int, energy, kt, x_d):
-        self.label, self.controller, self.variant, self.tally = label, controller, variant, tally
-        self.ticks, self.energy, self.kt_nm_per_a, self.x_d = ticks, energy, kt, x_d
-
-    def metrics(self):
-        return self.tally.metrics()
-
-    @property
-    def peak_current_a(self) -> np.ndarray:
-        return self.tally.peak_a
-
-
 def _plant_engine(plant, scenario, h: float, n: int, params, ring: int = 0):
     """An :class:`Engine` with the plant (reset to the scenario's start, its step ``h``) and the scenario's
     signals set: (engine, x0, fill): with ``ring`` rows the signals are a ring that ``fill(k0, k1)``
@@ -322,22 +306,28 @@ def _rings(n: int, m: int, keep_rows: bool):
     return 0 if keep_rows else min(n + 1, RING_CHUNK_TICKS + m + 32)
 
 
-def _tally_reader(tally, xs, us, ring: int):
-    """``read(k0, k1)`` of a streamed run: the states after ticks k0 .. k1 - 1 and their currents into ``tally``."""
+def _tally(ring: int, x_d, xs, us):
+    """(tally, read) of a streamed run (``ring`` rows; (None, None) for a run that keeps its rows): the
+    initial state counted, and ``read(k0, k1)`` adding the states after ticks k0 .. k1 - 1 and their
+    currents."""
+    if not ring:
+        return None, None
+    tally = Tally(x_d)
+    tally.add(xs[:1])
+
     def read(k0: int, k1: int) -> None:
         if k1 > k0:
             tally.add(xs[np.arange(k0 + 1, k1 + 1) % ring], us[np.arange(k0, k1) % ring])
-    return read
+    return tally, read
 
 
 def run_reference(plant, scenario, law, params, label: str, controller: str = "lqr_ki", variant: str = "flexible",
                   progress=None, keep_rows: bool = True):
     """:func:`hil.engine.scenario.run_closed_loop`'s loop in the engine: the float law
     (:class:`firmware_model.law.LqrKiLaw`) on the true state, no sensors, no latency, the currents
-    commanded directly; the same :class:`hil.engine.run.Run`. The law's products are summed in
-    index order where numpy's BLAS may group them otherwise: the two agree to a few units in the last
-    place a tick (tests/test_engine.py states the bound). Without ``keep_rows`` the rows go through rings
-    into a :class:`Streamed` run: constant memory whatever the horizon."""
+    commanded directly; the same :class:`hil.engine.run.Run`, bit for bit (the law's sums grouped as
+    numpy's BLAS groups them: tests/test_engine.py). Without ``keep_rows`` the rows go through rings
+    into a :class:`hil.engine.run.Streamed` run: constant memory whatever the horizon."""
     lib = load_library()
     h = law.period_s
     n = int(scenario.horizon_s / h + 1e-9)
@@ -355,10 +345,8 @@ def run_reference(plant, scenario, law, params, label: str, controller: str = "l
     xs[0] = x0
     us = np.empty((ring or n, 2))
     out = EngineOut(n_ticks=n, x=_ptr(xs), u=_ptr(us), ring=ring)
-    tally = Tally(scenario.desired_state) if ring else None
-    if tally is not None:
-        tally.add(xs[:1])
-    _drive(lib, e, out, n, progress, abort, fill, _tally_reader(tally, xs, us, ring) if ring else None)
+    tally, read = _tally(ring, scenario.desired_state, xs, us)
+    _drive(lib, e, out, n, progress, abort, fill, read)
     plant.n_steps = out.n_plant_steps
     if out.status == ABORTED:
         raise KeyboardInterrupt
@@ -392,7 +380,7 @@ def run_native(plant, scenario, firmware, config, params=None, label: str | None
     firmware.reset()
     h = config.period_s
     n = n_steps or int(scenario.horizon_s / h + 1e-9)
-    m, _ = split_latency(config.latency_ticks)
+    m, f = split_latency(config.latency_ticks)
     ring = 0 if bitrate else _rings(n, m, keep_rows)
     e, x0, fill = _plant_engine(plant, scenario, h, n, params, ring)
     sensors, driver = Sensors(config.io), CurrentDriver(config.io)
@@ -401,7 +389,7 @@ def run_native(plant, scenario, firmware, config, params=None, label: str | None
     read_rates = config.velocity_source == "sensor"
     e.read_rates = int(read_rates)
     e.amps_per_code, e.dac_min, e.dac_max = driver.amps_per_code, driver.code_min, driver.code_max
-    e.latency_m, e.latency_f = split_latency(config.latency_ticks)
+    e.latency_m, e.latency_f = m, f
     abort = ctypes.c_int32(0)
     e.abort_flag = ctypes.addressof(abort)
     failure: list = []
@@ -446,10 +434,8 @@ def run_native(plant, scenario, firmware, config, params=None, label: str | None
     out = EngineOut(n_ticks=n, x=_ptr(xs), u=_ptr(us), codes=_ptr(codes), counts=_ptr(counts), rates=_ptr(rates),
                     ring=ring)
     e.profile = int(profile)
-    tally = Tally(scenario.desired_state) if ring else None
-    if tally is not None:
-        tally.add(xs[:1])
-    wall_s = _drive(lib, e, out, n, progress, abort, fill, _tally_reader(tally, xs, us, ring) if ring else None)
+    tally, read = _tally(ring, scenario.desired_state, xs, us)
+    wall_s = _drive(lib, e, out, n, progress, abort, fill, read)
     plant.n_steps = out.n_plant_steps
     if out.status == ABORTED:
         if failure:

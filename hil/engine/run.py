@@ -1,6 +1,6 @@
 """A closed-loop run's data, below both loops that make it (hil.engine.scenario's
-Python loop, hil.engine.native's engine): :class:`Run` (every row) and
-:class:`Tally` (the metrics alone, for a run of any length)."""
+Python loop, hil.engine.native's engine): :class:`Run` (every row), and
+:class:`Tally` and :class:`Streamed` (the metrics alone, for a run of any length)."""
 
 from __future__ import annotations
 
@@ -27,6 +27,15 @@ class Run:
 
     def errors(self) -> np.ndarray:
         return self.x - self.x_d
+
+    @property
+    def ticks(self) -> int:
+        return len(self.u_a)
+
+    @property
+    def peak_current_a(self) -> np.ndarray:
+        """The largest |current| of each driver (zeros for a run of no tick)."""
+        return np.max(np.abs(self.u_a), axis=0) if len(self.u_a) else np.zeros(2)
 
     def metrics(self) -> dict[str, dict[str, float]]:
         e = self.errors()
@@ -65,3 +74,19 @@ class Tally:
     def metrics(self) -> dict[str, dict[str, float]]:
         return {"final_abs_error": {k: float(abs(self.last[i])) for k, i in ELEMENT_INDEX.items()},
                 "rmse": {k: float(np.sqrt(self.sq[i] / self.rows)) for k, i in ELEMENT_INDEX.items()}}
+
+
+class Streamed:
+    """A run whose rows were not kept: the :class:`Run` fields a report reads, with the metrics of a
+    :class:`Tally` (constant memory whatever the horizon)."""
+
+    def __init__(self, label, controller, variant, tally, ticks: int, energy, kt, x_d):
+        self.label, self.controller, self.variant, self.tally = label, controller, variant, tally
+        self.ticks, self.energy, self.kt_nm_per_a, self.x_d = ticks, energy, kt, x_d
+
+    def metrics(self):
+        return self.tally.metrics()
+
+    @property
+    def peak_current_a(self) -> np.ndarray:
+        return self.tally.peak_a

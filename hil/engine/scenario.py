@@ -95,12 +95,7 @@ class Scenario:
         """At t_k = k period_s (default the scenario's), k < n: (the offset (n, 8)
         the controller's measurement sees, or None; the FMU's base-excitation
         inputs (n, 2))."""
-        dz = self.disturbance.at(np.arange(n) * (period_s or self.period_s))
-        if self.disturbance.mode == "measurement":
-            offset = np.zeros((n, 8))
-            offset[:, :2] = dz
-            return offset, np.zeros((n, 2))
-        return None, dz if self.disturbance.mode == "base" else np.zeros((n, 2))
+        return self.disturbance_rows(0, n, period_s)
 
     def disturbance_rows(self, k0: int, k1: int, period_s: float | None = None):
         """:meth:`disturbance_signals` for the ticks k0 <= k < k1 alone (the same values: each is a function

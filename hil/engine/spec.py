@@ -132,7 +132,7 @@ def run_spec(spec: RunSpec, plant, params=None, progress=None, label: str | None
     With ``trace`` (a :class:`hil.engine.lockstep.TickTrace`) the point runs framed
     in the Python loop, and the trace records the node's side tick by tick.
     Without ``keep_rows`` a point the engine runs without a bus keeps its
-    metrics, not its rows (:class:`hil.engine.native.Streamed`): constant
+    metrics, not its rows (:class:`hil.engine.run.Streamed`): constant
     memory whatever the horizon; elsewhere the rows are kept."""
     from firmware_model.backends import create, create_node
     from hil.engine.lockstep import run_firmware_loop

@@ -152,6 +152,11 @@ def active() -> bool:
     return _active is not None
 
 
+def measures(case) -> bool:
+    """Whether this process counts coverage and ``case`` runs the host C (the C back-end)."""
+    return _active is not None and case.sweep.backend == "c"
+
+
 def _lib():
     from firmware_model import cref
 
@@ -245,6 +250,20 @@ def summarize(doc: dict) -> dict:
 
 def _pct(a: int, b: int) -> float | None:
     return round(100.0 * a / b, 2) if b else None
+
+
+#: the totals a summary carries everywhere it is shown (JUnit, trace.json/csv, the reports)
+SUMMARY_KEYS = ("line_percent", "branch_percent", "lines", "lines_covered", "branches", "branches_covered",
+                "cases_measured")
+
+
+def brief(summary: dict | None) -> dict | None:
+    """A summary's totals alone (no per-file detail)."""
+    return None if summary is None else {k: summary.get(k) for k in SUMMARY_KEYS}
+
+
+def percent_text(v) -> str:
+    return "-" if v is None else f"{v:.1f} %"
 
 
 def report(out: pathlib.Path, counts: pathlib.Path, title: str, cases_by_requirement: dict[str, int]) -> dict:

@@ -58,7 +58,7 @@ def pytest_configure(config):
     global _config
     _config = config
     config.addinivalue_line("markers", "requirement(*ids): the requirement IDs a test checks (the hil trace matrix)")
-    config._hil_trace = {}  # nodeid -> {requirements, verdict, least_margin, coverage}
+    config._hil_trace = {}  # nodeid -> {requirements, verdict, assertions (their margins), coverage}
     if config.getoption("--hil-coverage", False):
         from hil.campaigns.testing import coverage
 
@@ -122,16 +122,15 @@ def pytest_runtest_logreport(report):
         verdict = "error"
     else:
         return
-    margins = []
+    margins = []  # the case's assertions as its margin properties give them
     for k, v in report.user_properties:
         if str(k).startswith("margin[") and isinstance(v, str):
             num, _, unit = v.partition(" ")
             try:
-                margins.append({"assertion": k.split("] ", 1)[-1], "margin": float(num), "unit": unit})
+                margins.append({"label": k.split("] ", 1)[-1], "margin": float(num), "unit": unit})
             except ValueError:
                 continue
-    least = min(margins, key=lambda m: m["margin"]) if margins else None
-    config._hil_trace[report.nodeid] = {"requirements": reqs, "verdict": verdict, "least_margin": least,
+    config._hil_trace[report.nodeid] = {"requirements": reqs, "verdict": verdict, "assertions": margins,
                                         "coverage": cov or (entry or {}).get("coverage")}
 
 
@@ -146,20 +145,17 @@ def pytest_sessionfinish(session, exitstatus):
     coverage_on = config.getoption("--hil-coverage")
     if not coverage_on and reqs is None and not any(e["requirements"] for e in entries.values()):
         return
+    from hil.campaigns.testing import coverage
     from hil.campaigns.testing import trace as R
 
     out = pathlib.Path(config.getoption("--hil-out"))
     out.mkdir(parents=True, exist_ok=True)
     results = [{"id": nid, "requirements": e["requirements"], "skipped": e["verdict"] == "skipped",
-                "error": e["verdict"] == "error", "passed": e["verdict"] == "passed",
-                "assertions": [{"label": e["least_margin"]["assertion"], "margin": e["least_margin"]["margin"],
-                                "unit": e["least_margin"]["unit"]}] if e["least_margin"] else []}
+                "error": e["verdict"] == "error", "passed": e["verdict"] == "passed", "assertions": e["assertions"]}
                for nid, e in entries.items()]
     rows = R.matrix(reqs, results)
     cov = None
     if coverage_on:
-        from hil.campaigns.testing import coverage
-
         measured = {nid for nid, e in entries.items() if e.get("coverage")}
         by_req = {q["id"]: sum(1 for c in q["cases"] if c["case"] in measured) for q in rows}
         try:
@@ -168,9 +164,7 @@ def pytest_sessionfinish(session, exitstatus):
         except coverage.CoverageError as e:
             config._hil_coverage_error = str(e)
     R.write(out, rows, config.getoption("--hil-requirements"),
-            {k: v and {x: v[x] for x in ("line_percent", "branch_percent", "lines_covered", "lines",
-                                        "branches_covered", "branches", "cases_measured")}
-             for k, v in cov["requirements"].items()} if cov else None)
+            {k: coverage.brief(v) for k, v in cov["requirements"].items()} if cov else None)
     config._hil_summary = (rows, cov, out)
     if cov:
         from _pytest.junitxml import xml_key
@@ -194,12 +188,10 @@ def pytest_terminal_summary(terminalreporter, exitstatus, config):
     terminalreporter.write_sep("-", "hil requirements")
     terminalreporter.write_line(f"{t['passed']} passed, {t['failed']} failed, {t['skipped']} only skipped, "
                                 f"{t['not covered']} not covered of {t['requirements']}: {out / 'trace.csv'}")
-    for r in rows:
-        if r["status"] in ("failed", "not covered"):
-            terminalreporter.write_line(f"  {r['status'].upper()}: {r['id']} {r['title']}".rstrip())
+    for line in R.problems(rows):
+        terminalreporter.write_line(f"  {line}")
     if cov:
-        def pct(v):
-            return "-" if v is None else f"{v:.1f} %"
+        from hil.campaigns.testing.coverage import percent_text as pct
 
         terminalreporter.write_line(f"firmware coverage ({cov['cases_measured']} runs): lines "
                                     f"{pct(cov['line_percent'])}, branches {pct(cov['branch_percent'])}: "
@@ -376,7 +368,7 @@ def _lockstep_run(settings: dict, framed: bool, folder: pathlib.Path | None, bas
     from hil.campaigns.testing import suite as T
 
     case = T.make_case(settings, base_dir=base_dir)
-    measured = requirements is not None and coverage.active() and case.sweep.backend == "c"
+    measured = requirements is not None and coverage.measures(case)
     if measured:
         coverage.begin_case()
     spec, series, info = runner.run_lockstep(case, trace=framed, radius=True)

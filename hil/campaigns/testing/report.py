@@ -158,9 +158,9 @@ def junit(suite_name: str, results: list[dict], path: pathlib.Path, target: str,
     props = ET.SubElement(ts, "properties")
     ET.SubElement(props, "property", name="target", value=target)
     if coverage:
-        for key in ("line_percent", "branch_percent", "lines", "lines_covered", "branches", "branches_covered",
-                    "cases_measured"):
-            v = coverage.get(key)
+        from hil.campaigns.testing.coverage import brief
+
+        for key, v in brief(coverage).items():
             ET.SubElement(props, "property", name=f"coverage.{key}", value="" if v is None else str(v))
     for r in results:
         tc = ET.SubElement(ts, "testcase", classname=f"{suite_name}.{r['base_id']}", name=r["id"],
@@ -278,13 +278,11 @@ def html_report(suite_name: str, title: str, results: list[dict], path: pathlib.
         fh.write(doc)
 
 
-def _pct(v) -> str:
-    return "-" if v is None else f"{v:.1f} %"
-
-
 def _trace_html(trace, changed, coverage, esc) -> str:
     """The trace matrix (requirement, status, its cases with verdict and least margin, its coverage), the
     requirements whose status changed, and the firmware coverage per file."""
+    from hil.campaigns.testing.coverage import percent_text as _pct
+
     out = []
     if trace:
         cls = {"passed": "pass", "failed": "fail", "skipped": "skip", "not covered": "fail", "not selected": "skip"}

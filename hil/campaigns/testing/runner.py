@@ -192,7 +192,7 @@ def run_indexed(item):
 
     index, case, folder, plots = item
     t0 = time.perf_counter()
-    measured = coverage.active() and case.sweep.backend == "c"
+    measured = coverage.measures(case)
     try:
         if measured:
             coverage.begin_case()

@@ -245,6 +245,17 @@ def matrix(requirements: list[Requirement] | None, results: list[dict], unselect
     return rows
 
 
+def problems(rows: list[dict]) -> list[str]:
+    """A line for each requirement that failed (with its failed cases) or that no case covers."""
+    out = []
+    for r in rows:
+        if r["status"] in ("failed", "not covered"):
+            cases = ", ".join(f"{c['case']} {c['verdict']}" for c in r["cases"] if c["verdict"] in ("failed", "error"))
+            out.append(f"{r['status'].upper()}: {r['id']}" + (f" {r['title']}" if r["title"] else "")
+                       + (f" ({cases})" if cases else ""))
+    return out
+
+
 def totals(rows: list[dict]) -> dict:
     return {s: sum(1 for r in rows if r["status"] == s) for s in STATUSES} | {"requirements": len(rows)}
 
@@ -327,7 +338,8 @@ def changes(now: list[dict], before: list[dict] | None) -> list[dict]:
     if before is None:
         return []
     old = {r["id"]: r["status"] for r in before}
-    out = [{"id": r["id"], "before": old.get(r["id"], "absent"), "now": r["status"]}
-           for r in now if old.get(r["id"], "absent") != r["status"]]
-    out += [{"id": rid, "before": s, "now": "absent"} for rid, s in old.items() if rid not in {r["id"] for r in now}]
+    new = {r["id"]: r["status"] for r in now}
+    out = [{"id": rid, "before": old.get(rid, "absent"), "now": s} for rid, s in new.items()
+           if old.get(rid, "absent") != s]
+    out += [{"id": rid, "before": s, "now": "absent"} for rid, s in old.items() if rid not in new]
     return sorted(out, key=lambda d: (d["now"] != "failed", d["id"]))
