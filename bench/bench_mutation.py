@@ -4,14 +4,18 @@ would not see (a frame packed one bit off, a margin with its sign turned,
 an XCP answer of the wrong kind, a saturation one LSB short).
 
     .venv/bin/python bench/bench_mutation.py [--module NAME ...] [--max-children 2] [--json]
+    .venv/bin/python bench/bench_mutation.py --module bus/frames.py --mutants 'bus.frames.x_frame_bits*'
 
 For each module, in a scratch copy of this checkout (a git worktree of HEAD
 with its working changes and this build/), mutmut mutates that one file and
 runs, against each mutant, the tests of its own that cover the mutated
 function (from the test files named in MODULES). A mutant is killed where a
 test fails, survives where every test passes; "no tests" means no test runs
-that function at all. The score is killed / (killed + survived + no tests +
-timeouts); the survivors are listed, for a person to read: equivalent
+that function at all (tests/conftest.py empties the project's caches under
+mutmut, so that a mutant builds its own contracts and tables rather than
+using those the unmutated code built). The score is the share caught (killed, or the tests'
+process crashed: "segfault") of all mutants; the survivors are listed with
+their change, for a person to read: equivalent
 mutants (the same behaviour written another way) or a test to write.
 mutmut is installed into the scratch venv's site (pip), not into the
 project's dependencies: it is a tool of this benchmark only.
@@ -21,10 +25,12 @@ from __future__ import annotations
 
 import argparse
 import collections
+import fnmatch
 import json
 import os
 import pathlib
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -44,6 +50,11 @@ MODULES = {
 }
 
 
+#: mutmut's verdicts that count as caught: a test failed, or the tests' process crashed (a mutant that makes the
+#: C library or the interpreter fall over is as visible as a failing assertion)
+DETECTED = ("killed", "segfault")
+
+
 def _scratch_copy(into: pathlib.Path) -> pathlib.Path:
     tree = into / "tree"
     subprocess.run(["git", "worktree", "add", "--detach", str(tree), "HEAD"], cwd=ROOT, check=True,
@@ -61,7 +72,8 @@ def _scratch_copy(into: pathlib.Path) -> pathlib.Path:
     return tree
 
 
-def _run_module(tree: pathlib.Path, module: str, tests: list[str], max_children: int) -> dict:
+def _run_module(tree: pathlib.Path, module: str, tests: list[str], max_children: int,
+                mutants: list[str] | None = None) -> dict:
     """mutmut over one module in ``tree``; returns its counts and survivors."""
     shutil.rmtree(tree / "mutants", ignore_errors=True)
     lines = "\n    ".join
@@ -73,22 +85,26 @@ def _run_module(tree: pathlib.Path, module: str, tests: list[str], max_children:
         "pytest_add_cli_args=\n    -p no:cacheprovider\n    -m\n    not serial\n"
         f"also_copy=\n    {lines(['build', 'sweeps', 'examples', 'docs', 'bench'])}\n")
     env = {**os.environ, "PYTHONPATH": ""}
-    run = subprocess.run([sys.executable, "-m", "mutmut", "run", "--max-children", str(max_children)], cwd=tree,
-                         capture_output=True, text=True, env=env)
+    run = subprocess.run([sys.executable, "-m", "mutmut", "run", "--max-children", str(max_children),
+                          *(mutants or [])], cwd=tree, capture_output=True, text=True, env=env)
     res = subprocess.run([sys.executable, "-m", "mutmut", "results", "--all", "true"], cwd=tree,
                          capture_output=True, text=True, env=env)
     statuses = collections.Counter()
     survivors = []
     for line in res.stdout.splitlines():
         name, _, status = line.strip().rpartition(": ")
-        if not name:
+        if not name or mutants and not any(fnmatch.fnmatchcase(name, m) for m in mutants):
             continue
         statuses[status] += 1
-        if status != "killed":
-            survivors.append(f"{name}: {status}")
+        if status not in DETECTED:
+            shown = subprocess.run([sys.executable, "-m", "mutmut", "show", name], cwd=tree, capture_output=True,
+                                   text=True, env=env).stdout
+            change = [ln for ln in shown.splitlines() if ln[:1] in "+-" and ln[:3] not in ("+++", "---")]
+            survivors.append({"mutant": name, "status": status, "change": change})
     total = sum(statuses.values())
+    detected = sum(statuses[s] for s in DETECTED)
     return {"module": module, "tests": tests, "mutants": total, "statuses": dict(statuses),
-            "score_percent": round(100.0 * statuses["killed"] / total, 1) if total else None,
+            "score_percent": round(100.0 * detected / total, 1) if total else None,
             "survivors": survivors, "mutmut_exit": run.returncode,
             "mutmut_said": run.stdout.strip().splitlines()[-3:] + run.stderr.strip().splitlines()[-3:]}
 
@@ -97,8 +113,13 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--module", action="append", choices=list(MODULES), help="only these (default: all six)")
     ap.add_argument("--max-children", type=int, default=2, help="mutants tested at once")
+    ap.add_argument("--mutants", nargs="+", metavar="GLOB",
+                    help="only the mutants of these names (mutmut's, e.g. 'bus.frames.x_frame_bits*'), one module")
     ap.add_argument("--json", action="store_true", help="print the results as JSON")
     args = ap.parse_args()
+    if args.mutants and len(args.module or []) != 1:
+        ap.error("--mutants needs one --module")
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # the scratch worktree removed on a kill too
     have = subprocess.run([sys.executable, "-m", "mutmut", "--version"], capture_output=True, text=True)
     if have.returncode != 0:
         subprocess.run([sys.executable, "-m", "pip", "install", "-q", MUTMUT], check=True)
@@ -107,13 +128,15 @@ def main() -> int:
     try:
         tree = _scratch_copy(scratch)
         for module in args.module or list(MODULES):
-            row = _run_module(tree, module, MODULES[module], args.max_children)
+            row = _run_module(tree, module, MODULES[module], args.max_children, args.mutants)
             rows.append(row)
             if not args.json:
                 print(f"{module:<36} {row['mutants']:5d} mutants  {row['score_percent']} % killed  "
                       f"{row['statuses']}", flush=True)
                 for s in row["survivors"]:
-                    print(f"    {s}")
+                    print(f"    {s['mutant']}: {s['status']}")
+                    for line in s["change"]:
+                        print(f"        {line.strip()}")
     finally:
         subprocess.run(["git", "worktree", "remove", "--force", str(scratch / "tree")], cwd=ROOT, capture_output=True)
         shutil.rmtree(scratch, ignore_errors=True)

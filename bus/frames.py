@@ -77,12 +77,16 @@ def _crc8_table(poly: int = 0x1D) -> bytes:
     return bytes(table)
 
 
-CRC8_TABLE = _crc8_table()
+@functools.cache
+def _crc8_lookup() -> bytes:
+    """:func:`_crc8_table`, built at the first use (and again after ``cache_clear``, as the mutation benchmark's
+    runs do: tests/conftest.py)."""
+    return _crc8_table()
 
 
 def crc8(data: bytes, crc: int = 0xFF) -> int:
     """CRC-8/SAE-J1850 of ``data`` (continue from ``crc`` before the final XOR)."""
-    t = CRC8_TABLE
+    t = _crc8_lookup()
     for b in data:
         crc = t[crc ^ b]
     return crc ^ 0xFF
@@ -253,7 +257,9 @@ def _crc15_table() -> list[int]:
     return table
 
 
-_CRC15_TABLE = _crc15_table()
+@functools.cache
+def _crc15_lookup() -> list[int]:
+    return _crc15_table()
 
 
 def _can_crc15(value: int, n_bits: int) -> int:
@@ -266,7 +272,7 @@ def _can_crc15(value: int, n_bits: int) -> int:
         crc = (crc << 1) & 0x7FFF
         if bit:
             crc ^= _CAN_CRC15_POLY
-    t = _CRC15_TABLE
+    t = _crc15_lookup()
     for shift in range(n_bits - head - 8, -1, -8):
         crc = ((crc << 8) & 0x7FFF) ^ t[((crc >> 7) ^ (value >> shift)) & 0xFF]
     return crc
@@ -282,7 +288,7 @@ def _stuff_step(last: int, run: int, bit: int) -> tuple[int, int, int]:
 
 
 def _stuff_state(last: int, run: int) -> int:
-    """The stuffing state as :data:`_STUFF_TABLE` indexes it: 0 before any bit, else 1 + 4 * last + (run - 1)
+    """The stuffing state as :func:`_stuff_table` indexes it: 0 before any bit, else 1 + 4 * last + (run - 1)
     for the last bit and its run of 1..4."""
     return 0 if last < 0 else 1 + 4 * last + run - 1
 
@@ -302,20 +308,22 @@ def _stuff_table() -> list[int]:
     return table
 
 
-_STUFF_TABLE = _stuff_table()
+@functools.cache
+def _stuff_lookup() -> list[int]:
+    return _stuff_table()
 
 
 def _stuff_bits(value: int, n_bits: int) -> int:
     """How many stuff bits a transmitter inserts into the ``n_bits`` bits of ``value`` (most significant
     first): one after every five equal bits, the stuff bit (the other value) counting towards the next run.
-    The bits above a whole byte one at a time, then a byte at a time through :data:`_STUFF_TABLE`."""
+    The bits above a whole byte one at a time, then a byte at a time through :func:`_stuff_table`."""
     head = n_bits % 8
     stuffed, last, run = 0, -1, 0
     for i in range(n_bits - 1, n_bits - 1 - head, -1):
         k, last, run = _stuff_step(last, run, (value >> i) & 1)
         stuffed += k
     state = _stuff_state(last, run)
-    t = _STUFF_TABLE
+    t = _stuff_lookup()
     for shift in range(n_bits - head - 8, -1, -8):
         e = t[state << 8 | (value >> shift) & 0xFF]
         stuffed += e >> 8

@@ -22,6 +22,31 @@ def pytest_configure(config):
         raise pytest.UsageError(f"{BUILD}/libflexarm_fw.so missing: run `make firmware` (make test does)")
 
 
+_CACHES_CLEARED_FOR: set = set()
+
+
+@pytest.fixture(autouse=True)
+def _caches_built_by_the_mutant():
+    """The mutation benchmark (bench/bench_mutation.py) runs each mutant's tests in a process forked from one
+    that ran them on the unmutated code: what that code cached there (the contracts, the CRC and stuffing
+    tables) would answer in the mutant's place. Under mutmut, the caches of the project's modules are emptied
+    before each test of its first run (which finds the tests that reach each function: every test that uses a
+    cached result reaches the code that builds it) and once in each mutant's run, so that the mutant builds its
+    own."""
+    import os
+    import sys
+
+    mutant = os.environ.get("MUTANT_UNDER_TEST")
+    if mutant and (mutant == "stats" or mutant not in _CACHES_CLEARED_FOR):
+        _CACHES_CLEARED_FOR.add(mutant)
+        for name, module in list(sys.modules.items()):
+            if name.split(".")[0] in ("bus", "firmware_model", "hil", "plant_fmu"):
+                for value in list(vars(module).values()):
+                    if callable(getattr(value, "cache_clear", None)):
+                        value.cache_clear()
+    yield
+
+
 @pytest.fixture(scope="session", params=[2, 3], ids=["fmi2", "fmi3"])
 def fmi_version(request):
     return request.param

@@ -58,7 +58,8 @@ def test_every_frame_round_trips_python_cantools_and_generated_c(name):
 
 def test_decode_refuses_bad_frames_by_name():
     fid, data = CONTRACT.encode(F.CMD, dict(code1=1, code2=2, tick=3), 0)
-    with pytest.raises(F.FrameError, match=r"FA_CMD \(0x010\): CRC"):
+    with pytest.raises(F.FrameError, match=rf"^frame FA_CMD \(0x010\): CRC 0x{data[0] ^ 1:02X}, computed "
+                                           rf"0x{data[0]:02X}$"):
         CONTRACT.decode(fid, bytes([data[0] ^ 1]) + data[1:])
     for bit in range(8, 64):  # every single-bit error in the covered bytes is caught
         bad = bytearray(data)
@@ -89,6 +90,18 @@ def test_24_bit_counts_extend_back_to_the_count():
             assert prev == c
 
 
+def _crc15_bit_serial(bits):
+    """ISO 11898-1's CRC-15 as the standard writes it: a 15-bit shift register, polynomial 0x4599, one bit at a
+    time."""
+    crc = 0
+    for b in bits:
+        fb = b ^ (crc >> 14)
+        crc = (crc << 1) & 0x7FFF
+        if fb:
+            crc ^= 0x4599
+    return crc
+
+
 def _destuffed_length(frame_id, data, extended=False):
     """An independent count: build the stuffed stream bit by bit, then check
     that removing the stuff bits gives the raw stream back."""
@@ -98,12 +111,7 @@ def _destuffed_length(frame_id, data, extended=False):
     else:
         head = [0] + [(frame_id >> (10 - i)) & 1 for i in range(11)] + [0, 0, 0]
     raw = head + [(len(data) >> (3 - i)) & 1 for i in range(4)] + [(b >> (7 - i)) & 1 for b in data for i in range(8)]
-    crc = 0
-    for b in raw:
-        fb = b ^ (crc >> 14)
-        crc = (crc << 1) & 0x7FFF
-        if fb:
-            crc ^= 0x4599
+    crc = _crc15_bit_serial(raw)
     raw += [(crc >> (14 - i)) & 1 for i in range(15)]
     out, run = [], []
     for b in raw:
@@ -181,6 +189,169 @@ def test_bus_load_of_the_frame_set():
     assert F.DRIVE not in load["frames_per_s"] and F.DRIVE in drive["frames_per_s"]
 
 
+def test_can_crc15_is_the_standards():
+    """The table-driven CRC-15 of the frame bits against the catalogue's check value (CRC-15/CAN: 0x059E for
+    "123456789") and against the bit-serial register for streams of every length from 1 to 140 bits (a whole
+    byte or not: the bits above the bytes go one at a time)."""
+    assert F._can_crc15(int.from_bytes(b"123456789", "big"), 72) == 0x059E
+    rng = random.Random(15)
+    checked = 0
+    for n_bits in range(1, 141):
+        for _ in range(20):
+            value = rng.getrandbits(n_bits)
+            bits = [(value >> (n_bits - 1 - i)) & 1 for i in range(n_bits)]
+            assert F._can_crc15(value, n_bits) == _crc15_bit_serial(bits), (n_bits, value)
+            checked += 1
+    assert checked == 140 * 20
+
+
+def test_frame_length_bounds_are_the_standards():
+    """The bounds of a base frame's length without the interframe space, as the literature tabulates them
+    (Davis et al., 2007: 8n + 44 bits and at most floor((34 + 8n - 1) / 4) stuff bits), and 3 bits more with
+    it; frame_time_s is the exact length at the bit rate, classic or FD (nominal bits at the nominal rate,
+    the data phase at the data rate where BRS, else every bit at the nominal rate)."""
+    assert [F.worst_case_bits(n, with_interframe=False) for n in range(9)] == [52, 62, 72, 82, 92, 102, 112, 122, 132]
+    assert [F.unstuffed_bits(n, with_interframe=False) for n in range(9)] == [44, 52, 60, 68, 76, 84, 92, 100, 108]
+    assert [F.worst_case_bits(n) for n in (0, 8)] == [55, 135] and [F.unstuffed_bits(n) for n in (0, 8)] == [47, 111]
+    assert F.frame_bits(0x123, b"\x01\x02", with_interframe=False) + 3 == F.frame_bits(0x123, b"\x01\x02")
+    data = bytes(range(8))
+    assert F.frame_time_s(0x10, data, 500_000) == F.frame_bits(0x10, data) / 500_000
+    assert F.frame_time_s(0x10, data, 500_000, extended=True) == F.frame_bits(0x10, data, extended=True) / 500_000
+    nominal, fast = F.fd_frame_bits(0x29, bytes(32), True)
+    assert fast > 0 and F.frame_time_s(0x29, bytes(32), 1_000_000, 4_000_000, fd=True, brs=True) == \
+        nominal / 1_000_000 + fast / 4_000_000
+    assert F.frame_time_s(0x29, bytes(32), 1_000_000, 4_000_000, fd=True) == \
+        F.fd_frame_bits(0x29, bytes(32), False)[0] / 1_000_000
+    assert F.frame_time_s(0x29, bytes(32), 1_000_000, fd=True) == F.fd_frame_bits(0x29, bytes(32), False)[0] / 1e6
+    assert F.load_bits(0x29, bytes(32), 1_000_000, 4_000_000, fd=True) == F.fd_frame_bits(0x29, bytes(32), False)[0]
+    for fid, data, extended, word in ((0x10, bytes(9), False, "base"), (0x800, b"", False, "base"),
+                                      (1 << 29, b"", True, "extended")):
+        with pytest.raises(F.FrameError, match=rf"^frame 0x{fid:X}: not a classic {word} frame \({len(data)} bytes\)$"):
+            F.frame_bits(fid, data, extended=extended)
+    assert F.frame_bits(0x7FF, bytes(8)) > 0 and F.frame_bits(0x800, bytes(8), extended=True) > 0
+    with pytest.raises(F.FrameError, match=r"frame 0x29: extended CAN FD frames are not modelled"):
+        F.frame_time_s(0x29, bytes(8), 1_000_000, 5_000_000, fd=True, extended=True)
+    # a capture's load bits: the exact bits of a classic frame; an FD frame's time in nominal bit times, or
+    # None where the data phase's rate is unknown, the frame extended or its length no FD frame's
+    assert F.load_bits(0x10, data, 1_000_000) == F.frame_bits(0x10, data)
+    assert F.load_bits(0x10, data, 1_000_000, extended=True) == F.frame_bits(0x10, data, extended=True)
+    assert F.load_bits(0x29, bytes(32), 1_000_000, 4_000_000, fd=True, brs=True) == \
+        pytest.approx(nominal + fast / 4, rel=1e-12)
+    assert F.load_bits(0x29, bytes(32), 1_000_000, None, fd=True, brs=True) is None
+    assert F.load_bits(0x29, bytes(9), 1_000_000, 4_000_000, fd=True) is None
+    assert F.load_bits(0x29, bytes(8), 1_000_000, 4_000_000, fd=True, extended=True) is None
+
+
+def test_frame_sets_and_ages():
+    """Which frames a tick sends with each sensor set, which the rig sends in all, and FA_SYNC's cmd_age."""
+    assert F.tick_frame_names(False) == (F.ENC_LINK, F.ENC_MOTOR, F.SYNC)
+    assert F.tick_frame_names(True) == (F.ENC_LINK, F.ENC_MOTOR, F.RATE_LINK, F.RATE_MOTOR, F.SYNC)
+    assert F.tick_frame_names(False, True) == (F.ENC_LINK, F.ENC_MOTOR, F.DRIVE, F.SYNC)
+    assert F.tick_frame_names(True, True) == (F.ENC_LINK, F.ENC_MOTOR, F.RATE_LINK, F.RATE_MOTOR, F.DRIVE, F.SYNC)
+    assert F.tick_frame_names(True, True, fd=True) == F.tick_frame_names(False, fd=True) == (F.TICK,)
+    fd = F.Contract(F.FD_DBC_PATH)
+    assert [s.name for s in F.frame_set(CONTRACT, False)] == [F.CMD, F.ENC_LINK, F.ENC_MOTOR, F.SYNC, F.STATUS,
+                                                               F.HB_PLANT, F.HB_CTRL]
+    assert [s.name for s in F.frame_set(CONTRACT, True, True)] == [F.CMD, F.ENC_LINK, F.ENC_MOTOR, F.RATE_LINK,
+                                                                    F.RATE_MOTOR, F.DRIVE, F.SYNC, F.STATUS,
+                                                                    F.HB_PLANT, F.HB_CTRL]
+    assert [s.name for s in F.frame_set(fd, True, True)] == [F.CMD, F.TICK, F.STATUS, F.HB_PLANT, F.HB_CTRL]
+    assert F.command_age(100, None) == F.CMD_AGE_ZERO == 255
+    assert [F.command_age(100, e) for e in (100, 99, 98, 101, 0, -1000)] == [0, 1, 2, 0, 100, 253]
+    assert F.command_age(253, 0) == 253 and F.command_age(254, 0) == 253 == F.CMD_AGE_UNKNOWN - 1
+
+
+def test_the_load_report_says_what_it_counted():
+    """worst_case_load's fields: the settings it was given back, the frames per second, the bits of one tick's
+    frames (FA_CMD, the tick frames), and whether the load fits (below 100 %)."""
+    load = F.worst_case_load(CONTRACT, 1000.0, 1_000_000, with_rates=False)
+    assert {k: load[k] for k in ("tick_hz", "bitrate", "data_bitrate", "fd", "with_rates", "with_drive")} == \
+        {"tick_hz": 1000.0, "bitrate": 1_000_000, "data_bitrate": None, "fd": False, "with_rates": False,
+         "with_drive": False}
+    assert load["frames_per_s"] == {F.CMD: 1000.0, F.ENC_LINK: 1000.0, F.ENC_MOTOR: 1000.0, F.SYNC: 1000.0,
+                                    F.STATUS: 100.0, F.HB_PLANT: 10.0, F.HB_CTRL: 10.0}
+    assert load["tick_frames_us"] == pytest.approx(3 * 135 + 105, abs=1e-9)  # FA_CMD, 2 encoders (8 B), FA_SYNC (5 B)
+    # the data bit rate is reported for an FD contract only; without it, FD frames are all at the nominal rate
+    assert F.worst_case_load(CONTRACT, 1000.0, 1_000_000, False, data_bitrate=5_000_000)["data_bitrate"] is None
+    fd = F.Contract(F.FD_DBC_PATH)
+    nominal_only = F.worst_case_load(fd, 2000.0, 1_000_000, True, True)
+    tick, cmd = sum(F.fd_worst_case_bits(32, brs=False)), sum(F.fd_worst_case_bits(8, brs=False))
+    assert nominal_only["tick_frames_us"] == pytest.approx(tick + cmd, abs=1e-9) and not nominal_only["fits"]
+    fast = F.worst_case_load(fd, 2000.0, 1_000_000, True, True, data_bitrate=5_000_000)
+    assert fast["data_bitrate"] == 5_000_000 and fast["fd"] and fast["fits"]
+    # fits: below 100 % (a bus exactly full has no room for a retransmission or a late frame)
+    exactly_full = F.worst_case_load(CONTRACT, 1000.0, 525_000, False)  # 525,000 bits a second at 525 kbit/s
+    assert exactly_full["load_percent"] == 100.0 and not exactly_full["fits"]
+    over = F.worst_case_load(CONTRACT, 1917.0, 1_000_000, False)
+    assert 100.0 < over["load_percent"] < 101.0 and not over["fits"]
+    spec = CONTRACT.spec(F.CMD)
+    assert F.spec_worst_case_s(spec, 1_000_000, 5_000_000) == 135e-6
+    fd_cmd = fd.spec(F.CMD)
+    a, b = F.fd_worst_case_bits(8)
+    assert F.spec_worst_case_s(fd_cmd, 1_000_000, 5_000_000) == pytest.approx(a / 1e6 + b / 5e6, rel=1e-12)
+    assert F.spec_worst_case_s(fd_cmd, 1_000_000) == pytest.approx(sum(F.fd_worst_case_bits(8, False)) / 1e6,
+                                                                  rel=1e-12)
+
+
+def test_the_contract_is_the_dbc_as_cantools_reads_it(tmp_path):
+    """A Contract built here (not the suite's shared one) from each DBC against cantools' own reading: every
+    frame's ID, length, cycle, sender, payload signals, FD and BRS attributes; the XCP IDs kept outside the
+    framing; the python-can arguments of each ID. And the DBCs it refuses, each named."""
+    import cantools
+
+    assert 'BA_DEF_DEF_  "CANFD_BRS" "1";' in F.FD_DBC_PATH.read_text()
+
+    for path, fd in ((F.DBC_PATH, False), (F.FD_DBC_PATH, True)):
+        c = F.Contract(path)
+        db = cantools.database.load_file(str(path))
+        assert c.path == pathlib.Path(path) and c.fd == fd and c.sync_name == (F.TICK if fd else F.SYNC)
+        assert c.xcp_ids == {"XCP_CMD": 0x7F0, "XCP_RES": 0x7F1}
+        framed = [m for m in db.messages if not m.name.startswith("XCP_")]
+        assert sorted(c.specs) == sorted(m.name for m in framed)
+        for m in framed:
+            s = c.spec(m.name)
+            assert (s.frame_id, s.dlc, s.cycle_ms, s.sender) == (m.frame_id, m.length, m.cycle_time or 0,
+                                                                 m.senders[0])
+            assert s.signals == tuple(x.name for x in m.signals[2:]) and s.fd == m.is_fd == fd
+            brs = fd  # the FD file's default, CANFD_BRS "1", which no framed frame overrides
+            assert s.brs == brs and c.name_of(m.frame_id) == m.name and c.frame_id(m.name) == m.frame_id
+            want = {"is_extended_id": False, **({"is_fd": True, "bitrate_switch": brs} if fd else {})}
+            assert c.message_kwargs(m.frame_id) == want
+            assert c.fd_kwargs.get(m.frame_id) == ({"is_fd": True, "bitrate_switch": brs} if fd else None)
+        assert c.message_kwargs(0x7F0) == {"is_extended_id": False} and 0x7F0 not in c.fd_kwargs
+        assert c.name_of(0x7F0) is None and c.name_of(0x5A5) is None
+    fd_text = F.FD_DBC_PATH.read_text()
+    own = tmp_path / "own_brs.dbc"  # FA_STATUS an FD frame without bit rate switching; FA_CMD with no sender
+    own.write_text(fd_text.replace('BA_DEF_DEF_  "CANFD_BRS" "1";', 'BA_DEF_DEF_  "CANFD_BRS" "1";\nBA_ "CANFD_BRS" BO_ 48 0;')
+                   .replace("BO_ 16 FA_CMD: 8 CONTROLLER", "BO_ 16 FA_CMD: 8 Vector__XXX"))
+    c = F.Contract(own)
+    assert (c.spec(F.STATUS).fd, c.spec(F.STATUS).brs) == (True, False) and c.spec(F.TICK).brs
+    assert c.message_kwargs(0x30) == {"is_extended_id": False, "is_fd": True, "bitrate_switch": False}
+    assert c.spec(F.CMD).sender == "" and c.spec(F.TICK).sender == "PLANT"
+    no_default = tmp_path / "no_default.dbc"  # without the file's default, an FD frame has no BRS
+    no_default.write_text(fd_text.replace('BA_DEF_DEF_  "CANFD_BRS" "1";\n', ""))
+    c = F.Contract(no_default)
+    assert not any(sp.brs for sp in c.specs.values()) and all(sp.fd for sp in c.specs.values())
+    assert c.message_kwargs(0x10)["bitrate_switch"] is False
+    with pytest.raises(F.FrameError, match=r"nothing\.dbc: not a readable DBC file"):
+        F.Contract(tmp_path / "nothing.dbc")
+    text = F.DBC_PATH.read_text()
+    swapped = tmp_path / "swapped.dbc"  # FA_CMD's byte 0 under another name
+    swapped.write_text(text.replace(" SG_ crc : 0|8@1+", " SG_ check : 0|8@1+", 1))
+    with pytest.raises(F.FrameError, match=r"swapped\.dbc: frame FA_CMD: byte 0 must be 'crc' and bits 8..11 "
+                                           r"'alive'"):
+        F.Contract(swapped)
+    moved = tmp_path / "moved.dbc"  # FA_CMD's alive counter at bits 12..15
+    moved.write_text(text.replace(" SG_ alive : 8|4@1+", " SG_ alive : 12|4@1+", 1))
+    with pytest.raises(F.FrameError, match=r"moved\.dbc: frame FA_CMD: byte 0 must be 'crc'"):
+        F.Contract(moved)
+    sync = text[text.index("BO_ 40 FA_SYNC"):]
+    both = tmp_path / "both.dbc"
+    both.write_text(fd_text.replace("BO_ 16 FA_CMD", sync[:sync.index("\n\n") + 2] + "BO_ 16 FA_CMD", 1))
+    with pytest.raises(F.FrameError, match=r"both\.dbc: FA_TICK and FA_SYNC in one contract"):
+        F.Contract(both)
+
+
 def test_tick_frames_carry_the_words():
     counts, rates = [5_000_000, -3, 2 ** 30 + 7, -(2 ** 25)], [32767, -32768, 0, 12]
     frames = F.tick_frames(CONTRACT, 0x12345, counts, rates)
@@ -192,6 +363,49 @@ def test_tick_frames_carry_the_words():
     assert [got[F.ENC_LINK]["count1"], got[F.ENC_LINK]["count2"], got[F.ENC_MOTOR]["count3"],
             got[F.ENC_MOTOR]["count4"]] == [F.wrap_count(c) for c in counts]
     assert F.echo_tick(0x12345 + 3, 0x2345) == 0x12345
+
+
+@pytest.mark.parametrize("fd", [False, True], ids=["classic", "fd"])
+def test_tick_frames_carry_every_word_with_every_sensor_set(fd):
+    """Every word of a tick decoded back from its frames, classic or FD, with and without rate and sense words:
+    the counts (24 bits), the rates and senses where given and 0 in FA_TICK where not, the flags, the 16-bit
+    tick, cmd_age (FA_SYNC's default: unknown), the alive counter (tick mod 16) and a CRC that checks."""
+    c = F.Contract(F.FD_DBC_PATH) if fd else CONTRACT
+    counts, rates, drive = [2 ** 23 + 5, -7, 123456, -(2 ** 23) - 1], [-32768, 32767, 1234, -5], [-2048, 2047]
+    checked = 0
+    for with_rates in (False, True):
+        for with_drive in (False, True):
+            tick = 0x2ABCD + 17 * with_rates + 5 * with_drive
+            frames = F.tick_frames(c, tick, counts, rates if with_rates else None, drive if with_drive else None,
+                                   **({"cmd_age": 7} if with_drive else {}))
+            names = [c.name_of(fid) for fid, _ in frames]
+            assert names == list(F.tick_frame_names(with_rates, with_drive, fd))
+            words: dict = {}
+            for fid, data in frames:
+                name, values = c.decode(fid, data)  # the CRC checked
+                assert values["alive"] == tick & 0xF, name
+                words.update({k: v for k, v in values.items() if k not in ("crc", "alive")})
+            want = {"count1": F.wrap_count(counts[0]), "count2": counts[1], "count3": counts[2],
+                    "count4": F.wrap_count(counts[3]), "tick": tick & 0xFFFF, "rates": int(with_rates),
+                    "drive": int(with_drive), "cmd_age": 7 if with_drive else F.CMD_AGE_UNKNOWN}
+            if with_rates or fd:
+                want.update(zip(("rate1", "rate2", "rate3", "rate4"), rates if with_rates else (0, 0, 0, 0)))
+            if with_drive or fd:
+                want.update(zip(("sense1", "sense2"), drive if with_drive else (0, 0)))
+            assert words == want, (with_rates, with_drive)
+            checked += 1
+    assert checked == 4
+
+
+def test_the_alive_check_counts_gaps_and_repeats():
+    """A receiver's alive counter (AUTOSAR E2E's counter check, 4 bits): the first frame taken as it comes; a
+    step of one loses nothing; a gap of k loses k - 1 frames, across the wrap at 16; the same counter again is a
+    repeat, refused and counted, and the counter stays where it was."""
+    a = F.AliveCheck()
+    assert (a.last, a.errors) == (None, 0)
+    assert [a.step(v) for v in (9, 10, 12, 15, 0, 0, 0, 1, 1, 6)] == [0, 0, 1, 2, 0, None, None, 0, None, 4]
+    assert (a.last, a.errors) == (6, 3)
+    assert a.step(5) == 14 and a.step(6) == 0 and a.errors == 3  # one behind is 14 lost, not a repeat
 
 
 # -- transports -------------------------------------------------------------------------------------------

@@ -119,6 +119,34 @@ def test_fd_frame_bits_equal_the_frame_built_bit_by_bit():
     assert checked == 2 * 3005
 
 
+def test_the_fd_bound_counted_by_hand():
+    """The FD bound, without the interframe space, as counted from ISO 11898-1:2015 for a few lengths: at the
+    nominal rate SOF to BRS (17 bits), at most 3 stuff bits among them, CRC delimiter, ACK, its delimiter and
+    EOF (10); at the data rate ESI and DLC (5), the data, the rest of the at most floor((21 + 8n) / 4) dynamic
+    stuff bits, the stuff count (4), the CRC (17 up to 16 bytes, else 21) and its fixed stuff bits (6 or 7).
+    E.g. 64 bytes: 1 + 4 + 512 + (133 - 3) + 4 + 21 + 7 = 679. The bound is no lower than any frame's bits at
+    either rate, and its refusal names the length and the lengths there are."""
+    by_hand = {0: 34, 8: 114, 12: 154, 16: 194, 20: 239, 64: 679}
+    for n, data_bits in by_hand.items():
+        assert F.fd_worst_case_bits(n, brs=True, with_interframe=False) == (30, data_bits), n
+        assert F.fd_worst_case_bits(n, brs=False, with_interframe=False) == (30 + data_bits, 0), n
+        assert F.fd_worst_case_bits(n) == (33, data_bits) and F.fd_worst_case_bits(n, brs=False) == (33 + data_bits, 0)
+    rng = random.Random(43)
+    for fid, data in _frames(rng, 500):
+        bound = F.fd_worst_case_bits(len(data))
+        nominal, fast = F.fd_frame_bits(fid, data)
+        assert nominal <= bound[0] and fast <= bound[1], (hex(fid), data.hex())
+        assert F.fd_frame_bits(fid, data, with_interframe=False) == (nominal - 3, fast)
+    with pytest.raises(F.FrameError, match=r"^9 bytes: not a CAN FD frame's length \(0, 1, 2, 3, 4, 5, 6, 7, 8, "
+                                           r"12, 16, 20, 24, 32, 48, 64\)$"):
+        F.fd_worst_case_bits(9)
+    with pytest.raises(F.FrameError, match=r"^frame 0x800: not a base-format CAN FD frame \(8 bytes; an FD frame "
+                                           r"has 0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64\)$"):
+        F.fd_frame_bits(0x800, bytes(8))
+    assert [F.fd_crc_bits(n) for n in (0, 16, 20, 64)] == [17, 17, 21, 21]
+    assert [F.fd_fixed_stuff_bits(n) for n in (0, 16, 20, 64)] == [6, 6, 7, 7]
+
+
 def test_the_hand_built_frame_is_a_valid_fd_stream():
     """The hand-built frame itself, checked as a receiver would: no six equal
     bits from SOF to the CRC's end (the stuffing held), and a receiver's CRC
