@@ -125,6 +125,161 @@ def test_response_measures_each_trigger():
     assert check("response", quiet, when="fault_active", then="safe", within_ms=5, require_trigger=False).passed
 
 
+def _outcome(o) -> dict:
+    """An Outcome as the report shows it (NaN made comparable)."""
+    j = o.to_json()
+    return {k: j[k] for k in ("label", "kind", "passed", "margin", "unit", "message", "window_s", "measured",
+                              "signals")}
+
+
+def test_stable_says_what_it_saw():
+    """Every branch of stable, whole (label, verdict, margin, message, window, measured): a radius under the
+    limit, a radius at a lower limit of its own, a run that diverged (margin at most 0), no radius computed with
+    and without a divergence, an infinite radius."""
+    x = {"link1_error_rad": [0.0, 0.0]}
+
+    def stable(rho, diverged=None, **params):
+        s = series(**x)
+        s.spectral_radius, s.diverged_at_s = rho, diverged
+        return _outcome(check("stable", s, **params))
+
+    base = {"label": "stable", "kind": "stable", "unit": "", "signals": []}
+    assert stable(0.5) == {**base, "passed": True, "margin": 0.5, "window_s": None,
+                           "message": "did not diverge; spectral radius 0.500000 (limit 1)",
+                           "measured": {"spectral_radius": 0.5, "diverged_at_s": None}}
+    assert stable(0.75, max_radius=0.75) == {**base, "passed": False, "margin": 0.0, "window_s": None,
+                                             "message": "did not diverge; spectral radius 0.750000 (limit 0.75)",
+                                             "measured": {"spectral_radius": 0.75, "diverged_at_s": None}}
+    assert stable(0.875, 1.25) == {**base, "passed": False, "margin": 0.0, "window_s": [1.25, 1.25],
+                                   "message": "diverged at 1.25 s; spectral radius 0.875000 (limit 1)",
+                                   "measured": {"spectral_radius": 0.875, "diverged_at_s": 1.25}}
+    assert stable(1.5, 2.0)["margin"] == -0.5  # beyond the limit already: the margin is the radius's
+    assert stable(None) == {**base, "passed": True, "margin": None, "window_s": None,
+                            "message": "did not diverge; spectral radius not computed",
+                            "measured": {"spectral_radius": None, "diverged_at_s": None}}
+    assert stable(None, 0.5) == {**base, "passed": False, "margin": "-inf", "window_s": [0.5, 0.5],
+                                 "message": "diverged at 0.5 s; spectral radius not computed",
+                                 "measured": {"spectral_radius": None, "diverged_at_s": 0.5}}
+    assert stable(math.inf)["message"] == "did not diverge; spectral radius not computed"
+    assert stable(math.inf)["measured"]["spectral_radius"] == "inf"
+
+
+def test_delay_margin_says_what_it_saw():
+    """delay_margin, whole: a finite margin (the latency where the loop is first unstable), one stable at every
+    latency tried (+inf), one unstable down to 0 (-inf), none computed; min_ms moves the margin."""
+    def dm(value, from_ms=1.5, **params):
+        s = series(link1_error_rad=[0.0])
+        s.delay_margin_ms, s.delay_margin_from_ms = value, from_ms
+        return _outcome(check("delay_margin", s, **params))
+
+    base = {"kind": "delay_margin", "unit": "ms", "window_s": None, "signals": []}
+    assert dm(2.25) == {**base, "label": "delay margin >= 0 ms", "passed": True, "margin": 2.25,
+                        "message": "delay margin 2.25 ms: first unstable at 3.75 ms of latency (the case's 1.5 ms "
+                                   "+ the margin)", "measured": {"delay_margin_ms": 2.25, "latency_ms": 1.5}}
+    assert dm(2.25, min_ms=2.5) == {**base, "label": "delay margin >= 2.5 ms", "passed": False, "margin": -0.25,
+                                    "message": "delay margin 2.25 ms: first unstable at 3.75 ms of latency (the "
+                                               "case's 1.5 ms + the margin)",
+                                    "measured": {"delay_margin_ms": 2.25, "latency_ms": 1.5}}
+    assert dm(2.5, min_ms=2.5)["passed"]  # at exactly the limit
+    assert dm(math.inf, 0.0) == {**base, "label": "delay margin >= 0 ms", "passed": True, "margin": "inf",
+                                 "message": "delay margin inf ms: stable at every latency tried (the case's 0 ms "
+                                            "+ the margin)", "measured": {"delay_margin_ms": "inf", "latency_ms": 0.0}}
+    assert dm(-math.inf)["message"].startswith("delay margin -inf ms: unstable at every latency down to 0")
+    assert not dm(-math.inf)["passed"]
+    none = {**base, "label": "delay margin >= 0 ms", "passed": False, "margin": None,
+            "message": "delay margin not computed (the loop's latency is beyond the linear model's reach)",
+            "measured": {"delay_margin_ms": None}}
+    assert dm(None) == none and dm(math.nan) == none
+    s = series(link1_error_rad=[0.0])  # a series that never had one computed
+    assert _outcome(check("delay_margin", s)) == none
+
+
+def test_response_and_never_say_what_they_saw():
+    """response and never, whole: the triggers, the slowest reaction, a trigger never answered (its window
+    runs to the end), the window's start; never over a comparison (the margin in the signal's unit) and over
+    a flag (minus the time it was true), negated conditions, the window of the run it checks."""
+    n = 1000
+    when, then = np.zeros(n), np.zeros(n)
+    when[100:110] = 1
+    then[104:300] = 1  # answered 4 ms later
+    when[500:505] = 1  # never answered
+    s = series(fault_active=when, safe=then)
+    o = _outcome(check("response", s, when="fault_active", then="safe", within_ms=10))
+    assert o == {"label": "whenever fault_active, safe within 10 ms", "kind": "response", "passed": False,
+                 "margin": "-inf", "unit": "s", "message": "2 trigger(s); at 0.5 s safe never followed",
+                 "window_s": [0.5, 0.999], "measured": {"triggers": 2, "slowest_reaction_s": "inf"},
+                 "signals": ["fault_active", "safe"]}
+    o = _outcome(check("response", s, when="fault_active", then="safe", within_ms=10, to_s=0.4))
+    assert o["passed"] and o["margin"] == pytest.approx(0.006, abs=1e-12) and o["window_s"] is None
+    assert o["message"] == "1 trigger(s); slowest reaction 4 ms (limit 10 ms)" and o["measured"]["triggers"] == 1
+    assert o["measured"]["slowest_reaction_s"] == pytest.approx(0.004, abs=1e-12)
+    o = _outcome(check("response", s, when="fault_active", then="safe", within_s=0.003, to_s=0.4))
+    assert not o["passed"] and o["margin"] == pytest.approx(-0.001, abs=1e-12)
+    assert o["window_s"] == pytest.approx([0.1, 0.104], abs=1e-12)
+    # a trigger at the window's first sample counts, as does one whose answer is already true
+    o = _outcome(check("response", s, when="fault_active", then="safe", within_ms=1, from_s=0.105, to_s=0.2))
+    assert o["passed"] and o["measured"]["triggers"] == 1 and o["margin"] == pytest.approx(0.001, abs=1e-12)
+    o = _outcome(check("response", s, when="not safe", then="fault_active", within_ms=1, from_s=0.2, to_s=0.45))
+    assert o["measured"]["triggers"] == 1 and o["message"] == "1 trigger(s); at 0.3 s fault_active never followed"
+    quiet = _outcome(check("response", s, when="safe > 2", then="safe", within_ms=1))
+    assert quiet == {"label": "whenever safe > 2, safe within 1 ms", "kind": "response", "passed": False,
+                     "margin": "-inf", "unit": "s", "window_s": None, "measured": {"triggers": 0},
+                     "message": "safe > 2 never became true (require_trigger = false to allow)", "signals": ["safe"]}
+    allowed = _outcome(check("response", s, when="safe > 2", then="safe", within_ms=1, require_trigger=False))
+    assert allowed["passed"] and allowed["margin"] is None and allowed["message"] == "safe > 2 never became true"
+
+    x = series(link1_error_rad=[0.0, 0.5, -1.5, 0.25, 0.0], safe=[0, 1, 1, 0, 1])
+    o = _outcome(check("never", x, condition="abs(link1_error_rad) >= 1"))
+    assert o == {"label": "never abs(link1_error_rad) >= 1", "kind": "never", "passed": False, "margin": -0.5,
+                 "unit": "rad", "message": "true for 1 tick(s), first at 0.002 s", "window_s": [0.002, 0.002],
+                 "measured": {"ticks_true": 1}, "signals": ["link1_error_rad"]}
+    o = _outcome(check("never", x, condition="link1_error_rad > 0.5"))
+    assert o["passed"] and o["margin"] == 0.0 and o["message"] == "never true" and o["window_s"] is None
+    o = _outcome(check("never", x, condition="link1_error_rad < -1", to_s=0.0015))
+    assert o["passed"] and o["margin"] == 1.0  # the window ends before the -1.5
+    o = _outcome(check("never", x, condition="not link1_error_rad <= 0.25"))  # true where x > 0.25: the 0.5
+    assert not o["passed"] and o["margin"] == -0.25 and o["window_s"] == [0.001, 0.001]
+    o = _outcome(check("never", x, condition="safe"))
+    assert o == {"label": "never safe", "kind": "never", "passed": False, "margin": -0.003, "unit": "s",
+                 "message": "true for 3 tick(s), first at 0.001 s", "window_s": [0.001, 0.004],
+                 "measured": {"ticks_true": 3}, "signals": ["safe"]}
+    o = _outcome(check("never", x, condition="not safe", from_s=0.001, to_s=0.002))
+    assert o["passed"] and o["margin"] is None and o["unit"] == "s"
+
+
+def test_rmse_and_settle_say_what_they_saw():
+    """rmse and settle, whole: a target, a window, the message and where it failed; settle's entry time, its
+    band margin over the held part, and a signal that never enters."""
+    x = series(link2_error_rad=[9.0, 1.0, 3.0, 1.0, 3.0])
+    o = _outcome(check("rmse", x, signal="link2_error_rad", max=1.0, target=2.0, from_s=0.001))
+    assert o == {"label": "rmse link2_error_rad <= 1", "kind": "rmse", "passed": True, "margin": 0.0,
+                 "unit": "rad", "message": "rmse 1 (limit 1)", "window_s": None, "measured": {"rmse": 1.0},
+                 "signals": ["link2_error_rad"]}
+    o = _outcome(check("rmse", x, signal="link2_error_rad", max=0.5, target=2.0, from_s=0.001, to_s=0.002))
+    assert o["passed"] is False and o["margin"] == -0.5 and o["window_s"] == [0.001, 0.004]
+    assert o["message"] == "rmse 1 (limit 0.5)"
+    o = _outcome(check("rmse", x, signal="link2_error_rad", max=0.5, from_s=0.0025, to_s=0.0028))
+    assert o["passed"] is False and o["margin"] == "-inf" and o["measured"] == {"rmse": None}
+
+    y = series(link1_error_rad=[1.0, 0.5, 0.1, 0.05, 0.0, 0.02, 0.3, 0.0, 0.0, 0.0])
+    o = _outcome(check("settle", y, signal="link1_error_rad", band=0.1, within_s=0.003, target=0.0, hold_s=0.002))
+    assert o == {"label": "settle link1_error_rad within 0.003 s to +-0.1", "kind": "settle", "passed": True,
+                 "margin": 0.001, "unit": "s", "message": "in the band for 0.002 s from 0.002 s (limit 0.003 s)",
+                 "window_s": None, "measured": {"settled_at_s": 0.002, "band_margin": 0.05},
+                 "signals": ["link1_error_rad"]}
+    o = _outcome(check("settle", y, signal="link1_error_rad", band=0.1, within_s=0.003))  # to the end
+    assert not o["passed"] and o["margin"] == pytest.approx(-0.004, abs=1e-12)
+    assert o["message"] == "in the band to the end from 0.007 s (limit 0.003 s)"
+    assert o["window_s"] == [0.003, 0.007] and o["measured"]["band_margin"] == pytest.approx(-0.2, abs=1e-12)
+    o = _outcome(check("settle", y, signal="link1_error_rad", band=0.4, within_s=0.001, target=0.1))
+    assert o["passed"] and o["margin"] == 0.0 and o["measured"]["settled_at_s"] == 0.001
+    o = _outcome(check("settle", y, signal="link1_error_rad", band=0.01, within_s=0.001, hold_s=0.005))
+    assert o == {"label": "settle link1_error_rad within 0.001 s to +-0.01", "kind": "settle", "passed": False,
+                 "margin": "-inf", "unit": "s", "message": "never in +-0.01 for 0.005 s (limit 0.001 s)",
+                 "window_s": [0.001, 9 * PERIOD_S], "measured": {"settled_at_s": "inf", "band_margin": -0.49},
+                 "signals": ["link1_error_rad"]}
+
+
 def test_frame_cycle_of_jittered_frames():
     """Frames every 1 ms with known jitter: the margin is the tolerance less the worst deviation."""
     rng = np.random.default_rng(3)
@@ -152,6 +307,326 @@ def test_baseline_tube_with_lag(tmp_path):
     assert not o.passed and o.margin == pytest.approx(1e-3 - 2 * math.sin(np.pi * 0.005), rel=1e-3)
     o = check("baseline", late, file=str(tmp_path), signals=["link1_rad"], abs_tol=1e-3, lag_s=0.006, from_s=0.01)
     assert o.passed and 0 < o.margin <= 1e-3
+
+
+def test_baseline_bound_and_frame_cycle_say_what_they_saw(tmp_path):
+    """baseline, bound and frame_cycle, whole. baseline: a relative tolerance, the worst of two signals, the
+    window's cover, a column the file lacks, a NaN sample; bound: min, max, limit, a NaN, an empty window;
+    frame_cycle: the intervals' figures, a frame seen once, where the out-of-turn frame fell."""
+    base = series(link1_rad=[1.0, 2.0, 4.0, 2.0], link2_rad=[0.0, 0.0, 0.0, 0.0])
+    base.write_csv(tmp_path / "series.csv")
+    run = series(link1_rad=[1.0, 2.1, 4.5, 2.0], link2_rad=[0.0, 0.05, -0.02, 0.0])
+    o = _outcome(check("baseline", run, file=str(tmp_path), signals=["link1_rad", "link2_rad"], abs_tol=0.04,
+                       rel_tol=0.1))
+    # room: link1 0.1 - 0.1 = 0 at 1 ms, 0.4 - 0.5 = -0.1 at 2 ms; link2 0.04 - 0.05 = -0.01 at 1 ms
+    assert o["passed"] is False and o["margin"] == pytest.approx(-0.1, abs=1e-12)
+    assert o["message"] == "least room -0.1 in link1_rad at 0.002 s" and o["window_s"] == [0.001, 0.002]
+    assert o["measured"] == {"worst_signal": "link1_rad", "worst_at_s": 0.002} and o["unit"] == "rad"
+    assert o["label"] == f"baseline link1_rad, link2_rad vs {tmp_path.name}/series.csv"
+    assert o["signals"] == ["link1_rad", "link2_rad"]
+    o = _outcome(check("baseline", run, file=str(tmp_path / "series.csv"), signal="link2_rad", abs_tol=0.05))
+    assert o["passed"] and o["margin"] == pytest.approx(0.0, abs=1e-12) and o["window_s"] is None
+    assert o["measured"] == {"worst_signal": "link2_rad", "worst_at_s": 0.001}
+    o = _outcome(check("baseline", run, file=str(tmp_path), signal="link1_rad", abs_tol=0.04, rel_tol=0.1,
+                       from_s=0.003))
+    assert o["passed"] and o["margin"] == pytest.approx(0.2, abs=1e-12)  # only the last sample: 0.2 of room
+    nan = series(link1_rad=[1.0, math.nan, 4.0, 2.0])
+    o = _outcome(check("baseline", nan, file=str(tmp_path), signal="link1_rad", abs_tol=1.0))
+    assert o["passed"] is False and o["margin"] == "-inf" and o["window_s"] == [0.001, 0.001]
+    longer = series(link1_rad=np.zeros(10))
+    o = _outcome(check("baseline", longer, file=str(tmp_path), signal="link1_rad", abs_tol=1.0, from_s=0.005))
+    assert o == {"label": f"baseline link1_rad vs {tmp_path.name}/series.csv", "kind": "baseline", "passed": False,
+                 "margin": "-inf", "unit": "rad", "message": "the baseline does not cover the window",
+                 "window_s": None, "measured": {}, "signals": ["link1_rad"]}
+    o = _outcome(check("baseline", run, file=str(tmp_path), signal="motor1_rad", abs_tol=1.0))
+    assert o["passed"] is False and o["margin"] == "-inf"
+    assert o["message"] == f"{tmp_path / 'series.csv'}: no column motor1_rad"
+
+    x = series(link1_error_rad=[0.5, -2.0, 1.5, math.nan, 0.0])
+    o = _outcome(check("bound", x, signal="link1_error_rad", min=-2.5, max=2.0, to_s=0.0025))
+    assert o == {"label": "-2.5 <= link1_error_rad <= 2", "kind": "bound", "passed": True, "margin": 0.5,
+                 "unit": "rad", "message": "worst -2 at 0.001 s", "window_s": None,
+                 "measured": {"worst": -2.0, "worst_at_s": 0.001}, "signals": ["link1_error_rad"]}
+    o = _outcome(check("bound", x, signal="link1_error_rad", max=1.0, to_s=0.0025))
+    assert o["label"] == "link1_error_rad <= 1" and o["margin"] == -0.5 and o["window_s"] == [0.002, 0.002]
+    assert o["measured"] == {"worst": 1.5, "worst_at_s": 0.002} and o["message"] == "worst 1.5 at 0.002 s"
+    o = _outcome(check("bound", x, signal="link1_error_rad", min=-1.0, to_s=0.0025))
+    assert o["label"] == "-1 <= link1_error_rad" and o["margin"] == -1.0 and o["window_s"] == [0.001, 0.001]
+    o = _outcome(check("bound", x, signal="link1_error_rad", limit=3.0))  # the NaN at 3 ms is out of bounds
+    assert o["label"] == "|link1_error_rad| <= 3" and o["margin"] == "-inf" and o["window_s"] == [0.003, 0.003]
+    assert o["passed"] is False and o["message"] == "worst nan at 0.003 s"
+    o = _outcome(check("bound", x, signal="link1_error_rad", limit=3.0, from_s=0.0041, to_s=0.0042))
+    assert o == {"label": "|link1_error_rad| <= 3", "kind": "bound", "passed": False, "margin": None, "unit": "rad",
+                 "message": "no samples in the window", "window_s": None,
+                 "measured": {"worst": None, "worst_at_s": None}, "signals": ["link1_error_rad"]}
+    # a signal without a value before its first event (bus_latency_ms) is bounded where it has one
+    lat = series(bus_latency_ms=[math.nan, math.nan, 0.5, 0.7], link1_error_rad=np.zeros(4))
+    o = _outcome(check("bound", lat, signal="bus_latency_ms", max=1.0))
+    assert o["passed"] and o["margin"] == pytest.approx(0.3, abs=1e-12) and o["unit"] == "ms"
+    assert o["measured"] == {"worst": 0.7, "worst_at_s": 0.003}
+
+    from bus import frames as F
+
+    fid = F.default_contract().frame_id(F.SYNC)
+    s = series(link1_error_rad=np.zeros(10))
+    s.frames = [(0.001, fid), (0.002, fid), (0.0031, fid), (0.004, fid), (0.0045, 0x10)]
+    o = _outcome(check("frame_cycle", s, frame="FA_SYNC", tolerance_ms=0.05))
+    assert o["label"] == "FA_SYNC every 1 +- 0.05 ms" and o["unit"] == "ms" and o["passed"] is False
+    assert o["margin"] == pytest.approx(0.05 - 0.1, abs=1e-9) and o["window_s"] == pytest.approx([0.002, 0.004])
+    assert o["message"] == "3 intervals: median 1 ms, min 0.9, max 1.1 (worst at 0.0031 s)"
+    assert o["measured"] == pytest.approx({"frames": 4, "median_ms": 1.0, "max_ms": 1.1, "min_ms": 0.9,
+                                           "p99_dev_ms": 0.1}, abs=1e-9)
+    o = _outcome(check("frame_cycle", s, frame="FA_SYNC", from_s=0.0035, period_ms=2, tolerance_ms=0.5))
+    assert o == {"label": "FA_SYNC every 2 +- 0.5 ms", "kind": "frame_cycle", "passed": False, "margin": "-inf",
+                 "unit": "ms", "message": "1 FA_SYNC frame(s) seen: no interval to check", "window_s": None,
+                 "measured": {"frames": 1}, "signals": []}
+    o = _outcome(check("frame_cycle", s, frame="FA_SYNC", to_s=0.002))
+    assert o["passed"] and o["label"] == "FA_SYNC every 1 +- 0.1 ms" and o["margin"] == pytest.approx(0.1, abs=1e-9)
+
+
+def test_labels_and_windows_as_the_report_shows_them():
+    """The label each kind gets without a name (the report's row), a name of one's own, and the window's
+    edges: from_s and to_s both included."""
+    x = series(link1_error_rad=[0.0, 1.0, 2.0, 3.0], safe=[0, 0, 1, 1])
+    labels = {
+        "settle link1_error_rad within 0.5 s to +-0.25": ("settle", dict(signal="link1_error_rad", band=0.25,
+                                                                           within_s=0.5)),
+        "rmse link1_error_rad <= 0.5": ("rmse", dict(signal="link1_error_rad", max=0.5)),
+        "whenever safe, link1_error_rad > 2 within 2.5 ms": ("response", dict(when="safe",
+                                                                                then="link1_error_rad > 2",
+                                                                                within_ms=2.5)),
+        "never safe": ("never", dict(condition="safe")),
+        "delay margin >= 1.5 ms": ("delay_margin", dict(min_ms=1.5)),
+        "FA_CMD every 1 +- 0.1 ms": ("frame_cycle", dict(frame="FA_CMD")),
+    }
+    for label, (kind, params) in labels.items():
+        assert A.parse({"kind": kind, **params}, "t", ROOT).label == label
+    assert A.parse({"kind": "never", "condition": "safe", "name": "no safe state"}, "t", ROOT).label == "no safe state"
+    # the window: both edges in
+    assert check("bound", x, signal="link1_error_rad", max=2.0, from_s=0.001, to_s=0.002).passed
+    assert not check("bound", x, signal="link1_error_rad", max=1.5, from_s=0.001, to_s=0.002).passed
+    assert check("bound", x, signal="link1_error_rad", min=1.5, from_s=0.002, to_s=0.003).passed
+    assert not check("bound", x, signal="link1_error_rad", min=1.5, from_s=0.001, to_s=0.003).passed
+    assert check("never", x, condition="safe", to_s=0.001).passed
+    assert not check("never", x, condition="safe", to_s=0.002).passed
+    assert check("never", x, condition="link1_error_rad == 3", to_s=0.002).passed
+    assert not check("never", x, condition="link1_error_rad != 0", from_s=0.001, to_s=0.0011).passed
+    assert check("never", x, condition="link1_error_rad != 1", from_s=0.001, to_s=0.0011).passed
+    with pytest.raises(A.AssertionSpecError, match="^t: key 'to_s': must be after from_s$"):
+        A.parse({"kind": "never", "condition": "safe", "from_s": 0.001, "to_s": 0.001}, "t", ROOT)
+    assert A.parse({"kind": "response", "when": "safe", "then": "abs(link1_error_rad) > 2", "within_ms": 1},
+                   "t", ROOT).signals() == {"safe", "link1_error_rad"}
+
+
+def test_the_edges_of_settle_baseline_response_and_frame_cycle(tmp_path):
+    """The edges where an off-by-one would hide: a hold of exactly h ticks (ending at the run's last sample,
+    or cut short one tick early), a late window (from_s) moving the entry and the band's part; a baseline
+    that starts after the run, a step a lag of exactly lag_s late or early (in the tube) and one tick more
+    (out); a reaction of exactly within_s (binary-exact times); two triggers as slow as each other (the first
+    is reported); frame intervals at exactly the tolerance."""
+    def settle(x, **params):
+        return _outcome(check("settle", series(link1_error_rad=x), signal="link1_error_rad", **params))
+
+    tail = [1, 1, 1, 1, 1, 1, 1, 0, 0, 0]  # in the band from 7 ms to the end (10 ms): 3 samples
+    assert settle(tail, band=0.5, within_s=0.007, hold_s=0.002)["measured"]["settled_at_s"] == 0.007
+    assert settle(tail, band=0.5, within_s=0.009, hold_s=0.003)["margin"] == "-inf"  # 3 ticks of hold need 4 samples
+    gap = [1, 0, 0, 1, 0, 0, 0, 1, 1, 1]  # in at 1-2 ms, out at 3 ms, in at 4-6 ms
+    assert settle(gap, band=0.5, within_s=0.009, hold_s=0.002)["measured"]["settled_at_s"] == 0.004
+    assert settle(gap, band=0.5, within_s=0.009, hold_s=0.001)["measured"]["settled_at_s"] == 0.001
+    end = [1, 1, 1, 1, 1, 1, 1, 1, 0, 0]  # in for the last 2 samples: too short for a hold of 2 ticks
+    assert settle(end, band=0.5, within_s=0.009, hold_s=0.002)["margin"] == "-inf"
+    later = [1, 1, 0.4, 0.1, 0.31, 0.0, 0.0, 0.0, 0.0, 0.0]
+    late = settle(later, band=0.25, within_s=0.002, from_s=0.002, target=0.05)
+    # from 2 ms on: 0.4 and 0.31 out (0.35, 0.26 from the target), in from 5 ms: 3 ms after from_s
+    assert late["margin"] == pytest.approx(-0.001, abs=1e-12) and late["measured"]["settled_at_s"] == 0.005
+    assert late["measured"]["band_margin"] == pytest.approx(-0.01, abs=1e-12)  # from 4 ms on: the 0.31
+    held_late = settle(later, band=0.25, within_s=0.002, from_s=0.002, target=0.05, hold_s=0.002)
+    assert held_late["measured"]["band_margin"] == pytest.approx(-0.01, abs=1e-12)  # 4 to 6 ms
+    held = settle([1, 0, 0.2, 0.0, 0.4, 0.45], band=0.5, within_s=0.001, hold_s=0.003)
+    assert held["measured"]["band_margin"] == pytest.approx(0.1, abs=1e-12)  # 1..4 ms: the 0.4 at 4 ms is in it
+    assert settle(tail, band=0.5, within_s=0.05)["measured"]["band_margin"] is None  # past the run's end
+
+    base = S.Series({"time_s": np.arange(1, 6) * PERIOD_S, "link1_rad": np.array([0.0, 0, 0, 1, 1])}, PERIOD_S)
+    base.write_csv(tmp_path / "series.csv")
+    run = series(link1_rad=[5.0, 0.25, 0, 0, 1, 1])  # 5 at 0 ms: before the baseline, not compared
+    o = _outcome(check("baseline", run, file=str(tmp_path), signal="link1_rad", abs_tol=0.5))
+    assert o["passed"] and o["margin"] == pytest.approx(0.25, abs=1e-12)
+    assert o["measured"] == {"worst_signal": "link1_rad", "worst_at_s": 0.001}
+    step = np.r_[np.zeros(10), np.ones(10)]
+    S.Series({"time_s": np.arange(20) * PERIOD_S, "link1_rad": step}, PERIOD_S).write_csv(tmp_path / "step.csv")
+    for steps in ("rising", "falling"):
+        edge = step if steps == "rising" else 1 - step
+        S.Series({"time_s": np.arange(20) * PERIOD_S, "link1_rad": edge}, PERIOD_S).write_csv(tmp_path / "step.csv")
+        for shift, ok in ((2, True), (-2, True), (3, False), (-3, False), (1, True)):
+            moved = series(link1_rad=np.r_[np.full(shift, edge[0]), edge[:-shift]] if shift > 0 else
+                           np.r_[edge[-shift:], np.full(-shift, edge[-1])])
+            o = check("baseline", moved, file=str(tmp_path / "step.csv"), signal="link1_rad", abs_tol=0.1, lag_s=0.002)
+            assert o.passed is ok, (steps, shift, o.margin)
+    # two signals as far out as each other: the first is named; a sample with no room left is not a violation
+    S.Series({"time_s": np.arange(3) * PERIOD_S, "link1_rad": np.zeros(3), "link2_rad": np.zeros(3)},
+             PERIOD_S).write_csv(tmp_path / "two.csv")
+    both = series(link1_rad=[0.5, 0.0, 1.0], link2_rad=[0.0, 0.5, 1.0])
+    o = _outcome(check("baseline", both, file=str(tmp_path / "two.csv"), signals=["link2_rad", "link1_rad"],
+                       abs_tol=0.5))
+    assert o == {"label": "baseline link2_rad, link1_rad vs tmp0/two.csv".replace("tmp0", tmp_path.name),
+                 "kind": "baseline", "passed": False, "margin": -0.5, "unit": "rad", "window_s": [0.002, 0.002],
+                 "message": "least room -0.5 in link2_rad at 0.002 s",
+                 "measured": {"worst_signal": "link2_rad", "worst_at_s": 0.002}, "signals": ["link1_rad", "link2_rad"]}
+    edge_room = _outcome(check("bound", series(link1_error_rad=[2.0, 1.0, 3.0]), signal="link1_error_rad", max=2.0))
+    assert edge_room["window_s"] == [0.002, 0.002] and edge_room["margin"] == -1.0  # the 2.0 at 0 ms is in bounds
+    missing = _outcome(check("baseline", run, file=str(tmp_path), signal="motor2_rad", abs_tol=1.0))
+    assert missing == {"label": f"baseline motor2_rad vs {tmp_path.name}/series.csv", "kind": "baseline",
+                       "passed": False, "margin": "-inf", "unit": "rad", "window_s": None, "measured": {},
+                       "message": f"{tmp_path / 'series.csv'}: no column motor2_rad", "signals": ["motor2_rad"]}
+
+    exact = S.Series({"time_s": np.arange(16) * 0.125, "fault_active": np.r_[0, 1, 0, 0, 1, np.zeros(11)],
+                      "safe": np.r_[0, 0, 0, 1, 0, 0, 1, np.zeros(9)]}, 0.125)
+    o = _outcome(check("response", exact, when="fault_active", then="safe", within_s=0.25))
+    assert o["passed"] and o["margin"] == 0.0  # both answered 0.25 s later: exactly the limit
+    o = _outcome(check("response", exact, when="fault_active", then="safe", within_s=0.125))
+    assert not o["passed"] and o["margin"] == -0.125 and o["window_s"] == [0.125, 0.375]  # the first of the two
+
+    from bus import frames as F
+
+    fid = F.default_contract().frame_id(F.SYNC)
+    s = series(link1_error_rad=np.zeros(4))
+    s.frames = [(0.0, fid), (0.5, fid), (1.25, fid), (2.0, fid), (3.0, fid)]  # 500, 750, 750, 1000 ms
+    o = _outcome(check("frame_cycle", s, frame="FA_SYNC", period_ms=500, tolerance_ms=500))
+    assert o["passed"] and o["margin"] == 0.0 and o["kind"] == "frame_cycle"
+    o = _outcome(check("frame_cycle", s, frame="FA_SYNC", period_ms=500, tolerance_ms=250))
+    assert not o["passed"] and o["margin"] == -250.0 and o["window_s"] == [2.0, 3.0] and o["kind"] == "frame_cycle"
+    assert o["measured"]["p99_dev_ms"] == pytest.approx(492.5, abs=1e-9) and o["measured"]["frames"] == 5
+    assert _outcome(check("frame_cycle", s, frame="FA_SYNC", period_ms=500, from_s=0.5, to_s=2.0))[
+        "measured"]["frames"] == 3  # both edges in
+
+
+@pytest.mark.parametrize("table, message", [
+    (3, "t: key 'assert': expected a [[case.assert]] table, got 3"),
+    ({"kind": "x"}, "t: key 'kind': expected one of settle, bound, rmse, stable, delay_margin, response, never, "
+                    "frame_cycle, baseline, got 'x'"),
+    ({"kind": "stable", "foo": 1}, "t: key 'foo': not a key of a stable assertion (allowed: kind, name, from_s, "
+                                   "to_s, max_radius)"),
+    ({"kind": "rmse", "signal": "link1_rad"}, "t: key 'max': a rmse assertion needs it"),
+    ({"kind": "stable", "max_radius": True}, "t: key 'max_radius': expected a finite number > 0, got True"),
+    ({"kind": "stable", "max_radius": "1"}, "t: key 'max_radius': expected a finite number > 0, got '1'"),
+    ({"kind": "stable", "max_radius": 0}, "t: key 'max_radius': expected a finite number > 0, got 0"),
+    ({"kind": "stable", "to_s": math.inf}, "t: key 'to_s': expected a finite number >= 0, got inf"),
+    ({"kind": "stable", "from_s": -0.5}, "t: key 'from_s': expected a finite number >= 0, got -0.5"),
+    ({"kind": "stable", "to_s": -1}, "t: key 'to_s': expected a finite number >= 0, got -1"),
+    ({"kind": "settle", "signal": "link1_rad", "band": 0, "within_s": 1},
+     "t: key 'band': expected a finite number > 0, got 0"),
+    ({"kind": "settle", "signal": "link1_rad", "band": 0.1, "within_s": -1},
+     "t: key 'within_s': expected a finite number >= 0, got -1"),
+    ({"kind": "settle", "signal": "link1_rad", "band": 0.1, "within_s": 1, "hold_s": -1},
+     "t: key 'hold_s': expected a finite number >= 0, got -1"),
+    ({"kind": "bound", "signal": "link1_rad", "min": "x"}, "t: key 'min': expected a finite number, got 'x'"),
+    ({"kind": "bound", "signal": "link1_rad", "limit": -1}, "t: key 'limit': expected a finite number >= 0, got -1"),
+    ({"kind": "bound", "signal": "link1_rad"}, "t: key 'limit': a bound needs min, max or limit"),
+    ({"kind": "bound", "signal": "link1_rad", "limit": 1, "min": 0}, "t: key 'limit': give limit or min/max, not both"),
+    ({"kind": "bound", "signal": "link1_rad", "limit": 1, "max": 2}, "t: key 'limit': give limit or min/max, not both"),
+    ({"kind": "bound", "signal": "link1_rad", "min": 2, "max": 1}, "t: key 'max': below min"),
+    ({"kind": "never", "condition": "safe > 1.2.3"}, "t: key 'condition': '1.2.3' is not a number"),
+    ({"kind": "never", "condition": 4}, "t: key 'condition': expected a condition as text, got 4"),
+    ({"kind": "never", "condition": "bogus > 1"}, "t: key 'condition': 'bogus' is not a signal (hil test --signals "
+                                                  "lists them)"),
+    ({"kind": "rmse", "signal": "link1_rad", "max": -1}, "t: key 'max': expected a finite number >= 0, got -1"),
+    ({"kind": "stable", "name": 3}, "t: key 'name': expected text, got 3"),
+    ({"kind": "response", "when": "a b", "then": "safe", "within_ms": 1},
+     "t: key 'when': 'a b' is not a condition (SIGNAL, not SIGNAL, SIGNAL OP NUMBER, abs(SIGNAL) OP NUMBER)"),
+    ({"kind": "response", "when": "safe", "then": 3, "within_ms": 1},
+     "t: key 'then': expected a condition as text, got 3"),
+    ({"kind": "response", "when": "bogus", "then": "safe", "within_ms": 1},
+     "t: key 'when': 'bogus' is not a signal (hil test --signals lists them)"),
+    ({"kind": "response", "when": "safe", "then": "not bogus", "within_ms": 1},
+     "t: key 'then': 'bogus' is not a signal (hil test --signals lists them)"),
+    ({"kind": "response", "when": "safe", "then": "safe", "within_ms": 1, "within_s": 0.001},
+     "t: key 'within_s': give within_ms or within_s, not both"),
+    ({"kind": "response", "when": "safe", "then": "safe"}, "t: key 'within_ms': a response assertion needs it"),
+    ({"kind": "response", "when": "safe", "then": "safe", "within_ms": -1},
+     "t: key 'within_ms': expected a finite number >= 0, got -1"),
+    ({"kind": "response", "when": "safe", "then": "safe", "within_s": -1},
+     "t: key 'within_s': expected a finite number >= 0, got -1"),
+    ({"kind": "response", "when": "safe", "then": "safe", "within_ms": 1, "require_trigger": "yes"},
+     "t: key 'require_trigger': expected true or false, got 'yes'"),
+    ({"kind": "frame_cycle", "frame": "FA_NOPE"}, "t: key 'frame': 'FA_NOPE' is not a frame of the DBC "
+                                                  "(bus/flexarm.dbc, or bus/flexarm_fd.dbc for CAN FD)"),
+    ({"kind": "frame_cycle", "frame": 3}, "t: key 'frame': 3 is not a frame of the DBC (bus/flexarm.dbc, or "
+                                          "bus/flexarm_fd.dbc for CAN FD)"),
+    ({"kind": "frame_cycle", "frame": "FA_CMD", "period_ms": 0},
+     "t: key 'period_ms': expected a finite number > 0, got 0"),
+    ({"kind": "frame_cycle", "frame": "FA_CMD", "tolerance_ms": -1},
+     "t: key 'tolerance_ms': expected a finite number >= 0, got -1"),
+    ({"kind": "baseline", "file": 3, "signal": "link1_rad", "abs_tol": 1}, "t: key 'file': expected a path, got 3"),
+    ({"kind": "baseline", "file": "series.csv", "signal": "link1_rad", "signals": ["link1_rad"], "abs_tol": 1},
+     "t: key 'signals': give signal or signals, not both"),
+    ({"kind": "baseline", "file": "series.csv", "signals": [], "abs_tol": 1},
+     "t: key 'signals': expected a non-empty list of signals"),
+    ({"kind": "baseline", "file": "series.csv", "signals": "link1_rad", "abs_tol": 1},
+     "t: key 'signals': expected a non-empty list of signals"),
+    ({"kind": "baseline", "file": "series.csv", "abs_tol": 1}, "t: key 'signals': expected a non-empty list of signals"),
+    ({"kind": "baseline", "file": "series.csv", "signals": ["time_s"], "abs_tol": 1},
+     "t: key 'signals': 'time_s' is not a signal (hil test --signals lists them)"),
+    ({"kind": "baseline", "file": "series.csv", "signals": ["link1_rad", "bogus"], "abs_tol": 1},
+     "t: key 'signals': 'bogus' is not a signal (hil test --signals lists them)"),
+    ({"kind": "baseline", "file": "series.csv", "signals": [3], "abs_tol": 1},
+     "t: key 'signals': 3 is not a signal (hil test --signals lists them)"),
+    ({"kind": "baseline", "file": "series.csv", "signal": "link1_rad"},
+     "t: key 'abs_tol': a baseline needs abs_tol or rel_tol > 0"),
+    ({"kind": "baseline", "file": "series.csv", "signal": "link1_rad", "abs_tol": -1},
+     "t: key 'abs_tol': expected a finite number >= 0, got -1"),
+    ({"kind": "baseline", "file": "series.csv", "signal": "link1_rad", "rel_tol": -1},
+     "t: key 'rel_tol': expected a finite number >= 0, got -1"),
+    ({"kind": "baseline", "file": "series.csv", "signal": "link1_rad", "abs_tol": 1, "lag_s": -1},
+     "t: key 'lag_s': expected a finite number >= 0, got -1"),
+])
+def test_assertion_refusals_name_the_key(table, message, tmp_path):
+    """Each refusal of an assertion table, word for word: the place, the key, what was expected, what came
+    (a baseline's file, where there is one, is a series.csv in the suite's folder)."""
+    S.Series({"time_s": np.zeros(1), "link1_rad": np.zeros(1)}, PERIOD_S).write_csv(tmp_path / "series.csv")
+    with pytest.raises(A.AssertionSpecError) as e:
+        A.parse(table, "t", tmp_path)
+    assert str(e.value) == message
+
+
+def test_what_assertion_tables_may_say(tmp_path):
+    """The edges of what is taken: a window from 0, a hold of 0, a bound with min equal to max, a condition
+    parsed on its own (its messages then say 'condition'); and the report's numbers rounded to ten digits."""
+    assert A.parse({"kind": "stable", "from_s": 0, "to_s": 0.5}, "t", ROOT).params["from_s"] == 0.0
+    assert A.parse({"kind": "settle", "signal": "link1_rad", "band": 0.1, "within_s": 0, "hold_s": 0}, "t",
+                   ROOT).params["hold_s"] == 0.0
+    assert A.parse({"kind": "bound", "signal": "link1_rad", "min": 1, "max": 1}, "t", ROOT).label == \
+        "1 <= link1_rad <= 1"
+    with pytest.raises(A.AssertionSpecError, match=r"^condition: key 'when': expected a condition as text, got 3$"):
+        A.Condition.parse(3, "when")
+    with pytest.raises(A.AssertionSpecError, match=r"^condition: key 'then': 'a b' is not a condition"):
+        A.Condition.parse("a b", "then")
+    fc = A.parse({"kind": "frame_cycle", "frame": "FA_TICK"}, "t", ROOT).params  # a frame of the FD contract
+    assert (fc["frame_id"], fc["period_ms"], fc["tolerance_ms"]) == (0x29, 1.0, 0.1)
+    fc = A.parse({"kind": "frame_cycle", "frame": "FA_STATUS"}, "t", ROOT).params  # 10 ms: tolerance 1 ms
+    assert (fc["period_ms"], fc["tolerance_ms"]) == (10.0, 1.0)
+    assert A.parse({"kind": "response", "when": "safe", "then": "safe", "within_ms": 0.5}, "t",
+                   ROOT).params["within_s"] == 0.0005
+    with pytest.raises(A.AssertionSpecError, match=r"^t: key 'file': .*/nope\.csv: no baseline there \(a series"
+                                                   r"\.csv of hil test, or the case folder holding one\)$"):
+        A.parse({"kind": "baseline", "file": "nope.csv", "signal": "link1_rad", "abs_tol": 1}, "t", ROOT)
+    (tmp_path / "case").mkdir()  # a relative file is the suite folder's; a folder means its series.csv
+    S.Series({"time_s": np.zeros(1), "link1_rad": np.zeros(1)}, PERIOD_S).write_csv(tmp_path / "case" / "series.csv")
+    here = A.parse({"kind": "baseline", "file": "case", "signal": "link1_rad", "rel_tol": 0.1}, "t", tmp_path)
+    assert here.params["file"] == tmp_path / "case" / "series.csv"
+    absolute = str(tmp_path / "case" / "series.csv")
+    assert A.parse({"kind": "baseline", "file": absolute, "signal": "link1_rad", "abs_tol": 1}, "t",
+                   ROOT).params["file"] == tmp_path / "case" / "series.csv"
+    assert here.params["abs_tol"] == 0.0 and here.params["rel_tol"] == 0.1 and here.params["lag_s"] == 0.0
+    assert here.params["signals"] == ["link1_rad"] and "signal" not in here.params
+    o = check("bound", series(link1_error_rad=[0.312]), signal="link1_error_rad", limit=0.7)
+    assert o.margin == 0.7 - 0.312 != 0.388 and o.to_json()["margin"] == 0.388
+    x = series(bus_latency_ms=[math.nan, math.nan, 0.5, 0.7], link1_error_rad=np.zeros(4))
+    never = _outcome(check("never", x, condition="bus_latency_ms > 1"))
+    assert never["passed"] and never["margin"] == pytest.approx(0.3, abs=1e-12)  # where it has a value
+    rmse = _outcome(check("rmse", x, signal="bus_latency_ms", max=1.0))
+    assert rmse["measured"]["rmse"] == pytest.approx(math.sqrt((0.25 + 0.49) / 2), rel=1e-12)
+    empty = _outcome(check("never", x, condition="bus_latency_ms > 1", from_s=0.0005, to_s=0.0006))
+    assert empty["passed"] and empty["margin"] is None
 
 
 # -- the suite file ----------------------------------------------------------------------------------------
