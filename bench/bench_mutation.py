@@ -7,14 +7,14 @@ an XCP answer of the wrong kind, a saturation one LSB short).
     .venv/bin/python bench/bench_mutation.py --module bus/frames.py --mutants 'bus.frames.x_frame_bits*'
 
 For each module, in a scratch copy of this checkout (a git worktree of HEAD
-with its working changes and this build/), mutmut mutates that one file and
+with its working changes, its files not yet committed and this build/), mutmut mutates that one file and
 runs, against each mutant, the tests of its own that cover the mutated
 function (from the test files named in MODULES). A mutant is killed where a
 test fails, survives where every test passes; "no tests" means no test runs
 that function at all (tests/conftest.py empties the project's caches under
 mutmut, so that a mutant builds its own contracts and tables rather than
-using those the unmutated code built). The score is the share caught (killed, or the tests'
-process crashed: "segfault") of all mutants; the survivors are listed with
+using those the unmutated code built). The score is the share caught (killed; the tests'
+process crashed: "segfault"; or it never ended: "timeout") of all mutants; the survivors are listed with
 their change, for a person to read: equivalent
 mutants (the same behaviour written another way) or a test to write.
 mutmut is installed into the scratch venv's site (pip), not into the
@@ -45,14 +45,17 @@ MODULES = {
     "hil/campaigns/testing/asserts.py": ["tests/test_testing.py"],
     "firmware_model/xcp.py": ["tests/test_xcp.py"],
     "firmware_model/fixedpoint.py": ["tests/test_fixedpoint.py", "tests/test_firmware.py"],
-    "bus/capture.py": ["tests/test_replay.py", "tests/test_bus.py", "tests/test_fd.py"],
-    "hil/view/model.py": ["tests/test_view.py", "tests/test_fd.py"],
+    "bus/capture.py": ["tests/test_capture.py", "tests/test_replay.py", "tests/test_bus.py", "tests/test_fd.py"],
+    "hil/view/model.py": ["tests/test_view_model.py", "tests/test_view_index.py", "tests/test_replay.py",
+                          "tests/test_fd.py"],
 }
 
 
-#: mutmut's verdicts that count as caught: a test failed, or the tests' process crashed (a mutant that makes the
-#: C library or the interpreter fall over is as visible as a failing assertion)
-DETECTED = ("killed", "segfault")
+#: mutmut's verdicts that count as caught: a test failed, the tests' process crashed (a mutant that makes the
+#: C library or the interpreter fall over is as visible as a failing assertion), or the tests never ended (mutmut
+#: stops them at many times their unmutated duration: a suite that hangs fails CI's time limit, and mutation
+#: tools such as Stryker count a timeout as detected for that reason)
+DETECTED = ("killed", "segfault", "timeout")
 
 
 def _scratch_copy(into: pathlib.Path) -> pathlib.Path:
@@ -62,6 +65,11 @@ def _scratch_copy(into: pathlib.Path) -> pathlib.Path:
     diff = subprocess.run(["git", "diff", "HEAD"], cwd=ROOT, capture_output=True, check=True).stdout
     if diff:
         subprocess.run(["git", "apply"], cwd=tree, input=diff, check=True)
+    new = subprocess.run(["git", "ls-files", "--others", "--exclude-standard", "-z"], cwd=ROOT, capture_output=True,
+                         check=True).stdout.decode().split("\0")
+    for name in filter(None, new):  # files not yet committed (a new test file) are part of the working state too
+        (tree / name).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(ROOT / name, tree / name)
     shutil.copytree(ROOT / "build", tree / "build", symlinks=True)
     # the build is refused when older than its sources (firmware_model.cref.open_built_library), and the copies
     # mutmut makes of the tree give the sources new times: the scratch build is dated after any of them
@@ -87,6 +95,9 @@ def _run_module(tree: pathlib.Path, module: str, tests: list[str], max_children:
     env = {**os.environ, "PYTHONPATH": ""}
     run = subprocess.run([sys.executable, "-m", "mutmut", "run", "--max-children", str(max_children),
                           *(mutants or [])], cwd=tree, capture_output=True, text=True, env=env)
+    if "BadTestExecutionCommandsException" in run.stderr:  # the unmutated tests did not pass: no score to give
+        sys.exit(f"bench_mutation: {module}: the tests {' '.join(tests)} do not pass unmutated under mutmut:\n"
+                 + "\n".join(run.stderr.strip().splitlines()[-5:]))
     res = subprocess.run([sys.executable, "-m", "mutmut", "results", "--all", "true"], cwd=tree,
                          capture_output=True, text=True, env=env)
     statuses = collections.Counter()

@@ -187,8 +187,8 @@ class XcpSlave:
         try:
             if self.locked and any(pid in cmds for r, cmds in PROTECTED.items() if self.locked & r):
                 raise XcpError(ERR["ACCESS_LOCKED"])
-            if len(data) < _NEED.get(pid, 1):
-                raise XcpError(ERR["CMD_SYNTAX"]) if pid in _HANDLERS else XcpError(ERR["CMD_UNKNOWN"])
+            if len(data) < _NEED.get(pid, 1):  # a command of its own (_NEED names only those) cut short
+                raise XcpError(ERR["CMD_SYNTAX"])
             handler = _HANDLERS.get(pid)
             if handler is None:
                 raise XcpError(ERR["CMD_UNKNOWN"])
@@ -553,3 +553,4 @@ _HANDLERS = {CMD["CONNECT"]: XcpSlave._connect, CMD["DISCONNECT"]: XcpSlave._dis
              CMD["ALLOC_DAQ"]: XcpSlave._alloc_daq, CMD["ALLOC_ODT"]: XcpSlave._alloc_odt,
              CMD["ALLOC_ODT_ENTRY"]: XcpSlave._alloc_entry, CMD["GET_SEED"]: XcpSlave._get_seed,
              CMD["UNLOCK"]: XcpSlave._unlock}
+assert set(_NEED) <= set(_HANDLERS)

@@ -205,3 +205,56 @@ def test_mat_vec_exact_sums_are_the_exact_products():
         m = RNG.integers(fx.Q15_MIN, fx.Q15_MAX, (2, 10), endpoint=True).tolist()
         x = RNG.integers(fx.Q15_MIN, fx.Q15_MAX, 10, endpoint=True).tolist()
         assert fx.mat_vec_q15_exact(m, x)[1] == [sum(a * b for a, b in zip(row, x)) for row in m]
+
+
+def test_multiplier_by_its_definition():
+    """multiplier(f) = (c, s): c * 2^-s is f rounded to 30 significant bits, c < 2^31, s >= 0: s is the first
+    shift at which f * 2^(s+1) reaches 2^30 (c in [2^29, 2^30], exact to half an LSB), stopped at 62 for tiny
+    factors and at 0 for large ones; a factor that needs c >= 2^31, or none > 0, is refused by name."""
+    factors = [2.0 ** k for k in range(-30, 31)] + [0.75 * 2.0 ** 30, 2.0 ** 31 - 1.0] + \
+        [float(f) for f in 10.0 ** RNG.uniform(-9, 9, 300)]
+    reached = {"normal": 0, "large": 0}
+    for f in factors:
+        c, s = fx.multiplier(f)
+        assert 0 <= s < 62 and 0 < c < 1 << 31, (f, c, s)
+        assert abs(Fraction(c) - Fraction(f) * 2 ** s) <= Fraction(1, 2), (f, c, s)
+        assert Fraction(f) * 2 ** (s + 1) >= 2 ** 30, (f, s)  # no shift short of the first that reaches 2^30
+        if s > 0:
+            assert Fraction(f) * 2 ** s < 2 ** 30 and 1 << 29 <= c <= 1 << 30, (f, c, s)
+            reached["normal"] += 1
+        else:
+            reached["large"] += 1
+    assert reached["normal"] > 300 and reached["large"] >= 3, reached
+    assert fx.multiplier(1.0) == (1 << 29, 29)
+    assert fx.multiplier(0.75 * 2.0 ** 30) == (805306368, 0)
+    assert fx.multiplier(2.0 ** -40) == (1 << 22, 62)  # the shift's cap: 22 significant bits, not 30
+    assert fx.multiplier(2.0 ** 31 - 1.0) == ((1 << 31) - 1, 0)
+    for big in (2.0 ** 31, 2.0 ** 32 - 1.0, 2.0 ** 32):
+        with pytest.raises(ValueError, match=r"^multiplier: factor .* too large for a 31-bit constant$"):
+            fx.multiplier(big)
+    for bad in (0.0, -1.0, math.nan):
+        with pytest.raises(ValueError, match=r"^multiplier: factor must be > 0, got "):
+            fx.multiplier(bad)
+
+
+@pytest.mark.parametrize("scale, bits", [(fx.scale_constant_q31, 31), (fx.scale_constant_q15, 15)])
+def test_scale_constants_at_the_edges_of_their_shift(scale, bits):
+    """arm_scale's shift is an int8: -128 and 127 are taken, -129 and 128 refused as outside it; scale_q15
+    takes no shift above 15 (15 is taken), and a shift within int8 but above 15 is refused as that, not as
+    outside int8."""
+    int8 = "outside arm_scale's int8 range"
+    half = 3 << (bits - 2)  # 0.75 of full scale: the fraction of 0.75 * 2^k, exact
+    assert scale(0.75 * 2.0 ** -128) == (half, -128)
+    with pytest.raises(ValueError, match=int8):
+        scale(0.75 * 2.0 ** -129)
+    if bits == 31:
+        assert scale(0.75 * 2.0 ** 127) == (half, 127)
+        with pytest.raises(ValueError, match=int8):
+            scale(0.75 * 2.0 ** 128)
+    else:
+        assert scale(0.75 * 2.0 ** 15) == (half, 15)
+        for k in (16, 127):
+            with pytest.raises(ValueError, match=r"needs a shift > 15, beyond scale_q15"):
+                scale(0.75 * 2.0 ** k)
+        with pytest.raises(ValueError, match=int8):
+            scale(0.75 * 2.0 ** 128)

@@ -1,14 +1,11 @@
-"""The rig: captures that other readers read (python-can's LogReader,
-can-utils' log2asc and asc2log), and a short real-time run of the three
-processes over the default transport, checked against the same scenario in
-lock-step. Wall-clock runs are few and short; their timing is reported, not
+"""The rig: a short real-time run of the three processes over the default
+transport, checked against the same scenario in lock-step (the capture's
+own files and their readers: tests/test_capture.py). Wall-clock runs are few and short; their timing is reported, not
 asserted (docs/PERFORMANCE.md has the figures)."""
 
-import csv
 import json
 import os
 import pathlib
-import shutil
 import subprocess
 import sys
 
@@ -21,85 +18,6 @@ from bus import frames as F
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 CONTRACT = F.Contract()
-
-
-def _frames(n_ticks=50):
-    msgs, t = [], 1_700_000_000.0
-    for k in range(n_ticks):
-        for fid, data in F.tick_frames(CONTRACT, k, [k, -k, 3 * k, 40000 + k], [k, 0, -k, 7]):
-            msgs.append(can.Message(timestamp=t, arbitration_id=fid, data=data, is_extended_id=False))
-            t += 0.000137
-        fid, data = CONTRACT.encode(F.CMD, dict(code1=-k, code2=k, tick=k), k)
-        msgs.append(can.Message(timestamp=t + 0.0002, arbitration_id=fid, data=data, is_extended_id=False))
-        t += 0.001
-    return msgs
-
-
-def test_capture_files_are_read_back_by_python_can(tmp_path):
-    msgs = _frames()
-    cap = C.Capture(tmp_path, CONTRACT)
-    for m in msgs:
-        cap.on_message_received(m)
-    cap.close()
-    for fmt in ("log", "asc", "blf"):
-        back = C.read(tmp_path / f"capture.{fmt}")
-        assert [(m.arbitration_id, bytes(m.data)) for m in back] == \
-               [(m.arbitration_id, bytes(m.data)) for m in msgs], fmt
-        gaps = [b.timestamp - a.timestamp for a, b in zip(back, back[1:])]
-        want = [b.timestamp - a.timestamp for a, b in zip(msgs, msgs[1:])]
-        assert max(abs(g - w) for g, w in zip(gaps, want)) < 2e-6, fmt
-    with open(tmp_path / "capture.csv") as f:
-        rows = list(csv.DictReader(f))
-    assert len(rows) == len(msgs) and all(r["crc_ok"] == "1" for r in rows)
-    cmd = [r for r in rows if r["frame"] == F.CMD]
-    assert [int(r["FA_CMD.code1"]) for r in cmd] == [-k for k in range(50)]
-    enc = [r for r in rows if r["frame"] == F.ENC_MOTOR]
-    assert [int(r["FA_ENC_MOTOR.count4"]) for r in enc] == [40000 + k for k in range(50)]
-    a = C.analyse(C.read(tmp_path / "capture.log"), CONTRACT, 1_000_000)
-    assert a["frames"][F.SYNC] == {"frames": 50, "bad_crc": 0, "lost": 0, "stale": 0}
-    assert a["commands_matched"] == 50
-    assert a["latency_us"]["p50"] == pytest.approx(137.0 + 200.0, abs=1.0)  # one frame gap, then 200 us
-    assert a["bits"] == sum(F.frame_bits(m.arbitration_id, bytes(m.data)) for m in msgs)
-
-
-def test_a_flushed_capture_reads_back_without_its_close(tmp_path):
-    """What Capture.flush (every 100 ms) has written is readable even if the
-    capture process dies before closing its files: python-can reads every
-    frame of the .log, .asc and .blf files and the CSV has every row."""
-    import shutil as sh
-
-    msgs = _frames()
-    cap = C.Capture(tmp_path / "live", CONTRACT)
-    for m in msgs:
-        cap.on_message_received(m)
-    cap.flush()
-    dead = tmp_path / "dead"  # the files as a SIGKILL would leave them: copied before any close
-    sh.copytree(tmp_path / "live", dead)
-    cap.close()
-    for fmt in ("log", "asc", "blf"):
-        back = C.read(dead / f"capture.{fmt}")
-        assert [(m.arbitration_id, bytes(m.data)) for m in back] == \
-               [(m.arbitration_id, bytes(m.data)) for m in msgs], fmt
-    assert len((dead / "capture.csv").read_text().splitlines()) == len(msgs) + 1
-
-
-@pytest.mark.skipif(shutil.which("log2asc") is None, reason="can-utils is not installed (apt-get install can-utils)")
-def test_capture_files_are_read_by_can_utils(tmp_path):
-    msgs = _frames()
-    cap = C.Capture(tmp_path, CONTRACT, formats=("log", "asc"))
-    for m in msgs:
-        cap.on_message_received(m)
-    cap.close()
-    out = tmp_path / "from_log.asc"
-    subprocess.run(["log2asc", "-I", str(tmp_path / "capture.log"), "-O", str(out), "vcan0"], check=True)
-    lines = [ln.split() for ln in out.read_text().splitlines() if " Rx " in ln]
-    assert len(lines) == len(msgs)
-    assert [(int(ln[2], 16), bytes(int(b, 16) for b in ln[6:])) for ln in lines] == \
-           [(m.arbitration_id, bytes(m.data)) for m in msgs]
-    r = subprocess.run(["asc2log", "-I", str(tmp_path / "capture.asc")], capture_output=True, text=True, check=True)
-    frames = [ln.split()[2] for ln in r.stdout.splitlines() if "#" in ln]
-    assert [(int(f.split("#")[0], 16), bytes.fromhex(f.split("#")[1])) for f in frames] == \
-           [(m.arbitration_id, bytes(m.data)) for m in msgs]
 
 
 def _completed(code: int, s: dict, stderr: str) -> None:

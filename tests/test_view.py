@@ -1,8 +1,9 @@
-"""The live view (docs/how-to/watch-a-run.md): decimation that keeps a one-sample spike,
-memory bounded by design, loopback only unless asked, and the page in a real
+"""The live view (docs/how-to/watch-a-run.md): loopback only unless asked, every
+recording format giving the same view, and the page in a real
 browser (Debian's chromium through playwright, in a network namespace of its
 own with the server: nothing it does can leave the machine) on a live rig
-and on a recording, read from the DOM."""
+and on a recording, read from the DOM. The model behind the page, frame by
+frame: tests/test_view_model.py."""
 
 import csv
 import json
@@ -14,123 +15,14 @@ import subprocess
 import sys
 import time
 
-import numpy as np
 import pytest
 
 from bus import frames as F
 from conftest import capture_frames, free_port, hil_run_argv, netns_argv
 from hil.cli import main
-from hil.view.model import Model, buckets
 
 C = F.Contract()
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-
-
-def test_min_max_buckets_keep_a_spike_and_equal_a_brute_force():
-    rng = np.random.default_rng(1)
-    t = np.arange(0, 10, 1e-3)
-    v = np.sin(t) + 0.01 * rng.standard_normal(len(t))
-    v[4321] = 9.0  # one sample at 1 kHz
-    v[100:130] = np.nan
-    start, mn, mx, last = buckets(t, v, 0.0, 10.0, 300)
-    assert np.nanmax(mx) == 9.0
-    edges = np.linspace(0, 10, 301)
-    for i in range(300):
-        sel = (t >= edges[i]) & (t < edges[i + 1]) if i < 299 else (t >= edges[i]) & (t <= edges[i + 1])
-        vals = v[sel][~np.isnan(v[sel])]
-        if len(vals):
-            assert mn[i] == vals.min() and mx[i] == vals.max() and last[i] == vals[-1]
-        else:
-            assert math.isnan(mn[i]) and math.isnan(mx[i])
-
-
-def test_memory_is_bounded_and_the_frames_decode():
-    """A live model with a 1 s window fed 60 s of 1 kHz ticks: the memory it
-    holds (tracemalloc, over 5 s after the first 20) does not grow with the
-    run, the counters count every frame, a lost frame is counted, and the bus load is
-    the frames' exact bits over the last 100 ms bin."""
-    import tracemalloc
-
-    m = Model(window_s=1.0, max_rate_hz=1000.0)
-    t = 1000.0
-    bits: dict[int, int] = {}  # per 100 ms bin, as the frames were fed
-    held = []
-    for k in range(60_000):
-        if k == 20_000:  # the first 20 s fill the rings and the caches; then it must hold still
-            tracemalloc.start()
-            held.append(tracemalloc.get_traced_memory()[0])
-        elif k == 25_000:
-            held.append(tracemalloc.get_traced_memory()[0])
-            tracemalloc.stop()  # (it slows every allocation tenfold)
-        frames = F.tick_frames(C, k, [100 * k, 50, 100 * k, 50])
-        if k == 500:
-            frames = frames[1:]  # the link encoder frame of tick 500 lost
-        frames.append(C.encode(F.CMD, {"code1": k % 100, "code2": -5, "tick": k & 0xFFFF}, k))
-        for i, (fid, d) in enumerate(frames):
-            at = t + 2e-4 if i == len(frames) - 1 else t
-            m.on_frame(at, fid, d)
-            if k >= 59_700:  # the last bins: the load the snapshot shows
-                bits[int(at // 0.1)] = bits.get(int(at // 0.1), 0) + F.frame_bits(fid, d)
-        t += 1e-3
-    # 5 s more of frames (25,000): a store that kept one pointer a frame would have grown by 200 kB
-    assert held[1] - held[0] < 16 * 1024, held
-    last_closed = max(bits) - 1
-    assert last_closed - 1 in bits  # a whole bin before it was counted here
-    s = m.snapshot()
-    assert s["latest"]["load_percent"] == pytest.approx(100 * bits[last_closed] / (0.1 * 1e6), rel=1e-12)
-    assert s["per_id"]["FA_SYNC"]["frames"] == 60_000 and s["per_id"]["FA_ENC_LINK"]["lost"] == 1
-    assert s["latest"]["code1"] == 59_999 % 100 and s["latest"]["i1"] == pytest.approx(99 * 1500 / 2048)
-    assert s["latest"]["theta1"] == pytest.approx(100 * 59_999 * 2 * math.pi / 16384)
-    assert s["latest"]["lateness_ms"] == pytest.approx(0.0, abs=1e-6)
-
-
-def test_the_counters_and_the_timeline_cap():
-    """Every counter the page shows, against frames made to raise it a known number of times: bad CRC,
-    foreign, XCP, late commands, zero-output ticks; the timeline keeps its first 2,000 events and counts
-    the rest as dropped, the first fault kept."""
-    from hil.view.model import MAX_EVENTS
-
-    status = dict.fromkeys(("sat_output", "clamp_integrator", "sat_state", "overflow", "rx_error", "held",
-                            "implausible", "joint", "overruns", "fw_tick", "rx_errors", "safe_entries"), 0)
-    sync = {"rates": 0, "drive": 0}
-    m = Model()
-    m.on_frame(0.0, *C.encode(F.STATUS, {**status, "mode": 1}, 0))  # run: the mode event
-    t, pairs = 0.001, 1100
-    for k in range(2 * pairs):  # the drivers at zero, then following again: two events a pair
-        m.on_frame(t, *C.encode(F.SYNC, {**sync, "tick": k, "cmd_age": 255 if k % 2 == 0 else 1}, k))
-        t += 0.001
-    last = 2 * pairs - 1
-    for j in range(7):  # commands answering a tick older than the one before the newest FA_SYNC
-        m.on_frame(t, *C.encode(F.CMD, {"code1": 1, "code2": 1, "tick": last - 5}, j))
-    fid, good = C.encode(F.SYNC, {**sync, "tick": last + 1, "cmd_age": 1}, 3)
-    bad = bytearray(good)
-    bad[0] ^= 0xFF
-    for _ in range(4):
-        m.on_frame(t, fid, bytes(bad))
-    for _ in range(3):
-        m.on_frame(t, 0x123, b"\x01\x02")
-    for _ in range(5):
-        m.on_frame(t, 0x7F0, b"\xff\x00")
-    s = m.snapshot()
-    assert (s["bad_crc"], s["foreign"], s["xcp"], s["late_commands"], s["zero_output_ticks"]) == (4, 3, 5, 7, pairs)
-    assert s["n_events"] == MAX_EVENTS == 2000 and s["events_dropped"] == 1 + 2 * pairs - MAX_EVENTS
-    assert s["first_fault"]["text"].startswith("the drivers output zero") and s["first_fault"]["t"] == 0.001
-
-
-def test_an_update_costs_the_same_at_any_sample_rate():
-    """The page gets a fixed number of buckets a signal: a snapshot of 2 s at 4 kHz is no larger than
-    at 1 kHz (each signal's lists 300 long in both, the JSON within 10 %)."""
-    sizes = []
-    for rate_hz in (1000, 4000):
-        m = Model(window_s=2.0, max_rate_hz=rate_hz, period_s=1.0 / rate_hz)
-        for k in range(2 * rate_hz):
-            for fid, d in F.tick_frames(C, k, [3 * k, 50 + k, 3 * k, 50]):
-                m.on_frame(k / rate_hz, fid, d)
-        snap = m.snapshot(n_buckets=300)
-        assert all(len(v["min"]) == len(v["max"]) == 300 for v in snap["signals"].values())
-        snap.pop("samples")
-        sizes.append(len(json.dumps(snap)))
-    assert sizes[1] <= 1.1 * sizes[0], sizes
 
 
 def test_every_recording_format_gives_the_same_view(tmp_path):

@@ -124,6 +124,124 @@ def test_the_slave_is_the_same_in_python_c_and_on_the_cortex_m4(fmt):
     assert status[0]["ecu_page"] == 1 and status[0]["switch_tick"] == 11
 
 
+
+def structured(rng, n):
+    """Commands of a master that follows the protocol but errs at its edges: whole DAQ configurations
+    (FREE_DAQ, ALLOC_DAQ, ALLOC_ODT, ALLOC_ODT_ENTRY, SET_DAQ_PTR, WRITE_DAQ, SET_DAQ_LIST_MODE, START_STOP)
+    with their counts, indices, sizes and addresses at and one past each limit, selections started and
+    stopped by START_STOP_SYNCH in every mode, uploads, checksums, downloads and page commands at the
+    edges of the map, seeds and keys in and out of order. Random bytes rarely reach the deep states of a
+    DAQ configuration; these do, in every order."""
+    A, M = X.CAL_ADDR, X.MEAS_ADDR
+    one = lambda *xs: rng.choice(xs)  # noqa: E731
+    le16 = lambda v: struct.pack("<H", v)  # noqa: E731
+    q_ = lambda: one(0, 0, 1, 1, 2, 3, X.MAX_DAQ - 1, X.MAX_DAQ, 0xFFFF, 0x0100)  # noqa: E731
+    addr = lambda: struct.pack("<I", one(A, A + 1, A + 100, A + 101, A - 1, M, M + 8, M + 32, M + 77,  # noqa: E731
+                                         M + 80, M + 81, M + 84, M - 1, 0, 0xFFFFFFFF))
+    daq_config = []
+    n_lists = one(1, 2, 2, 3, X.MAX_DAQ)
+    daq_config += [cmd(0xD6), cmd(0xD5, 0) + le16(n_lists)]
+    for q in range(n_lists):
+        daq_config.append(cmd(0xD4, 0) + le16(q) + bytes((one(1, 2, 2, 3),)))
+    for q in range(n_lists):
+        for odt in range(one(1, 2)):
+            daq_config.append(cmd(0xD3, 0) + le16(q) + bytes((odt, one(1, 2, 3))))
+    for q in range(n_lists):
+        daq_config.append(cmd(0xE2, 0) + le16(q) + bytes((0, 0)))
+        for _ in range(one(1, 2, 3)):
+            daq_config.append(cmd(0xE1, 0xFF, one(1, 2, 3, 4, 7), 0) + struct.pack("<I", M + one(0, 4, 8, 12, 32, 80)))
+        if rng.random() < 0.7:  # else the list's defaults: prescaler 1, no timestamp
+            daq_config.append(cmd(0xE0, one(0, 0x10)) + le16(q) + le16(0) + bytes((one(1, 1, 2, 3), 0)))
+        daq_config.append(cmd(0xDE, one(1, 2, 2, 0)) + le16(q))
+    templates = [
+        lambda: cmd(0xFF, one(0, 0, 1, 2)), lambda: cmd(0xFE), lambda: cmd(0xFD), lambda: cmd(0xFC),
+        lambda: cmd(0xFB), lambda: cmd(0xDA), lambda: cmd(0xD9),
+        lambda: cmd(0xF6, 0, 0, one(0, 0, 1)) + addr(), lambda: cmd(0xF5, one(0, 1, 4, 7, 8)),
+        lambda: cmd(0xF4, one(0, 1, 4, 7, 8), 0, one(0, 0, 1)) + addr(),
+        lambda: cmd(0xF3, 0, 0, 0) + struct.pack("<I", one(0, 1, 4, 84, 85, 100, 104, 0xFFFFFFFF)),
+        lambda: cmd(0xF0, one(0, 1, 2, 6, 7)) + bytes(rng.randrange(256) for _ in range(one(0, 1, 2, 6))),
+        lambda: cmd(0xEB, one(0, 1, 2, 2, 3, 0x82, 0x83, 0x04, 0x42), one(0, 0, 1), one(0, 1, 2, 3)),
+        lambda: cmd(0xEA, one(0, 1, 2, 3), one(0, 0, 1)),
+        lambda: cmd(0xE4, one(0, 0, 1), one(0, 1, 2, 3), one(0, 0, 1), one(0, 1, 2, 3)),
+        lambda: cmd(0xD6), lambda: cmd(0xD5, 0) + le16(one(0, 1, X.MAX_DAQ, X.MAX_DAQ + 1, 0x0100)),
+        lambda: cmd(0xD4, 0) + le16(q_()) + bytes((one(0, 1, X.MAX_ODT, X.MAX_ODT + 1),)),
+        lambda: cmd(0xD3, 0) + le16(q_()) + bytes((one(0, 1, 2, X.MAX_ODT), one(0, 1, X.MAX_ENTRIES,
+                                                                              X.MAX_ENTRIES + 1))),
+        lambda: cmd(0xE2, 0) + le16(q_()) + bytes((one(0, 1, 2), one(0, 1, 2, 3))),
+        lambda: cmd(0xE1, one(0xFF, 0xFF, 0), one(0, 1, 3, 4, 7, 8), one(0, 0, 1)) + addr(),
+        lambda: cmd(0xE0, one(0, 0x10, 0x02, 0x20, 0x11)) + le16(q_()) + le16(one(0, 0, 1)) +
+        bytes((one(0, 1, 2, 255), 0)),
+        lambda: cmd(0xDE, one(0, 1, 2, 3)) + le16(q_()), lambda: cmd(0xDD, one(0, 1, 2, 3)),
+        lambda: cmd(0xF8, one(0, 0, 1, 2), one(0, 1, 4, 5, 0x10)),
+        lambda: cmd(0xF7, one(1, 2, 6, 8, 9)) + bytes(rng.randrange(256) for _ in range(6)),
+        lambda: cmd(one(0xFA, 0xF1, 0xF2, 0xD0, 0x00)),  # GET_ID, PROGRAM_*, ...: commands it does not have
+    ]
+    broken_page = lambda: [cmd(0xEB, 0x02, 0, one(1, 2)), set_mta(A + one(20, 100)),  # noqa: E731
+                           cmd(0xF0, 4, 0, 0, 0, 0), cmd(0xEB, one(0x01, 0x03), 0, one(1, 2))]
+    running = [cmd(0xE2, 0, 0, 0, 0, 0), cmd(0xE1, 0xFF, 1, 0) + struct.pack("<I", M),
+               cmd(0xE0, 0, 0, 0, 0, 0, 1, 0)]  # into list 0, running or not
+    out = []
+    while len(out) < n:
+        if rng.random() < 0.1:
+            out += [cmd(0xFF, 0), *daq_config, cmd(0xDD, one(0, 1, 1, 2)), *running]
+        elif rng.random() < 0.03:
+            out += broken_page()
+        else:
+            c = rng.choice(templates)()
+            assert len(c) <= 8, c.hex()  # a classic CAN frame
+            out.append(c[:rng.randrange(1, len(c))] if len(c) > 1 and rng.random() < 0.05 else c)
+    return out  # at least n: a DAQ configuration is kept whole
+
+
+def _at_the_edges(locked: bool, kinds=("python", "c", "pil")):
+    """The stream of :func:`structured` commands between ticks, and each slave's answers to it."""
+    rng = random.Random(31 + locked)
+    stream = sensor_stream(600, {k: structured(rng, 6) for k in range(600)})
+    makes = {"python": lambda: nodes("q31", table("q31"))[0],
+             "c": lambda: CNode(FirmwareConfig(fmt="q31"), table("q31"), 1.0, 0.5),
+             "pil": lambda: PilNode(FirmwareConfig(fmt="q31"), table("q31"), 1.0, 0.5)}
+    answers = []
+    for kind in kinds:
+        node = makes[kind]()
+        if locked:
+            node.xcp_protect(SECRET, NONCE)
+        answers.append([node.on_frame(fid, d) for fid, d in stream])
+    return stream, answers
+
+
+def test_a_slave_that_numbers_its_pids_wrong_differs_at_the_edges(monkeypatch):
+    """The negative control of the agreement: the Python slave made to give every list FIRST_PID 0 (its
+    master would file its second list's DTOs under the first's) differs from the C node in
+    START_STOP_DAQ_LIST's answers, and only there."""
+    monkeypatch.setattr(X.XcpSlave, "_first_pid", lambda self, q: 0)
+    stream, (py, c) = _at_the_edges(False, ("python", "c"))
+    differ = [k for k, (a, b) in enumerate(zip(py, c)) if a != b]
+    kinds = {stream[k][1][0] if stream[k][0] == X.RX_ID else "tick" for k in differ}
+    assert kinds == {X.CMD["START_STOP_DAQ_LIST"]} and len(differ) >= 3, (kinds, len(differ))
+
+
+@pytest.mark.parametrize("locked", [False, True])
+def test_a_master_at_the_edges_gets_the_same_answers_from_every_slave(locked):
+    """3,600 commands or more of :func:`structured` between 600 ticks, on an open slave and one behind seed and
+    key: every answer and every DTO of the Python node equal the C node's and the Cortex-M4 image's
+    frame for frame. The standard's table says what a slave must answer to each command; this says the
+    three slaves agree where the table does not reach (which list ran, what its DTOs carried, at which
+    tick). Counted: positive responses, every error code an open slave sends, DTOs of more than one list."""
+    stream, answers = _at_the_edges(locked)
+    for other, kind in zip(answers[1:], ("c", "pil")):
+        for k, (a, b) in enumerate(zip(answers[0], other)):
+            assert a == b, (kind, k, stream[k][1].hex(" "), a, b)
+    xcp = [d for out in answers[0] for fid, d in out if fid == X.TX_ID]
+    codes = {d[1] for d in xcp if d[0] == 0xFE}
+    dtos = {d[0] for d in xcp if d[0] < 0xFC}
+    assert sum(d[0] == 0xFF for d in xcp) > 300, len(xcp)
+    if locked:  # behind the key a master without it meets ERR_ACCESS_LOCKED, the seed's and the key's errors
+        assert {X.ERR[e] for e in ("ACCESS_LOCKED", "SEQUENCE", "OUT_OF_RANGE", "CMD_SYNTAX")} <= codes, codes
+    else:
+        every = {v for k, v in X.ERR.items() if k not in ("ACCESS_LOCKED", "ACCESS_DENIED")}
+        assert codes == every and len(dtos) >= 3, (sorted(X.ERR_NAMES[c] for c in every - codes), dtos)
+
+
 @pytest.mark.parametrize("fmt", ("q31", "float32"))
 def test_hostile_commands_never_disturb_the_loop(fmt):
     """The same sensor frames to a node with no XCP traffic and to one fed
@@ -566,6 +684,84 @@ def test_the_a2l_takes_its_addresses_from_the_cortex_m4_image(tmp_path, capsys):
     assert "not a readable ELF" in capsys.readouterr().err and not (tmp_path / "x.a2l").exists()
 
 
+def test_a_slave_given_its_secret_when_built_is_one_protected_after():
+    """XcpSlave(secret=, nonce=, key_function=) is XcpSlave() then protect(): the same lock at CONNECT, the
+    same seed from the same nonce, the key of the function it was given; a secret of another length is
+    refused by its size; a slave built without period_us stamps 1000 us a tick."""
+    page = G.to_binary(table("q31"))
+    meas = lambda: bytes(X.MEAS.size)  # noqa: E731
+    later = X.XcpSlave(page, lambda d: None, meas)
+    later.protect(SECRET, NONCE)
+    built = X.XcpSlave(page, lambda d: None, meas, secret=SECRET, nonce=NONCE)
+    zero_key = X.XcpSlave(page, lambda d: None, meas, secret=SECRET, nonce=NONCE, key_function=lambda *a: bytes(8))
+    say = lambda s, c: s.on_command(c)[0][1]  # noqa: E731
+    for s in (later, built, zero_key):
+        assert say(s, cmd(0xFF, 0))[:2] == bytes((0xFF, X.RESOURCE))
+        assert say(s, cmd(0xFD)) == bytes((0xFF, 0, RES_CAL_PAG | RES_DAQ, 0, 0, 0))
+    seeds = [say(s, cmd(0xF8, 0, RES_CAL_PAG)) + say(s, cmd(0xF8, 1, 0)) for s in (later, built, zero_key)]
+    assert seeds[0] == seeds[1] == seeds[2] and len(seeds[0]) == 2 * 2 + 12, seeds
+    assert say(zero_key, cmd(0xF7, 8, *bytes(6))) == bytes((0xFF, 5))
+    assert say(zero_key, cmd(0xF7, 2, 0, 0)) == bytes((0xFF, RES_DAQ))  # the zero key of its function opened it
+    for size in (15, 17):
+        with pytest.raises(ValueError, match=r"^an XCP secret is 16 bytes$"):
+            X.XcpSlave(page, lambda d: None, meas, secret=bytes(size))
+    plain = X.XcpSlave(page, lambda d: None, lambda: struct.pack("<I", 7) + bytes(X.MEAS.size - 4))
+    for c in [cmd(0xFF, 0), cmd(0xD6), cmd(0xD5, 0, 1, 0), cmd(0xD4, 0, 0, 0, 1), cmd(0xD3, 0, 0, 0, 0, 1),
+              cmd(0xE2, 0, 0, 0, 0, 0), cmd(0xE1, 0xFF, 1, 0) + struct.pack("<I", X.MEAS_ADDR),
+              cmd(0xE0, 0x10, 0, 0, 0, 0, 1, 0), cmd(0xDE, 1, 0, 0)]:
+        assert say(plain, c)[0] == 0xFF, c.hex()
+    assert plain.daq_frames(7) == [(X.TX_ID, bytes((0,)) + struct.pack("<I", 7000) + bytes((7,)))]
+    # the 32-bit clock past 2^31 us (35.8 min) and past its wrap (71.6 min): unsigned, modulo 2^32
+    assert plain.daq_frames(3_000_000)[0][1][1:5] == struct.pack("<I", 3_000_000_000)
+    assert plain.daq_frames(5_000_000)[0][1][1:5] == struct.pack("<I", 5_000_000_000 - 2 ** 32)
+
+
+def test_a_slave_without_a_calibration_segment():
+    """A node given bare gains (no table: no segment 0): the page commands answer ERR_SEGMENT_NOT_VALID, for
+    one segment or all of them, and memory at the calibration address is outside the map."""
+    s = X.XcpSlave(b"", lambda d: None, lambda: bytes(X.MEAS.size))
+    say = lambda c: s.on_command(c)[0][1]  # noqa: E731
+    assert say(cmd(0xFF, 0))[0] == 0xFF
+    for c in (cmd(0xEB, 0x82, 0, 1), cmd(0xEB, 0x02, 0, 1), cmd(0xEA, 0x01, 0), cmd(0xE4, 0, 0, 0, 1)):
+        assert say(c) == bytes((0xFE, X.ERR["SEGMENT_NOT_VALID"])), c.hex()
+    assert say(cmd(0xF4, 1, 0, 0) + struct.pack("<I", X.CAL_ADDR)) == bytes((0xFE, X.ERR["OUT_OF_RANGE"]))
+    assert say(cmd(0xF4, 1, 0, 0) + struct.pack("<I", X.MEAS_ADDR)) == b"\xff\x00"
+
+
+@pytest.mark.parametrize("kind", ["python", "c"])
+def test_a_switch_taken_back_before_its_tick_is_no_switch(kind):
+    """SET_CAL_PAGE for the ECU to page 1, then to page 0 (the running one) before the next tick: no switch
+    happens (switch_tick stays 0, the ECU page 0); the same to page 1 alone switches at the next tick."""
+    for back, want in ((True, (0, 0)), (False, (1, 11))):
+        node = _slave_of(kind)()
+        xcp = [cmd(0xFF, 0), cmd(0xEB, 0x01, 0, 1)] + ([cmd(0xEB, 0x01, 0, 0)] if back else [])
+        for fid, d in sensor_stream(20, {10: xcp}):
+            node.on_frame(fid, d)
+        status = node.to_json()
+        assert (status["ecu_page"], status["switch_tick"]) == want, (back, status)
+
+
+def test_a_layout_table_is_read_by_its_own_definition():
+    """fa_xcp_layout: magic, calibration address, measurement base, block size, then each field's offset.
+    The measurement base of an image is taken as it says (every address follows it); a table of another
+    length, another magic, another calibration address or another block size is refused as what it is."""
+    words = X.layout_words()
+    assert X.read_layout(words) == {f[0]: X.MEAS_ADDR + f[2] for f in X.MEAS_FIELDS}
+    moved = [*words[:2], 0x20001000, *words[3:]]
+    assert X.read_layout(moved) == {f[0]: 0x20001000 + f[2] for f in X.MEAS_FIELDS}
+    shuffled = [*words[:4], *reversed(words[4:])]
+    assert list(X.read_layout(shuffled).values()) == [X.MEAS_ADDR + f[2] for f in reversed(X.MEAS_FIELDS)]
+    for bad, message in ((words[:-1], "not an fa_xcp_layout table"), ([*words, 0], "not an fa_xcp_layout table"),
+                         ([words[0] + 1, *words[1:]], "not an fa_xcp_layout table"),
+                         ([words[0], X.CAL_ADDR + 4, *words[2:]],
+                          f"a map this tool does not know (calibration at 0x{X.CAL_ADDR + 4:08X}, a 84-byte block)"),
+                         ([*words[:3], X.MEAS.size + 4, *words[4:]],
+                          f"a map this tool does not know (calibration at 0x{X.CAL_ADDR:08X}, a 88-byte block)")):
+        with pytest.raises(ValueError) as e:
+            X.read_layout(bad)
+        assert str(e.value) == message
+
+
 def test_the_c_measurement_block_has_the_python_layout():
     """fa_xcp_meas_t as the host compiler lays it out: the offsets MEAS_FIELDS
     gives, read back through a C node's UPLOADs of known values."""
@@ -857,6 +1053,241 @@ def _std_table():
         ("UNLOCK with a key of the wrong length: a wrong key",
          [LOCK, connect, p("GET_SEED", 0, 0x01), p("GET_SEED", 1, 0)], p("UNLOCK", 4, 1, 2, 3, 4),
          "ERR_ACCESS_LOCKED"),
+        ("GET_STATUS of a locked slave: the resource protection status", [LOCK, connect], p("GET_STATUS"),
+         bytes((0xFF, 0, RES_CAL_PAG | RES_DAQ, 0, 0, 0))),
+        *_edge_rows(p, addr, connect, mta, free, alloc1, running),
+        *_key_rows(p, connect, mta),
+    ]
+
+
+def _key_rows(p, connect, mta):
+    """Seed and key whole: the slave's first seed is KEY.seed(SECRET, NONCE, 0) (its nonce and its count of
+    seeds given), so the table can hold the right key; a master that pads its frames to 8 bytes (as many do)
+    sends the key's last two bytes with padding after them."""
+    from firmware_model import xcp_key as KEY
+
+    key = KEY.key(SECRET, RES_CAL_PAG, KEY.seed(SECRET, NONCE, 0))
+    seeded = [LOCK, connect, p("GET_SEED", 0, RES_CAL_PAG), p("GET_SEED", 1, 0)]
+    first = p("UNLOCK", 8, *key[:6])
+    last = p("UNLOCK", 2, *key[6:]) + b"\x55" * 4  # padded
+    unlocked = [*seeded, first, last]
+    return [
+        ("GET_SEED of the remaining part after a seed of length 0 (an open slave)",
+         [connect, p("GET_SEED", 0, RES_CAL_PAG)], p("GET_SEED", 1, 0), "ERR_SEQUENCE"),
+        ("UNLOCK of the key's first six bytes: still locked", seeded, first, bytes((0xFF, RES_CAL_PAG | RES_DAQ))),
+        ("UNLOCK of the key's last two bytes, padded: CAL/PAG open, DAQ still locked", [*seeded, first], last,
+         bytes((0xFF, RES_DAQ))),
+        ("UNLOCK of the key's rest with another length than what is left", [*seeded, first],
+         p("UNLOCK", 3, *key[6:], 0), "ERR_SEQUENCE"),
+        ("UNLOCK with fewer key bytes than its length says", seeded, p("UNLOCK", 8, *key[:3]), "ERR_CMD_SYNTAX"),
+        ("UNLOCK again after an UNLOCK that opened CAL/PAG, with no GET_SEED", unlocked, first, "ERR_SEQUENCE"),
+        ("DOWNLOAD into a working page once CAL/PAG is open",
+         [*unlocked, p("SET_CAL_PAGE", 0x02, 0, 1), mta(X.CAL_ADDR + 20)], p("DOWNLOAD", 1, 0), "ok"),
+        ("GET_STATUS once CAL/PAG is open", unlocked, p("GET_STATUS"), bytes((0xFF, 0, RES_DAQ, 0, 0, 0))),
+        ("FREE_DAQ once CAL/PAG is open: DAQ is still locked", unlocked, p("FREE_DAQ"), "ERR_ACCESS_LOCKED"),
+        # the ECU page: a page about to run is protected; a switch taken back is no switch
+        ("SET_CAL_PAGE for the ECU of a segment that does not exist", [connect], p("SET_CAL_PAGE", 0x01, 1, 1),
+         "ERR_SEGMENT_NOT_VALID"),
+        ("SET_CAL_PAGE for all segments (bit 7) of page 1", [connect], p("SET_CAL_PAGE", 0x82, 5, 1), "ok"),
+        ("DOWNLOAD into the page about to be the ECU page",
+         [connect, p("SET_CAL_PAGE", 0x01, 0, 1), p("SET_CAL_PAGE", 0x02, 0, 1), mta(X.CAL_ADDR + 20)],
+         p("DOWNLOAD", 1, 0), "ERR_WRITE_PROTECTED"),
+        ("DOWNLOAD into a page whose switch was taken back before the tick",
+         [connect, p("SET_CAL_PAGE", 0x01, 0, 1), p("SET_CAL_PAGE", 0x01, 0, 0), p("SET_CAL_PAGE", 0x02, 0, 1),
+          mta(X.CAL_ADDR + 20)], p("DOWNLOAD", 1, 0), "ok"),
+        ("COPY_CAL_PAGE onto the page about to be the ECU page", [connect, p("SET_CAL_PAGE", 0x01, 0, 1)],
+         p("COPY_CAL_PAGE", 0, 0, 0, 1), "ERR_WRITE_PROTECTED"),
+        ("a second switch, to page 2, replaces the first", [connect, p("SET_CAL_PAGE", 0x01, 0, 1),
+                                                           p("SET_CAL_PAGE", 0x01, 0, 2), p("SET_CAL_PAGE", 0x02, 0, 1),
+                                                           mta(X.CAL_ADDR + 20)], p("DOWNLOAD", 1, 0), "ok"),
+    ]
+
+
+RES_CAL_PAG, RES_DAQ = 0x01, 0x04  # the standard's resource bits
+
+
+def _edge_rows(p, addr, connect, mta, free, alloc1, running):
+    """The rows at each limit the slave declares (MAX_DAQ, its ODTs and entries, MAX_ODT_ENTRY_SIZE_DAQ, the
+    pages, the map) and one past it, and the positive responses whose bytes the standard lays out."""
+    page = G.to_binary(table("q31"))  # the reference page of _slave_of's slaves
+    crc = zlib.crc32(page[:100]).to_bytes(4, "little")
+    w = lambda v: struct.pack("<H", v)  # noqa: E731
+    odt1 = [connect, free, alloc1, p("ALLOC_ODT", 0, 0, 0, 1)]
+    entry1 = [*odt1, p("ALLOC_ODT_ENTRY", 0, 0, 0, 0, 1), p("SET_DAQ_PTR", 0, 0, 0, 0, 0)]
+    two = [connect, free, p("ALLOC_DAQ", 0, 2, 0), p("ALLOC_ODT", 0, 0, 0, 2), p("ALLOC_ODT", 0, 1, 0, 1)]
+    meas = lambda off: struct.pack("<I", X.MEAS_ADDR + off)  # noqa: E731
+    return [
+        # DAQ allocation: the order FREE_DAQ, ALLOC_DAQ, ALLOC_ODT, ALLOC_ODT_ENTRY, and the slave's limits
+        ("ALLOC_DAQ of as many lists as the slave has", [connect, free], p("ALLOC_DAQ", 0) + w(X.MAX_DAQ), "ok"),
+        ("ALLOC_DAQ of 256 lists (the count is a WORD)", [connect, free], p("ALLOC_DAQ", 0) + w(0x100),
+         "ERR_MEMORY_OVERFLOW"),
+        ("ALLOC_DAQ again without FREE_DAQ", [connect, free, alloc1], alloc1, "ERR_SEQUENCE"),
+        ("ALLOC_DAQ after ALLOC_ODT", odt1, alloc1, "ERR_SEQUENCE"),
+        ("ALLOC_ODT of as many ODTs as the slave has", [connect, free, alloc1],
+         p("ALLOC_ODT", 0, 0, 0, X.MAX_ODT), "ok"),
+        ("ALLOC_ODT of a list that was not allocated", [connect, free, alloc1], p("ALLOC_ODT", 0, 1, 0, 1),
+         "ERR_OUT_OF_RANGE"),
+        ("ALLOC_ODT after ALLOC_ODT_ENTRY", entry1[:-1], p("ALLOC_ODT", 0, 0, 0, 1), "ERR_SEQUENCE"),
+        ("ALLOC_ODT_ENTRY before any ALLOC_ODT", [connect, free, alloc1], p("ALLOC_ODT_ENTRY", 0, 0, 0, 0, 1),
+         "ERR_SEQUENCE"),
+        ("ALLOC_ODT_ENTRY of an ODT that was not allocated", odt1, p("ALLOC_ODT_ENTRY", 0, 0, 0, 1, 1),
+         "ERR_OUT_OF_RANGE"),
+        ("ALLOC_ODT_ENTRY of list 0xFFFF (the list number is an unsigned WORD)", odt1,
+         p("ALLOC_ODT_ENTRY", 0) + w(0xFFFF) + bytes((0, 1)), "ERR_OUT_OF_RANGE"),
+        ("ALLOC_ODT_ENTRY of a list that was not allocated", odt1, p("ALLOC_ODT_ENTRY", 0, 1, 0, 0, 1),
+         "ERR_OUT_OF_RANGE"),
+        ("ALLOC_ODT_ENTRY of as many entries as the slave has", odt1,
+         p("ALLOC_ODT_ENTRY", 0, 0, 0, 0, X.MAX_ENTRIES), "ok"),
+        ("ALLOC_ODT_ENTRY of one entry more than the slave has", odt1,
+         p("ALLOC_ODT_ENTRY", 0, 0, 0, 0, X.MAX_ENTRIES + 1), "ERR_MEMORY_OVERFLOW"),
+        ("ALLOC_ODT_ENTRY past the slave's entries over two ODTs",
+         [*two[:4], p("ALLOC_ODT_ENTRY", 0, 0, 0, 0, X.MAX_ENTRIES - 1)], p("ALLOC_ODT_ENTRY", 0, 0, 0, 1, 2),
+         "ERR_MEMORY_OVERFLOW"),
+        ("ALLOC_ODT_ENTRY past the slave's entries over three ODTs",
+         [connect, free, alloc1, p("ALLOC_ODT", 0, 0, 0, 3), p("ALLOC_ODT_ENTRY", 0, 0, 0, 0, 20),
+          p("ALLOC_ODT_ENTRY", 0, 0, 0, 1, 10)], p("ALLOC_ODT_ENTRY", 0, 0, 0, 2, 5), "ERR_MEMORY_OVERFLOW"),
+        ("ALLOC_ODT of a list a second time (this slave: a list's ODTs are one block)", odt1,
+         p("ALLOC_ODT", 0, 0, 0, 1), "ERR_SEQUENCE"),
+        ("ALLOC_DAQ of 0x8000 lists (an unsigned WORD)", [connect, free], p("ALLOC_DAQ", 0) + w(0x8000),
+         "ERR_MEMORY_OVERFLOW"),
+        ("ALLOC_ODT of list 0x8000 (an unsigned WORD)", [connect, free, alloc1],
+         p("ALLOC_ODT", 0) + w(0x8000) + bytes((1,)), "ERR_OUT_OF_RANGE"),
+        ("ALLOC_ODT past the slave's ODTs over two lists", [*two[:3], p("ALLOC_ODT", 0, 0, 0, X.MAX_ODT - 1)],
+         p("ALLOC_ODT", 0, 1, 0, 2), "ERR_MEMORY_OVERFLOW"),
+        # DAQ pointer and entries
+        ("SET_DAQ_PTR to an entry that was not allocated", entry1[:-1], p("SET_DAQ_PTR", 0, 0, 0, 0, 1),
+         "ERR_OUT_OF_RANGE"),
+        ("SET_DAQ_PTR to an ODT that was not allocated", entry1[:-1], p("SET_DAQ_PTR", 0, 0, 0, 1, 0),
+         "ERR_OUT_OF_RANGE"),
+        ("SET_DAQ_PTR to a list that was not allocated", entry1[:-1], p("SET_DAQ_PTR", 0, 1, 0, 0, 0),
+         "ERR_OUT_OF_RANGE"),
+        ("WRITE_DAQ with no SET_DAQ_PTR", entry1[:-1], p("WRITE_DAQ", 0xFF, 1, 0) + meas(0),
+         {"ERR_SEQUENCE", "ERR_DAQ_CONFIG"}),
+        ("WRITE_DAQ of MAX_ODT_ENTRY_SIZE_DAQ bytes", entry1, p("WRITE_DAQ", 0xFF, X.ODT_BYTES, 0) + meas(0), "ok"),
+        ("WRITE_DAQ of one byte more than MAX_ODT_ENTRY_SIZE_DAQ", entry1,
+         p("WRITE_DAQ", 0xFF, X.ODT_BYTES + 1, 0) + meas(0), "ERR_OUT_OF_RANGE"),
+        ("WRITE_DAQ of 0 bytes", entry1, p("WRITE_DAQ", 0xFF, 0, 0) + meas(0), "ERR_OUT_OF_RANGE"),
+        ("WRITE_DAQ of a bit (the slave has no bitwise DAQ)", entry1, p("WRITE_DAQ", 0, 1, 0) + meas(0),
+         "ERR_OUT_OF_RANGE"),
+        ("WRITE_DAQ with address extension 1", entry1, p("WRITE_DAQ", 0xFF, 1, 1) + meas(0), "ERR_OUT_OF_RANGE"),
+        ("WRITE_DAQ of the measurement block's last byte", entry1,
+         p("WRITE_DAQ", 0xFF, 1, 0) + meas(X.MEAS.size - 1), "ok"),
+        ("WRITE_DAQ past the measurement block's end", entry1, p("WRITE_DAQ", 0xFF, 2, 0) + meas(X.MEAS.size - 1),
+         "ERR_OUT_OF_RANGE"),
+        ("WRITE_DAQ before the measurement block", entry1,
+         p("WRITE_DAQ", 0xFF, 1, 0) + struct.pack("<I", X.MEAS_ADDR - 1), "ERR_OUT_OF_RANGE"),
+        ("WRITE_DAQ past the ODT's last entry (the pointer moved on)",
+         [*entry1, p("WRITE_DAQ", 0xFF, 1, 0) + meas(0)], p("WRITE_DAQ", 0xFF, 1, 0) + meas(1), "ERR_OUT_OF_RANGE"),
+        ("WRITE_DAQ filling an ODT's DTO exactly (two entries of 4 and 3 bytes)",
+         [*odt1, p("ALLOC_ODT_ENTRY", 0, 0, 0, 0, 2), p("SET_DAQ_PTR", 0, 0, 0, 0, 0),
+          p("WRITE_DAQ", 0xFF, 4, 0) + meas(0)], p("WRITE_DAQ", 0xFF, 3, 0) + meas(8), "ok"),
+        ("WRITE_DAQ of entries over a DTO's 7 bytes",
+         [*odt1, p("ALLOC_ODT_ENTRY", 0, 0, 0, 0, 2), p("SET_DAQ_PTR", 0, 0, 0, 0, 0),
+          p("WRITE_DAQ", 0xFF, 4, 0) + meas(0)], p("WRITE_DAQ", 0xFF, 4, 0) + meas(8), "ERR_DAQ_CONFIG"),
+        ("WRITE_DAQ into a running list (the pointer set back before the start)",
+         [*running[:-1], p("SET_DAQ_PTR", 0, 0, 0, 0, 0), running[-1]], p("WRITE_DAQ", 0xFF, 1, 0) + meas(0),
+         "ERR_DAQ_ACTIVE"),
+        # list mode, start and stop
+        ("SET_DAQ_LIST_MODE with prescaler 0", entry1, p("SET_DAQ_LIST_MODE", 0, 0, 0, 0, 0, 0, 0),
+         "ERR_OUT_OF_RANGE"),
+        ("SET_DAQ_LIST_MODE on an event channel the slave does not have", entry1,
+         p("SET_DAQ_LIST_MODE", 0, 0, 0, 1, 0, 1, 0), "ERR_OUT_OF_RANGE"),
+        ("SET_DAQ_LIST_MODE of a list that was not allocated", entry1, p("SET_DAQ_LIST_MODE", 0, 1, 0, 0, 0, 1, 0),
+         "ERR_OUT_OF_RANGE"),
+        ("SET_DAQ_LIST_MODE direction STIM (the slave has DAQ only)", entry1,
+         p("SET_DAQ_LIST_MODE", 0x02, 0, 0, 0, 0, 1, 0), "ERR_MODE_NOT_VALID"),
+        ("SET_DAQ_LIST_MODE with a timestamp", entry1, p("SET_DAQ_LIST_MODE", 0x10, 0, 0, 0, 0, 1, 0), "ok"),
+        ("START_STOP_DAQ_LIST in mode 3", running[:-1], p("START_STOP_DAQ_LIST", 3, 0, 0), "ERR_MODE_NOT_VALID"),
+        ("START_STOP_DAQ_LIST of a list that was not allocated", running[:-1], p("START_STOP_DAQ_LIST", 1, 1, 0),
+         "ERR_OUT_OF_RANGE"),
+        ("START_STOP_DAQ_LIST of the second list: FIRST_PID, the ODTs before it",
+         [*two, p("ALLOC_ODT_ENTRY", 0, 0, 0, 0, 1), p("ALLOC_ODT_ENTRY", 0, 0, 0, 1, 1),
+          p("ALLOC_ODT_ENTRY", 0, 1, 0, 0, 1), p("SET_DAQ_PTR", 0, 1, 0, 0, 0), p("WRITE_DAQ", 0xFF, 4, 0) + meas(0)],
+         p("START_STOP_DAQ_LIST", 2, 1, 0), bytes((0xFF, 2))),
+        ("START_STOP_DAQ_LIST stop of the first list: FIRST_PID 0", running, p("START_STOP_DAQ_LIST", 0, 0, 0),
+         bytes((0xFF, 0))),
+        ("START_STOP_SYNCH in mode 3", [connect], p("START_STOP_SYNCH", 3), "ERR_MODE_NOT_VALID"),
+        ("GET_STATUS while a list runs: DAQ_RUNNING", running, p("GET_STATUS"), bytes((0xFF, 0x40, 0, 0, 0, 0))),
+        ("GET_STATUS after START_STOP_SYNCH stopped every list", [*running, p("START_STOP_SYNCH", 0)],
+         p("GET_STATUS"), bytes((0xFF, 0, 0, 0, 0, 0))),
+        ("GET_STATUS of a list selected and started by START_STOP_SYNCH",
+         [*running[:-1], p("START_STOP_DAQ_LIST", 2, 0, 0), p("START_STOP_SYNCH", 1)], p("GET_STATUS"),
+         bytes((0xFF, 0x40, 0, 0, 0, 0))),
+        ("GET_STATUS of a list only selected", [*running[:-1], p("START_STOP_DAQ_LIST", 2, 0, 0)], p("GET_STATUS"),
+         bytes((0xFF, 0, 0, 0, 0, 0))),
+        ("GET_STATUS of a list selected and stopped by START_STOP_SYNCH",
+         [*running, p("START_STOP_DAQ_LIST", 2, 0, 0), p("START_STOP_SYNCH", 2)], p("GET_STATUS"),
+         bytes((0xFF, 0, 0, 0, 0, 0))),
+        ("GET_STATUS of a running list whose selection START_STOP_SYNCH 1 left alone",
+         [*running, p("START_STOP_SYNCH", 1)], p("GET_STATUS"), bytes((0xFF, 0x40, 0, 0, 0, 0))),
+        ("GET_DAQ_RESOLUTION_INFO: granularity 1, MAX_ODT_ENTRY_SIZE_DAQ 7, a 4-byte timestamp of 1 us, 1 tick",
+         [connect], p("GET_DAQ_RESOLUTION_INFO"), bytes((0xFF, 1, 7, 1, 0, 0x34, 1, 0))),
+        ("GET_DAQ_PROCESSOR_INFO: dynamic, prescaler, timestamps; MAX_DAQ, one event", [connect],
+         p("GET_DAQ_PROCESSOR_INFO"), bytes((0xFF, 0x13)) + w(X.MAX_DAQ) + w(1) + bytes((0, 0))),
+        # memory: the MTA, its extension, sizes at and past their limits, the bytes themselves
+        ("SET_MTA with address extension 1", [connect], p("SET_MTA", 0, 0, 1) + addr(X.CAL_ADDR), "ERR_OUT_OF_RANGE"),
+        ("UPLOAD of 0 bytes", [connect, mta(X.CAL_ADDR)], p("UPLOAD", 0), "ERR_OUT_OF_RANGE"),
+        ("UPLOAD of 8 bytes (more than MAX_CTO - 1)", [connect, mta(X.CAL_ADDR)], p("UPLOAD", 8), "ERR_OUT_OF_RANGE"),
+        ("UPLOAD of 7 bytes at the MTA", [connect, mta(X.CAL_ADDR)], p("UPLOAD", 7), b"\xff" + page[:7]),
+        ("UPLOAD after an UPLOAD: the MTA moved on", [connect, mta(X.CAL_ADDR), p("UPLOAD", 3)], p("UPLOAD", 5),
+         b"\xff" + page[3:8]),
+        ("SHORT_UPLOAD of 7 bytes", [connect], p("SHORT_UPLOAD", 7, 0, 0) + addr(X.CAL_ADDR + 8),
+         b"\xff" + page[8:15]),
+        ("SHORT_UPLOAD of 0 bytes", [connect], p("SHORT_UPLOAD", 0, 0, 0) + addr(X.CAL_ADDR), "ERR_OUT_OF_RANGE"),
+        ("SHORT_UPLOAD with address extension 1", [connect], p("SHORT_UPLOAD", 1, 0, 1) + addr(X.CAL_ADDR),
+         "ERR_OUT_OF_RANGE"),
+        ("UPLOAD after SHORT_UPLOAD: the MTA after its bytes",
+         [connect, p("SHORT_UPLOAD", 2, 0, 0) + addr(X.CAL_ADDR + 1)], p("UPLOAD", 2), b"\xff" + page[3:5]),
+        ("UPLOAD of the page's last byte", [connect, mta(X.CAL_ADDR + len(page) - 1)], p("UPLOAD", 1),
+         b"\xff" + page[-1:]),
+        ("UPLOAD past the page's end", [connect, mta(X.CAL_ADDR + len(page) - 1)], p("UPLOAD", 2),
+         "ERR_OUT_OF_RANGE"),
+        ("BUILD_CHECKSUM of 100 bytes of the page: XCP_CRC_32 and its value",
+         [connect, mta(X.CAL_ADDR)], p("BUILD_CHECKSUM", 0, 0, 0) + struct.pack("<I", 100),
+         bytes((0xFF, 0x09, 0, 0)) + crc),
+        ("BUILD_CHECKSUM of 0 bytes", [connect, mta(X.CAL_ADDR)], p("BUILD_CHECKSUM", 0, 0, 0) + struct.pack("<I", 0),
+         "ERR_OUT_OF_RANGE"),
+        ("BUILD_CHECKSUM past the page's end", [connect, mta(X.CAL_ADDR + 1)],
+         p("BUILD_CHECKSUM", 0, 0, 0) + struct.pack("<I", len(page)), "ERR_OUT_OF_RANGE"),
+        ("BUILD_CHECKSUM of the whole page", [connect, mta(X.CAL_ADDR)],
+         p("BUILD_CHECKSUM", 0, 0, 0) + struct.pack("<I", len(page)),
+         bytes((0xFF, 0x09, 0, 0)) + zlib.crc32(page).to_bytes(4, "little")),
+        ("UPLOAD after BUILD_CHECKSUM: the MTA after the block",
+         [connect, mta(X.CAL_ADDR), p("BUILD_CHECKSUM", 0, 0, 0) + struct.pack("<I", 100)], p("UPLOAD", 4),
+         b"\xff" + page[100:104]),
+        ("DOWNLOAD of 0 bytes", [connect, p("SET_CAL_PAGE", 0x02, 0, 1), mta(X.CAL_ADDR)], p("DOWNLOAD", 0),
+         "ERR_OUT_OF_RANGE"),
+        ("DOWNLOAD of 7 bytes (more than MAX_CTO - 2)", [connect, p("SET_CAL_PAGE", 0x02, 0, 1), mta(X.CAL_ADDR)],
+         p("DOWNLOAD", 7, 1, 2, 3, 4, 5, 6), "ERR_OUT_OF_RANGE"),
+        ("DOWNLOAD with fewer bytes than it says", [connect, p("SET_CAL_PAGE", 0x02, 0, 1), mta(X.CAL_ADDR)],
+         p("DOWNLOAD", 4, 1, 2), "ERR_CMD_SYNTAX"),
+        ("UPLOAD of what a DOWNLOAD wrote into the working page",
+         [connect, p("SET_CAL_PAGE", 0x02, 0, 1), mta(X.CAL_ADDR + 20), p("DOWNLOAD", 3, 7, 8, 9),
+          mta(X.CAL_ADDR + 19)], p("UPLOAD", 5), b"\xff" + page[19:20] + bytes((7, 8, 9)) + page[23:24]),
+        ("DOWNLOAD in a frame padded to 8 bytes writes its own bytes only",
+         [connect, p("SET_CAL_PAGE", 0x02, 0, 1), mta(X.CAL_ADDR + 20), p("DOWNLOAD", 3, 7, 8, 9, 0x55, 0x55, 0x55),
+          mta(X.CAL_ADDR + 19)], p("UPLOAD", 5), b"\xff" + page[19:20] + bytes((7, 8, 9)) + page[23:24]),
+        # calibration pages
+        ("SET_CAL_PAGE for the ECU alone leaves the XCP's page", [connect, p("SET_CAL_PAGE", 0x01, 0, 1)],
+         p("GET_CAL_PAGE", 0x02, 0), bytes((0xFF, 0, 0, 0))),
+        ("COPY_CAL_PAGE from a page that does not exist", [connect], p("COPY_CAL_PAGE", 0, X.N_PAGES, 0, 1),
+         "ERR_PAGE_NOT_VALID"),
+        ("COPY_CAL_PAGE to a page that does not exist", [connect], p("COPY_CAL_PAGE", 0, 0, 0, X.N_PAGES),
+         "ERR_PAGE_NOT_VALID"),
+        ("COPY_CAL_PAGE from a segment that does not exist", [connect], p("COPY_CAL_PAGE", 1, 0, 0, 1),
+         "ERR_SEGMENT_NOT_VALID"),
+        ("COPY_CAL_PAGE to a segment that does not exist", [connect], p("COPY_CAL_PAGE", 0, 0, 1, 1),
+         "ERR_SEGMENT_NOT_VALID"),
+        ("COPY_CAL_PAGE of the last page onto another working page", [connect], p("COPY_CAL_PAGE", 0, 2, 0, 1),
+         "ok"),
+        ("UPLOAD of a page COPY_CAL_PAGE copied over a download",
+         [connect, p("SET_CAL_PAGE", 0x02, 0, 1), mta(X.CAL_ADDR + 20), p("DOWNLOAD", 1, 0xAB),
+          p("COPY_CAL_PAGE", 0, 1, 0, 2), p("SET_CAL_PAGE", 0x02, 0, 2), mta(X.CAL_ADDR + 20)], p("UPLOAD", 1),
+         bytes((0xFF, 0xAB))),
+        ("GET_CAL_PAGE for the XCP after SET_CAL_PAGE", [connect, p("SET_CAL_PAGE", 0x02, 0, 2)],
+         p("GET_CAL_PAGE", 0x02, 0), bytes((0xFF, 0, 0, 2))),
+        ("GET_CAL_PAGE for the ECU after a switch to page 1", [connect, p("SET_CAL_PAGE", 0x01, 0, 1)],
+         p("GET_CAL_PAGE", 0x01, 0), bytes((0xFF, 0, 0, 0))),  # the switch waits for the next tick
     ]
 
 
@@ -884,10 +1315,13 @@ def test_each_slave_answers_as_the_standard_says(kind):
 def test_a_slave_that_misreads_the_standard_fails_the_table(monkeypatch):
     """The negative control: the Python slave made to answer a short command
     with ERR_CMD_UNKNOWN instead of ERR_CMD_SYNTAX (a misreading all three
-    slaves could share) fails the table's row for it, and only that row."""
+    slaves could share) fails the table's rows for it (a command shorter than
+    its parameters, a DOWNLOAD or an UNLOCK shorter than its count), and only
+    those."""
     monkeypatch.setitem(X.ERR, "CMD_SYNTAX", X.ERR["CMD_UNKNOWN"])
     wrong, _ = _against_the_standard(_slave_of("python"))
-    assert len(wrong) == 1 and wrong[0].startswith("a command shorter than its parameters"), wrong
+    syntax = [what for what, _, _, want in _std_table() if want == "ERR_CMD_SYNTAX"]
+    assert len(wrong) == len(syntax) == 3 and all(w.startswith(tuple(syntax)) for w in wrong), wrong
 
 
 def _slave_of(kind: str):
@@ -914,6 +1348,8 @@ def _against_the_standard(make) -> tuple[list[str], set[str]]:
             ok = got is None
         elif want == "ok":
             ok = got is not None and got[0] == 0xFF
+        elif isinstance(want, bytes):  # a positive response whose bytes the standard lays out
+            ok = got == want
         else:
             names = {want} if isinstance(want, str) else want
             ok = got is not None and len(got) >= 2 and got[0] == 0xFE and got[1] in {err[n] for n in names}
