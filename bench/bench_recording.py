@@ -149,7 +149,7 @@ def measured(argv: list[str]) -> tuple[float, float]:
 
 
 def painted(capture: pathlib.Path) -> float:
-    """Seconds from starting hil view of an indexed capture to Debian's chromium (through playwright) having
+    """Seconds from starting hil view of a capture (indexed or not) to Debian's chromium (through playwright) having
     drawn its first window (the page's data-t set by its first render), both in a network namespace of
     their own (the browser's loopback is the view's, nothing else)."""
     import shutil as sh
@@ -200,7 +200,7 @@ def main() -> None:
     ap.add_argument("--short", type=float, default=180.0, help="the baseline's capture, s (default 180)")
     ap.add_argument("--keep", metavar="DIR", help="write the captures here and keep them (reused when there)")
     ap.add_argument("--browser", action="store_true",
-                    help="also the time to the page drawn in chromium, on a later view (as root)")
+                    help="also the time to the page drawn in chromium, on the first view and a later one (as root)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     work = pathlib.Path(args.keep) if args.keep else pathlib.Path(tempfile.mkdtemp(prefix="bench-recording-"))
@@ -223,7 +223,13 @@ def main() -> None:
         out["baseline_short"] = {"read_s": round(float(wall), 1), "peak_rss_mb": round(float(rss), 1),
                                  "frames": int(frames)}
         for name, cap in caps.items():
+            first_painted = None
+            if args.browser:  # a first view drawn (no index yet: the view begins it), then the index removed again
+                first_painted = painted(cap)
+                shutil.rmtree(f"{cap}.index", ignore_errors=True)
             out[f"{name}_first"] = open_view(cap)
+            if first_painted is not None:
+                out[f"{name}_first"]["painted_s"] = first_painted
             out[f"{name}_again"] = open_view(cap)
             if args.browser:
                 out[f"{name}_again"]["painted_s"] = painted(cap)
@@ -245,7 +251,9 @@ def main() -> None:
     for label, first, again, key in ((f"{args.short:g} s", sf, sa, "short"), (f"{args.seconds:g} s", lf, la, "long")):
         print(f"{label} capture ({again['frames']} frames, {out[key + '_capture_mb']} MB; index "
               f"{out[key + '_index_mb']} MB): first view address {first['address_s']} s, first window "
-              f"{first['first_window_s']} s, indexed in {first.get('indexed_s')} s, peak {first['peak_rss_mb']} MB; "
+              f"{first['first_window_s']} s" + (f", drawn in chromium {first['painted_s']} s" if "painted_s" in first
+                                                else "") +
+              f", indexed in {first.get('indexed_s')} s, peak {first['peak_rss_mb']} MB; "
               f"later views address {again['address_s']} s, first window {again['first_window_s']} s, slider "
               f"median {again['slider_ms']['median']} ms (max {again['slider_ms']['max']}), peak "
               f"{again['peak_rss_mb']} MB" + (f", drawn in chromium {again['painted_s']} s" if "painted_s" in again
