@@ -260,3 +260,27 @@ def test_fd_messages_count_in_the_load_with_their_bit_rate_switch():
         assert m.snapshot()["per_id"][F.CMD]["frames"] == 1
     assert F.load_bits(fid, data, 1_000_000, 5_000_000, True, True) < F.load_bits(fid, data, 1_000_000, 5_000_000,
                                                                                   True, False)
+
+
+def test_a_snapshot_at_a_time_is_the_window_ending_there():
+    """snapshot(t_end): the window [t_end - window_s, t_end] in n buckets of window_s / n, the values at
+    t_end (not the newest), the heartbeats' ages at t_end to the millisecond; the frame times from the
+    first frame (t_first 0), the first FA_SYNC's time; without t_end, the window ends at the newest frame."""
+    m = Model(window_s=1.0)
+    m.on_frame(50.0, *C.encode(F.HB_PLANT, {"state": 1}, 0))
+    for k in range(300):  # 3 s of FA_SYNC and FA_CMD, 10 ms apart, from 0.5 s on
+        t = 50.5 + 0.01 * k
+        m.on_frame(t, *C.encode(F.SYNC, {**SYNC, "tick": k, "cmd_age": 1}, k))
+        m.on_frame(t + 0.001, *C.encode(F.CMD, {"code1": k, "code2": -k, "tick": k}, k))
+    s = m.snapshot(t_end=2.0, n_buckets=100)
+    assert (s["t0"], s["t1"], s["t_first"], s["t_first_tick"], s["bucket_s"]) == (1.0, 2.0, 0.0, 0.5, 0.01)
+    assert s["t_last"] == pytest.approx(0.5 + 0.01 * 299 + 0.001)
+    assert s["latest"]["code1"] == 149  # the last command at or before 2.0 s: tick 149 at 1.991 s
+    assert s["heartbeats"][F.HB_PLANT] == {"age_s": 2.0, "state": 1} and s["heartbeats"][F.HB_CTRL] is None
+    code1 = s["signals"]["code1"]
+    assert len(code1["min"]) == 100 and code1["max"][-1] == 149 and code1["min"][0] == 50  # tick 50 at 1.001 s
+    newest = m.snapshot(n_buckets=100)
+    assert newest["t1"] == s["t_last"] and newest["latest"]["code1"] == 299
+    assert newest["t0"] == pytest.approx(newest["t1"] - 1.0)
+    odd = m.snapshot(t_end=1.2345678)
+    assert odd["heartbeats"][F.HB_PLANT]["age_s"] == 1.235
