@@ -181,7 +181,9 @@ def test_the_timeline_of_a_run_event_by_event():
     fine = Model()  # an event's time to the microsecond
     fine.on_frame(5.0, *C.encode(F.STATUS, {**STATUS, "mode": 1}, 0))
     fine.on_frame(5.1234567, *C.encode(F.STATUS, {**STATUS, "mode": 2}, 1))
-    assert [e["t"] for e in fine.snapshot()["events"]] == [0.0, 0.123457]
+    fine.on_frame(5.2, *C.encode(F.STATUS, {**STATUS, "mode": 7}, 2))  # a mode the DBC's 4 bits hold, unnamed
+    assert [(e["t"], e["text"]) for e in fine.snapshot()["events"]] == [(0.0, "run"), (0.123457, "safe"), (0.2, "7")]
+    assert fine.snapshot()["mode_name"] == "-" and fine.snapshot()["mode"] == 7
     unknown = Model()
     unknown.on_frame(0.0, *C.encode(F.SYNC, {**SYNC, "tick": 0, "cmd_age": F.CMD_AGE_UNKNOWN}, 0))
     assert unknown.snapshot()["latest"]["cmd_age"] is None and unknown.snapshot()["mode_name"] == "-"
