@@ -74,3 +74,4 @@ nav:
       - Reliability: RELIABILITY.md
       - Reproducing the paper: explanation/reproduction.md
   - Performance: PERFORMANCE.md
+  - Test evidence: EVIDENCE.md
