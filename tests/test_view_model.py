@@ -80,9 +80,7 @@ def test_the_counters_and_the_timeline_cap():
     the rest as dropped, the first fault kept."""
     from hil.view.model import MAX_EVENTS
 
-    status = dict.fromkeys(("sat_output", "clamp_integrator", "sat_state", "overflow", "rx_error", "held",
-                            "implausible", "joint", "overruns", "fw_tick", "rx_errors", "safe_entries"), 0)
-    sync = {"rates": 0, "drive": 0}
+    status, sync = STATUS, SYNC
     m = Model()
     m.on_frame(0.0, *C.encode(F.STATUS, {**status, "mode": 1}, 0))  # run: the mode event
     t, pairs = 0.001, 1100

@@ -197,12 +197,9 @@ def _at_the_edges(locked: bool, kinds=("python", "c", "pil")):
     """The stream of :func:`structured` commands between ticks, and each slave's answers to it."""
     rng = random.Random(31 + locked)
     stream = sensor_stream(600, {k: structured(rng, 6) for k in range(600)})
-    makes = {"python": lambda: nodes("q31", table("q31"))[0],
-             "c": lambda: CNode(FirmwareConfig(fmt="q31"), table("q31"), 1.0, 0.5),
-             "pil": lambda: PilNode(FirmwareConfig(fmt="q31"), table("q31"), 1.0, 0.5)}
     answers = []
     for kind in kinds:
-        node = makes[kind]()
+        node = _slave_of(kind)()
         if locked:
             node.xcp_protect(SECRET, NONCE)
         answers.append([node.on_frame(fid, d) for fid, d in stream])
