@@ -21,17 +21,25 @@ def test_min_max_buckets_keep_a_spike_and_equal_a_brute_force():
     t = np.arange(0, 10, 1e-3)
     v = np.sin(t) + 0.01 * rng.standard_normal(len(t))
     v[4321] = 9.0  # one sample at 1 kHz
-    v[100:130] = np.nan
+    v[100:200] = np.nan  # 100 ms of nothing: three buckets (0.1-0.2 s) with no value
     start, mn, mx, last = buckets(t, v, 0.0, 10.0, 300)
     assert np.nanmax(mx) == 9.0
     edges = np.linspace(0, 10, 301)
+    empty = 0
     for i in range(300):
         sel = (t >= edges[i]) & (t < edges[i + 1]) if i < 299 else (t >= edges[i]) & (t <= edges[i + 1])
         vals = v[sel][~np.isnan(v[sel])]
         if len(vals):
             assert mn[i] == vals.min() and mx[i] == vals.max() and last[i] == vals[-1]
         else:
-            assert math.isnan(mn[i]) and math.isnan(mx[i])
+            assert math.isnan(mn[i]) and math.isnan(mx[i]) and math.isnan(last[i])
+            empty += 1
+    assert empty == 3
+    assert start.tolist() == edges[:-1].tolist()
+    # samples at the window's two ends are in it; those after it are not
+    t2, v2 = np.array([1.0, 2.0, 3.0, 3.5]), np.array([5.0, 6.0, 7.0, 99.0])
+    start, mn, mx, last = buckets(t2, v2, 1.0, 3.0, 4)
+    assert mn.tolist()[0] == 5.0 and mx.tolist()[-1] == last.tolist()[-1] == 7.0
 
 
 def test_memory_is_bounded_and_the_frames_decode():
@@ -284,3 +292,98 @@ def test_a_snapshot_at_a_time_is_the_window_ending_there():
     assert newest["t0"] == pytest.approx(newest["t1"] - 1.0)
     odd = m.snapshot(t_end=1.2345678)
     assert odd["heartbeats"][F.HB_PLANT]["age_s"] == 1.235
+
+
+@pytest.mark.parametrize("period_s", [0.001, 0.002])
+def test_angles_ticks_and_lateness_across_their_wraps(period_s):
+    """The plant's frames across the 16-bit tick's wrap and the 24-bit counts' (up through +2^23, down
+    through -2^23), with encoders of four resolutions and set points of their own: each angle is its
+    unwrapped count over its own counts per revolution; FA_SYNC's lateness is its arrival after its tick's
+    slot, the earliest slot seen so far setting the slots (in ms, the jitter given, the tick period the
+    model's: 1 ms by default); a command one tick behind the newest FA_SYNC is on time, two behind is late,
+    across the wrap too; frames the view draws nothing from (rates, drivers' read-back) only counted."""
+    from bus.board import IoSpec
+
+    cpr = (16384, 8192, 4096, 2048)
+    kw = {} if period_s == 0.001 else {"period_s": period_s}
+    m = Model(io=IoSpec(counts_per_rev=cpr), set_points_rad=(0.1, -0.2), **kw)
+    m.on_frame(9.0, *C.encode(F.CMD, {"code1": 0, "code2": 0, "tick": 7}, 0))  # before any FA_SYNC: not late
+    jitter_s = [3e-4, 1e-4, 5e-4, 0.0, 2e-4, 4e-4, 1e-4, 6e-4, 0.0, 3e-4, 2e-4, 5e-4, 1e-4, 0.0, 4e-4, 2e-4]
+    first = 65_528
+    late = 0
+    want = {name: [] for name in ("theta1", "theta2", "theta3", "theta4", "lateness_ms")}
+    for i, jit in enumerate(jitter_s):
+        tick = first + i  # 65,528 .. 65,543: the wire's tick wraps to 0 at i = 8
+        counts = [(1 << 23) - 8 + 3 * i, -(1 << 23) + 5 - 2 * i, 1000 * i, -7 * i]
+        t = 10.0 + i * period_s + jit
+        for fid, d in F.tick_frames(C, tick, counts, rates=(1, 2, 3, 4), drive=(5, 6), cmd_age=1):
+            m.on_frame(t, fid, d)
+        for k, c in enumerate(counts):
+            want[f"theta{k + 1}"].append(c * 2 * math.pi / cpr[k])
+        want["lateness_ms"].append((jit - min(jitter_s[:i + 1])) * 1e3)
+        for behind in (0, 1, 2, 3):
+            m.on_frame(t + 1e-4, *C.encode(F.CMD, {"code1": 1, "code2": 1, "tick": (tick - behind) & 0xFFFF}, i))
+            late += behind > 1
+    for name, values in want.items():
+        t, v = m.rings[name].ordered()
+        assert v.tolist() == pytest.approx(values, abs=1e-9), name
+    s = m.snapshot()
+    assert late == 2 * len(jitter_s) and s["late_commands"] == late
+    assert s["t_first_tick"] == pytest.approx(1.0 + jitter_s[0], abs=1e-12)  # the first frame was at 9.0 s
+    assert (s["latest"]["theta1_ref"], s["latest"]["theta2_ref"]) == (0.1, -0.2)
+    assert [s["per_id"][n]["frames"] for n in (F.RATE_LINK, F.RATE_MOTOR, F.DRIVE)] == [len(jitter_s)] * 3
+    assert max(want["lateness_ms"]) == pytest.approx(0.6)  # non-vacuous: the jitter reached the figure
+
+
+def test_a_live_model_holds_one_window_at_the_top_rate_and_a_recording_all():
+    """The defaults: a 10 s window whose rings hold 10 s at 2 kHz (the sample at the window's start kept,
+    none before it needed); a recorded model keeps every sample; a fresh model has no mode; the live
+    rings' arrays hold the same bytes after 10 s as after 1 s."""
+    m = Model()
+    fid = C.frame_id(F.SYNC)
+    rate_hz = 2000
+    sizes = []
+    for k in range(int(10.5 * rate_hz) + 1):
+        if k == rate_hz:
+            sizes.append(sum(r.t.nbytes + r.v.nbytes for r in m.rings.values()))
+        m.on_frame(k / rate_hz, fid, C.encode(F.SYNC, {**SYNC, "tick": k & 0xFFFF, "cmd_age": k % 200}, k)[1])
+    sizes.append(sum(r.t.nbytes + r.v.nbytes for r in m.rings.values()))
+    s = m.snapshot(n_buckets=1000)
+    assert (s["t0"], s["t1"], s["mode"], s["mode_name"]) == (0.5, 10.5, None, "-")
+    age = s["signals"]["cmd_age"]
+    assert (age["min"][0], age["max"][0]) == (0, 19)  # ticks 1,000-1,019 from 0.5 s: the first at the window's start
+    assert sizes[0] == sizes[1] and all(r.capacity == 10 * rate_hz + 1 for r in m.rings.values())
+    assert Model().snapshot()["mode"] is None
+    rec = Model(recorded=True, window_s=1.0, max_rate_hz=10.0)
+    for k in range(5000):  # past the recording's first allocation (4,096): it grows
+        rec.on_frame(k * 0.01, fid, C.encode(F.SYNC, {**SYNC, "tick": k, "cmd_age": k % 200}, k)[1])
+    t, v = rec.rings["cmd_age"].ordered()
+    assert len(t) == 5000 and t.dtype == v.dtype == np.float64 and v[-1] == 4999 % 200
+
+
+def test_extended_and_fd_frames_on_a_classic_bus_and_the_figures_decimals():
+    """An extended frame with a contract frame's ID is foreign (not decoded, "other" in the load); a data
+    bit rate given with the classic contract is ignored (an FD frame foreign, not in the load); the load per
+    frame name to 0.001 % at a bit rate whose figure has more decimals; the page's figures to 6 decimals."""
+    import can
+
+    m = Model(contract=F.Contract(), data_bitrate=5_000_000, bitrate=300_000)
+    assert m.data_bitrate is None
+    sync_id = C.frame_id(F.SYNC)
+    fid, data = C.encode(F.SYNC, {**SYNC, "tick": 1, "cmd_age": 1}, 0)
+    m.on_message_received(can.Message(timestamp=0.0, arbitration_id=sync_id, data=data, is_extended_id=True))
+    m.on_message_received(can.Message(timestamp=0.01, arbitration_id=0x124, data=bytes(12), is_fd=True,
+                                      bitrate_switch=True))
+    link = F.tick_frames(C, 0, [1, 3, 0, 0])[0]
+    m.on_frame(0.02, *link)
+    m.on_frame(0.15, 0x123, b"")  # closes the first bin
+    s = m.snapshot()
+    assert s["foreign"] == 3 and F.SYNC not in s["per_id"] and len(m.rings["lateness_ms"].ordered()[0]) == 0
+    other = F.frame_bits(sync_id, data, extended=True)
+    assert s["load_per_id"] == {"other": round(100.0 * other / 30_000, 3),
+                                F.ENC_LINK: round(100.0 * F.frame_bits(*link) / 30_000, 3)}
+    assert s["load_per_id"]["other"] != 100.0 * other / 30_000  # the rounding was needed
+    theta1 = 2 * math.pi / 16384  # count 1: 0.000383495...
+    drawn = lambda name, key: [x for x in s["signals"][name][key] if x is not None]  # noqa: E731
+    assert drawn("theta1", "max") == [round(theta1, 6)] and s["latest"]["theta1"] == theta1
+    assert drawn("theta2", "min") == [round(3 * theta1, 6)]

@@ -134,7 +134,6 @@ class Model(Listener):
         self.flags: dict[str, int] = {}
         self.heartbeat = {F.HB_PLANT: None, F.HB_CTRL: None}  # (t, state)
         self.hb_lost = {F.HB_PLANT: False, F.HB_CTRL: False}
-        self.latest: dict[str, float] = {}
         self._counts = [None] * 4
         self._slot0: float | None = None  # t - tick * period, the earliest
         self._sync_tick: int | None = None
@@ -175,7 +174,6 @@ class Model(Listener):
 
     def _add(self, name: str, t: float, value: float) -> None:
         self.rings[name].add(t, value)
-        self.latest[name] = value
 
     def _angles(self, t, v, j, a, b, names):
         for k, key in ((j, a), (j + 1, b)):
@@ -282,7 +280,7 @@ class Model(Listener):
     #: what :meth:`state` keeps: every field that a frame changes, apart from the signals' samples (their
     #: store is the caller's: :mod:`hil.view.index`) and the timeline events (kept once, by their count)
     STATE = ("t0", "t_last", "frames", "late_commands", "zero_output_ticks", "events_dropped", "first_fault", "mode",
-             "flags", "latest", "_counts", "_slot0", "_sync_tick", "_load_bin", "_load_bits", "_id_bits", "id_load",
+             "flags", "_counts", "_slot0", "_sync_tick", "_load_bin", "_load_bits", "_id_bits", "id_load",
              "_ran", "_zero", "t_sync0")
 
     def state(self) -> dict:
