@@ -360,8 +360,9 @@ def test_the_rig_at_2_khz_over_fd(tmp_path):
     rig = subprocess.Popen([*argv, "--fd", "--period", "0.0005", "--duration", "3", "--out", str(out), "--quiet"],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:  # XCP stays classic CAN on the FD bus: a master reads the running node's slave
-        x = subprocess.run([*HIL, "xcp", "info", "--json", "--wait", "60", "--interface", "udp_multicast", "--port",
-                            port], capture_output=True, text=True, timeout=120)
+        # an answer may wait for a loaded host's scheduler: 2 s each rather than the interactive 0.5 s
+        x = subprocess.run([*HIL, "xcp", "info", "--json", "--wait", "60", "--timeout", "2", "--interface",
+                            "udp_multicast", "--port", port], capture_output=True, text=True, timeout=120)
         _, err = rig.communicate(timeout=300)
     finally:
         if rig.poll() is None:
