@@ -192,10 +192,10 @@ test-socketcan: fmu firmware engine can-utils guest-tools
 
 # every test: those that keep to lock-step time on both cores at once (pytest-xdist), then those that run the rig
 # in real time, a browser or the guest one at a time (the `serial` mark, tests/conftest.py), so that no other
-# test takes their CPUs; both parts run, the exit status is the first failure's
+# test takes their CPUs; both parts run (each listing its ten slowest tests), the exit status is the first failure's
 test: fmu firmware engine firmware-arm firmware-arm-noxcp board can-utils chromium guest-tools
-	@rc=0; $(BIN)/python -m pytest -q -ra -n 2 -m "not serial" || rc=$$?; \
-	$(BIN)/python -m pytest -q -ra -m serial || { s=$$?; [ $$rc != 0 ] || rc=$$s; }; exit $$rc
+	@rc=0; $(BIN)/python -m pytest -q -ra --durations=10 -n 2 -m "not serial" || rc=$$?; \
+	$(BIN)/python -m pytest -q -ra --durations=10 -m serial || { s=$$?; [ $$rc != 0 ] || rc=$$s; }; exit $$rc
 
 bench: fmu firmware engine firmware-arm board
 	$(BIN)/python bench/bench_plant.py
