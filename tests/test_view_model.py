@@ -88,17 +88,16 @@ def test_the_counters_and_the_timeline_cap():
     the rest as dropped, the first fault kept."""
     from hil.view.model import MAX_EVENTS
 
-    status, sync = STATUS, SYNC
     m = Model()
-    m.on_frame(0.0, *C.encode(F.STATUS, {**status, "mode": 1}, 0))  # run: the mode event
+    m.on_frame(0.0, *C.encode(F.STATUS, {**STATUS, "mode": 1}, 0))  # run: the mode event
     t, pairs = 0.001, 1100
     for k in range(2 * pairs):  # the drivers at zero, then following again: two events a pair
-        m.on_frame(t, *C.encode(F.SYNC, {**sync, "tick": k, "cmd_age": 255 if k % 2 == 0 else 1}, k))
+        m.on_frame(t, *C.encode(F.SYNC, {**SYNC, "tick": k, "cmd_age": 255 if k % 2 == 0 else 1}, k))
         t += 0.001
     last = 2 * pairs - 1
     for j in range(7):  # commands answering a tick older than the one before the newest FA_SYNC
         m.on_frame(t, *C.encode(F.CMD, {"code1": 1, "code2": 1, "tick": last - 5}, j))
-    fid, good = C.encode(F.SYNC, {**sync, "tick": last + 1, "cmd_age": 1}, 3)
+    fid, good = C.encode(F.SYNC, {**SYNC, "tick": last + 1, "cmd_age": 1}, 3)
     bad = bytearray(good)
     bad[0] ^= 0xFF
     for _ in range(4):
