@@ -10,6 +10,7 @@ import random
 import shutil
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -357,18 +358,35 @@ def test_the_rig_at_2_khz_over_fd(tmp_path):
     out = tmp_path / "fd"
     argv = hil_run_argv()  # a udp_multicast port of its own
     port = argv[argv.index("--port") + 1]
+    # XCP stays classic CAN on the FD bus: a master reads the running node's slave. The rig starts once the
+    # master's first CONNECT is on the bus: started beside it, the master's own start on a loaded host
+    # outlasted the rig's 3 s (its first CONNECT 3.06 s after the first tick)
+    from bus import transports as T
+    from firmware_model import xcp as X
+
+    master = subprocess.Popen([*HIL, "xcp", "info", "--json", "--wait", "60", "--interface", "udp_multicast",
+                               "--port", port], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    with T.open_bus(T.BusSpec(port=int(port))) as listener:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and master.poll() is None:
+            msg = listener.recv(0.5)
+            if msg is not None and msg.arbitration_id == X.RX_ID:
+                break
+        else:
+            master.kill()
+            pytest.fail(f"the XCP master sent no CONNECT: {master.communicate()[1]}")
     rig = subprocess.Popen([*argv, "--fd", "--period", "0.0005", "--duration", "3", "--out", str(out), "--quiet"],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:  # XCP stays classic CAN on the FD bus: a master reads the running node's slave
-        # an answer may wait for a loaded host's scheduler: 2 s each rather than the interactive 0.5 s
-        x = subprocess.run([*HIL, "xcp", "info", "--json", "--wait", "60", "--timeout", "2", "--interface",
-                            "udp_multicast", "--port", port], capture_output=True, text=True, timeout=120)
+    try:
+        x_out, x_err = master.communicate(timeout=120)
         _, err = rig.communicate(timeout=300)
     finally:
-        if rig.poll() is None:
-            rig.kill()
-    info = json.loads(x.stdout) if x.returncode == 0 else {}
-    assert info.get("ecu_page_crc32") == paper.firmware_gains(None, "q31", 0.0005).crc32, (x.returncode, x.stderr)
+        for p in (master, rig):
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    info = json.loads(x_out) if master.returncode == 0 else {}
+    assert info.get("ecu_page_crc32") == paper.firmware_gains(None, "q31", 0.0005).crc32, (master.returncode, x_err)
     assert info["segment"]["period_us"] == 500 and info["fw_tick"] > 0
     assert rig.returncode in (0, 1) and "Traceback" not in err, err
     s = json.loads((out / "summary.json").read_text())
