@@ -346,7 +346,9 @@ def test_fd_refusals(tmp_path):
 @pytest.mark.serial  # the rig in real time
 def test_the_rig_at_2_khz_over_fd(tmp_path):
     """hil run --fd --period 0.0005 for 3 s: an XCP master reads its node's
-    slave meanwhile (XCP classic on the FD bus); it completes; every FA_TICK and
+    slave meanwhile (XCP classic on the FD bus, in the MF4: classic frames,
+    every command answered but a CONNECT sent while the node started);
+    it completes; every FA_TICK and
     FA_CMD captured, none lost or refused; the capture.log read by can-utils
     (log2asc) holds CAN FD frames with bit rate switching, FA_TICK at DLC 13
     (32 bytes); capture.mf4 read by asammdf has them as FD (EDL, BRS); the
@@ -387,7 +389,7 @@ def test_the_rig_at_2_khz_over_fd(tmp_path):
                 p.wait()
     info = json.loads(x_out) if master.returncode == 0 else {}
     assert info.get("ecu_page_crc32") == paper.firmware_gains(None, "q31", 0.0005).crc32, (master.returncode, x_err)
-    assert info["segment"]["period_us"] == 500 and info["fw_tick"] > 0
+    assert info["segment"]["period_us"] == 500 and 0 <= info["fw_tick"] <= 6000  # read before a tick, or during
     assert rig.returncode in (0, 1) and "Traceback" not in err, err
     s = json.loads((out / "summary.json").read_text())
     assert s["completed"] and s["ticks"] == 6000 and s["bus"]["data_bitrate"] == 5_000_000
@@ -413,8 +415,17 @@ def test_the_rig_at_2_khz_over_fd(tmp_path):
         ids = m.get("CAN_DataFrame.ID").samples
         edl, brs = (m.get(f"CAN_DataFrame.{k}").samples for k in ("EDL", "BRS"))
         length = m.get("CAN_DataFrame.DataLength").samples
+        pid = m.get("CAN_DataFrame.DataBytes").samples[:, 0]
     tick = ids == FD.frame_id(F.TICK)
     assert tick.sum() == 6000 and (edl[tick] == 1).all() and (brs[tick] == 1).all() and (length[tick] == 32).all()
+    # the XCP session on the bus, classic frames: in XCP's standard mode one command at a time, each answered
+    # before the next; the capture may begin with CONNECTs sent while the node was still starting
+    cmd, res = np.flatnonzero(ids == X.RX_ID), np.flatnonzero(ids == X.TX_ID)
+    unanswered = len(cmd) - len(res)
+    assert len(res) >= 5 and unanswered >= 0 and (pid[cmd[:unanswered + 1]] == 0xFF).all()
+    answered = cmd[unanswered:]
+    assert (answered < res).all() and (res[:-1] < answered[1:]).all()
+    assert (edl[cmd] == 0).all() and (edl[res] == 0).all()
     assert reached == (1 if log2asc else 0)
     # the recording in the view (hil view CAPTURE --fd): the last angle drawn is the last FA_TICK's count
     from bus.capture import iter_frames

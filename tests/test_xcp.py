@@ -4,6 +4,7 @@ alone, pyxcp (a master nobody here wrote) over python-can's virtual bus and
 the rig's udp_multicast, the switch across a tick, the A2L read back by
 pya2ldb, the DAQ recording read back by asammdf."""
 
+import contextlib
 import json
 import math
 import random
@@ -776,29 +777,35 @@ def test_the_c_measurement_block_has_the_python_layout():
     assert v["mode"] == 1 and v["xcp_page"] == 0 and v["switch_tick"] == 0
 
 
+class _Late:
+    """A node deaf to the first ``n`` CONNECTs; ``on_connect`` is called at each CONNECT it receives."""
+
+    def __init__(self, n, on_connect=None):
+        self.node, self.left = ControllerNode(C, create("python", FirmwareConfig(fmt="q31"), table("q31"),
+                                                        1.0, 0.5)), n
+        self.on_connect = on_connect
+
+    def on_frame(self, fid, data):
+        if fid == X.RX_ID and data[:1] == b"\xff":
+            if self.on_connect is not None:
+                self.on_connect()
+            if self.left:
+                self.left -= 1
+                return []
+        return self.node.on_frame(fid, data)
+
+    @property
+    def fw_tick(self):
+        return self.node.fw_tick
+
+
 def test_the_master_waits_for_a_slave_that_comes_late(tmp_path, capsys):
     """--wait: a controller that answers only from the master's third CONNECT on (a rig still starting: it
     ignores the first two) is reached by trying again; without --wait the same command gives up after its one
     CONNECT (the negative control). Counted in CONNECT frames on the bus and the ones the node ignored, not in
     seconds."""
     G.write(table("q31", 1.2), tmp_path / "g.bin")
-
-    class Late:
-        """A node deaf to the first ``n`` CONNECTs."""
-
-        def __init__(self, n):
-            self.node, self.left = ControllerNode(C, create("python", FirmwareConfig(fmt="q31"), table("q31"),
-                                                            1.0, 0.5)), n
-
-        def on_frame(self, fid, data):
-            if fid == X.RX_ID and data[:1] == b"\xff" and self.left:
-                self.left -= 1
-                return []
-            return self.node.on_frame(fid, data)
-
-        @property
-        def fw_tick(self):
-            return self.node.fw_tick
+    Late = _Late
 
     def connects(channel):
         seen, stop = [], threading.Event()
@@ -818,7 +825,7 @@ def test_the_master_waits_for_a_slave_that_comes_late(tmp_path, capsys):
             bus.shutdown()
         return seen, close
 
-    flash = ["gains", "flash", str(tmp_path / "g.bin"), "--no-validate", "--interface", "virtual", "--timeout", "0.1"]
+    flash = ["gains", "flash", str(tmp_path / "g.bin"), "--no-validate", "--interface", "virtual", "--timeout", "0.3"]
     for channel, wait, rc in (("xcp-late-0", [], 1), ("xcp-late-1", ["--wait", "60"], 0)):
         late = Late(2)
         slave = _Slave(late, channel)
@@ -835,6 +842,50 @@ def test_the_master_waits_for_a_slave_that_comes_late(tmp_path, capsys):
             assert "the loop runs it from tick" in out.out and len(seen) >= 3 and late.left == 0
 
 
+@pytest.mark.parametrize("stop_listener", [True, False], ids=["closed-master-stopped", "control"])
+def test_a_master_tried_again_is_the_only_one_reading(stop_listener, monkeypatch):
+    """Each CONNECT that --wait tries again comes from a new pyxcp master on the same bus, and the master
+    closed before it must no longer read that bus: pyxcp's CAN transport, closing, only asks its listener
+    thread to stop, and until that thread's last 0.1 s receive ends it takes frames from the bus, the next
+    master's CONNECT answer among them (a CONNECT answered on the bus within 40 us was reported as "no
+    answer" on the 2 kHz rig). Counted at every CONNECT the slave receives: how many masters' listeners
+    are alive. The timeout, 0.25 s, ends a closed master's attempt in the middle of its listener's receive.
+    The control leaves the closed masters' listeners running: some CONNECT then finds two. The timeout
+    given is the one pyxcp waits (its dictionary configuration once dropped it: every wait was 2 s)."""
+    import pyxcp.transport.base as XB
+
+    from hil.calibration import xcp as HX
+
+    transports = []
+    start = XB.BaseTransport.start_listener
+
+    def recorded(transport):
+        start(transport)
+        transports.append(transport)
+
+    monkeypatch.setattr(XB.BaseTransport, "start_listener", recorded)
+    if not stop_listener:
+        monkeypatch.setattr(HX, "_stop_listener", lambda master: None)
+    alive = []  # at each CONNECT the slave received: the listeners then alive
+    late = _Late(3, on_connect=lambda: alive.append(sum(t.listener.is_alive() for t in transports)))
+    channel = f"listeners-{stop_listener}"
+    slave = _Slave(late, channel, tick=False)
+    bus = can.Bus(interface="virtual", channel=channel)
+    try:
+        with contextlib.suppress(HX.XcpMasterError):  # the control may find no answer in its wait
+            with HX.session(bus, timeout_s=0.25, wait_s=3.0 if stop_listener else 2.0) as s:
+                connected = s.resources
+    finally:
+        bus.shutdown()
+        slave.close()
+    if stop_listener:
+        assert alive == [1, 1, 1, 1] and late.left == 0 and connected["calpag"], alive  # the fourth answered
+        assert len(transports) == 4 and not any(t.listener.is_alive() for t in transports)
+        assert {t.timeout for t in transports} == {250_000_000}  # pyxcp's own reading of the timeout, in ns
+    else:
+        assert len(alive) >= 4 and max(alive) >= 2, alive
+
+
 @pytest.mark.parametrize("kind", ["python", "c"])
 def test_other_ids_a_second_session_and_a_loop_that_does_not_tick(kind, tmp_path, capsys):
     """A slave at IDs other than the default is reached with --xcp-ids and not without; the page a flash
@@ -844,7 +895,7 @@ def test_other_ids_a_second_session_and_a_loop_that_does_not_tick(kind, tmp_path
     make = {"python": lambda: ControllerNode(C, create("python", cfg, table("q31"), 1.0, 0.5), xcp_ids=ids),
             "c": lambda: CNode(cfg, table("q31"), 1.0, 0.5, xcp_ids=ids)}[kind]
     G.write(table("q31", 1.2), tmp_path / "g.bin")
-    bus = ["--interface", "virtual", "--timeout", "0.1"]
+    bus = ["--interface", "virtual", "--timeout", "0.3"]
     slave = _Slave(make(), f"ids-{kind}")
     try:
         assert main(["xcp", "info", *bus, "--channel", f"ids-{kind}"]) == 1  # nobody at 0x7F0

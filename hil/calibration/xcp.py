@@ -52,11 +52,27 @@ def _config(rx_id: int, tx_id: int, timeout_s: float, secret: bytes | None = Non
     general = {"disable_error_handling": True}
     if secret is not None:
         general["seed_n_key_function"] = key_function(secret)
-    return create_application_from_config({
+    app = create_application_from_config({
         "General": general,
-        "Transport": {"timeout": timeout_s,
-                      "CAN": {"can_id_master": rx_id, "can_id_slave": tx_id, "max_dlc_required": False}},
+        "Transport": {"CAN": {"can_id_master": rx_id, "can_id_slave": tx_id, "max_dlc_required": False}},
     }, log_level=logging.WARNING)
+    # set on the object: of "Transport", pyxcp's dictionary reader takes the layers' sections only, and a
+    # "timeout" given there is dropped without a word (every command then waited pyxcp's default, 2 s)
+    app.transport.timeout = timeout_s
+    return app
+
+
+#: how long a closed master's listener may take to stop: its last receive on the bus lasts up to 0.1 s
+LISTENER_STOP_S = 2.0
+
+
+def _stop_listener(master) -> None:
+    """Wait until a closed master's listener thread has ended. pyxcp's CAN transport, closing, only asks
+    it to stop; until its last receive ends it still reads the bus, and the answer to the next master's
+    CONNECT on that bus could go to it (seen as a CONNECT answered on the bus and "no answer" here)."""
+    listener = getattr(getattr(master, "transport", None), "listener", None)
+    if listener is not None and listener.ident is not None:
+        listener.join(LISTENER_STOP_S)
 
 
 class _DaqFrames:
@@ -104,6 +120,7 @@ def session(bus, rx_id: int = X.RX_ID, tx_id: int = X.TX_ID, timeout_s: float = 
                 policy = _DaqFrames()
                 m = Master("can", config=_config(rx_id, tx_id, timeout_s, secret), policy=policy,
                            transport_layer_interface=bus)
+                stack.callback(_stop_listener, m)  # after the master's close (the stack unwinds in reverse)
                 try:
                     stack.enter_context(m)
                     s = Session(m, policy)
