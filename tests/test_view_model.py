@@ -67,8 +67,9 @@ def test_memory_is_bounded_and_the_frames_decode():
         for i, (fid, d) in enumerate(frames):
             at = t + 2e-4 if i == len(frames) - 1 else t
             m.on_frame(at, fid, d)
-            if k >= 59_700:  # the last bins: the load the snapshot shows
-                bits[int(at // 0.1)] = bits.get(int(at // 0.1), 0) + F.frame_bits(fid, d)
+            if k >= 59_700:  # the last bins, [n, n + 1) x 100 ms from the first frame: the load the snapshot shows
+                us = 1000 * k + (200 if i == len(frames) - 1 else 0)  # the frame's time by construction
+                bits[us // 100_000] = bits.get(us // 100_000, 0) + F.frame_bits(fid, d)
         t += 1e-3
     # 5 s more of frames (25,000): a store that kept one pointer a frame would have grown by 200 kB
     assert held[1] - held[0] < 16 * 1024, held
@@ -248,6 +249,23 @@ def test_the_load_per_frame_and_the_frames_of_python_can_messages():
     assert s["latest"]["load_percent"] == pytest.approx(100.0 * sum(per.values()) / (0.1 * 500_000), rel=1e-12)
     t, v = m.rings["load_percent"].ordered()
     assert t.tolist() == [pytest.approx(0.1)] and s["foreign"] == 10 + 10 + 1 + 1 and s["xcp"] == 20
+
+
+def test_a_frame_on_a_load_bins_edge_opens_the_bin_it_starts():
+    """The load's bins are [n, n + 1) x 100 ms from the first frame: a frame exactly on an edge is the first
+    of its bin, at a capture's timestamps (seconds since 1970 to the microsecond, where a float's rounding
+    puts (t0 + 0.3) - t0 a little above or below 0.3). Frames of one SYNC every 50 ms, so each bin holds
+    exactly two, the one on its edge and the one in its middle; 20 bins closed, every one with two."""
+    t0 = 1798166871.190272
+    m = Model()
+    sync = lambda i: C.encode(F.SYNC, {**SYNC, "tick": i, "cmd_age": 1}, i)[1]  # noqa: E731
+    for i in range(41):  # 0, 50, ..., 2000 ms: the last opens bin 20 and closes bin 19
+        m.on_frame(t0 + 0.05 * i, C.frame_id(F.SYNC), sync(i))
+    t, v = m.rings["load_percent"].ordered()
+    bits = [F.frame_bits(C.frame_id(F.SYNC), sync(i)) for i in range(40)]  # each its own stuff bits
+    two = [round(100.0 * (bits[2 * n] + bits[2 * n + 1]) / (0.1 * 1e6), 3) for n in range(20)]
+    assert v.tolist() == pytest.approx(two, abs=1e-12), v
+    assert np.allclose(t, 0.1 * np.arange(1, 21))  # each sample at its bin's end
 
 
 def test_fd_messages_count_in_the_load_with_their_bit_rate_switch():

@@ -25,7 +25,8 @@ from bus.board import IoSpec
 from bus.capture import FrameCounts, Listener
 
 MAX_EVENTS = 2000
-LOAD_BIN_S = 0.1  # bus load per ID over bins of this length
+LOAD_BIN_US = 100_000  # bus load per ID over bins of this length: [k, k + 1) bins, in whole microseconds
+LOAD_BIN_S = LOAD_BIN_US / 1e6
 FAULT_FLAGS = ("joint", "held", "implausible", "rx_error", "sat_output")
 
 # name: (unit, what), in the order the page lists them
@@ -261,7 +262,9 @@ class Model(Listener):
         self.events.append(e)
 
     def _load(self, t, frame_id, data, extended, kind="") -> None:
-        b = int(t // LOAD_BIN_S)
+        # the bin in whole microseconds since the first frame (a capture's resolution): a frame on a bin's edge
+        # opens the bin it starts, where t // 0.1 would put it before or after by the float's rounding
+        b = round(t * 1e6) // LOAD_BIN_US
         if self._load_bin is None:
             self._load_bin = b
         if b != self._load_bin:
