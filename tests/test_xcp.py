@@ -805,7 +805,6 @@ def test_the_master_waits_for_a_slave_that_comes_late(tmp_path, capsys):
     CONNECT (the negative control). Counted in CONNECT frames on the bus and the ones the node ignored, not in
     seconds."""
     G.write(table("q31", 1.2), tmp_path / "g.bin")
-    Late = _Late
 
     def connects(channel):
         seen, stop = [], threading.Event()
@@ -827,7 +826,7 @@ def test_the_master_waits_for_a_slave_that_comes_late(tmp_path, capsys):
 
     flash = ["gains", "flash", str(tmp_path / "g.bin"), "--no-validate", "--interface", "virtual", "--timeout", "0.3"]
     for channel, wait, rc in (("xcp-late-0", [], 1), ("xcp-late-1", ["--wait", "60"], 0)):
-        late = Late(2)
+        late = _Late(2)
         slave = _Slave(late, channel)
         seen, close = connects(channel)
         try:
