@@ -421,6 +421,10 @@ def test_the_rig_at_2_khz_over_fd(tmp_path):
     # the XCP session on the bus, classic frames: in XCP's standard mode one command at a time, each answered
     # before the next; the capture may begin with CONNECTs sent while the node was still starting
     cmd, res = np.flatnonzero(ids == X.RX_ID), np.flatnonzero(ids == X.TX_ID)
+    # the capture may also begin between a command and its answer: one answer before its first command at most
+    early = int((res < cmd[0]).sum())
+    assert early <= 1, early
+    res = res[early:]
     unanswered = len(cmd) - len(res)
     assert len(res) >= 5 and unanswered >= 0 and (pid[cmd[:unanswered + 1]] == 0xFF).all()
     answered = cmd[unanswered:]
