@@ -419,14 +419,12 @@ def test_the_rig_at_2_khz_over_fd(tmp_path):
     tick = ids == FD.frame_id(F.TICK)
     assert tick.sum() == 6000 and (edl[tick] == 1).all() and (brs[tick] == 1).all() and (length[tick] == 32).all()
     # the XCP session on the bus, classic frames: in XCP's standard mode one command at a time, each answered
-    # before the next; the capture may begin with CONNECTs sent while the node was still starting
+    # before the next. The capture listens before the node runs, and the node answers only what came once it
+    # runs: no answer without its command; the capture may begin with CONNECTs sent while the node was starting
     cmd, res = np.flatnonzero(ids == X.RX_ID), np.flatnonzero(ids == X.TX_ID)
-    # the capture may also begin between a command and its answer: one answer before its first command at most
-    early = int((res < cmd[0]).sum())
-    assert early <= 1, early
-    res = res[early:]
     unanswered = len(cmd) - len(res)
-    assert len(res) >= 5 and unanswered >= 0 and (pid[cmd[:unanswered + 1]] == 0xFF).all()
+    assert len(res) >= 5 and res[0] > cmd[0] and unanswered >= 0, (len(res), unanswered)
+    assert (pid[cmd[:unanswered + 1]] == 0xFF).all(), pid[cmd[:unanswered + 1]]  # and the first answered one
     answered = cmd[unanswered:]
     assert (answered < res).all() and (res[:-1] < answered[1:]).all()
     assert (edl[cmd] == 0).all() and (edl[res] == 0).all()

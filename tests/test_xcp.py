@@ -928,6 +928,44 @@ def test_cli_errors(tmp_path, capsys):
 
 
 @pytest.mark.serial  # the rig in real time, or a wall-clock promise
+def test_a_command_sent_before_the_node_runs_goes_unanswered():
+    """The rig's controller answers only what came once it runs: a CONNECT
+    sent while it was set up and waiting for GO stays unanswered (a board in
+    reset), and is counted; the control, a CONNECT once its first heartbeat
+    is out, is answered. Over python-can's virtual bus, in this process."""
+    from hil.rig.controller import serve
+    from hil.rig.process import Stop
+
+    channel = f"before-start-{free_port()}"
+    node = ControllerNode(C, create("python", FirmwareConfig(fmt="q31"), table("q31"), 1.0, 0.5))
+    connect = can.Message(arbitration_id=X.RX_ID, data=bytes([0xFF, 0]), is_extended_id=False)
+    stop, answers, sent_after = Stop(), [], threading.Event()
+    with can.Bus(interface="virtual", channel=channel) as rig_bus, \
+            can.Bus(interface="virtual", channel=channel) as master:
+
+        def mastering():
+            deadline = time.monotonic() + 60
+            while time.monotonic() < deadline and not stop.requested:
+                msg = master.recv(0.05)
+                if msg is None:
+                    continue
+                if msg.arbitration_id == C.frame_id(F.HB_CTRL):
+                    if not sent_after.is_set():
+                        master.send(connect)  # the node runs: its heartbeat is out
+                        sent_after.set()
+                    elif answers:  # the next heartbeat: every answer to the two is out by then
+                        break
+                elif msg.arbitration_id == X.TX_ID:
+                    answers.append(bytes(msg.data))
+            stop.requested = True
+
+        t = threading.Thread(target=mastering)
+        stats = serve(rig_bus, node, 0.001, 0.0, stop, on_ready=lambda: (master.send(connect), t.start()))
+        t.join(10)
+    assert sent_after.is_set() and stats["frames_before_start"] == 1, stats["frames_before_start"]
+    assert len(answers) == 1 and answers[0][0] == 0xFF and len(answers[0]) == 8, answers  # the control's
+
+
 def test_flash_into_the_running_rig(tmp_path, capsys):
     """hil run over udp_multicast, and once it sends `hil gains flash` from
     another process: the loop switches at a tick boundary with no fault and
@@ -978,17 +1016,25 @@ def test_flash_into_the_running_rig(tmp_path, capsys):
     n_cmd = ids.count(X.RX_ID)
     n_res = sum(1 for fid, d in frames if fid == X.TX_ID and d[:1] in (b"\xff", b"\xfe"))
     assert n_cmd == n_res >= r["commands"] > 2 * 104 // 6, (n_cmd, n_res, r["commands"])
-    # the DAQ record, timestamped by the slave's clock, lines up with the plant's FA_SYNC in the capture: each
-    # sample's first DTO comes after the tick it sampled (fw_tick = the plant's tick + 1 from tick 0 on)
+    # the DAQ record, timestamped by the slave's clock, lines up with the plant's ticks in the capture: each
+    # sample's first DTO goes out with the FA_CMD that answered the plant's tick it sampled (fw_tick = that
+    # tick + 1, no FA_SYNC lost on loopback), and after that tick's FA_SYNC; how many ticks after is the node's
+    # lag behind the plant in real time, the host's timing (the summary's command age), not checked here
     assert recorded == 0
-    sync_id, tick, lined_up, stamps = C.frame_id(F.SYNC), None, 0, []
+    sync_id, cmd_id = C.frame_id(F.SYNC), C.frame_id(F.CMD)
+    tick = answered = None
+    lined_up, stamps = 0, []
     for fid, d in frames:
         if fid == sync_id:
             tick = C.decode(fid, d)[1]["tick"]
+        elif fid == cmd_id:
+            answered = C.decode(fid, d)[1]["tick"]
         elif fid == X.TX_ID and d[:1] == b"\x00" and len(d) >= 5:
             stamp_us = struct.unpack_from("<I", d, 1)[0]
             stamps.append(stamp_us)
-            assert abs(stamp_us / 1000 - (tick + 1)) <= 1, (stamp_us, tick)
+            # the DBC's tick signals have 16 bits; the FA_SYNC of the tick came before its answer
+            assert stamp_us % 1000 == 0 and (stamp_us // 1000 - 1) % (1 << 16) == answered, (stamp_us, answered)
+            assert (tick - answered) % (1 << 16) < 1000, (answered, tick)
             lined_up += 1
     with open(tmp_path / "rec.csv") as f:
         rows = f.read().splitlines()

@@ -7,6 +7,8 @@ on the bus, as an MCU would sit there.
   answers the newest complete tick it has not answered yet;
 * the modelled latency (``--latency`` ticks) adds to the real one: a command
   goes out ``latency * period`` after the FA_SYNC it answers was received;
+* it starts with an empty receive queue: what came while it was set up
+  (XCP commands of a master already trying) is dropped, not answered;
 * a heartbeat every 100 ms; on SIGTERM or SIGINT it sends 'stopping', writes
   its statistics and closes the bus.
 """
@@ -19,7 +21,8 @@ import time
 from bus import frames as F
 from hil.rig.process import Stop, collector_paused
 
-
+#: at the start, how long the node may take to drop what came before it ran (a real bus may not fall quiet)
+DRAIN_MAX_S = 0.2
 
 
 def serve(bus, node, period_s: float, latency_ticks: float, stop: Stop, trigger: str = "sync",
@@ -34,7 +37,6 @@ def serve(bus, node, period_s: float, latency_ticks: float, stop: Stop, trigger:
     import can
 
     from bus.frames import Contract
-    
     from hil.rig import host
 
     contract = contract or getattr(node, "contract", None) or Contract()
@@ -85,6 +87,11 @@ def serve(bus, node, period_s: float, latency_ticks: float, stop: Stop, trigger:
 
     if on_ready:
         on_ready()  # before the first frame: a supervised node waits here for the word to go
+    # the node starts with an empty receive queue, as a board out of reset: what came while it was set up and
+    # waited for GO (XCP commands of a master already trying) is not answered once it runs
+    before_start, drain_end = 0, time.time() + DRAIN_MAX_S
+    while time.time() < drain_end and bus.recv(0.0) is not None:
+        before_start += 1
     heartbeat("ready")
     with collector_paused():
         while not stop.requested and (end is None or time.time() < end):
@@ -143,6 +150,7 @@ def serve(bus, node, period_s: float, latency_ticks: float, stop: Stop, trigger:
     stats["plant_heartbeat_lost"] = plant_lost
     stats["host"] = host.delta(counted)
     stats["worst_answer_lag_ms"] = round(worst_lag_s * 1e3, 3)  # from a tick frame's arrival to its answer
+    stats["frames_before_start"] = before_start  # received before it ran, left unanswered
     if injector is not None:
         stats["faults"] = injector.report()
     return stats
