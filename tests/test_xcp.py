@@ -927,7 +927,6 @@ def test_cli_errors(tmp_path, capsys):
     assert "switch_tick" in capsys.readouterr().out
 
 
-@pytest.mark.serial  # the rig in real time, or a wall-clock promise
 def test_a_command_sent_before_the_node_runs_goes_unanswered():
     """The rig's controller answers only what came once it runs: a CONNECT
     sent while it was set up and waiting for GO stays unanswered (a board in
@@ -936,7 +935,7 @@ def test_a_command_sent_before_the_node_runs_goes_unanswered():
     from hil.rig.controller import serve
     from hil.rig.process import Stop
 
-    channel = f"before-start-{free_port()}"
+    channel = "xcp-before-start"
     node = ControllerNode(C, create("python", FirmwareConfig(fmt="q31"), table("q31"), 1.0, 0.5))
     connect = can.Message(arbitration_id=X.RX_ID, data=bytes([0xFF, 0]), is_extended_id=False)
     stop, answers, sent_after = Stop(), [], threading.Event()
@@ -966,6 +965,7 @@ def test_a_command_sent_before_the_node_runs_goes_unanswered():
     assert len(answers) == 1 and answers[0][0] == 0xFF and len(answers[0]) == 8, answers  # the control's
 
 
+@pytest.mark.serial  # the rig in real time, or a wall-clock promise
 def test_flash_into_the_running_rig(tmp_path, capsys):
     """hil run over udp_multicast, and once it sends `hil gains flash` from
     another process: the loop switches at a tick boundary with no fault and
