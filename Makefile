@@ -113,13 +113,17 @@ firmware-arm-noxcp: firmware-arm
 # the flashable image for an STM32F4DISCOVERY with a CAN transceiver on PD0/PD1 (docs/how-to/board-image.md): the
 # board layer (firmware_model/board/board.c: clock, bxCAN1, filters, interrupts, heartbeat timer) around the same
 # node; the register map generated from ST's SVD (pyOCD's copy), the configuration record (the paper's q31 gains)
-# in its own sector. build/board/: .elf, .bin (sectors 0-10), _record.bin (sector 11, 0x080E0000), .hex (both)
+# in its own sector. build/board/: .elf, .bin (sectors 0-10), _record.bin (sector 11, 0x080E0000), .hex (both);
+# and for the host, libmcu_models.so: the emulated MCU's NVIC, exceptions and bxCAN1 in C, on unicorn's engine
 BOARD := build/board/flexarm_board
 BOARD_SRC := firmware_model/board/board.c $(FW_C) build/board/fa_board_record.c
 board: $(BUS_C) $(STAMP)
 	@echo '#include <string.h>' | $(ARM_CC) -E -x c - >/dev/null 2>&1 || $(MAKE) --no-print-directory arm-toolchain
 	mkdir -p build/board
 	$(BIN)/python -m firmware_model.board.svd build/board/stm32f4_svd.h
+	UC=$$($(BIN)/python -c 'import os, unicorn; print(os.path.dirname(os.path.realpath(unicorn.__file__)))') && \
+	  gcc -O2 -Wall -Wextra -Werror -fPIC -shared -I build/board -I $$UC/include -o build/board/libmcu_models.so \
+	  firmware_model/board/mcu_models.c -L$$UC/lib -l:libunicorn.so.2 -Wl,-rpath,$$UC/lib
 	$(BIN)/hil gains export --format q31 --out build/board/gains.bin
 	$(BIN)/python -m firmware_model.board.record build/board/gains.bin build/board/fa_board_record.c
 	$(BIN)/python -m firmware_model.board.record build/board/gains.bin $(BOARD)_record.bin

@@ -450,3 +450,33 @@ def c_pack(frame_id: int, values) -> bytes | None:
     out = (ctypes.c_uint8 * 8)()
     n = lib.fa_frame_pack_values(frame_id, v, out)
     return None if n < 0 else bytes(out[:n])
+
+
+class CTickCodec:
+    """The encoder :func:`bus.frames.tick_frames` calls (``contract.encode``), through the generated C codec
+    of the same DBC (``fa_frame_pack_values`` and ``fa_frame_crc``) rather than cantools': the same bytes
+    (tests/test_board.py holds them to the contract's), for the lock-step loop that feeds the board image its
+    tick frames, where cantools' Python codec cost more than the emulated core. Classic contracts only."""
+
+    fd = False
+
+    def __init__(self, contract):
+        if contract.fd:
+            raise FirmwareError(f"{contract.path.name}: the C tick codec packs the classic contract only")
+        lib = load_library()
+        self._pack, self._crc = lib.fa_frame_pack_values, lib.fa_frame_crc
+        self._out = (ctypes.c_uint8 * 8)()
+        self._specs = {}
+        for m in contract.db.messages:
+            names = [s.name for s in m.signals]
+            self._specs[m.name] = (m.frame_id, names, (ctypes.c_int64 * len(names))())
+
+    def encode(self, name: str, values: dict, alive: int) -> tuple[int, bytes]:
+        frame_id, names, arr = self._specs[name]
+        values = dict(values, crc=0, alive=alive & 0xF)
+        for i, signal in enumerate(names):
+            arr[i] = values[signal]
+        n = self._pack(frame_id, arr, self._out)
+        data = bytearray(self._out[:n])
+        data[0] = self._crc(frame_id, bytes(data), n)
+        return frame_id, bytes(data)

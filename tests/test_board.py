@@ -30,6 +30,7 @@ from firmware_model.board import record as R
 from firmware_model.board import svd
 from firmware_model.board.mcu import IMAGE, Mcu, McuNode
 from firmware_model.cref import CNode
+from firmware_model.errors import FirmwareError
 from firmware_model.firmware import FirmwareConfig
 from hil.design import paper
 
@@ -73,6 +74,23 @@ def test_header_and_models_take_the_svd_addresses():
                  "#define RCC_PLLCFGR_PLLN_Msk 0x00007FC0u", "#define RCC_CFGR_SWS_Msk 0x0000000Cu"):
         assert line in text
     assert svd.peripheral("CAN1").address("BTR") == 0x4000641C
+
+
+def test_the_register_map_cached_at_build_is_the_svds(monkeypatch):
+    """make board writes beside the header the map the emulator reads (build/board/stm32f4_svd.json): it
+    holds what pyOCD parses from the SVD, peripheral for peripheral and interrupt for interrupt, and is not
+    taken once pyOCD's archive is another (the negative control: a stamp that does not match)."""
+    svd._cached.cache_clear()
+    cached = svd._cached(svd.SVD_NAME)
+    assert cached is not None, "make board writes build/board/stm32f4_svd.json"
+    for name in svd.BOARD_PERIPHERALS:
+        assert svd._from_json(name, cached["peripherals"][name]) == svd.parsed(name)
+    assert cached["interrupts"] == svd._parsed_interrupts(svd.SVD_NAME) and len(cached["interrupts"]) > 80
+    assert svd.owner(0x40004400) == "USART2" and svd.owner(0x30000000) is None
+    svd._cached.cache_clear()
+    monkeypatch.setattr(svd, "_archive_stamp", lambda: [1, 2])
+    assert svd._cached(svd.SVD_NAME) is None
+    svd._cached.cache_clear()
 
 
 # --- the bxCAN model against RM0090, through a driver written here
@@ -120,6 +138,53 @@ class Bench:
             self.clock.pop()()
 
 
+class _CoreClock:
+    """The C bxCAN's one event (a frame's end on the bus), as the bench's clock."""
+
+    def __init__(self, core):
+        self.core = core
+
+    @property
+    def now_ns(self):
+        return self.core.state.now_ns
+
+    @now_ns.setter
+    def now_ns(self, value):
+        self.core.state.now_ns = value
+
+    def next_ns(self):
+        t = self.core.lib.mcu_next_ns(self.core.h)
+        return None if t < 0 else t
+
+    def pop(self):
+        return lambda: self.core.lib.mcu_can_fire(self.core.h)
+
+
+class CBench(Bench):
+    """The same bench on the C core's bxCAN (firmware_model/board/mcu_models.c), without a core behind it."""
+
+    def __init__(self):
+        from firmware_model.board import c_models as N
+
+        self.rcc = P.Rcc()
+        self._set_board_clock()
+        layout = P.Registers("CAN1")
+        self.core = N.CModels(None, 1_000_000, layout, layout.svd.base & ~0xFFF, 0, [], [])
+        self.core.lib.mcu_set_clock(self.core.h, self.rcc.pclk1_hz(), 1)
+        self.clock = _CoreClock(self.core)
+        self.can = N.CBxCan(self.core, self.clock, self.rcc, 1_000_000)
+        self.o = {n: self.can.off(n) for n in self.can.svd.registers}
+        self._sent = []
+
+    @property
+    def sent(self):
+        self._sent += [(t, P.CanFrame(fid, data, ext)) for t, fid, data, ext in self.core.take_sent()]
+        return self._sent
+
+
+BENCHES = {"python": Bench, "c": CBench}
+
+
 def good_init(b: Bench, mcr_extra=0, filters=None):
     """RM0090 32.4.1 and 32.7.4: leave sleep, request initialisation, wait for INAK (SLAK clear), bit timing,
     filters in FINIT, then leave initialisation and wait for INAK to clear."""
@@ -155,8 +220,9 @@ def program_filters(b: Bench, filters):
     b.wr("FMR", b.rd("FMR") & ~1)
 
 
-def rm0090_checks(init) -> list[str]:
-    """RM0090's documented behaviour, each check a name if it failed."""
+def rm0090_checks(init, Bench=Bench) -> list[str]:
+    """RM0090's documented behaviour, each check a name if it failed (on the bench given: the Python model or
+    the C core's)."""
     failed = []
 
     def check(name, ok):
@@ -232,15 +298,19 @@ def rm0090_checks(init) -> list[str]:
     return failed
 
 
-def test_bxcan_model_keeps_rm0090():
-    assert rm0090_checks(good_init) == []
+@pytest.mark.parametrize("model", BENCHES)
+def test_bxcan_model_keeps_rm0090(model):
+    assert rm0090_checks(good_init, BENCHES[model]) == []
 
 
-def test_a_driver_that_does_not_wait_for_inak_fails_the_checks():
+@pytest.mark.parametrize("model", BENCHES)
+def test_a_driver_that_does_not_wait_for_inak_fails_the_checks(model):
     """The negative control: BTR and the filter modes written before INAK are lost (RM0090 32.9.2: BTR only
     in initialisation mode), so the controller samples at the reset bit rate and takes no frame."""
-    failed = rm0090_checks(wrong_init)
+    failed = rm0090_checks(wrong_init, BENCHES[model])
     assert "bit rate" in failed and "mask filter takes 0x10A" in failed and len(failed) >= 5
+    if model == "c":
+        assert failed == rm0090_checks(wrong_init, Bench)  # the C model fails the wrong driver as the Python one
 
 
 def test_clock_and_flash_limits():
@@ -328,6 +398,68 @@ def test_image_answers_the_frames_of_the_c_node_bit_for_bit(fmt):
     assert mcu.to_json()["ticks"] == c.to_json()["ticks"] > 0
     assert {k: v for k, v in mcu.to_json().items() if k not in ("node", "board", "bxcan")} == \
         {k: v for k, v in c.to_json().items() if k != "node"}
+
+
+def _whole_board(models: str, late_tick: int | None = None) -> dict:
+    """Everything the board image did for one stimulus, on the C models or the Python ones: 300
+    ticks of random words with lost frames, the ticks at the 100 ms marks started 30 us before the heartbeat
+    timer's update (so that it falls inside a frame's drain), XCP commands sent before the bus has drained
+    (more answers than mailboxes: the TX queue and its interrupt), a burst that overruns the FIFO, and 350 ms
+    of heartbeats. ``late_tick``: that tick's frames come 1 us late."""
+    from firmware_model.firmware import Firmware
+
+    cfg = FirmwareConfig(fmt="q31", latency_ticks=0.0)
+    py = Firmware(cfg, G.quantize(paper.K_AUG, "q31"), 0.1, -0.05)
+    m = Mcu(record=R.from_firmware(py, (0x7F0, 0x7F1)), models=models)
+    rng = np.random.default_rng(11)
+    counts = np.zeros(4, dtype=np.int64)
+    timer_in_drain = [0]
+    advance = m.advance
+
+    def counted(t_ns):
+        timer_in_drain[0] += 1
+        advance(t_ns)
+
+    for k in range(300):
+        m.advance(k * 1_000_000 - (30_000 if k % 100 == 0 and k else 0) + (1_000 if k == late_tick else 0))
+        counts += rng.integers(-40, 40, 4)
+        frames = F.tick_frames(CONTRACT, k, [int(v) for v in counts], [int(v) for v in rng.integers(-300, 300, 4)])
+        if k % 37 == 5:
+            frames = frames[:1] + frames[2:]
+        m.advance = counted  # an advance inside the frames' delivery: a timer event in a drain
+        m.deliver_all(frames)
+        m.advance = advance
+    for cmd in (b"\xff\x00", b"\xfd", b"\xf6\x00\x00\x00\x00\x00\x00\x00", b"\xf5\x04", b"\xc9"):
+        m.deliver(0x7F0, cmd)
+    m.drain()
+    for fid, data in F.tick_frames(CONTRACT, 300, [1, 2, 3, 4], [0, 0, 0, 0])[:4]:
+        m.can.receive(P.CanFrame(fid, data))
+    m.run()
+    m.drain()
+    m.advance(350_000_000)
+    at = m.scratch()
+    m.call("fa_node_counters", m.image.symbols["node"], at)
+    return {"sent": list(m.sent), "exceptions": m.exceptions_taken, "board": m.board_stats(),
+            "bxcan": dict(m.can.counts), "node": m.read(at, 44), "timer_in_drain": timer_in_drain[0]}
+
+
+@needs_image
+def test_the_c_core_runs_the_image_as_the_python_models_do():
+    """The C core (firmware_model/board/mcu_models.c) against the Python models it stands in for: every frame
+    the board sent with its time to the nanosecond, the exceptions taken, the board's and the node's
+    counters, for the same stimulus. The negative control: the same run with one tick's frames 1 us late
+    must differ, in the stamps of that tick's answers only."""
+    ref, c_run = _whole_board("python"), _whole_board("c")
+    assert c_run["timer_in_drain"] >= 2  # the heartbeat timer's update inside a drain was reached
+    # the stimulus reached what it was for: the overrun, three heartbeats, an answer to each XCP command
+    assert ref["board"]["rx_overruns"] == 1 and ref["board"]["heartbeats"] == 3
+    assert sum(1 for _, fid, _ in ref["sent"] if fid == 0x7F1) == 5
+    assert {k: v for k, v in c_run.items() if k != "timer_in_drain"} == \
+        {k: v for k, v in ref.items() if k != "timer_in_drain"}
+    late = _whole_board("c", late_tick=150)
+    assert [(fid, d) for _, fid, d in late["sent"]] == [(fid, d) for _, fid, d in c_run["sent"]]
+    moved = [b[0] - a[0] for a, b in zip(c_run["sent"], late["sent"]) if a != b]
+    assert moved and set(moved) == {1_000} and len(moved) <= 2  # FA_CMD (and FA_STATUS) of tick 150
 
 
 @needs_image
@@ -464,3 +596,116 @@ def test_an_interrupt_preserves_the_fpu_registers_it_interrupts():
     assert m.exceptions_taken - taken >= 9  # every frame an interrupt, the ticks among them
     assert [m._reg(getattr(A, f"UC_ARM_REG_S{i}")) for i in range(16)] == values
     assert m._reg(A.UC_ARM_REG_CONTROL) & 4
+
+
+# --- what ends the node: a fault of the image, an image not for this board
+
+HANDLER_CODE = {  # Thumb code written over the CAN RX interrupt's handler (disassembled in the test)
+    "undefined instruction": "00de",  # udf #0
+    "write outside the memory map": "3021 0906 0860",  # movs r1, #0x30; lsls r1, r1, #24; str r0, [r1]
+    "read of a peripheral not modelled": "4021 0906 4422 1202 1143 0868",  # r1 = 0x40004400 (USART2); ldr r0, [r1]
+}
+
+
+def _fault_of(models: str, fault: str) -> tuple[str, dict, Mcu]:
+    import struct
+
+    cfg = FirmwareConfig(fmt="q31", latency_ticks=0.0)
+    node = McuNode(cfg, G.quantize(paper.K_AUG, "q31"), models=models)
+    m = node.mcu
+    handler = m.image.symbols["CAN1_RX0_IRQHandler"] & ~1
+    if fault in HANDLER_CODE:
+        m.uc.mem_write(handler, bytes.fromhex(HANDLER_CODE[fault].replace(" ", "")))
+    elif fault == "stack overflow":  # the thread 16 bytes above the stack's limit: the exception frame is below it
+        from unicorn import arm_const as A
+
+        m.uc.reg_write(A.UC_ARM_REG_SP, m.image.symbols["_stack_limit"] + 16)
+    else:  # an interrupt pended and enabled through the NVIC: CAN1_RX1 (Default_Handler) or WWDG (no vector)
+        irq = 21 if fault == "interrupt without a handler" else 0
+        for reg in (0xE000E100, 0xE000E200):  # ISER0, ISPR0
+            m.uc.mem_write(reg, struct.pack("<I", 1 << irq))
+    with pytest.raises(P.McuError) as e:
+        for fid, data in F.tick_frames(CONTRACT, 0, [1, 2, 3, 4], [0, 0, 0, 0]):
+            node.on_frame(fid, data)
+    return str(e.value), getattr(e.value, "registers", None), m
+
+
+FAULTS = ["undefined instruction", "write outside the memory map", "read of a peripheral not modelled",
+          "stack overflow", "interrupt without a handler", "interrupt without a vector"]
+
+
+@needs_image
+@pytest.mark.parametrize("models", ["c", "python"])
+@pytest.mark.parametrize("fault", FAULTS)
+def test_a_fault_of_the_image_ends_the_node_with_its_address_and_registers(models, fault):
+    """Each fault ends the node with an McuError (the CLI's exit 1, no traceback) that says what the core did
+    and where, with every register, the same from both models."""
+    from firmware_model import cortex_m4 as M
+
+    text, regs, m = _fault_of(models, fault)
+    handler = m.image.symbols["CAN1_RX0_IRQHandler"] & ~1
+    assert set(regs) == set(Mcu.REGISTER_NAMES) and f"pc 0x{regs['pc']:08x}" in text and "sp 0x" in text
+    if fault in HANDLER_CODE:  # the code written is what the test says it is
+        insns = [f"{i.mnemonic} {i.op_str}".strip() for i in M.disassembler().disasm(
+            bytes.fromhex(HANDLER_CODE[fault].replace(" ", "")), handler)]
+        assert insns[-1] in ("udf #0", "str r0, [r1]", "ldr r0, [r1]"), insns
+    want = {"undefined instruction": (f"the core stopped at pc 0x{handler:08x} (in CAN1_RX0_IRQHandler): Invalid "
+                                      f"instruction", handler),
+            "write outside the memory map": ("a write of 4 bytes at 0x30000000, outside the memory map", handler + 4),
+            "read of a peripheral not modelled": ("a read of 4 bytes at 0x40004400, in USART2, a peripheral the "
+                                                  "emulator does not model", handler + 10),
+            "stack overflow": ("stack overflow: exception 36's frame at 0x2001dfa8 is below the stack's limit "
+                               "0x2001e000 (_stack_limit: 8192 bytes of stack)", None),
+            "interrupt without a handler": ("the image entered Default_Handler (exception 37, interrupting pc 0x",
+                                            None),
+            "interrupt without a vector": ("exception 16 (WWDG_IRQ) taken, but its vector 0x00000000 is not a Thumb "
+                                           "address in the flash", None)}[fault]
+    assert want[0] in text, text
+    if want[1] is not None:
+        assert regs["pc"] == want[1]
+    assert text == _fault_of("python" if models == "c" else "c", fault)[0]
+
+
+@needs_image
+def test_an_image_not_for_this_board_is_refused_by_name(tmp_path):
+    """The PIL build (no board layer) lacks the board's symbols; a board image whose vector table was damaged
+    (the initial SP, then the reset vector) is refused before it runs."""
+    from elftools.elf.elffile import ELFFile
+
+    pil = ROOT / "build" / "arm" / "flexarm_fw.elf"
+    with pytest.raises(P.McuError, match=r"flexarm_fw\.elf: symbol fa_board missing: not a board image"):
+        Mcu(pil)
+    with open(IMAGE, "rb") as f:
+        elf = ELFFile(f)
+        vectors = next(s for s in elf.iter_segments() if s["p_type"] == "PT_LOAD" and s["p_paddr"] == 0x08000000)
+        at = vectors["p_offset"]
+    blob = bytearray(IMAGE.read_bytes())
+    for word, value, match in ((0, 0x30000000, "initial stack pointer 0x30000000 is not in the STM32F407's SRAM"),
+                               (1, 0x08000450, "reset vector 0x08000450 is not a Thumb address in the flash")):
+        bad = bytearray(blob)
+        bad[at + 4 * word: at + 4 * word + 4] = value.to_bytes(4, "little")
+        path = tmp_path / f"bad{word}.elf"
+        path.write_bytes(bytes(bad))
+        with pytest.raises(P.McuError, match=match):
+            Mcu(path)
+
+
+def test_the_c_tick_codec_packs_the_contracts_bytes():
+    """The lock-step board's tick frames through the generated C codec (firmware_model.cref.CTickCodec) are
+    cantools' bytes for the same values: counts across the 24-bit wrap and negative, rates and drive
+    read-backs at their ranges, the 16-bit tick and every command age."""
+    from firmware_model.cref import CTickCodec
+
+    codec, rng, compared = CTickCodec(CONTRACT), np.random.default_rng(5), 0
+    for i in range(400):
+        k = int(rng.integers(0, 1 << 20))
+        counts = [int(v) for v in rng.integers(-(1 << 25), 1 << 25, 4)]
+        rates = [int(v) for v in rng.integers(-(1 << 15), 1 << 15, 4)] if i % 2 else None
+        drive = [int(v) for v in rng.integers(0, 1 << 12, 2)] if i % 3 == 0 else None
+        age = int(rng.integers(0, 256))
+        want = F.tick_frames(CONTRACT, k, counts, rates, drive, age)
+        assert F.tick_frames(codec, k, counts, rates, drive, age) == want, (k, counts, rates, drive, age)
+        compared += len(want)
+    assert compared == 400 * 3 + 200 * 2 + 134  # encoders and FA_SYNC, the rate frames, FA_DRIVE
+    with pytest.raises(FirmwareError, match="classic contract only"):
+        CTickCodec(F.Contract(F.FD_DBC_PATH))

@@ -306,23 +306,26 @@ def test_framed_pil_node_in_lockstep_equals_the_c_node():
 
 
 @pytest.mark.serial  # the rig in real time, or a wall-clock promise
-def test_hil_run_with_the_cortex_m4_build_as_the_controller(tmp_path):
-    """2 s of 4.2 on the rig with the controller process running the
-    flashed machine code on the emulated Cortex-M4 (--backend pil): it
-    completes, the controller says what it ran, and its link RMSE is within
-    10 % of a lock-step run of the C reference built for this host at the
-    rig's median command age (another build of the same source, another
-    instruction set, run here in process)."""
+@pytest.mark.parametrize("backend", ["pil", "mcu"])
+def test_hil_run_with_the_cortex_m4_build_as_the_controller(tmp_path, backend):
+    """2 s of 4.2 on the rig at 1 kHz with the controller process running
+    the flashed machine code on the emulated Cortex-M4: the node's functions
+    called (--backend pil), or the whole board image from its reset vector
+    with its bxCAN on the rig's bus (--backend mcu). It completes, the
+    controller says what it ran, and its link RMSE is within 10 % of a
+    lock-step run of the C reference built for this host at the rig's median
+    command age (another build of the same source, another instruction set,
+    run here in process)."""
     from conftest import hil_run_argv
     from hil.engine.native import run_native
 
     out = tmp_path / "rig"
-    r = subprocess.run([*hil_run_argv(), "--backend", "pil", "--duration", "2", "--out", str(out), "--no-lockstep",
-                        "--json"],
+    r = subprocess.run([*hil_run_argv(), "--backend", backend, "--duration", "2", "--out", str(out),
+                        "--no-lockstep", "--json"],
                        capture_output=True, text=True, timeout=180)
     assert r.returncode in (0, 3), r.stderr[-2000:]
     s = json.loads((out / "summary.json").read_text())
-    assert s["completed"] and s["ticks"] == 2000 and s["controller"]["backend"] == "pil", s["controller"]
+    assert s["completed"] and s["ticks"] == 2000 and s["controller"]["backend"] == backend, s["controller"]
     age = s["command_age_ticks"]["median"]
     sc = dataclasses.replace(S.load("vibration"), horizon_s=2.0)
     cfg = FirmwareConfig().replace(latency_ticks=float(age))

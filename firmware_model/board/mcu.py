@@ -30,6 +30,15 @@ the plant's frames, the codes from FA_CMD.
 
 A debugger's view (``call``: a function of the image run on the halted
 core, registers saved and restored) reads the node's counters.
+
+The NVIC (:class:`Scs`), exception entry and return, bxCAN1 and the run are
+modelled twice: here and in :mod:`firmware_model.board.peripherals`, the
+reference (``models="python"``, which a measured run takes), and in C
+(:mod:`firmware_model.board.c_models`, the default), rule for rule. A fault
+of the image (an undefined instruction, an access outside the memory map or
+to a peripheral not modelled, an exception frame below ``_stack_limit``, an
+interrupt without a handler) ends the run with an :class:`McuError` that
+names it, with the registers (``registers``).
 """
 
 from __future__ import annotations
@@ -42,9 +51,11 @@ import sys
 
 from bus import frames as F
 from firmware_model.backends import Backend, EmulatorConstants, FaNodeCounters
+from firmware_model.board import c_models as N
 from firmware_model.board import peripherals as P
 from firmware_model.board import record as R
 from firmware_model.board import svd
+from firmware_model.board.c_models import RUN_ASLEEP, RUN_PY_EVENT
 from firmware_model.board.peripherals import McuError
 from firmware_model.firmware import FirmwareConfig
 
@@ -65,6 +76,8 @@ MAX_RUN_S = 5.0  # a debugger's call running this long is a hung function
 BASIC_FRAME, EXTENDED_FRAME = 8, 26
 #: the interrupt lines the models drive, by the SVD's names
 LINES = ("CAN1_TX", "CAN1_RX0", "CAN1_RX1", "CAN1_SCE", "TIM2")
+#: who models the NVIC, the exceptions and bxCAN1: the C library (fast) or the Python classes (the reference)
+MODELS = ("c", "python")
 
 
 class Scs:
@@ -249,7 +262,7 @@ class Mcu:
     ``on_transmit(can_id, data, t_ns)``: each frame the bxCAN completes."""
 
     def __init__(self, path: pathlib.Path = IMAGE, record: bytes | None = None, bus_bitrate: int = 1_000_000,
-                 on_transmit=None, measure: bool = False, cycle_model=None):
+                 on_transmit=None, measure: bool = False, cycle_model=None, models: str | None = None):
         from firmware_model.pil import ArmImage, require_built
         from unicorn import UC_ARCH_ARM, UC_MODE_MCLASS, UC_MODE_THUMB, UC_PROT_ALL, UC_PROT_EXEC, UC_PROT_READ, Uc
         from unicorn import arm_const as A
@@ -257,7 +270,7 @@ class Mcu:
         path = pathlib.Path(path)
         require_built(path, SOURCES if path == IMAGE else (), "board", McuError)
         self.image = ArmImage.load(path, check_fresh=False)
-        for need in ("fa_board", "node", "_record_origin"):
+        for need in ("fa_board", "node", "_record_origin", "_stack_limit"):
             if need not in self.image.symbols:
                 raise McuError(f"{path}: symbol {need} missing: not a board image (make board)")
         self.A = A
@@ -281,23 +294,48 @@ class Mcu:
             self._program(address, blob)
         if record is not None:
             self._program(self.image.symbols["_record_origin"], record)
-        self.clock = P.Clock()
+        # models "c": NVIC, exception entry and return, bxCAN1 and the run in C (firmware_model.board.c_models);
+        # "python": the reference, and what a measured run (its episodes block by block) needs
+        self.models = models or ("python" if measure else "c")
+        if self.models not in MODELS:
+            raise McuError(f"models {self.models!r}: one of {', '.join(MODELS)}")
+        if self.models == "c" and measure:
+            raise McuError("the measured run (interrupt episodes, block by block) needs the Python models")
+        self._wfi_after, self._idle_loops = self._find_wfi()
+        self._stack_limit = self.image.symbols["_stack_limit"]
+        self._bad_access = None
+        from unicorn import UC_HOOK_MEM_PROT, UC_HOOK_MEM_UNMAPPED
+
+        uc.hook_add(UC_HOOK_MEM_UNMAPPED | UC_HOOK_MEM_PROT, self._unmapped)
+        self._core = None
+        irqs = svd.interrupts()
+        self.irq_of = {name: irqs[f"{name}_IRQ"] for name in LINES}
+        if self.models == "c":
+            can_layout = P.Registers("CAN1")
+            self._core = N.CModels(uc._uch, bus_bitrate, can_layout, can_layout.svd.base & ~0xFFF, SCS_BASE,
+                                self._wfi_after, self._idle_loops)
+            self._core.lib.mcu_set_stack_limit(self._core.h, self._stack_limit)
+            self.clock = N.SharedClock(self._core.state)
+        else:
+            self.clock = P.Clock()
         self.sent: list[tuple[int, int, bytes]] = []  # (t_ns, id, data)
         self._on_transmit = on_transmit
         self.rcc = P.Rcc()
         self.flash_if = P.Flash()
         self.gpiod = P.Gpio("GPIOD")
         self.tim2 = P.BasicTimer("TIM2", self.clock, self.rcc, self._changed)
-        self.can = P.BxCan(self.clock, self.rcc, self._changed, self._transmitted, bus_bitrate)
-        self.can.on_request = self._tx_requested
-        irqs = svd.interrupts()
-        self.irq_of = {name: irqs[f"{name}_IRQ"] for name in LINES}
-        self.scs = Scs(max(irqs.values()) + 1)
         self._clock_gate = {"CAN1": ("APB1ENR", "CAN1EN"), "TIM2": ("APB1ENR", "TIM2EN"),
                             "GPIOD": ("AHB1ENR", "GPIODEN")}
-        self._map_peripherals((self.rcc, self.flash_if, self.gpiod, self.tim2, self.can))
-        uc.mmio_map(SCS_BASE, 0x1000, self._scs_read, None, self._scs_write, None)
-        self._wfi_after, self._idle_loops = self._find_wfi()
+        if self.models == "c":
+            self.can = N.CBxCan(self._core, self.clock, self.rcc, bus_bitrate)
+            self.scs = None
+            self._map_peripherals((self.rcc, self.flash_if, self.gpiod, self.tim2))
+        else:
+            self.can = P.BxCan(self.clock, self.rcc, self._changed, self._transmitted, bus_bitrate)
+            self.can.on_request = self._tx_requested
+            self.scs = Scs(max(irqs.values()) + 1)
+            self._map_peripherals((self.rcc, self.flash_if, self.gpiod, self.tim2, self.can))
+            uc.mmio_map(SCS_BASE, 0x1000, self._scs_read, None, self._scs_write, None)
         self._fault = None
         self.episodes: list[Episode] = []  # measure=True: one per interrupt taken from the idle loop
         self._measure = None
@@ -410,8 +448,17 @@ class Mcu:
             if p not in self.problems:
                 self.problems.append(p)
         self.rcc.problems.clear()
-        if self.problems:
+        if self._core is not None:
+            self._push_clock()
+            if self.problems:
+                self._core.lib.mcu_py_stop(self._core.h)
+        elif self.problems:
             self.uc.emu_stop()
+
+    def _push_clock(self) -> None:
+        """The C bxCAN's APB1 clock and clock enable, from the RCC model."""
+        on = self.rcc.enabled(*self._clock_gate["CAN1"])
+        self._core.lib.mcu_set_clock(self._core.h, self.rcc.pclk1_hz(), int(on))
 
     def _find_wfi(self) -> tuple[set[int], set[int]]:
         """The addresses just after each WFI of the image (the core stops there to sleep), and those of them
@@ -441,6 +488,9 @@ class Mcu:
         """A model's state changed during a load or store: if that makes an exception takeable, the core
         stops before its next instruction to take it (a stop inside the access itself would run the access
         again)."""
+        if self._core is not None:  # TIM2's line: its level to the C NVIC, which decides
+            self._core.lib.mcu_set_line(self._core.h, self.irq_of["TIM2"], int(self.tim2.line()))
+            return
         self._dirty = True
         if not self._running or self._stop_hook is not None:
             return
@@ -540,6 +590,8 @@ class Mcu:
         blob = struct.pack("<8I", *regs, xpsr)
         if fpca:
             blob += struct.pack("<18I", *self._regs(self._fp_ids), 0)
+        if frame_sp < self._stack_limit:
+            raise self._stack_overflow(exc, frame_sp)
         if frame_sp < SRAM_BASE + 0 or frame_sp + len(blob) > SRAM_BASE + SRAM_SIZE:
             raise McuError(f"exception {exc}: the stack (sp 0x{sp:08x}) is outside SRAM")
         uc.mem_write(frame_sp, blob)
@@ -548,6 +600,8 @@ class Mcu:
         if fpca:
             exc_return &= ~0x10
         vector = self._word_at(self.scs.vtor() + 4 * exc)
+        if not (vector & 1 and FLASH_BASE <= vector & ~1 < FLASH_BASE + FLASH_SIZE):
+            raise self._no_vector(exc, vector)
         self._set_regs((A.UC_ARM_REG_SP, A.UC_ARM_REG_LR, A.UC_ARM_REG_CONTROL, A.UC_ARM_REG_IPSR, A.UC_ARM_REG_PC),
                        (frame_sp, exc_return, control & ~4, exc, vector & ~1))
         if exc >= 16:
@@ -588,9 +642,14 @@ class Mcu:
     def reset(self) -> None:
         """Power-on reset: the models at their reset values, the core from the vector table at 0 (flash)."""
         A, uc = self.A, self.uc
-        for model in (self.rcc, self.flash_if, self.gpiod, self.tim2, self.can):
-            model.reset()
-        self.scs.reset()
+        if self._core is not None:
+            for model in (self.rcc, self.flash_if, self.gpiod, self.tim2):
+                model.reset()
+            self._core.lib.mcu_reset(self._core.h)
+        else:
+            for model in (self.rcc, self.flash_if, self.gpiod, self.tim2, self.can):
+                model.reset()
+            self.scs.reset()
         self.clock.__init__()
         self.problems.clear()
         self._fault = None
@@ -603,18 +662,81 @@ class Mcu:
         uc.reg_write(A.UC_ARM_REG_BASEPRI, 0)
         uc.reg_write(A.UC_ARM_REG_IPSR, 0)
         uc.reg_write(A.UC_ARM_REG_LR, 0xFFFFFFFF)
-        uc.reg_write(A.UC_ARM_REG_SP, self._word_at(0))
-        uc.reg_write(A.UC_ARM_REG_PC, self._word_at(4) & ~1)
+        sp, entry = self._word_at(0), self._word_at(4)
+        if not (SRAM_BASE < sp <= SRAM_BASE + SRAM_SIZE or CCM_BASE < sp <= CCM_BASE + CCM_SIZE):
+            raise McuError(f"{self.image.path}: its vector table's initial stack pointer 0x{sp:08x} is not in the "
+                           f"STM32F407's SRAM or CCM: not an image for this board")
+        if not (entry & 1 and FLASH_BASE <= entry & ~1 < FLASH_BASE + FLASH_SIZE):
+            raise McuError(f"{self.image.path}: its reset vector 0x{entry:08x} is not a Thumb address in the flash: "
+                           f"not an image for this board")
+        uc.reg_write(A.UC_ARM_REG_SP, sp)
+        uc.reg_write(A.UC_ARM_REG_PC, entry & ~1)
         self.sleeping = False
         self._dirty = True
+        if self._core is not None:
+            self._push_clock()
         self.run()
         if not self.sleeping:
             raise McuError("the image did not reach its idle loop (wfi) after reset")
+
+    @property
+    def exceptions_taken(self) -> int:
+        return self._core.state.exceptions_taken if self._core is not None else self._exceptions_taken
+
+    @exceptions_taken.setter
+    def exceptions_taken(self, value: int) -> None:
+        if self._core is not None:
+            self._core.state.exceptions_taken = value
+        else:
+            self._exceptions_taken = value
+
+    def _c_done(self, r: int) -> None:
+        """After a call into the C core: what the bxCAN sent, then the stop it reported as the reference's
+        errors (:meth:`run`) name it."""
+        core = self._core
+        st = core.state
+        if st.n_sent:
+            for t_ns, fid, data, _ext in core.take_sent():
+                self.sent.append((t_ns, fid, data))
+                if self._on_transmit is not None:
+                    self._on_transmit(fid, data, t_ns)
+        self.sleeping = bool(st.sleeping)
+        hook_error = self.uc._hook_exception
+        if hook_error is not None:
+            self.uc._hook_exception = None
+            raise hook_error
+        if r == RUN_ASLEEP:
+            return
+        pc = st.pc
+        if r == N.RUN_PY_STOP and self.problems:
+            raise McuError("; ".join(self.problems))
+        if r == N.RUN_UC_ERROR:
+            from unicorn import UcError
+
+            raise self._core_fault(f"the core stopped at pc 0x{pc:08x} ({self.where(pc)}): {UcError(st.err)}")
+        if r == N.RUN_PSP_ENTRY:
+            raise McuError("the image runs on the process stack (CONTROL.SPSEL): the model takes exceptions "
+                           "on the main stack only")
+        if r == N.RUN_STACK_OUT:
+            raise McuError(f"exception {st.info}: the stack (sp 0x{pc:08x}) is outside SRAM")
+        if r == N.RUN_NO_VECTOR:
+            raise self._no_vector(st.info, pc)
+        if r == N.RUN_STACK_OVERFLOW:
+            raise self._stack_overflow(st.info, pc)
+        if r == N.RUN_RET_OUTSIDE:
+            raise McuError(f"a branch to EXC_RETURN 0x{st.info:08x} outside any exception")
+        if r == N.RUN_RET_PSP:
+            raise McuError("EXC_RETURN to the process stack: the model runs the main stack only")
+        if self._fault is not None:
+            raise self._handler_fault(st.info)
+        raise self._core_fault(f"the core stopped at pc 0x{pc:08x} ({self.where(pc)}) for no reason the model knows")
 
     def run(self) -> None:
         """Run the core until it sleeps in WFI with nothing to take."""
         from unicorn import UC_ERR_EXCEPTION, UcError
 
+        if self._core is not None:
+            return self._c_done(self._core.lib.mcu_run(self._core.h))
         A, uc = self.A, self.uc
         if self.sleeping and not self._dirty:
             return  # asleep, and no model changed since it fell asleep: nothing to take
@@ -649,17 +771,74 @@ class Mcu:
                 self._dirty = True
                 continue
             if err:
-                raise McuError(f"the core stopped at pc 0x{pc:08x} ({self.where(pc)}): {err_text}")
+                raise self._core_fault(f"the core stopped at pc 0x{pc:08x} ({self.where(pc)}): {err_text}")
             if pc in self._wfi_after and not self._stopped_for_irq:
                 self.sleeping = True
                 continue
             if self._fault is not None:
                 exc = self.scs.active[-1] if self.scs.active else 0
-                raise McuError(f"the image entered {self._fault} (exception {exc}): a fault or an interrupt "
-                               f"it has no handler for")
+                raise self._handler_fault(exc)
             if not self._stopped_for_irq:
-                raise McuError(f"the core stopped at pc 0x{pc:08x} ({self.where(pc)}) for no reason the model "
-                               f"knows")
+                raise self._core_fault(f"the core stopped at pc 0x{pc:08x} ({self.where(pc)}) for no reason the "
+                                       f"model knows")
+
+    REGISTER_NAMES = tuple(f"r{i}" for i in range(13)) + ("sp", "lr", "pc", "xpsr")
+
+    def registers(self) -> dict[str, int]:
+        """The core's registers now (r0-r12, sp, lr, pc, xpsr)."""
+        A = self.A
+        ids = tuple(getattr(A, f"UC_ARM_REG_R{i}") for i in range(13)) + (A.UC_ARM_REG_SP, A.UC_ARM_REG_LR,
+                                                                            A.UC_ARM_REG_PC, A.UC_ARM_REG_XPSR)
+        return dict(zip(self.REGISTER_NAMES, self._regs(ids)))
+
+    def _core_fault(self, text: str) -> McuError:
+        """The error that ends the node for a fault of the image: ``text``, the access that failed (its kind,
+        size and address, from the unmapped-access hook) and the registers, also as ``registers``."""
+        regs = self.registers()
+        if self._bad_access is not None:
+            (what, why), address, size = self._bad_access
+            peripheral = svd.owner(address)
+            if peripheral is not None and why.startswith("outside"):
+                why = f"in {peripheral}, a peripheral the emulator does not model"
+            text += f"; a {what} of {size} bytes at 0x{address:08x}, {why}"
+            self._bad_access = None
+        e = McuError(f"{text}; registers " + " ".join(f"{k} 0x{v:08x}" for k, v in regs.items()))
+        e.registers = regs
+        return e
+
+    def _handler_fault(self, exc: int) -> McuError:
+        """The image entered its fault or default handler: where the code it interrupted was (the stacked pc)."""
+        sp = self._reg(self.A.UC_ARM_REG_SP)
+        try:
+            stacked_pc = struct.unpack("<I", self.read(sp + 24, 4))[0]
+        except Exception:  # a stack outside the memory map: no frame to read
+            stacked_pc = None
+        where = "" if stacked_pc is None else f", interrupting pc 0x{stacked_pc:08x} ({self.where(stacked_pc)})"
+        return self._core_fault(f"the image entered {self._fault} (exception {exc}{where}): a fault or an "
+                                f"interrupt it has no handler for")
+
+    def _no_vector(self, exc: int, vector: int) -> McuError:
+        irqs = {16 + v: k for k, v in svd.interrupts().items()}
+        name = f" ({irqs[exc]})" if exc in irqs else ""
+        return self._core_fault(f"exception {exc}{name} taken, but its vector 0x{vector:08x} is not a Thumb address "
+                                f"in the flash: the image has no handler for it")
+
+    def _stack_overflow(self, exc: int, frame_sp: int) -> McuError:
+        limit = self._stack_limit
+        size = self.image.symbols.get("_estack", limit) - limit
+        return self._core_fault(f"stack overflow: exception {exc}'s frame at 0x{frame_sp:08x} is below the stack's "
+                                f"limit 0x{limit:08x} (_stack_limit: {size} bytes of stack)")
+
+    def _unmapped(self, uc, access, address, size, value, _):
+        from unicorn import unicorn_const as K
+
+        outside = "outside the memory map"
+        kinds = {K.UC_MEM_READ_UNMAPPED: ("read", outside), K.UC_MEM_WRITE_UNMAPPED: ("write", outside),
+                 K.UC_MEM_FETCH_UNMAPPED: ("fetch", outside), K.UC_MEM_WRITE_PROT: ("write", "read-only memory"),
+                 K.UC_MEM_READ_PROT: ("read", "memory that cannot be read"),
+                 K.UC_MEM_FETCH_PROT: ("fetch", "memory that cannot be executed")}
+        self._bad_access = (kinds.get(access, (f"access ({access})", "refused")), address, size)
+        return False  # not handled: the access fails and the core stops
 
     def where(self, pc: int) -> str:
         for name, (addr, size) in self.image.functions.items():
@@ -678,6 +857,15 @@ class Mcu:
 
     def advance(self, t_ns: int) -> None:
         """Let virtual time run to ``t_ns``: what is due happens in order, the core answering each."""
+        if self._core is not None:
+            core, t_ns = self._core, int(t_ns)
+            while True:
+                r = core.advance(t_ns, self.clock.first())
+                if r != RUN_PY_EVENT:
+                    return self._c_done(r)
+                self._c_done(0)
+                self.clock.pop()()
+                self._c_done(core.lib.mcu_settle_run(core.h))
         while True:
             due = self.clock.next_ns()
             if due is None or due > t_ns:
@@ -692,13 +880,57 @@ class Mcu:
 
     def deliver(self, can_id: int, data: bytes, extended: bool = False) -> bool:
         """A frame whose last bit is on the bus now; True if the bxCAN took it into a FIFO."""
+        if self._core is not None:
+            r, taken = self._core.deliver(can_id, bytes(data)[:8], extended)
+            self._c_done(r)
+            return taken
         taken = self.can.receive(P.CanFrame(can_id, bytes(data)[:8], extended))
         self.run()
         return taken
 
+    def deliver_and_drain(self, can_id: int, data: bytes, limit_ns: int = 10_000_000) -> bool:
+        """:meth:`deliver`, then :meth:`drain` (the frames of a node's answer), in one call into the C core."""
+        if self._core is None:
+            taken = self.deliver(can_id, data)
+            self.drain(limit_ns)
+            return taken
+        end = self.clock.now_ns + limit_ns
+        r, taken, target = self._core.frame(can_id, bytes(data)[:8], end, self.clock.first())
+        while r == RUN_PY_EVENT:
+            self._c_done(0)
+            self.advance(target)
+            r, target = self._core.drain(end, self.clock.first())
+        self._c_done(r)
+        return taken
+
+    def deliver_all(self, frames, limit_ns: int = 10_000_000) -> None:
+        """:meth:`deliver_and_drain` of each frame (id, data) in turn; in one call into the C core while no
+        Python model's event falls in between."""
+        if self._core is None:
+            for fid, data in frames:
+                self.deliver_and_drain(fid, data, limit_ns)
+            return
+        frames = [(fid, bytes(data)[:8]) for fid, data in frames]
+        while frames:
+            r, at, end, target = self._core.frames(frames, limit_ns, self.clock.first())
+            if r != RUN_PY_EVENT:
+                return self._c_done(r)
+            while r == RUN_PY_EVENT:  # a timer's event inside frame at's drain: that drain finished here
+                self._c_done(0)
+                self.advance(target)
+                r, target = self._core.drain(end, self.clock.first())
+            self._c_done(r)
+            frames = frames[at + 1:]
+
     def drain(self, limit_ns: int = 10_000_000) -> None:
         """Run until the bxCAN has nothing more to send (at most ``limit_ns`` of bus time)."""
         end = self.clock.now_ns + limit_ns
+        if self._core is not None:
+            while True:
+                r, target = self._core.drain(end, self.clock.first())
+                if r != RUN_PY_EVENT:
+                    return self._c_done(r)
+                self.advance(target)
         while (self.can.sending is not None or any(m is not None for m in self.can.mailboxes)) \
                 and self.clock.now_ns < end:
             due = self.clock.next_ns()
@@ -758,11 +990,12 @@ class McuNode(FaNodeCounters):
 
     def __init__(self, config: FirmwareConfig, gains, theta1_rad: float = 0.0, theta2_rad: float = 0.0,
                  image: pathlib.Path | None = None, xcp_ids: tuple[int, int] = (0x7F0, 0x7F1),
-                 measure: bool = False, cycle_model=None):
+                 measure: bool = False, cycle_model=None, models: str | None = None):
         from firmware_model.firmware import Firmware
 
         self.config, self._xcp_ids = config, xcp_ids
         self._measure = (measure, cycle_model)
+        self._models = models
         self._py = Firmware(config, gains, theta1_rad, theta2_rad)
         self._image = pathlib.Path(image) if image else IMAGE
         self.mcu: Mcu | None = None
@@ -773,7 +1006,8 @@ class McuNode(FaNodeCounters):
         self._py.set_reference(theta1_rad, theta2_rad)
         rec = R.from_firmware(self._py, self._xcp_ids)
         if self.mcu is None:
-            self.mcu = Mcu(self._image, rec, measure=self._measure[0], cycle_model=self._measure[1])
+            self.mcu = Mcu(self._image, rec, measure=self._measure[0], cycle_model=self._measure[1],
+                           models=self._models)
         else:
             self.mcu._program(self.mcu.image.symbols["_record_origin"], rec)
             self.mcu.reset()
@@ -801,9 +1035,12 @@ class McuNode(FaNodeCounters):
         """The frame's last bit on the bus at the board's time now (``advance_to`` moves it; the frames of
         a tick arrive one after the other, each answered before the next), then the bus left to send
         what the board queued."""
-        m = self.mcu
-        m.deliver(frame_id, bytes(data)[:8])
-        m.drain()
+        self.mcu.deliver_and_drain(frame_id, data)
+        return self._take()
+
+    def on_frames(self, frames) -> list[tuple[int, bytes]]:
+        """:meth:`on_frame` of each frame (id, data) in turn: what the board sent after them all, in order."""
+        self.mcu.deliver_all(frames)
         return self._take()
 
     # what the node reports, through a debugger's calls
@@ -855,13 +1092,16 @@ class McuFirmware(EmulatorConstants, Backend):
     name = "mcu"
 
     def __init__(self, config: FirmwareConfig, gains, theta1_rad: float = 0.0, theta2_rad: float = 0.0,
-                 measure: bool = False, cycle_model=None):
+                 measure: bool = False, cycle_model=None, models: str | None = None):
         from bus.frames import default_contract
+        from firmware_model.cref import CTickCodec
 
-        self.node = McuNode(config, gains, theta1_rad, theta2_rad, measure=measure, cycle_model=cycle_model)
+        self.node = McuNode(config, gains, theta1_rad, theta2_rad, measure=measure, cycle_model=cycle_model,
+                            models=models)
         self._py = self.node._py
         self.config = config
         self.contract = default_contract()
+        self._codec = CTickCodec(self.contract)
         self._cmd_id = self.contract.frame_id(F.CMD)
         self._k = 0
         self._codes = (0, 0)
@@ -877,11 +1117,11 @@ class McuFirmware(EmulatorConstants, Backend):
     def tick(self, counts, rates=None) -> tuple[int, int]:
         c = self.contract
         self.node.advance_to(self._k * self.config.period_s)
-        for fid, data in F.tick_frames(c, self._k, list(counts), list(rates) if rates is not None else None):
-            for out_id, out in self.node.on_frame(fid, data):
-                if out_id == self._cmd_id:
-                    _, words = c.decode(out_id, out)
-                    self._codes = (int(words["code1"]), int(words["code2"]))
+        frames = F.tick_frames(self._codec, self._k, list(counts), list(rates) if rates is not None else None)
+        for out_id, out in self.node.on_frames(frames):
+            if out_id == self._cmd_id:
+                _, words = c.decode(out_id, out)
+                self._codes = (int(words["code1"]), int(words["code2"]))
         self._k += 1
         return self._codes
 

@@ -9,7 +9,12 @@ pyOCD's own SVD parser: nothing here types an address or a bit position.
 * :func:`header`: the C header the board layer is compiled with
   (``python -m firmware_model.board.svd OUT``: ``build/board/stm32f4_svd.h``):
   ``CAN1_MCR`` the register, ``CAN1_MCR_INRQ_Pos`` and ``CAN1_MCR_INRQ_Msk``
-  its fields, ``CAN1_RX0_IRQn`` the interrupts, ``FA_SVD_N_IRQ`` their count.
+  its fields, ``CAN1_RX0_IRQn`` the interrupts, ``FA_SVD_N_IRQ`` their count;
+  beside it ``stm32f4_svd.json``, the same map as the emulator reads it (the
+  board's peripherals, every interrupt, every peripheral's address block),
+  so that a process need not import pyOCD and parse 2 MB of XML (1.3 s) to
+  start an emulated board: it is taken while pyOCD's SVD archive is the one
+  it was read from (its size and time), and the file is parsed otherwise.
 
 The Cortex-M4's own registers (SCB, SysTick, the FPU's CPACR) are not in ST's
 file; the NVIC is. The few core registers the board touches are the ARMv7-M
@@ -20,6 +25,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import importlib.util
+import json
 import pathlib
 import re
 import sys
@@ -27,6 +34,7 @@ import sys
 from firmware_model.errors import FirmwareError
 
 SVD_NAME = "STM32F41x.svd"
+CACHE = pathlib.Path(__file__).resolve().parents[2] / "build" / "board" / "stm32f4_svd.json"
 #: the peripherals the board layer uses (the header has these) and the emulator models
 BOARD_PERIPHERALS = ("RCC", "FLASH", "GPIOD", "TIM2", "CAN1", "NVIC")
 
@@ -106,8 +114,66 @@ def _joined(fields: dict) -> dict:
     return out
 
 
+def _archive_stamp() -> list | None:
+    """(size, modification time) of pyOCD's SVD archive, found without importing pyOCD; None: not installed."""
+    spec = importlib.util.find_spec("pyocd")
+    if spec is None or spec.origin is None:
+        return None
+    z = pathlib.Path(spec.origin).parent / "debug" / "svd" / "svd_data.zip"
+    try:
+        st = z.stat()
+    except OSError:
+        return None
+    return [st.st_size, st.st_mtime_ns]
+
+
+@functools.lru_cache(maxsize=None)
+def _cached(svd_name: str) -> dict | None:
+    """The map written beside the header (:data:`CACHE`), if it was read from this SVD in this archive."""
+    try:
+        c = json.loads(CACHE.read_text())
+    except (OSError, ValueError):
+        return None
+    if c.get("svd") != svd_name or c.get("archive") != _archive_stamp():
+        return None
+    return c
+
+
+def _to_json(p: Peripheral) -> dict:
+    return {"base": p.base, "size": p.size, "interrupts": p.interrupts,
+            "registers": {r.name: [r.offset, r.reset, {f: list(v) for f, v in r.fields.items()}]
+                          for r in p.registers.values()}}
+
+
+def _from_json(name: str, d: dict) -> Peripheral:
+    regs = {r: Register(r, offset, reset, {f: tuple(v) for f, v in fields.items()})
+            for r, (offset, reset, fields) in d["registers"].items()}
+    return Peripheral(name, d["base"], d["size"], regs, dict(d["interrupts"]))
+
+
+def cache_text(names=BOARD_PERIPHERALS, svd_name: str = SVD_NAME) -> str:
+    """The JSON the emulator reads for ``names``, parsed from the SVD by pyOCD."""
+    blocks = []
+    for p in device(svd_name).peripherals:
+        block = p.address_block
+        blocks.append([p.name, p.base_address, block.size if block is not None else 0x400])
+    return json.dumps({"svd": svd_name, "archive": _archive_stamp(),
+                       "peripherals": {n: _to_json(parsed(n, svd_name)) for n in names},
+                       "interrupts": _parsed_interrupts(svd_name), "blocks": blocks}, indent=1) + "\n"
+
+
 @functools.lru_cache(maxsize=None)
 def peripheral(name: str, svd_name: str = SVD_NAME) -> Peripheral:
+    """One peripheral's map: from :data:`CACHE` while it holds it and is fresh, else :func:`parsed`."""
+    c = _cached(svd_name)
+    if c is not None and name in c["peripherals"]:
+        return _from_json(name, c["peripherals"][name])
+    return parsed(name, svd_name)
+
+
+@functools.lru_cache(maxsize=None)
+def parsed(name: str, svd_name: str = SVD_NAME) -> Peripheral:
+    """One peripheral's map parsed from the SVD by pyOCD."""
     dev = device(svd_name)
     found = {p.name: p for p in dev.peripherals}
     if name not in found:
@@ -123,8 +189,31 @@ def peripheral(name: str, svd_name: str = SVD_NAME) -> Peripheral:
     return Peripheral(p.name, p.base_address, size, regs, irqs)
 
 
+def owner(address: int, svd_name: str = SVD_NAME) -> str | None:
+    """The name of the device's peripheral whose address block holds ``address``, None: none. A block of
+    more than 1 MiB is not taken at its word (ST's file gives OTG_HS_GLOBAL 0xFFFC0400 bytes): its first
+    4 KiB are."""
+    c = _cached(svd_name)
+    if c is not None:
+        blocks = c["blocks"]
+    else:
+        blocks = [(p.name, p.base_address, p.address_block.size if p.address_block is not None else 0x400)
+                  for p in device(svd_name).peripherals]
+    for name, base, size in blocks:
+        if size > 1 << 20:
+            size = 0x1000
+        if base <= address < base + size:
+            return name
+    return None
+
+
 def interrupts(svd_name: str = SVD_NAME) -> dict:
     """Every interrupt of the device: name -> number."""
+    c = _cached(svd_name)
+    return dict(c["interrupts"]) if c is not None else _parsed_interrupts(svd_name)
+
+
+def _parsed_interrupts(svd_name: str) -> dict:
     out = {}
     for p in device(svd_name).peripherals:
         for i in p.interrupts or []:
@@ -136,7 +225,7 @@ def header(names=BOARD_PERIPHERALS, svd_name: str = SVD_NAME) -> str:
     lines = [f"/* generated by firmware_model/board/svd.py from ST's {svd_name} (as pyOCD ships it): do not edit */",
              "#ifndef FA_STM32F4_SVD_H", "#define FA_STM32F4_SVD_H", "#include <stdint.h>", ""]
     for name in names:
-        p = peripheral(name, svd_name)
+        p = parsed(name, svd_name)
         lines.append(f"/* {name} at 0x{p.base:08X} */")
         lines.append(f"#define {name}_BASE 0x{p.base:08X}u")
         for r in sorted(p.registers.values(), key=lambda r: (r.offset, r.name)):
@@ -147,7 +236,7 @@ def header(names=BOARD_PERIPHERALS, svd_name: str = SVD_NAME) -> str:
                 lines.append(f"#define {cname}_{fname}_Pos {pos}u")
                 lines.append(f"#define {cname}_{fname}_Msk 0x{mask:08X}u")
         lines.append("")
-    irqs = interrupts(svd_name)
+    irqs = _parsed_interrupts(svd_name)
     for iname, number in sorted(irqs.items(), key=lambda kv: kv[1]):
         stem = iname[:-4] if iname.endswith("_IRQ") else iname
         lines.append(f"#define {stem}_IRQn {number}")
@@ -167,9 +256,10 @@ def main(argv=None) -> int:
         return 1
     out = pathlib.Path(args[0])
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(".tmp")
-    tmp.write_text(text)
-    tmp.replace(out)
+    for path, body in ((out, text), (out.with_suffix(".json"), cache_text())):
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(body)
+        tmp.replace(path)
     return 0
 
 
