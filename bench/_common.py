@@ -32,10 +32,9 @@ def vibration_states(ticks: int):
     return sc, ref.x[:-1]
 
 
-def rig_run(seconds: float, out, extra=()) -> dict:
-    """`hil run` with its defaults (and the options ``extra``) for ``seconds``
-    (no lock-step twin) into ``out``, and the figures its summary.json gives
-    of the run and the host."""
+def rig_run(seconds: float, out) -> dict:
+    """`hil run` with its defaults for ``seconds`` (no lock-step twin) into
+    ``out``, and the figures its summary.json gives of the run and the host."""
     import json
     import pathlib
     import subprocess
@@ -44,7 +43,7 @@ def rig_run(seconds: float, out, extra=()) -> dict:
     root = pathlib.Path(__file__).resolve().parent.parent
     t0 = time.time()
     r = subprocess.run([sys.executable, "-m", "hil", "run", "--duration", repr(seconds), "--out", str(out),
-                        "--quiet", "--no-lockstep", *extra], capture_output=True, text=True, cwd=root)
+                        "--quiet", "--no-lockstep"], capture_output=True, text=True, cwd=root)
     wall = time.time() - t0
     s = json.loads((pathlib.Path(out) / "summary.json").read_text())
     w, h = s["watchdogs"], s["host"]

@@ -81,8 +81,6 @@ def library(error=P.McuError):
                 ("mcu_deliver", i32, [vp, u32, i32, ctypes.c_char_p, i32, ctypes.POINTER(i32)]),
                 ("mcu_advance", i32, [vp, i64, i32, i64, i64]),
                 ("mcu_drain", i32, [vp, i64, i32, i64, i64, ctypes.POINTER(i64)]),
-                ("mcu_frame", i32, [vp, u32, i32, ctypes.c_char_p, i32, i64, i32, i64, i64, ctypes.POINTER(i32),
-                                    ctypes.POINTER(i64)]),
                 ("mcu_frames", i32, [vp, i32, ctypes.POINTER(u32), ctypes.c_char_p, ctypes.c_char_p, i64, i32, i64,
                                      i64, ctypes.POINTER(i32), ctypes.POINTER(i64), ctypes.POINTER(i64)]),
                 ("mcu_can_word", i64, [vp, u32]),
@@ -96,6 +94,11 @@ def library(error=P.McuError):
             raise error(f"{LIBRARY}: its state is smaller than this module's view of it: run `make board`")
         _lib = lib
     return _lib
+
+
+def _next_event(py) -> tuple[int, int, int]:
+    """The C calls' arguments for the Python side's next event ((time, sequence) or None): has, time, sequence."""
+    return (0, 0, 0) if py is None else (1, py[0], py[1])
 
 
 class CModels:
@@ -152,14 +155,6 @@ class CModels:
         r = self.lib.mcu_deliver(self.h, can_id, int(extended), data, len(data), ctypes.byref(self._taken))
         return r, bool(self._taken.value)
 
-    def frame(self, can_id: int, data: bytes, end_ns: int, py) -> tuple[int, bool, int]:
-        """A frame delivered, then the bus drained to ``end_ns``: (stop, taken, the target of a Python-side
-        advance when the stop is RUN_PY_EVENT)."""
-        has, t, seq = (0, 0, 0) if py is None else (1, py[0], py[1])
-        r = self.lib.mcu_frame(self.h, can_id, 0, data, len(data), end_ns, has, t, seq, ctypes.byref(self._taken),
-                               ctypes.byref(self._target))
-        return r, bool(self._taken.value), self._target.value
-
     def frames(self, frames, limit_ns: int, py) -> tuple[int, int, int, int]:
         """Frames (id, data; at most 16, 8 bytes each) one after the other, each delivered and the bus drained
         ``limit_ns`` after it: (stop, the frame it came at, that frame's drain limit, a Python-side advance's
@@ -170,21 +165,15 @@ class CModels:
             ids[i] = fid
         lens = bytes(len(d) for _, d in frames)
         data = b"".join(d.ljust(8, b"\0") for _, d in frames)
-        has, t, seq = (0, 0, 0) if py is None else (1, py[0], py[1])
-        r = self.lib.mcu_frames(self.h, n, ids, lens, data, limit_ns, has, t, seq, ctypes.byref(self._at),
+        r = self.lib.mcu_frames(self.h, n, ids, lens, data, limit_ns, *_next_event(py), ctypes.byref(self._at),
                                 ctypes.byref(self._end), ctypes.byref(self._target))
         return r, self._at.value, self._end.value, self._target.value
 
     def advance(self, t_ns: int, py) -> int:
-        if py is None:
-            return self.lib.mcu_advance(self.h, t_ns, 0, 0, 0)
-        return self.lib.mcu_advance(self.h, t_ns, 1, py[0], py[1])
+        return self.lib.mcu_advance(self.h, t_ns, *_next_event(py))
 
     def drain(self, end_ns: int, py) -> tuple[int, int]:
-        if py is None:
-            r = self.lib.mcu_drain(self.h, end_ns, 0, 0, 0, ctypes.byref(self._target))
-        else:
-            r = self.lib.mcu_drain(self.h, end_ns, 1, py[0], py[1], ctypes.byref(self._target))
+        r = self.lib.mcu_drain(self.h, end_ns, *_next_event(py), ctypes.byref(self._target))
         return r, self._target.value
 
 

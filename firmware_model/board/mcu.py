@@ -78,6 +78,12 @@ BASIC_FRAME, EXTENDED_FRAME = 8, 26
 LINES = ("CAN1_TX", "CAN1_RX0", "CAN1_RX1", "CAN1_SCE", "TIM2")
 #: who models the NVIC, the exceptions and bxCAN1: the C library (fast) or the Python classes (the reference)
 MODELS = ("c", "python")
+# what either model's run stops for, in the words of its McuError
+PSP_ENTRY = "the image runs on the process stack (CONTROL.SPSEL): the model takes exceptions on the main stack only"
+STACK_OUTSIDE = "exception {exc}: the stack (sp 0x{sp:08x}) is outside SRAM"
+RETURN_OUTSIDE = "a branch to EXC_RETURN 0x{exc_return:08x} outside any exception"
+RETURN_PSP = "EXC_RETURN to the process stack: the model runs the main stack only"
+STOPPED = "the core stopped at pc 0x{pc:08x} ({where})"
 
 
 class Scs:
@@ -576,8 +582,7 @@ class Mcu:
         control, sp, xpsr = self._regs((A.UC_ARM_REG_CONTROL, A.UC_ARM_REG_SP, A.UC_ARM_REG_XPSR))
         xpsr |= 1 << 24
         if control & 2:
-            raise McuError("the image runs on the process stack (CONTROL.SPSEL): the model takes exceptions "
-                           "on the main stack only")
+            raise McuError(PSP_ENTRY)
         fpca = bool(control & 4)
         words = EXTENDED_FRAME if fpca else BASIC_FRAME
         frame_sp = sp - 4 * words
@@ -593,7 +598,7 @@ class Mcu:
         if frame_sp < self._stack_limit:
             raise self._stack_overflow(exc, frame_sp)
         if frame_sp < SRAM_BASE + 0 or frame_sp + len(blob) > SRAM_BASE + SRAM_SIZE:
-            raise McuError(f"exception {exc}: the stack (sp 0x{sp:08x}) is outside SRAM")
+            raise McuError(STACK_OUTSIDE.format(exc=exc, sp=sp))
         uc.mem_write(frame_sp, blob)
         handler_mode = bool(self.scs.active)
         exc_return = 0xFFFFFFF1 if handler_mode else 0xFFFFFFF9
@@ -615,9 +620,9 @@ class Mcu:
         """Exception return (ARMv7-M ARM B1.5.8): the frame popped, IPSR and FPCA from it."""
         A, uc = self.A, self.uc
         if not self.scs.active:
-            raise McuError(f"a branch to EXC_RETURN 0x{exc_return:08x} outside any exception")
+            raise McuError(RETURN_OUTSIDE.format(exc_return=exc_return))
         if exc_return & 4:
-            raise McuError("EXC_RETURN to the process stack: the model runs the main stack only")
+            raise McuError(RETURN_PSP)
         extended = not exc_return & 0x10
         sp = self._reg(A.UC_ARM_REG_SP)
         words = EXTENDED_FRAME if extended else BASIC_FRAME
@@ -713,23 +718,22 @@ class Mcu:
         if r == N.RUN_UC_ERROR:
             from unicorn import UcError
 
-            raise self._core_fault(f"the core stopped at pc 0x{pc:08x} ({self.where(pc)}): {UcError(st.err)}")
+            raise self._core_fault(STOPPED.format(pc=pc, where=self.where(pc)) + f": {UcError(st.err)}")
         if r == N.RUN_PSP_ENTRY:
-            raise McuError("the image runs on the process stack (CONTROL.SPSEL): the model takes exceptions "
-                           "on the main stack only")
+            raise McuError(PSP_ENTRY)
         if r == N.RUN_STACK_OUT:
-            raise McuError(f"exception {st.info}: the stack (sp 0x{pc:08x}) is outside SRAM")
+            raise McuError(STACK_OUTSIDE.format(exc=st.info, sp=pc))
         if r == N.RUN_NO_VECTOR:
             raise self._no_vector(st.info, pc)
         if r == N.RUN_STACK_OVERFLOW:
             raise self._stack_overflow(st.info, pc)
         if r == N.RUN_RET_OUTSIDE:
-            raise McuError(f"a branch to EXC_RETURN 0x{st.info:08x} outside any exception")
+            raise McuError(RETURN_OUTSIDE.format(exc_return=st.info))
         if r == N.RUN_RET_PSP:
-            raise McuError("EXC_RETURN to the process stack: the model runs the main stack only")
+            raise McuError(RETURN_PSP)
         if self._fault is not None:
             raise self._handler_fault(st.info)
-        raise self._core_fault(f"the core stopped at pc 0x{pc:08x} ({self.where(pc)}) for no reason the model knows")
+        raise self._core_fault(STOPPED.format(pc=pc, where=self.where(pc)) + " for no reason the model knows")
 
     def run(self) -> None:
         """Run the core until it sleeps in WFI with nothing to take."""
@@ -771,7 +775,7 @@ class Mcu:
                 self._dirty = True
                 continue
             if err:
-                raise self._core_fault(f"the core stopped at pc 0x{pc:08x} ({self.where(pc)}): {err_text}")
+                raise self._core_fault(STOPPED.format(pc=pc, where=self.where(pc)) + f": {err_text}")
             if pc in self._wfi_after and not self._stopped_for_irq:
                 self.sleeping = True
                 continue
@@ -779,8 +783,7 @@ class Mcu:
                 exc = self.scs.active[-1] if self.scs.active else 0
                 raise self._handler_fault(exc)
             if not self._stopped_for_irq:
-                raise self._core_fault(f"the core stopped at pc 0x{pc:08x} ({self.where(pc)}) for no reason the "
-                                       f"model knows")
+                raise self._core_fault(STOPPED.format(pc=pc, where=self.where(pc)) + " for no reason the model knows")
 
     REGISTER_NAMES = tuple(f"r{i}" for i in range(13)) + ("sp", "lr", "pc", "xpsr")
 
@@ -888,49 +891,34 @@ class Mcu:
         self.run()
         return taken
 
-    def deliver_and_drain(self, can_id: int, data: bytes, limit_ns: int = 10_000_000) -> bool:
-        """:meth:`deliver`, then :meth:`drain` (the frames of a node's answer), in one call into the C core."""
+    def deliver_all(self, frames, limit_ns: int = 10_000_000) -> None:
+        """Each frame (id, data) in turn: :meth:`deliver`, then :meth:`drain` (the frames of the node's answer);
+        in one call into the C core while no Python model's event falls in between."""
         if self._core is None:
-            taken = self.deliver(can_id, data)
-            self.drain(limit_ns)
-            return taken
-        end = self.clock.now_ns + limit_ns
-        r, taken, target = self._core.frame(can_id, bytes(data)[:8], end, self.clock.first())
+            for fid, data in frames:
+                self.deliver(fid, data)
+                self.drain(limit_ns)
+            return
+        frames = [(fid, bytes(data)[:8]) for fid, data in frames]
+        while frames:
+            r, at, end, target = self._core.frames(frames, limit_ns, self.clock.first())
+            self._c_drained(r, target, end)  # a timer's event inside frame at's drain: that drain finished here
+            frames = frames[at + 1:] if r == RUN_PY_EVENT else []
+
+    def _c_drained(self, r: int, target: int, end: int) -> None:
+        """A drain in the C core to ``end`` finished: while it stops for a Python model's event, the advance
+        to ``target`` runs here, then the drain goes on."""
         while r == RUN_PY_EVENT:
             self._c_done(0)
             self.advance(target)
             r, target = self._core.drain(end, self.clock.first())
         self._c_done(r)
-        return taken
-
-    def deliver_all(self, frames, limit_ns: int = 10_000_000) -> None:
-        """:meth:`deliver_and_drain` of each frame (id, data) in turn; in one call into the C core while no
-        Python model's event falls in between."""
-        if self._core is None:
-            for fid, data in frames:
-                self.deliver_and_drain(fid, data, limit_ns)
-            return
-        frames = [(fid, bytes(data)[:8]) for fid, data in frames]
-        while frames:
-            r, at, end, target = self._core.frames(frames, limit_ns, self.clock.first())
-            if r != RUN_PY_EVENT:
-                return self._c_done(r)
-            while r == RUN_PY_EVENT:  # a timer's event inside frame at's drain: that drain finished here
-                self._c_done(0)
-                self.advance(target)
-                r, target = self._core.drain(end, self.clock.first())
-            self._c_done(r)
-            frames = frames[at + 1:]
 
     def drain(self, limit_ns: int = 10_000_000) -> None:
         """Run until the bxCAN has nothing more to send (at most ``limit_ns`` of bus time)."""
         end = self.clock.now_ns + limit_ns
         if self._core is not None:
-            while True:
-                r, target = self._core.drain(end, self.clock.first())
-                if r != RUN_PY_EVENT:
-                    return self._c_done(r)
-                self.advance(target)
+            return self._c_drained(*self._core.drain(end, self.clock.first()), end)
         while (self.can.sending is not None or any(m is not None for m in self.can.mailboxes)) \
                 and self.clock.now_ns < end:
             due = self.clock.next_ns()
@@ -1035,7 +1023,7 @@ class McuNode(FaNodeCounters):
         """The frame's last bit on the bus at the board's time now (``advance_to`` moves it; the frames of
         a tick arrive one after the other, each answered before the next), then the bus left to send
         what the board queued."""
-        self.mcu.deliver_and_drain(frame_id, data)
+        self.mcu.deliver_all([(frame_id, data)])
         return self._take()
 
     def on_frames(self, frames) -> list[tuple[int, bytes]]:

@@ -1108,17 +1108,8 @@ size_t mcu_sizeof(void) {
     return sizeof(mcu_t);
 }
 
-/* Mcu.deliver then Mcu.drain until end_ns (McuNode.on_frame): one call for a frame and what the board sends
- * after it; RUN_PY_EVENT as mcu_drain returns it */
-int mcu_frame(mcu_t *m, uint32_t id, int ext, const uint8_t *data, int len, int64_t end_ns, int has_py, int64_t py_t,
-              int64_t py_seq, int *taken, int64_t *target_ns) {
-    const int r = mcu_deliver(m, id, ext, data, len, taken);
-    if (r != 0) return r;
-    return mcu_drain(m, end_ns, has_py, py_t, py_seq, target_ns);
-}
-
 /* the frames of a tick one after the other, each delivered and the bus drained limit_ns after it
- * (McuNode.on_frames): data holds 8 bytes a frame. On a stop other than RUN_ASLEEP, *at is the frame it came
+ * (Mcu.deliver_all): data holds 8 bytes a frame. On a stop other than RUN_ASLEEP, *at is the frame it came
  * at and *end_ns that frame's drain limit (RUN_PY_EVENT: the Python side finishes that drain and goes on with
  * the next frame). */
 int mcu_frames(mcu_t *m, int n, const uint32_t *ids, const uint8_t *lens, const uint8_t *data, int64_t limit_ns,
@@ -1126,7 +1117,8 @@ int mcu_frames(mcu_t *m, int n, const uint32_t *ids, const uint8_t *lens, const 
     for (int i = 0; i < n; i++) {
         int taken;
         const int64_t end = m->now_ns + limit_ns;
-        const int r = mcu_frame(m, ids[i], 0, data + 8 * i, lens[i], end, has_py, py_t, py_seq, &taken, target_ns);
+        int r = mcu_deliver(m, ids[i], 0, data + 8 * i, lens[i], &taken);
+        if (r == 0) r = mcu_drain(m, end, has_py, py_t, py_seq, target_ns);
         if (r != 0) {
             *at = i;
             *end_ns = end;

@@ -151,15 +151,22 @@ def _from_json(name: str, d: dict) -> Peripheral:
     return Peripheral(name, d["base"], d["size"], regs, dict(d["interrupts"]))
 
 
+def _block_size(p) -> int:
+    """A parsed peripheral's address block (0x400 where the SVD gives none)."""
+    return p.address_block.size if p.address_block is not None else 0x400
+
+
+def _parsed_blocks(svd_name: str) -> list:
+    """[name, base, size] of every peripheral, parsed from the SVD by pyOCD."""
+    return [[p.name, p.base_address, _block_size(p)] for p in device(svd_name).peripherals]
+
+
 def cache_text(names=BOARD_PERIPHERALS, svd_name: str = SVD_NAME) -> str:
     """The JSON the emulator reads for ``names``, parsed from the SVD by pyOCD."""
-    blocks = []
-    for p in device(svd_name).peripherals:
-        block = p.address_block
-        blocks.append([p.name, p.base_address, block.size if block is not None else 0x400])
     return json.dumps({"svd": svd_name, "archive": _archive_stamp(),
                        "peripherals": {n: _to_json(parsed(n, svd_name)) for n in names},
-                       "interrupts": _parsed_interrupts(svd_name), "blocks": blocks}, indent=1) + "\n"
+                       "interrupts": _parsed_interrupts(svd_name), "blocks": _parsed_blocks(svd_name)},
+                      indent=1) + "\n"
 
 
 @functools.lru_cache(maxsize=None)
@@ -183,10 +190,8 @@ def parsed(name: str, svd_name: str = SVD_NAME) -> Peripheral:
     for r in p.registers:
         fields = {f.name: (f.bit_offset, f.bit_width) for f in r.fields}
         regs[r.name] = Register(r.name, r.address_offset, r.reset_value or 0, _joined(fields))
-    block = p.address_block
-    size = block.size if block is not None else 0x400
     irqs = {i.name: i.value for i in (p.interrupts or [])}
-    return Peripheral(p.name, p.base_address, size, regs, irqs)
+    return Peripheral(p.name, p.base_address, _block_size(p), regs, irqs)
 
 
 def owner(address: int, svd_name: str = SVD_NAME) -> str | None:
@@ -194,12 +199,7 @@ def owner(address: int, svd_name: str = SVD_NAME) -> str | None:
     more than 1 MiB is not taken at its word (ST's file gives OTG_HS_GLOBAL 0xFFFC0400 bytes): its first
     4 KiB are."""
     c = _cached(svd_name)
-    if c is not None:
-        blocks = c["blocks"]
-    else:
-        blocks = [(p.name, p.base_address, p.address_block.size if p.address_block is not None else 0x400)
-                  for p in device(svd_name).peripherals]
-    for name, base, size in blocks:
+    for name, base, size in c["blocks"] if c is not None else _parsed_blocks(svd_name):
         if size > 1 << 20:
             size = 0x1000
         if base <= address < base + size:
