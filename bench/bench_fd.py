@@ -5,8 +5,9 @@ profile of the plant node at 2 kHz.
 
 1. ``hil run --fd --period 0.0005`` for 60 s (--short: 10 s): ticks on time,
    lateness, stalls, worst-case and measured bus load (CAN FD, 1 Mbit/s
-   nominal, 5 Mbit/s data), the rig's RMSE against lock-step; the baseline,
-   in the same run, is the same rig on classic CAN (``hil run --period
+   nominal, 5 Mbit/s data), the rig's RMSE against lock-step; the baselines,
+   in the same run, are the same rig in the former layout (``--cpu-layout
+   none --idle poll``, as long) and on classic CAN (``hil run --period
    0.0005``, 10 s; --short 5 s), whose tick frames do not fit the bus.
 2. ``hil run`` at 1 kHz on classic CAN, the default, for 180 s (--short
    30 s): the target is 99.9 % of ticks on time.
@@ -44,16 +45,22 @@ HIL = [sys.executable, "-m", "hil"]
 LATE_US = 200.0
 
 
-def rig(duration_s: float, period_s: float, fd: bool) -> dict:
+#: the rig's layout before --cpu-layout shared became the default: the OS placed the nodes, a SCHED_IDLE
+#: keeper spun on every CPU
+FORMER_LAYOUT = ("--cpu-layout", "none", "--idle", "poll")
+
+
+def rig(duration_s: float, period_s: float, fd: bool, extra=()) -> dict:
     with tempfile.TemporaryDirectory() as d:
         out = pathlib.Path(d) / "rig"
         cmd = [*HIL, "run", "--duration", repr(duration_s), "--period", repr(period_s), "--out", str(out),
-               "--quiet", *(["--fd"] if fd else [])]
+               "--quiet", *(["--fd"] if fd else []), *extra]
         r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
         s = json.loads((out / "summary.json").read_text())
     host = s.get("host") or {}
     ls = s.get("lockstep") or {}
     return {"tick_hz": round(1 / period_s), "fd": fd, "duration_s": duration_s, "exit_code": r.returncode,
+            "layout": "former (none, poll)" if extra else "default (shared)",
             "completed": s["completed"], "on_time_percent": s["on_time_percent"], "overruns": s["overruns"],
             "tick_lateness_us": s["tick_lateness_us"], "latency_us": s["latency_us"],
             "bus_load_percent": s["bus_load_percent"], "bus_load_worst_case_percent": s["bus_load_worst_case_percent"],
@@ -177,6 +184,7 @@ def main() -> None:
     args = ap.parse_args()
     res = {"machine": platform.platform(), "python": platform.python_version(), "cpus": os.cpu_count()}
     res["rig_2khz_fd"] = rig(10.0 if args.short else 60.0, 0.0005, True)
+    res["rig_2khz_fd_former_layout"] = rig(10.0 if args.short else 60.0, 0.0005, True, FORMER_LAYOUT)
     res["rig_2khz_classic_baseline"] = rig(5.0 if args.short else 10.0, 0.0005, False)
     if not args.skip_1khz:
         res["rig_1khz_classic"] = rig(30.0 if args.short else 180.0, 0.001, False)
@@ -188,13 +196,13 @@ def main() -> None:
     print(f"{res['machine']}, Python {res['python']}, {res['cpus']} CPUs\n")
     print("| run | on time | overruns | lateness p99.9 / max | stalls >= 1 ms (with stolen time) | bus load "
           "measured / worst case | RMSE rig - lock-step |\n|---|---|---|---|---|---|---|")
-    for key in ("rig_2khz_fd", "rig_2khz_classic_baseline", "rig_1khz_classic"):
+    for key in ("rig_2khz_fd", "rig_2khz_fd_former_layout", "rig_2khz_classic_baseline", "rig_1khz_classic"):
         if key not in res:
             continue
         r = res[key]
         lt, st = r["tick_lateness_us"], r["stalls"]
         d = r["rmse_difference_percent"] or {}
-        print(f"| {r['tick_hz']} Hz {'CAN FD' if r['fd'] else 'classic'}, {r['duration_s']:g} s | "
+        print(f"| {r['tick_hz']} Hz {'CAN FD' if r['fd'] else 'classic'}, {r['duration_s']:g} s, {r['layout']} | "
               f"{r['on_time_percent']:.2f} % | {r['overruns']} | {lt['p99.9']:.0f} / {lt['max']:.0f} us | "
               f"{st['count']} ({st['in_steal_windows']}) | {r['bus_load_percent']:.1f} / "
               f"{r['bus_load_worst_case_percent']:.1f} % | "

@@ -10,8 +10,10 @@ The baseline, measured in the same run, is python-can's in-process
 each way on a classic CAN bus at 1 Mbit/s with worst-case stuffing
 (2 x 135 us = 270 us, no software). The rig runs are `hil run` with its
 defaults (C node and tick, q31, scenario 4.2, udp_multicast on this host,
-SCHED_FIFO 20 where permitted, the CPUs kept awake); the 1 kHz run's
-baseline, in the same run, is `--idle halt`.
+SCHED_FIFO 20 where permitted, both nodes on one CPU, `--cpu-layout
+shared`); the 1 kHz run's baseline, in the same run, is the former layout,
+`--cpu-layout none --idle poll` (the OS places the nodes, a keeper spins on
+every CPU).
 """
 
 from __future__ import annotations
@@ -195,8 +197,8 @@ def main() -> None:
             "scheduling")
     s = rig_run(dur)
     res["rig_1khz"] = {k: s[k] for k in keys}
-    s = rig_run(dur, extra=("--idle", "halt"))  # the baseline: the CPUs idle as usual
-    res["rig_1khz_idle_halt"] = {k: s[k] for k in keys}
+    s = rig_run(dur, extra=("--cpu-layout", "none", "--idle", "poll"))  # the baseline: the former layout
+    res["rig_1khz_former_layout"] = {k: s[k] for k in keys}
     rates = []
     for period in (0.001, 0.0005, 0.00025):
         s = rig_run(3.0 if args.quick else 10.0, period)
@@ -219,7 +221,8 @@ def main() -> None:
     print("| transport | p50 | p99 | p50 x baseline |\n|---|---|---|---|")
     for k, v in res["round_trip"].items():
         print(f"| {k} | {v['p50_us']:.0f} us | {v['p99_us']:.0f} us | {v['x_baseline']:.1f} |")
-    for key, what in (("rig_1khz", "--idle poll (default)"), ("rig_1khz_idle_halt", "--idle halt (baseline)")):
+    for key, what in (("rig_1khz", "--cpu-layout shared (default)"),
+                      ("rig_1khz_former_layout", "--cpu-layout none --idle poll (baseline)")):
         r = res[key]
         lt, lat = r["tick_lateness_us"], r["latency_us"]
         print(f"\nrig at 1 kHz for {dur:g} s, {what}: on time {r['on_time_percent']:.2f} %, overruns "
@@ -228,10 +231,10 @@ def main() -> None:
               f"{lat['p99.9']:.0f} max {lat['max']:.0f} us; {r['ticks_without_new_command']} ticks without a new "
               f"command; bus load {r['bus_load_percent']:.1f} % measured, {r['bus_load_worst_case_percent']:.1f} % "
               f"worst case")
-    halt, poll = res["rig_1khz_idle_halt"], res["rig_1khz"]
-    print(f"missed ticks, poll against halt: {100 - poll['on_time_percent']:.3f} % / "
-          f"{100 - halt['on_time_percent']:.3f} % = "
-          f"{(100 - poll['on_time_percent']) / max(100 - halt['on_time_percent'], 1e-9):.2f}")
+    base, new = res["rig_1khz_former_layout"], res["rig_1khz"]
+    print(f"missed ticks, shared against the former layout: {100 - new['on_time_percent']:.3f} % / "
+          f"{100 - base['on_time_percent']:.3f} % = "
+          f"{(100 - new['on_time_percent']) / max(100 - base['on_time_percent'], 1e-9):.2f}")
     print("\n| tick rate | on time | overruns | lateness p99.9 | sensor-to-command p99 | ticks without a command | "
           "classic CAN 1 Mbit/s load |\n|---|---|---|---|---|---|---|")
     for x in rates:

@@ -479,3 +479,25 @@ def _close_dead(bus, errors) -> None:
         with contextlib.suppress(Exception):
             bus.socket.close()
         bus._is_shutdown = True  # BusABC's flag: nothing left to shut
+
+
+#: how long a listener that must not be woken by each frame (the capture, the live view) sleeps between two looks
+#: at its bus
+LISTEN_POLL_S = 0.002
+
+
+def poll(bus, poll_s: float = LISTEN_POLL_S):
+    """The next frame queued on ``bus``, or None after a sleep of ``poll_s``
+    where none is. A listener that looks at its bus instead of waiting on it
+    is not woken by each frame: a sender on another CPU then never has to
+    wake this one's, which, halted on a virtual machine, has held up the
+    sender's system call for up to a millisecond (docs/PERFORMANCE.md).
+    The frames keep the transport's timestamps (on SocketCAN and
+    udp_multicast, the kernel's time of arrival), not the time they are
+    read."""
+    import time
+
+    msg = bus.recv(0.0)
+    if msg is None:
+        time.sleep(poll_s)
+    return msg

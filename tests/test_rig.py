@@ -91,9 +91,20 @@ def test_hil_run_three_processes_agree_with_lockstep(tmp_path):
     assert s["controller"]["xcp_protection"] == "open" and "XCP slave: open" in (out / "summary.txt").read_text()
     assert len(C.read(out / "capture.blf")) == s["frames_total"]
     assert _mf4_matches_the_csv(out) == s["frames_total"] == _mf4_matches_the_blf_in_a_second_reader(out)
-    idle = s["scheduling"]["idle"]  # the default --idle poll: every CPU kept awake for the run, then let go
-    assert idle["mode"] == "poll"
-    assert [(k["cpu"], k["exit_code"]) for k in idle["keepers"]] == [(c, 0) for c in sorted(os.sched_getaffinity(0))]
+    # the default --cpu-layout shared: both nodes on one CPU (the controller a priority above the plant), the
+    # rest of the run on the others, no keepers
+    sched, cpus = s["scheduling"], sorted(os.sched_getaffinity(0))
+    assert sched["idle"] == {"mode": "halt", "keepers": []}
+    layout, reached = sched["layout"], 0
+    assert layout["mode"] == ("shared" if len(cpus) >= 2 else "none"), layout
+    if len(cpus) >= 2:
+        rig = int(layout["plant"][layout["plant"].index("--cpu") + 1])
+        assert layout["others"] == [c for c in cpus if c != rig]
+        assert sched["plant"].startswith(f"CPU {rig}, SCHED_FIFO 20") and \
+            sched["controller"].startswith(f"CPU {rig}, SCHED_FIFO 21"), sched
+        assert f"the rest on CPU {', '.join(map(str, layout['others']))}" in (out / "summary.txt").read_text()
+        reached += 1
+    assert reached == (len(cpus) >= 2)
     assert _children_with(str(out)) == []
     assert off_host_bytes(r.stderr) == 0
     assert not any(p.name.startswith(".") for p in out.iterdir())  # no temporary files left
@@ -458,7 +469,8 @@ def test_a_lost_idle_keeper_is_reported_and_the_run_goes_on(tmp_path):
 
     out = tmp_path / "rig"
     # 6 s of frames: their MF4 takes longer to write (about 1.5 s) than the summary beside it, here or on a busy host
-    p = subprocess.Popen([*hil_run_argv(), "--duration", "6", "--out", str(out), "--no-lockstep"],
+    p = subprocess.Popen([*hil_run_argv(), "--duration", "6", "--out", str(out), "--no-lockstep",
+                          "--cpu-layout", "none", "--idle", "poll"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     _wait_for(out / "plant.stderr")
     _wait_for_ticks(out)
@@ -472,6 +484,7 @@ def test_a_lost_idle_keeper_is_reported_and_the_run_goes_on(tmp_path):
     _completed(p.returncode, s, stderr)
     assert s["completed"]
     codes = {k["cpu"]: k["exit_code"] for k in s["scheduling"]["idle"]["keepers"]}
+    assert sorted(codes) == sorted(os.sched_getaffinity(0))  # --idle poll: a keeper on every CPU
     assert codes[cpu] == -signal.SIGKILL and all(c == 0 for k, c in codes.items() if k != cpu)
     assert f"not kept awake: CPU {cpu}" in stdout
     assert _children_with(str(out)) == []

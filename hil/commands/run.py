@@ -26,7 +26,7 @@ examples:
   hil run --interface socketcan --channel vcan0
   hil run --interface remote      # a python-can-remote server on 127.0.0.1:54701, started and stopped here
   hil run --backend external --interface socketcan --channel can0   # a real board is the controller
-  hil run --idle halt             # let idle CPUs halt: saves power, more late ticks on a VM
+  hil run --cpu-layout none       # the OS places every process (the default shares one CPU)
 
 The summary's first line is the verdict: PASS; NOT A CLEAN PASS where the
 run completed but the lock-step agreement failed, the controller entered its
@@ -68,15 +68,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--trigger", choices=("sync", "timer"), default="sync",
                    help="controller trigger: sync, on FA_SYNC; timer, on its own timer at the period")
     p.add_argument("--fmi", type=int, choices=(2, 3), default=3, help="plant FMU version")
-    p.add_argument("--cpu-layout", choices=("none", "pinned"), default="none",
-                   help="none: the OS places the processes; pinned (2 CPUs or more): the plant alone on "
-                        "the last CPU, the controller and the capture (niced) on the one before. On a dedicated "
-                        "host pinning helps; on a VM it can hurt (a pinned process cannot leave a stolen vCPU)")
-    p.add_argument("--idle", choices=("poll", "halt"), default="poll",
-                   help="poll: for the run, a process per CPU at SCHED_IDLE (it yields to any other) keeps "
-                        "the CPUs from halting, as the kernel's idle=poll would: a halted CPU, above all a virtual "
-                        "one, takes 100s of us to wake for a tick or a frame (docs/PERFORMANCE.md); halt: the CPUs "
-                        "idle as usual, which saves their power")
+    p.add_argument("--cpu-layout", choices=("shared", "pinned", "none"), default="shared",
+                   help="shared (2 CPUs or more): the plant and the controller on one CPU, the one whose devices "
+                        "raise the fewest interrupts, the controller one SCHED_FIFO priority above the plant so "
+                        "that the plant's frame wakes it at once; every other process of the run (the capture, the "
+                        "view, this one) on the other CPUs, so that nothing of the run's own competes with the "
+                        "nodes and no CPU is kept busy; pinned: the plant alone on the last CPU, the controller "
+                        "and the capture (niced) on the one before; none: the OS places the processes "
+                        "(docs/PERFORMANCE.md)")
+    p.add_argument("--idle", choices=("halt", "poll"), default="halt",
+                   help="halt: the CPUs idle as usual; poll (not with --cpu-layout shared): for the run, a process "
+                        "per CPU at SCHED_IDLE spins where nothing else runs, as the kernel's idle=poll would, for "
+                        "a host whose halted CPUs wake slowly. On a kernel with the fair server (Linux 6.12 and "
+                        "later) that process is a normal task the kernel runs for up to 50 ms a second ahead of "
+                        "the nodes on a CPU they keep busy (docs/PERFORMANCE.md)")
     p.add_argument("--no-lockstep", action="store_true", help="skip the lock-step comparison in the summary")
     p.add_argument("--no-plot", action="store_true",
                    help="no rig.png (matplotlib's import and the drawing: the larger part of the summary's time)")
@@ -150,7 +155,8 @@ def run(args) -> int:
         outcome = run_rig(out, launch.plant_args, launch.controller_args, launch.capture_args, args.duration,
                           progress, launch.server, launch.node_faults, launch.idle_cpus, args.ready_timeout,
                           view_args=launch.view_args, on_view=lambda url: print(f"hil run: live view at {url}",
-                                                                               file=sys.stderr, flush=True))
+                                                                               file=sys.stderr, flush=True),
+                          others_cpus=launch.others)
         outcome["cpu_layout"] = launch.cpu_layout
         outcome["idle"] = {"mode": launch.idle_mode, "keepers": outcome.get("idle", [])}
         if show:
@@ -178,6 +184,7 @@ class Launch:
     idle_cpus: list[int]
     idle_mode: str
     view_args: list[str] | None = None  # hil view's, with --view
+    others: list[int] | None = None  # --cpu-layout shared: the CPUs of every process but the nodes
 
 
 def _launch(args, bus, plan, period_s: float, spec: pathlib.Path) -> Launch:
@@ -187,11 +194,14 @@ def _launch(args, bus, plan, period_s: float, spec: pathlib.Path) -> Launch:
 
     bus_args = bus.to_args()
     common = ["--scenario", args.scenario, *bus_args]
-    rt = ["--rt-priority", str(args.rt_priority)]
-    plant_cpu, ctrl_cpu, cap_cpu = cpu_layout(args.cpu_layout)
+    layout = cpu_layout(args.cpu_layout, args.rt_priority)
+    if layout.others is not None and args.idle == "poll":
+        raise InputError("--idle poll with --cpu-layout shared: a keeper on the nodes' CPU would be run ahead of "
+                         "them (the kernel's fair server); choose --cpu-layout none or pinned for --idle poll")
+    plant_cpu, ctrl_cpu, cap_cpu = layout.plant, layout.controller, layout.capture
     run = ["--spec", str(spec.resolve())]
-    plant_args = [*run, *rt, *plant_cpu]
-    ctrl_args = [*run, *rt, *ctrl_cpu]
+    plant_args = [*run, *plant_cpu]
+    ctrl_args = [*run, *ctrl_cpu]
     server = None
     if bus.interface == "remote":
         from bus.remote import address
@@ -215,8 +225,7 @@ def _launch(args, bus, plan, period_s: float, spec: pathlib.Path) -> Launch:
         if args.view_layout:
             view_args += ["--layout", str(pathlib.Path(args.view_layout).resolve())]
     return Launch(plant_args, None if args.backend == "external" else ctrl_args, [*run, *cap_cpu],
-                  {"plant": plant_cpu, "controller": ctrl_cpu, "capture": cap_cpu}, server, node_faults,
-                  idle_cpus, idle_mode, view_args)
+                  layout.to_json(), server, node_faults, idle_cpus, idle_mode, view_args, layout.others)
 
 
 def _mf4_beside(out: pathlib.Path):
@@ -295,16 +304,48 @@ def _summarise(args, out: pathlib.Path, sc, config, table, bus, outcome: dict) -
     return s
 
 
-def cpu_layout(mode: str) -> tuple[list[str], list[str], list[str]]:
-    """Options that pin the plant, the controller and the capture: the plant
-    (the real-time master, which spins before each deadline) gets a CPU of its
-    own; the controller shares the other with the capture, which is niced."""
+@dataclasses.dataclass
+class Layout:
+    """Where ``--cpu-layout`` puts the rig's processes: each node's
+    scheduling options, and (shared) the CPUs of every other process."""
+
+    mode: str
+    plant: list[str]
+    controller: list[str]
+    capture: list[str]
+    others: list[int] | None = None
+
+    def to_json(self) -> dict:
+        return {"mode": self.mode, "plant": self.plant, "controller": self.controller, "capture": self.capture,
+                "others": self.others}
+
+
+def cpu_layout(mode: str, priority: int, cpus=None, interrupts=None) -> Layout:
+    """The scheduling options of the plant, the controller and the capture
+    for ``--cpu-layout mode`` at SCHED_FIFO ``priority``, on ``cpus`` (default:
+    those this process may use). shared: both nodes on the CPU whose devices
+    raise the fewest interrupts (:func:`hil.rig.process.quiet_cpu`), the
+    controller one priority above the plant, which spins before each
+    deadline: a frame must wake the controller at once, not after the
+    plant's spin; everything else on the other CPUs. pinned: the plant (the
+    real-time master) on a CPU of its own, the controller beside the niced
+    capture on the one before. Fewer than 2 CPUs, or none: no pinning."""
     import os
 
-    cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
-    if mode != "pinned" or len(cpus) < 2:
-        return [], [], []
-    return ["--cpu", str(cpus[-1])], ["--cpu", str(cpus[-2])], ["--cpu", str(cpus[-2]), "--nice", "10"]
+    from hil.rig.process import quiet_cpu
+
+    if cpus is None:
+        cpus = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else ()
+    cpus = sorted(cpus)
+    rt = ["--rt-priority", str(priority)]
+    if mode == "none" or len(cpus) < 2:
+        return Layout("none", rt, rt, [])
+    if mode == "pinned":
+        return Layout(mode, [*rt, "--cpu", str(cpus[-1])], [*rt, "--cpu", str(cpus[-2])],
+                      ["--cpu", str(cpus[-2]), "--nice", "10"])
+    rig = quiet_cpu(cpus, interrupts)
+    above = ["--rt-priority", str(min(priority + 1, 99) if priority > 0 else 0)]
+    return Layout(mode, [*rt, "--cpu", str(rig)], [*above, "--cpu", str(rig)], [], [c for c in cpus if c != rig])
 
 
 def idle_layout(mode: str) -> tuple[list[int], str]:

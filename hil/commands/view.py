@@ -191,9 +191,11 @@ class _Reader:
         self._thread.start()
 
     def _run(self) -> None:
+        from bus.transports import poll
+
         try:
             while not self._stop.is_set():
-                msg = self.bus.recv(0.1)
+                msg = poll(self.bus)  # not woken by each frame (bus.transports.poll)
                 if msg is not None and not msg.is_error_frame:
                     self.model.on_message_received(msg)
         except Exception as e:  # noqa: BLE001 - a transport's own failure, named

@@ -24,8 +24,10 @@ def run_node(bus, listeners, stop, duration_s: float | None = None, on_ready=Non
         on_ready()
     end = time.time() + duration_s if duration_s else None
     next_flush = time.time() + FLUSH_EVERY_S
+    from bus.transports import poll
+
     while not stop.requested and (end is None or time.time() < end):
-        msg = bus.recv(0.05)
+        msg = poll(bus)  # not woken by each frame: the nodes' CPU never waits for this one's to wake
         if msg is not None:
             for listener in listeners:
                 listener(msg)

@@ -1,12 +1,16 @@
 """Keep one CPU out of its idle state while the rig runs (``hil run --idle
-poll``, the default).
+poll``, with ``--cpu-layout none`` or ``pinned``).
 
-A CPU with nothing to run halts; a halted CPU, above all a virtual one, takes
-hundreds of microseconds to wake for the timer or the frame a real-time node
-waits for. The kernel's ``idle=poll`` avoids that for the whole host; this
-does it for one CPU and one run: a process pinned to the CPU, at SCHED_IDLE
-(it runs only when nothing else wants the CPU, and any other thread preempts
-it at once), spinning. It costs the CPU's power for the run, nothing else.
+A CPU with nothing to run halts; a halted CPU, above all a virtual one, can
+take hundreds of microseconds to wake for the timer or the frame a
+real-time node waits for. The kernel's ``idle=poll`` avoids that for the
+whole host; this does it for one CPU and one run: a process pinned to the
+CPU, at SCHED_IDLE (any other thread wants the CPU first), spinning. It
+costs the CPU's power for the run, and on a kernel with the fair server
+(Linux 6.12 and later) more: SCHED_IDLE is a policy of the normal class,
+and where SCHED_FIFO threads keep a CPU busy the kernel runs that class
+ahead of them, up to 50 ms a second, this spinner included. Hence
+``hil run``'s default layout keeps no CPU awake (docs/PERFORMANCE.md).
 
     python -m hil.rig.idle --cpu N [--parent PID] [--ready] [--rig DIR]
 

@@ -358,6 +358,7 @@ class TickLog:
         self._writer.start()
 
     def _write(self) -> None:
+        _off_the_tick()
         while (batch := self._batches.get()) is not None:
             self.file.write(batch)
             self.file.flush()
@@ -380,3 +381,24 @@ class TickLog:
             self._batches.put(None)
             self._writer.join()
             self.file.close()
+
+
+def _off_the_tick() -> None:
+    """This thread (the log's writer) at normal priority and, where the
+    plant is pinned, on the other CPUs: under the plant's SCHED_FIFO and on
+    its CPU, every write of the log would hold up the next tick, or the
+    controller sharing that CPU, for as long as the kernel takes in it."""
+    import os
+
+    from hil.rig.process import cpus_before_pinning
+
+    if not hasattr(os, "sched_setscheduler"):
+        return
+    try:
+        if os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR):
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        others = (cpus_before_pinning() or set()) - os.sched_getaffinity(0)
+        if others:
+            os.sched_setaffinity(0, others)
+    except (OSError, ValueError):
+        pass  # where the OS refuses, the log is written as before

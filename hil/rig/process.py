@@ -149,6 +149,17 @@ def collector_paused():
         gc.unfreeze()
 
 
+#: the CPUs this process might use before :func:`set_realtime` pinned it (None: not pinned)
+_CPUS_BEFORE_PINNING: set[int] | None = None
+
+
+def cpus_before_pinning() -> set[int] | None:
+    """The CPUs this process might use before :func:`set_realtime` pinned
+    it to one, or None where it was not pinned: where a thread of its own
+    that must stay off that CPU may go."""
+    return _CPUS_BEFORE_PINNING
+
+
 def set_realtime(priority: int, cpu: int | None = None, nice: int = 0) -> str:
     """Scheduling for a rig process: pinned to ``cpu`` (if given), SCHED_FIFO at
     ``priority`` (1..99) where permitted, else ``nice``; with a priority, its
@@ -156,9 +167,11 @@ def set_realtime(priority: int, cpu: int | None = None, nice: int = 0) -> str:
     records it)."""
     import os
 
+    global _CPUS_BEFORE_PINNING
     done = []
     if cpu is not None:
         try:
+            _CPUS_BEFORE_PINNING = os.sched_getaffinity(0)
             os.sched_setaffinity(0, {cpu})
             done.append(f"CPU {cpu}")
         except (OSError, ValueError) as e:
@@ -197,3 +210,54 @@ def lock_memory() -> str:
     if libc.mlockall(mcl_current | mcl_future) != 0:
         return f"memory not locked ({os.strerror(ctypes.get_errno())})"
     return "memory locked"
+
+
+def pin(pid: int, cpus) -> bool:
+    """Every thread of process ``pid`` (0: this one) onto ``cpus``; False
+    where the OS refused or the process is gone. ``sched_setaffinity`` moves
+    one thread; threads a process started before (a monitor, a writer) keep
+    their CPUs unless each is moved."""
+    tasks = f"/proc/{pid or os.getpid()}/task"
+    try:
+        tids = [int(t) for t in os.listdir(tasks)]
+    except OSError:
+        return False
+    moved = False
+    for tid in tids:
+        try:
+            os.sched_setaffinity(tid, set(cpus))
+            moved = True
+        except (OSError, ValueError):
+            pass  # a thread that ended meanwhile, or a CPU a cpuset forbids
+    return moved
+
+
+def device_interrupts(path: str = "/proc/interrupts") -> dict[int, int]:
+    """Per CPU, the interrupts its devices raised since boot (the numbered
+    lines of /proc/interrupts: disks, network, consoles; not the timer or
+    the CPUs' own); {} where the file cannot be read."""
+    try:
+        lines = open(path).read().splitlines()
+    except OSError:
+        return {}
+    if not lines:
+        return {}
+    cpus = [int(c[3:]) for c in lines[0].split() if c.startswith("CPU")]
+    counts = dict.fromkeys(cpus, 0)
+    for line in lines[1:]:
+        head, _, rest = line.partition(":")
+        if not head.strip().isdigit():
+            continue
+        fields = rest.split()
+        for cpu, field in zip(cpus, fields):
+            if field.isdigit():
+                counts[cpu] += int(field)
+    return counts
+
+
+def quiet_cpu(cpus, interrupts: dict[int, int] | None = None) -> int:
+    """Of ``cpus``, the one whose devices raised the fewest interrupts (a
+    disk's completions run on the CPU that takes them, ahead of any thread);
+    the lowest-numbered of those on a tie."""
+    counts = device_interrupts() if interrupts is None else interrupts
+    return min(sorted(cpus), key=lambda c: counts.get(c, 0))

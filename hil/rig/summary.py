@@ -122,7 +122,7 @@ def build(out: pathlib.Path, outcome: dict, bus_json: dict, config, scenario, lo
                       "controller_joint_faults": ctrl.get("joint_faults"),
                       "controller_drive_faults": ctrl.get("drive_faults")},
         "scheduling": {"plant": plant.get("scheduling"), "controller": ctrl.get("scheduling"),
-                       "idle": outcome.get("idle")},
+                       "idle": outcome.get("idle"), "layout": outcome.get("cpu_layout")},
         "files": sorted(p.name for p in out.iterdir() if p.is_file() and not p.name.startswith(".")),
     }
     summary["host"] = host_report(outcome.get("steal"), plant, ctrl, outcome.get("rig_system_s", 0.0))
@@ -281,7 +281,9 @@ def text(s: dict) -> str:
     lines.append(f"sensor-to-command on the bus: {pct(s['latency_us'])}{mark}")
     lines.append(_host_text(h))
     sched = s.get("scheduling") or {}
+    others = (sched.get("layout") or {}).get("others")
     lines.append(f"scheduling: plant {sched.get('plant')}; controller {sched.get('controller')}"
+                 + (f"; the rest on CPU {', '.join(map(str, others))}" if others else "")
                  + _idle_text(sched.get("idle")))
     age = s.get("command_age_ticks") or {}
     lines.append(f"command age: median {age.get('median')} ticks, max {age.get('max')}; "

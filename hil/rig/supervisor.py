@@ -29,6 +29,7 @@ import time
 
 from bus.files import fresh_output
 from hil.errors import HilError
+from hil.rig.process import pin
 
 STOP_GRACE_S = 5.0
 READY_TIMEOUT_S = 30.0  # for each node to be set up (imports, FMU, bus), at the least
@@ -151,7 +152,7 @@ def child_argv(command: str, *args: str) -> list[str]:
 def run_rig(out: pathlib.Path, plant_args: list[str], controller_args: list[str] | None, capture_args: list[str],
             duration_s: float, progress=None, remote_server: tuple[str, int] | None = None,
             node_faults=(), idle_cpus=(), ready_timeout: float | None = None, view_args: list[str] | None = None,
-            on_view=None) -> dict:
+            on_view=None, others_cpus: list[int] | None = None) -> dict:
     """Run the three nodes (and, for the ``remote`` interface, the
     python-can-remote server they meet at, first; no controller where
     ``controller_args`` is None: a board on the bus is the controller), each
@@ -163,6 +164,11 @@ def run_rig(out: pathlib.Path, plant_args: list[str], controller_args: list[str]
     ``idle_cpus``: the CPUs a keeper (:mod:`hil.rig.idle`) keeps out of
     their idle state for the run; "idle" says, per CPU, what it did. A keeper
     that stops early is reported there; the run goes on without it.
+
+    ``others_cpus`` (``hil run --cpu-layout shared``): the CPUs of every
+    process of the run but the plant and the controller, which pin
+    themselves; the supervisor moves the others there once started, and
+    itself (its threads too) once the nodes are started, until the run ends.
 
     ``node_faults`` (:class:`hil.engine.faults.Fault` of kind kill, pause or
     restart-transport) are done to the children at their ``at_s`` after the
@@ -214,18 +220,24 @@ def run_rig(out: pathlib.Path, plant_args: list[str], controller_args: list[str]
     from hil.rig import host
 
     ready_s = ready_timeout_s(ready_timeout)
+    own_cpus = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
     steal = host.StealMonitor().start()
     own_before = _system_s()
     try:
         for c in children:
             if c not in nodes:  # the keepers, the view and the transport's server come first, one by one
                 c.start(out)
+                if others_cpus:
+                    pin(c.proc.pid, others_cpus)
                 c.wait_ready(ready_s)
                 if c.name == "view" and on_view is not None:
                     on_view(next((line.split(": ", 1)[1].split(" ")[0] for line in c.stdout
                                   if line.startswith("hil view: ")), "?"))
         for c in nodes:  # then the nodes at once: their set-up overlaps
             c.start(out)
+        if others_cpus:  # the nodes have started with every CPU to pick theirs from; the rest leave theirs
+            pin(by["capture"].proc.pid, others_cpus)
+            pin(0, others_cpus)
         for c in nodes:  # the capture first: it listens before anything is sent
             c.wait_ready(ready_s)
         for c in nodes[1:]:
@@ -291,6 +303,8 @@ def run_rig(out: pathlib.Path, plant_args: list[str], controller_args: list[str]
             codes[c.name] = c.stop()
         for s, h in old.items():
             signal.signal(s, h)
+        if others_cpus and own_cpus:
+            pin(0, own_cpus)  # the summary and the MF4's writer after the run have every CPU again
         shutil.rmtree(scratch, ignore_errors=True)
         steal.stop()
         own_system_s = _system_s() - own_before
