@@ -52,7 +52,8 @@ def test_the_shared_layout_puts_both_nodes_on_the_quiet_cpu():
     assert layout.capture == [] and layout.others == [1]  # the supervisor moves the capture and itself there
     moved = cpu_layout("shared", 20, cpus={0, 1}, interrupts={0: 1000, 1: 10})
     assert moved.plant[-1] == moved.controller[-1] == "1" and moved.others == [0]
-    assert cpu_layout("shared", 99, cpus={0, 1}).controller[1] == "99"  # no priority past the top
+    top = cpu_layout("shared", 99, cpus={0, 1})  # no priority past the top, and the controller still above
+    assert (top.plant[1], top.controller[1]) == ("98", "99")
     assert cpu_layout("shared", 0, cpus={0, 1}).controller[1] == "0"  # normal scheduling stays normal
     assert cpu_layout("shared", 20, cpus={3}).others is None  # one CPU: nothing to share out
     pinned = cpu_layout("pinned", 20, cpus={0, 1})

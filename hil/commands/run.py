@@ -70,8 +70,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fmi", type=int, choices=(2, 3), default=3, help="plant FMU version")
     p.add_argument("--cpu-layout", choices=("shared", "pinned", "none"), default="shared",
                    help="shared (2 CPUs or more): the plant and the controller on one CPU, the one whose devices "
-                        "raise the fewest interrupts, the controller one SCHED_FIFO priority above the plant so "
-                        "that the plant's frame wakes it at once; every other process of the run (the capture, the "
+                        "raise the fewest interrupts, the controller one SCHED_FIFO priority above the plant (at "
+                        "--rt-priority 99, the plant 98) so that the plant's frame wakes it at once; every other process of the run (the capture, the "
                         "view, this one) on the other CPUs, so that nothing of the run's own competes with the "
                         "nodes and no CPU is kept busy; pinned: the plant alone on the last CPU, the controller "
                         "and the capture (niced) on the one before; none: the OS places the processes "
@@ -344,7 +344,8 @@ def cpu_layout(mode: str, priority: int, cpus=None, interrupts=None) -> Layout:
         return Layout(mode, [*rt, "--cpu", str(cpus[-1])], [*rt, "--cpu", str(cpus[-2])],
                       ["--cpu", str(cpus[-2]), "--nice", "10"])
     rig = quiet_cpu(cpus, interrupts)
-    above = ["--rt-priority", str(min(priority + 1, 99) if priority > 0 else 0)]
+    plant = min(priority, 98)  # at 99 the controller could not be above it
+    rt, above = ["--rt-priority", str(plant)], ["--rt-priority", str(plant + 1 if plant > 0 else 0)]
     return Layout(mode, [*rt, "--cpu", str(rig)], [*above, "--cpu", str(rig)], [], [c for c in cpus if c != rig])
 
 
