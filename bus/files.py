@@ -133,6 +133,16 @@ class RunState:
 MANIFEST = "manifest.json"
 
 
+def signal_of(e: KeyboardInterrupt) -> str:
+    """The signal that raised ``e``: "SIGTERM" (hil.cli raises
+    KeyboardInterrupt("SIGTERM") for it) or "SIGINT". One raised inside a
+    codec (a zip member's name being decoded, say) comes back remade with the
+    codec's words, the original as its cause: that one is read."""
+    while isinstance(e.__cause__, KeyboardInterrupt):
+        e = e.__cause__
+    return "SIGTERM" if str(e) == "SIGTERM" else "SIGINT"
+
+
 @contextlib.contextmanager
 def run_folder(path, command: str, settings: dict | None = None):
     """Own the folder ``path`` for one run.
@@ -169,7 +179,7 @@ def run_folder(path, command: str, settings: dict | None = None):
         try:
             yield state
         except KeyboardInterrupt as e:
-            state.write(False, f"interrupted ({str(e) or 'SIGINT'})", finished=True)
+            state.write(False, f"interrupted ({signal_of(e)})", finished=True)
             raise
         except BaseException as e:
             state.write(False, f"failed: {type(e).__name__}: {e}", finished=True)

@@ -93,7 +93,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         code = _main(argv)
     except KeyboardInterrupt as e:  # before a command started (while importing, say)
-        print(f"hil: interrupted ({str(e) or 'SIGINT'})", file=sys.stderr)
+        from bus.files import signal_of
+
+        print(f"hil: interrupted ({signal_of(e)})", file=sys.stderr)
         from hil.signals import interrupted_exit_code
 
         code = interrupted_exit_code(e)
@@ -164,7 +166,9 @@ def _main(argv: list[str] | None) -> int:
         _quiet_stdout()
         return 0
     except KeyboardInterrupt as e:
-        print(f"hil {args.command}: interrupted ({str(e) or 'SIGINT'})", file=sys.stderr)
+        from bus.files import signal_of
+
+        print(f"hil {args.command}: interrupted ({signal_of(e)})", file=sys.stderr)
         return interrupted_exit_code(e)
     except Exception as e:
         kind = _known_error(e)

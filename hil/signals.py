@@ -30,7 +30,9 @@ def interrupted_exit_code(e: KeyboardInterrupt) -> int:
     """The exit code of a command stopped by ``e``: 128 + the signal, 143
     for SIGTERM (hil.cli raises KeyboardInterrupt("SIGTERM") for it), 130
     for Ctrl-C."""
-    return 143 if str(e) == "SIGTERM" else 130
+    from bus.files import signal_of
+
+    return 143 if signal_of(e) == "SIGTERM" else 130
 
 
 class held_signals:

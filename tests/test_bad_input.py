@@ -296,6 +296,37 @@ def test_an_interrupt_while_the_libraries_import_ends_the_command(tmp_path):
             (p.returncode, err, out[-300:])
 
 
+def test_an_interrupt_inside_a_codec_keeps_its_signal():
+    """Python remakes an exception raised inside a codec with the codec's
+    words (a clean-clone run's SIGINT, landing while a zip member's name was
+    decoded, read "interrupted (decoding with 'cp437' codec failed ...)"):
+    the signal is read from the original, the remade one's cause."""
+    import codecs
+
+    from bus.files import signal_of
+    from hil.signals import interrupted_exit_code
+
+    def search(name):
+        if name == "flexarm_test_interrupted":
+            def decode(data, errors="strict"):
+                raise KeyboardInterrupt(NEXT[0])
+            return codecs.CodecInfo(None, decode, name=name)
+        return None
+
+    NEXT = ["SIGTERM"]
+    codecs.register(search)
+    try:
+        for sent, name, code in (("SIGTERM", "SIGTERM", 143), ("", "SIGINT", 130)):
+            NEXT[0] = sent
+            with pytest.raises(KeyboardInterrupt) as got:
+                b"x".decode("flexarm_test_interrupted")
+            assert "codec failed" in str(got.value)  # the remade one: its words are not the signal's
+            assert signal_of(got.value) == name and interrupted_exit_code(got.value) == code
+    finally:
+        codecs.unregister(search)
+    assert signal_of(KeyboardInterrupt()) == "SIGINT" and signal_of(KeyboardInterrupt("SIGTERM")) == "SIGTERM"
+
+
 def test_bad_dbc_files_are_refused_with_their_name(tmp_path):
     """The contract's loader (bus.frames.Contract): garbage, an empty file, a
     folder, a missing file, overlapping signals, a frame without the CRC and
