@@ -390,8 +390,13 @@ def test_the_rig_at_2_khz_over_fd(tmp_path):
     info = json.loads(x_out) if master.returncode == 0 else {}
     assert info.get("ecu_page_crc32") == paper.firmware_gains(None, "q31", 0.0005).crc32, (master.returncode, x_err)
     assert info["segment"]["period_us"] == 500 and 0 <= info["fw_tick"] <= 6000  # read before a tick, or during
-    assert rig.returncode in (0, 1) and "Traceback" not in err, err
     s = json.loads((out / "summary.json").read_text())
+    # not a clean pass (exit 3) only for a stall longer than the command timeout (10 ms at 2 kHz): beside two
+    # busy processes the kernel's fair server once ran them 54 ms ahead of the nodes; the frames and the XCP
+    # session below are what is tested here
+    stalled = (s["host"].get("worst_stall") or {}).get("late_us", 0) >= 10_000
+    assert (rig.returncode in (0, 1) or rig.returncode == 3 and stalled) and "Traceback" not in err, \
+        (rig.returncode, s["verdict"], err)
     assert s["completed"] and s["ticks"] == 6000 and s["bus"]["data_bitrate"] == 5_000_000
     fr = s["frames"]
     assert fr[F.TICK]["captured"] == fr[F.TICK]["sent"] == 6000 and fr[F.TICK]["lost"] == 0

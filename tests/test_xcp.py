@@ -460,8 +460,11 @@ def test_pyxcp_flashes_and_records_over_the_virtual_bus(kind, tmp_path):
     period_s = 0.005 if kind == "mcu" else 0.002
     slave = _Slave(node, channel, period_s=period_s)
     master = can.Bus(interface="virtual", channel=channel)
+    # the emulated board's answers share this process's interpreter with its plant thread and pyxcp's: beside two
+    # busy processes one came after the master's 0.5 s (a clean-clone run); the answers' contents are what is tested
+    timeout_s = 2.0 if kind == "mcu" else 0.5
     try:
-        with session(master) as s:
+        with session(master, timeout_s=timeout_s) as s:
             info = s.info()
             assert info["segment"] == {"address": X.CAL_ADDR, "size": 104, "format": "q31", "shift": 10,
                                        "period_us": 1000, "pages": 3}
